@@ -1,0 +1,713 @@
+//! One heart cycle of the ventricle–arterial(–venous) system.
+//!
+//! The right-hand side is MODEL.md's "Closed loop" / "Open loop", written on the stressed
+//! volumes x = [V_sa, V_sv, V_lv] (mL):
+//!
+//! ```text
+//! dV_sa/dt = Q_lvao − Q_sys     dV_sv/dt = Q_sys − Q_svlv     dV_lv/dt = Q_svlv − Q_lvao
+//! P_sa = V_sa/C_ao   P_sv = V_sv/C_sv (open loop: 6 mmHg)   P_lv = E(t)·V_lv + P_th
+//! Q_lvao = (P_lv − P_sa)/Z_ao while the aortic valve is open, else 0
+//! Q_svlv = (P_sv − P_lv)/R_mv while the mitral valve is open, else 0
+//! Q_sys  = (P_sa − P_sv)/R_sys
+//! ```
+//!
+//! Between valve events the system is linear in x, dx/dt = A(t)·x + b(t), so the cycle is
+//! integrated piecewise: an adaptive Dormand–Prince 5(4) method with the valve state held
+//! fixed inside each step, and each valve event (a sign change of P_lv − P_sa or
+//! P_sv − P_lv) located on the method's continuous extension and made a step boundary.
+//! The right-hand side is continuous across a valve event (the flow through a valve
+//! starts and ends at zero), so the sensitivity of the end state to the start state,
+//! M = ∂x(T)/∂x(0), is obtained by integrating Y' = A(t)·Y alongside without jump terms.
+//! That matrix drives the Newton iteration on the cycle map in [`super::simulate`].
+
+use super::SolveError;
+use super::elastance::Activation;
+use super::params::{Circulation, P_SV_OPEN, P_TH, Params};
+
+/// Stressed volumes [V_sa, V_sv, V_lv], mL. The open loop keeps V_sv at 0 (unused).
+pub type State = [f64; 3];
+/// A 3×3 matrix, row-major.
+pub type Mat3 = [[f64; 3]; 3];
+
+/// Running integrals over the cycle: [∫Q_lvao dt (mL), ∫P_ao dt (mmHg·s),
+/// ∫P_sv dt (mmHg·s), ∫P_lv dV_lv (mmHg·mL)].
+pub type Quadratures = [f64; 4];
+
+/// Which valves are open.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Valves {
+    /// Aortic valve (LV → arteries).
+    pub aortic: bool,
+    /// Mitral valve (veins → LV).
+    pub mitral: bool,
+}
+
+/// A valve event: the time (s into the cycle), which valve, whether it opened, and the
+/// state at that instant.
+#[derive(Clone, Copy, Debug)]
+pub struct ValveEvent {
+    /// Time since the cycle start, s.
+    pub t: f64,
+    /// `true` for the aortic valve, `false` for the mitral valve.
+    pub aortic: bool,
+    /// `true` when the valve opened, `false` when it closed.
+    pub opened: bool,
+    /// State at the event.
+    pub x: State,
+}
+
+/// Error control of the integrator: a step is accepted when the weighted RMS of the
+/// local error estimate, with weights `atol + rtol·|x|`, is at most 1.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Tolerances {
+    /// Relative tolerance.
+    pub rtol: f64,
+    /// Absolute tolerance, mL.
+    pub atol: f64,
+}
+
+impl Default for Tolerances {
+    /// rtol = 1e-8, atol = 1e-8 mL: the discretisation error then sits far below the
+    /// finite-difference steps of the optimiser (relative 1e-3).
+    fn default() -> Self {
+        Tolerances {
+            rtol: 1e-8,
+            atol: 1e-8,
+        }
+    }
+}
+
+/// One accepted step's continuous extension (Hairer's `contd5` form of Dormand–Prince).
+#[derive(Clone, Copy, Debug)]
+pub struct Segment {
+    /// Step start, s into the cycle.
+    pub t0: f64,
+    /// Step length, s.
+    pub h: f64,
+    /// Valve state held during the step.
+    pub valves: Valves,
+    coeffs: [State; 5],
+}
+
+impl Segment {
+    /// State at time `t` (t0 ≤ t ≤ t0 + h), 4th-order accurate.
+    pub fn state_at(&self, t: f64) -> State {
+        let th = ((t - self.t0) / self.h).clamp(0.0, 1.0);
+        let th1 = 1.0 - th;
+        let c = &self.coeffs;
+        std::array::from_fn(|i| {
+            c[0][i] + th * (c[1][i] + th1 * (c[2][i] + th * (c[3][i] + th1 * c[4][i])))
+        })
+    }
+}
+
+/// What one cycle produced beyond its end state: the continuous solution and the events.
+#[derive(Clone, Debug, Default)]
+pub struct CycleRecord {
+    /// Accepted steps in time order, covering [0, T].
+    pub segments: Vec<Segment>,
+    /// Valve events in time order.
+    pub events: Vec<ValveEvent>,
+}
+
+impl CycleRecord {
+    fn clear(&mut self) {
+        self.segments.clear();
+        self.events.clear();
+    }
+
+    /// The segment that covers `t`.
+    pub fn segment_at(&self, t: f64) -> &Segment {
+        let i = self.segments.partition_point(|s| s.t0 <= t);
+        &self.segments[i.saturating_sub(1)]
+    }
+}
+
+/// End of one cycle.
+#[derive(Clone, Copy, Debug)]
+pub struct CycleEnd {
+    /// State at t = T.
+    pub x: State,
+    /// Integrals over the cycle.
+    pub quadratures: Quadratures,
+    /// ∂x(T)/∂x(0), when requested.
+    pub sensitivity: Option<Mat3>,
+    /// Accepted steps.
+    pub steps: usize,
+}
+
+/// Pressures and flows at one instant.
+#[derive(Clone, Copy, Debug)]
+pub struct Hemodynamics {
+    /// Arterial pressure P_sa, mmHg.
+    pub p_sa: f64,
+    /// Venous pressure P_sv, mmHg.
+    pub p_sv: f64,
+    /// LV pressure P_lv, mmHg.
+    pub p_lv: f64,
+    /// Aortic valve flow Q_lvao, mL/s.
+    pub q_ao: f64,
+    /// Mitral valve flow Q_svlv, mL/s.
+    pub q_mv: f64,
+    /// Peripheral flow Q_sys, mL/s.
+    pub q_sys: f64,
+}
+
+impl Hemodynamics {
+    /// Measured "aortic" pressure P_ao = max(P_sa, P_lv), mmHg.
+    pub fn p_ao(&self) -> f64 {
+        self.p_sa.max(self.p_lv)
+    }
+}
+
+/// The model's right-hand side for one validated parameter set.
+#[derive(Clone, Debug)]
+pub struct System {
+    circulation: Circulation,
+    activation: Activation,
+    period: f64,
+    inv_c_ao: f64,
+    inv_c_sv: f64,
+    inv_r_sys: f64,
+    inv_r_mv: f64,
+    inv_z_ao: f64,
+}
+
+// Dormand–Prince 5(4) tableau (Dormand & Prince 1980; Hairer, Nørsett & Wanner, Table 5.2).
+const C: [f64; 7] = [0.0, 0.2, 0.3, 0.8, 8.0 / 9.0, 1.0, 1.0];
+const A: [[f64; 6]; 7] = [
+    [0.0; 6],
+    [0.2, 0.0, 0.0, 0.0, 0.0, 0.0],
+    [3.0 / 40.0, 9.0 / 40.0, 0.0, 0.0, 0.0, 0.0],
+    [44.0 / 45.0, -56.0 / 15.0, 32.0 / 9.0, 0.0, 0.0, 0.0],
+    [
+        19372.0 / 6561.0,
+        -25360.0 / 2187.0,
+        64448.0 / 6561.0,
+        -212.0 / 729.0,
+        0.0,
+        0.0,
+    ],
+    [
+        9017.0 / 3168.0,
+        -355.0 / 33.0,
+        46732.0 / 5247.0,
+        49.0 / 176.0,
+        -5103.0 / 18656.0,
+        0.0,
+    ],
+    [
+        35.0 / 384.0,
+        0.0,
+        500.0 / 1113.0,
+        125.0 / 192.0,
+        -2187.0 / 6784.0,
+        11.0 / 84.0,
+    ],
+];
+/// 5th-order weights (equal to the last row of A: first same as last).
+const B: [f64; 7] = [
+    35.0 / 384.0,
+    0.0,
+    500.0 / 1113.0,
+    125.0 / 192.0,
+    -2187.0 / 6784.0,
+    11.0 / 84.0,
+    0.0,
+];
+/// Difference between the 5th- and the embedded 4th-order weights.
+const E: [f64; 7] = [
+    71.0 / 57600.0,
+    0.0,
+    -71.0 / 16695.0,
+    71.0 / 1920.0,
+    -17253.0 / 339200.0,
+    22.0 / 525.0,
+    -1.0 / 40.0,
+];
+/// Continuous-extension weights of Dormand–Prince (Hairer's `dopri5`, d1…d7).
+const D: [f64; 7] = [
+    -12715105075.0 / 11282082432.0,
+    0.0,
+    87487479700.0 / 32700410799.0,
+    -10690763975.0 / 1880347072.0,
+    701980252875.0 / 199316789632.0,
+    -1453857185.0 / 822651844.0,
+    69997945.0 / 29380423.0,
+];
+
+/// Largest number of accepted plus rejected steps in one cycle before giving up.
+const MAX_STEPS_PER_CYCLE: usize = 200_000;
+/// Largest number of valve events in one cycle (a physiological cycle has four).
+const MAX_EVENTS_PER_CYCLE: usize = 64;
+
+/// Stage evaluation: derivative, quadrature integrands and the elastance used.
+struct Stage {
+    dx: State,
+    dq: Quadratures,
+    elastance: f64,
+}
+
+impl System {
+    /// Build the right-hand side, validating the parameters first.
+    pub fn new(circulation: Circulation, p: &Params) -> Result<Self, SolveError> {
+        p.validate(circulation)?;
+        let inv_c_sv = match circulation {
+            Circulation::Closed => 1.0 / p.c_sv.unwrap_or(f64::NAN),
+            Circulation::Open => 0.0,
+        };
+        Ok(System {
+            circulation,
+            activation: Activation::new(p.t_peak, p.e_min, p.e_max),
+            period: p.period,
+            inv_c_ao: 1.0 / p.c_ao,
+            inv_c_sv,
+            inv_r_sys: 1.0 / p.r_sys,
+            inv_r_mv: 1.0 / p.r_mv,
+            inv_z_ao: 1.0 / p.z_ao,
+        })
+    }
+
+    /// The circulation this system models.
+    pub fn circulation(&self) -> Circulation {
+        self.circulation
+    }
+
+    /// Heart period T, s.
+    pub fn period(&self) -> f64 {
+        self.period
+    }
+
+    #[inline]
+    fn p_sv(&self, x: &State) -> f64 {
+        match self.circulation {
+            Circulation::Closed => x[1] * self.inv_c_sv,
+            Circulation::Open => P_SV_OPEN,
+        }
+    }
+
+    /// Pressures and flows at time `t` (s into the cycle) for state `x` and valve state.
+    pub fn hemodynamics(&self, t: f64, x: &State, valves: Valves) -> Hemodynamics {
+        self.hemodynamics_with(self.activation.elastance(t), x, valves)
+    }
+
+    #[inline]
+    fn hemodynamics_with(&self, elastance: f64, x: &State, valves: Valves) -> Hemodynamics {
+        let p_sa = x[0] * self.inv_c_ao;
+        let p_sv = self.p_sv(x);
+        let p_lv = elastance * x[2] + P_TH;
+        let q_ao = if valves.aortic {
+            (p_lv - p_sa) * self.inv_z_ao
+        } else {
+            0.0
+        };
+        let q_mv = if valves.mitral {
+            (p_sv - p_lv) * self.inv_r_mv
+        } else {
+            0.0
+        };
+        Hemodynamics {
+            p_sa,
+            p_sv,
+            p_lv,
+            q_ao,
+            q_mv,
+            q_sys: (p_sa - p_sv) * self.inv_r_sys,
+        }
+    }
+
+    /// The valve state that the pressures of `x` at time `t` imply (diodes).
+    pub fn valves_for(&self, t: f64, x: &State) -> Valves {
+        let h = self.hemodynamics(
+            t,
+            x,
+            Valves {
+                aortic: false,
+                mitral: false,
+            },
+        );
+        Valves {
+            aortic: h.p_lv > h.p_sa,
+            mitral: h.p_sv > h.p_lv,
+        }
+    }
+
+    #[inline]
+    fn stage(&self, t: f64, x: &State, valves: Valves) -> Stage {
+        let elastance = self.activation.elastance(t);
+        let h = self.hemodynamics_with(elastance, x, valves);
+        let dv_sv = match self.circulation {
+            Circulation::Closed => h.q_sys - h.q_mv,
+            Circulation::Open => 0.0,
+        };
+        let dv_lv = h.q_mv - h.q_ao;
+        Stage {
+            dx: [h.q_ao - h.q_sys, dv_sv, dv_lv],
+            dq: [h.q_ao, h.p_ao(), h.p_sv, h.p_lv * dv_lv],
+            elastance,
+        }
+    }
+
+    /// A = ∂(dx/dt)/∂x for elastance E and the given valves.
+    #[inline]
+    fn jacobian(&self, elastance: f64, valves: Valves) -> Mat3 {
+        let closed = self.circulation == Circulation::Closed;
+        // Gradients of the three flows with respect to [V_sa, V_sv, V_lv].
+        let d_sys = [
+            self.inv_c_ao * self.inv_r_sys,
+            if closed {
+                -self.inv_c_sv * self.inv_r_sys
+            } else {
+                0.0
+            },
+            0.0,
+        ];
+        let d_ao = if valves.aortic {
+            [
+                -self.inv_c_ao * self.inv_z_ao,
+                0.0,
+                elastance * self.inv_z_ao,
+            ]
+        } else {
+            [0.0; 3]
+        };
+        let d_mv = if valves.mitral {
+            [
+                0.0,
+                if closed {
+                    self.inv_c_sv * self.inv_r_mv
+                } else {
+                    0.0
+                },
+                -elastance * self.inv_r_mv,
+            ]
+        } else {
+            [0.0; 3]
+        };
+        std::array::from_fn(|row| {
+            std::array::from_fn(|col| match row {
+                0 => d_ao[col] - d_sys[col],
+                1 if closed => d_sys[col] - d_mv[col],
+                1 => 0.0,
+                _ => d_mv[col] - d_ao[col],
+            })
+        })
+    }
+
+    /// Integrate one cycle t ∈ [0, T] from `x0`. With `sensitivity`, also returns
+    /// ∂x(T)/∂x(0). The continuous solution and the valve events go into `record`.
+    pub fn integrate_cycle(
+        &self,
+        x0: State,
+        tol: Tolerances,
+        sensitivity: bool,
+        record: &mut CycleRecord,
+    ) -> Result<CycleEnd, SolveError> {
+        record.clear();
+        let period = self.period;
+        let h_max = period / 10.0;
+        let h_min = period * 1e-14;
+        let mut t = 0.0;
+        let mut x = x0;
+        let mut y: Mat3 = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+        let mut q: Quadratures = [0.0; 4];
+        let mut valves = self.valves_for(0.0, &x);
+        let mut k1 = self.stage(t, &x, valves);
+        let mut h = period * 1e-3;
+        let mut attempts = 0usize;
+
+        while t < period {
+            attempts += 1;
+            if attempts > MAX_STEPS_PER_CYCLE {
+                return Err(SolveError::TooManySteps { t });
+            }
+            let last = t + h >= period * (1.0 - 1e-12);
+            if last {
+                h = period - t;
+            }
+            let mut step = self.try_step(t, &x, &k1, h, valves);
+            let err = error_norm(&step.err, &x, &step.x1, tol);
+            if !err.is_finite() {
+                return Err(SolveError::NonFinite { t });
+            }
+            if err > 1.0 {
+                let factor = (0.9 * err.powf(-0.2)).clamp(0.2, 1.0);
+                h *= factor;
+                if h < h_min {
+                    return Err(SolveError::StepSizeTooSmall { t });
+                }
+                continue;
+            }
+            // A valve whose pressure difference changed sign during the step closes the
+            // step at the crossing.
+            let mut toggle = self.crossed(&step, valves);
+            if toggle.aortic || toggle.mitral {
+                let (theta, which) = self.locate_event(&step, t, &x, valves, toggle);
+                toggle = which;
+                if theta * step.h > h_min {
+                    step = self.try_step(t, &x, &k1, theta * step.h, valves);
+                } else {
+                    step.h = 0.0;
+                }
+            }
+            if step.h > 0.0 {
+                if sensitivity {
+                    y = self.propagate_sensitivity(&y, &step, valves);
+                }
+                record.segments.push(step.segment(t, &x, valves));
+                for (qi, dq) in q.iter_mut().zip(step.dq) {
+                    *qi += dq;
+                }
+                t += step.h;
+                x = step.x1;
+            }
+            if toggle.aortic || toggle.mitral {
+                if record.events.len() >= MAX_EVENTS_PER_CYCLE {
+                    return Err(SolveError::ValveChatter { t });
+                }
+                if toggle.aortic {
+                    valves.aortic = !valves.aortic;
+                    record.events.push(ValveEvent {
+                        t,
+                        aortic: true,
+                        opened: valves.aortic,
+                        x,
+                    });
+                }
+                if toggle.mitral {
+                    valves.mitral = !valves.mitral;
+                    record.events.push(ValveEvent {
+                        t,
+                        aortic: false,
+                        opened: valves.mitral,
+                        x,
+                    });
+                }
+                k1 = self.stage(t, &x, valves);
+            } else {
+                k1 = step.k7;
+            }
+            if last && !(toggle.aortic || toggle.mitral) {
+                break;
+            }
+            let factor = if err == 0.0 {
+                5.0
+            } else {
+                (0.9 * err.powf(-0.2)).clamp(0.2, 5.0)
+            };
+            h = (step.h.max(h) * factor).min(h_max);
+        }
+        Ok(CycleEnd {
+            x,
+            quadratures: q,
+            sensitivity: sensitivity.then_some(y),
+            steps: record.segments.len(),
+        })
+    }
+
+    fn try_step(&self, t: f64, x: &State, k1: &Stage, h: f64, valves: Valves) -> Step {
+        let mut k: [State; 7] = [[0.0; 3]; 7];
+        let mut dq: [Quadratures; 7] = [[0.0; 4]; 7];
+        let mut el = [0.0; 7];
+        k[0] = k1.dx;
+        dq[0] = k1.dq;
+        el[0] = k1.elastance;
+        let mut last = None;
+        for s in 1..7 {
+            let xs: State =
+                std::array::from_fn(|i| x[i] + h * (0..s).map(|j| A[s][j] * k[j][i]).sum::<f64>());
+            let st = self.stage(t + C[s] * h, &xs, valves);
+            k[s] = st.dx;
+            dq[s] = st.dq;
+            el[s] = st.elastance;
+            if s == 6 {
+                last = Some((xs, st));
+            }
+        }
+        let (x1, k7) = last.expect("seven stages");
+        let err = std::array::from_fn(|i| h * (0..7).map(|j| E[j] * k[j][i]).sum::<f64>());
+        let dq_sum = std::array::from_fn(|i| h * (0..7).map(|j| B[j] * dq[j][i]).sum::<f64>());
+        Step {
+            h,
+            x1,
+            err,
+            k,
+            elastances: el,
+            dq: dq_sum,
+            k7,
+        }
+    }
+
+    /// Which valves' pressure differences have the wrong sign at the end of `step`.
+    fn crossed(&self, step: &Step, valves: Valves) -> Valves {
+        let h = self.hemodynamics_with(step.k7.elastance, &step.x1, valves);
+        let g_ao = h.p_lv - h.p_sa;
+        let g_mv = h.p_sv - h.p_lv;
+        Valves {
+            aortic: if valves.aortic {
+                g_ao < 0.0
+            } else {
+                g_ao > 0.0
+            },
+            mitral: if valves.mitral {
+                g_mv < 0.0
+            } else {
+                g_mv > 0.0
+            },
+        }
+    }
+
+    /// Fraction θ ∈ [0, 1] of the step at which the earliest flagged valve event happens,
+    /// found by the Illinois method on the continuous extension; and which valve(s) switch.
+    fn locate_event(
+        &self,
+        step: &Step,
+        t0: f64,
+        x0: &State,
+        valves: Valves,
+        flagged: Valves,
+    ) -> (f64, Valves) {
+        let seg = step.segment(t0, x0, valves);
+        let g = |theta: f64, aortic: bool| -> f64 {
+            let t = t0 + theta * step.h;
+            let h = self.hemodynamics(t, &seg.state_at(t), valves);
+            if aortic {
+                h.p_lv - h.p_sa
+            } else {
+                h.p_sv - h.p_lv
+            }
+        };
+        let mut best = (
+            f64::INFINITY,
+            Valves {
+                aortic: false,
+                mitral: false,
+            },
+        );
+        for aortic in [true, false] {
+            let is_flagged = if aortic {
+                flagged.aortic
+            } else {
+                flagged.mitral
+            };
+            if !is_flagged {
+                continue;
+            }
+            let theta = illinois(|th| g(th, aortic), 0.0, 1.0);
+            if theta < best.0 - 1e-12 {
+                best = (
+                    theta,
+                    Valves {
+                        aortic,
+                        mitral: !aortic,
+                    },
+                );
+            } else if (theta - best.0).abs() <= 1e-12 {
+                best.1.aortic |= aortic;
+                best.1.mitral |= !aortic;
+            }
+        }
+        best
+    }
+
+    /// Y(t + h) for Y' = A(t)·Y, with the same Runge–Kutta stages as the state.
+    fn propagate_sensitivity(&self, y: &Mat3, step: &Step, valves: Valves) -> Mat3 {
+        let h = step.h;
+        let mut ky = [[[0.0; 3]; 3]; 7];
+        for s in 0..7 {
+            let a = self.jacobian(step.elastances[s], valves);
+            let ys: Mat3 = std::array::from_fn(|r| {
+                std::array::from_fn(|c| {
+                    y[r][c] + h * (0..s).map(|j| A[s][j] * ky[j][r][c]).sum::<f64>()
+                })
+            });
+            ky[s] = mat_mul(&a, &ys);
+        }
+        std::array::from_fn(|r| {
+            std::array::from_fn(|c| y[r][c] + h * (0..7).map(|j| B[j] * ky[j][r][c]).sum::<f64>())
+        })
+    }
+}
+
+/// One trial step.
+struct Step {
+    h: f64,
+    x1: State,
+    err: State,
+    k: [State; 7],
+    elastances: [f64; 7],
+    dq: Quadratures,
+    k7: Stage,
+}
+
+impl Step {
+    fn segment(&self, t0: f64, x0: &State, valves: Valves) -> Segment {
+        let h = self.h;
+        let k = &self.k;
+        let mut coeffs = [[0.0; 3]; 5];
+        for i in 0..3 {
+            let ydiff = self.x1[i] - x0[i];
+            let bspl = h * k[0][i] - ydiff;
+            coeffs[0][i] = x0[i];
+            coeffs[1][i] = ydiff;
+            coeffs[2][i] = bspl;
+            coeffs[3][i] = ydiff - h * k[6][i] - bspl;
+            coeffs[4][i] = h * (0..7).map(|j| D[j] * k[j][i]).sum::<f64>();
+        }
+        Segment {
+            t0,
+            h,
+            valves,
+            coeffs,
+        }
+    }
+}
+
+fn mat_mul(a: &Mat3, b: &Mat3) -> Mat3 {
+    std::array::from_fn(|r| std::array::from_fn(|c| (0..3).map(|k| a[r][k] * b[k][c]).sum()))
+}
+
+fn error_norm(err: &State, x0: &State, x1: &State, tol: Tolerances) -> f64 {
+    let sum: f64 = (0..3)
+        .map(|i| {
+            let scale = tol.atol + tol.rtol * x0[i].abs().max(x1[i].abs());
+            (err[i] / scale).powi(2)
+        })
+        .sum();
+    (sum / 3.0).sqrt()
+}
+
+/// Root of `g` on [a, b] where g(a) and g(b) differ in sign (Illinois variant of
+/// regula falsi); returns the end of the bracket on the far side of the root.
+fn illinois(g: impl Fn(f64) -> f64, mut a: f64, mut b: f64) -> f64 {
+    let mut ga = g(a);
+    let mut gb = g(b);
+    if ga == 0.0 || ga.signum() == gb.signum() {
+        // Already on the switching surface at the step start.
+        return a;
+    }
+    let mut side = 0;
+    for _ in 0..100 {
+        let c = (a * gb - b * ga) / (gb - ga);
+        let gc = g(c);
+        if gc == 0.0 || (b - a).abs() < 1e-12 {
+            return c;
+        }
+        if gc.signum() == gb.signum() {
+            b = c;
+            gb = gc;
+            if side == 1 {
+                ga *= 0.5;
+            }
+            side = 1;
+        } else {
+            a = c;
+            ga = gc;
+            if side == -1 {
+                gb *= 0.5;
+            }
+            side = -1;
+        }
+    }
+    b
+}

@@ -1,0 +1,421 @@
+//! Periodic steady state, sampled waveforms and clinical indices.
+//!
+//! The thesis integrated ten cycles from a fixed initial state and reported the tenth
+//! (paper 1, section 2.2). Ten cycles are not a steady state when R_sys·C_ao is several
+//! seconds, so hemotwin solves the periodicity condition x(T) = x(0) directly: Newton's
+//! method on the cycle map Φ: x(0) ↦ x(T), with ∂Φ/∂x from the variational equation
+//! integrated alongside (see [`super::cycle`]). The closed loop conserves
+//! V_sa + V_sv + V_lv = V_tot, so the unknowns are u = (V_sa, V_lv) with
+//! V_sv = V_tot − V_sa − V_lv; the open loop has the same two unknowns. Starting from the
+//! thesis' initial state, Newton takes three to five cycles; a warm start from a nearby
+//! solution (as in finite-difference Jacobians) usually two. When a Newton step fails to
+//! reduce the periodicity residual, the iteration falls back to one plain cycle
+//! (u ← Φ(u)), which always makes progress towards the attracting cycle.
+//! `SteadyState::Cycles(n)` reproduces the thesis exactly: n cycles, report the last.
+
+use super::SolveError;
+use super::cycle::{CycleEnd, CycleRecord, Mat3, State, System, Tolerances};
+use super::params::{Circulation, Params};
+use serde::{Deserialize, Serialize};
+
+/// How the reported cycle is obtained.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SteadyState {
+    /// Solve x(T) = x(0) by Newton's method until the periodicity residual is at most
+    /// `tol`, within `max_cycles` integrated cycles.
+    Periodic {
+        /// Largest accepted relative change of the state over the reported cycle.
+        tol: f64,
+        /// Most cycles integrated before giving up.
+        max_cycles: usize,
+    },
+    /// Integrate this many cycles from the initial state and report the last (thesis).
+    Cycles(usize),
+}
+
+impl Default for SteadyState {
+    fn default() -> Self {
+        SteadyState::Periodic {
+            tol: 1e-9,
+            max_cycles: 60,
+        }
+    }
+}
+
+/// Where the sampled cycle starts.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Alignment {
+    /// At the start of the elastance cycle (t = 0, end diastole of the activation).
+    #[default]
+    CycleStart,
+    /// At aortic-valve opening, as measured waveforms aligned to the systolic upstroke
+    /// (MODEL.md, "Outputs and clinical indices").
+    ValveOpening,
+}
+
+/// Where the waveforms are sampled, as times since the alignment origin.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Sampling {
+    /// N uniform points t_k = k·T/N, k = 0…N−1.
+    Uniform(usize),
+    /// Given times, each in [0, T).
+    Times(Vec<f64>),
+}
+
+impl Default for Sampling {
+    fn default() -> Self {
+        Sampling::Uniform(100)
+    }
+}
+
+/// Everything that controls one simulation besides the parameters.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct SimulationOptions {
+    /// Sample times.
+    pub sampling: Sampling,
+    /// Origin of the sample times.
+    pub alignment: Alignment,
+    /// Steady-state method.
+    pub steady_state: SteadyState,
+    /// Integrator tolerances.
+    pub tolerances: Tolerances,
+    /// A periodic state of a nearby parameter set to start Newton from (only for
+    /// `SteadyState::Periodic`); the closed loop rescales it to this V_tot.
+    pub warm_start: Option<State>,
+}
+
+/// The method that produced the reported cycle.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SteadyMethod {
+    /// Newton's method on the cycle map.
+    Newton,
+    /// A fixed number of cycles from the initial state.
+    Cycles,
+}
+
+/// How the reported cycle was reached.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Convergence {
+    /// Method used.
+    pub method: SteadyMethod,
+    /// Cycles integrated in all.
+    pub cycles: usize,
+    /// Largest relative change of a state over the reported cycle,
+    /// max_i |x_i(T) − x_i(0)| / max(|x_i(0)|, 1 mL).
+    pub residual: f64,
+    /// Accepted integrator steps in the reported cycle.
+    pub steps: usize,
+}
+
+/// Clinical indices of the reported cycle (MODEL.md, "Outputs and clinical indices").
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Indices {
+    /// Systolic pressure, max of the sampled P_ao, mmHg.
+    pub p_sys: f64,
+    /// Diastolic pressure, min of the sampled P_ao, mmHg.
+    pub p_dia: f64,
+    /// Pulse pressure P_sys − P_dia, mmHg.
+    pub pp: f64,
+    /// Mean arterial pressure, (1/T)∫P_ao dt over the cycle, mmHg.
+    pub map: f64,
+    /// Stroke volume as the integral of Q_lvao over the cycle (paper 1), mL.
+    pub sv: f64,
+    /// Stroke volume as max − min of the sampled V_lv (paper 2), mL.
+    pub sv_volume: f64,
+    /// Peak aortic flow, max of the sampled Q_ao, mL/s.
+    pub q_max: f64,
+    /// Cardiac output SV/T, mL/s.
+    pub co: f64,
+    /// Mean venous pressure (1/T)∫P_sv dt, mmHg (6 in the open loop).
+    pub mvp: f64,
+    /// Stroke work, the area of the pressure–volume loop −∮P_lv dV_lv, mmHg·mL.
+    pub stroke_work: f64,
+    /// End-diastolic volume, V_lv at aortic-valve opening, mL.
+    pub edv: f64,
+    /// End-systolic volume, V_lv at aortic-valve closure, mL.
+    pub esv: f64,
+}
+
+/// One simulated cycle at its sample times.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Simulation {
+    /// Model that produced it.
+    pub circulation: Circulation,
+    /// Sample times since the alignment origin, s.
+    pub t: Vec<f64>,
+    /// Time of the alignment origin after the cycle start, s (0 for `CycleStart`).
+    pub t_offset: f64,
+    /// Aortic pressure P_ao = max(P_sa, P_lv), mmHg.
+    pub p_ao: Vec<f64>,
+    /// Aortic flow Q_lvao, mL/s.
+    pub q_ao: Vec<f64>,
+    /// LV pressure, mmHg.
+    pub p_lv: Vec<f64>,
+    /// LV stressed volume, mL.
+    pub v_lv: Vec<f64>,
+    /// Arterial pressure, mmHg.
+    pub p_sa: Vec<f64>,
+    /// Venous pressure, mmHg.
+    pub p_sv: Vec<f64>,
+    /// Clinical indices.
+    pub indices: Indices,
+    /// How the cycle was reached.
+    pub convergence: Convergence,
+    /// The state [V_sa, V_sv, V_lv] at the cycle start (a warm start for neighbours).
+    pub initial_state: State,
+}
+
+/// Thesis initial state (paper 1, eq. A.4): P_sa = 100 mmHg, V_lv = 100 mL, the rest of
+/// V_tot in the veins.
+pub fn initial_state(circulation: Circulation, p: &Params) -> State {
+    let v_sa = p.c_ao * 100.0;
+    let v_lv = 100.0;
+    match circulation {
+        Circulation::Closed => [v_sa, p.v_tot.unwrap_or(f64::NAN) - v_sa - v_lv, v_lv],
+        Circulation::Open => [v_sa, 0.0, v_lv],
+    }
+}
+
+/// Simulate one periodic cycle of `circulation` with parameters `p`.
+pub fn simulate(
+    circulation: Circulation,
+    p: &Params,
+    opts: &SimulationOptions,
+) -> Result<Simulation, SolveError> {
+    let system = System::new(circulation, p)?;
+    let mut record = CycleRecord::default();
+    let (x0, end, convergence) = match opts.steady_state {
+        SteadyState::Cycles(n) => {
+            let n = n.max(1);
+            let mut x = initial_state(circulation, p);
+            let mut last = None;
+            for _ in 0..n {
+                let end = system.integrate_cycle(x, opts.tolerances, false, &mut record)?;
+                last = Some((x, end));
+                x = end.x;
+            }
+            let (x0, end) = last.expect("at least one cycle");
+            let convergence = Convergence {
+                method: SteadyMethod::Cycles,
+                cycles: n,
+                residual: residual(circulation, &x0, &end.x),
+                steps: end.steps,
+            };
+            (x0, end, convergence)
+        }
+        SteadyState::Periodic { tol, max_cycles } => {
+            let start = match opts.warm_start {
+                Some(w) => rescale_warm_start(circulation, p, w),
+                None => initial_state(circulation, p),
+            };
+            newton(
+                &system,
+                p,
+                start,
+                tol,
+                max_cycles,
+                opts.tolerances,
+                &mut record,
+            )?
+        }
+    };
+    sample(&system, &record, x0, &end, convergence, opts)
+}
+
+fn rescale_warm_start(circulation: Circulation, p: &Params, w: State) -> State {
+    match circulation {
+        Circulation::Closed => [w[0], p.v_tot.unwrap_or(f64::NAN) - w[0] - w[2], w[2]],
+        Circulation::Open => [w[0], 0.0, w[2]],
+    }
+}
+
+fn residual(circulation: Circulation, x0: &State, x1: &State) -> f64 {
+    let used: &[usize] = match circulation {
+        Circulation::Closed => &[0, 1, 2],
+        Circulation::Open => &[0, 2],
+    };
+    used.iter()
+        .map(|&i| (x1[i] - x0[i]).abs() / x0[i].abs().max(1.0))
+        .fold(0.0, f64::max)
+}
+
+/// Full state from the two unknowns u = (V_sa, V_lv).
+fn state_from(circulation: Circulation, p: &Params, u: [f64; 2]) -> State {
+    match circulation {
+        Circulation::Closed => [u[0], p.v_tot.unwrap_or(f64::NAN) - u[0] - u[1], u[1]],
+        Circulation::Open => [u[0], 0.0, u[1]],
+    }
+}
+
+/// Newton step for F(u) = P·Φ(x(u)) − u with Jacobian P·M·D − I.
+fn newton_step(circulation: Circulation, x0: &State, end: &CycleEnd, m: &Mat3) -> Option<[f64; 2]> {
+    // dx/du: columns for V_sa and V_lv.
+    let d: [[f64; 2]; 3] = match circulation {
+        Circulation::Closed => [[1.0, 0.0], [-1.0, -1.0], [0.0, 1.0]],
+        Circulation::Open => [[1.0, 0.0], [0.0, 0.0], [0.0, 1.0]],
+    };
+    let rows = [0usize, 2];
+    let mut j = [[0.0; 2]; 2];
+    for (a, &r) in rows.iter().enumerate() {
+        for (b, jab) in j[a].iter_mut().enumerate() {
+            *jab = (0..3).map(|k| m[r][k] * d[k][b]).sum::<f64>() - if a == b { 1.0 } else { 0.0 };
+        }
+    }
+    let f = [end.x[0] - x0[0], end.x[2] - x0[2]];
+    let det = j[0][0] * j[1][1] - j[0][1] * j[1][0];
+    if det == 0.0 || !det.is_finite() {
+        return None;
+    }
+    let du0 = -(j[1][1] * f[0] - j[0][1] * f[1]) / det;
+    let du1 = -(-j[1][0] * f[0] + j[0][0] * f[1]) / det;
+    Some([x0[0] + du0, x0[2] + du1])
+}
+
+fn newton(
+    system: &System,
+    p: &Params,
+    start: State,
+    tol: f64,
+    max_cycles: usize,
+    tolerances: Tolerances,
+    record: &mut CycleRecord,
+) -> Result<(State, CycleEnd, Convergence), SolveError> {
+    let circulation = system.circulation();
+    let mut x = start;
+    let mut best: Option<(State, CycleEnd, f64)> = None;
+    let mut best_residual = f64::INFINITY;
+    for cycle in 1..=max_cycles {
+        let end = system.integrate_cycle(x, tolerances, true, record)?;
+        let r = residual(circulation, &x, &end.x);
+        if r <= tol {
+            let convergence = Convergence {
+                method: SteadyMethod::Newton,
+                cycles: cycle,
+                residual: r,
+                steps: end.steps,
+            };
+            return Ok((x, end, convergence));
+        }
+        let improved = r < best_residual;
+        if improved {
+            best_residual = r;
+            best = Some((x, end, r));
+        }
+        // Newton from the best iterate so far; a Newton step that did not help is
+        // followed by one plain cycle from the best iterate's end state.
+        let (bx, bend, _) = best.as_ref().expect("set on the first cycle");
+        let m = bend.sensitivity.expect("requested");
+        let next = if improved {
+            newton_step(circulation, bx, bend, &m).map(|u| state_from(circulation, p, u))
+        } else {
+            None
+        };
+        x = next.unwrap_or(bend.x);
+        if !improved {
+            // Make the fallback the new reference so a further failure keeps cycling.
+            best_residual = f64::INFINITY;
+        }
+    }
+    Err(SolveError::NotPeriodic {
+        residual: best_residual.min(best.map(|b| b.2).unwrap_or(f64::INFINITY)),
+        cycles: max_cycles,
+    })
+}
+
+fn sample(
+    system: &System,
+    record: &CycleRecord,
+    x0: State,
+    end: &CycleEnd,
+    convergence: Convergence,
+    opts: &SimulationOptions,
+) -> Result<Simulation, SolveError> {
+    let period = system.period();
+    let opening = record.events.iter().find(|e| e.aortic && e.opened);
+    let closing = record.events.iter().find(|e| e.aortic && !e.opened);
+    let (edv, esv) = match (opening, closing) {
+        (Some(o), Some(c)) => (o.x[2], c.x[2]),
+        _ => return Err(SolveError::NoEjection),
+    };
+    let t_offset = match opts.alignment {
+        Alignment::CycleStart => 0.0,
+        Alignment::ValveOpening => opening.map(|o| o.t).unwrap_or(0.0),
+    };
+    let times: Vec<f64> = match &opts.sampling {
+        Sampling::Uniform(n) => {
+            if *n < 2 {
+                return Err(SolveError::InvalidSampling {
+                    reason: format!("at least 2 samples are needed, got {n}"),
+                });
+            }
+            (0..*n).map(|k| k as f64 * period / *n as f64).collect()
+        }
+        Sampling::Times(ts) => {
+            if let Some(bad) = ts
+                .iter()
+                .find(|t| !(t.is_finite() && **t >= 0.0 && **t < period))
+            {
+                return Err(SolveError::InvalidSampling {
+                    reason: format!("sample time {bad} s is outside [0, {period}) s"),
+                });
+            }
+            ts.clone()
+        }
+    };
+    let n = times.len();
+    let mut sim = Simulation {
+        circulation: system.circulation(),
+        t: times,
+        t_offset,
+        p_ao: Vec::with_capacity(n),
+        q_ao: Vec::with_capacity(n),
+        p_lv: Vec::with_capacity(n),
+        v_lv: Vec::with_capacity(n),
+        p_sa: Vec::with_capacity(n),
+        p_sv: Vec::with_capacity(n),
+        indices: Indices {
+            p_sys: 0.0,
+            p_dia: 0.0,
+            pp: 0.0,
+            map: end.quadratures[1] / period,
+            sv: end.quadratures[0],
+            sv_volume: 0.0,
+            q_max: 0.0,
+            co: end.quadratures[0] / period,
+            mvp: end.quadratures[2] / period,
+            stroke_work: -end.quadratures[3],
+            edv,
+            esv,
+        },
+        convergence,
+        initial_state: x0,
+    };
+    for &t in &sim.t {
+        let mut tc = t + t_offset;
+        if tc >= period {
+            tc -= period;
+        }
+        let seg = record.segment_at(tc);
+        let x = seg.state_at(tc);
+        let h = system.hemodynamics(tc, &x, seg.valves);
+        sim.p_ao.push(h.p_ao());
+        sim.q_ao.push(h.q_ao.max(0.0));
+        sim.p_lv.push(h.p_lv);
+        sim.v_lv.push(x[2]);
+        sim.p_sa.push(h.p_sa);
+        sim.p_sv.push(h.p_sv);
+    }
+    let max = |v: &[f64]| v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let min = |v: &[f64]| v.iter().copied().fold(f64::INFINITY, f64::min);
+    let ix = &mut sim.indices;
+    ix.p_sys = max(&sim.p_ao);
+    ix.p_dia = min(&sim.p_ao);
+    ix.pp = ix.p_sys - ix.p_dia;
+    ix.q_max = max(&sim.q_ao);
+    ix.sv_volume = max(&sim.v_lv) - min(&sim.v_lv);
+    Ok(sim)
+}
