@@ -7,4 +7,5 @@
 //!
 //! `model` and `fit` are pure and synchronous: no I/O, no async runtime.
 
+pub mod fit;
 pub mod model;
