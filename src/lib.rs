@@ -7,5 +7,6 @@
 //!
 //! `model` and `fit` are pure and synchronous: no I/O, no async runtime.
 
+pub mod bench;
 pub mod fit;
 pub mod model;

@@ -1,1 +1,227 @@
-fn main() {}
+//! The `hemotwin` command line: simulate, synthesise, fit and benchmark.
+
+use clap::{Parser, Subcommand, ValueEnum};
+use hemotwin::fit::estimate::{EstimationOptions, StartScheme};
+use hemotwin::fit::{Measurement, Noise, fit_visit, synthetic_measurement};
+use hemotwin::model::{
+    Alignment, Circulation, Params, Sampling, SimulationOptions, SteadyState, simulate,
+};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(
+    name = "hemotwin",
+    version,
+    about = "Personalised cardiovascular models for hypertension care"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum Model {
+    Closed,
+    Open,
+}
+
+impl From<Model> for Circulation {
+    fn from(m: Model) -> Self {
+        match m {
+            Model::Closed => Circulation::Closed,
+            Model::Open => Circulation::Open,
+        }
+    }
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Simulate one periodic cycle and print the waveforms and indices as JSON.
+    Simulate {
+        /// Model.
+        #[arg(long, value_enum)]
+        model: Model,
+        /// Parameter set as JSON (field names as in MODEL.md, e.g. `c_ao`).
+        #[arg(long)]
+        params: PathBuf,
+        /// Uniform samples over the cycle.
+        #[arg(long, default_value_t = 100)]
+        points: usize,
+        /// Integrate this many cycles from the thesis' initial state instead of solving
+        /// for the periodic steady state.
+        #[arg(long)]
+        cycles: Option<usize>,
+        /// Start the samples at aortic-valve opening instead of the cycle start.
+        #[arg(long)]
+        from_valve_opening: bool,
+    },
+    /// Write a synthetic measurement (model output with multiplicative noise) as JSON.
+    Synth {
+        /// Model.
+        #[arg(long, value_enum)]
+        model: Model,
+        /// Parameter set as JSON.
+        #[arg(long)]
+        params: PathBuf,
+        /// Samples per waveform.
+        #[arg(long, default_value_t = 100)]
+        points: usize,
+        /// Standard deviation of the relative noise (0.05 = 5 %).
+        #[arg(long, default_value_t = 0.0)]
+        noise: f64,
+        /// Seed of the noise.
+        #[arg(long, default_value_t = 87654321)]
+        seed: u64,
+        /// Height of the synthetic participant, cm.
+        #[arg(long, default_value_t = 175.0)]
+        height_cm: f64,
+        /// Weight of the synthetic participant, kg.
+        #[arg(long, default_value_t = 75.0)]
+        weight_kg: f64,
+        /// Output file (standard output if absent).
+        #[arg(long)]
+        output: Option<PathBuf>,
+    },
+    /// Fit a measurement by paper 2's multi-start heuristic and print the result as JSON.
+    Fit {
+        /// Model.
+        #[arg(long, value_enum)]
+        model: Model,
+        /// Measurement JSON: period, pressure, flow, sbp, dbp, sv, height_cm, weight_kg.
+        #[arg(long)]
+        input: PathBuf,
+        /// Seed of the start generator.
+        #[arg(long, default_value_t = 112233)]
+        seed: u64,
+        /// Starts of the first (uniform) stage.
+        #[arg(long, default_value_t = 30)]
+        first: usize,
+        /// Starts of the second stage (±10 % around the best first start).
+        #[arg(long, default_value_t = 20)]
+        second: usize,
+    },
+    /// Time the numerical core and print medians.
+    Bench {
+        /// Fewer repetitions (a smoke run, not for quoting).
+        #[arg(long)]
+        quick: bool,
+        /// Print JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, String> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+    serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))
+}
+
+fn to_json<T: serde::Serialize>(value: &T) -> Result<String, String> {
+    serde_json::to_string_pretty(value).map_err(|e| e.to_string())
+}
+
+fn run(cli: Cli) -> Result<String, String> {
+    match cli.command {
+        Command::Simulate {
+            model,
+            params,
+            points,
+            cycles,
+            from_valve_opening,
+        } => {
+            let params: Params = read_json(&params)?;
+            let opts = SimulationOptions {
+                sampling: Sampling::Uniform(points),
+                alignment: if from_valve_opening {
+                    Alignment::ValveOpening
+                } else {
+                    Alignment::CycleStart
+                },
+                steady_state: cycles.map(SteadyState::Cycles).unwrap_or_default(),
+                ..Default::default()
+            };
+            let sim = simulate(model.into(), &params, &opts).map_err(|e| e.to_string())?;
+            to_json(&sim)
+        }
+        Command::Synth {
+            model,
+            params,
+            points,
+            noise,
+            seed,
+            height_cm,
+            weight_kg,
+            output,
+        } => {
+            let params: Params = read_json(&params)?;
+            if !(noise.is_finite() && noise >= 0.0) {
+                return Err(format!(
+                    "--noise must be a non-negative number, got {noise}"
+                ));
+            }
+            let m = synthetic_measurement(
+                model.into(),
+                &params,
+                points,
+                Noise { sd: noise, seed },
+                height_cm,
+                weight_kg,
+            )
+            .map_err(|e| e.to_string())?;
+            let json = to_json(&m)?;
+            match output {
+                Some(path) => {
+                    std::fs::write(&path, json + "\n")
+                        .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+                    Ok(String::new())
+                }
+                None => Ok(json),
+            }
+        }
+        Command::Fit {
+            model,
+            input,
+            seed,
+            first,
+            second,
+        } => {
+            let m: Measurement = read_json(&input)?;
+            let opts = EstimationOptions {
+                scheme: StartScheme::Paper2 {
+                    first,
+                    second,
+                    spread: 0.1,
+                },
+                seed,
+                ..Default::default()
+            };
+            let fit = fit_visit(&m, model.into(), &opts).map_err(|e| e.to_string())?;
+            to_json(&fit)
+        }
+        Command::Bench { quick, json } => {
+            let timings = hemotwin::bench::run(quick);
+            if json {
+                to_json(&timings)
+            } else {
+                Ok(hemotwin::bench::format_report(&timings))
+            }
+        }
+    }
+}
+
+fn main() -> ExitCode {
+    match run(Cli::parse()) {
+        Ok(out) => {
+            if !out.is_empty() {
+                println!("{}", out.trim_end());
+            }
+            ExitCode::SUCCESS
+        }
+        Err(reason) => {
+            eprintln!("hemotwin: {}", reason.replace('\n', " "));
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,4 +1,19 @@
-//! Fitting the model to measurements: residual vectors (cost functions), the bounded
-//! trust-region-reflective least-squares solver, and multi-start estimation.
+//! Fitting the model to measurements: residual vectors ([`cost`]), the bounded
+//! trust-region-reflective solver ([`trf`]), the thesis' set-ups ([`setup`]), one fitting
+//! problem ([`problem`]), multi-start estimation ([`estimate`]), one visit end to end
+//! ([`visit`]) and synthetic data ([`synth`]).
 
+pub mod cost;
+pub mod estimate;
+pub mod problem;
+pub mod setup;
+pub mod synth;
 pub mod trf;
+pub mod visit;
+
+pub use cost::{CostFunction, Scales, Target};
+pub use estimate::{Estimate, EstimationOptions, StartScheme, estimate, fit_from};
+pub use problem::{Bound, FitSpec};
+pub use setup::Measurement;
+pub use synth::{Noise, synthetic_measurement, synthetic_target};
+pub use visit::{VisitFit, fit_visit};

@@ -374,7 +374,9 @@ pub fn least_squares(
 }
 
 /// SciPy's 2-point forward-difference Jacobian, with steps flipped or shrunk to stay in
-/// the box (`approx_derivative(method='2-point', rel_step=…, bounds=…)`).
+/// the box (`approx_derivative(method='2-point', rel_step=…, bounds=…)`). Where SciPy
+/// would stop on a residual that cannot be evaluated, this tries the step of the other
+/// sign once (when it stays in the box) before giving up.
 pub fn two_point_jacobian(
     residuals: impl Fn(&DVector<f64>) -> Option<DVector<f64>>,
     x0: &DVector<f64>,
@@ -390,11 +392,13 @@ pub fn two_point_jacobian(
     for i in 0..n {
         let h = finite_difference_step(x0[i], lb[i], ub[i], fd);
         x[i] = x0[i] + h;
-        let dx = x[i] - x0[i];
-        let f = residuals(&x)?;
-        if f.len() != m {
-            return None;
+        let mut f = residuals(&x);
+        if f.is_none() && x0[i] - h >= lb[i] && x0[i] - h <= ub[i] {
+            x[i] = x0[i] - h;
+            f = residuals(&x);
         }
+        let dx = x[i] - x0[i];
+        let f = f.filter(|f| f.len() == m)?;
         x[i] = x0[i];
         for r in 0..m {
             jac[(r, i)] = (f[r] - f0[r]) / dx;

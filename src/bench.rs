@@ -1,0 +1,175 @@
+//! `hemotwin bench`: timings of the numerical core, reported as medians.
+//!
+//! Every figure is the median wall time of repeated runs in this process; ratios in the
+//! report come from the same run. Synthetic data come from the paper-1 "true" values
+//! with paper 2's fixed R_mv and E_min, so the runs are reproducible.
+
+use crate::fit::estimate::{EstimationOptions, default_fit_options, estimate, fit_from};
+use crate::fit::setup::Measurement;
+use crate::fit::{Noise, synthetic_measurement};
+use crate::model::{Circulation, Params, Sampling, SimulationOptions, simulate};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+use std::time::Instant;
+
+/// One measured quantity.
+#[derive(Clone, Debug, Serialize)]
+pub struct Timing {
+    /// What was timed.
+    pub name: String,
+    /// Median wall time, seconds.
+    pub median_s: f64,
+    /// Repetitions.
+    pub runs: usize,
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+fn time_runs(name: String, runs: usize, mut f: impl FnMut(usize)) -> Timing {
+    let times = (0..runs)
+        .map(|i| {
+            let t0 = Instant::now();
+            f(i);
+            t0.elapsed().as_secs_f64()
+        })
+        .collect();
+    Timing {
+        name,
+        median_s: median(times),
+        runs,
+    }
+}
+
+fn truth() -> Params {
+    Params {
+        r_mv: 0.02,
+        e_min: 0.055,
+        ..Params::PAPER1_TRUE
+    }
+}
+
+fn measurement(circulation: Circulation, samples: usize) -> Measurement {
+    synthetic_measurement(
+        circulation,
+        &truth(),
+        samples,
+        Noise { sd: 0.02, seed: 1 },
+        175.0,
+        75.0,
+    )
+    .expect("the benchmark parameters simulate")
+}
+
+/// Run the benchmark; `quick` cuts repetitions for a smoke run.
+pub fn run(quick: bool) -> Vec<Timing> {
+    let reps = |full: usize| if quick { (full / 10).max(1) } else { full };
+    let mut out = Vec::new();
+    for circulation in [Circulation::Closed, Circulation::Open] {
+        for samples in [50, 100, 200, 400] {
+            let opts = SimulationOptions {
+                sampling: Sampling::Uniform(samples),
+                ..Default::default()
+            };
+            out.push(time_runs(
+                format!("simulate {circulation} steady state, {samples} samples"),
+                reps(500),
+                |_| {
+                    simulate(circulation, &truth(), &opts).expect("simulates");
+                },
+            ));
+        }
+    }
+    let warm =
+        simulate(Circulation::Closed, &truth(), &SimulationOptions::default()).expect("simulates");
+    let warm_opts = SimulationOptions {
+        warm_start: Some(warm.initial_state),
+        ..Default::default()
+    };
+    let nudged = truth().with(crate::model::ParamName::RSys, truth().r_sys * 1.001);
+    out.push(time_runs(
+        "simulate closed steady state, warm start from a 0.1 % neighbour".into(),
+        reps(500),
+        |_| {
+            simulate(Circulation::Closed, &nudged, &warm_opts).expect("simulates");
+        },
+    ));
+
+    // Single fits of the paper-2 cost from uniform starts, by number of free parameters.
+    for (circulation, free_count) in [
+        (Circulation::Closed, 7),
+        (Circulation::Open, 5),
+        (Circulation::Open, 3),
+    ] {
+        for samples in [100, 200] {
+            let m = measurement(circulation, samples);
+            let mut spec = m.paper2_spec(circulation).expect("valid measurement");
+            spec.free.truncate(free_count);
+            let mut rng = ChaCha8Rng::seed_from_u64(5);
+            let starts: Vec<Vec<f64>> = (0..reps(30))
+                .map(|_| {
+                    spec.free
+                        .iter()
+                        .map(|b| rng.random_range(b.lower..b.upper))
+                        .collect()
+                })
+                .collect();
+            let trf = default_fit_options();
+            out.push(time_runs(
+                format!(
+                    "fit {circulation}, {free_count} free, {samples} samples, one uniform start"
+                ),
+                starts.len(),
+                |i| {
+                    fit_from(&spec, samples, &starts[i], &trf, 1);
+                },
+            ));
+        }
+    }
+
+    // The whole paper-2 heuristic (30 + 20 starts) on the rayon pool.
+    for circulation in [Circulation::Closed, Circulation::Open] {
+        let spec = measurement(circulation, 100)
+            .paper2_spec(circulation)
+            .expect("valid");
+        out.push(time_runs(
+            format!(
+                "paper-2 heuristic {circulation}, 50 starts, 100 samples, {} threads",
+                rayon::current_num_threads()
+            ),
+            reps(10).max(3),
+            |i| {
+                let opts = EstimationOptions {
+                    seed: i as u64,
+                    ..Default::default()
+                };
+                estimate(&spec, &opts).expect("estimates");
+            },
+        ));
+    }
+    out
+}
+
+/// Human-readable report.
+pub fn format_report(timings: &[Timing]) -> String {
+    let mut s = String::from("median wall time   runs  what\n");
+    for t in timings {
+        let (value, unit) = if t.median_s < 1e-3 {
+            (t.median_s * 1e6, "µs")
+        } else if t.median_s < 1.0 {
+            (t.median_s * 1e3, "ms")
+        } else {
+            (t.median_s, "s ")
+        };
+        s.push_str(&format!("{value:>12.1} {unit} {:>6}  {}\n", t.runs, t.name));
+    }
+    s
+}

@@ -1,0 +1,383 @@
+//! Multi-start estimation: many bounded TRF fits from seeded starting points, a rule for
+//! which fits to keep, and their average as the estimate (MODEL.md, "Estimation").
+//!
+//! * Paper 2 (the default for measurements; paper 2, section 2.4): 30 starts uniform in
+//!   the bounds → the start whose fit had the lowest cost → 20 starts uniform within
+//!   ±10 % of that start (clipped to the bounds) → keep those of the 20 whose cost is at
+//!   most their mean → the estimate is the mean of the kept fits.
+//! * Paper 1 (paper 1, section 2.4, eq. 13): starts θ_ref·(1 + δ), δ ~ N(0, 0.3²),
+//!   clipped into the bounds → keep fits with cost < 1.25 × the best → mean.
+//!
+//! Starts are drawn from a `ChaCha8Rng` seeded by the caller before any fit runs, so a
+//! seed reproduces the estimate whatever the number of threads; the fits of one stage
+//! run in parallel on the rayon pool.
+
+use super::problem::{FitProblem, FitSpec, SpecError};
+use super::trf::{FiniteDifference, StepRule, Termination, TrfOptions, least_squares};
+use crate::model::{ParamName, Params};
+use nalgebra::DVector;
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// How starting points are drawn and fits kept.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "scheme")]
+pub enum StartScheme {
+    /// Paper 2's two-stage uniform heuristic.
+    Paper2 {
+        /// Starts of the first, uniform stage (30).
+        first: usize,
+        /// Starts of the second stage around the best first start (20).
+        second: usize,
+        /// Half-width of the second stage's box, relative (0.1).
+        spread: f64,
+    },
+    /// Paper 1's normal perturbations of reference values.
+    Paper1 {
+        /// Number of starts.
+        starts: usize,
+        /// Standard deviation of the relative perturbation δ (0.3).
+        sd: f64,
+        /// Reference values θ_ref (paper 1 Table B.6 "sampling value").
+        reference: Params,
+        /// Keep fits with cost < `keep_ratio` × the best cost (1.25).
+        keep_ratio: f64,
+    },
+}
+
+impl StartScheme {
+    /// Paper 2's published heuristic: 30 + 20 starts, ±10 %.
+    pub const PAPER2: StartScheme = StartScheme::Paper2 {
+        first: 30,
+        second: 20,
+        spread: 0.1,
+    };
+
+    /// Paper 1's scheme with `starts` starts around `reference`.
+    pub fn paper1(starts: usize, reference: Params) -> StartScheme {
+        StartScheme::Paper1 {
+            starts,
+            sd: 0.3,
+            reference,
+            keep_ratio: 1.25,
+        }
+    }
+}
+
+/// Settings of one estimation.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EstimationOptions {
+    /// Start scheme.
+    pub scheme: StartScheme,
+    /// Seed of the start generator.
+    pub seed: u64,
+    /// Settings of each TRF fit.
+    pub trf: TrfOptions,
+}
+
+impl Default for EstimationOptions {
+    fn default() -> Self {
+        EstimationOptions {
+            scheme: StartScheme::PAPER2,
+            seed: 112233,
+            trf: default_fit_options(),
+        }
+    }
+}
+
+/// TRF settings for model fits: 2-point differences with relative step 1e-3 as in the
+/// thesis (with SciPy ≥ 1.8's rule h = 1e-3·|x|), tolerances 1e-10.
+pub fn default_fit_options() -> TrfOptions {
+    TrfOptions {
+        ftol: 1e-10,
+        xtol: 1e-10,
+        gtol: 1e-10,
+        max_nfev: None,
+        x_scale: None,
+        finite_difference: FiniteDifference {
+            diff_step: Some(1e-3),
+            rule: StepRule::Relative,
+        },
+    }
+}
+
+/// The thesis' TRF settings (paper 1 appendix B): xtol = ftol = gtol = 2.3e-16,
+/// diff_step = 1e-3 with SciPy ≤ 1.7's step rule.
+pub fn thesis_fit_options() -> TrfOptions {
+    TrfOptions {
+        ftol: 2.3e-16,
+        xtol: 2.3e-16,
+        gtol: 2.3e-16,
+        max_nfev: None,
+        x_scale: None,
+        finite_difference: FiniteDifference {
+            diff_step: Some(1e-3),
+            rule: StepRule::RelativeMaxOne,
+        },
+    }
+}
+
+/// One fit from one start.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StartFit {
+    /// 1 or 2 for paper 2's stages; 1 for paper 1.
+    pub stage: u8,
+    /// Starting point, in the order of the free parameters.
+    pub start: Vec<f64>,
+    /// Fitted point (the start when the fit failed).
+    pub x: Vec<f64>,
+    /// ½‖r‖² at `x` (infinite when the fit failed).
+    pub cost: f64,
+    /// First-order optimality at `x`.
+    pub optimality: f64,
+    /// Residual evaluations by the solver.
+    pub nfev: usize,
+    /// Jacobian evaluations.
+    pub njev: usize,
+    /// Why the solver stopped; `None` when it could not run.
+    pub termination: Option<Termination>,
+    /// Why the fit failed, if it did.
+    pub error: Option<String>,
+}
+
+/// Spread of one parameter over the kept fits.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Spread {
+    /// The parameter.
+    pub name: ParamName,
+    /// Mean of the kept fits (the estimate).
+    pub mean: f64,
+    /// Median.
+    pub median: f64,
+    /// 25th percentile.
+    pub q25: f64,
+    /// 75th percentile.
+    pub q75: f64,
+    /// (q75 − q25)/median, the single-day IQR of paper 2.
+    pub iqr_over_median: f64,
+}
+
+/// Outcome of a multi-start estimation.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Estimate {
+    /// The estimate: the fixed values with the free ones replaced by the kept mean.
+    pub params: Params,
+    /// Free parameters, in vector order.
+    pub free: Vec<ParamName>,
+    /// Every start and its fit.
+    pub fits: Vec<StartFit>,
+    /// Indices into `fits` of the kept ones.
+    pub kept: Vec<usize>,
+    /// Per free parameter, the spread over the kept fits.
+    pub spread: Vec<Spread>,
+    /// Simulations run, finite-difference ones included.
+    pub simulations: usize,
+}
+
+/// Why an estimation produced nothing.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum EstimateError {
+    /// The specification is unusable.
+    #[error(transparent)]
+    Spec(#[from] SpecError),
+    /// No start led to a fit.
+    #[error("every fit failed; first error: {0}")]
+    AllFailed(String),
+    /// A scheme with no starts.
+    #[error("the start scheme has no starts")]
+    NoStarts,
+}
+
+/// Fit `spec` from one starting point (in the order of `spec.free`).
+pub fn fit_from(
+    spec: &FitSpec,
+    samples: usize,
+    start: &[f64],
+    trf: &TrfOptions,
+    stage: u8,
+) -> (StartFit, usize) {
+    let problem = FitProblem::new(spec, samples);
+    let (lb, ub) = spec.bounds();
+    let x0 = DVector::from_column_slice(start);
+    let fit = match least_squares(&problem, &x0, (&lb, &ub), trf) {
+        Ok(res) => StartFit {
+            stage,
+            start: start.to_vec(),
+            x: res.x.as_slice().to_vec(),
+            cost: res.cost,
+            optimality: res.optimality,
+            nfev: res.nfev,
+            njev: res.njev,
+            termination: Some(res.termination),
+            error: None,
+        },
+        Err(e) => StartFit {
+            stage,
+            start: start.to_vec(),
+            x: start.to_vec(),
+            cost: f64::INFINITY,
+            optimality: f64::NAN,
+            nfev: 0,
+            njev: 0,
+            termination: None,
+            error: Some(e.to_string()),
+        },
+    };
+    (fit, problem.evaluations())
+}
+
+/// Run the multi-start estimation of `spec`.
+pub fn estimate(spec: &FitSpec, opts: &EstimationOptions) -> Result<Estimate, EstimateError> {
+    let samples = spec.check()?;
+    let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
+    let bounds: Vec<(f64, f64)> = spec.free.iter().map(|b| (b.lower, b.upper)).collect();
+    let run = |starts: Vec<Vec<f64>>, stage: u8| -> Vec<(StartFit, usize)> {
+        starts
+            .par_iter()
+            .map(|s| fit_from(spec, samples, s, &opts.trf, stage))
+            .collect()
+    };
+    let mut fits = Vec::new();
+    let mut simulations = 0;
+    let kept: Vec<usize> = match &opts.scheme {
+        StartScheme::Paper2 {
+            first,
+            second,
+            spread,
+        } => {
+            if *first == 0 || *second == 0 {
+                return Err(EstimateError::NoStarts);
+            }
+            let starts: Vec<Vec<f64>> = (0..*first).map(|_| uniform(&mut rng, &bounds)).collect();
+            for (f, n) in run(starts, 1) {
+                fits.push(f);
+                simulations += n;
+            }
+            let best = best_index(&fits)?;
+            let centre = fits[best].start.clone();
+            let boxed: Vec<(f64, f64)> = centre
+                .iter()
+                .zip(&bounds)
+                .map(|(c, (lo, hi))| ((c * (1.0 - spread)).max(*lo), (c * (1.0 + spread)).min(*hi)))
+                .collect();
+            let starts: Vec<Vec<f64>> = (0..*second).map(|_| uniform(&mut rng, &boxed)).collect();
+            let offset = fits.len();
+            for (f, n) in run(starts, 2) {
+                fits.push(f);
+                simulations += n;
+            }
+            let stage2: Vec<usize> = (offset..fits.len())
+                .filter(|&i| fits[i].cost.is_finite())
+                .collect();
+            if stage2.is_empty() {
+                return Err(all_failed(&fits[offset..]));
+            }
+            let mean_cost = stage2.iter().map(|&i| fits[i].cost).sum::<f64>() / stage2.len() as f64;
+            stage2
+                .into_iter()
+                .filter(|&i| fits[i].cost <= mean_cost)
+                .collect()
+        }
+        StartScheme::Paper1 {
+            starts,
+            sd,
+            reference,
+            keep_ratio,
+        } => {
+            if *starts == 0 {
+                return Err(EstimateError::NoStarts);
+            }
+            let normal = Normal::new(0.0, *sd).expect("finite standard deviation");
+            let centre = spec.vector_of(reference);
+            let starts: Vec<Vec<f64>> = (0..*starts)
+                .map(|_| {
+                    centre
+                        .iter()
+                        .zip(&bounds)
+                        .map(|(c, (lo, hi))| (c * (1.0 + normal.sample(&mut rng))).clamp(*lo, *hi))
+                        .collect()
+                })
+                .collect();
+            for (f, n) in run(starts, 1) {
+                fits.push(f);
+                simulations += n;
+            }
+            let best = fits[best_index(&fits)?].cost;
+            let kept: Vec<usize> = (0..fits.len())
+                .filter(|&i| fits[i].cost < keep_ratio * best || fits[i].cost == best)
+                .collect();
+            kept
+        }
+    };
+    let spread: Vec<Spread> = spec
+        .free
+        .iter()
+        .enumerate()
+        .map(|(j, b)| {
+            let mut values: Vec<f64> = kept.iter().map(|&i| fits[i].x[j]).collect();
+            values.sort_by(f64::total_cmp);
+            let mean = values.iter().sum::<f64>() / values.len() as f64;
+            let median = quantile(&values, 0.5);
+            let (q25, q75) = (quantile(&values, 0.25), quantile(&values, 0.75));
+            Spread {
+                name: b.name,
+                mean,
+                median,
+                q25,
+                q75,
+                iqr_over_median: (q75 - q25) / median,
+            }
+        })
+        .collect();
+    let means: Vec<f64> = spread.iter().map(|s| s.mean).collect();
+    Ok(Estimate {
+        params: spec.params_at(&means),
+        free: spec.free.iter().map(|b| b.name).collect(),
+        fits,
+        kept,
+        spread,
+        simulations,
+    })
+}
+
+fn uniform(rng: &mut ChaCha8Rng, bounds: &[(f64, f64)]) -> Vec<f64> {
+    bounds
+        .iter()
+        .map(|(lo, hi)| {
+            if hi > lo {
+                rng.random_range(*lo..*hi)
+            } else {
+                *lo
+            }
+        })
+        .collect()
+}
+
+fn best_index(fits: &[StartFit]) -> Result<usize, EstimateError> {
+    fits.iter()
+        .enumerate()
+        .filter(|(_, f)| f.cost.is_finite())
+        .min_by(|a, b| a.1.cost.total_cmp(&b.1.cost))
+        .map(|(i, _)| i)
+        .ok_or_else(|| all_failed(fits))
+}
+
+fn all_failed(fits: &[StartFit]) -> EstimateError {
+    EstimateError::AllFailed(
+        fits.iter()
+            .find_map(|f| f.error.clone())
+            .unwrap_or_else(|| "no fit converged".into()),
+    )
+}
+
+/// Quantile of sorted values with linear interpolation between order statistics
+/// (NumPy's default, Hyndman & Fan type 7).
+pub fn quantile(sorted: &[f64], q: f64) -> f64 {
+    let pos = q * (sorted.len() - 1) as f64;
+    let lo = pos.floor() as usize;
+    let hi = pos.ceil() as usize;
+    sorted[lo] + (pos - lo as f64) * (sorted[hi] - sorted[lo])
+}

@@ -1,0 +1,177 @@
+//! One fitting problem: which parameters are free, their bounds, the fixed values of
+//! the rest, the cost function and its target; and the residual function the
+//! trust-region solver minimises.
+
+use super::cost::{CostFunction, Scales, Target, TargetError, residuals};
+use super::trf::LeastSquaresProblem;
+use crate::model::{
+    Alignment, Circulation, ParamError, ParamName, Params, Sampling, SimulationOptions, State,
+    simulate,
+};
+use nalgebra::DVector;
+use serde::{Deserialize, Serialize};
+use std::cell::Cell;
+
+/// Lower and upper bound of one free parameter.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Bound {
+    /// The parameter.
+    pub name: ParamName,
+    /// Lower bound.
+    pub lower: f64,
+    /// Upper bound.
+    pub upper: f64,
+}
+
+/// Everything that defines a fit except its starting point.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FitSpec {
+    /// Model.
+    pub circulation: Circulation,
+    /// Free parameters with their bounds, in the order of the optimisation vector.
+    pub free: Vec<Bound>,
+    /// Values of every parameter; the free ones are overwritten by the optimiser.
+    pub base: Params,
+    /// Cost function.
+    pub cost: CostFunction,
+    /// Normalising constants.
+    pub scales: Scales,
+    /// Data.
+    pub target: Target,
+}
+
+/// A fit specification that cannot be run.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum SpecError {
+    /// The target lacks what the cost needs.
+    #[error(transparent)]
+    Target(#[from] TargetError),
+    /// No free parameter, a duplicate, or one the circulation does not use.
+    #[error("free parameter `{name}`: {reason}")]
+    Free {
+        /// The parameter.
+        name: ParamName,
+        /// What is wrong.
+        reason: String,
+    },
+    /// The fixed values do not form a valid model.
+    #[error(transparent)]
+    Base(#[from] ParamError),
+    /// Nothing to fit.
+    #[error("no free parameters")]
+    NothingFree,
+}
+
+impl FitSpec {
+    /// Validate the specification; returns the number of waveform samples.
+    pub fn check(&self) -> Result<usize, SpecError> {
+        if self.free.is_empty() {
+            return Err(SpecError::NothingFree);
+        }
+        for (i, b) in self.free.iter().enumerate() {
+            let reason = if !self.circulation.uses(b.name) {
+                Some(format!(
+                    "the {} loop has no such parameter",
+                    self.circulation
+                ))
+            } else if self.free[..i].iter().any(|o| o.name == b.name) {
+                Some("listed twice".to_string())
+            } else if !(b.lower.is_finite() && b.upper.is_finite() && b.lower < b.upper) {
+                Some(format!(
+                    "bounds [{}, {}] must be finite and increasing",
+                    b.lower, b.upper
+                ))
+            } else {
+                None
+            };
+            if let Some(reason) = reason {
+                return Err(SpecError::Free {
+                    name: b.name,
+                    reason,
+                });
+            }
+        }
+        // Free values are the optimiser's; validate the fixed ones with mid-box values.
+        let mid: Vec<f64> = self
+            .free
+            .iter()
+            .map(|b| 0.5 * (b.lower + b.upper))
+            .collect();
+        self.params_at(&mid).validate(self.circulation)?;
+        Ok(self.target.check(&self.cost)?)
+    }
+
+    /// Lower and upper bounds as vectors.
+    pub fn bounds(&self) -> (DVector<f64>, DVector<f64>) {
+        (
+            DVector::from_iterator(self.free.len(), self.free.iter().map(|b| b.lower)),
+            DVector::from_iterator(self.free.len(), self.free.iter().map(|b| b.upper)),
+        )
+    }
+
+    /// The full parameter set for optimisation vector `x`.
+    pub fn params_at(&self, x: &[f64]) -> Params {
+        let mut p = self.base;
+        for (b, v) in self.free.iter().zip(x) {
+            p.set(b.name, *v);
+        }
+        p
+    }
+
+    /// The optimisation vector of a parameter set.
+    pub fn vector_of(&self, p: &Params) -> Vec<f64> {
+        self.free.iter().map(|b| p.get(b.name)).collect()
+    }
+
+    /// Simulation settings that sample like the target.
+    pub fn simulation_options(&self, samples: usize) -> SimulationOptions {
+        SimulationOptions {
+            sampling: Sampling::Uniform(samples.max(2)),
+            alignment: Alignment::ValveOpening,
+            ..Default::default()
+        }
+    }
+}
+
+/// The residual function of a [`FitSpec`]. It keeps the periodic state of its last
+/// successful simulation as the warm start of the next one, which makes the
+/// finite-difference columns (tiny parameter changes) cost about two cycles each.
+pub struct FitProblem<'a> {
+    spec: &'a FitSpec,
+    options: SimulationOptions,
+    warm: Cell<Option<State>>,
+    evaluations: Cell<usize>,
+}
+
+impl<'a> FitProblem<'a> {
+    /// A problem for a checked specification with `samples` waveform samples.
+    pub fn new(spec: &'a FitSpec, samples: usize) -> Self {
+        FitProblem {
+            spec,
+            // Index-only costs still need a sampled cycle for P_sys, P_dia and Q_max.
+            options: spec.simulation_options(if samples == 0 { 200 } else { samples }),
+            warm: Cell::new(None),
+            evaluations: Cell::new(0),
+        }
+    }
+
+    /// Simulations run so far, finite-difference ones included.
+    pub fn evaluations(&self) -> usize {
+        self.evaluations.get()
+    }
+}
+
+impl LeastSquaresProblem for FitProblem<'_> {
+    fn residuals(&self, x: &DVector<f64>) -> Option<DVector<f64>> {
+        let params = self.spec.params_at(x.as_slice());
+        let options = SimulationOptions {
+            warm_start: self.warm.get(),
+            ..self.options.clone()
+        };
+        self.evaluations.set(self.evaluations.get() + 1);
+        let sim = simulate(self.spec.circulation, &params, &options).ok()?;
+        self.warm.set(Some(sim.initial_state));
+        let r = residuals(&self.spec.cost, &self.spec.scales, &self.spec.target, &sim);
+        Some(DVector::from_vec(r))
+    }
+}

@@ -1,0 +1,224 @@
+//! The thesis' estimation set-ups: which parameters are free, their bounds and the fixed
+//! values (paper 1 Table B.6; paper 2 Table 6 and section 2.4).
+
+use super::cost::{CostFunction, Scales, Target};
+use super::problem::{Bound, FitSpec};
+use crate::model::{Circulation, ParamName, Params};
+use serde::{Deserialize, Serialize};
+
+/// Body surface area, m², by Mosteller's formula √(height_cm·weight_kg/3600)
+/// (MODEL.md, "Estimation").
+pub fn body_surface_area(height_cm: f64, weight_kg: f64) -> f64 {
+    (height_cm * weight_kg / 3600.0).sqrt()
+}
+
+/// Paper 1 Table B.6: (lower, upper, sampling value) per parameter. The period is fixed.
+///
+/// Table B.6 puts the lower bounds of R_mv and Z_ao at 0, where the model divides by
+/// zero; hemotwin uses 1e-4 mmHg·s/mL. Below that the valve is ideal for any practical
+/// purpose, and the ventricle–valve time constant (R·C or R/E) drops under 10 µs, which
+/// no explicit integrator resolves in a useful time.
+pub fn paper1_table(name: ParamName) -> (f64, f64, f64) {
+    match name {
+        ParamName::CAo => (0.5, 10.0, 1.0),
+        ParamName::CSv => (0.5, 30.0, 10.0),
+        ParamName::EMax => (0.9, 5.0, 2.0),
+        ParamName::EMin => (0.0, 1.0, 0.06),
+        ParamName::RMv => (1e-4, 0.1, 0.003),
+        ParamName::RSys => (0.5, 3.0, 1.0),
+        ParamName::Period => (0.85, 0.85, 0.85),
+        ParamName::TPeak => (0.05, 0.75, 0.32),
+        ParamName::VTot => (50.0, 2000.0, 250.0),
+        ParamName::ZAo => (1e-4, 1.0, 0.1),
+    }
+}
+
+/// Paper 1's bounds for the given free parameters.
+pub fn paper1_bounds(free: &[ParamName]) -> Vec<Bound> {
+    free.iter()
+        .map(|&name| {
+            let (lower, upper, _) = paper1_table(name);
+            Bound { name, lower, upper }
+        })
+        .collect()
+}
+
+/// Paper 1's sampling (reference) values as a parameter set, T = 0.85 s.
+pub fn paper1_reference() -> Params {
+    let mut p = Params::PAPER1_TRUE;
+    for name in ParamName::ALL {
+        p.set(name, paper1_table(name).2);
+    }
+    p
+}
+
+/// Parameters paper 2 estimates: E_max, R_sys, C_ao, t_peak, Z_ao, and in the closed
+/// loop C_sv and V_tot.
+pub fn paper2_free(circulation: Circulation) -> Vec<ParamName> {
+    let mut free = vec![
+        ParamName::EMax,
+        ParamName::RSys,
+        ParamName::CAo,
+        ParamName::TPeak,
+        ParamName::ZAo,
+    ];
+    if circulation == Circulation::Closed {
+        free.extend([ParamName::CSv, ParamName::VTot]);
+    }
+    free
+}
+
+/// Paper 2 Table 6 bounds for body surface area `bsa` (m²) and period `period` (s).
+pub fn paper2_bound(name: ParamName, bsa: f64, period: f64) -> Bound {
+    let (lower, upper) = match name {
+        ParamName::CAo => (0.148, 3.0),
+        ParamName::CSv => (1.48, 90.0),
+        ParamName::EMax => (0.5, 10.48 / bsa),
+        ParamName::RSys => (0.917 / bsa, 2.963),
+        ParamName::TPeak => (0.15f64.min(0.9 * period), 0.442f64.min(period)),
+        ParamName::VTot => (150.0, 1503.0),
+        ParamName::ZAo => (0.001, 0.2),
+        // Not estimated in paper 2; a wide physiological box for users who free them.
+        ParamName::EMin => (0.01, 0.2),
+        ParamName::RMv => (0.001, 0.1),
+        ParamName::Period => (0.3, 2.0),
+    };
+    Bound { name, lower, upper }
+}
+
+/// E_min by phenotype (paper 2, section 2.4): 0.055 mmHg/mL below SBP 140 mmHg, else 0.06.
+pub fn paper2_e_min(sbp: f64) -> f64 {
+    if sbp < 140.0 { 0.055 } else { 0.06 }
+}
+
+/// Mitral valve resistance fixed in paper 2, mmHg·s/mL.
+pub const PAPER2_R_MV: f64 = 0.02;
+
+/// One visit's data as the fit uses it: one cycle of pressure and flow, uniformly
+/// sampled over the heart period and starting at the systolic upstroke, plus cuff
+/// pressures, stroke volume and body size.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Measurement {
+    /// Heart period T, s.
+    pub period: f64,
+    /// Calibrated pressure, mmHg, N samples over one period.
+    pub pressure: Vec<f64>,
+    /// Aortic (LVOT) flow, mL/s, N samples over one period.
+    pub flow: Vec<f64>,
+    /// Brachial systolic pressure, mmHg.
+    pub sbp: f64,
+    /// Brachial diastolic pressure, mmHg.
+    pub dbp: f64,
+    /// Stroke volume, mL.
+    pub sv: f64,
+    /// Height, cm.
+    pub height_cm: f64,
+    /// Body weight, kg.
+    pub weight_kg: f64,
+}
+
+/// A measurement that cannot be fitted, naming the field.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("measurement field `{field}`: {reason}")]
+pub struct MeasurementError {
+    /// The field.
+    pub field: &'static str,
+    /// What is wrong.
+    pub reason: String,
+}
+
+impl Measurement {
+    /// Check values and lengths; the reasons name the field to fix.
+    pub fn validate(&self) -> Result<(), MeasurementError> {
+        let err = |field, reason: String| Err(MeasurementError { field, reason });
+        for (field, v, lo, hi) in [
+            ("period", self.period, 0.25, 3.0),
+            ("sbp", self.sbp, 40.0, 300.0),
+            ("dbp", self.dbp, 20.0, 200.0),
+            ("sv", self.sv, 1.0, 300.0),
+            ("height_cm", self.height_cm, 50.0, 250.0),
+            ("weight_kg", self.weight_kg, 2.0, 400.0),
+        ] {
+            if !(v.is_finite() && (lo..=hi).contains(&v)) {
+                return err(field, format!("{v} is outside [{lo}, {hi}]"));
+            }
+        }
+        if self.sbp <= self.dbp {
+            return err("sbp", format!("{} must exceed dbp {}", self.sbp, self.dbp));
+        }
+        for (field, w) in [("pressure", &self.pressure), ("flow", &self.flow)] {
+            if w.len() < super::cost::MIN_SAMPLES {
+                return err(
+                    field,
+                    format!(
+                        "{} samples; at least {} are needed",
+                        w.len(),
+                        super::cost::MIN_SAMPLES
+                    ),
+                );
+            }
+            if let Some(i) = w.iter().position(|v| !v.is_finite()) {
+                return err(field, format!("sample {i} is not a finite number"));
+            }
+        }
+        if self.flow.len() != self.pressure.len() {
+            return err(
+                "flow",
+                format!(
+                    "{} samples but pressure has {}",
+                    self.flow.len(),
+                    self.pressure.len()
+                ),
+            );
+        }
+        Ok(())
+    }
+
+    /// Body surface area, m².
+    pub fn bsa(&self) -> f64 {
+        body_surface_area(self.height_cm, self.weight_kg)
+    }
+
+    /// The measurement as the target of paper 2's cost.
+    pub fn target(&self) -> Target {
+        Target {
+            p_ao: Some(self.pressure.clone()),
+            q_ao: Some(self.flow.clone()),
+            p_sys: Some(self.sbp),
+            p_dia: Some(self.dbp),
+            sv: Some(self.sv),
+            ..Target::default()
+        }
+    }
+
+    /// Paper 2's fit of this measurement: free parameters, Table 6 bounds, T from the
+    /// waveform, R_mv = 0.02, E_min by SBP, and the measurement cost.
+    pub fn paper2_spec(&self, circulation: Circulation) -> Result<FitSpec, MeasurementError> {
+        self.validate()?;
+        let bsa = self.bsa();
+        let free = paper2_free(circulation)
+            .into_iter()
+            .map(|name| paper2_bound(name, bsa, self.period))
+            .collect::<Vec<_>>();
+        let mut base = Params::PAPER1_TRUE;
+        base.period = self.period;
+        base.r_mv = PAPER2_R_MV;
+        base.e_min = paper2_e_min(self.sbp);
+        for b in &free {
+            base.set(b.name, 0.5 * (b.lower + b.upper));
+        }
+        if circulation == Circulation::Open {
+            base.c_sv = None;
+            base.v_tot = None;
+        }
+        Ok(FitSpec {
+            circulation,
+            free,
+            base,
+            cost: CostFunction::PAPER2,
+            scales: Scales::default(),
+            target: self.target(),
+        })
+    }
+}
