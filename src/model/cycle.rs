@@ -18,7 +18,9 @@
 //! The right-hand side is continuous across a valve event (the flow through a valve
 //! starts and ends at zero), so the sensitivity of the end state to the start state,
 //! M = ∂x(T)/∂x(0), is obtained by integrating Y' = A(t)·Y alongside without jump terms.
-//! That matrix drives the Newton iteration on the cycle map in [`super::simulate`].
+//! Only the two directions of the unknowns u = (V_sa, V_lv) are propagated (V_sv follows
+//! from V_tot in the closed loop and is absent in the open loop). That sensitivity drives
+//! the Newton iteration on the cycle map in [`super::simulate`].
 
 use super::SolveError;
 use super::elastance::Activation;
@@ -28,6 +30,9 @@ use super::params::{Circulation, P_SV_OPEN, P_TH, Params};
 pub type State = [f64; 3];
 /// A 3×3 matrix, row-major.
 pub type Mat3 = [[f64; 3]; 3];
+/// Derivatives of a state with respect to the two unknowns u = (V_sa, V_lv) of the
+/// periodicity condition, row-major (3 rows, 2 columns).
+pub type Tangent = [[f64; 2]; 3];
 
 /// Running integrals over the cycle: [∫Q_lvao dt (mL), ∫P_ao dt (mmHg·s),
 /// ∫P_sv dt (mmHg·s), ∫P_lv dV_lv (mmHg·mL)].
@@ -130,8 +135,9 @@ pub struct CycleEnd {
     pub x: State,
     /// Integrals over the cycle.
     pub quadratures: Quadratures,
-    /// ∂x(T)/∂x(0), when requested.
-    pub sensitivity: Option<Mat3>,
+    /// ∂x(T)/∂u with u = (V_sa(0), V_lv(0)) and V_sv(0) following from the circulation
+    /// (V_tot − V_sa − V_lv in the closed loop), when requested.
+    pub sensitivity: Option<Tangent>,
     /// Accepted steps.
     pub steps: usize,
 }
@@ -334,7 +340,11 @@ impl System {
 
     #[inline]
     fn stage(&self, t: f64, x: &State, valves: Valves) -> Stage {
-        let elastance = self.activation.elastance(t);
+        self.stage_with(self.activation.elastance(t), x, valves)
+    }
+
+    #[inline]
+    fn stage_with(&self, elastance: f64, x: &State, valves: Valves) -> Stage {
         let h = self.hemodynamics_with(elastance, x, valves);
         let dv_sv = match self.circulation {
             Circulation::Closed => h.q_sys - h.q_mv,
@@ -394,8 +404,16 @@ impl System {
         })
     }
 
+    /// ∂x(0)/∂u: how the start state moves with the unknowns u = (V_sa, V_lv).
+    pub fn start_tangent(&self) -> Tangent {
+        match self.circulation {
+            Circulation::Closed => [[1.0, 0.0], [-1.0, -1.0], [0.0, 1.0]],
+            Circulation::Open => [[1.0, 0.0], [0.0, 0.0], [0.0, 1.0]],
+        }
+    }
+
     /// Integrate one cycle t ∈ [0, T] from `x0`. With `sensitivity`, also returns
-    /// ∂x(T)/∂x(0). The continuous solution and the valve events go into `record`.
+    /// ∂x(T)/∂u. The continuous solution and the valve events go into `record`.
     pub fn integrate_cycle(
         &self,
         x0: State,
@@ -409,7 +427,7 @@ impl System {
         let h_min = period * 1e-14;
         let mut t = 0.0;
         let mut x = x0;
-        let mut y: Mat3 = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+        let mut y = self.start_tangent();
         let mut q: Quadratures = [0.0; 4];
         let mut valves = self.valves_for(0.0, &x);
         let mut k1 = self.stage(t, &x, valves);
@@ -516,7 +534,12 @@ impl System {
         for s in 1..7 {
             let xs: State =
                 std::array::from_fn(|i| x[i] + h * (0..s).map(|j| A[s][j] * k[j][i]).sum::<f64>());
-            let st = self.stage(t + C[s] * h, &xs, valves);
+            // Stages 6 and 7 both sit at t + h: one elastance evaluation serves both.
+            let st = if s == 6 {
+                self.stage_with(el[5], &xs, valves)
+            } else {
+                self.stage(t + C[s] * h, &xs, valves)
+            };
             k[s] = st.dx;
             dq[s] = st.dq;
             el[s] = st.elastance;
@@ -611,12 +634,12 @@ impl System {
     }
 
     /// Y(t + h) for Y' = A(t)·Y, with the same Runge–Kutta stages as the state.
-    fn propagate_sensitivity(&self, y: &Mat3, step: &Step, valves: Valves) -> Mat3 {
+    fn propagate_sensitivity(&self, y: &Tangent, step: &Step, valves: Valves) -> Tangent {
         let h = step.h;
-        let mut ky = [[[0.0; 3]; 3]; 7];
+        let mut ky = [[[0.0; 2]; 3]; 7];
         for s in 0..7 {
             let a = self.jacobian(step.elastances[s], valves);
-            let ys: Mat3 = std::array::from_fn(|r| {
+            let ys: Tangent = std::array::from_fn(|r| {
                 std::array::from_fn(|c| {
                     y[r][c] + h * (0..s).map(|j| A[s][j] * ky[j][r][c]).sum::<f64>()
                 })
@@ -663,7 +686,7 @@ impl Step {
     }
 }
 
-fn mat_mul(a: &Mat3, b: &Mat3) -> Mat3 {
+fn mat_mul(a: &Mat3, b: &Tangent) -> Tangent {
     std::array::from_fn(|r| std::array::from_fn(|c| (0..3).map(|k| a[r][k] * b[k][c]).sum()))
 }
 

@@ -14,7 +14,7 @@
 //! `SteadyState::Cycles(n)` reproduces the thesis exactly: n cycles, report the last.
 
 use super::SolveError;
-use super::cycle::{CycleEnd, CycleRecord, Mat3, State, System, Tolerances};
+use super::cycle::{CycleEnd, CycleRecord, State, System, Tangent, Tolerances};
 use super::params::{Circulation, Params};
 use serde::{Deserialize, Serialize};
 
@@ -251,18 +251,14 @@ fn state_from(circulation: Circulation, p: &Params, u: [f64; 2]) -> State {
     }
 }
 
-/// Newton step for F(u) = P·Φ(x(u)) − u with Jacobian P·M·D − I.
-fn newton_step(circulation: Circulation, x0: &State, end: &CycleEnd, m: &Mat3) -> Option<[f64; 2]> {
-    // dx/du: columns for V_sa and V_lv.
-    let d: [[f64; 2]; 3] = match circulation {
-        Circulation::Closed => [[1.0, 0.0], [-1.0, -1.0], [0.0, 1.0]],
-        Circulation::Open => [[1.0, 0.0], [0.0, 0.0], [0.0, 1.0]],
-    };
+/// Newton step for F(u) = P·Φ(x(u)) − u, whose Jacobian is P·∂x(T)/∂u − I, with P
+/// picking V_sa and V_lv.
+fn newton_step(x0: &State, end: &CycleEnd, m: &Tangent) -> Option<[f64; 2]> {
     let rows = [0usize, 2];
     let mut j = [[0.0; 2]; 2];
     for (a, &r) in rows.iter().enumerate() {
         for (b, jab) in j[a].iter_mut().enumerate() {
-            *jab = (0..3).map(|k| m[r][k] * d[k][b]).sum::<f64>() - if a == b { 1.0 } else { 0.0 };
+            *jab = m[r][b] - if a == b { 1.0 } else { 0.0 };
         }
     }
     let f = [end.x[0] - x0[0], end.x[2] - x0[2]];
@@ -310,7 +306,7 @@ fn newton(
         let (bx, bend, _) = best.as_ref().expect("set on the first cycle");
         let m = bend.sensitivity.expect("requested");
         let next = if improved {
-            newton_step(circulation, bx, bend, &m).map(|u| state_from(circulation, p, u))
+            newton_step(bx, bend, &m).map(|u| state_from(circulation, p, u))
         } else {
             None
         };
