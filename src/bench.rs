@@ -5,6 +5,7 @@
 //! with paper 2's fixed R_mv and E_min, so the runs are reproducible.
 
 use crate::fit::estimate::{EstimationOptions, default_fit_options, estimate, fit_from};
+use crate::fit::problem::JacobianMethod;
 use crate::fit::setup::Measurement;
 use crate::fit::{Noise, synthetic_measurement};
 use crate::model::{Circulation, Params, Sampling, SimulationOptions, simulate};
@@ -123,15 +124,18 @@ pub fn run(quick: bool) -> Vec<Timing> {
                 })
                 .collect();
             let trf = default_fit_options();
-            out.push(time_runs(
-                format!(
-                    "fit {circulation}, {free_count} free, {samples} samples, one uniform start"
-                ),
-                starts.len(),
-                |i| {
-                    fit_from(&spec, samples, &starts[i], &trf, 1);
-                },
-            ));
+            for (jacobian, label) in [
+                (JacobianMethod::Exact, "exact Jacobian"),
+                (JacobianMethod::FiniteDifference, "finite differences"),
+            ] {
+                out.push(time_runs(
+                    format!("fit {circulation}, {free_count} free, {samples} samples, one uniform start, {label}"),
+                    starts.len(),
+                    |i| {
+                        fit_from(&spec, samples, &starts[i], &trf, jacobian, 1);
+                    },
+                ));
+            }
         }
     }
 

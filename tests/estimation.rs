@@ -1,8 +1,9 @@
 //! Acceptance of the estimation: parameter recovery from synthetic data.
 
 use hemotwin::fit::estimate::{
-    EstimationOptions, StartScheme, default_fit_options, estimate, fit_from,
+    EstimationOptions, StartScheme, default_fit_options, estimate, fit_from, thesis_fit_options,
 };
+use hemotwin::fit::problem::JacobianMethod;
 use hemotwin::fit::setup::{paper1_bounds, paper1_reference, paper2_free};
 use hemotwin::fit::{
     CostFunction, FitSpec, Noise, Scales, synthetic_measurement, synthetic_target,
@@ -41,19 +42,27 @@ fn percent_error(estimate: f64, truth: f64) -> f64 {
 #[test]
 fn fit_recovers_all_nine_closed_loop_parameters_from_noiseless_waveforms() {
     let spec = waveform_spec(Circulation::Closed, &NINE, Noise::NONE);
-    let opts = EstimationOptions {
-        scheme: StartScheme::paper1(6, paper1_reference()),
-        seed: 112233,
-        trf: hemotwin::fit::estimate::thesis_fit_options(),
-    };
-    let est = estimate(&spec, &opts).unwrap();
-    for name in NINE {
-        let err = percent_error(est.params.get(name), Params::PAPER1_TRUE.get(name));
-        assert!(
-            err < 1e-3,
-            "{name}: error {err:.2e} % (estimate {})",
-            est.params.get(name)
-        );
+    // The thesis' procedure (finite differences, tolerances 2.3e-16) and hemotwin's
+    // default (exact Jacobian, tolerances 1e-10) both recover the truth.
+    for (trf, jacobian) in [
+        (thesis_fit_options(), JacobianMethod::FiniteDifference),
+        (default_fit_options(), JacobianMethod::Exact),
+    ] {
+        let opts = EstimationOptions {
+            scheme: StartScheme::paper1(6, paper1_reference()),
+            seed: 112233,
+            trf,
+            jacobian,
+        };
+        let est = estimate(&spec, &opts).unwrap();
+        for name in NINE {
+            let err = percent_error(est.params.get(name), Params::PAPER1_TRUE.get(name));
+            assert!(
+                err < 1e-3,
+                "{jacobian:?} {name}: error {err:.2e} % (estimate {})",
+                est.params.get(name)
+            );
+        }
     }
 }
 
@@ -64,7 +73,8 @@ fn fit_recovers_the_five_open_loop_parameters_from_noiseless_waveforms() {
     let opts = EstimationOptions {
         scheme: StartScheme::paper1(6, paper1_reference()),
         seed: 112233,
-        trf: hemotwin::fit::estimate::thesis_fit_options(),
+        trf: thesis_fit_options(),
+        jacobian: JacobianMethod::FiniteDifference,
     };
     let est = estimate(&spec, &opts).unwrap();
     for name in free {
@@ -95,7 +105,14 @@ fn the_four_most_sensitive_parameters_survive_five_percent_noise() {
             },
         );
         let start = spec.vector_of(&paper1_reference());
-        let (fit, _) = fit_from(&spec, 100, &start, &default_fit_options(), 1);
+        let (fit, _) = fit_from(
+            &spec,
+            100,
+            &start,
+            &default_fit_options(),
+            JacobianMethod::Exact,
+            1,
+        );
         assert!(fit.error.is_none(), "draw {seed}: {:?}", fit.error);
         let est = spec.params_at(&fit.x);
         for (k, name) in sensitive.iter().enumerate() {

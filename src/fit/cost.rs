@@ -281,6 +281,73 @@ pub fn residuals(
     r
 }
 
+/// Jacobian of [`residuals`] with respect to the parameters of `sim.sensitivities`
+/// (one column each, rows as in [`residuals`]); `None` without sensitivities.
+///
+/// Indices taken as extremes of the samples (P_sys, P_dia, Q_max, the V_lv swing, venous
+/// systolic and diastolic pressure) differentiate through the sample where the extreme
+/// is, as the residual does.
+pub fn residual_jacobian(
+    cost: &CostFunction,
+    scales: &Scales,
+    sim: &Simulation,
+) -> Option<nalgebra::DMatrix<f64>> {
+    let s = sim.sensitivities.as_ref()?;
+    let argmax = |v: &[f64]| (0..v.len()).fold(0, |b, i| if v[i] > v[b] { i } else { b });
+    let argmin = |v: &[f64]| (0..v.len()).fold(0, |b, i| if v[i] < v[b] { i } else { b });
+    let (k_sys, k_dia) = (argmax(&sim.p_ao), argmin(&sim.p_ao));
+    let k_qmax = argmax(&sim.q_ao);
+    let (k_vmax, k_vmin) = (argmax(&sim.v_lv), argmin(&sim.v_lv));
+    let (k_svmax, k_svmin) = (argmax(&sim.p_sv), argmin(&sim.p_sv));
+    let columns: Vec<Vec<f64>> = (0..s.params.len())
+        .map(|j| {
+            let mut c = Vec::new();
+            let waves = |c: &mut Vec<f64>| {
+                c.extend(s.p_ao[j].iter().map(|d| d / scales.k_p));
+                c.extend(s.q_ao[j].iter().map(|d| d / scales.k_q));
+            };
+            let (d_sys, d_dia) = (s.p_ao[j][k_sys], s.p_ao[j][k_dia]);
+            match cost {
+                CostFunction::ClinicalIndices | CostFunction::ClinicalIndicesVenous => {
+                    c.push(d_sys / scales.k_psys);
+                    c.push(d_dia / scales.k_pdia);
+                    c.push((d_sys - d_dia) / scales.k_pp);
+                    c.push(s.sv[j] / scales.k_sv);
+                    c.push(s.q_ao[j][k_qmax] / scales.k_qmax);
+                    if *cost == CostFunction::ClinicalIndicesVenous {
+                        c.push(s.p_sv[j][k_svmax] / scales.k_psv_sys);
+                        c.push(s.p_sv[j][k_svmin] / scales.k_psv_dia);
+                    }
+                }
+                CostFunction::Waveforms => waves(&mut c),
+                CostFunction::WaveformsVenous => {
+                    waves(&mut c);
+                    c.extend(s.p_sv[j].iter().map(|d| d / scales.k_psv));
+                }
+                CostFunction::Measurement {
+                    index_weight,
+                    mvp_weight,
+                    ..
+                } => {
+                    waves(&mut c);
+                    let sqrt_w = index_weight * sim.t.len() as f64 / 40.0;
+                    c.push(sqrt_w * d_sys / scales.k_psys);
+                    c.push(sqrt_w * d_dia / scales.k_pdia);
+                    c.push(sqrt_w * (s.v_lv[j][k_vmax] - s.v_lv[j][k_vmin]) / scales.k_sv);
+                    if sim.circulation == Circulation::Closed {
+                        c.push(sqrt_w * mvp_weight * s.mvp[j] / scales.k_mvp);
+                    }
+                }
+            }
+            c
+        })
+        .collect();
+    let rows = columns.first().map_or(0, Vec::len);
+    Some(nalgebra::DMatrix::from_fn(rows, columns.len(), |r, c| {
+        columns[c][r]
+    }))
+}
+
 /// The target a simulation would produce as noiseless data (all fields filled).
 pub fn target_from(sim: &Simulation) -> Target {
     let max = |v: &[f64]| v.iter().copied().fold(f64::NEG_INFINITY, f64::max);

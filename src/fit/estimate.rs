@@ -12,7 +12,7 @@
 //! seed reproduces the estimate whatever the number of threads; the fits of one stage
 //! run in parallel on the rayon pool.
 
-use super::problem::{FitProblem, FitSpec, SpecError};
+use super::problem::{FitProblem, FitSpec, JacobianMethod, SpecError};
 use super::trf::{FiniteDifference, StepRule, Termination, TrfOptions, least_squares};
 use crate::model::{ParamName, Params};
 use nalgebra::DVector;
@@ -76,6 +76,8 @@ pub struct EstimationOptions {
     pub seed: u64,
     /// Settings of each TRF fit.
     pub trf: TrfOptions,
+    /// Exact or finite-difference Jacobians.
+    pub jacobian: JacobianMethod,
 }
 
 impl Default for EstimationOptions {
@@ -84,6 +86,7 @@ impl Default for EstimationOptions {
             scheme: StartScheme::PAPER2,
             seed: 112233,
             trf: default_fit_options(),
+            jacobian: JacobianMethod::Exact,
         }
     }
 }
@@ -197,9 +200,10 @@ pub fn fit_from(
     samples: usize,
     start: &[f64],
     trf: &TrfOptions,
+    jacobian: JacobianMethod,
     stage: u8,
 ) -> (StartFit, usize) {
-    let problem = FitProblem::new(spec, samples);
+    let problem = FitProblem::new(spec, samples, jacobian);
     let (lb, ub) = spec.bounds();
     let x0 = DVector::from_column_slice(start);
     let fit = match least_squares(&problem, &x0, (&lb, &ub), trf) {
@@ -237,7 +241,7 @@ pub fn estimate(spec: &FitSpec, opts: &EstimationOptions) -> Result<Estimate, Es
     let run = |starts: Vec<Vec<f64>>, stage: u8| -> Vec<(StartFit, usize)> {
         starts
             .par_iter()
-            .map(|s| fit_from(spec, samples, s, &opts.trf, stage))
+            .map(|s| fit_from(spec, samples, s, &opts.trf, opts.jacobian, stage))
             .collect()
     };
     let mut fits = Vec::new();

@@ -2,13 +2,13 @@
 //! the rest, the cost function and its target; and the residual function the
 //! trust-region solver minimises.
 
-use super::cost::{CostFunction, Scales, Target, TargetError, residuals};
-use super::trf::LeastSquaresProblem;
+use super::cost::{CostFunction, Scales, Target, TargetError, residual_jacobian, residuals};
+use super::trf::{FiniteDifference, LeastSquaresProblem, two_point_jacobian};
 use crate::model::{
     Alignment, Circulation, ParamError, ParamName, Params, Sampling, SimulationOptions, State,
     simulate,
 };
-use nalgebra::DVector;
+use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 use std::cell::Cell;
 
@@ -133,23 +133,45 @@ impl FitSpec {
     }
 }
 
+/// How the fit obtains the Jacobian of its residuals.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum JacobianMethod {
+    /// Exact derivatives from the variational equations of the periodic cycle (one
+    /// simulation with sensitivities instead of one per free parameter). A free period
+    /// falls back to finite differences.
+    #[default]
+    Exact,
+    /// SciPy's 2-point finite differences, as the thesis used.
+    FiniteDifference,
+}
+
 /// The residual function of a [`FitSpec`]. It keeps the periodic state of its last
-/// successful simulation as the warm start of the next one, which makes the
-/// finite-difference columns (tiny parameter changes) cost about two cycles each.
+/// successful simulation as the warm start of the next one, which makes nearby
+/// evaluations (finite-difference columns, the Jacobian at an accepted point) cost
+/// about two cycles each.
 pub struct FitProblem<'a> {
     spec: &'a FitSpec,
     options: SimulationOptions,
+    jacobian: JacobianMethod,
     warm: Cell<Option<State>>,
     evaluations: Cell<usize>,
 }
 
 impl<'a> FitProblem<'a> {
     /// A problem for a checked specification with `samples` waveform samples.
-    pub fn new(spec: &'a FitSpec, samples: usize) -> Self {
+    pub fn new(spec: &'a FitSpec, samples: usize, jacobian: JacobianMethod) -> Self {
+        let exact = jacobian == JacobianMethod::Exact
+            && spec.free.iter().all(|b| b.name != ParamName::Period);
         FitProblem {
             spec,
             // Index-only costs still need a sampled cycle for P_sys, P_dia and Q_max.
             options: spec.simulation_options(if samples == 0 { 200 } else { samples }),
+            jacobian: if exact {
+                JacobianMethod::Exact
+            } else {
+                JacobianMethod::FiniteDifference
+            },
             warm: Cell::new(None),
             evaluations: Cell::new(0),
         }
@@ -173,5 +195,28 @@ impl LeastSquaresProblem for FitProblem<'_> {
         self.warm.set(Some(sim.initial_state));
         let r = residuals(&self.spec.cost, &self.spec.scales, &self.spec.target, &sim);
         Some(DVector::from_vec(r))
+    }
+
+    fn jacobian(
+        &self,
+        x: &DVector<f64>,
+        f: &DVector<f64>,
+        bounds: (&DVector<f64>, &DVector<f64>),
+        step: FiniteDifference,
+    ) -> Option<DMatrix<f64>> {
+        if self.jacobian == JacobianMethod::FiniteDifference {
+            return two_point_jacobian(|x| self.residuals(x), x, f, bounds, step);
+        }
+        let params = self.spec.params_at(x.as_slice());
+        let options = SimulationOptions {
+            warm_start: self.warm.get(),
+            sensitivities: self.spec.free.iter().map(|b| b.name).collect(),
+            ..self.options.clone()
+        };
+        self.evaluations.set(self.evaluations.get() + 1);
+        let sim = simulate(self.spec.circulation, &params, &options).ok()?;
+        self.warm.set(Some(sim.initial_state));
+        residual_jacobian(&self.spec.cost, &self.spec.scales, &sim)
+            .filter(|j| j.nrows() == f.len() && j.iter().all(|v| v.is_finite()))
     }
 }

@@ -16,23 +16,60 @@
 //! fixed inside each step, and each valve event (a sign change of P_lv − P_sa or
 //! P_sv − P_lv) located on the method's continuous extension and made a step boundary.
 //! The right-hand side is continuous across a valve event (the flow through a valve
-//! starts and ends at zero), so the sensitivity of the end state to the start state,
-//! M = ∂x(T)/∂x(0), is obtained by integrating Y' = A(t)·Y alongside without jump terms.
-//! Only the two directions of the unknowns u = (V_sa, V_lv) are propagated (V_sv follows
-//! from V_tot in the closed loop and is absent in the open loop). That sensitivity drives
-//! the Newton iteration on the cycle map in [`super::simulate`].
+//! starts and ends at zero), so derivatives of the solution need no jump terms at the
+//! events: along a [`Direction`] (δx(0), δθ) the derivative δx(t) obeys the variational
+//! equation δx' = ∂f/∂x·δx + ∂f/∂θ·δθ, integrated with the same Runge–Kutta stages as
+//! the state (forward-mode differentiation of the discrete solution). Directions of the
+//! start state drive the Newton iteration on the cycle map in [`super::simulate`];
+//! parameter directions give exact Jacobians for the fits.
 
 use super::SolveError;
 use super::elastance::Activation;
-use super::params::{Circulation, P_SV_OPEN, P_TH, Params};
+use super::params::{Circulation, P_SV_OPEN, P_TH, ParamName, Params};
 
 /// Stressed volumes [V_sa, V_sv, V_lv], mL. The open loop keeps V_sv at 0 (unused).
 pub type State = [f64; 3];
-/// A 3×3 matrix, row-major.
-pub type Mat3 = [[f64; 3]; 3];
-/// Derivatives of a state with respect to the two unknowns u = (V_sa, V_lv) of the
-/// periodicity condition, row-major (3 rows, 2 columns).
-pub type Tangent = [[f64; 2]; 3];
+
+/// A direction of differentiation and the derivative of the solution along it.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Direction {
+    /// δx at the current time (δx(0) when the cycle starts), mL.
+    pub dx: State,
+    /// δθ, indexed like [`ParamName::ALL`]; the period entry must be 0.
+    pub dtheta: [f64; 10],
+    /// Derivatives of the cycle integrals so far.
+    pub dq: Quadratures,
+}
+
+/// Derivatives of the pressures and flows along a direction.
+#[derive(Clone, Copy, Debug)]
+pub struct HemoTangent {
+    /// δP_sa, mmHg.
+    pub p_sa: f64,
+    /// δP_sv, mmHg.
+    pub p_sv: f64,
+    /// δP_lv, mmHg.
+    pub p_lv: f64,
+    /// δQ_lvao, mL/s.
+    pub q_ao: f64,
+    /// δQ_svlv, mL/s.
+    pub q_mv: f64,
+    /// δQ_sys, mL/s.
+    pub q_sys: f64,
+}
+
+/// A point of the solution with everything its derivatives need.
+#[derive(Clone, Copy, Debug)]
+pub struct Linearisation {
+    t: f64,
+    e: f64,
+    de_dt: f64,
+    elastance: f64,
+    x: State,
+    valves: Valves,
+    /// Pressures and flows at the point.
+    pub hemo: Hemodynamics,
+}
 
 /// Running integrals over the cycle: [∫Q_lvao dt (mL), ∫P_ao dt (mmHg·s),
 /// ∫P_sv dt (mmHg·s), ∫P_lv dV_lv (mmHg·mL)].
@@ -97,13 +134,31 @@ pub struct Segment {
 impl Segment {
     /// State at time `t` (t0 ≤ t ≤ t0 + h), 4th-order accurate.
     pub fn state_at(&self, t: f64) -> State {
-        let th = ((t - self.t0) / self.h).clamp(0.0, 1.0);
-        let th1 = 1.0 - th;
-        let c = &self.coeffs;
-        std::array::from_fn(|i| {
-            c[0][i] + th * (c[1][i] + th1 * (c[2][i] + th * (c[3][i] + th1 * c[4][i])))
-        })
+        evaluate_dense(&self.coeffs, self.t0, self.h, t)
     }
+}
+
+fn evaluate_dense(c: &[State; 5], t0: f64, h: f64, t: f64) -> State {
+    let th = ((t - t0) / h).clamp(0.0, 1.0);
+    let th1 = 1.0 - th;
+    std::array::from_fn(|i| {
+        c[0][i] + th * (c[1][i] + th1 * (c[2][i] + th * (c[3][i] + th1 * c[4][i])))
+    })
+}
+
+/// Hairer's `contd5` coefficients of one step from x0 to x1 with stage derivatives k.
+fn dense_coeffs(x0: &State, x1: &State, k: &[State; 7], h: f64) -> [State; 5] {
+    let mut coeffs = [[0.0; 3]; 5];
+    for i in 0..3 {
+        let ydiff = x1[i] - x0[i];
+        let bspl = h * k[0][i] - ydiff;
+        coeffs[0][i] = x0[i];
+        coeffs[1][i] = ydiff;
+        coeffs[2][i] = bspl;
+        coeffs[3][i] = ydiff - h * k[6][i] - bspl;
+        coeffs[4][i] = h * (0..7).map(|j| D[j] * k[j][i]).sum::<f64>();
+    }
+    coeffs
 }
 
 /// What one cycle produced beyond its end state: the continuous solution and the events.
@@ -113,18 +168,45 @@ pub struct CycleRecord {
     pub segments: Vec<Segment>,
     /// Valve events in time order.
     pub events: Vec<ValveEvent>,
+    /// Whether to keep the continuous extension of every direction.
+    pub keep_directions: bool,
+    /// Number of directions kept per segment.
+    pub directions: usize,
+    /// Continuous extensions of the directions, `segments.len() × directions`, row-major.
+    direction_coeffs: Vec<[State; 5]>,
+    /// Per direction, the derivative of the first aortic-valve opening time, s.
+    pub opening_dt: Vec<f64>,
 }
 
 impl CycleRecord {
     fn clear(&mut self) {
         self.segments.clear();
         self.events.clear();
+        self.direction_coeffs.clear();
+        self.opening_dt.clear();
+    }
+
+    /// δx of direction `d` at time `t` in segment `index`.
+    pub fn direction_at(&self, index: usize, d: usize, t: f64) -> State {
+        let seg = &self.segments[index];
+        evaluate_dense(
+            &self.direction_coeffs[index * self.directions + d],
+            seg.t0,
+            seg.h,
+            t,
+        )
+    }
+
+    /// Index of the segment that covers `t`.
+    pub fn segment_index(&self, t: f64) -> usize {
+        self.segments
+            .partition_point(|s| s.t0 <= t)
+            .saturating_sub(1)
     }
 
     /// The segment that covers `t`.
     pub fn segment_at(&self, t: f64) -> &Segment {
-        let i = self.segments.partition_point(|s| s.t0 <= t);
-        &self.segments[i.saturating_sub(1)]
+        &self.segments[self.segment_index(t)]
     }
 }
 
@@ -135,9 +217,6 @@ pub struct CycleEnd {
     pub x: State,
     /// Integrals over the cycle.
     pub quadratures: Quadratures,
-    /// ∂x(T)/∂u with u = (V_sa(0), V_lv(0)) and V_sv(0) following from the circulation
-    /// (V_tot − V_sa − V_lv in the closed loop), when requested.
-    pub sensitivity: Option<Tangent>,
     /// Accepted steps.
     pub steps: usize,
 }
@@ -177,6 +256,8 @@ pub struct System {
     inv_r_sys: f64,
     inv_r_mv: f64,
     inv_z_ao: f64,
+    e_min: f64,
+    t_peak: f64,
 }
 
 // Dormand–Prince 5(4) tableau (Dormand & Prince 1980; Hairer, Nørsett & Wanner, Table 5.2).
@@ -247,11 +328,18 @@ const MAX_STEPS_PER_CYCLE: usize = 200_000;
 /// Largest number of valve events in one cycle (a physiological cycle has four).
 const MAX_EVENTS_PER_CYCLE: usize = 64;
 
-/// Stage evaluation: derivative, quadrature integrands and the elastance used.
+/// Activation at one time: e and E.
+#[derive(Clone, Copy, Debug, Default)]
+struct Act {
+    e: f64,
+    elastance: f64,
+}
+
+/// Stage evaluation: derivative, quadrature integrands and the activation used.
 struct Stage {
     dx: State,
     dq: Quadratures,
-    elastance: f64,
+    act: Act,
 }
 
 impl System {
@@ -271,6 +359,8 @@ impl System {
             inv_r_sys: 1.0 / p.r_sys,
             inv_r_mv: 1.0 / p.r_mv,
             inv_z_ao: 1.0 / p.z_ao,
+            e_min: p.e_min,
+            t_peak: p.t_peak,
         })
     }
 
@@ -339,13 +429,22 @@ impl System {
     }
 
     #[inline]
-    fn stage(&self, t: f64, x: &State, valves: Valves) -> Stage {
-        self.stage_with(self.activation.elastance(t), x, valves)
+    fn act(&self, t: f64) -> Act {
+        let e = self.activation.normalised(t);
+        Act {
+            e,
+            elastance: self.activation.span() * e + self.e_min,
+        }
     }
 
     #[inline]
-    fn stage_with(&self, elastance: f64, x: &State, valves: Valves) -> Stage {
-        let h = self.hemodynamics_with(elastance, x, valves);
+    fn stage(&self, t: f64, x: &State, valves: Valves) -> Stage {
+        self.stage_with(self.act(t), x, valves)
+    }
+
+    #[inline]
+    fn stage_with(&self, act: Act, x: &State, valves: Valves) -> Stage {
+        let h = self.hemodynamics_with(act.elastance, x, valves);
         let dv_sv = match self.circulation {
             Circulation::Closed => h.q_sys - h.q_mv,
             Circulation::Open => 0.0,
@@ -354,71 +453,170 @@ impl System {
         Stage {
             dx: [h.q_ao - h.q_sys, dv_sv, dv_lv],
             dq: [h.q_ao, h.p_ao(), h.p_sv, h.p_lv * dv_lv],
-            elastance,
+            act,
         }
     }
 
-    /// A = ∂(dx/dt)/∂x for elastance E and the given valves.
+    /// dx/dt at (t, x) with the given valves.
+    pub fn rate(&self, t: f64, x: &State, valves: Valves) -> State {
+        self.stage(t, x, valves).dx
+    }
+
+    /// The solution point (t, x) with the given valves, ready for differentiation.
+    pub fn linearise(&self, t: f64, x: &State, valves: Valves) -> Linearisation {
+        self.linearise_with(t, self.act(t), x, valves)
+    }
+
+    fn linearise_with(&self, t: f64, act: Act, x: &State, valves: Valves) -> Linearisation {
+        Linearisation {
+            t,
+            e: act.e,
+            de_dt: self.activation.with_rate(t).1,
+            elastance: act.elastance,
+            x: *x,
+            valves,
+            hemo: self.hemodynamics_with(act.elastance, x, valves),
+        }
+    }
+
+    /// Derivatives of the pressures and flows at `lin` along (δx, δθ, δt): δt moves the
+    /// time at which the activation is read (for the derivative of a sample time).
+    ///
+    /// ```text
+    /// δP_sa = (δV_sa − P_sa·δC_ao)/C_ao          δP_sv = (δV_sv − P_sv·δC_sv)/C_sv
+    /// δE    = e·δE_max + (1 − e)·δE_min + (E_max − E_min)·(de/dt·δt − (t/t_peak)·de/dt·δt_peak)
+    /// δP_lv = E·δV_lv + V_lv·δE
+    /// δQ_sys = (δP_sa − δP_sv − Q_sys·δR_sys)/R_sys
+    /// δQ_lvao = (δP_lv − δP_sa − Q_lvao·δZ_ao)/Z_ao  (valve open)
+    /// δQ_svlv = (δP_sv − δP_lv − Q_svlv·δR_mv)/R_mv  (valve open)
+    /// ```
+    pub fn tangent(
+        &self,
+        lin: &Linearisation,
+        dx: &State,
+        dtheta: &[f64; 10],
+        dt: f64,
+    ) -> HemoTangent {
+        let h = &lin.hemo;
+        let d = |name: ParamName| dtheta[name.index()];
+        let p_sa = (dx[0] - h.p_sa * d(ParamName::CAo)) * self.inv_c_ao;
+        let p_sv = match self.circulation {
+            Circulation::Closed => (dx[1] - h.p_sv * d(ParamName::CSv)) * self.inv_c_sv,
+            Circulation::Open => 0.0,
+        };
+        let de = lin.de_dt * (dt - lin.t / self.t_peak * d(ParamName::TPeak));
+        let d_elastance = lin.e * d(ParamName::EMax)
+            + (1.0 - lin.e) * d(ParamName::EMin)
+            + self.activation.span() * de;
+        let p_lv = lin.elastance * dx[2] + lin.x[2] * d_elastance;
+        let q_ao = if lin.valves.aortic {
+            (p_lv - p_sa - h.q_ao * d(ParamName::ZAo)) * self.inv_z_ao
+        } else {
+            0.0
+        };
+        let q_mv = if lin.valves.mitral {
+            (p_sv - p_lv - h.q_mv * d(ParamName::RMv)) * self.inv_r_mv
+        } else {
+            0.0
+        };
+        HemoTangent {
+            p_sa,
+            p_sv,
+            p_lv,
+            q_ao,
+            q_mv,
+            q_sys: (p_sa - p_sv - h.q_sys * d(ParamName::RSys)) * self.inv_r_sys,
+        }
+    }
+
+    /// ∂f/∂x·δx for elastance E and the given valves: the variational equation of a
+    /// direction without parameter part (the Newton directions).
     #[inline]
-    fn jacobian(&self, elastance: f64, valves: Valves) -> Mat3 {
-        let closed = self.circulation == Circulation::Closed;
-        // Gradients of the three flows with respect to [V_sa, V_sv, V_lv].
-        let d_sys = [
-            self.inv_c_ao * self.inv_r_sys,
-            if closed {
-                -self.inv_c_sv * self.inv_r_sys
-            } else {
-                0.0
+    fn state_tangent(&self, elastance: f64, valves: Valves, dx: &State) -> State {
+        let p_sa = dx[0] * self.inv_c_ao;
+        let p_sv = match self.circulation {
+            Circulation::Closed => dx[1] * self.inv_c_sv,
+            Circulation::Open => 0.0,
+        };
+        let p_lv = elastance * dx[2];
+        let q_ao = if valves.aortic {
+            (p_lv - p_sa) * self.inv_z_ao
+        } else {
+            0.0
+        };
+        let q_mv = if valves.mitral {
+            (p_sv - p_lv) * self.inv_r_mv
+        } else {
+            0.0
+        };
+        let q_sys = (p_sa - p_sv) * self.inv_r_sys;
+        let dv_sv = match self.circulation {
+            Circulation::Closed => q_sys - q_mv,
+            Circulation::Open => 0.0,
+        };
+        [q_ao - q_sys, dv_sv, q_mv - q_ao]
+    }
+
+    /// Derivative of the right-hand side and of the quadrature integrands along a
+    /// direction (the variational equation).
+    fn tangent_rhs(
+        &self,
+        lin: &Linearisation,
+        dx: &State,
+        dtheta: &[f64; 10],
+    ) -> (State, Quadratures) {
+        let t = self.tangent(lin, dx, dtheta, 0.0);
+        let h = &lin.hemo;
+        let dv_lv = h.q_mv - h.q_ao;
+        let d_dv_lv = t.q_mv - t.q_ao;
+        let d_dv_sv = match self.circulation {
+            Circulation::Closed => t.q_sys - t.q_mv,
+            Circulation::Open => 0.0,
+        };
+        let d_p_ao = if lin.valves.aortic { t.p_lv } else { t.p_sa };
+        (
+            [t.q_ao - t.q_sys, d_dv_sv, d_dv_lv],
+            [t.q_ao, d_p_ao, t.p_sv, t.p_lv * dv_lv + h.p_lv * d_dv_lv],
+        )
+    }
+
+    /// The directions of the two periodicity unknowns u = (V_sa(0), V_lv(0)); V_sv(0)
+    /// follows as V_tot − V_sa − V_lv in the closed loop.
+    pub fn start_directions(&self) -> [Direction; 2] {
+        let dv_sv = match self.circulation {
+            Circulation::Closed => -1.0,
+            Circulation::Open => 0.0,
+        };
+        [
+            Direction {
+                dx: [1.0, dv_sv, 0.0],
+                ..Direction::default()
             },
-            0.0,
-        ];
-        let d_ao = if valves.aortic {
-            [
-                -self.inv_c_ao * self.inv_z_ao,
-                0.0,
-                elastance * self.inv_z_ao,
-            ]
-        } else {
-            [0.0; 3]
-        };
-        let d_mv = if valves.mitral {
-            [
-                0.0,
-                if closed {
-                    self.inv_c_sv * self.inv_r_mv
-                } else {
-                    0.0
-                },
-                -elastance * self.inv_r_mv,
-            ]
-        } else {
-            [0.0; 3]
-        };
-        std::array::from_fn(|row| {
-            std::array::from_fn(|col| match row {
-                0 => d_ao[col] - d_sys[col],
-                1 if closed => d_sys[col] - d_mv[col],
-                1 => 0.0,
-                _ => d_mv[col] - d_ao[col],
-            })
-        })
+            Direction {
+                dx: [0.0, dv_sv, 1.0],
+                ..Direction::default()
+            },
+        ]
     }
 
-    /// ∂x(0)/∂u: how the start state moves with the unknowns u = (V_sa, V_lv).
-    pub fn start_tangent(&self) -> Tangent {
-        match self.circulation {
-            Circulation::Closed => [[1.0, 0.0], [-1.0, -1.0], [0.0, 1.0]],
-            Circulation::Open => [[1.0, 0.0], [0.0, 0.0], [0.0, 1.0]],
+    /// The direction of parameter `name` at fixed unknowns u (V_tot moves V_sv(0)).
+    pub fn parameter_direction(&self, name: ParamName) -> Direction {
+        let mut d = Direction::default();
+        d.dtheta[name.index()] = 1.0;
+        if name == ParamName::VTot {
+            d.dx[1] = 1.0;
         }
+        d
     }
 
-    /// Integrate one cycle t ∈ [0, T] from `x0`. With `sensitivity`, also returns
-    /// ∂x(T)/∂u. The continuous solution and the valve events go into `record`.
+    /// Integrate one cycle t ∈ [0, T] from `x0`, carrying each of `directions` from its
+    /// δx(0) to δx(T). The continuous solution and the valve events go into `record`
+    /// (with the directions' continuous extensions when `record.keep_directions`).
     pub fn integrate_cycle(
         &self,
         x0: State,
         tol: Tolerances,
-        sensitivity: bool,
+        directions: &mut [Direction],
         record: &mut CycleRecord,
     ) -> Result<CycleEnd, SolveError> {
         record.clear();
@@ -427,7 +625,7 @@ impl System {
         let h_min = period * 1e-14;
         let mut t = 0.0;
         let mut x = x0;
-        let mut y = self.start_tangent();
+        record.directions = directions.len();
         let mut q: Quadratures = [0.0; 4];
         let mut valves = self.valves_for(0.0, &x);
         let mut k1 = self.stage(t, &x, valves);
@@ -469,8 +667,8 @@ impl System {
                 }
             }
             if step.h > 0.0 {
-                if sensitivity {
-                    y = self.propagate_sensitivity(&y, &step, valves);
+                if !directions.is_empty() {
+                    self.propagate_directions(directions, t, &x, &step, valves, record);
                 }
                 record.segments.push(step.segment(t, &x, valves));
                 for (qi, dq) in q.iter_mut().zip(step.dq) {
@@ -484,6 +682,11 @@ impl System {
                     return Err(SolveError::ValveChatter { t });
                 }
                 if toggle.aortic {
+                    let first_opening =
+                        !valves.aortic && !record.events.iter().any(|e| e.aortic && e.opened);
+                    if first_opening && !directions.is_empty() {
+                        self.record_opening_derivatives(directions, t, &x, valves, record);
+                    }
                     valves.aortic = !valves.aortic;
                     record.events.push(ValveEvent {
                         t,
@@ -518,7 +721,6 @@ impl System {
         Ok(CycleEnd {
             x,
             quadratures: q,
-            sensitivity: sensitivity.then_some(y),
             steps: record.segments.len(),
         })
     }
@@ -526,23 +728,23 @@ impl System {
     fn try_step(&self, t: f64, x: &State, k1: &Stage, h: f64, valves: Valves) -> Step {
         let mut k: [State; 7] = [[0.0; 3]; 7];
         let mut dq: [Quadratures; 7] = [[0.0; 4]; 7];
-        let mut el = [0.0; 7];
+        let mut acts = [Act::default(); 7];
         k[0] = k1.dx;
         dq[0] = k1.dq;
-        el[0] = k1.elastance;
+        acts[0] = k1.act;
         let mut last = None;
         for s in 1..7 {
             let xs: State =
                 std::array::from_fn(|i| x[i] + h * (0..s).map(|j| A[s][j] * k[j][i]).sum::<f64>());
             // Stages 6 and 7 both sit at t + h: one elastance evaluation serves both.
             let st = if s == 6 {
-                self.stage_with(el[5], &xs, valves)
+                self.stage_with(acts[5], &xs, valves)
             } else {
                 self.stage(t + C[s] * h, &xs, valves)
             };
             k[s] = st.dx;
             dq[s] = st.dq;
-            el[s] = st.elastance;
+            acts[s] = st.act;
             if s == 6 {
                 last = Some((xs, st));
             }
@@ -555,7 +757,7 @@ impl System {
             x1,
             err,
             k,
-            elastances: el,
+            acts,
             dq: dq_sum,
             k7,
         }
@@ -563,7 +765,7 @@ impl System {
 
     /// Which valves' pressure differences have the wrong sign at the end of `step`.
     fn crossed(&self, step: &Step, valves: Valves) -> Valves {
-        let h = self.hemodynamics_with(step.k7.elastance, &step.x1, valves);
+        let h = self.hemodynamics_with(step.k7.act.elastance, &step.x1, valves);
         let g_ao = h.p_lv - h.p_sa;
         let g_mv = h.p_sv - h.p_lv;
         Valves {
@@ -633,22 +835,85 @@ impl System {
         best
     }
 
-    /// Y(t + h) for Y' = A(t)·Y, with the same Runge–Kutta stages as the state.
-    fn propagate_sensitivity(&self, y: &Tangent, step: &Step, valves: Valves) -> Tangent {
+    /// Carry every direction over an accepted step with the step's own stages.
+    fn propagate_directions(
+        &self,
+        directions: &mut [Direction],
+        t: f64,
+        x0: &State,
+        step: &Step,
+        valves: Valves,
+        record: &mut CycleRecord,
+    ) {
         let h = step.h;
-        let mut ky = [[[0.0; 2]; 3]; 7];
-        for s in 0..7 {
-            let a = self.jacobian(step.elastances[s], valves);
-            let ys: Tangent = std::array::from_fn(|r| {
-                std::array::from_fn(|c| {
-                    y[r][c] + h * (0..s).map(|j| A[s][j] * ky[j][r][c]).sum::<f64>()
-                })
-            });
-            ky[s] = mat_mul(&a, &ys);
+        if !record.keep_directions && directions.iter().all(|d| d.dtheta == [0.0; 10]) {
+            // Newton directions: only δx(T) is needed, and ∂f/∂x depends on E alone.
+            for dir in directions.iter_mut() {
+                let mut k = [[0.0; 3]; 7];
+                for s in 0..7 {
+                    let dxs: State = std::array::from_fn(|i| {
+                        dir.dx[i] + h * (0..s).map(|j| A[s][j] * k[j][i]).sum::<f64>()
+                    });
+                    k[s] = self.state_tangent(step.acts[s].elastance, valves, &dxs);
+                }
+                dir.dx = std::array::from_fn(|i| {
+                    dir.dx[i] + h * (0..6).map(|j| B[j] * k[j][i]).sum::<f64>()
+                });
+            }
+            return;
         }
-        std::array::from_fn(|r| {
-            std::array::from_fn(|c| y[r][c] + h * (0..7).map(|j| B[j] * ky[j][r][c]).sum::<f64>())
-        })
+        let lins: [Linearisation; 7] = std::array::from_fn(|s| {
+            let xs: State = std::array::from_fn(|i| {
+                x0[i] + h * (0..s).map(|j| A[s][j] * step.k[j][i]).sum::<f64>()
+            });
+            self.linearise_with(t + C[s] * h, step.acts[s], &xs, valves)
+        });
+        for dir in directions.iter_mut() {
+            let mut k = [[0.0; 3]; 7];
+            let mut kq = [[0.0; 4]; 7];
+            for s in 0..7 {
+                let dxs: State = std::array::from_fn(|i| {
+                    dir.dx[i] + h * (0..s).map(|j| A[s][j] * k[j][i]).sum::<f64>()
+                });
+                (k[s], kq[s]) = self.tangent_rhs(&lins[s], &dxs, &dir.dtheta);
+            }
+            // The seventh stage is the step's end point, so dxs at s = 6 is δx(t + h).
+            let dx1: State = std::array::from_fn(|i| {
+                dir.dx[i] + h * (0..6).map(|j| A[6][j] * k[j][i]).sum::<f64>()
+            });
+            if record.keep_directions {
+                record
+                    .direction_coeffs
+                    .push(dense_coeffs(&dir.dx, &dx1, &k, h));
+            }
+            dir.dx = dx1;
+            for (q, i) in dir.dq.iter_mut().zip(0..4) {
+                *q += h * (0..7).map(|j| B[j] * kq[j][i]).sum::<f64>();
+            }
+        }
+    }
+
+    /// At the first aortic-valve opening, the derivative of its time along each direction:
+    /// the opening is P_lv − P_sa = 0, so δt = −(δP_lv − δP_sa)/(d(P_lv − P_sa)/dt).
+    fn record_opening_derivatives(
+        &self,
+        directions: &[Direction],
+        t: f64,
+        x: &State,
+        valves: Valves,
+        record: &mut CycleRecord,
+    ) {
+        let lin = self.linearise(t, x, valves);
+        let rate = self.stage(t, x, valves).dx;
+        let g = self.tangent(&lin, &rate, &[0.0; 10], 1.0);
+        let g_dot = g.p_lv - g.p_sa;
+        record.opening_dt = directions
+            .iter()
+            .map(|d| {
+                let dg = self.tangent(&lin, &d.dx, &d.dtheta, 0.0);
+                -(dg.p_lv - dg.p_sa) / g_dot
+            })
+            .collect();
     }
 }
 
@@ -658,36 +923,20 @@ struct Step {
     x1: State,
     err: State,
     k: [State; 7],
-    elastances: [f64; 7],
+    acts: [Act; 7],
     dq: Quadratures,
     k7: Stage,
 }
 
 impl Step {
     fn segment(&self, t0: f64, x0: &State, valves: Valves) -> Segment {
-        let h = self.h;
-        let k = &self.k;
-        let mut coeffs = [[0.0; 3]; 5];
-        for i in 0..3 {
-            let ydiff = self.x1[i] - x0[i];
-            let bspl = h * k[0][i] - ydiff;
-            coeffs[0][i] = x0[i];
-            coeffs[1][i] = ydiff;
-            coeffs[2][i] = bspl;
-            coeffs[3][i] = ydiff - h * k[6][i] - bspl;
-            coeffs[4][i] = h * (0..7).map(|j| D[j] * k[j][i]).sum::<f64>();
-        }
         Segment {
             t0,
-            h,
+            h: self.h,
             valves,
-            coeffs,
+            coeffs: dense_coeffs(x0, &self.x1, &self.k, self.h),
         }
     }
-}
-
-fn mat_mul(a: &Mat3, b: &Tangent) -> Tangent {
-    std::array::from_fn(|r| std::array::from_fn(|c| (0..3).map(|k| a[r][k] * b[k][c]).sum()))
 }
 
 fn error_norm(err: &State, x0: &State, x1: &State, tol: Tolerances) -> f64 {

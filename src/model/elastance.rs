@@ -53,6 +53,25 @@ impl Activation {
         ALPHA * h1 / (1.0 + h1) / (1.0 + h2)
     }
 
+    /// e(t) and its time derivative de/dt (1/s). Since e depends on t/t_peak only,
+    /// ∂e/∂t_peak = −(t/t_peak)·de/dt.
+    #[inline]
+    pub fn with_rate(&self, t: f64) -> (f64, f64) {
+        if t <= 0.0 {
+            return (0.0, 0.0);
+        }
+        let ln_t = t.ln();
+        let h1 = (N1 * (ln_t - self.ln_a1)).exp();
+        let h2 = (N2 * (ln_t - self.ln_a2)).exp();
+        let e = ALPHA * h1 / (1.0 + h1) / (1.0 + h2);
+        (e, e * (N1 / (1.0 + h1) - N2 * h2 / (1.0 + h2)) / t)
+    }
+
+    /// E_max − E_min, mmHg/mL.
+    pub fn span(&self) -> f64 {
+        self.e_span
+    }
+
     /// Elastance E(t) = (E_max − E_min)·e(t) + E_min, mmHg/mL.
     #[inline]
     pub fn elastance(&self, t: f64) -> f64 {
@@ -90,6 +109,19 @@ mod tests {
                 (t_max - t_peak).abs() < 2e-3 * t_peak,
                 "peak at {t_max} for {t_peak}"
             );
+        }
+    }
+
+    #[test]
+    fn rate_matches_a_central_difference() {
+        let a = Activation::new(0.3, 0.0, 1.0);
+        for i in 1..80 {
+            let t = 0.8 * i as f64 / 80.0;
+            let h = 1e-6;
+            let fd = (a.normalised(t + h) - a.normalised(t - h)) / (2.0 * h);
+            let (e, rate) = a.with_rate(t);
+            approx::assert_relative_eq!(e, a.normalised(t), max_relative = 1e-15);
+            approx::assert_abs_diff_eq!(rate, fd, epsilon = 1e-6 * fd.abs().max(1.0));
         }
     }
 

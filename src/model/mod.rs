@@ -59,6 +59,9 @@ pub enum SolveError {
         /// Time in the cycle, s.
         t: f64,
     },
+    /// A combination of options hemotwin does not provide.
+    #[error("unsupported: {0}")]
+    Unsupported(String),
     /// The requested sample times are unusable.
     #[error("invalid sampling: {reason}")]
     InvalidSampling {

@@ -68,6 +68,7 @@ pub const P_SV_OPEN: f64 = 6.0;
 /// One parameter of the model, named as in the API (snake_case of MODEL.md's table).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
+#[repr(u8)]
 pub enum ParamName {
     /// C_ao, systemic arterial compliance, mL/mmHg.
     CAo,
@@ -117,6 +118,11 @@ impl ParamName {
         ParamName::TPeak,
         ParamName::ZAo,
     ];
+
+    /// Position in [`ParamName::ALL`].
+    pub fn index(self) -> usize {
+        self as usize
+    }
 
     /// The API name, e.g. `"c_ao"`.
     pub fn as_str(self) -> &'static str {

@@ -14,7 +14,8 @@
 //! `SteadyState::Cycles(n)` reproduces the thesis exactly: n cycles, report the last.
 
 use super::SolveError;
-use super::cycle::{CycleEnd, CycleRecord, State, System, Tangent, Tolerances};
+use super::cycle::{CycleEnd, CycleRecord, Direction, State, System, Tolerances};
+use super::params::ParamName;
 use super::params::{Circulation, Params};
 use serde::{Deserialize, Serialize};
 
@@ -85,6 +86,33 @@ pub struct SimulationOptions {
     /// A periodic state of a nearby parameter set to start Newton from (only for
     /// `SteadyState::Periodic`); the closed loop rescales it to this V_tot.
     pub warm_start: Option<State>,
+    /// Parameters to differentiate the sampled cycle by (exact derivatives of the
+    /// periodic steady state; not for the period, not with `SteadyState::Cycles`).
+    pub sensitivities: Vec<ParamName>,
+}
+
+/// Derivatives of a sampled periodic cycle with respect to parameters, including how the
+/// periodic state and the aortic-valve opening move with them. Rows follow `params`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Sensitivities {
+    /// The parameters, one row each below.
+    pub params: Vec<ParamName>,
+    /// dP_ao(t_k)/dθ, mmHg per unit of θ.
+    pub p_ao: Vec<Vec<f64>>,
+    /// dQ_ao(t_k)/dθ.
+    pub q_ao: Vec<Vec<f64>>,
+    /// dP_sv(t_k)/dθ.
+    pub p_sv: Vec<Vec<f64>>,
+    /// dV_lv(t_k)/dθ.
+    pub v_lv: Vec<Vec<f64>>,
+    /// d(SV as the flow integral)/dθ.
+    pub sv: Vec<f64>,
+    /// dMAP/dθ.
+    pub map: Vec<f64>,
+    /// dMVP/dθ.
+    pub mvp: Vec<f64>,
+    /// d(t_offset)/dθ (0 unless aligned to valve opening).
+    pub t_offset: Vec<f64>,
 }
 
 /// The method that produced the reported cycle.
@@ -167,6 +195,9 @@ pub struct Simulation {
     pub convergence: Convergence,
     /// The state [V_sa, V_sv, V_lv] at the cycle start (a warm start for neighbours).
     pub initial_state: State,
+    /// Parameter derivatives, when requested.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sensitivities: Option<Sensitivities>,
 }
 
 /// Thesis initial state (paper 1, eq. A.4): P_sa = 100 mmHg, V_lv = 100 mL, the rest of
@@ -188,13 +219,19 @@ pub fn simulate(
 ) -> Result<Simulation, SolveError> {
     let system = System::new(circulation, p)?;
     let mut record = CycleRecord::default();
+    let mut directions = Vec::new();
     let (x0, end, convergence) = match opts.steady_state {
         SteadyState::Cycles(n) => {
+            if !opts.sensitivities.is_empty() {
+                return Err(SolveError::Unsupported(
+                    "sensitivities need the periodic steady state, not a fixed cycle count".into(),
+                ));
+            }
             let n = n.max(1);
             let mut x = initial_state(circulation, p);
             let mut last = None;
             for _ in 0..n {
-                let end = system.integrate_cycle(x, opts.tolerances, false, &mut record)?;
+                let end = system.integrate_cycle(x, opts.tolerances, &mut [], &mut record)?;
                 last = Some((x, end));
                 x = end.x;
             }
@@ -212,7 +249,7 @@ pub fn simulate(
                 Some(w) => rescale_warm_start(circulation, p, w),
                 None => initial_state(circulation, p),
             };
-            newton(
+            let (x0, mut end, convergence) = newton(
                 &system,
                 p,
                 start,
@@ -220,10 +257,125 @@ pub fn simulate(
                 max_cycles,
                 opts.tolerances,
                 &mut record,
-            )?
+            )?;
+            if !opts.sensitivities.is_empty() {
+                if let Some(bad) = opts
+                    .sensitivities
+                    .iter()
+                    .find(|n| **n == ParamName::Period || !circulation.uses(**n))
+                {
+                    return Err(SolveError::Unsupported(format!(
+                        "no exact derivative with respect to `{bad}` for the {circulation} loop"
+                    )));
+                }
+                directions.extend(system.start_directions());
+                directions.extend(
+                    opts.sensitivities
+                        .iter()
+                        .map(|&n| system.parameter_direction(n)),
+                );
+                record.keep_directions = true;
+                end = system.integrate_cycle(x0, opts.tolerances, &mut directions, &mut record)?;
+            }
+            (x0, end, convergence)
         }
     };
-    sample(&system, &record, x0, &end, convergence, opts)
+    let mut sim = sample(&system, &record, x0, &end, convergence, opts)?;
+    if !directions.is_empty() {
+        sim.sensitivities = Some(differentiate(&system, &record, &directions, &sim, opts));
+    }
+    Ok(sim)
+}
+
+/// Combine the directions of the sensitivity cycle into total derivatives.
+///
+/// The periodic unknowns u* = (V_sa, V_lv) satisfy F(u*, θ) = P·x(T; u*, θ) − u* = 0, so
+/// du*/dθ = −(P·∂x(T)/∂u − I)⁻¹·P·∂x(T)/∂θ; every derivative along a parameter
+/// direction then gets du*/dθ times the derivatives along the two u directions.
+fn differentiate(
+    system: &System,
+    record: &CycleRecord,
+    dirs: &[Direction],
+    sim: &Simulation,
+    opts: &SimulationOptions,
+) -> Sensitivities {
+    let period = system.period();
+    let (u0, u1) = (&dirs[0].dx, &dirs[1].dx);
+    let j = [[u0[0] - 1.0, u1[0]], [u0[2], u1[2] - 1.0]];
+    let det = j[0][0] * j[1][1] - j[0][1] * j[1][0];
+    let coefficients: Vec<[f64; 2]> = dirs[2..]
+        .iter()
+        .map(|d| {
+            let rhs = [-d.dx[0], -d.dx[2]];
+            [
+                (j[1][1] * rhs[0] - j[0][1] * rhs[1]) / det,
+                (-j[1][0] * rhs[0] + j[0][0] * rhs[1]) / det,
+            ]
+        })
+        .collect();
+    let aligned = opts.alignment == Alignment::ValveOpening;
+    let opening = |d: usize| {
+        if aligned {
+            record.opening_dt.get(d).copied().unwrap_or(0.0)
+        } else {
+            0.0
+        }
+    };
+    // Per sample, per direction: (P_ao, Q_ao, P_sv, V_lv) derivatives.
+    let n = sim.t.len();
+    let nd = dirs.len();
+    let mut raw = vec![[0.0; 4]; n * nd];
+    for (k, &t) in sim.t.iter().enumerate() {
+        let mut tc = t + sim.t_offset;
+        if tc >= period {
+            tc -= period;
+        }
+        let i = record.segment_index(tc);
+        let seg = &record.segments[i];
+        let x = seg.state_at(tc);
+        let lin = system.linearise(tc, &x, seg.valves);
+        let rate = system.rate(tc, &x, seg.valves);
+        for (d, dir) in dirs.iter().enumerate() {
+            let dt = opening(d);
+            let dx_dir = record.direction_at(i, d, tc);
+            let dx: State = std::array::from_fn(|c| dx_dir[c] + rate[c] * dt);
+            let ht = system.tangent(&lin, &dx, &dir.dtheta, dt);
+            let p_ao = if seg.valves.aortic { ht.p_lv } else { ht.p_sa };
+            let q_ao = if sim.q_ao[k] > 0.0 { ht.q_ao } else { 0.0 };
+            raw[k * nd + d] = [p_ao, q_ao, ht.p_sv, dx[2]];
+        }
+    }
+    let total = |d: usize, c: &[f64; 2], value: &dyn Fn(usize) -> f64| {
+        value(d) + c[0] * value(0) + c[1] * value(1)
+    };
+    let mut s = Sensitivities {
+        params: opts.sensitivities.clone(),
+        p_ao: Vec::new(),
+        q_ao: Vec::new(),
+        p_sv: Vec::new(),
+        v_lv: Vec::new(),
+        sv: Vec::new(),
+        map: Vec::new(),
+        mvp: Vec::new(),
+        t_offset: Vec::new(),
+    };
+    for (j, c) in coefficients.iter().enumerate() {
+        let d = j + 2;
+        let series = |q: usize| -> Vec<f64> {
+            (0..n)
+                .map(|k| total(d, c, &|e| raw[k * nd + e][q]))
+                .collect()
+        };
+        s.p_ao.push(series(0));
+        s.q_ao.push(series(1));
+        s.p_sv.push(series(2));
+        s.v_lv.push(series(3));
+        s.sv.push(total(d, c, &|e| dirs[e].dq[0]));
+        s.map.push(total(d, c, &|e| dirs[e].dq[1]) / period);
+        s.mvp.push(total(d, c, &|e| dirs[e].dq[2]) / period);
+        s.t_offset.push(total(d, c, &opening));
+    }
+    s
 }
 
 fn rescale_warm_start(circulation: Circulation, p: &Params, w: State) -> State {
@@ -253,12 +405,12 @@ fn state_from(circulation: Circulation, p: &Params, u: [f64; 2]) -> State {
 
 /// Newton step for F(u) = P·Φ(x(u)) − u, whose Jacobian is P·∂x(T)/∂u − I, with P
 /// picking V_sa and V_lv.
-fn newton_step(x0: &State, end: &CycleEnd, m: &Tangent) -> Option<[f64; 2]> {
+fn newton_step(x0: &State, end: &CycleEnd, m: &[Direction; 2]) -> Option<[f64; 2]> {
     let rows = [0usize, 2];
-    let mut j = [[0.0; 2]; 2];
+    let mut j = [[0.0f64; 2]; 2];
     for (a, &r) in rows.iter().enumerate() {
         for (b, jab) in j[a].iter_mut().enumerate() {
-            *jab = m[r][b] - if a == b { 1.0 } else { 0.0 };
+            *jab = m[b].dx[r] - if a == b { 1.0 } else { 0.0 };
         }
     }
     let f = [end.x[0] - x0[0], end.x[2] - x0[2]];
@@ -282,10 +434,12 @@ fn newton(
 ) -> Result<(State, CycleEnd, Convergence), SolveError> {
     let circulation = system.circulation();
     let mut x = start;
-    let mut best: Option<(State, CycleEnd, f64)> = None;
+    let mut best: Option<(State, CycleEnd, [Direction; 2])> = None;
     let mut best_residual = f64::INFINITY;
+    let mut best_ever = f64::INFINITY;
     for cycle in 1..=max_cycles {
-        let end = system.integrate_cycle(x, tolerances, true, record)?;
+        let mut dirs = system.start_directions();
+        let end = system.integrate_cycle(x, tolerances, &mut dirs, record)?;
         let r = residual(circulation, &x, &end.x);
         if r <= tol {
             let convergence = Convergence {
@@ -297,16 +451,16 @@ fn newton(
             return Ok((x, end, convergence));
         }
         let improved = r < best_residual;
+        best_ever = best_ever.min(r);
         if improved {
             best_residual = r;
-            best = Some((x, end, r));
+            best = Some((x, end, dirs));
         }
         // Newton from the best iterate so far; a Newton step that did not help is
         // followed by one plain cycle from the best iterate's end state.
-        let (bx, bend, _) = best.as_ref().expect("set on the first cycle");
-        let m = bend.sensitivity.expect("requested");
+        let (bx, bend, m) = best.as_ref().expect("set on the first cycle");
         let next = if improved {
-            newton_step(bx, bend, &m).map(|u| state_from(circulation, p, u))
+            newton_step(bx, bend, m).map(|u| state_from(circulation, p, u))
         } else {
             None
         };
@@ -317,7 +471,7 @@ fn newton(
         }
     }
     Err(SolveError::NotPeriodic {
-        residual: best_residual.min(best.map(|b| b.2).unwrap_or(f64::INFINITY)),
+        residual: best_ever,
         cycles: max_cycles,
     })
 }
@@ -389,6 +543,7 @@ fn sample(
         },
         convergence,
         initial_state: x0,
+        sensitivities: None,
     };
     for &t in &sim.t {
         let mut tc = t + t_offset;

@@ -1,0 +1,135 @@
+//! Exact parameter derivatives of the periodic cycle against central finite differences.
+
+use hemotwin::model::{
+    Alignment, Circulation, ParamName, Params, Sampling, SimulationOptions, Tolerances, simulate,
+};
+
+fn options(alignment: Alignment, sensitivities: Vec<ParamName>) -> SimulationOptions {
+    SimulationOptions {
+        sampling: Sampling::Uniform(60),
+        alignment,
+        steady_state: hemotwin::model::SteadyState::Periodic {
+            tol: 1e-13,
+            max_cycles: 60,
+        },
+        tolerances: Tolerances {
+            rtol: 1e-12,
+            atol: 1e-12,
+        },
+        sensitivities,
+        ..Default::default()
+    }
+}
+
+fn assert_close(what: &str, analytic: &[f64], numeric: &[f64]) {
+    let scale = numeric.iter().fold(0.0f64, |m, v| m.max(v.abs())).max(1e-8);
+    for (k, (a, n)) in analytic.iter().zip(numeric).enumerate() {
+        assert!(
+            (a - n).abs() <= 2e-4 * scale + 1e-8,
+            "{what}[{k}]: exact {a:.8e} vs finite difference {n:.8e} (scale {scale:.3e})"
+        );
+    }
+}
+
+#[test]
+fn exact_sensitivities_match_central_differences() {
+    let sets = [
+        Params::PAPER1_TRUE,
+        Params {
+            c_ao: 0.6,
+            c_sv: Some(25.0),
+            e_max: 3.0,
+            e_min: 0.055,
+            r_mv: 0.02,
+            r_sys: 1.8,
+            period: 0.75,
+            t_peak: 0.25,
+            v_tot: Some(700.0),
+            z_ao: 0.07,
+        },
+    ];
+    for circulation in [Circulation::Closed, Circulation::Open] {
+        let names: Vec<ParamName> = circulation
+            .parameters()
+            .iter()
+            .copied()
+            .filter(|n| *n != ParamName::Period)
+            .collect();
+        for (case, p) in sets.iter().enumerate() {
+            for alignment in [Alignment::CycleStart, Alignment::ValveOpening] {
+                let sim = simulate(circulation, p, &options(alignment, names.clone())).unwrap();
+                let s = sim.sensitivities.as_ref().unwrap();
+                for (j, &name) in names.iter().enumerate() {
+                    let h = 1e-5 * p.get(name);
+                    let plus = simulate(
+                        circulation,
+                        &p.with(name, p.get(name) + h),
+                        &options(alignment, vec![]),
+                    )
+                    .unwrap();
+                    let minus = simulate(
+                        circulation,
+                        &p.with(name, p.get(name) - h),
+                        &options(alignment, vec![]),
+                    )
+                    .unwrap();
+                    let diff = |a: &[f64], b: &[f64]| -> Vec<f64> {
+                        a.iter().zip(b).map(|(x, y)| (x - y) / (2.0 * h)).collect()
+                    };
+                    let label =
+                        |q: &str| format!("{circulation} case {case} {alignment:?} d{q}/d{name}");
+                    assert_close(&label("p_ao"), &s.p_ao[j], &diff(&plus.p_ao, &minus.p_ao));
+                    assert_close(&label("q_ao"), &s.q_ao[j], &diff(&plus.q_ao, &minus.q_ao));
+                    assert_close(&label("p_sv"), &s.p_sv[j], &diff(&plus.p_sv, &minus.p_sv));
+                    assert_close(&label("v_lv"), &s.v_lv[j], &diff(&plus.v_lv, &minus.v_lv));
+                    let scalar = |a: f64, b: f64| vec![(a - b) / (2.0 * h)];
+                    assert_close(
+                        &label("sv"),
+                        &[s.sv[j]],
+                        &scalar(plus.indices.sv, minus.indices.sv),
+                    );
+                    assert_close(
+                        &label("map"),
+                        &[s.map[j]],
+                        &scalar(plus.indices.map, minus.indices.map),
+                    );
+                    if circulation == Circulation::Closed {
+                        assert_close(
+                            &label("mvp"),
+                            &[s.mvp[j]],
+                            &scalar(plus.indices.mvp, minus.indices.mvp),
+                        );
+                    } else {
+                        assert_eq!(s.mvp[j], 0.0, "the open loop's venous pressure is fixed");
+                    }
+                    if alignment == Alignment::ValveOpening {
+                        assert_close(
+                            &label("t_offset"),
+                            &[s.t_offset[j]],
+                            &scalar(plus.t_offset, minus.t_offset),
+                        );
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn derivatives_are_refused_for_the_period_and_fixed_cycle_counts() {
+    let p = Params::PAPER1_TRUE;
+    assert!(
+        simulate(
+            Circulation::Closed,
+            &p,
+            &options(Alignment::CycleStart, vec![ParamName::Period])
+        )
+        .is_err()
+    );
+    let cycles = SimulationOptions {
+        steady_state: hemotwin::model::SteadyState::Cycles(10),
+        sensitivities: vec![ParamName::RSys],
+        ..Default::default()
+    };
+    assert!(simulate(Circulation::Closed, &p, &cycles).is_err());
+}
