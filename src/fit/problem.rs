@@ -5,8 +5,8 @@
 use super::cost::{CostFunction, Scales, Target, TargetError, residual_jacobian, residuals};
 use super::trf::{FiniteDifference, LeastSquaresProblem, two_point_jacobian};
 use crate::model::{
-    Alignment, Circulation, ParamError, ParamName, Params, Sampling, SimulationOptions, State,
-    simulate,
+    Alignment, Circulation, ParamError, ParamName, Params, Sampling, Simulation, SimulationOptions,
+    State, simulate,
 };
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
@@ -155,6 +155,8 @@ pub struct FitProblem<'a> {
     options: SimulationOptions,
     jacobian: JacobianMethod,
     warm: Cell<Option<State>>,
+    /// The point whose periodic state `warm` holds.
+    warm_at: std::cell::RefCell<Vec<f64>>,
     evaluations: Cell<usize>,
 }
 
@@ -173,6 +175,7 @@ impl<'a> FitProblem<'a> {
                 JacobianMethod::FiniteDifference
             },
             warm: Cell::new(None),
+            warm_at: std::cell::RefCell::new(Vec::new()),
             evaluations: Cell::new(0),
         }
     }
@@ -183,16 +186,31 @@ impl<'a> FitProblem<'a> {
     }
 }
 
-impl LeastSquaresProblem for FitProblem<'_> {
-    fn residuals(&self, x: &DVector<f64>) -> Option<DVector<f64>> {
+impl FitProblem<'_> {
+    /// Simulate at `x`, warm-started from the last successful simulation.
+    fn simulate_at(&self, x: &DVector<f64>, sensitivities: bool) -> Option<Simulation> {
         let params = self.spec.params_at(x.as_slice());
         let options = SimulationOptions {
             warm_start: self.warm.get(),
+            start_is_periodic: self.warm_at.borrow().as_slice() == x.as_slice(),
+            sensitivities: if sensitivities {
+                self.spec.free.iter().map(|b| b.name).collect()
+            } else {
+                Vec::new()
+            },
             ..self.options.clone()
         };
         self.evaluations.set(self.evaluations.get() + 1);
         let sim = simulate(self.spec.circulation, &params, &options).ok()?;
         self.warm.set(Some(sim.initial_state));
+        *self.warm_at.borrow_mut() = x.as_slice().to_vec();
+        Some(sim)
+    }
+}
+
+impl LeastSquaresProblem for FitProblem<'_> {
+    fn residuals(&self, x: &DVector<f64>) -> Option<DVector<f64>> {
+        let sim = self.simulate_at(x, false)?;
         let r = residuals(&self.spec.cost, &self.spec.scales, &self.spec.target, &sim);
         Some(DVector::from_vec(r))
     }
@@ -207,15 +225,7 @@ impl LeastSquaresProblem for FitProblem<'_> {
         if self.jacobian == JacobianMethod::FiniteDifference {
             return two_point_jacobian(|x| self.residuals(x), x, f, bounds, step);
         }
-        let params = self.spec.params_at(x.as_slice());
-        let options = SimulationOptions {
-            warm_start: self.warm.get(),
-            sensitivities: self.spec.free.iter().map(|b| b.name).collect(),
-            ..self.options.clone()
-        };
-        self.evaluations.set(self.evaluations.get() + 1);
-        let sim = simulate(self.spec.circulation, &params, &options).ok()?;
-        self.warm.set(Some(sim.initial_state));
+        let sim = self.simulate_at(x, true)?;
         residual_jacobian(&self.spec.cost, &self.spec.scales, &sim)
             .filter(|j| j.nrows() == f.len() && j.iter().all(|v| v.is_finite()))
     }

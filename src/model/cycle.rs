@@ -113,8 +113,8 @@ impl Default for Tolerances {
     /// finite-difference steps of the optimiser (relative 1e-3).
     fn default() -> Self {
         Tolerances {
-            rtol: 1e-8,
-            atol: 1e-8,
+            rtol: 1e-7,
+            atol: 1e-7,
         }
     }
 }
@@ -328,10 +328,11 @@ const MAX_STEPS_PER_CYCLE: usize = 200_000;
 /// Largest number of valve events in one cycle (a physiological cycle has four).
 const MAX_EVENTS_PER_CYCLE: usize = 64;
 
-/// Activation at one time: e and E.
+/// Activation at one time: e, de/dt (only when asked for; else 0) and E.
 #[derive(Clone, Copy, Debug, Default)]
 struct Act {
     e: f64,
+    de_dt: f64,
     elastance: f64,
 }
 
@@ -429,17 +430,22 @@ impl System {
     }
 
     #[inline]
-    fn act(&self, t: f64) -> Act {
-        let e = self.activation.normalised(t);
+    fn act<const RATE: bool>(&self, t: f64) -> Act {
+        let (e, de_dt) = if RATE {
+            self.activation.with_rate(t)
+        } else {
+            (self.activation.normalised(t), 0.0)
+        };
         Act {
             e,
+            de_dt,
             elastance: self.activation.span() * e + self.e_min,
         }
     }
 
     #[inline]
     fn stage(&self, t: f64, x: &State, valves: Valves) -> Stage {
-        self.stage_with(self.act(t), x, valves)
+        self.stage_with(self.act::<false>(t), x, valves)
     }
 
     #[inline]
@@ -464,14 +470,14 @@ impl System {
 
     /// The solution point (t, x) with the given valves, ready for differentiation.
     pub fn linearise(&self, t: f64, x: &State, valves: Valves) -> Linearisation {
-        self.linearise_with(t, self.act(t), x, valves)
+        self.linearise_with(t, self.act::<true>(t), x, valves)
     }
 
     fn linearise_with(&self, t: f64, act: Act, x: &State, valves: Valves) -> Linearisation {
         Linearisation {
             t,
             e: act.e,
-            de_dt: self.activation.with_rate(t).1,
+            de_dt: act.de_dt,
             elastance: act.elastance,
             x: *x,
             valves,
@@ -641,7 +647,7 @@ impl System {
             if last {
                 h = period - t;
             }
-            let mut step = self.try_step(t, &x, &k1, h, valves);
+            let mut step = self.try_step(t, &x, &k1, h, valves, record.keep_directions);
             let err = error_norm(&step.err, &x, &step.x1, tol);
             if !err.is_finite() {
                 return Err(SolveError::NonFinite { t });
@@ -661,7 +667,8 @@ impl System {
                 let (theta, which) = self.locate_event(&step, t, &x, valves, toggle);
                 toggle = which;
                 if theta * step.h > h_min {
-                    step = self.try_step(t, &x, &k1, theta * step.h, valves);
+                    step =
+                        self.try_step(t, &x, &k1, theta * step.h, valves, record.keep_directions);
                 } else {
                     step.h = 0.0;
                 }
@@ -725,13 +732,15 @@ impl System {
         })
     }
 
-    fn try_step(&self, t: f64, x: &State, k1: &Stage, h: f64, valves: Valves) -> Step {
+    /// One Dormand–Prince step; with `rates`, the stages also keep de/dt for the
+    /// directions' linearisation.
+    fn try_step(&self, t: f64, x: &State, k1: &Stage, h: f64, valves: Valves, rates: bool) -> Step {
         let mut k: [State; 7] = [[0.0; 3]; 7];
         let mut dq: [Quadratures; 7] = [[0.0; 4]; 7];
         let mut acts = [Act::default(); 7];
         k[0] = k1.dx;
         dq[0] = k1.dq;
-        acts[0] = k1.act;
+        acts[0] = if rates { self.act::<true>(t) } else { k1.act };
         let mut last = None;
         for s in 1..7 {
             let xs: State =
@@ -740,7 +749,12 @@ impl System {
             let st = if s == 6 {
                 self.stage_with(acts[5], &xs, valves)
             } else {
-                self.stage(t + C[s] * h, &xs, valves)
+                let act = if rates {
+                    self.act::<true>(t + C[s] * h)
+                } else {
+                    self.act::<false>(t + C[s] * h)
+                };
+                self.stage_with(act, &xs, valves)
             };
             k[s] = st.dx;
             dq[s] = st.dq;

@@ -89,6 +89,10 @@ pub struct SimulationOptions {
     /// Parameters to differentiate the sampled cycle by (exact derivatives of the
     /// periodic steady state; not for the period, not with `SteadyState::Cycles`).
     pub sensitivities: Vec<ParamName>,
+    /// The warm start is the periodic state of exactly these parameters (from an
+    /// earlier simulation): with sensitivities, the differentiated cycle then also
+    /// serves as the periodicity check, saving a cycle. Checked, not trusted.
+    pub start_is_periodic: bool,
 }
 
 /// Derivatives of a sampled periodic cycle with respect to parameters, including how the
@@ -244,41 +248,15 @@ pub fn simulate(
             };
             (x0, end, convergence)
         }
-        SteadyState::Periodic { tol, max_cycles } => {
-            let start = match opts.warm_start {
-                Some(w) => rescale_warm_start(circulation, p, w),
-                None => initial_state(circulation, p),
-            };
-            let (x0, mut end, convergence) = newton(
-                &system,
-                p,
-                start,
-                tol,
-                max_cycles,
-                opts.tolerances,
-                &mut record,
-            )?;
-            if !opts.sensitivities.is_empty() {
-                if let Some(bad) = opts
-                    .sensitivities
-                    .iter()
-                    .find(|n| **n == ParamName::Period || !circulation.uses(**n))
-                {
-                    return Err(SolveError::Unsupported(format!(
-                        "no exact derivative with respect to `{bad}` for the {circulation} loop"
-                    )));
-                }
-                directions.extend(system.start_directions());
-                directions.extend(
-                    opts.sensitivities
-                        .iter()
-                        .map(|&n| system.parameter_direction(n)),
-                );
-                record.keep_directions = true;
-                end = system.integrate_cycle(x0, opts.tolerances, &mut directions, &mut record)?;
-            }
-            (x0, end, convergence)
-        }
+        SteadyState::Periodic { tol, max_cycles } => periodic(
+            &system,
+            p,
+            tol,
+            max_cycles,
+            opts,
+            &mut directions,
+            &mut record,
+        )?,
     };
     let mut sim = sample(&system, &record, x0, &end, convergence, opts)?;
     if !directions.is_empty() {
@@ -376,6 +354,68 @@ fn differentiate(
         s.t_offset.push(total(d, c, &opening));
     }
     s
+}
+
+/// The periodic cycle, and with sensitivities requested, the cycle differentiated along
+/// the start directions and every requested parameter.
+fn periodic(
+    system: &System,
+    p: &Params,
+    tol: f64,
+    max_cycles: usize,
+    opts: &SimulationOptions,
+    directions: &mut Vec<Direction>,
+    record: &mut CycleRecord,
+) -> Result<(State, CycleEnd, Convergence), SolveError> {
+    let circulation = system.circulation();
+    if let Some(bad) = opts
+        .sensitivities
+        .iter()
+        .find(|n| **n == ParamName::Period || !circulation.uses(**n))
+    {
+        return Err(SolveError::Unsupported(format!(
+            "no exact derivative with respect to `{bad}` for the {circulation} loop"
+        )));
+    }
+    let start = match opts.warm_start {
+        Some(w) => rescale_warm_start(circulation, p, w),
+        None => initial_state(circulation, p),
+    };
+    let differentiate = !opts.sensitivities.is_empty();
+    let all_directions = || {
+        let mut d = system.start_directions().to_vec();
+        d.extend(
+            opts.sensitivities
+                .iter()
+                .map(|&n| system.parameter_direction(n)),
+        );
+        d
+    };
+    if differentiate && opts.start_is_periodic {
+        // The differentiated cycle doubles as the check that the start is periodic.
+        *directions = all_directions();
+        record.keep_directions = true;
+        let end = system.integrate_cycle(start, opts.tolerances, directions, record)?;
+        let r = residual(circulation, &start, &end.x);
+        if r <= tol {
+            let convergence = Convergence {
+                method: SteadyMethod::Newton,
+                cycles: 1,
+                residual: r,
+                steps: end.steps,
+            };
+            return Ok((start, end, convergence));
+        }
+        record.keep_directions = false;
+    }
+    let (x0, mut end, convergence) =
+        newton(system, p, start, tol, max_cycles, opts.tolerances, record)?;
+    if differentiate {
+        *directions = all_directions();
+        record.keep_directions = true;
+        end = system.integrate_cycle(x0, opts.tolerances, directions, record)?;
+    }
+    Ok((x0, end, convergence))
 }
 
 fn rescale_warm_start(circulation: Circulation, p: &Params, w: State) -> State {
