@@ -1,0 +1,106 @@
+//! The command line as a pipeline uses it: synth → fit, simulate, and one-line errors.
+
+use std::process::Command;
+
+fn hemotwin(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_hemotwin"))
+        .args(args)
+        .output()
+        .expect("runs")
+}
+
+fn temp(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("hemotwin-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}
+
+const PARAMS: &str = r#"{"c_ao":1.13,"c_sv":11.0,"e_max":1.5,"e_min":0.055,"r_mv":0.02,
+ "r_sys":1.11,"period":0.85,"t_peak":0.3,"v_tot":300,"z_ao":0.033}"#;
+
+#[test]
+fn synth_then_fit_recovers_the_open_loop_resistance() {
+    let params = temp("params.json");
+    std::fs::write(&params, PARAMS).unwrap();
+    let measurement = temp("measurement.json");
+    let out = hemotwin(&[
+        "synth",
+        "--model",
+        "open",
+        "--params",
+        params.to_str().unwrap(),
+        "--output",
+        measurement.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let out = hemotwin(&[
+        "fit",
+        "--model",
+        "open",
+        "--input",
+        measurement.to_str().unwrap(),
+        "--first",
+        "8",
+        "--second",
+        "6",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let fit: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let r_sys = fit["estimate"]["params"]["r_sys"].as_f64().unwrap();
+    assert!((r_sys - 1.11).abs() / 1.11 < 0.02, "r_sys {r_sys}");
+    assert_eq!(fit["estimate"]["fits"].as_array().unwrap().len(), 14);
+    assert!(fit["bsa_indexed"]["r_sys"].as_f64().unwrap() > 0.0);
+}
+
+#[test]
+fn simulate_prints_waveforms_and_indices() {
+    let params = temp("sim.json");
+    std::fs::write(&params, PARAMS).unwrap();
+    let out = hemotwin(&[
+        "simulate",
+        "--model",
+        "closed",
+        "--params",
+        params.to_str().unwrap(),
+        "--points",
+        "50",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let sim: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(sim["p_ao"].as_array().unwrap().len(), 50);
+    let ix = &sim["indices"];
+    assert!(ix["p_sys"].as_f64().unwrap() > ix["p_dia"].as_f64().unwrap());
+    assert!(sim["convergence"]["residual"].as_f64().unwrap() <= 1e-9);
+}
+
+#[test]
+fn errors_exit_non_zero_with_one_line_naming_the_problem() {
+    let params = temp("bad.json");
+    std::fs::write(&params, PARAMS.replace("\"z_ao\":0.033", "\"z_ao\":-1")).unwrap();
+    let out = hemotwin(&[
+        "simulate",
+        "--model",
+        "closed",
+        "--params",
+        params.to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+    assert!(err.contains("z_ao"), "{err}");
+    let out = hemotwin(&["fit", "--model", "closed", "--input", "/nonexistent/m.json"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent/m.json"));
+}
