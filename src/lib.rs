@@ -1,12 +1,21 @@
 //! hemotwin: personalised cardiovascular models for hypertension care.
 //!
-//! Data flow: a measurement (one pressure and one flow cycle plus cuff pressures and
-//! stroke volume) → [`fit`] builds residuals from [`model`] simulations and runs bounded
-//! trust-region-reflective least squares from many starts → an estimate with its
-//! ensemble spread.
+//! Data flow: a visit's upload (one pressure and one flow cycle plus cuff pressures,
+//! stroke volume and body size) → [`ingest`] prepares one uniform cycle → [`fit`] builds
+//! residuals from [`model`] simulations and runs bounded trust-region-reflective least
+//! squares from many starts → [`analysis`] turns the estimate into a report and tracks
+//! changes across visits. The service wraps this: [`api`] (axum) stores uploads through
+//! [`store`] (SQLite) and queues fits that [`jobs`] runs on a rayon pool.
 //!
-//! `model` and `fit` are pure and synchronous: no I/O, no async runtime.
+//! `model`, `fit`, `ingest` and `analysis` are pure and synchronous: no I/O, no async
+//! runtime; a script can call them directly.
 
+pub mod analysis;
+pub mod api;
 pub mod bench;
 pub mod fit;
+pub mod ingest;
+pub mod jobs;
 pub mod model;
+pub mod server;
+pub mod store;

@@ -37,6 +37,13 @@ impl From<Model> for Circulation {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Run the HTTP service (creates and migrates the database on start).
+    Serve(hemotwin::server::ServeConfig),
+    /// Manage API keys.
+    Apikey {
+        #[command(subcommand)]
+        action: ApikeyAction,
+    },
     /// Simulate one periodic cycle and print the waveforms and indices as JSON.
     Simulate {
         /// Model.
@@ -112,6 +119,48 @@ enum Command {
     },
 }
 
+#[derive(Subcommand)]
+enum ApikeyAction {
+    /// Create a key and print it once (only its hash is stored).
+    Create {
+        /// `read` (dashboards), `write` (pipelines, the platform) or `admin`.
+        #[arg(long)]
+        role: hemotwin::store::keys::Role,
+        /// A note on who uses the key.
+        #[arg(long)]
+        label: Option<String>,
+        /// SQLite database URL.
+        #[arg(
+            long,
+            env = "HEMOTWIN_DATABASE_URL",
+            default_value = "sqlite://hemotwin.db"
+        )]
+        database_url: String,
+    },
+}
+
+fn runtime() -> Result<tokio::runtime::Runtime, String> {
+    tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .map_err(|e| format!("cannot start the async runtime: {e}"))
+}
+
+fn serve(config: hemotwin::server::ServeConfig) -> Result<String, String> {
+    hemotwin::server::init_logging(&config.log_format);
+    runtime()?.block_on(async {
+        let running = hemotwin::server::start(&config, hemotwin::server::termination_signal())
+            .await
+            .map_err(|e| format!("{e:#}"))?;
+        if let Some(key) = &running.bootstrap_key {
+            println!("hemotwin: first start: created an admin API key, shown this once:\n{key}");
+        }
+        println!("hemotwin: listening on http://{}", running.addr);
+        running.wait().await.map_err(|e| format!("{e:#}"))?;
+        Ok(String::new())
+    })
+}
+
 fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, String> {
     let text = std::fs::read_to_string(path)
         .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
@@ -124,6 +173,22 @@ fn to_json<T: serde::Serialize>(value: &T) -> Result<String, String> {
 
 fn run(cli: Cli) -> Result<String, String> {
     match cli.command {
+        Command::Serve(config) => serve(config),
+        Command::Apikey {
+            action:
+                ApikeyAction::Create {
+                    role,
+                    label,
+                    database_url,
+                },
+        } => runtime()?.block_on(async {
+            let pool = hemotwin::store::connect(&database_url)
+                .await
+                .map_err(|e| format!("{e:#}"))?;
+            hemotwin::store::keys::create(&pool, role, label.as_deref())
+                .await
+                .map_err(|e| e.to_string())
+        }),
         Command::Simulate {
             model,
             params,

@@ -21,6 +21,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 /// How starting points are drawn and fits kept.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -49,6 +50,14 @@ pub enum StartScheme {
 }
 
 impl StartScheme {
+    /// Number of fits the scheme runs.
+    pub fn fits(&self) -> usize {
+        match self {
+            StartScheme::Paper2 { first, second, .. } => first + second,
+            StartScheme::Paper1 { starts, .. } => *starts,
+        }
+    }
+
     /// Paper 2's published heuristic: 30 + 20 starts, ±10 %.
     pub const PAPER2: StartScheme = StartScheme::Paper2 {
         first: 30,
@@ -192,6 +201,9 @@ pub enum EstimateError {
     /// A scheme with no starts.
     #[error("the start scheme has no starts")]
     NoStarts,
+    /// The caller stopped the estimation.
+    #[error("the estimation was cancelled")]
+    Cancelled,
 }
 
 /// Fit `spec` from one starting point (in the order of `spec.free`).
@@ -235,14 +247,40 @@ pub fn fit_from(
 
 /// Run the multi-start estimation of `spec`.
 pub fn estimate(spec: &FitSpec, opts: &EstimationOptions) -> Result<Estimate, EstimateError> {
+    estimate_with_progress(spec, opts, &|_| true)
+}
+
+/// [`estimate`], calling `progress(fits finished so far)` after every fit (from the
+/// worker threads). When `progress` returns false the remaining fits are skipped and
+/// the estimation ends with [`EstimateError::Cancelled`].
+pub fn estimate_with_progress(
+    spec: &FitSpec,
+    opts: &EstimationOptions,
+    progress: &(dyn Fn(usize) -> bool + Sync),
+) -> Result<Estimate, EstimateError> {
     let samples = spec.check()?;
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
     let bounds: Vec<(f64, f64)> = spec.free.iter().map(|b| (b.lower, b.upper)).collect();
-    let run = |starts: Vec<Vec<f64>>, stage: u8| -> Vec<(StartFit, usize)> {
-        starts
+    let finished = AtomicUsize::new(0);
+    let stop = AtomicBool::new(false);
+    let run = |starts: Vec<Vec<f64>>, stage: u8| -> Result<Vec<(StartFit, usize)>, EstimateError> {
+        let out: Vec<Option<(StartFit, usize)>> = starts
             .par_iter()
-            .map(|s| fit_from(spec, samples, s, &opts.trf, opts.jacobian, stage))
-            .collect()
+            .map(|s| {
+                if stop.load(Ordering::Relaxed) {
+                    return None;
+                }
+                let fit = fit_from(spec, samples, s, &opts.trf, opts.jacobian, stage);
+                if !progress(finished.fetch_add(1, Ordering::Relaxed) + 1) {
+                    stop.store(true, Ordering::Relaxed);
+                }
+                Some(fit)
+            })
+            .collect();
+        if stop.load(Ordering::Relaxed) {
+            return Err(EstimateError::Cancelled);
+        }
+        Ok(out.into_iter().flatten().collect())
     };
     let mut fits = Vec::new();
     let mut simulations = 0;
@@ -256,7 +294,7 @@ pub fn estimate(spec: &FitSpec, opts: &EstimationOptions) -> Result<Estimate, Es
                 return Err(EstimateError::NoStarts);
             }
             let starts: Vec<Vec<f64>> = (0..*first).map(|_| uniform(&mut rng, &bounds)).collect();
-            for (f, n) in run(starts, 1) {
+            for (f, n) in run(starts, 1)? {
                 fits.push(f);
                 simulations += n;
             }
@@ -269,7 +307,7 @@ pub fn estimate(spec: &FitSpec, opts: &EstimationOptions) -> Result<Estimate, Es
                 .collect();
             let starts: Vec<Vec<f64>> = (0..*second).map(|_| uniform(&mut rng, &boxed)).collect();
             let offset = fits.len();
-            for (f, n) in run(starts, 2) {
+            for (f, n) in run(starts, 2)? {
                 fits.push(f);
                 simulations += n;
             }
@@ -305,7 +343,7 @@ pub fn estimate(spec: &FitSpec, opts: &EstimationOptions) -> Result<Estimate, Es
                         .collect()
                 })
                 .collect();
-            for (f, n) in run(starts, 1) {
+            for (f, n) in run(starts, 1)? {
                 fits.push(f);
                 simulations += n;
             }

@@ -16,4 +16,4 @@ pub use estimate::{Estimate, EstimationOptions, StartScheme, estimate, fit_from}
 pub use problem::{Bound, FitSpec};
 pub use setup::Measurement;
 pub use synth::{Noise, synthetic_measurement, synthetic_target};
-pub use visit::{VisitFit, fit_visit};
+pub use visit::{VisitFit, fit_visit, fit_visit_with_progress};

@@ -2,7 +2,7 @@
 //! reads from it: the estimate raw and BSA-indexed, the fitted cycle and its cost.
 
 use super::cost::residuals;
-use super::estimate::{Estimate, EstimateError, EstimationOptions, estimate};
+use super::estimate::{Estimate, EstimateError, EstimationOptions, estimate_with_progress};
 use super::setup::{Measurement, MeasurementError};
 use crate::model::{Circulation, ParamName, Simulation, simulate};
 use serde::{Deserialize, Serialize};
@@ -45,9 +45,20 @@ pub fn fit_visit(
     circulation: Circulation,
     opts: &EstimationOptions,
 ) -> Result<VisitFit, VisitError> {
+    fit_visit_with_progress(measurement, circulation, opts, &|_| true)
+}
+
+/// [`fit_visit`] with a progress callback (see
+/// [`estimate_with_progress`](super::estimate::estimate_with_progress)).
+pub fn fit_visit_with_progress(
+    measurement: &Measurement,
+    circulation: Circulation,
+    opts: &EstimationOptions,
+    progress: &(dyn Fn(usize) -> bool + Sync),
+) -> Result<VisitFit, VisitError> {
     let spec = measurement.paper2_spec(circulation)?;
     let samples = spec.check().map_err(EstimateError::from)?;
-    let estimate = estimate(&spec, opts)?;
+    let estimate = estimate_with_progress(&spec, opts, progress)?;
     let fitted = simulate(
         circulation,
         &estimate.params,

@@ -1,0 +1,507 @@
+openapi: 3.1.0
+info:
+  title: hemotwin
+  version: 0.1.0
+  description: |
+    Personalised cardiovascular models for hypertension care. Upload one visit's
+    pressure and flow cycle with cuff pressures and stroke volume; hemotwin fits an
+    LV-elastance + three-element-Windkessel model (open and closed loop) by paper 2's
+    multi-start trust-region-reflective estimation, stores the result, and tracks each
+    participant's parameters across visits.
+
+    Every `/v1` route needs `Authorization: Bearer <key>`: GET needs a `read` key,
+    other methods a `write` key. Errors are `application/problem+json` (RFC 9457) with
+    a field-level `errors` list for validation; a rejected request stores nothing.
+    Lists are ordered by id and paged with `after` and `limit`; `updated_since` keeps
+    items changed at or after a time. Single resources send an `ETag` and answer a
+    matching `If-None-Match` with 304. Units: mL, mmHg, s.
+servers:
+  - url: http://127.0.0.1:8080
+components:
+  securitySchemes:
+    apiKey:
+      type: http
+      scheme: bearer
+  parameters:
+    Id:
+      name: id
+      in: path
+      required: true
+      schema: {type: integer}
+    After:
+      name: after
+      in: query
+      description: Last id of the previous page.
+      schema: {type: integer}
+    Limit:
+      name: limit
+      in: query
+      schema: {type: integer, minimum: 1, maximum: 500, default: 50}
+    UpdatedSince:
+      name: updated_since
+      in: query
+      description: RFC 3339 UTC time, e.g. 2026-01-31T12:00:00Z.
+      schema: {type: string}
+    IfNoneMatch:
+      name: If-None-Match
+      in: header
+      schema: {type: string}
+    Model:
+      name: model
+      in: query
+      schema: {type: string, enum: [open, closed]}
+    PressureKind:
+      name: pressure_kind
+      in: query
+      schema: {type: string, enum: [carotid, finger, aortic]}
+  responses:
+    Problem:
+      description: An error (problem+json).
+      content:
+        application/problem+json:
+          schema: {$ref: '#/components/schemas/Problem'}
+    NotModified:
+      description: The resource matches If-None-Match.
+  schemas:
+    Problem:
+      type: object
+      required: [type, title, status, detail]
+      properties:
+        type: {type: string}
+        title: {type: string}
+        status: {type: integer}
+        detail: {type: string}
+        errors:
+          type: array
+          items:
+            type: object
+            required: [field, message]
+            properties:
+              field: {type: string, description: 'JSON path, e.g. pressure.samples[3]'}
+              message: {type: string}
+    ParticipantInput:
+      type: object
+      additionalProperties: false
+      required: [external_id, sex, birth_year, height_cm]
+      properties:
+        external_id: {type: string, minLength: 1, maxLength: 100, description: Unique.}
+        sex: {type: string, enum: [female, male, other]}
+        birth_year: {type: integer, minimum: 1900, maximum: 2100}
+        height_cm: {type: number, minimum: 50, maximum: 250}
+        cohort: {type: [string, 'null'], maxLength: 100}
+    ParticipantPatch:
+      type: object
+      additionalProperties: false
+      properties:
+        external_id: {type: string}
+        sex: {type: string, enum: [female, male, other]}
+        birth_year: {type: integer}
+        height_cm: {type: number}
+        cohort: {type: [string, 'null']}
+    Participant:
+      allOf:
+        - $ref: '#/components/schemas/ParticipantInput'
+        - type: object
+          required: [id, created_at, updated_at]
+          properties:
+            id: {type: integer}
+            created_at: {type: string}
+            updated_at: {type: string}
+    Signal:
+      type: object
+      additionalProperties: false
+      required: [samples]
+      description: |
+        One cycle from the systolic upstroke: at least 20 finite samples, with either a
+        sampling rate or strictly increasing times of the same length.
+      properties:
+        samples: {type: array, items: {type: number}, minItems: 20}
+        sampling_rate_hz: {type: number, exclusiveMinimum: 0}
+        times_s: {type: array, items: {type: number}}
+    MeasurementInput:
+      type: object
+      additionalProperties: false
+      required: [weight_kg, sbp, dbp, bp_source, sv, sv_source, pressure, flow]
+      description: |
+        One visit. Give `measured_on` or `day_label` (or both). The heart period is the
+        pressure cycle's duration; pressure and flow are resampled at 100 points over it
+        (the flow cycle stretched to it). `models` defaults to both.
+      properties:
+        measured_on: {type: string, format: date}
+        day_label: {type: string, maxLength: 100}
+        weight_kg: {type: number, minimum: 2, maximum: 400}
+        height_cm: {type: number, minimum: 50, maximum: 250, description: If changed since registration.}
+        sbp: {type: number, minimum: 40, maximum: 300, description: 'Brachial systolic, mmHg; must exceed dbp.'}
+        dbp: {type: number, minimum: 20, maximum: 200}
+        bp_source: {type: string, enum: [abpm_awake, office]}
+        sv: {type: number, exclusiveMinimum: 0, maximum: 300, description: Stroke volume, mL.}
+        sv_source: {type: string, enum: ['4d', lvot]}
+        heart_rate: {type: number, minimum: 20, maximum: 250}
+        vo2max: {type: number, minimum: 5, maximum: 100}
+        esv: {type: number, minimum: 1, maximum: 500, description: End-systolic volume, mL (for the conventional E_max).}
+        pressure:
+          allOf:
+            - $ref: '#/components/schemas/Signal'
+            - type: object
+              required: [kind]
+              properties:
+                kind: {type: string, enum: [carotid, finger, aortic]}
+        flow: {$ref: '#/components/schemas/Signal'}
+        models:
+          type: array
+          minItems: 1
+          items: {type: string, enum: [open, closed]}
+    Measurement:
+      type: object
+      required: [id, participant_id, pressure_kind, input, period, bsa, jobs, created_at, updated_at]
+      properties:
+        id: {type: integer}
+        participant_id: {type: integer}
+        measured_on: {type: [string, 'null']}
+        day_label: {type: [string, 'null']}
+        pressure_kind: {type: string}
+        input: {$ref: '#/components/schemas/MeasurementInput'}
+        period: {type: number, description: Heart period used, s.}
+        bsa: {type: number, description: Body surface area used, m².}
+        jobs:
+          type: array
+          items:
+            type: object
+            properties:
+              id: {type: integer}
+              href: {type: string}
+        created_at: {type: string}
+        updated_at: {type: string}
+    Job:
+      type: object
+      required: [id, measurement_id, model, state, progress, attempts, created_at, updated_at]
+      properties:
+        id: {type: integer}
+        measurement_id: {type: integer}
+        model: {type: string, enum: [open, closed]}
+        state: {type: string, enum: [queued, running, succeeded, failed, cancelled]}
+        progress:
+          type: object
+          properties:
+            fits_done: {type: integer}
+            fits_planned: {type: integer}
+        attempts: {type: integer}
+        error: {type: string}
+        fit: {type: string, description: URL of the result once succeeded.}
+        created_at: {type: string}
+        started_at: {type: [string, 'null']}
+        finished_at: {type: [string, 'null']}
+        updated_at: {type: string}
+    Params:
+      type: object
+      description: Model parameters (mL, mmHg, s); c_sv and v_tot only in the closed loop.
+      properties:
+        c_ao: {type: number}
+        c_sv: {type: number}
+        e_max: {type: number}
+        e_min: {type: number}
+        r_mv: {type: number}
+        r_sys: {type: number}
+        period: {type: number}
+        t_peak: {type: number}
+        v_tot: {type: number}
+        z_ao: {type: number}
+    Fit:
+      type: object
+      description: |
+        The estimate (mean of the kept fits of paper 2's heuristic), raw and
+        BSA-indexed; the kept ensemble's spread (q25, median, q75, IQR/median); every
+        start and fit; cost; fit quality (percentage errors of P_sys, P_dia, SV, MVP and
+        quartiles of the absolute waveform errors, paper 2 Table 4); measured and fitted
+        waveforms; conventional estimates (C = SV/PP, R = MAP/CO, E_max = SBP/ESV).
+      properties:
+        id: {type: integer}
+        job_id: {type: integer}
+        measurement_id: {type: integer}
+        model: {type: string}
+        estimate: {$ref: '#/components/schemas/Params'}
+        estimate_bsa_indexed: {type: object, additionalProperties: {type: number}}
+        bsa: {type: number}
+        spread: {type: array, items: {type: object}}
+        cost: {type: number}
+        kept: {type: array, items: {type: integer}}
+        ensemble: {type: array, items: {type: object}}
+        quality: {type: object}
+        conventional: {type: object}
+        indices: {type: object}
+        waveforms: {type: object}
+        created_at: {type: string}
+    Simulation:
+      type: object
+      description: One periodic cycle at the sample times with clinical indices.
+security:
+  - apiKey: []
+paths:
+  /healthz:
+    get:
+      summary: Liveness.
+      security: []
+      responses:
+        '200': {description: ok}
+  /readyz:
+    get:
+      summary: Readiness (the database answers).
+      security: []
+      responses:
+        '200': {description: ready}
+        '503': {description: database unavailable}
+  /metrics:
+    get:
+      summary: Prometheus metrics (responses, queue depth, jobs, job durations, fits).
+      security: []
+      responses:
+        '200': {description: text exposition format}
+  /openapi.yaml:
+    get:
+      summary: This document.
+      security: []
+      responses:
+        '200': {description: the API description}
+  /v1/participants:
+    get:
+      summary: List participants.
+      parameters:
+        - $ref: '#/components/parameters/After'
+        - $ref: '#/components/parameters/Limit'
+        - $ref: '#/components/parameters/UpdatedSince'
+        - {name: cohort, in: query, schema: {type: string}}
+      responses:
+        '200':
+          description: A page.
+          content:
+            application/json:
+              schema:
+                type: object
+                properties:
+                  items: {type: array, items: {$ref: '#/components/schemas/Participant'}}
+                  next_after: {type: integer}
+        '401': {$ref: '#/components/responses/Problem'}
+        '422': {$ref: '#/components/responses/Problem'}
+    post:
+      summary: Create a participant.
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema: {$ref: '#/components/schemas/ParticipantInput'}
+      responses:
+        '201':
+          description: Created; Location names it.
+          content:
+            application/json:
+              schema: {$ref: '#/components/schemas/Participant'}
+        '400': {$ref: '#/components/responses/Problem'}
+        '401': {$ref: '#/components/responses/Problem'}
+        '403': {$ref: '#/components/responses/Problem'}
+        '409': {$ref: '#/components/responses/Problem'}
+        '422': {$ref: '#/components/responses/Problem'}
+  /v1/participants/{id}:
+    parameters:
+      - $ref: '#/components/parameters/Id'
+    get:
+      summary: One participant.
+      parameters:
+        - $ref: '#/components/parameters/IfNoneMatch'
+      responses:
+        '200':
+          description: The participant (with ETag).
+          content:
+            application/json:
+              schema: {$ref: '#/components/schemas/Participant'}
+        '304': {$ref: '#/components/responses/NotModified'}
+        '404': {$ref: '#/components/responses/Problem'}
+    patch:
+      summary: Change some fields.
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema: {$ref: '#/components/schemas/ParticipantPatch'}
+      responses:
+        '200':
+          description: The changed participant.
+          content:
+            application/json:
+              schema: {$ref: '#/components/schemas/Participant'}
+        '404': {$ref: '#/components/responses/Problem'}
+        '409': {$ref: '#/components/responses/Problem'}
+        '422': {$ref: '#/components/responses/Problem'}
+    delete:
+      summary: Delete the participant with every visit, job and fit.
+      responses:
+        '204': {description: Deleted.}
+        '404': {$ref: '#/components/responses/Problem'}
+  /v1/participants/{id}/measurements:
+    parameters:
+      - $ref: '#/components/parameters/Id'
+    get:
+      summary: The participant's measurements.
+      parameters:
+        - $ref: '#/components/parameters/After'
+        - $ref: '#/components/parameters/Limit'
+        - $ref: '#/components/parameters/UpdatedSince'
+      responses:
+        '200':
+          description: A page.
+          content:
+            application/json:
+              schema:
+                type: object
+                properties:
+                  items: {type: array, items: {$ref: '#/components/schemas/Measurement'}}
+                  next_after: {type: integer}
+        '404': {$ref: '#/components/responses/Problem'}
+    post:
+      summary: Upload one visit and queue its fits.
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema: {$ref: '#/components/schemas/MeasurementInput'}
+      responses:
+        '201':
+          description: Stored; Location names the measurement, `jobs` the queued fits.
+          content:
+            application/json:
+              schema: {$ref: '#/components/schemas/Measurement'}
+        '400': {$ref: '#/components/responses/Problem'}
+        '404': {$ref: '#/components/responses/Problem'}
+        '413': {$ref: '#/components/responses/Problem'}
+        '422': {$ref: '#/components/responses/Problem'}
+        '503':
+          description: The queue is full (Retry-After); nothing stored.
+          content:
+            application/problem+json:
+              schema: {$ref: '#/components/schemas/Problem'}
+  /v1/participants/{id}/history:
+    parameters:
+      - $ref: '#/components/parameters/Id'
+    get:
+      summary: Parameter history by visit, per model and pressure kind.
+      parameters:
+        - $ref: '#/components/parameters/Model'
+        - $ref: '#/components/parameters/PressureKind'
+        - $ref: '#/components/parameters/IfNoneMatch'
+      responses:
+        '200': {description: Series of visits with estimates, BSA-indexed estimates, spread and conventional estimates.}
+        '304': {$ref: '#/components/responses/NotModified'}
+        '404': {$ref: '#/components/responses/Problem'}
+  /v1/participants/{id}/changes:
+    parameters:
+      - $ref: '#/components/parameters/Id'
+    get:
+      summary: Changes between visits, consecutive and from baseline.
+      description: |
+        Per parameter: relative change (%), raw and BSA-indexed; `resolvable` when the
+        two visits' kept ensembles' interquartile ranges do not overlap; and the change
+        of the conventional estimate where there is one.
+      parameters:
+        - $ref: '#/components/parameters/Model'
+        - $ref: '#/components/parameters/PressureKind'
+        - $ref: '#/components/parameters/IfNoneMatch'
+      responses:
+        '200': {description: Changes per series.}
+        '304': {$ref: '#/components/responses/NotModified'}
+        '404': {$ref: '#/components/responses/Problem'}
+  /v1/measurements/{id}:
+    parameters:
+      - $ref: '#/components/parameters/Id'
+    get:
+      summary: One measurement.
+      parameters:
+        - $ref: '#/components/parameters/IfNoneMatch'
+      responses:
+        '200':
+          description: The measurement (with ETag).
+          content:
+            application/json:
+              schema: {$ref: '#/components/schemas/Measurement'}
+        '304': {$ref: '#/components/responses/NotModified'}
+        '404': {$ref: '#/components/responses/Problem'}
+  /v1/jobs:
+    get:
+      summary: List jobs.
+      parameters:
+        - $ref: '#/components/parameters/After'
+        - $ref: '#/components/parameters/Limit'
+        - $ref: '#/components/parameters/UpdatedSince'
+        - {name: state, in: query, schema: {type: string, enum: [queued, running, succeeded, failed, cancelled]}}
+        - {name: measurement_id, in: query, schema: {type: integer}}
+      responses:
+        '200':
+          description: A page.
+          content:
+            application/json:
+              schema:
+                type: object
+                properties:
+                  items: {type: array, items: {$ref: '#/components/schemas/Job'}}
+                  next_after: {type: integer}
+        '422': {$ref: '#/components/responses/Problem'}
+  /v1/jobs/{id}:
+    parameters:
+      - $ref: '#/components/parameters/Id'
+    get:
+      summary: One job with state and progress.
+      parameters:
+        - $ref: '#/components/parameters/IfNoneMatch'
+      responses:
+        '200':
+          description: The job (with ETag).
+          content:
+            application/json:
+              schema: {$ref: '#/components/schemas/Job'}
+        '304': {$ref: '#/components/responses/NotModified'}
+        '404': {$ref: '#/components/responses/Problem'}
+    delete:
+      summary: Cancel a queued or running job (a finished one is returned unchanged).
+      responses:
+        '200':
+          description: The job.
+          content:
+            application/json:
+              schema: {$ref: '#/components/schemas/Job'}
+        '404': {$ref: '#/components/responses/Problem'}
+  /v1/fits/{id}:
+    parameters:
+      - $ref: '#/components/parameters/Id'
+    get:
+      summary: One fit result.
+      parameters:
+        - $ref: '#/components/parameters/IfNoneMatch'
+      responses:
+        '200':
+          description: The fit (with ETag).
+          content:
+            application/json:
+              schema: {$ref: '#/components/schemas/Fit'}
+        '304': {$ref: '#/components/responses/NotModified'}
+        '404': {$ref: '#/components/responses/Problem'}
+  /v1/simulate:
+    post:
+      summary: Simulate one periodic cycle synchronously (2–10000 points).
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              type: object
+              additionalProperties: false
+              required: [model, params]
+              properties:
+                model: {type: string, enum: [open, closed]}
+                params: {$ref: '#/components/schemas/Params'}
+                points: {type: integer, minimum: 2, maximum: 10000, default: 100}
+                from_valve_opening: {type: boolean, default: false}
+      responses:
+        '200':
+          description: The simulated cycle.
+          content:
+            application/json:
+              schema: {$ref: '#/components/schemas/Simulation'}
+        '422': {$ref: '#/components/responses/Problem'}

@@ -1,0 +1,5 @@
+//! What users read from fits: fit quality, conventional estimates, and change tracking
+//! across visits.
+
+pub mod report;
+pub mod tracking;

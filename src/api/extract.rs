@@ -1,0 +1,114 @@
+//! Request extractors that answer in the service's own error format.
+
+use super::AppState;
+use super::error::{ApiError, FieldError};
+use axum::body::Bytes;
+use axum::extract::{FromRequest, Request};
+use serde::de::DeserializeOwned;
+
+/// A JSON body: syntax errors are 400; a wrong shape, type or unknown field is 422
+/// naming the field's path; an oversized body is 413.
+pub struct Body<T>(pub T);
+
+impl<T: DeserializeOwned> FromRequest<AppState> for Body<T> {
+    type Rejection = ApiError;
+
+    async fn from_request(req: Request, state: &AppState) -> Result<Self, Self::Rejection> {
+        let is_json = req
+            .headers()
+            .get(axum::http::header::CONTENT_TYPE)
+            .and_then(|v| v.to_str().ok())
+            .is_some_and(|v| v.starts_with("application/json"));
+        if !is_json {
+            return Err(ApiError::BadRequest(
+                "send the body as `Content-Type: application/json`".into(),
+            ));
+        }
+        let bytes = Bytes::from_request(req, state)
+            .await
+            .map_err(|_| ApiError::PayloadTooLarge(state.config.body_limit))?;
+        let de = &mut serde_json::Deserializer::from_slice(&bytes);
+        serde_path_to_error::deserialize(de).map(Body).map_err(|e| {
+            let path = e.path().to_string();
+            let inner = e.into_inner();
+            let out_of_range = inner.to_string().starts_with("number out of range");
+            if (inner.is_syntax() || inner.is_eof()) && !out_of_range {
+                ApiError::BadRequest(format!("the body is not valid JSON: {inner}"))
+            } else {
+                let message = strip_position(&inner.to_string());
+                let mut field = if path == "." { String::new() } else { path };
+                if let Some(name) = unknown_field(&message)
+                    && !field.ends_with(name)
+                {
+                    field = if field.is_empty() {
+                        name.to_string()
+                    } else {
+                        format!("{field}.{name}")
+                    };
+                }
+                if out_of_range {
+                    return ApiError::Validation(vec![FieldError::new(
+                        field,
+                        "must be a finite number",
+                    )]);
+                }
+                ApiError::Validation(vec![FieldError::new(field, message)])
+            }
+        })
+    }
+}
+
+/// serde_json appends " at line L column C"; the path says where already.
+fn strip_position(message: &str) -> String {
+    match message.rfind(" at line ") {
+        Some(i) => message[..i].to_string(),
+        None => message.to_string(),
+    }
+}
+
+/// The name in serde's "unknown field `name`, expected …".
+fn unknown_field(message: &str) -> Option<&str> {
+    let rest = message.strip_prefix("unknown field `")?;
+    rest.split('`').next()
+}
+
+/// Query parameters: unknown or malformed parameters are 422 naming them.
+pub struct QueryParams<T>(pub T);
+
+impl<T: DeserializeOwned, S: Send + Sync> axum::extract::FromRequestParts<S> for QueryParams<T> {
+    type Rejection = ApiError;
+
+    async fn from_request_parts(
+        parts: &mut axum::http::request::Parts,
+        _: &S,
+    ) -> Result<Self, Self::Rejection> {
+        axum::extract::Query::<T>::try_from_uri(&parts.uri)
+            .map(|q| QueryParams(q.0))
+            .map_err(|e| {
+                let message = e.body_text();
+                let message = message.trim_start_matches("Failed to deserialize query string: ");
+                let field = unknown_field(message).unwrap_or("query").to_string();
+                ApiError::Validation(vec![FieldError::new(field, message.to_string())])
+            })
+    }
+}
+
+/// A numeric id in the path; anything else is a 404.
+pub struct Id(pub i64);
+
+impl<S: Send + Sync> axum::extract::FromRequestParts<S> for Id {
+    type Rejection = ApiError;
+
+    async fn from_request_parts(
+        parts: &mut axum::http::request::Parts,
+        state: &S,
+    ) -> Result<Self, Self::Rejection> {
+        let axum::extract::Path(raw) =
+            axum::extract::Path::<String>::from_request_parts(parts, state)
+                .await
+                .map_err(|_| ApiError::NotFound("resource"))?;
+        raw.parse()
+            .map(Id)
+            .map_err(|_| ApiError::NotFound("resource"))
+    }
+}

@@ -1,0 +1,156 @@
+//! `/v1/fits/{id}` and the participant's `history` and `changes`.
+
+use super::extract::{Id, QueryParams};
+use super::{ApiError, AppState, FieldError, with_etag};
+use crate::analysis::report::FitReport;
+use crate::analysis::tracking::{Series, Visit, changes};
+use crate::model::Circulation;
+use crate::store;
+use axum::Router;
+use axum::extract::State;
+use axum::http::HeaderMap;
+use axum::response::Response;
+use axum::routing::get;
+use serde::{Deserialize, Serialize};
+
+pub fn router() -> Router<AppState> {
+    Router::new()
+        .route("/v1/fits/{id}", get(show))
+        .route("/v1/participants/{id}/history", get(history))
+        .route("/v1/participants/{id}/changes", get(participant_changes))
+}
+
+#[derive(Serialize)]
+struct FitView {
+    id: i64,
+    job_id: i64,
+    measurement_id: i64,
+    #[serde(flatten)]
+    report: FitReport,
+    created_at: String,
+}
+
+async fn show(
+    State(state): State<AppState>,
+    headers: HeaderMap,
+    Id(id): Id,
+) -> Result<Response, ApiError> {
+    let row = store::measurements::fit(&state.pool, id)
+        .await?
+        .ok_or(ApiError::NotFound("fit"))?;
+    let report: FitReport = serde_json::from_str(&row.result).map_err(anyhow::Error::from)?;
+    Ok(with_etag(
+        &headers,
+        &FitView {
+            id: row.id,
+            job_id: row.job_id,
+            measurement_id: row.measurement_id,
+            report,
+            created_at: row.created_at,
+        },
+    ))
+}
+
+/// Optional filters of the tracking views.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SeriesQuery {
+    model: Option<Circulation>,
+    pressure_kind: Option<String>,
+}
+
+/// The participant's fitted visits grouped by model and pressure kind, in visit order
+/// (by date, undated visits after dated ones, then by upload).
+async fn series(
+    state: &AppState,
+    participant_id: i64,
+    q: &SeriesQuery,
+) -> Result<Vec<Series>, ApiError> {
+    store::participants::get(&state.pool, participant_id)
+        .await?
+        .ok_or(ApiError::NotFound("participant"))?;
+    if let Some(k) = &q.pressure_kind
+        && !matches!(k.as_str(), "carotid" | "finger" | "aortic")
+    {
+        return Err(ApiError::Validation(vec![FieldError::new(
+            "pressure_kind",
+            "must be carotid, finger or aortic",
+        )]));
+    }
+    let rows = store::measurements::participant_fits(&state.pool, participant_id).await?;
+    let mut out: Vec<Series> = Vec::new();
+    for row in rows {
+        let model: Circulation = row.model.parse().map_err(|e: String| anyhow::anyhow!(e))?;
+        if q.model.is_some_and(|m| m != model)
+            || q.pressure_kind
+                .as_ref()
+                .is_some_and(|k| *k != row.pressure_kind)
+        {
+            continue;
+        }
+        let report: FitReport = serde_json::from_str(&row.result).map_err(anyhow::Error::from)?;
+        let visit = Visit::new(
+            row.measurement_id,
+            row.fit_id,
+            row.measured_on,
+            row.day_label,
+            &report,
+        );
+        match out
+            .iter_mut()
+            .find(|s| s.model == model && s.pressure_kind == row.pressure_kind)
+        {
+            Some(s) => s.visits.push(visit),
+            None => out.push(Series {
+                model,
+                pressure_kind: row.pressure_kind,
+                visits: vec![visit],
+            }),
+        }
+    }
+    Ok(out)
+}
+
+#[derive(Serialize)]
+struct HistoryView {
+    participant_id: i64,
+    series: Vec<Series>,
+}
+
+async fn history(
+    State(state): State<AppState>,
+    headers: HeaderMap,
+    Id(id): Id,
+    QueryParams(q): QueryParams<SeriesQuery>,
+) -> Result<Response, ApiError> {
+    let series = series(&state, id, &q).await?;
+    Ok(with_etag(
+        &headers,
+        &HistoryView {
+            participant_id: id,
+            series,
+        },
+    ))
+}
+
+#[derive(Serialize)]
+struct ChangesView {
+    participant_id: i64,
+    series: Vec<crate::analysis::tracking::SeriesChanges>,
+}
+
+async fn participant_changes(
+    State(state): State<AppState>,
+    headers: HeaderMap,
+    Id(id): Id,
+    QueryParams(q): QueryParams<SeriesQuery>,
+) -> Result<Response, ApiError> {
+    let series = series(&state, id, &q).await?;
+    Ok(with_etag(
+        &headers,
+        &ChangesView {
+            participant_id: id,
+            series: series.iter().map(changes).collect(),
+        },
+    ))
+}

@@ -1,0 +1,131 @@
+//! `/v1/jobs`: state and progress of fit jobs; cancellation.
+
+use super::extract::{Id, QueryParams};
+use super::{ApiError, AppState, FieldError, Page, Paged, with_etag};
+use crate::store::{self, jobs::Job};
+use axum::extract::State;
+use axum::http::HeaderMap;
+use axum::response::{IntoResponse, Response};
+use axum::routing::get;
+use axum::{Json, Router};
+use serde::{Deserialize, Serialize};
+
+pub fn router() -> Router<AppState> {
+    Router::new()
+        .route("/v1/jobs", get(list))
+        .route("/v1/jobs/{id}", get(show).delete(cancel))
+}
+
+#[derive(Serialize)]
+struct Progress {
+    fits_done: i64,
+    fits_planned: i64,
+}
+
+#[derive(Serialize)]
+struct JobView {
+    id: i64,
+    measurement_id: i64,
+    model: String,
+    state: String,
+    progress: Progress,
+    attempts: i64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    error: Option<String>,
+    /// The result, once the job succeeded.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    fit: Option<String>,
+    created_at: String,
+    started_at: Option<String>,
+    finished_at: Option<String>,
+    updated_at: String,
+}
+
+async fn view(state: &AppState, job: Job) -> Result<JobView, ApiError> {
+    let fit = store::jobs::fit_id(&state.pool, job.id)
+        .await?
+        .map(|id| format!("/v1/fits/{id}"));
+    Ok(JobView {
+        id: job.id,
+        measurement_id: job.measurement_id,
+        model: job.model,
+        state: job.state,
+        progress: Progress {
+            fits_done: job.fits_done,
+            fits_planned: job.fits_planned,
+        },
+        attempts: job.attempts,
+        error: job.error,
+        fit,
+        created_at: job.created_at,
+        started_at: job.started_at,
+        finished_at: job.finished_at,
+        updated_at: job.updated_at,
+    })
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ListQuery {
+    after: Option<i64>,
+    limit: Option<i64>,
+    updated_since: Option<String>,
+    state: Option<String>,
+    measurement_id: Option<i64>,
+}
+
+async fn list(
+    State(state): State<AppState>,
+    QueryParams(q): QueryParams<ListQuery>,
+) -> Result<Response, ApiError> {
+    if let Some(s) = &q.state
+        && !matches!(
+            s.as_str(),
+            "queued" | "running" | "succeeded" | "failed" | "cancelled"
+        )
+    {
+        return Err(ApiError::Validation(vec![FieldError::new(
+            "state",
+            "must be queued, running, succeeded, failed or cancelled",
+        )]));
+    }
+    let page = Page {
+        after: q.after,
+        limit: q.limit,
+        updated_since: q.updated_since,
+    };
+    let limit = page.limit()?;
+    let jobs = store::jobs::list(
+        &state.pool,
+        page.after.unwrap_or(0),
+        limit,
+        q.state.as_deref(),
+        q.measurement_id,
+        page.updated_since()?,
+    )
+    .await?;
+    let mut items = Vec::with_capacity(jobs.len());
+    for job in jobs {
+        items.push(view(&state, job).await?);
+    }
+    Ok(Json(Paged::new(items, limit, |j| j.id)).into_response())
+}
+
+async fn show(
+    State(state): State<AppState>,
+    headers: HeaderMap,
+    Id(id): Id,
+) -> Result<Response, ApiError> {
+    let job = store::jobs::get(&state.pool, id)
+        .await?
+        .ok_or(ApiError::NotFound("job"))?;
+    Ok(with_etag(&headers, &view(&state, job).await?))
+}
+
+/// Cancel a queued or running job; a finished job is returned unchanged.
+async fn cancel(State(state): State<AppState>, Id(id): Id) -> Result<Response, ApiError> {
+    let job = store::jobs::cancel(&state.pool, id)
+        .await?
+        .ok_or(ApiError::NotFound("job"))?;
+    Ok(Json(view(&state, job).await?).into_response())
+}

@@ -1,0 +1,353 @@
+//! `/v1/participants/{id}/measurements` and `/v1/measurements/{id}`: one visit's upload,
+//! validated, stored with its fit jobs in one transaction.
+
+use super::extract::{Body, Id, QueryParams};
+use super::{ApiError, AppState, FieldError, Page, Paged, with_etag};
+use crate::fit::Measurement;
+use crate::ingest::{PreparedVisit, Signal};
+use crate::store::{self, measurements::NewMeasurement};
+use axum::extract::State;
+use axum::http::{HeaderMap, StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use axum::routing::get;
+use axum::{Json, Router};
+use serde::{Deserialize, Serialize};
+
+pub fn router() -> Router<AppState> {
+    Router::new()
+        .route("/v1/participants/{id}/measurements", get(list).post(create))
+        .route("/v1/measurements/{id}", get(show))
+}
+
+/// Samples per waveform given to the fit (the thesis' 100 per cycle).
+pub const FIT_SAMPLES: usize = 100;
+
+#[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+enum BpSource {
+    AbpmAwake,
+    Office,
+}
+
+#[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq, Eq)]
+enum SvSource {
+    #[serde(rename = "4d")]
+    FourD,
+    #[serde(rename = "lvot")]
+    Lvot,
+}
+
+#[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+enum PressureKind {
+    Carotid,
+    Finger,
+    Aortic,
+}
+
+impl PressureKind {
+    fn as_str(self) -> &'static str {
+        match self {
+            PressureKind::Carotid => "carotid",
+            PressureKind::Finger => "finger",
+            PressureKind::Aortic => "aortic",
+        }
+    }
+}
+
+/// One pressure cycle from the systolic upstroke.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PressureInput {
+    kind: PressureKind,
+    samples: Vec<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    sampling_rate_hz: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    times_s: Option<Vec<f64>>,
+}
+
+/// One visit as uploaded.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct MeasurementInput {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    measured_on: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    day_label: Option<String>,
+    weight_kg: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    height_cm: Option<f64>,
+    sbp: f64,
+    dbp: f64,
+    bp_source: BpSource,
+    sv: f64,
+    sv_source: SvSource,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    heart_rate: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    vo2max: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    esv: Option<f64>,
+    pressure: PressureInput,
+    flow: Signal,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    models: Option<Vec<crate::model::Circulation>>,
+}
+
+fn is_date(s: &str) -> bool {
+    let b = s.as_bytes();
+    b.len() == 10
+        && b[4] == b'-'
+        && b[7] == b'-'
+        && b.iter()
+            .enumerate()
+            .all(|(i, c)| i == 4 || i == 7 || c.is_ascii_digit())
+        && (1..=12).contains(&s[5..7].parse::<u32>().unwrap_or(0))
+        && (1..=31).contains(&s[8..10].parse::<u32>().unwrap_or(0))
+}
+
+/// Validate an upload; every problem is reported at once.
+fn prepare(input: &MeasurementInput, participant_height: f64) -> Result<PreparedVisit, ApiError> {
+    let mut errors = Vec::new();
+    let mut range = |field: &str, v: f64, lo: f64, hi: f64, unit: &str| {
+        if !(v.is_finite() && (lo..=hi).contains(&v)) {
+            errors.push(FieldError::new(
+                field,
+                format!("{v} {unit} is outside {lo}–{hi} {unit}"),
+            ));
+        }
+    };
+    range("weight_kg", input.weight_kg, 2.0, 400.0, "kg");
+    if let Some(h) = input.height_cm {
+        range("height_cm", h, 50.0, 250.0, "cm");
+    }
+    range("sbp", input.sbp, 40.0, 300.0, "mmHg");
+    range("dbp", input.dbp, 20.0, 200.0, "mmHg");
+    if let Some(hr) = input.heart_rate {
+        range("heart_rate", hr, 20.0, 250.0, "bpm");
+    }
+    if let Some(v) = input.vo2max {
+        range("vo2max", v, 5.0, 100.0, "mL/kg/min");
+    }
+    if let Some(v) = input.esv {
+        range("esv", v, 1.0, 500.0, "mL");
+    }
+    if !(input.sv.is_finite() && input.sv > 0.0) {
+        errors.push(FieldError::new(
+            "sv",
+            format!("stroke volume must be positive, got {}", input.sv),
+        ));
+    } else {
+        range("sv", input.sv, 1.0, 300.0, "mL");
+    }
+    if input.sbp.is_finite() && input.dbp.is_finite() && input.sbp <= input.dbp {
+        errors.push(FieldError::new(
+            "sbp",
+            format!(
+                "systolic pressure {} must exceed diastolic {}",
+                input.sbp, input.dbp
+            ),
+        ));
+    }
+    if input.measured_on.is_none() && input.day_label.is_none() {
+        errors.push(FieldError::new(
+            "measured_on",
+            "give measured_on (YYYY-MM-DD) or day_label",
+        ));
+    }
+    if let Some(d) = &input.measured_on
+        && !is_date(d)
+    {
+        errors.push(FieldError::new(
+            "measured_on",
+            format!("`{d}` is not a date of the form YYYY-MM-DD"),
+        ));
+    }
+    if input
+        .day_label
+        .as_ref()
+        .is_some_and(|l| l.is_empty() || l.len() > 100)
+    {
+        errors.push(FieldError::new("day_label", "must be 1 to 100 characters"));
+    }
+    if input.models.as_ref().is_some_and(|m| m.is_empty()) {
+        errors.push(FieldError::new(
+            "models",
+            "name at least one model, or leave it out for both",
+        ));
+    }
+    let pressure = Signal {
+        samples: input.pressure.samples.clone(),
+        sampling_rate_hz: input.pressure.sampling_rate_hz,
+        times_s: input.pressure.times_s.clone(),
+    };
+    for (prefix, signal) in [("pressure", &pressure), ("flow", &input.flow)] {
+        for issue in signal.issues() {
+            errors.push(FieldError::new(
+                format!("{prefix}.{}", issue.field),
+                issue.message,
+            ));
+        }
+    }
+    if errors.is_empty() {
+        let period = pressure.duration();
+        if !(0.25..=3.0).contains(&period) {
+            errors.push(FieldError::new(
+                "pressure",
+                format!("the cycle lasts {period:.3} s; one heart cycle of 0.25–3 s is expected"),
+            ));
+        }
+    }
+    if !errors.is_empty() {
+        return Err(ApiError::Validation(errors));
+    }
+    let measurement = Measurement {
+        period: pressure.duration(),
+        pressure: pressure.resample(FIT_SAMPLES),
+        flow: input.flow.resample(FIT_SAMPLES),
+        sbp: input.sbp,
+        dbp: input.dbp,
+        sv: input.sv,
+        height_cm: input.height_cm.unwrap_or(participant_height),
+        weight_kg: input.weight_kg,
+    };
+    measurement
+        .validate()
+        .map_err(|e| ApiError::Validation(vec![FieldError::new(e.field, e.reason)]))?;
+    Ok(PreparedVisit {
+        measurement,
+        esv: input.esv,
+    })
+}
+
+/// A measurement as returned.
+#[derive(Serialize)]
+struct MeasurementView {
+    id: i64,
+    participant_id: i64,
+    measured_on: Option<String>,
+    day_label: Option<String>,
+    pressure_kind: String,
+    /// The upload as accepted.
+    input: serde_json::Value,
+    /// Heart period used, s.
+    period: f64,
+    /// Body surface area used, m².
+    bsa: f64,
+    jobs: Vec<JobLink>,
+    created_at: String,
+    updated_at: String,
+}
+
+#[derive(Serialize)]
+struct JobLink {
+    id: i64,
+    href: String,
+}
+
+fn view(
+    row: store::measurements::MeasurementRow,
+    jobs: Vec<i64>,
+) -> Result<MeasurementView, ApiError> {
+    let prepared: PreparedVisit =
+        serde_json::from_str(&row.prepared).map_err(anyhow::Error::from)?;
+    Ok(MeasurementView {
+        id: row.id,
+        participant_id: row.participant_id,
+        measured_on: row.measured_on,
+        day_label: row.day_label,
+        pressure_kind: row.pressure_kind,
+        input: serde_json::from_str(&row.input).map_err(anyhow::Error::from)?,
+        period: prepared.measurement.period,
+        bsa: prepared.measurement.bsa(),
+        jobs: jobs
+            .into_iter()
+            .map(|id| JobLink {
+                id,
+                href: format!("/v1/jobs/{id}"),
+            })
+            .collect(),
+        created_at: row.created_at,
+        updated_at: row.updated_at,
+    })
+}
+
+async fn create(
+    State(state): State<AppState>,
+    Id(participant_id): Id,
+    Body(input): Body<MeasurementInput>,
+) -> Result<Response, ApiError> {
+    let participant = store::participants::get(&state.pool, participant_id)
+        .await?
+        .ok_or(ApiError::NotFound("participant"))?;
+    let prepared = prepare(&input, participant.height_cm)?;
+    let models: Vec<&str> = match &input.models {
+        Some(m) => {
+            let mut v: Vec<&str> = m.iter().map(|c| c.as_str()).collect();
+            v.dedup();
+            v
+        }
+        None => vec!["open", "closed"],
+    };
+    let queued = store::jobs::queued(&state.pool).await?;
+    if queued + models.len() as i64 > state.config.queue_limit {
+        return Err(ApiError::QueueFull);
+    }
+    let new = NewMeasurement {
+        participant_id,
+        measured_on: input.measured_on.as_deref(),
+        day_label: input.day_label.as_deref(),
+        pressure_kind: input.pressure.kind.as_str(),
+        input: serde_json::to_string(&input).map_err(anyhow::Error::from)?,
+        prepared: serde_json::to_string(&prepared).map_err(anyhow::Error::from)?,
+        models,
+        fits_planned: state.config.fits_per_job,
+    };
+    let (row, jobs) = store::measurements::insert_with_jobs(&state.pool, &new).await?;
+    state.wake.notify_one();
+    let location = format!("/v1/measurements/{}", row.id);
+    Ok((
+        StatusCode::CREATED,
+        [(header::LOCATION, location)],
+        Json(view(row, jobs)?),
+    )
+        .into_response())
+}
+
+async fn list(
+    State(state): State<AppState>,
+    Id(participant_id): Id,
+    QueryParams(page): QueryParams<Page>,
+) -> Result<Response, ApiError> {
+    store::participants::get(&state.pool, participant_id)
+        .await?
+        .ok_or(ApiError::NotFound("participant"))?;
+    let limit = page.limit()?;
+    let rows = store::measurements::for_participant(
+        &state.pool,
+        participant_id,
+        page.after.unwrap_or(0),
+        limit,
+        page.updated_since()?,
+    )
+    .await?;
+    let mut items = Vec::with_capacity(rows.len());
+    for row in rows {
+        let jobs = store::measurements::job_ids(&state.pool, row.id).await?;
+        items.push(view(row, jobs)?);
+    }
+    Ok(Json(Paged::new(items, limit, |m| m.id)).into_response())
+}
+
+async fn show(
+    State(state): State<AppState>,
+    headers: HeaderMap,
+    Id(id): Id,
+) -> Result<Response, ApiError> {
+    let row = store::measurements::get(&state.pool, id)
+        .await?
+        .ok_or(ApiError::NotFound("measurement"))?;
+    let jobs = store::measurements::job_ids(&state.pool, id).await?;
+    Ok(with_etag(&headers, &view(row, jobs)?))
+}

@@ -1,0 +1,256 @@
+//! The HTTP API (axum): one router per resource, merged; API-key authentication;
+//! problem+json errors; ETags on single resources.
+
+mod error;
+mod extract;
+mod fits;
+mod jobs;
+mod measurements;
+mod meta;
+mod participants;
+mod simulate;
+
+pub use error::{ApiError, FieldError};
+
+use crate::jobs::WorkerMetrics;
+use crate::store::keys::Role;
+use axum::Router;
+use axum::extract::{DefaultBodyLimit, Request, State};
+use axum::http::{HeaderMap, HeaderValue, Method, StatusCode, header};
+use axum::middleware::{self, Next};
+use axum::response::{IntoResponse, Response};
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+use sqlx::SqlitePool;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use tokio::sync::Notify;
+
+/// Settings the handlers need.
+#[derive(Clone, Debug)]
+pub struct ApiConfig {
+    /// Largest accepted body, bytes.
+    pub body_limit: usize,
+    /// Most queued jobs before uploads are refused with 503.
+    pub queue_limit: i64,
+    /// Fits one job runs (for progress).
+    pub fits_per_job: i64,
+}
+
+/// Request counters for `/metrics`.
+#[derive(Debug, Default)]
+pub struct RequestMetrics {
+    /// Responses by status class: 1xx … 5xx.
+    pub by_class: [AtomicU64; 5],
+}
+
+/// Shared state of every handler.
+#[derive(Clone)]
+pub struct AppState {
+    /// Database.
+    pub pool: SqlitePool,
+    /// Settings.
+    pub config: Arc<ApiConfig>,
+    /// Wakes the fit worker.
+    pub wake: Arc<Notify>,
+    /// Worker counters.
+    pub worker_metrics: Arc<WorkerMetrics>,
+    /// Request counters.
+    pub request_metrics: Arc<RequestMetrics>,
+}
+
+/// The whole application router.
+pub fn router(state: AppState) -> Router {
+    let v1 = Router::new()
+        .merge(participants::router())
+        .merge(measurements::router())
+        .merge(jobs::router())
+        .merge(fits::router())
+        .merge(simulate::router())
+        .layer(middleware::from_fn_with_state(state.clone(), authenticate));
+    Router::new()
+        .merge(meta::router())
+        .merge(v1)
+        .layer(DefaultBodyLimit::max(state.config.body_limit))
+        .layer(middleware::from_fn_with_state(state.clone(), observe))
+        .with_state(state)
+}
+
+/// Every `/v1` request needs a key: GET and HEAD need `read`, everything else `write`.
+async fn authenticate(
+    State(state): State<AppState>,
+    req: Request,
+    next: Next,
+) -> Result<Response, ApiError> {
+    let token = req
+        .headers()
+        .get(header::AUTHORIZATION)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.strip_prefix("Bearer "))
+        .map(str::trim)
+        .ok_or(ApiError::Unauthorized)?;
+    let role = crate::store::keys::role_of(&state.pool, token)
+        .await?
+        .ok_or(ApiError::Unauthorized)?;
+    let needed = if matches!(*req.method(), Method::GET | Method::HEAD) {
+        Role::Read
+    } else {
+        Role::Write
+    };
+    if role < needed {
+        return Err(ApiError::Forbidden);
+    }
+    Ok(next.run(req).await)
+}
+
+static REQUEST_IDS: AtomicU64 = AtomicU64::new(1);
+
+/// A request id for the logs and the `x-request-id` header, and status counters. Logs
+/// carry method, path, status and duration only: no bodies, no keys.
+async fn observe(State(state): State<AppState>, req: Request, next: Next) -> Response {
+    let id = req
+        .headers()
+        .get("x-request-id")
+        .and_then(|v| v.to_str().ok())
+        .filter(|v| v.len() <= 64 && v.chars().all(|c| c.is_ascii_alphanumeric() || c == '-'))
+        .map(str::to_string)
+        .unwrap_or_else(|| format!("r{}", REQUEST_IDS.fetch_add(1, Ordering::Relaxed)));
+    let method = req.method().clone();
+    let path = req.uri().path().to_string();
+    let started = std::time::Instant::now();
+    let mut response = next.run(req).await;
+    let status = response.status().as_u16();
+    let class = (status / 100).clamp(1, 5) as usize - 1;
+    state.request_metrics.by_class[class].fetch_add(1, Ordering::Relaxed);
+    tracing::info!(
+        request_id = %id, %method, %path, status,
+        millis = started.elapsed().as_millis() as u64, "request"
+    );
+    if let Ok(v) = HeaderValue::from_str(&id) {
+        response.headers_mut().insert("x-request-id", v);
+    }
+    response
+}
+
+/// Cursor pagination shared by the lists: items with id > `after`, at most `limit`
+/// (default 50, at most 500), changed at or after `updated_since` (RFC 3339).
+#[derive(Clone, Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Page {
+    /// Last id of the previous page.
+    pub after: Option<i64>,
+    /// Page size.
+    pub limit: Option<i64>,
+    /// Only items changed at or after this time.
+    pub updated_since: Option<String>,
+}
+
+impl Page {
+    fn limit(&self) -> Result<i64, ApiError> {
+        match self.limit {
+            None => Ok(50),
+            Some(l) if (1..=500).contains(&l) => Ok(l),
+            Some(l) => Err(ApiError::Validation(vec![FieldError::new(
+                "limit",
+                format!("must be between 1 and 500, got {l}"),
+            )])),
+        }
+    }
+
+    fn updated_since(&self) -> Result<Option<&str>, ApiError> {
+        match self.updated_since.as_deref() {
+            None => Ok(None),
+            Some(t) if looks_like_rfc3339(t) => Ok(Some(t)),
+            Some(t) => Err(ApiError::Validation(vec![FieldError::new(
+                "updated_since",
+                format!("expected an RFC 3339 UTC time such as 2026-01-31T12:00:00Z, got `{t}`"),
+            )])),
+        }
+    }
+}
+
+fn looks_like_rfc3339(t: &str) -> bool {
+    let b = t.as_bytes();
+    b.len() >= 20
+        && b[4] == b'-'
+        && b[7] == b'-'
+        && b[10] == b'T'
+        && b[13] == b':'
+        && b[16] == b':'
+        && t.ends_with('Z')
+        && b.iter().enumerate().all(|(i, c)| {
+            matches!(i, 4 | 7 | 10 | 13 | 16) || c.is_ascii_digit() || *c == b'.' || *c == b'Z'
+        })
+}
+
+/// A page of items with the cursor of the next page.
+#[derive(Serialize)]
+pub struct Paged<T> {
+    /// Items in id order.
+    pub items: Vec<T>,
+    /// `after` for the next page, absent on the last page.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub next_after: Option<i64>,
+}
+
+impl<T> Paged<T> {
+    fn new(items: Vec<T>, limit: i64, id: impl Fn(&T) -> i64) -> Self {
+        let next_after = (items.len() as i64 == limit)
+            .then(|| items.last().map(&id))
+            .flatten();
+        Paged { items, next_after }
+    }
+}
+
+/// A JSON response with a strong ETag; 304 when `If-None-Match` matches.
+pub fn with_etag<T: Serialize>(headers: &HeaderMap, value: &T) -> Response {
+    let body = match serde_json::to_vec(value) {
+        Ok(b) => b,
+        Err(e) => return ApiError::Internal(e.into()).into_response(),
+    };
+    let tag = format!("\"{}\"", &hex::encode(Sha256::digest(&body))[..32]);
+    let matches = headers
+        .get(header::IF_NONE_MATCH)
+        .and_then(|v| v.to_str().ok())
+        .is_some_and(|v| v.split(',').any(|t| t.trim() == tag || t.trim() == "*"));
+    let etag = HeaderValue::from_str(&tag).expect("hex is a valid header value");
+    if matches {
+        return (StatusCode::NOT_MODIFIED, [(header::ETAG, etag)]).into_response();
+    }
+    (
+        StatusCode::OK,
+        [
+            (header::ETAG, etag),
+            (
+                header::CONTENT_TYPE,
+                HeaderValue::from_static("application/json"),
+            ),
+        ],
+        body,
+    )
+        .into_response()
+}
+
+/// Every route of the router, as (method, path) — kept in step with `openapi.yaml` by a
+/// test.
+pub const ROUTES: &[(&str, &str)] = &[
+    ("get", "/healthz"),
+    ("get", "/readyz"),
+    ("get", "/metrics"),
+    ("get", "/openapi.yaml"),
+    ("get", "/v1/participants"),
+    ("post", "/v1/participants"),
+    ("get", "/v1/participants/{id}"),
+    ("patch", "/v1/participants/{id}"),
+    ("delete", "/v1/participants/{id}"),
+    ("get", "/v1/participants/{id}/measurements"),
+    ("post", "/v1/participants/{id}/measurements"),
+    ("get", "/v1/participants/{id}/history"),
+    ("get", "/v1/participants/{id}/changes"),
+    ("get", "/v1/measurements/{id}"),
+    ("get", "/v1/jobs"),
+    ("get", "/v1/jobs/{id}"),
+    ("delete", "/v1/jobs/{id}"),
+    ("get", "/v1/fits/{id}"),
+    ("post", "/v1/simulate"),
+];

@@ -1,0 +1,188 @@
+//! `/v1/participants`: create, list, get, update, delete.
+
+use super::extract::{Body, Id, QueryParams};
+use super::{ApiError, AppState, FieldError, Page, Paged, with_etag};
+use crate::store::{self, participants::NewParticipant};
+use axum::extract::State;
+use axum::http::{HeaderMap, StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use axum::routing::get;
+use axum::{Json, Router};
+use serde::Deserialize;
+
+pub fn router() -> Router<AppState> {
+    Router::new()
+        .route("/v1/participants", get(list).post(create))
+        .route(
+            "/v1/participants/{id}",
+            get(show).patch(update).delete(remove),
+        )
+}
+
+/// A participant as sent by a client.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ParticipantInput {
+    external_id: String,
+    sex: String,
+    birth_year: i64,
+    height_cm: f64,
+    #[serde(default)]
+    cohort: Option<String>,
+}
+
+/// Fields to change; absent ones stay.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ParticipantPatch {
+    external_id: Option<String>,
+    sex: Option<String>,
+    birth_year: Option<i64>,
+    height_cm: Option<f64>,
+    cohort: Option<Option<String>>,
+}
+
+fn validate(p: &NewParticipant) -> Result<(), ApiError> {
+    let mut errors = Vec::new();
+    if p.external_id.trim().is_empty() || p.external_id.len() > 100 {
+        errors.push(FieldError::new(
+            "external_id",
+            "must be 1 to 100 characters",
+        ));
+    }
+    if !matches!(p.sex.as_str(), "female" | "male" | "other") {
+        errors.push(FieldError::new(
+            "sex",
+            "must be `female`, `male` or `other`",
+        ));
+    }
+    if !(1900..=2100).contains(&p.birth_year) {
+        errors.push(FieldError::new(
+            "birth_year",
+            format!("{} is not a plausible year of birth", p.birth_year),
+        ));
+    }
+    if !(p.height_cm.is_finite() && (50.0..=250.0).contains(&p.height_cm)) {
+        errors.push(FieldError::new(
+            "height_cm",
+            format!("{} cm is outside 50–250 cm", p.height_cm),
+        ));
+    }
+    if p.cohort.as_ref().is_some_and(|c| c.len() > 100) {
+        errors.push(FieldError::new("cohort", "must be at most 100 characters"));
+    }
+    if errors.is_empty() {
+        Ok(())
+    } else {
+        Err(ApiError::Validation(errors))
+    }
+}
+
+fn taken(external_id: &str) -> ApiError {
+    ApiError::Conflict(format!(
+        "a participant with external_id `{external_id}` exists"
+    ))
+}
+
+async fn create(
+    State(state): State<AppState>,
+    Body(input): Body<ParticipantInput>,
+) -> Result<Response, ApiError> {
+    let new = NewParticipant {
+        external_id: input.external_id,
+        sex: input.sex,
+        birth_year: input.birth_year,
+        height_cm: input.height_cm,
+        cohort: input.cohort,
+    };
+    validate(&new)?;
+    let p = store::participants::insert(&state.pool, &new)
+        .await
+        .map_err(|e| {
+            if store::is_unique_violation(&e) {
+                taken(&new.external_id)
+            } else {
+                e.into()
+            }
+        })?;
+    let location = format!("/v1/participants/{}", p.id);
+    Ok((StatusCode::CREATED, [(header::LOCATION, location)], Json(p)).into_response())
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ListQuery {
+    after: Option<i64>,
+    limit: Option<i64>,
+    updated_since: Option<String>,
+    cohort: Option<String>,
+}
+
+async fn list(
+    State(state): State<AppState>,
+    QueryParams(q): QueryParams<ListQuery>,
+) -> Result<Response, ApiError> {
+    let page = Page {
+        after: q.after,
+        limit: q.limit,
+        updated_since: q.updated_since,
+    };
+    let limit = page.limit()?;
+    let items = store::participants::list(
+        &state.pool,
+        page.after.unwrap_or(0),
+        limit,
+        page.updated_since()?,
+        q.cohort.as_deref(),
+    )
+    .await?;
+    Ok(Json(Paged::new(items, limit, |p| p.id)).into_response())
+}
+
+async fn show(
+    State(state): State<AppState>,
+    headers: HeaderMap,
+    Id(id): Id,
+) -> Result<Response, ApiError> {
+    let p = store::participants::get(&state.pool, id)
+        .await?
+        .ok_or(ApiError::NotFound("participant"))?;
+    Ok(with_etag(&headers, &p))
+}
+
+async fn update(
+    State(state): State<AppState>,
+    Id(id): Id,
+    Body(patch): Body<ParticipantPatch>,
+) -> Result<Response, ApiError> {
+    let current = store::participants::get(&state.pool, id)
+        .await?
+        .ok_or(ApiError::NotFound("participant"))?;
+    let new = NewParticipant {
+        external_id: patch.external_id.unwrap_or(current.external_id),
+        sex: patch.sex.unwrap_or(current.sex),
+        birth_year: patch.birth_year.unwrap_or(current.birth_year),
+        height_cm: patch.height_cm.unwrap_or(current.height_cm),
+        cohort: patch.cohort.unwrap_or(current.cohort),
+    };
+    validate(&new)?;
+    let p = store::participants::update(&state.pool, id, &new)
+        .await
+        .map_err(|e| {
+            if store::is_unique_violation(&e) {
+                taken(&new.external_id)
+            } else {
+                e.into()
+            }
+        })?
+        .ok_or(ApiError::NotFound("participant"))?;
+    Ok(Json(p).into_response())
+}
+
+async fn remove(State(state): State<AppState>, Id(id): Id) -> Result<StatusCode, ApiError> {
+    if store::participants::delete(&state.pool, id).await? {
+        Ok(StatusCode::NO_CONTENT)
+    } else {
+        Err(ApiError::NotFound("participant"))
+    }
+}

@@ -1,0 +1,187 @@
+//! Turning uploaded signals into the single uniform cycle the fits use.
+//!
+//! This slice handles ready single cycles: a pressure and a flow cycle, each starting at
+//! the systolic upstroke, given as samples at a sampling rate or at explicit times. Both
+//! are resampled by periodic linear interpolation onto one uniform grid over the heart
+//! period; the flow cycle is stretched to the pressure's period (thesis chapter 7,
+//! "Pressure and flow waveform alignment").
+
+use serde::{Deserialize, Serialize};
+
+/// One uploaded signal over one cycle.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Signal {
+    /// Values (pressure in mmHg, flow in mL/s).
+    pub samples: Vec<f64>,
+    /// Sampling rate, Hz (uniform samples from t = 0).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sampling_rate_hz: Option<f64>,
+    /// Explicit sample times, s, strictly increasing from the cycle start.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub times_s: Option<Vec<f64>>,
+}
+
+/// A problem with one signal, with the JSON path of the offending part.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SignalIssue {
+    /// Path relative to the signal, e.g. `samples[3]` or `times_s`.
+    pub field: String,
+    /// What is wrong.
+    pub message: String,
+}
+
+/// Fewest samples a cycle may have.
+pub const MIN_SAMPLES_PER_CYCLE: usize = 20;
+
+impl Signal {
+    /// Check the signal; every problem found is listed.
+    pub fn issues(&self) -> Vec<SignalIssue> {
+        let mut out = Vec::new();
+        let mut push = |field: String, message: String| out.push(SignalIssue { field, message });
+        if self.samples.len() < MIN_SAMPLES_PER_CYCLE {
+            push(
+                "samples".into(),
+                format!(
+                    "{} samples; at least {MIN_SAMPLES_PER_CYCLE} per cycle are needed",
+                    self.samples.len()
+                ),
+            );
+        }
+        if let Some(i) = self.samples.iter().position(|v| !v.is_finite()) {
+            push(format!("samples[{i}]"), "must be a finite number".into());
+        }
+        match (&self.sampling_rate_hz, &self.times_s) {
+            (Some(_), Some(_)) => push(
+                "sampling_rate_hz".into(),
+                "give either sampling_rate_hz or times_s, not both".into(),
+            ),
+            (None, None) => push(
+                "sampling_rate_hz".into(),
+                "give sampling_rate_hz or times_s".into(),
+            ),
+            (Some(fs), None) => {
+                if !(fs.is_finite() && *fs > 0.0) {
+                    push(
+                        "sampling_rate_hz".into(),
+                        format!("must be a positive number, got {fs}"),
+                    );
+                }
+            }
+            (None, Some(times)) => {
+                if times.len() != self.samples.len() {
+                    push(
+                        "times_s".into(),
+                        format!(
+                            "{} times for {} samples; the lengths must match",
+                            times.len(),
+                            self.samples.len()
+                        ),
+                    );
+                }
+                if let Some(i) = times.iter().position(|v| !v.is_finite()) {
+                    push(format!("times_s[{i}]"), "must be a finite number".into());
+                } else if let Some(i) = (1..times.len()).find(|&i| times[i] <= times[i - 1]) {
+                    push(
+                        format!("times_s[{i}]"),
+                        "times must be strictly increasing".into(),
+                    );
+                }
+            }
+        }
+        out
+    }
+
+    /// Duration of the cycle, s: N/fs for uniform samples; for explicit times the last
+    /// time plus the mean sample spacing.
+    pub fn duration(&self) -> f64 {
+        match (&self.sampling_rate_hz, &self.times_s) {
+            (Some(fs), _) => self.samples.len() as f64 / fs,
+            (None, Some(t)) => {
+                let n = t.len();
+                t[n - 1] - t[0] + (t[n - 1] - t[0]) / (n - 1) as f64
+            }
+            (None, None) => f64::NAN,
+        }
+    }
+
+    /// The cycle resampled at `n` uniform points over its own duration, by linear
+    /// interpolation on the periodic signal. Call only on a signal without issues.
+    pub fn resample(&self, n: usize) -> Vec<f64> {
+        let m = self.samples.len();
+        let duration = self.duration();
+        let times: Vec<f64> = match &self.times_s {
+            Some(t) => t.iter().map(|v| v - t[0]).collect(),
+            None => (0..m).map(|i| i as f64 * duration / m as f64).collect(),
+        };
+        (0..n)
+            .map(|k| {
+                let t = k as f64 * duration / n as f64;
+                let j = times.partition_point(|&s| s <= t).saturating_sub(1);
+                let (t0, v0) = (times[j], self.samples[j]);
+                let (t1, v1) = if j + 1 < m {
+                    (times[j + 1], self.samples[j + 1])
+                } else {
+                    (duration, self.samples[0])
+                };
+                v0 + (v1 - v0) * (t - t0) / (t1 - t0)
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn resampling_a_sampled_sine_keeps_it_within_interpolation_error() {
+        let n = 200;
+        let fs = 200.0;
+        let signal = Signal {
+            samples: (0..n)
+                .map(|i| (2.0 * std::f64::consts::PI * i as f64 / n as f64).sin())
+                .collect(),
+            sampling_rate_hz: Some(fs),
+            times_s: None,
+        };
+        assert!(signal.issues().is_empty());
+        approx::assert_relative_eq!(signal.duration(), 1.0);
+        let r = signal.resample(64);
+        for (k, v) in r.iter().enumerate() {
+            let want = (2.0 * std::f64::consts::PI * k as f64 / 64.0).sin();
+            assert!((v - want).abs() < 1e-3, "sample {k}: {v} vs {want}");
+        }
+    }
+
+    #[test]
+    fn explicit_times_must_increase_and_match_the_samples() {
+        let s = Signal {
+            samples: vec![1.0; 25],
+            sampling_rate_hz: None,
+            times_s: Some(
+                (0..25)
+                    .map(|i| if i == 7 { 0.0 } else { i as f64 * 0.01 })
+                    .collect(),
+            ),
+        };
+        let issues = s.issues();
+        assert_eq!(issues[0].field, "times_s[7]", "{issues:?}");
+        let s = Signal {
+            samples: vec![1.0; 5],
+            sampling_rate_hz: Some(100.0),
+            times_s: None,
+        };
+        assert!(s.issues()[0].message.contains("at least 20"));
+    }
+}
+
+/// What a job needs from a stored visit: the cycle and cuff data the fit uses, and the
+/// measured end-systolic volume (for the conventional E_max).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PreparedVisit {
+    /// The fit's input.
+    pub measurement: crate::fit::Measurement,
+    /// End-systolic volume, mL, if measured.
+    pub esv: Option<f64>,
+}

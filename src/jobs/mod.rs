@@ -1,0 +1,169 @@
+//! The fit worker: claim a queued job → run paper 2's estimation on the rayon pool →
+//! store the report with the job's success in one transaction.
+//!
+//! Progress (fits done of fits planned) is written as fits complete. A job cancelled
+//! through the API is noticed at the next progress update and its remaining fits are
+//! skipped. On shutdown a running job is stopped the same way and given back to the
+//! queue; after a crash, jobs left `running` are re-queued at start
+//! ([`crate::store::jobs::requeue_running`]), and the UNIQUE job id of a fit keeps a
+//! re-run from storing a second result.
+
+use crate::analysis::report::FitReport;
+use crate::fit::estimate::EstimationOptions;
+use crate::fit::fit_visit_with_progress;
+use crate::ingest::PreparedVisit;
+use crate::model::Circulation;
+use crate::store::{self, jobs::Job};
+use sqlx::SqlitePool;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+use tokio::sync::{Notify, mpsc, oneshot, watch};
+
+/// Counters the worker keeps for `/metrics`.
+#[derive(Debug, Default)]
+pub struct WorkerMetrics {
+    /// Jobs finished successfully.
+    pub jobs_succeeded: AtomicU64,
+    /// Jobs failed.
+    pub jobs_failed: AtomicU64,
+    /// Single fits completed.
+    pub fits_completed: AtomicU64,
+    /// Sum of job durations, ms.
+    pub job_millis: AtomicU64,
+}
+
+/// The worker's shared handles.
+#[derive(Clone)]
+pub struct Worker {
+    /// Database.
+    pub pool: SqlitePool,
+    /// Pool the fits run on.
+    pub threads: Arc<rayon::ThreadPool>,
+    /// Wakes the worker when a job is queued.
+    pub wake: Arc<Notify>,
+    /// Counters.
+    pub metrics: Arc<WorkerMetrics>,
+    /// Name written into `locked_by`.
+    pub name: String,
+    /// Estimation settings.
+    pub options: EstimationOptions,
+}
+
+enum Outcome {
+    Done,
+    Empty,
+}
+
+impl Worker {
+    /// Run until `shutdown` turns true.
+    pub async fn run(self, mut shutdown: watch::Receiver<bool>) {
+        loop {
+            if *shutdown.borrow() {
+                break;
+            }
+            match self.try_execute(&shutdown).await {
+                Ok(Outcome::Done) => continue,
+                Ok(Outcome::Empty) => {}
+                Err(e) => tracing::error!(error = %format!("{e:#}"), "job worker error"),
+            }
+            tokio::select! {
+                _ = self.wake.notified() => {}
+                _ = tokio::time::sleep(Duration::from_millis(500)) => {}
+                _ = shutdown.changed() => {}
+            }
+        }
+    }
+
+    /// Claim and run one job, if any is queued.
+    async fn try_execute(&self, shutdown: &watch::Receiver<bool>) -> anyhow::Result<Outcome> {
+        let Some(job) = store::jobs::claim(&self.pool, &self.name).await? else {
+            return Ok(Outcome::Empty);
+        };
+        let started = Instant::now();
+        tracing::info!(job = job.id, model = %job.model, attempt = job.attempts, "job started");
+        let outcome = self.execute(&job, shutdown.clone()).await;
+        let millis = started.elapsed().as_millis() as u64;
+        match outcome {
+            Ok(JobEnd::Succeeded(report)) => {
+                if store::jobs::succeed(&self.pool, &job, &self.name, &report).await? {
+                    self.metrics.jobs_succeeded.fetch_add(1, Ordering::Relaxed);
+                    self.metrics.job_millis.fetch_add(millis, Ordering::Relaxed);
+                    tracing::info!(job = job.id, millis, "job succeeded");
+                }
+            }
+            Ok(JobEnd::Stopped) => {
+                if *shutdown.borrow() {
+                    store::jobs::release(&self.pool, job.id, &self.name).await?;
+                    tracing::info!(job = job.id, "job handed back to the queue at shutdown");
+                } else {
+                    tracing::info!(job = job.id, "job cancelled");
+                }
+            }
+            Err(reason) => {
+                store::jobs::fail(&self.pool, job.id, &self.name, &reason).await?;
+                self.metrics.jobs_failed.fetch_add(1, Ordering::Relaxed);
+                tracing::warn!(job = job.id, %reason, "job failed");
+            }
+        }
+        Ok(Outcome::Done)
+    }
+
+    async fn execute(&self, job: &Job, shutdown: watch::Receiver<bool>) -> Result<JobEnd, String> {
+        let row = store::measurements::get(&self.pool, job.measurement_id)
+            .await
+            .map_err(|e| format!("cannot load the measurement: {e}"))?
+            .ok_or("the measurement no longer exists")?;
+        let visit: PreparedVisit = serde_json::from_str(&row.prepared)
+            .map_err(|e| format!("stored measurement unreadable: {e}"))?;
+        let circulation: Circulation = job.model.parse()?;
+        let stop = Arc::new(AtomicBool::new(false));
+        let (progress_tx, mut progress_rx) = mpsc::unbounded_channel::<usize>();
+        let (done_tx, mut done_rx) = oneshot::channel();
+        let options = self.options.clone();
+        let stop_flag = stop.clone();
+        self.threads.spawn(move || {
+            let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                let progress = |n: usize| {
+                    let _ = progress_tx.send(n);
+                    !stop_flag.load(Ordering::Relaxed)
+                };
+                fit_visit_with_progress(&visit.measurement, circulation, &options, &progress)
+                    .map(|fit| FitReport::new(&visit.measurement, fit, visit.esv))
+            }));
+            let _ = done_tx.send(result);
+        });
+        let mut shutdown = shutdown;
+        let result = loop {
+            tokio::select! {
+                result = &mut done_rx => break result,
+                Some(n) = progress_rx.recv() => {
+                    self.metrics.fits_completed.fetch_add(1, Ordering::Relaxed);
+                    let _ = store::jobs::progress(&self.pool, job.id, &self.name, n as i64).await;
+                    if !store::jobs::still_running(&self.pool, job.id, &self.name).await.unwrap_or(true) {
+                        stop.store(true, Ordering::Relaxed);
+                    }
+                }
+                _ = shutdown.changed() => stop.store(true, Ordering::Relaxed),
+            }
+        };
+        if stop.load(Ordering::Relaxed) {
+            return Ok(JobEnd::Stopped);
+        }
+        match result {
+            Err(_) => Err("the fit worker stopped unexpectedly".into()),
+            Ok(Err(_panic)) => {
+                Err("internal error in the fit (a panic); the job was stopped".into())
+            }
+            Ok(Ok(Err(e))) => Err(e.to_string()),
+            Ok(Ok(Ok(report))) => serde_json::to_string(&report)
+                .map(JobEnd::Succeeded)
+                .map_err(|e| format!("cannot encode the result: {e}")),
+        }
+    }
+}
+
+enum JobEnd {
+    Succeeded(String),
+    Stopped,
+}

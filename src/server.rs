@@ -1,0 +1,193 @@
+//! Start-up of the service: configuration → database (created and migrated) → re-queue
+//! interrupted jobs → first admin key → fit worker → HTTP server, and graceful shutdown.
+
+use crate::api::{self, ApiConfig, AppState, RequestMetrics};
+use crate::fit::estimate::EstimationOptions;
+use crate::jobs::{Worker, WorkerMetrics};
+use crate::store;
+use anyhow::Context;
+use std::net::SocketAddr;
+use std::sync::Arc;
+use tokio::sync::{Notify, watch};
+use tokio::task::JoinHandle;
+
+/// How the service runs. Every flag also reads an environment variable.
+#[derive(clap::Args, Clone, Debug)]
+pub struct ServeConfig {
+    /// Address to listen on.
+    #[arg(long, env = "HEMOTWIN_ADDR", default_value = "127.0.0.1:8080")]
+    pub addr: SocketAddr,
+    /// SQLite database URL (created if missing).
+    #[arg(
+        long,
+        env = "HEMOTWIN_DATABASE_URL",
+        default_value = "sqlite://hemotwin.db"
+    )]
+    pub database_url: String,
+    /// Threads of the fit pool (default: one per core).
+    #[arg(long, env = "HEMOTWIN_WORKER_THREADS")]
+    pub worker_threads: Option<usize>,
+    /// Most queued jobs; further uploads get 503 with Retry-After.
+    #[arg(long, env = "HEMOTWIN_QUEUE_LIMIT", default_value_t = 1000)]
+    pub queue_limit: i64,
+    /// Largest request body, bytes.
+    #[arg(long, env = "HEMOTWIN_BODY_LIMIT", default_value_t = 8 * 1024 * 1024)]
+    pub body_limit: usize,
+    /// Log format: `text` or `json`.
+    #[arg(long, env = "HEMOTWIN_LOG_FORMAT", default_value = "text", value_parser = ["text", "json"])]
+    pub log_format: String,
+}
+
+/// A started service.
+pub struct Running {
+    /// The address actually bound (useful with port 0).
+    pub addr: SocketAddr,
+    /// The admin key created on first start with an empty database.
+    pub bootstrap_key: Option<String>,
+    shutdown: watch::Sender<bool>,
+    server: JoinHandle<anyhow::Result<()>>,
+    worker: JoinHandle<()>,
+}
+
+impl Running {
+    /// Stop accepting requests, stop the worker (a running job goes back to the queue)
+    /// and wait for both.
+    pub async fn shutdown(self) -> anyhow::Result<()> {
+        let _ = self.shutdown.send(true);
+        self.worker.await.context("worker task")?;
+        self.server.await.context("server task")?
+    }
+
+    /// Wait until the server ends (after a shutdown signal).
+    pub async fn wait(self) -> anyhow::Result<()> {
+        let Running {
+            shutdown,
+            server,
+            worker,
+            ..
+        } = self;
+        let result = server.await.context("server task")?;
+        let _ = shutdown.send(true);
+        worker.await.context("worker task")?;
+        result
+    }
+}
+
+/// Start the service; it runs until [`Running::shutdown`] or `stop` resolves.
+pub async fn start(
+    config: &ServeConfig,
+    stop: impl std::future::Future<Output = ()> + Send + 'static,
+) -> anyhow::Result<Running> {
+    let pool = store::connect(&config.database_url).await?;
+    let requeued = store::jobs::requeue_running(&pool).await?;
+    if requeued > 0 {
+        tracing::info!(
+            requeued,
+            "jobs interrupted by the last shutdown are queued again"
+        );
+    }
+    let bootstrap_key = if store::keys::count(&pool).await? == 0 {
+        Some(
+            store::keys::create(
+                &pool,
+                store::keys::Role::Admin,
+                Some("created at first start"),
+            )
+            .await?,
+        )
+    } else {
+        None
+    };
+    let threads = rayon::ThreadPoolBuilder::new()
+        .num_threads(config.worker_threads.unwrap_or(0))
+        .thread_name(|i| format!("hemotwin-fit-{i}"))
+        .build()
+        .context("cannot start the fit thread pool")?;
+    let wake = Arc::new(Notify::new());
+    let worker_metrics = Arc::new(WorkerMetrics::default());
+    let options = EstimationOptions::default();
+    let fits_per_job = options.scheme.fits() as i64;
+    let (shutdown, shutdown_rx) = watch::channel(false);
+    let worker = Worker {
+        pool: pool.clone(),
+        threads: Arc::new(threads),
+        wake: wake.clone(),
+        metrics: worker_metrics.clone(),
+        name: format!("worker-{}", std::process::id()),
+        options,
+    };
+    let worker = tokio::spawn(worker.run(shutdown_rx.clone()));
+    let state = AppState {
+        pool,
+        config: Arc::new(ApiConfig {
+            body_limit: config.body_limit,
+            queue_limit: config.queue_limit,
+            fits_per_job,
+        }),
+        wake,
+        worker_metrics,
+        request_metrics: Arc::new(RequestMetrics::default()),
+    };
+    let listener = tokio::net::TcpListener::bind(config.addr)
+        .await
+        .with_context(|| format!("cannot listen on {}", config.addr))?;
+    let addr = listener.local_addr()?;
+    let mut server_stop = shutdown_rx;
+    let stop_sender = shutdown.clone();
+    tokio::spawn(async move {
+        stop.await;
+        let _ = stop_sender.send(true);
+    });
+    let server = tokio::spawn(async move {
+        axum::serve(listener, api::router(state))
+            .with_graceful_shutdown(async move {
+                let _ = server_stop.wait_for(|stopped| *stopped).await;
+            })
+            .await
+            .context("server error")
+    });
+    tracing::info!(%addr, "hemotwin listening");
+    Ok(Running {
+        addr,
+        bootstrap_key,
+        shutdown,
+        server,
+        worker,
+    })
+}
+
+/// SIGTERM or Ctrl-C.
+pub async fn termination_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! {
+        _ = ctrl_c => {}
+        _ = term => {}
+    }
+}
+
+/// Set up logging: `text` for people, `json` for collectors; `RUST_LOG` filters.
+pub fn init_logging(format: &str) {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,sqlx=warn"));
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr);
+    if format == "json" {
+        builder.json().init();
+    } else {
+        builder.init();
+    }
+}

@@ -1,0 +1,246 @@
+//! The job queue: rows claimed atomically, finished only by their claimant.
+
+use crate::now;
+use serde::{Deserialize, Serialize};
+use sqlx::{FromRow, SqlitePool};
+
+/// A stored job.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, FromRow)]
+pub struct Job {
+    /// Id.
+    pub id: i64,
+    /// The measurement it fits.
+    pub measurement_id: i64,
+    /// `open` or `closed`.
+    pub model: String,
+    /// `queued`, `running`, `succeeded`, `failed` or `cancelled`.
+    pub state: String,
+    /// Fits finished.
+    pub fits_done: i64,
+    /// Fits planned.
+    pub fits_planned: i64,
+    /// Times it was started.
+    pub attempts: i64,
+    /// Why it failed.
+    pub error: Option<String>,
+    /// Creation time.
+    pub created_at: String,
+    /// Start of the latest attempt.
+    pub started_at: Option<String>,
+    /// End time.
+    pub finished_at: Option<String>,
+    /// Last change.
+    pub updated_at: String,
+}
+
+/// The columns of [`Job`].
+macro_rules! columns {
+    () => {
+        "id, measurement_id, model, state, fits_done, fits_planned, attempts, error, \
+         created_at, started_at, finished_at, updated_at"
+    };
+}
+
+/// Claim the oldest queued job for `worker`.
+pub async fn claim(pool: &SqlitePool, worker: &str) -> sqlx::Result<Option<Job>> {
+    sqlx::query_as(concat!(
+        "UPDATE jobs SET state = 'running', locked_by = ?, attempts = attempts + 1,
+             fits_done = 0, started_at = ",
+        now!(),
+        ", updated_at = ",
+        now!(),
+        "
+         WHERE id = (SELECT id FROM jobs WHERE state = 'queued' ORDER BY id LIMIT 1)
+         RETURNING ",
+        columns!()
+    ))
+    .bind(worker)
+    .fetch_optional(pool)
+    .await
+}
+
+/// Record progress of a running job.
+pub async fn progress(
+    pool: &SqlitePool,
+    id: i64,
+    worker: &str,
+    fits_done: i64,
+) -> sqlx::Result<()> {
+    sqlx::query(concat!(
+        "UPDATE jobs SET fits_done = ?, updated_at = ",
+        now!(),
+        "
+         WHERE id = ? AND locked_by = ? AND state = 'running'"
+    ))
+    .bind(fits_done)
+    .bind(id)
+    .bind(worker)
+    .execute(pool)
+    .await?;
+    Ok(())
+}
+
+/// Finish a job with its fit, atomically; false when the job is no longer this
+/// worker's (cancelled meanwhile).
+pub async fn succeed(
+    pool: &SqlitePool,
+    job: &Job,
+    worker: &str,
+    result: &str,
+) -> sqlx::Result<bool> {
+    let mut tx = pool.begin().await?;
+    let done = sqlx::query(concat!(
+        "UPDATE jobs SET state = 'succeeded', fits_done = fits_planned, finished_at = ",
+        now!(),
+        ",
+             updated_at = ",
+        now!(),
+        ", locked_by = NULL
+         WHERE id = ? AND locked_by = ? AND state = 'running'"
+    ))
+    .bind(job.id)
+    .bind(worker)
+    .execute(&mut *tx)
+    .await?;
+    if done.rows_affected() == 0 {
+        return Ok(false);
+    }
+    sqlx::query(
+        "INSERT INTO fits (job_id, measurement_id, model, result) VALUES (?, ?, ?, ?)
+         ON CONFLICT (job_id) DO NOTHING",
+    )
+    .bind(job.id)
+    .bind(job.measurement_id)
+    .bind(&job.model)
+    .bind(result)
+    .execute(&mut *tx)
+    .await?;
+    tx.commit().await?;
+    Ok(true)
+}
+
+/// Fail a job with a reason.
+pub async fn fail(pool: &SqlitePool, id: i64, worker: &str, error: &str) -> sqlx::Result<()> {
+    sqlx::query(concat!(
+        "UPDATE jobs SET state = 'failed', error = ?, finished_at = ",
+        now!(),
+        ", updated_at = ",
+        now!(),
+        ",
+             locked_by = NULL
+         WHERE id = ? AND locked_by = ? AND state = 'running'"
+    ))
+    .bind(error)
+    .bind(id)
+    .bind(worker)
+    .execute(pool)
+    .await?;
+    Ok(())
+}
+
+/// Cancel a queued or running job; the job as it now is, or `None` if absent.
+pub async fn cancel(pool: &SqlitePool, id: i64) -> sqlx::Result<Option<Job>> {
+    sqlx::query(concat!(
+        "UPDATE jobs SET state = 'cancelled', finished_at = ",
+        now!(),
+        ", updated_at = ",
+        now!(),
+        ", locked_by = NULL
+         WHERE id = ? AND state IN ('queued', 'running')"
+    ))
+    .bind(id)
+    .execute(pool)
+    .await?;
+    get(pool, id).await
+}
+
+/// Put jobs left running by a previous process back in the queue; returns how many.
+pub async fn requeue_running(pool: &SqlitePool) -> sqlx::Result<u64> {
+    let done = sqlx::query(concat!(
+        "UPDATE jobs SET state = 'queued', locked_by = NULL, fits_done = 0, updated_at = ",
+        now!(),
+        "
+         WHERE state = 'running'"
+    ))
+    .execute(pool)
+    .await?;
+    Ok(done.rows_affected())
+}
+
+/// Give a job back to the queue (graceful shutdown).
+pub async fn release(pool: &SqlitePool, id: i64, worker: &str) -> sqlx::Result<()> {
+    sqlx::query(concat!(
+        "UPDATE jobs SET state = 'queued', locked_by = NULL, fits_done = 0, updated_at = ",
+        now!(),
+        "
+         WHERE id = ? AND locked_by = ? AND state = 'running'"
+    ))
+    .bind(id)
+    .bind(worker)
+    .execute(pool)
+    .await?;
+    Ok(())
+}
+
+/// Number of queued jobs.
+pub async fn queued(pool: &SqlitePool) -> sqlx::Result<i64> {
+    sqlx::query_scalar("SELECT COUNT(*) FROM jobs WHERE state = 'queued'")
+        .fetch_one(pool)
+        .await
+}
+
+/// One job.
+pub async fn get(pool: &SqlitePool, id: i64) -> sqlx::Result<Option<Job>> {
+    sqlx::query_as(concat!("SELECT ", columns!(), " FROM jobs WHERE id = ?"))
+        .bind(id)
+        .fetch_optional(pool)
+        .await
+}
+
+/// Whether a job is still the given worker's running job (not cancelled).
+pub async fn still_running(pool: &SqlitePool, id: i64, worker: &str) -> sqlx::Result<bool> {
+    let n: i64 = sqlx::query_scalar(
+        "SELECT COUNT(*) FROM jobs WHERE id = ? AND locked_by = ? AND state = 'running'",
+    )
+    .bind(id)
+    .bind(worker)
+    .fetch_one(pool)
+    .await?;
+    Ok(n > 0)
+}
+
+/// A page of jobs in id order, filtered.
+pub async fn list(
+    pool: &SqlitePool,
+    after: i64,
+    limit: i64,
+    state: Option<&str>,
+    measurement_id: Option<i64>,
+    updated_since: Option<&str>,
+) -> sqlx::Result<Vec<Job>> {
+    sqlx::query_as(concat!(
+        "SELECT ",
+        columns!(),
+        " FROM jobs WHERE id > ? AND (? IS NULL OR state = ?)
+         AND (? IS NULL OR measurement_id = ?) AND (? IS NULL OR updated_at >= ?)
+         ORDER BY id LIMIT ?"
+    ))
+    .bind(after)
+    .bind(state)
+    .bind(state)
+    .bind(measurement_id)
+    .bind(measurement_id)
+    .bind(updated_since)
+    .bind(updated_since)
+    .bind(limit)
+    .fetch_all(pool)
+    .await
+}
+
+/// The fit a job produced, if any.
+pub async fn fit_id(pool: &SqlitePool, job_id: i64) -> sqlx::Result<Option<i64>> {
+    sqlx::query_scalar("SELECT id FROM fits WHERE job_id = ?")
+        .bind(job_id)
+        .fetch_optional(pool)
+        .await
+}

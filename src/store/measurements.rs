@@ -1,0 +1,179 @@
+//! Measurements (one visit each) and their fits.
+
+use sqlx::{FromRow, SqlitePool};
+
+/// A stored measurement.
+#[derive(Clone, Debug, PartialEq, FromRow)]
+pub struct MeasurementRow {
+    /// Id.
+    pub id: i64,
+    /// Participant.
+    pub participant_id: i64,
+    /// Date of the visit (YYYY-MM-DD), if given.
+    pub measured_on: Option<String>,
+    /// Day label, if given.
+    pub day_label: Option<String>,
+    /// `carotid`, `finger` or `aortic`.
+    pub pressure_kind: String,
+    /// The accepted request, JSON.
+    pub input: String,
+    /// The prepared cycle the fits use, JSON.
+    pub prepared: String,
+    /// Creation time.
+    pub created_at: String,
+    /// Last change.
+    pub updated_at: String,
+}
+
+/// A new measurement with the models to fit.
+pub struct NewMeasurement<'a> {
+    /// Participant.
+    pub participant_id: i64,
+    /// Visit date.
+    pub measured_on: Option<&'a str>,
+    /// Day label.
+    pub day_label: Option<&'a str>,
+    /// Pressure waveform kind.
+    pub pressure_kind: &'a str,
+    /// Accepted request, JSON.
+    pub input: String,
+    /// Prepared cycle, JSON.
+    pub prepared: String,
+    /// Models to fit, one job each.
+    pub models: Vec<&'a str>,
+    /// Fits each job plans (for progress).
+    pub fits_planned: i64,
+}
+
+/// Store a measurement and enqueue its jobs in one transaction; returns the
+/// measurement and the job ids.
+pub async fn insert_with_jobs(
+    pool: &SqlitePool,
+    m: &NewMeasurement<'_>,
+) -> sqlx::Result<(MeasurementRow, Vec<i64>)> {
+    let mut tx = pool.begin().await?;
+    let row: MeasurementRow = sqlx::query_as(
+        "INSERT INTO measurements (participant_id, measured_on, day_label, pressure_kind, input, prepared)
+         VALUES (?, ?, ?, ?, ?, ?) RETURNING *",
+    )
+    .bind(m.participant_id)
+    .bind(m.measured_on)
+    .bind(m.day_label)
+    .bind(m.pressure_kind)
+    .bind(&m.input)
+    .bind(&m.prepared)
+    .fetch_one(&mut *tx)
+    .await?;
+    let mut jobs = Vec::new();
+    for model in &m.models {
+        let id: i64 = sqlx::query_scalar(
+            "INSERT INTO jobs (measurement_id, model, fits_planned) VALUES (?, ?, ?) RETURNING id",
+        )
+        .bind(row.id)
+        .bind(model)
+        .bind(m.fits_planned)
+        .fetch_one(&mut *tx)
+        .await?;
+        jobs.push(id);
+    }
+    tx.commit().await?;
+    Ok((row, jobs))
+}
+
+/// One measurement.
+pub async fn get(pool: &SqlitePool, id: i64) -> sqlx::Result<Option<MeasurementRow>> {
+    sqlx::query_as("SELECT * FROM measurements WHERE id = ?")
+        .bind(id)
+        .fetch_optional(pool)
+        .await
+}
+
+/// A participant's measurements in id order.
+pub async fn for_participant(
+    pool: &SqlitePool,
+    participant_id: i64,
+    after: i64,
+    limit: i64,
+    updated_since: Option<&str>,
+) -> sqlx::Result<Vec<MeasurementRow>> {
+    sqlx::query_as(
+        "SELECT * FROM measurements WHERE participant_id = ? AND id > ?
+         AND (? IS NULL OR updated_at >= ?) ORDER BY id LIMIT ?",
+    )
+    .bind(participant_id)
+    .bind(after)
+    .bind(updated_since)
+    .bind(updated_since)
+    .bind(limit)
+    .fetch_all(pool)
+    .await
+}
+
+/// Ids of the jobs of a measurement.
+pub async fn job_ids(pool: &SqlitePool, measurement_id: i64) -> sqlx::Result<Vec<i64>> {
+    sqlx::query_scalar("SELECT id FROM jobs WHERE measurement_id = ? ORDER BY id")
+        .bind(measurement_id)
+        .fetch_all(pool)
+        .await
+}
+
+/// A stored fit.
+#[derive(Clone, Debug, PartialEq, FromRow)]
+pub struct FitRow {
+    /// Id.
+    pub id: i64,
+    /// The job that made it.
+    pub job_id: i64,
+    /// The measurement fitted.
+    pub measurement_id: i64,
+    /// `open` or `closed`.
+    pub model: String,
+    /// The result, JSON.
+    pub result: String,
+    /// Creation time.
+    pub created_at: String,
+}
+
+/// One fit.
+pub async fn fit(pool: &SqlitePool, id: i64) -> sqlx::Result<Option<FitRow>> {
+    sqlx::query_as("SELECT * FROM fits WHERE id = ?")
+        .bind(id)
+        .fetch_optional(pool)
+        .await
+}
+
+/// A fit with the visit it belongs to, for tracking.
+#[derive(Clone, Debug, PartialEq, FromRow)]
+pub struct VisitFitRow {
+    /// Fit id.
+    pub fit_id: i64,
+    /// Measurement id.
+    pub measurement_id: i64,
+    /// Visit date.
+    pub measured_on: Option<String>,
+    /// Day label.
+    pub day_label: Option<String>,
+    /// Pressure kind.
+    pub pressure_kind: String,
+    /// Model.
+    pub model: String,
+    /// Fit result, JSON.
+    pub result: String,
+}
+
+/// Every fit of a participant, ordered by visit date (undated last), then measurement id.
+pub async fn participant_fits(
+    pool: &SqlitePool,
+    participant_id: i64,
+) -> sqlx::Result<Vec<VisitFitRow>> {
+    sqlx::query_as(
+        "SELECT f.id AS fit_id, m.id AS measurement_id, m.measured_on, m.day_label,
+                m.pressure_kind, f.model, f.result
+         FROM fits f JOIN measurements m ON m.id = f.measurement_id
+         WHERE m.participant_id = ?
+         ORDER BY m.measured_on IS NULL, m.measured_on, m.id, f.model",
+    )
+    .bind(participant_id)
+    .fetch_all(pool)
+    .await
+}

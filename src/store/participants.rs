@@ -1,0 +1,119 @@
+//! Participants: the people whose visits are fitted and tracked.
+
+use crate::now;
+use serde::{Deserialize, Serialize};
+use sqlx::{FromRow, SqlitePool};
+
+/// A stored participant.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, FromRow)]
+pub struct Participant {
+    /// hemotwin's id.
+    pub id: i64,
+    /// The caller's own identifier, unique.
+    pub external_id: String,
+    /// `female`, `male` or `other`.
+    pub sex: String,
+    /// Year of birth.
+    pub birth_year: i64,
+    /// Height, cm (a visit may override it).
+    pub height_cm: f64,
+    /// Cohort or study tag.
+    pub cohort: Option<String>,
+    /// Creation time, UTC.
+    pub created_at: String,
+    /// Last change, UTC.
+    pub updated_at: String,
+}
+
+/// Fields of a new participant (validated by the API).
+#[derive(Clone, Debug)]
+pub struct NewParticipant {
+    /// External id.
+    pub external_id: String,
+    /// Sex.
+    pub sex: String,
+    /// Year of birth.
+    pub birth_year: i64,
+    /// Height, cm.
+    pub height_cm: f64,
+    /// Cohort.
+    pub cohort: Option<String>,
+}
+
+/// Insert a participant.
+pub async fn insert(pool: &SqlitePool, p: &NewParticipant) -> sqlx::Result<Participant> {
+    sqlx::query_as(
+        "INSERT INTO participants (external_id, sex, birth_year, height_cm, cohort)
+         VALUES (?, ?, ?, ?, ?) RETURNING *",
+    )
+    .bind(&p.external_id)
+    .bind(&p.sex)
+    .bind(p.birth_year)
+    .bind(p.height_cm)
+    .bind(&p.cohort)
+    .fetch_one(pool)
+    .await
+}
+
+/// One participant.
+pub async fn get(pool: &SqlitePool, id: i64) -> sqlx::Result<Option<Participant>> {
+    sqlx::query_as("SELECT * FROM participants WHERE id = ?")
+        .bind(id)
+        .fetch_optional(pool)
+        .await
+}
+
+/// A page of participants in id order, after id `after`, optionally only those
+/// changed at or after `updated_since` or in `cohort`.
+pub async fn list(
+    pool: &SqlitePool,
+    after: i64,
+    limit: i64,
+    updated_since: Option<&str>,
+    cohort: Option<&str>,
+) -> sqlx::Result<Vec<Participant>> {
+    sqlx::query_as(
+        "SELECT * FROM participants
+         WHERE id > ? AND (? IS NULL OR updated_at >= ?) AND (? IS NULL OR cohort = ?)
+         ORDER BY id LIMIT ?",
+    )
+    .bind(after)
+    .bind(updated_since)
+    .bind(updated_since)
+    .bind(cohort)
+    .bind(cohort)
+    .bind(limit)
+    .fetch_all(pool)
+    .await
+}
+
+/// Replace the editable fields of participant `id`.
+pub async fn update(
+    pool: &SqlitePool,
+    id: i64,
+    p: &NewParticipant,
+) -> sqlx::Result<Option<Participant>> {
+    sqlx::query_as(concat!(
+        "UPDATE participants SET external_id = ?, sex = ?, birth_year = ?, height_cm = ?,
+         cohort = ?, updated_at = ",
+        now!(),
+        " WHERE id = ? RETURNING *"
+    ))
+    .bind(&p.external_id)
+    .bind(&p.sex)
+    .bind(p.birth_year)
+    .bind(p.height_cm)
+    .bind(&p.cohort)
+    .bind(id)
+    .fetch_optional(pool)
+    .await
+}
+
+/// Delete participant `id` with all their visits, jobs and fits; whether it existed.
+pub async fn delete(pool: &SqlitePool, id: i64) -> sqlx::Result<bool> {
+    let done = sqlx::query("DELETE FROM participants WHERE id = ?")
+        .bind(id)
+        .execute(pool)
+        .await?;
+    Ok(done.rows_affected() > 0)
+}
