@@ -1,0 +1,584 @@
+//! The service over HTTP: the real server on an ephemeral port with a temporary
+//! database, as the platform, pipelines and dashboards call it.
+
+use hemotwin::fit::{Noise, synthetic_measurement};
+use hemotwin::model::{Circulation, Params};
+use hemotwin::server::{Running, ServeConfig, start};
+use hemotwin::store::keys::Role;
+use reqwest::StatusCode;
+use serde_json::{Value, json};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::{Duration, Instant};
+
+static APPS: AtomicUsize = AtomicUsize::new(0);
+
+struct TestApp {
+    base: String,
+    admin: String,
+    database_url: String,
+    client: reqwest::Client,
+    running: Option<Running>,
+}
+
+impl TestApp {
+    async fn spawn_with(body_limit: usize, queue_limit: i64) -> TestApp {
+        let dir = std::env::temp_dir().join(format!(
+            "hemotwin-test-{}-{}",
+            std::process::id(),
+            APPS.fetch_add(1, Ordering::Relaxed)
+        ));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let database_url = format!("sqlite://{}", dir.join("test.db").display());
+        let config = ServeConfig {
+            addr: "127.0.0.1:0".parse().unwrap(),
+            database_url: database_url.clone(),
+            worker_threads: Some(2),
+            queue_limit,
+            body_limit,
+            log_format: "text".into(),
+        };
+        let running = start(&config, std::future::pending()).await.unwrap();
+        TestApp {
+            base: format!("http://{}", running.addr),
+            admin: running
+                .bootstrap_key
+                .clone()
+                .expect("a new database gets an admin key"),
+            database_url,
+            client: reqwest::Client::new(),
+            running: Some(running),
+        }
+    }
+
+    async fn spawn() -> TestApp {
+        TestApp::spawn_with(8 * 1024 * 1024, 1000).await
+    }
+
+    async fn key(&self, role: Role) -> String {
+        let pool = hemotwin::store::connect(&self.database_url).await.unwrap();
+        hemotwin::store::keys::create(&pool, role, Some("test"))
+            .await
+            .unwrap()
+    }
+
+    async fn get(&self, path: &str) -> (StatusCode, Value) {
+        let r = self
+            .client
+            .get(format!("{}{path}", self.base))
+            .bearer_auth(&self.admin)
+            .send()
+            .await
+            .unwrap();
+        let status = r.status();
+        (status, r.json().await.unwrap_or(Value::Null))
+    }
+
+    async fn post(&self, path: &str, body: &Value) -> (StatusCode, Value) {
+        let r = self
+            .client
+            .post(format!("{}{path}", self.base))
+            .bearer_auth(&self.admin)
+            .json(body)
+            .send()
+            .await
+            .unwrap();
+        let status = r.status();
+        (status, r.json().await.unwrap_or(Value::Null))
+    }
+
+    async fn participant(&self, external_id: &str) -> i64 {
+        let (status, p) = self
+            .post(
+                "/v1/participants",
+                &json!({"external_id": external_id, "sex": "male", "birth_year": 1966, "height_cm": 178}),
+            )
+            .await;
+        assert_eq!(status, StatusCode::CREATED, "{p}");
+        p["id"].as_i64().unwrap()
+    }
+
+    /// Counts of the participant's measurements and of all jobs.
+    async fn stored(&self, participant: i64) -> (usize, usize) {
+        let (_, m) = self
+            .get(&format!("/v1/participants/{participant}/measurements"))
+            .await;
+        let (_, j) = self.get("/v1/jobs?limit=500").await;
+        (
+            m["items"].as_array().unwrap().len(),
+            j["items"].as_array().unwrap().len(),
+        )
+    }
+
+    async fn wait_for_jobs(&self, ids: &[i64]) -> Vec<Value> {
+        let deadline = Instant::now() + Duration::from_secs(300);
+        loop {
+            let mut jobs = Vec::new();
+            for id in ids {
+                jobs.push(self.get(&format!("/v1/jobs/{id}")).await.1);
+            }
+            if jobs.iter().all(|j| {
+                matches!(
+                    j["state"].as_str(),
+                    Some("succeeded" | "failed" | "cancelled")
+                )
+            }) {
+                return jobs;
+            }
+            assert!(Instant::now() < deadline, "jobs did not finish: {jobs:?}");
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+    }
+
+    async fn stop(mut self) {
+        if let Some(r) = self.running.take() {
+            r.shutdown().await.unwrap();
+        }
+    }
+}
+
+fn truth() -> Params {
+    Params {
+        r_mv: 0.02,
+        e_min: 0.055,
+        ..Params::PAPER1_TRUE
+    }
+}
+
+/// A visit made by the closed-loop model from `params`, as a platform would upload it.
+fn visit(params: &Params, measured_on: &str) -> Value {
+    let m =
+        synthetic_measurement(Circulation::Closed, params, 100, Noise::NONE, 178.0, 80.0).unwrap();
+    let fs = m.pressure.len() as f64 / m.period;
+    json!({
+        "measured_on": measured_on,
+        "weight_kg": 80.0,
+        "sbp": m.sbp, "dbp": m.dbp, "bp_source": "abpm_awake",
+        "sv": m.sv, "sv_source": "4d",
+        "pressure": {"kind": "finger", "samples": m.pressure, "sampling_rate_hz": fs},
+        "flow": {"samples": m.flow, "sampling_rate_hz": fs},
+    })
+}
+
+fn job_ids(measurement: &Value) -> Vec<i64> {
+    measurement["jobs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|j| j["id"].as_i64().unwrap())
+        .collect()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn three_visits_show_the_resistance_fall_and_compliance_rise_as_resolvable_changes() {
+    let app = TestApp::spawn().await;
+    let id = app.participant("P-track").await;
+    let base = truth();
+    let visits = [
+        (base, "2026-01-05"),
+        (
+            Params {
+                r_sys: base.r_sys * 0.95,
+                c_ao: base.c_ao * 1.075,
+                ..base
+            },
+            "2026-02-02",
+        ),
+        (
+            Params {
+                r_sys: base.r_sys * 0.90,
+                c_ao: base.c_ao * 1.15,
+                ..base
+            },
+            "2026-03-02",
+        ),
+    ];
+    // Upload out of date order: the history must still be in visit order.
+    let mut jobs = Vec::new();
+    for k in [1usize, 0, 2] {
+        let (status, m) = app
+            .post(
+                &format!("/v1/participants/{id}/measurements"),
+                &visit(&visits[k].0, visits[k].1),
+            )
+            .await;
+        assert_eq!(status, StatusCode::CREATED, "{m}");
+        jobs.extend(job_ids(&m));
+    }
+    for job in app.wait_for_jobs(&jobs).await {
+        assert_eq!(job["state"], "succeeded", "{job}");
+        assert_eq!(
+            job["progress"]["fits_done"],
+            job["progress"]["fits_planned"]
+        );
+    }
+    let (status, history) = app.get(&format!("/v1/participants/{id}/history")).await;
+    assert_eq!(status, StatusCode::OK);
+    let series = history["series"].as_array().unwrap();
+    assert_eq!(series.len(), 2, "one series per model");
+    for s in series {
+        let dates: Vec<&str> = s["visits"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v["measured_on"].as_str().unwrap())
+            .collect();
+        assert_eq!(dates, ["2026-01-05", "2026-02-02", "2026-03-02"]);
+    }
+    let (status, changes) = app.get(&format!("/v1/participants/{id}/changes")).await;
+    assert_eq!(status, StatusCode::OK);
+    for s in changes["series"].as_array().unwrap() {
+        let last = &s["from_baseline"][1]["parameters"];
+        for (name, truth_pct) in [("r_sys", -10.0), ("c_ao", 15.0)] {
+            let c = &last[name];
+            let pct = c["change_pct"].as_f64().unwrap();
+            assert!(
+                (pct - truth_pct).abs() <= 3.0,
+                "{} {name}: change {pct:.2} % vs {truth_pct} %",
+                s["model"]
+            );
+            assert_eq!(c["resolvable"], true, "{} {name}: {c}", s["model"]);
+            assert!(c["conventional_change_pct"].is_number());
+        }
+        assert_eq!(s["consecutive"].as_array().unwrap().len(), 2);
+    }
+    app.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_validation_rule_answers_422_naming_the_field_and_stores_nothing() {
+    let app = TestApp::spawn_with(256 * 1024, 1000).await;
+    let id = app.participant("P-valid").await;
+    let good = visit(&truth(), "2026-01-05");
+    let with = |path: &[&str], value: Value| {
+        let mut v = good.clone();
+        let mut cur = &mut v;
+        for p in &path[..path.len() - 1] {
+            cur = &mut cur[*p];
+        }
+        cur[path[path.len() - 1]] = value;
+        v
+    };
+    let cases: Vec<(&str, Value, &str)> = vec![
+        ("sbp not above dbp", with(&["sbp"], json!(70.0)), "sbp"),
+        (
+            "non-positive stroke volume",
+            with(&["sv"], json!(0.0)),
+            "sv",
+        ),
+        (
+            "weight out of range",
+            with(&["weight_kg"], json!(900.0)),
+            "weight_kg",
+        ),
+        (
+            "height out of range",
+            with(&["height_cm"], json!(20.0)),
+            "height_cm",
+        ),
+        (
+            "too few samples",
+            with(&["pressure", "samples"], json!(vec![80.0; 10])),
+            "pressure.samples",
+        ),
+        (
+            "non-increasing times",
+            with(
+                &["flow"],
+                json!({"samples": vec![1.0; 25], "times_s": (0..25).map(|i| if i == 9 { 0.0 } else { i as f64 * 0.03 }).collect::<Vec<_>>()}),
+            ),
+            "flow.times_s[9]",
+        ),
+        (
+            "mismatched lengths",
+            with(
+                &["flow"],
+                json!({"samples": vec![1.0; 25], "times_s": (0..24).map(|i| i as f64 * 0.03).collect::<Vec<_>>()}),
+            ),
+            "flow.times_s",
+        ),
+        (
+            "wrong type",
+            with(&["weight_kg"], json!("heavy")),
+            "weight_kg",
+        ),
+        (
+            "unknown field",
+            with(&["pressure", "colour"], json!("red")),
+            "pressure.colour",
+        ),
+        (
+            "no date or label",
+            {
+                let mut v = good.clone();
+                v.as_object_mut().unwrap().remove("measured_on");
+                v
+            },
+            "measured_on",
+        ),
+    ];
+    for (what, body, field) in cases {
+        let (status, problem) = app
+            .post(&format!("/v1/participants/{id}/measurements"), &body)
+            .await;
+        assert_eq!(
+            status,
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "{what}: {problem}"
+        );
+        let fields: Vec<&str> = problem["errors"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|e| e["field"].as_str().unwrap())
+            .collect();
+        assert!(
+            fields.contains(&field),
+            "{what}: fields {fields:?}, expected {field}"
+        );
+        assert_eq!(app.stored(id).await, (0, 0), "{what}: something was stored");
+    }
+    // A literal out-of-range number in the JSON text.
+    let text = serde_json::to_string(&good).unwrap().replacen(
+        "\"weight_kg\":80.0",
+        "\"weight_kg\":1e999",
+        1,
+    );
+    let r = app
+        .client
+        .post(format!("{}/v1/participants/{id}/measurements", app.base))
+        .bearer_auth(&app.admin)
+        .header("content-type", "application/json")
+        .body(text)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::UNPROCESSABLE_ENTITY);
+    assert_eq!(r.headers()["content-type"], "application/problem+json");
+    let problem: Value = r.json().await.unwrap();
+    assert_eq!(problem["errors"][0]["field"], "weight_kg", "{problem}");
+    // Over the body limit.
+    let huge = with(&["pressure", "samples"], json!(vec![80.0; 60_000]));
+    let (status, _) = app
+        .post(&format!("/v1/participants/{id}/measurements"), &huge)
+        .await;
+    assert_eq!(status, StatusCode::PAYLOAD_TOO_LARGE);
+    // Not JSON at all.
+    let r = app
+        .client
+        .post(format!("{}/v1/participants/{id}/measurements", app.base))
+        .bearer_auth(&app.admin)
+        .header("content-type", "application/json")
+        .body("{not json")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::BAD_REQUEST);
+    assert_eq!(app.stored(id).await, (0, 0));
+    // And the valid upload is accepted.
+    let (status, _) = app
+        .post(
+            &format!("/v1/participants/{id}/measurements"),
+            &with(&["models"], json!(["open"])),
+        )
+        .await;
+    assert_eq!(status, StatusCode::CREATED);
+    assert_eq!(app.stored(id).await, (1, 1));
+    app.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn requests_without_a_valid_key_or_with_too_weak_a_role_are_refused() {
+    let app = TestApp::spawn().await;
+    let read = app.key(Role::Read).await;
+    let url = format!("{}/v1/participants", app.base);
+    let body =
+        json!({"external_id": "P-auth", "sex": "other", "birth_year": 1980, "height_cm": 170});
+    let r = app.client.get(&url).send().await.unwrap();
+    assert_eq!(r.status(), StatusCode::UNAUTHORIZED);
+    assert_eq!(r.headers()["content-type"], "application/problem+json");
+    let r = app
+        .client
+        .get(&url)
+        .bearer_auth("ht_wrong")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::UNAUTHORIZED);
+    let r = app
+        .client
+        .post(&url)
+        .bearer_auth(&read)
+        .json(&body)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::FORBIDDEN);
+    let r = app
+        .client
+        .get(&url)
+        .bearer_auth(&read)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::OK);
+    let (_, list) = app.get("/v1/participants").await;
+    assert_eq!(
+        list["items"].as_array().unwrap().len(),
+        0,
+        "the refused POST stored nothing"
+    );
+    // Health and metrics need no key.
+    for path in ["/healthz", "/readyz", "/metrics", "/openapi.yaml"] {
+        let r = app
+            .client
+            .get(format!("{}{path}", app.base))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), StatusCode::OK, "{path}");
+    }
+    app.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn single_resources_carry_etags_and_lists_filter_by_update_time() {
+    let app = TestApp::spawn().await;
+    let id = app.participant("P-etag").await;
+    let url = format!("{}/v1/participants/{id}", app.base);
+    let r = app
+        .client
+        .get(&url)
+        .bearer_auth(&app.admin)
+        .send()
+        .await
+        .unwrap();
+    let etag = r.headers()["etag"].to_str().unwrap().to_string();
+    let r = app
+        .client
+        .get(&url)
+        .bearer_auth(&app.admin)
+        .header("if-none-match", &etag)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::NOT_MODIFIED);
+    let (status, p) = app
+        .post(
+            "/v1/participants",
+            &json!({"external_id": "P-etag", "sex": "male", "birth_year": 1966, "height_cm": 178}),
+        )
+        .await;
+    assert_eq!(status, StatusCode::CONFLICT, "{p}");
+    let (_, all) = app
+        .get("/v1/participants?updated_since=2999-01-01T00:00:00Z")
+        .await;
+    assert_eq!(all["items"].as_array().unwrap().len(), 0);
+    let (_, all) = app
+        .get("/v1/participants?updated_since=2000-01-01T00:00:00Z")
+        .await;
+    assert_eq!(all["items"].as_array().unwrap().len(), 1);
+    let (status, _) = app.get("/v1/participants?updated_since=yesterday").await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY);
+    let (status, _) = app.get("/v1/participants/999").await;
+    assert_eq!(status, StatusCode::NOT_FOUND);
+    app.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_full_queue_answers_503_with_retry_after_and_stores_nothing() {
+    let app = TestApp::spawn_with(8 * 1024 * 1024, 1).await;
+    let id = app.participant("P-queue").await;
+    let r = app
+        .client
+        .post(format!("{}/v1/participants/{id}/measurements", app.base))
+        .bearer_auth(&app.admin)
+        .json(&visit(&truth(), "2026-01-05"))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(
+        r.status(),
+        StatusCode::SERVICE_UNAVAILABLE,
+        "two jobs exceed a queue of one"
+    );
+    assert!(r.headers().contains_key("retry-after"));
+    assert_eq!(app.stored(id).await, (0, 0));
+    app.stop().await;
+}
+
+/// Paths and methods of `openapi.yaml` (its `paths:` block, two-space indented paths
+/// and four-space indented methods).
+fn documented_routes() -> Vec<(String, String)> {
+    let text = include_str!("../openapi.yaml");
+    let mut out = Vec::new();
+    let mut in_paths = false;
+    let mut path = String::new();
+    for line in text.lines() {
+        if line == "paths:" {
+            in_paths = true;
+            continue;
+        }
+        if !in_paths {
+            continue;
+        }
+        if let Some(p) = line.strip_prefix("  /") {
+            path = format!("/{}", p.trim_end_matches(':'));
+        } else if let Some(m) = line.strip_prefix("    ") {
+            let m = m.trim_end_matches(':');
+            if ["get", "post", "patch", "delete", "put"].contains(&m) {
+                out.push((m.to_string(), path.clone()));
+            }
+        }
+    }
+    out
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_route_is_documented_and_every_documented_route_is_served() {
+    let mut documented = documented_routes();
+    let mut routed: Vec<(String, String)> = hemotwin::api::ROUTES
+        .iter()
+        .map(|(m, p)| (m.to_string(), p.to_string()))
+        .collect();
+    documented.sort();
+    routed.sort();
+    assert_eq!(documented, routed, "openapi.yaml and the router differ");
+    let app = TestApp::spawn().await;
+    for (method, path) in &routed {
+        let url = format!("{}{}", app.base, path.replace("{id}", "424242"));
+        let m = reqwest::Method::from_bytes(method.to_uppercase().as_bytes()).unwrap();
+        let r = app
+            .client
+            .request(m, &url)
+            .bearer_auth(&app.admin)
+            .header("content-type", "application/json")
+            .body("{}")
+            .send()
+            .await
+            .unwrap();
+        let problem = r
+            .headers()
+            .get("content-type")
+            .is_some_and(|c| c == "application/problem+json");
+        assert_ne!(
+            r.status(),
+            StatusCode::METHOD_NOT_ALLOWED,
+            "{method} {path} is not routed"
+        );
+        assert!(
+            r.status() != StatusCode::NOT_FOUND || problem,
+            "{method} {path} is not routed (bare 404)"
+        );
+    }
+    // A method the document does not list is not served.
+    let r = app
+        .client
+        .put(format!("{}/v1/participants", app.base))
+        .bearer_auth(&app.admin)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::METHOD_NOT_ALLOWED);
+    app.stop().await;
+}
