@@ -1,0 +1,254 @@
+//! Durability: `kill -9` while jobs are queued and running loses nothing and duplicates
+//! nothing once the server starts again on the same database.
+
+use hemotwin::fit::{Noise, synthetic_measurement};
+use hemotwin::model::{Circulation, Params};
+use serde_json::{Value, json};
+use std::io::{BufRead, BufReader};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+struct Server {
+    child: Child,
+    base: String,
+    key: Option<String>,
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// Start `hemotwin serve` and wait for its "listening" line.
+fn serve(database_url: &str) -> Server {
+    let port = free_port();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_hemotwin"))
+        .args([
+            "serve",
+            "--addr",
+            &format!("127.0.0.1:{port}"),
+            "--database-url",
+            database_url,
+            "--worker-threads",
+            "1",
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+    let mut key = None;
+    for line in lines.by_ref() {
+        let line = line.unwrap();
+        if line.starts_with("ht_") {
+            key = Some(line.trim().to_string());
+        }
+        if line.contains("listening on") {
+            break;
+        }
+    }
+    // Keep draining stdout so the server never blocks on a full pipe.
+    std::thread::spawn(move || for _ in lines {});
+    Server {
+        child,
+        base: format!("http://127.0.0.1:{port}"),
+        key,
+    }
+}
+
+fn visit(r_sys: f64, day: &str) -> Value {
+    let p = Params {
+        r_mv: 0.02,
+        e_min: 0.055,
+        r_sys,
+        ..Params::PAPER1_TRUE
+    };
+    let m = synthetic_measurement(
+        Circulation::Closed,
+        &p,
+        100,
+        Noise { sd: 0.02, seed: 4 },
+        170.0,
+        70.0,
+    )
+    .unwrap();
+    let fs = m.pressure.len() as f64 / m.period;
+    json!({
+        "day_label": day, "weight_kg": 70.0, "sbp": m.sbp, "dbp": m.dbp, "bp_source": "office",
+        "sv": m.sv, "sv_source": "lvot",
+        "pressure": {"kind": "carotid", "samples": m.pressure, "sampling_rate_hz": fs},
+        "flow": {"samples": m.flow, "sampling_rate_hz": fs},
+    })
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn kill_9_with_jobs_queued_and_running_loses_and_duplicates_nothing() {
+    let dir = std::env::temp_dir().join(format!("hemotwin-restart-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let url = format!("sqlite://{}", dir.join("restart.db").display());
+    let client = reqwest::Client::new();
+
+    let mut first = serve(&url);
+    let key = first.key.clone().expect("first start prints an admin key");
+    let p: Value = client
+        .post(format!("{}/v1/participants", first.base))
+        .bearer_auth(&key)
+        .json(&json!({"external_id": "P-kill", "sex": "female", "birth_year": 1975, "height_cm": 170}))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    let pid = p["id"].as_i64().unwrap();
+    let mut jobs = Vec::new();
+    for k in 0..4 {
+        let m: Value = client
+            .post(format!("{}/v1/participants/{pid}/measurements", first.base))
+            .bearer_auth(&key)
+            .json(&visit(1.0 + 0.05 * k as f64, &format!("day {k}")))
+            .send()
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
+        jobs.extend(
+            m["jobs"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|j| j["id"].as_i64().unwrap()),
+        );
+    }
+    // Wait until a job is running, then kill the process without warning.
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        let running: Value = client
+            .get(format!("{}/v1/jobs?state=running", first.base))
+            .bearer_auth(&key)
+            .send()
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
+        if !running["items"].as_array().unwrap().is_empty() {
+            break;
+        }
+        assert!(Instant::now() < deadline, "no job started");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    first.child.kill().unwrap();
+    first.child.wait().unwrap();
+    // What the database holds at the moment of the kill.
+    let pool = hemotwin::store::connect(&url).await.unwrap();
+    let interrupted: Vec<i64> = sqlx::query_scalar("SELECT id FROM jobs WHERE state = 'running'")
+        .fetch_all(&pool)
+        .await
+        .unwrap();
+    pool.close().await;
+
+    let mut second = serve(&url);
+    assert!(second.key.is_none(), "the admin key is created only once");
+    let deadline = Instant::now() + Duration::from_secs(300);
+    let finished = loop {
+        let all: Value = client
+            .get(format!("{}/v1/jobs?limit=500", second.base))
+            .bearer_auth(&key)
+            .send()
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
+        let items = all["items"].as_array().unwrap().clone();
+        if items.iter().all(|j| j["state"] == "succeeded") {
+            break items;
+        }
+        assert!(
+            items.iter().all(|j| j["state"] != "failed"),
+            "a job failed after the restart: {items:?}"
+        );
+        assert!(
+            Instant::now() < deadline,
+            "jobs did not finish after the restart"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    };
+    let ids: Vec<i64> = finished.iter().map(|j| j["id"].as_i64().unwrap()).collect();
+    assert_eq!(ids, jobs, "every accepted job is there, once");
+    for id in &interrupted {
+        let job = finished.iter().find(|j| j["id"] == *id).unwrap();
+        assert!(
+            job["attempts"].as_i64().unwrap() >= 2,
+            "interrupted job {id} ran again: {job}"
+        );
+    }
+    let mut fits = std::collections::BTreeSet::new();
+    for j in &finished {
+        let fit = j["fit"]
+            .as_str()
+            .expect("a succeeded job links its fit")
+            .to_string();
+        assert!(fits.insert(fit), "two jobs share a fit");
+    }
+    let history: Value = client
+        .get(format!("{}/v1/participants/{pid}/history", second.base))
+        .bearer_auth(&key)
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    for s in history["series"].as_array().unwrap() {
+        assert_eq!(
+            s["visits"].as_array().unwrap().len(),
+            4,
+            "one fit per visit and model"
+        );
+    }
+
+    // SIGTERM with a job running: the server exits cleanly and the job goes back to
+    // the queue instead of staying `running`.
+    let m: Value = client
+        .post(format!(
+            "{}/v1/participants/{pid}/measurements",
+            second.base
+        ))
+        .bearer_auth(&key)
+        .json(&visit(1.3, "day 9"))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(m["jobs"].as_array().unwrap().len(), 2);
+    let status = Command::new("kill")
+        .args(["-TERM", &second.child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let exit = second.child.wait().unwrap();
+    assert!(
+        exit.success(),
+        "graceful shutdown exits with success, got {exit}"
+    );
+    let pool = hemotwin::store::connect(&url).await.unwrap();
+    let running: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM jobs WHERE state = 'running'")
+        .fetch_one(&pool)
+        .await
+        .unwrap();
+    assert_eq!(
+        running, 0,
+        "no job is left marked running after a graceful shutdown"
+    );
+    pool.close().await;
+    let _ = std::fs::remove_dir_all(&dir);
+}
