@@ -582,3 +582,136 @@ async fn every_route_is_documented_and_every_documented_route_is_served() {
     assert_eq!(r.status(), StatusCode::METHOD_NOT_ALLOWED);
     app.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_queued_job_can_be_cancelled_and_is_never_run() {
+    let app = TestApp::spawn().await;
+    let id = app.participant("P-cancel").await;
+    let mut jobs = Vec::new();
+    for day in ["2026-01-01", "2026-01-02", "2026-01-03"] {
+        let (status, m) = app
+            .post(
+                &format!("/v1/participants/{id}/measurements"),
+                &visit(&truth(), day),
+            )
+            .await;
+        assert_eq!(status, StatusCode::CREATED);
+        jobs.extend(job_ids(&m));
+    }
+    // The worker runs one job at a time: the last of six is still queued.
+    let last = *jobs.last().unwrap();
+    let r = app
+        .client
+        .delete(format!("{}/v1/jobs/{last}", app.base))
+        .bearer_auth(&app.admin)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::OK);
+    let job: Value = r.json().await.unwrap();
+    assert_eq!(job["state"], "cancelled", "{job}");
+    let done = app.wait_for_jobs(&jobs).await;
+    assert!(
+        done[..5].iter().all(|j| j["state"] == "succeeded"),
+        "{done:?}"
+    );
+    assert_eq!(done[5]["state"], "cancelled");
+    assert!(done[5].get("fit").is_none(), "a cancelled job has no fit");
+    app.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_job_that_cannot_run_fails_with_a_reason_and_the_worker_goes_on() {
+    let app = TestApp::spawn().await;
+    let id = app.participant("P-broken").await;
+    // A stored visit the fit cannot use (as if written by a broken release).
+    let pool = hemotwin::store::connect(&app.database_url).await.unwrap();
+    let broken: i64 = sqlx::query_scalar(
+        "INSERT INTO measurements (participant_id, day_label, pressure_kind, input, prepared)
+         VALUES (?, 'broken', 'finger', '{}', '{\"nonsense\": true}') RETURNING id",
+    )
+    .bind(id)
+    .fetch_one(&pool)
+    .await
+    .unwrap();
+    let bad_job: i64 = sqlx::query_scalar("INSERT INTO jobs (measurement_id, model, fits_planned) VALUES (?, 'open', 50) RETURNING id")
+        .bind(broken)
+        .fetch_one(&pool)
+        .await
+        .unwrap();
+    let (status, m) = app
+        .post(
+            &format!("/v1/participants/{id}/measurements"),
+            &visit(&truth(), "2026-01-05"),
+        )
+        .await;
+    assert_eq!(status, StatusCode::CREATED);
+    let mut jobs = vec![bad_job];
+    jobs.extend(job_ids(&m));
+    let done = app.wait_for_jobs(&jobs).await;
+    assert_eq!(done[0]["state"], "failed");
+    assert!(
+        done[0]["error"].as_str().unwrap().contains("unreadable"),
+        "{}",
+        done[0]
+    );
+    assert!(
+        done[1..].iter().all(|j| j["state"] == "succeeded"),
+        "{done:?}"
+    );
+    app.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn participants_are_updated_in_part_and_deleted_with_their_data() {
+    let app = TestApp::spawn().await;
+    let id = app.participant("P-edit").await;
+    let r = app
+        .client
+        .patch(format!("{}/v1/participants/{id}", app.base))
+        .bearer_auth(&app.admin)
+        .json(&json!({"cohort": "exercise-2026", "height_cm": 179.5}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::OK);
+    let p: Value = r.json().await.unwrap();
+    assert_eq!(p["cohort"], "exercise-2026");
+    assert_eq!(p["external_id"], "P-edit", "fields left out stay");
+    let r = app
+        .client
+        .patch(format!("{}/v1/participants/{id}", app.base))
+        .bearer_auth(&app.admin)
+        .json(&json!({"cohort": null}))
+        .send()
+        .await
+        .unwrap();
+    let p: Value = r.json().await.unwrap();
+    assert!(p["cohort"].is_null(), "null clears: {p}");
+    let (status, m) = app
+        .post(&format!("/v1/participants/{id}/measurements"), &{
+            let mut v = visit(&truth(), "2026-01-05");
+            v["models"] = json!(["open"]);
+            v
+        })
+        .await;
+    assert_eq!(status, StatusCode::CREATED);
+    app.wait_for_jobs(&job_ids(&m)).await;
+    let r = app
+        .client
+        .delete(format!("{}/v1/participants/{id}", app.base))
+        .bearer_auth(&app.admin)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::NO_CONTENT);
+    let (status, _) = app.get(&format!("/v1/measurements/{}", m["id"])).await;
+    assert_eq!(
+        status,
+        StatusCode::NOT_FOUND,
+        "the visit went with the participant"
+    );
+    let (_, jobs) = app.get("/v1/jobs").await;
+    assert!(jobs["items"].as_array().unwrap().is_empty(), "and its jobs");
+    app.stop().await;
+}

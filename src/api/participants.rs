@@ -39,7 +39,14 @@ struct ParticipantPatch {
     sex: Option<String>,
     birth_year: Option<i64>,
     height_cm: Option<f64>,
+    /// Absent: unchanged; `null`: cleared.
+    #[serde(default, deserialize_with = "present")]
     cohort: Option<Option<String>>,
+}
+
+/// Marks a field that was present (even as `null`) as `Some`.
+fn present<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<Option<String>>, D::Error> {
+    Option::<String>::deserialize(d).map(Some)
 }
 
 fn validate(p: &NewParticipant) -> Result<(), ApiError> {
