@@ -6,6 +6,8 @@
 //! period; the flow cycle is stretched to the pressure's period (thesis chapter 7,
 //! "Pressure and flow waveform alignment").
 
+pub mod cycles;
+
 use serde::{Deserialize, Serialize};
 
 /// One uploaded signal over one cycle.
