@@ -173,7 +173,9 @@ impl Recording {
         if self.t.len() < 3 {
             return Err(CycleError::Invalid("fewer than three samples".into()));
         }
-        if let Some(i) = (1..self.t.len()).find(|&i| !(self.t[i] > self.t[i - 1])) {
+        if let Some(i) =
+            (1..self.t.len()).find(|&i| self.t[i].is_nan() || self.t[i] <= self.t[i - 1])
+        {
             return Err(CycleError::Invalid(format!("time {i} does not increase")));
         }
         Ok(())
@@ -228,7 +230,7 @@ pub fn detect_onsets(rec: &Recording, s: &DetectionSettings) -> Result<Vec<f64>,
     }
     finite.sort_by(f64::total_cmp);
     let top = finite[((finite.len() - 1) as f64 * 0.99) as usize];
-    if !(top > 0.0) {
+    if top.is_nan() || top <= 0.0 {
         return Err(CycleError::Flat);
     }
     let threshold = s.slope_fraction * top;
