@@ -10,7 +10,8 @@
 //!    its foot) is below `min_rise_fraction` of the median rise is a notch spike or
 //!    catheter ringing, not a beat;
 //! 4. the foot is the minimum of the smoothed pressure in the `search_back_s` before the
-//!    steepest point (not before the previous upstroke): end diastole. This is the
+//!    steepest point (not before the previous upstroke), refined to the lowest raw
+//!    sample within half a smoothing window of it: end diastole. This is the
 //!    convention of hand-annotated onsets; the intersecting-tangent point and the
 //!    maximum of d²P/dt² lie 20–130 ms later on the finger-cuff records here, where the
 //!    pressure creeps up for a while before the steep upstroke.
@@ -62,7 +63,7 @@ impl Default for DetectionSettings {
             smoothing_s: 0.02,
             refractory_s: 0.25,
             slope_fraction: 0.35,
-            search_back_s: 0.3,
+            search_back_s: 0.25,
             min_rise_fraction: 0.3,
             period_tolerance: 0.2,
             min_pulse_fraction: 0.4,
@@ -288,7 +289,19 @@ pub fn detect_onsets(rec: &Recording, s: &DetectionSettings) -> Result<Vec<f64>,
             }
             j += 1;
         }
-        candidates.push((rec.t[j_min], peak - p[j_min]));
+        // Refine on the raw samples near the smoothed minimum (smoothing moves the
+        // minimum of an asymmetric V towards the slow side); among equal values the
+        // latest, the last sample before the rise.
+        let lo = j_min.saturating_sub(w / 2);
+        let hi = (j_min + w / 2).min(i);
+        let mut j_foot = j_min;
+        for j in lo..=hi {
+            let v = rec.values[j];
+            if v.is_finite() && (!rec.values[j_foot].is_finite() || v <= rec.values[j_foot]) {
+                j_foot = j;
+            }
+        }
+        candidates.push((sub_sample_foot(rec, j_foot), peak - p[j_min]));
     }
     // A steep but small rise (a notch spike, catheter ringing) is not an upstroke.
     let mut rises: Vec<f64> = candidates.iter().map(|c| c.1).collect();
@@ -302,6 +315,21 @@ pub fn detect_onsets(rec: &Recording, s: &DetectionSettings) -> Result<Vec<f64>,
         .map(|c| c.0)
         .collect();
     Ok(onsets)
+}
+
+/// The foot between sample `j` (the lowest) and the next: where the line through the
+/// next two samples comes down to the value at `j`, kept within that interval. On a
+/// kink (flow starting from zero) this removes most of the sampling-grid error.
+fn sub_sample_foot(rec: &Recording, j: usize) -> f64 {
+    let v = &rec.values;
+    if j + 2 >= v.len() || !(v[j].is_finite() && v[j + 1].is_finite() && v[j + 2].is_finite()) {
+        return rec.t[j];
+    }
+    let slope = (v[j + 2] - v[j + 1]) / (rec.t[j + 2] - rec.t[j + 1]);
+    if slope <= 0.0 {
+        return rec.t[j];
+    }
+    (rec.t[j + 1] - (v[j + 1] - v[j]) / slope).clamp(rec.t[j], rec.t[j + 1])
 }
 
 /// Resample a beat [a, b) at `m` points, normalised to [0, 1] in value; `None` in a gap.

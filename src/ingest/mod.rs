@@ -7,6 +7,7 @@
 //! "Pressure and flow waveform alignment").
 
 pub mod cycles;
+pub mod prepare;
 
 use serde::{Deserialize, Serialize};
 
