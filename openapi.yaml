@@ -151,6 +151,20 @@ components:
           type: array
           minItems: 1
           items: {type: string, enum: [open, closed]}
+        preprocessing:
+          type: object
+          additionalProperties: false
+          required: [mode]
+          description: |
+            Present when `pressure` and `flow` are raw multi-cycle recordings: cycles are
+            detected (onset at the end-diastolic foot), distorted beats dropped with a
+            reason, the pressure cycle averaged (`average`, carotid) or the first clean
+            one taken (`first_clean`, finger), the flow cycle aligned at its upstroke and
+            stretched to the heart period, pressure calibrated to sbp/dbp and flow to sv.
+            A recording with fewer than two usable cycles, a flat line, gaps in the flow
+            or no forward flow is refused with 422.
+          properties:
+            mode: {type: string, enum: [average, first_clean]}
     Measurement:
       type: object
       required: [id, participant_id, pressure_kind, input, period, bsa, jobs, created_at, updated_at]
@@ -163,6 +177,11 @@ components:
         input: {$ref: '#/components/schemas/MeasurementInput'}
         period: {type: number, description: Heart period used, s.}
         bsa: {type: number, description: Body surface area used, m².}
+        preprocessing:
+          type: object
+          description: |
+            For raw recordings: beats found, used and dropped (each with onset, end and
+            the reason), period, onsets used, calibration targets and factors, fallbacks.
         jobs:
           type: array
           items:

@@ -96,8 +96,21 @@ enum Command {
         #[arg(long, value_enum)]
         model: Model,
         /// Measurement JSON: period, pressure, flow, sbp, dbp, sv, height_cm, weight_kg.
-        #[arg(long)]
-        input: PathBuf,
+        #[arg(
+            long,
+            required_unless_present = "pressure",
+            conflicts_with = "pressure"
+        )]
+        input: Option<PathBuf>,
+        /// Or raw recordings, as for `preprocess`.
+        #[command(flatten)]
+        raw: OptionalRawInput,
+        /// Height, cm (with raw recordings).
+        #[arg(long, default_value_t = 175.0)]
+        height_cm: f64,
+        /// Weight, kg (with raw recordings).
+        #[arg(long, default_value_t = 75.0)]
+        weight_kg: f64,
         /// Seed of the start generator.
         #[arg(long, default_value_t = 112233)]
         seed: u64,
@@ -108,6 +121,12 @@ enum Command {
         #[arg(long, default_value_t = 20)]
         second: usize,
     },
+    /// Turn raw pressure and flow recordings (CSV) into the calibrated cycle a fit uses,
+    /// and print it with the preprocessing report as JSON.
+    Preprocess {
+        #[command(flatten)]
+        raw: RawInput,
+    },
     /// Time the numerical core and print medians.
     Bench {
         /// Fewer repetitions (a smoke run, not for quoting).
@@ -117,6 +136,105 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+}
+
+/// Raw recordings and the cuff values that calibrate them.
+#[derive(clap::Args, Clone, Debug)]
+struct RawInput {
+    /// Pressure recording CSV (`time_s` and the pressure column).
+    #[arg(long)]
+    pressure: PathBuf,
+    /// Flow recording CSV (`time_s` and the flow column, mL/s).
+    #[arg(long)]
+    flow: PathBuf,
+    #[command(flatten)]
+    cuff: Cuff,
+}
+
+/// [`RawInput`] for `fit`, where `--input` may be given instead.
+#[derive(clap::Args, Clone, Debug)]
+struct OptionalRawInput {
+    /// Pressure recording CSV.
+    #[arg(long, requires = "flow")]
+    pressure: Option<PathBuf>,
+    /// Flow recording CSV.
+    #[arg(long, requires = "pressure")]
+    flow: Option<PathBuf>,
+    #[command(flatten)]
+    cuff: Cuff,
+}
+
+#[derive(clap::Args, Clone, Debug)]
+struct Cuff {
+    /// Pressure column (default: the only non-time column).
+    #[arg(long)]
+    pressure_column: Option<String>,
+    /// Flow column (default: the only non-time column).
+    #[arg(long)]
+    flow_column: Option<String>,
+    /// Awake ABPM systolic pressure, mmHg (preferred).
+    #[arg(long, requires = "dbp")]
+    sbp: Option<f64>,
+    /// Awake ABPM diastolic pressure, mmHg.
+    #[arg(long, requires = "sbp")]
+    dbp: Option<f64>,
+    /// Office systolic pressure, mmHg (used without ABPM).
+    #[arg(long, requires = "office_dbp")]
+    office_sbp: Option<f64>,
+    /// Office diastolic pressure, mmHg.
+    #[arg(long, requires = "office_sbp")]
+    office_dbp: Option<f64>,
+    /// Stroke volume by 4D flow, mL (preferred).
+    #[arg(long)]
+    sv: Option<f64>,
+    /// Stroke volume by LVOT Doppler, mL.
+    #[arg(long)]
+    sv_lvot: Option<f64>,
+    /// `average` the clean cycles (carotid) or take the `first-clean` one (finger).
+    #[arg(long, value_enum, default_value_t = ModeArg::Average)]
+    mode: ModeArg,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum ModeArg {
+    Average,
+    FirstClean,
+}
+
+fn preprocess_files(
+    pressure: &Path,
+    flow: &Path,
+    cuff: &Cuff,
+) -> Result<hemotwin::ingest::prepare::Prepared, String> {
+    use hemotwin::ingest::{csv::read_recording, cycles::DetectionSettings, prepare};
+    let read = |path: &Path, column: Option<&str>| -> Result<_, String> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+        read_recording(&text, column)
+            .map(|(r, _)| r)
+            .map_err(|e| format!("{}: {e}", path.display()))
+    };
+    let p = read(pressure, cuff.pressure_column.as_deref())?;
+    let q = read(flow, cuff.flow_column.as_deref())?;
+    let calibration = prepare::Calibration {
+        abpm_awake: cuff.sbp.zip(cuff.dbp),
+        office: cuff.office_sbp.zip(cuff.office_dbp),
+        sv_4d: cuff.sv,
+        sv_lvot: cuff.sv_lvot,
+    };
+    let mode = match cuff.mode {
+        ModeArg::Average => prepare::CycleMode::Average,
+        ModeArg::FirstClean => prepare::CycleMode::FirstClean,
+    };
+    prepare::prepare(
+        &p,
+        &q,
+        &calibration,
+        mode,
+        100,
+        &DetectionSettings::default(),
+    )
+    .map_err(|e| e.to_string())
 }
 
 #[derive(Subcommand)]
@@ -245,14 +363,26 @@ fn run(cli: Cli) -> Result<String, String> {
                 None => Ok(json),
             }
         }
+        Command::Preprocess { raw } => {
+            to_json(&preprocess_files(&raw.pressure, &raw.flow, &raw.cuff)?)
+        }
         Command::Fit {
             model,
             input,
+            raw,
+            height_cm,
+            weight_kg,
             seed,
             first,
             second,
         } => {
-            let m: Measurement = read_json(&input)?;
+            let m: Measurement = match (input, raw.pressure, raw.flow) {
+                (Some(path), _, _) => read_json(&path)?,
+                (None, Some(p), Some(q)) => {
+                    preprocess_files(&p, &q, &raw.cuff)?.measurement(height_cm, weight_kg)
+                }
+                _ => return Err("give --input, or --pressure and --flow".into()),
+            };
             let opts = EstimationOptions {
                 scheme: StartScheme::Paper2 {
                     first,

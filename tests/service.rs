@@ -715,3 +715,91 @@ async fn participants_are_updated_in_part_and_deleted_with_their_data() {
     assert!(jobs["items"].as_array().unwrap().is_empty(), "and its jobs");
     app.stop().await;
 }
+
+/// `cycles` repetitions of the model's cycle (from the activation start), at `fs` Hz.
+fn repeated(wave: &[f64], period: f64, cycles: usize, fs: f64) -> Vec<f64> {
+    let n = (cycles as f64 * period * fs) as usize;
+    (0..n)
+        .map(|k| {
+            let phase = (k as f64 / fs / period).fract() * wave.len() as f64;
+            let i = phase.floor() as usize % wave.len();
+            let f = phase - phase.floor();
+            wave[i] * (1.0 - f) + wave[(i + 1) % wave.len()] * f
+        })
+        .collect()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn raw_multi_cycle_recordings_are_preprocessed_reported_and_fitted() {
+    let app = TestApp::spawn().await;
+    let id = app.participant("P-raw").await;
+    let sim = hemotwin::model::simulate(
+        Circulation::Closed,
+        &truth(),
+        &hemotwin::model::SimulationOptions {
+            sampling: hemotwin::model::Sampling::Uniform(2000),
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let period = truth().period;
+    // An uncalibrated tonometer trace and a Doppler trace at another rate.
+    let pressure: Vec<f64> = repeated(&sim.p_ao, period, 8, 250.0)
+        .iter()
+        .map(|p| 0.5 * p + 20.0)
+        .collect();
+    let flow = repeated(&sim.q_ao, period, 3, 200.0);
+    let body = json!({
+        "day_label": "visit 1", "weight_kg": 80.0,
+        "sbp": sim.indices.p_sys, "dbp": sim.indices.p_dia, "bp_source": "office",
+        "sv": sim.indices.sv, "sv_source": "lvot",
+        "pressure": {"kind": "carotid", "samples": pressure, "sampling_rate_hz": 250.0},
+        "flow": {"samples": flow, "sampling_rate_hz": 200.0},
+        "preprocessing": {"mode": "average"},
+        "models": ["open"],
+    });
+    let (status, m) = app
+        .post(&format!("/v1/participants/{id}/measurements"), &body)
+        .await;
+    assert_eq!(status, StatusCode::CREATED, "{m}");
+    let report = &m["preprocessing"];
+    assert!(
+        (m["period"].as_f64().unwrap() - period).abs() / period < 0.01,
+        "{}",
+        m["period"]
+    );
+    assert!(
+        report["pressure_beats_used"].as_i64().unwrap() >= 6,
+        "{report}"
+    );
+    let fallbacks: Vec<&str> = report["fallbacks"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| f.as_str().unwrap())
+        .collect();
+    assert!(
+        fallbacks.iter().any(|f| f.contains("office"))
+            && fallbacks.iter().any(|f| f.contains("LVOT")),
+        "{fallbacks:?}"
+    );
+    let done = app.wait_for_jobs(&job_ids(&m)).await;
+    assert_eq!(done[0]["state"], "succeeded", "{}", done[0]);
+    // A flat pressure recording is refused with the reason, and nothing is stored.
+    let mut flat = body.clone();
+    flat["pressure"]["samples"] = json!(vec![90.0; 2000]);
+    let (status, problem) = app
+        .post(&format!("/v1/participants/{id}/measurements"), &flat)
+        .await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{problem}");
+    assert_eq!(problem["errors"][0]["field"], "pressure");
+    assert!(
+        problem["errors"][0]["message"]
+            .as_str()
+            .unwrap()
+            .contains("flat"),
+        "{problem}"
+    );
+    assert_eq!(app.stored(id).await, (1, 1));
+    app.stop().await;
+}

@@ -4,7 +4,8 @@
 use super::extract::{Body, Id, QueryParams};
 use super::{ApiError, AppState, FieldError, Page, Paged, with_etag};
 use crate::fit::Measurement;
-use crate::ingest::{PreparedVisit, Signal};
+use crate::ingest::prepare::{Calibration, CycleMode, PreprocessError};
+use crate::ingest::{PreparedVisit, Signal, cycles::DetectionSettings};
 use crate::store::{self, measurements::NewMeasurement};
 use axum::extract::State;
 use axum::http::{HeaderMap, StatusCode, header};
@@ -93,6 +94,16 @@ struct MeasurementInput {
     flow: Signal,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     models: Option<Vec<crate::model::Circulation>>,
+    /// Present when `pressure` and `flow` are raw multi-cycle recordings.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    preprocessing: Option<PreprocessingInput>,
+}
+
+/// How raw recordings are turned into one cycle.
+#[derive(Clone, Copy, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PreprocessingInput {
+    mode: CycleMode,
 }
 
 fn is_date(s: &str) -> bool {
@@ -190,7 +201,7 @@ fn prepare(input: &MeasurementInput, participant_height: f64) -> Result<Prepared
             ));
         }
     }
-    if errors.is_empty() {
+    if errors.is_empty() && input.preprocessing.is_none() {
         let period = pressure.duration();
         if !(0.25..=3.0).contains(&period) {
             errors.push(FieldError::new(
@@ -202,15 +213,50 @@ fn prepare(input: &MeasurementInput, participant_height: f64) -> Result<Prepared
     if !errors.is_empty() {
         return Err(ApiError::Validation(errors));
     }
-    let measurement = Measurement {
-        period: pressure.duration(),
-        pressure: pressure.resample(FIT_SAMPLES),
-        flow: input.flow.resample(FIT_SAMPLES),
-        sbp: input.sbp,
-        dbp: input.dbp,
-        sv: input.sv,
-        height_cm: input.height_cm.unwrap_or(participant_height),
-        weight_kg: input.weight_kg,
+    let height_cm = input.height_cm.unwrap_or(participant_height);
+    let (measurement, preprocessing) = match input.preprocessing {
+        None => (
+            Measurement {
+                period: pressure.duration(),
+                pressure: pressure.resample(FIT_SAMPLES),
+                flow: input.flow.resample(FIT_SAMPLES),
+                sbp: input.sbp,
+                dbp: input.dbp,
+                sv: input.sv,
+                height_cm,
+                weight_kg: input.weight_kg,
+            },
+            None,
+        ),
+        Some(p) => {
+            let bp = Some((input.sbp, input.dbp));
+            let calibration = Calibration {
+                abpm_awake: bp.filter(|_| input.bp_source == BpSource::AbpmAwake),
+                office: bp.filter(|_| input.bp_source == BpSource::Office),
+                sv_4d: Some(input.sv).filter(|_| input.sv_source == SvSource::FourD),
+                sv_lvot: Some(input.sv).filter(|_| input.sv_source == SvSource::Lvot),
+            };
+            let prepared = crate::ingest::prepare::prepare(
+                &pressure.recording(),
+                &input.flow.recording(),
+                &calibration,
+                p.mode,
+                FIT_SAMPLES,
+                &DetectionSettings::default(),
+            )
+            .map_err(|e| {
+                let field = match e {
+                    PreprocessError::Pressure(_) => "pressure",
+                    PreprocessError::Flow(_) => "flow",
+                    PreprocessError::Calibration(_) => "sbp",
+                };
+                ApiError::Validation(vec![FieldError::new(field, e.to_string())])
+            })?;
+            (
+                prepared.measurement(height_cm, input.weight_kg),
+                Some(prepared.report),
+            )
+        }
     };
     measurement
         .validate()
@@ -218,6 +264,7 @@ fn prepare(input: &MeasurementInput, participant_height: f64) -> Result<Prepared
     Ok(PreparedVisit {
         measurement,
         esv: input.esv,
+        preprocessing,
     })
 }
 
@@ -235,6 +282,9 @@ struct MeasurementView {
     period: f64,
     /// Body surface area used, m².
     bsa: f64,
+    /// The preprocessing report, for raw recordings.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    preprocessing: Option<crate::ingest::prepare::PreprocessReport>,
     jobs: Vec<JobLink>,
     created_at: String,
     updated_at: String,
@@ -261,6 +311,7 @@ fn view(
         input: serde_json::from_str(&row.input).map_err(anyhow::Error::from)?,
         period: prepared.measurement.period,
         bsa: prepared.measurement.bsa(),
+        preprocessing: prepared.preprocessing,
         jobs: jobs
             .into_iter()
             .map(|id| JobLink {

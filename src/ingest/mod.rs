@@ -6,6 +6,7 @@
 //! period; the flow cycle is stretched to the pressure's period (thesis chapter 7,
 //! "Pressure and flow waveform alignment").
 
+pub mod csv;
 pub mod cycles;
 pub mod prepare;
 
@@ -187,4 +188,22 @@ pub struct PreparedVisit {
     pub measurement: crate::fit::Measurement,
     /// End-systolic volume, mL, if measured.
     pub esv: Option<f64>,
+    /// What preprocessing did, when raw recordings were uploaded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub preprocessing: Option<prepare::PreprocessReport>,
+}
+
+impl Signal {
+    /// The signal as a recording with explicit times.
+    pub fn recording(&self) -> cycles::Recording {
+        let t = match (&self.times_s, self.sampling_rate_hz) {
+            (Some(t), _) => t.clone(),
+            (None, Some(fs)) => (0..self.samples.len()).map(|i| i as f64 / fs).collect(),
+            (None, None) => Vec::new(),
+        };
+        cycles::Recording {
+            t,
+            values: self.samples.clone(),
+        }
+    }
 }
