@@ -501,6 +501,31 @@ paths:
               schema: {$ref: '#/components/schemas/Fit'}
         '304': {$ref: '#/components/responses/NotModified'}
         '404': {$ref: '#/components/responses/Problem'}
+  /v1/fits/{id}/plot.svg:
+    parameters:
+      - $ref: '#/components/parameters/Id'
+    get:
+      summary: Measured and fitted pressure and flow over the cycle, with the clinical indices (SVG).
+      responses:
+        '200':
+          description: The picture.
+          content:
+            image/svg+xml: {}
+        '404': {$ref: '#/components/responses/Problem'}
+  /v1/participants/{id}/trend.svg:
+    parameters:
+      - $ref: '#/components/parameters/Id'
+    get:
+      summary: Each estimated parameter over the visits with its ensemble IQR, and the conventional estimate (SVG).
+      parameters:
+        - $ref: '#/components/parameters/Model'
+        - $ref: '#/components/parameters/PressureKind'
+      responses:
+        '200':
+          description: The picture (closed loop and the first pressure kind unless asked otherwise).
+          content:
+            image/svg+xml: {}
+        '404': {$ref: '#/components/responses/Problem'}
   /v1/simulate:
     post:
       summary: Simulate one periodic cycle synchronously (2–10000 points).

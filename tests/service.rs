@@ -242,7 +242,88 @@ async fn three_visits_show_the_resistance_fall_and_compliance_rise_as_resolvable
         }
         assert_eq!(s["consecutive"].as_array().unwrap().len(), 2);
     }
+    // The pictures parse as SVG and hold the expected series.
+    let fit = series[0]["visits"][2]["fit_id"].as_i64().unwrap();
+    let plot = app.svg(&format!("/v1/fits/{fit}/plot.svg")).await;
+    for label in [
+        "measured pressure (mmHg)",
+        "fitted pressure (mmHg)",
+        "measured flow (mL/s)",
+        "fitted flow (mL/s)",
+    ] {
+        assert!(
+            plot.texts.iter().any(|t| t == label),
+            "no {label} in {:?}",
+            plot.texts
+        );
+    }
+    assert!(plot.paths >= 2, "{} lines", plot.paths);
+    assert!(plot.circles >= 200, "{} measured points", plot.circles);
+    let trend = app.svg(&format!("/v1/participants/{id}/trend.svg")).await;
+    for label in [
+        "r_sys estimate",
+        "c_ao estimate",
+        "r_sys conventional",
+        "c_ao conventional",
+        "2026-03-02",
+    ] {
+        assert!(
+            trend.texts.iter().any(|t| t == label),
+            "no {label} in {:?}",
+            trend.texts
+        );
+    }
+    std::fs::write(
+        std::env::temp_dir().join("hemotwin-trend.svg"),
+        &trend.source,
+    )
+    .unwrap();
+    std::fs::write(std::env::temp_dir().join("hemotwin-fit.svg"), &plot.source).unwrap();
     app.stop().await;
+}
+
+struct Svg {
+    source: String,
+    texts: Vec<String>,
+    paths: usize,
+    circles: usize,
+}
+
+impl TestApp {
+    async fn svg(&self, path: &str) -> Svg {
+        let r = self
+            .client
+            .get(format!("{}{path}", self.base))
+            .bearer_auth(&self.admin)
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), StatusCode::OK, "{path}");
+        assert_eq!(r.headers()["content-type"], "image/svg+xml");
+        let source = r.text().await.unwrap();
+        let doc = roxmltree::Document::parse(&source)
+            .unwrap_or_else(|e| panic!("{path} is not SVG: {e}"));
+        assert_eq!(doc.root_element().tag_name().name(), "svg");
+        let texts = doc
+            .descendants()
+            .filter(|n| n.tag_name().name() == "text")
+            .map(|n| n.text().unwrap_or("").trim().to_string())
+            .collect();
+        let paths = doc
+            .descendants()
+            .filter(|n| n.tag_name().name() == "polyline" || n.tag_name().name() == "path")
+            .count();
+        let circles = doc
+            .descendants()
+            .filter(|n| n.tag_name().name() == "circle")
+            .count();
+        Svg {
+            source,
+            texts,
+            paths,
+            circles,
+        }
+    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

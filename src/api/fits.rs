@@ -8,8 +8,8 @@ use crate::model::Circulation;
 use crate::store;
 use axum::Router;
 use axum::extract::State;
-use axum::http::HeaderMap;
-use axum::response::Response;
+use axum::http::{HeaderMap, header};
+use axum::response::{IntoResponse, Response};
 use axum::routing::get;
 use serde::{Deserialize, Serialize};
 
@@ -18,6 +18,48 @@ pub fn router() -> Router<AppState> {
         .route("/v1/fits/{id}", get(show))
         .route("/v1/participants/{id}/history", get(history))
         .route("/v1/participants/{id}/changes", get(participant_changes))
+        .route("/v1/fits/{id}/plot.svg", get(fit_plot))
+        .route("/v1/participants/{id}/trend.svg", get(trend_plot))
+}
+
+fn svg(body: String) -> Response {
+    ([(header::CONTENT_TYPE, "image/svg+xml")], body).into_response()
+}
+
+async fn fit_plot(State(state): State<AppState>, Id(id): Id) -> Result<Response, ApiError> {
+    let row = store::measurements::fit(&state.pool, id)
+        .await?
+        .ok_or(ApiError::NotFound("fit"))?;
+    let report: FitReport = serde_json::from_str(&row.result).map_err(anyhow::Error::from)?;
+    let body = tokio::task::spawn_blocking(move || crate::analysis::plots::fit_plot(&report))
+        .await
+        .map_err(|e| ApiError::Internal(e.into()))?
+        .map_err(|e| ApiError::Internal(e.into()))?;
+    Ok(svg(body))
+}
+
+/// The trend of one series: `model` (default closed) and `pressure_kind` (default the
+/// first one with fits).
+async fn trend_plot(
+    State(state): State<AppState>,
+    Id(id): Id,
+    QueryParams(q): QueryParams<SeriesQuery>,
+) -> Result<Response, ApiError> {
+    let q = SeriesQuery {
+        model: q.model.or(Some(Circulation::Closed)),
+        pressure_kind: q.pressure_kind,
+    };
+    let series = series(&state, id, &q).await?;
+    let Some(first) = series.into_iter().next() else {
+        return Err(ApiError::NotFound(
+            "fitted visit of this participant, model and pressure kind",
+        ));
+    };
+    let body = tokio::task::spawn_blocking(move || crate::analysis::plots::trend_plot(&first))
+        .await
+        .map_err(|e| ApiError::Internal(e.into()))?
+        .map_err(|e| ApiError::Internal(e.into()))?;
+    Ok(svg(body))
 }
 
 #[derive(Serialize)]

@@ -252,5 +252,7 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("get", "/v1/jobs/{id}"),
     ("delete", "/v1/jobs/{id}"),
     ("get", "/v1/fits/{id}"),
+    ("get", "/v1/fits/{id}/plot.svg"),
+    ("get", "/v1/participants/{id}/trend.svg"),
     ("post", "/v1/simulate"),
 ];

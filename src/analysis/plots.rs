@@ -1,0 +1,233 @@
+//! Pictures for people: a fit's measured and fitted waveforms with its indices, and a
+//! participant's parameters over the visits with their ensemble spread. SVG, drawn with
+//! `plotters` (its SVG backend writes text as SVG text, so no fonts are needed).
+
+use super::report::FitReport;
+use super::tracking::Series;
+use crate::model::ParamName;
+use plotters::prelude::*;
+
+/// Why a picture could not be drawn.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("cannot draw: {0}")]
+pub struct PlotError(String);
+
+fn err<E: std::fmt::Display>(e: E) -> PlotError {
+    PlotError(e.to_string())
+}
+
+fn bounds(values: impl Iterator<Item = f64>) -> (f64, f64) {
+    let (lo, hi) = values.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+        (lo.min(v), hi.max(v))
+    });
+    let pad = 0.08 * (hi - lo).max(1e-6);
+    (lo - pad, hi + pad)
+}
+
+const MEASURED: RGBColor = RGBColor(40, 40, 40);
+const FITTED: RGBColor = RGBColor(200, 40, 40);
+const CONVENTIONAL: RGBColor = RGBColor(30, 90, 200);
+
+/// Measured and fitted pressure (top) and flow (bottom) over the cycle, with the
+/// clinical indices of the fit in the title.
+pub fn fit_plot(report: &FitReport) -> Result<String, PlotError> {
+    let w = &report.waveforms;
+    let ix = &report.indices;
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, (900, 640)).into_drawing_area();
+        root.fill(&WHITE).map_err(err)?;
+        let title = format!(
+            "{} loop fit: P_sys {:.1} / P_dia {:.1} mmHg, SV {:.1} mL, MAP {:.1} mmHg, cost {:.3e}",
+            report.model, ix.p_sys, ix.p_dia, ix.sv_volume, ix.map, report.cost
+        );
+        let root = root.titled(&title, ("sans-serif", 18)).map_err(err)?;
+        let panels = root.split_evenly((2, 1));
+        let t_max = w.t.last().copied().unwrap_or(1.0) * (1.0 + 1.0 / w.t.len().max(1) as f64);
+        for (panel, (label, measured, fitted)) in panels.iter().zip([
+            ("pressure (mmHg)", &w.pressure_measured, &w.pressure_fitted),
+            ("flow (mL/s)", &w.flow_measured, &w.flow_fitted),
+        ]) {
+            let (lo, hi) = bounds(measured.iter().chain(fitted.iter()).copied());
+            let mut chart = ChartBuilder::on(panel)
+                .margin(12)
+                .x_label_area_size(36)
+                .y_label_area_size(56)
+                .build_cartesian_2d(0.0..t_max, lo..hi)
+                .map_err(err)?;
+            chart
+                .configure_mesh()
+                .x_desc("time from the systolic upstroke (s)")
+                .y_desc(label)
+                .draw()
+                .map_err(err)?;
+            chart
+                .draw_series(
+                    w.t.iter()
+                        .zip(measured.iter())
+                        .map(|(t, v)| Circle::new((*t, *v), 2, MEASURED.filled())),
+                )
+                .map_err(err)?
+                .label(format!("measured {label}"))
+                .legend(|(x, y)| Circle::new((x + 9, y), 3, MEASURED.filled()));
+            chart
+                .draw_series(LineSeries::new(
+                    w.t.iter().copied().zip(fitted.iter().copied()),
+                    FITTED.stroke_width(2),
+                ))
+                .map_err(err)?
+                .label(format!("fitted {label}"))
+                .legend(|(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 18, y)], FITTED.stroke_width(2))
+                });
+            chart
+                .configure_series_labels()
+                .position(SeriesLabelPosition::UpperRight)
+                .background_style(WHITE.mix(0.8))
+                .border_style(BLACK)
+                .draw()
+                .map_err(err)?;
+        }
+        root.present().map_err(err)?;
+    }
+    Ok(svg)
+}
+
+/// A legend in its own strip beside a chart: a marker and a label per entry.
+fn side_legend(
+    area: &DrawingArea<SVGBackend, plotters::coord::Shift>,
+    entries: &[(String, RGBColor, bool)],
+) -> Result<(), PlotError> {
+    for (k, (label, color, triangle)) in entries.iter().enumerate() {
+        let y = 30 + 22 * k as i32;
+        if *triangle {
+            area.draw(&TriangleMarker::new((12, y), 5, color.filled()))
+                .map_err(err)?;
+        } else {
+            area.draw(&Circle::new((12, y), 4, color.filled()))
+                .map_err(err)?;
+        }
+        area.draw(&Text::new(label.clone(), (24, y - 7), ("sans-serif", 13)))
+            .map_err(err)?;
+    }
+    Ok(())
+}
+
+/// Each estimated parameter of a series over its visits: the estimate with the kept
+/// ensemble's interquartile range as error bars, and the conventional estimate beside
+/// it where there is one.
+pub fn trend_plot(series: &Series) -> Result<String, PlotError> {
+    let names: Vec<ParamName> = series
+        .visits
+        .first()
+        .map(|v| v.params.keys().copied().collect())
+        .unwrap_or_default();
+    if names.is_empty() {
+        return Err(PlotError("the series has no fitted visit".into()));
+    }
+    let n = series.visits.len();
+    let mut svg = String::new();
+    {
+        let height = 70 + 190 * names.len() as u32;
+        let root = SVGBackend::with_string(&mut svg, (900, height)).into_drawing_area();
+        root.fill(&WHITE).map_err(err)?;
+        let title = format!(
+            "{} loop, {} pressure: estimates over {} visit(s) (bars: ensemble IQR; blue: conventional)",
+            series.model, series.pressure_kind, n
+        );
+        let root = root.titled(&title, ("sans-serif", 18)).map_err(err)?;
+        let labels: Vec<String> = series
+            .visits
+            .iter()
+            .enumerate()
+            .map(|(k, v)| {
+                v.measured_on
+                    .clone()
+                    .or_else(|| v.day_label.clone())
+                    .unwrap_or_else(|| format!("visit {}", k + 1))
+            })
+            .collect();
+        for (row, name) in root.split_evenly((names.len(), 1)).iter().zip(&names) {
+            let (panel, legend_area) = row.split_horizontally(700);
+            let spread: Vec<(f64, f64, f64)> = series
+                .visits
+                .iter()
+                .map(|v| {
+                    let s = v.spread.get(name);
+                    let est = v.params.get(name).copied().unwrap_or(f64::NAN);
+                    (est, s.map_or(est, |s| s.q25), s.map_or(est, |s| s.q75))
+                })
+                .collect();
+            let conventional: Vec<Option<f64>> = series
+                .visits
+                .iter()
+                .map(|v| v.conventional.get(name).copied())
+                .collect();
+            let (lo, hi) = bounds(
+                spread
+                    .iter()
+                    .flat_map(|(e, a, b)| [*e, *a, *b])
+                    .chain(conventional.iter().flatten().copied())
+                    .filter(|v| v.is_finite()),
+            );
+            let mut chart = ChartBuilder::on(&panel)
+                .margin(10)
+                .x_label_area_size(30)
+                .y_label_area_size(64)
+                .build_cartesian_2d(-0.5..(n as f64 - 0.5), lo..hi)
+                .map_err(err)?;
+            chart
+                .configure_mesh()
+                .x_labels(n)
+                .x_label_formatter(&|x| {
+                    let k = x.round();
+                    if (x - k).abs() < 1e-6 && k >= 0.0 && (k as usize) < labels.len() {
+                        labels[k as usize].clone()
+                    } else {
+                        String::new()
+                    }
+                })
+                .y_desc(format!("{} ({})", name, name.unit()))
+                .draw()
+                .map_err(err)?;
+            chart
+                .draw_series(spread.iter().enumerate().map(|(k, (e, a, b))| {
+                    ErrorBar::new_vertical(k as f64, *a, *e, *b, FITTED.filled(), 10)
+                }))
+                .map_err(err)?;
+            chart
+                .draw_series(LineSeries::new(
+                    spread
+                        .iter()
+                        .enumerate()
+                        .map(|(k, (e, _, _))| (k as f64, *e)),
+                    FITTED.stroke_width(1),
+                ))
+                .map_err(err)?;
+            chart
+                .draw_series(
+                    spread
+                        .iter()
+                        .enumerate()
+                        .map(|(k, (e, _, _))| Circle::new((k as f64, *e), 4, FITTED.filled())),
+                )
+                .map_err(err)?;
+            if conventional.iter().any(Option::is_some) {
+                chart
+                    .draw_series(conventional.iter().enumerate().filter_map(|(k, c)| {
+                        c.map(|c| {
+                            TriangleMarker::new((k as f64 + 0.12, c), 6, CONVENTIONAL.filled())
+                        })
+                    }))
+                    .map_err(err)?;
+            }
+            let mut entries = vec![(format!("{name} estimate"), FITTED, false)];
+            if conventional.iter().any(Option::is_some) {
+                entries.push((format!("{name} conventional"), CONVENTIONAL, true));
+            }
+            side_legend(&legend_area, &entries)?;
+        }
+        root.present().map_err(err)?;
+    }
+    Ok(svg)
+}
