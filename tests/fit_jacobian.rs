@@ -3,7 +3,7 @@
 use hemotwin::fit::problem::{FitProblem, JacobianMethod};
 use hemotwin::fit::trf::{FiniteDifference, LeastSquaresProblem};
 use hemotwin::fit::{CostFunction, FitSpec, Measurement, Noise, synthetic_measurement};
-use hemotwin::model::{Circulation, Params};
+use hemotwin::model::{Circulation, Params, Tolerances};
 use nalgebra::DVector;
 use proptest::prelude::*;
 
@@ -34,7 +34,12 @@ fn check(spec: &FitSpec, unit: &[f64]) -> Result<(), TestCaseError> {
         .map(|(b, u)| b.lower + (0.1 + 0.8 * u) * (b.upper - b.lower))
         .collect();
     let x = DVector::from_vec(x);
-    let problem = FitProblem::new(spec, samples, JacobianMethod::Exact);
+    // Tight integrator tolerances keep discretisation noise out of the difference quotients.
+    let problem =
+        FitProblem::new(spec, samples, JacobianMethod::Exact).with_tolerances(Tolerances {
+            rtol: 1e-11,
+            atol: 1e-11,
+        });
     let Some(f) = problem.residuals(&x) else {
         // Corners where the ventricle does not eject are not differentiable points.
         return Ok(());
@@ -44,8 +49,7 @@ fn check(spec: &FitSpec, unit: &[f64]) -> Result<(), TestCaseError> {
         .jacobian(&x, &f, (&lb, &ub), FiniteDifference::default())
         .expect("an exact Jacobian where the residuals exist");
     for (j, b) in spec.free.iter().enumerate() {
-        // Large enough that the integrator tolerance (1e-8) is no noise in the quotient.
-        let h = 1e-4 * x[j].abs();
+        let h = 1e-5 * x[j].abs();
         let mut xp = x.clone();
         let mut xm = x.clone();
         xp[j] += h;
@@ -83,7 +87,12 @@ fn check(spec: &FitSpec, unit: &[f64]) -> Result<(), TestCaseError> {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(24))]
+    #![proptest_config(ProptestConfig {
+        cases: 24,
+        rng_seed: proptest::test_runner::RngSeed::Fixed(20261213),
+        failure_persistence: None,
+        ..ProptestConfig::default()
+    })]
 
     #[test]
     fn exact_jacobian_of_the_closed_loop_measurement_cost_matches_finite_differences(

@@ -180,6 +180,13 @@ impl<'a> FitProblem<'a> {
         }
     }
 
+    /// Use these integrator tolerances instead of the defaults (for derivative checks
+    /// or extra accuracy).
+    pub fn with_tolerances(mut self, tolerances: crate::model::Tolerances) -> Self {
+        self.options.tolerances = tolerances;
+        self
+    }
+
     /// Simulations run so far, finite-difference ones included.
     pub fn evaluations(&self) -> usize {
         self.evaluations.get()
