@@ -377,11 +377,24 @@ paths:
         '404': {$ref: '#/components/responses/Problem'}
     post:
       summary: Upload one visit and queue its fits.
+      description: |
+        JSON, or `multipart/form-data` with a `metadata` part (the JSON fields without
+        `pressure` and `flow`, plus `pressure_kind`) and one CSV file part per signal,
+        `pressure` and `flow` (a header naming `time_s` and the signal column; no empty
+        cells). CSV errors name the part and the row.
       requestBody:
         required: true
         content:
           application/json:
             schema: {$ref: '#/components/schemas/MeasurementInput'}
+          multipart/form-data:
+            schema:
+              type: object
+              required: [metadata, pressure, flow]
+              properties:
+                metadata: {type: string, description: JSON object; the MeasurementInput fields without the signals, plus pressure_kind.}
+                pressure: {type: string, format: binary, description: CSV recording.}
+                flow: {type: string, format: binary, description: CSV recording.}
       responses:
         '201':
           description: Stored; Location names the measurement, `jobs` the queued fits.

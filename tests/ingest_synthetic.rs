@@ -295,8 +295,15 @@ fn fallbacks_are_recorded_when_preferred_calibrations_are_missing() {
         &DetectionSettings::default(),
     )
     .unwrap();
-    assert_eq!(p.report.fallbacks.len(), 2, "{:?}", p.report.fallbacks);
-    assert!(p.report.fallbacks[0].contains("office"));
-    assert!(p.report.fallbacks[1].contains("LVOT"));
+    // The two recordings were not made together, so no pressure beat starts with the
+    // flow cycle: that fallback is reported too.
+    let f = &p.report.fallbacks;
+    assert_eq!(f.len(), 3, "{f:?}");
+    assert!(
+        f[0].contains("no clean beat starts with the flow cycle"),
+        "{f:?}"
+    );
+    assert!(f[1].contains("office"), "{f:?}");
+    assert!(f[2].contains("LVOT"), "{f:?}");
     assert_eq!(p.report.pressure_beats_used, 1);
 }

@@ -884,3 +884,106 @@ async fn raw_multi_cycle_recordings_are_preprocessed_reported_and_fitted() {
     assert_eq!(app.stored(id).await, (1, 1));
     app.stop().await;
 }
+
+/// The pig recording's pressure and flow as two CSV texts, if the data folder is there.
+fn pig_csv() -> Option<(String, String)> {
+    let path = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/data/real/pig_invivo_aortic_pq/aortic_pressure_flow_all.csv");
+    if !path.exists() {
+        assert!(
+            std::env::var_os("CI").is_none(),
+            "{} is missing under CI",
+            path.display()
+        );
+        return None;
+    }
+    let text = std::fs::read_to_string(path).unwrap();
+    let (mut p, mut q) = (
+        String::from("time_s,aortic_pressure_mmHg\n"),
+        String::from("time_s,aortic_flow_mL_per_s\n"),
+    );
+    for line in text.lines().skip(1) {
+        let c: Vec<&str> = line.split(',').collect();
+        p.push_str(&format!("{},{}\n", c[0], c[3]));
+        q.push_str(&format!("{},{}\n", c[0], c[4]));
+    }
+    Some((p, q))
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn csv_recordings_upload_as_multipart_and_errors_name_the_row() {
+    let Some((pressure, flow)) = pig_csv() else {
+        return;
+    };
+    let app = TestApp::spawn().await;
+    let id = app.participant("P-pig").await;
+    let metadata = json!({
+        "day_label": "baseline", "weight_kg": 70.0, "height_cm": 150.0,
+        "sbp": 133.6, "dbp": 96.7, "bp_source": "office", "sv": 30.0, "sv_source": "lvot",
+        "pressure_kind": "aortic", "preprocessing": {"mode": "first_clean"},
+    });
+    let form = |pressure: String| {
+        reqwest::multipart::Form::new()
+            .text("metadata", metadata.to_string())
+            .part(
+                "pressure",
+                reqwest::multipart::Part::text(pressure).file_name("p.csv"),
+            )
+            .part(
+                "flow",
+                reqwest::multipart::Part::text(flow.clone()).file_name("q.csv"),
+            )
+    };
+    let url = format!("{}/v1/participants/{id}/measurements", app.base);
+    let r = app
+        .client
+        .post(&url)
+        .bearer_auth(&app.admin)
+        .multipart(form(pressure.clone()))
+        .send()
+        .await
+        .unwrap();
+    let status = r.status();
+    let m: Value = r.json().await.unwrap();
+    assert_eq!(status, StatusCode::CREATED, "{m}");
+    let report = &m["preprocessing"];
+    assert_eq!(
+        report["pressure_beats_found"].as_i64().unwrap(),
+        19,
+        "{report}"
+    );
+    assert!((m["period"].as_f64().unwrap() - 0.85).abs() < 0.05);
+    let done = app.wait_for_jobs(&job_ids(&m)).await;
+    for job in &done {
+        assert_eq!(job["state"], "succeeded", "{job}");
+        let fit = app.get(job["fit"].as_str().unwrap()).await.1;
+        let q = &fit["quality"];
+        assert!(q["p_sys_error_pct"].as_f64().unwrap().abs() < 10.0, "{q}");
+        assert!(
+            q["pressure_abs_error"]["median"].as_f64().unwrap() < 10.0,
+            "{q}"
+        );
+    }
+    // A malformed row is refused, naming the part and the row; nothing is stored.
+    let broken = pressure.replacen("\n0.5,", "\n0.5,x", 1);
+    let r = app
+        .client
+        .post(&url)
+        .bearer_auth(&app.admin)
+        .multipart(form(broken))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::UNPROCESSABLE_ENTITY);
+    let problem: Value = r.json().await.unwrap();
+    assert_eq!(problem["errors"][0]["field"], "pressure", "{problem}");
+    assert!(
+        problem["errors"][0]["message"]
+            .as_str()
+            .unwrap()
+            .starts_with("row 102:"),
+        "{problem}"
+    );
+    assert_eq!(app.stored(id).await, (1, 2));
+    app.stop().await;
+}

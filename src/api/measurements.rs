@@ -324,11 +324,109 @@ fn view(
     })
 }
 
+/// The upload as JSON, or as `multipart/form-data` with a `metadata` part (the JSON
+/// fields without the signals, plus `pressure_kind`) and one CSV file part per signal,
+/// `pressure` and `flow` (columns `time_s` and the signal).
+async fn upload(
+    state: &AppState,
+    req: axum::extract::Request,
+) -> Result<MeasurementInput, ApiError> {
+    use axum::extract::FromRequest;
+    let multipart = req
+        .headers()
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .is_some_and(|v| v.starts_with("multipart/form-data"));
+    if !multipart {
+        let Body(input) = Body::<MeasurementInput>::from_request(req, state).await?;
+        return Ok(input);
+    }
+    let mut form = axum::extract::Multipart::from_request(req, state)
+        .await
+        .map_err(|e| ApiError::BadRequest(format!("unreadable multipart body: {e}")))?;
+    let (mut metadata, mut pressure, mut flow) = (None, None, None);
+    while let Some(field) = form.next_field().await.map_err(|e| {
+        if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
+            ApiError::PayloadTooLarge(state.config.body_limit)
+        } else {
+            ApiError::BadRequest(format!("unreadable multipart body: {e}"))
+        }
+    })? {
+        let name = field.name().unwrap_or("").to_string();
+        let text = field
+            .text()
+            .await
+            .map_err(|_| ApiError::PayloadTooLarge(state.config.body_limit))?;
+        match name.as_str() {
+            "metadata" => metadata = Some(text),
+            "pressure" => pressure = Some(text),
+            "flow" => flow = Some(text),
+            other => {
+                return Err(ApiError::Validation(vec![FieldError::new(
+                    other,
+                    "unknown part; send `metadata`, `pressure` and `flow`",
+                )]));
+            }
+        }
+    }
+    let missing =
+        |part: &str| ApiError::Validation(vec![FieldError::new(part, "this part is required")]);
+    let metadata = metadata.ok_or_else(|| missing("metadata"))?;
+    let mut object: serde_json::Map<String, serde_json::Value> = serde_json::from_str(&metadata)
+        .map_err(|e| {
+            ApiError::Validation(vec![FieldError::new(
+                "metadata",
+                format!("not a JSON object: {e}"),
+            )])
+        })?;
+    for signal in ["pressure", "flow"] {
+        if object.contains_key(signal) {
+            return Err(ApiError::Validation(vec![FieldError::new(
+                format!("metadata.{signal}"),
+                "send the signals as CSV parts, not in the metadata",
+            )]));
+        }
+    }
+    let kind = object.remove("pressure_kind").ok_or_else(|| {
+        ApiError::Validation(vec![FieldError::new(
+            "metadata.pressure_kind",
+            "required with CSV uploads",
+        )])
+    })?;
+    let signal = |part: &str, text: Option<String>| -> Result<serde_json::Value, ApiError> {
+        let text = text.ok_or_else(|| missing(part))?;
+        let (rec, _) = crate::ingest::csv::read_recording(&text, None)
+            .map_err(|e| ApiError::Validation(vec![FieldError::new(part, e.to_string())]))?;
+        if let Some(i) = rec.values.iter().position(|v| !v.is_finite()) {
+            return Err(ApiError::Validation(vec![FieldError::new(
+                part,
+                format!(
+                    "row {}: empty or non-finite value; uploads cannot have gaps",
+                    i + 2
+                ),
+            )]));
+        }
+        Ok(serde_json::json!({"samples": rec.values, "times_s": rec.t}))
+    };
+    let mut p = signal("pressure", pressure)?;
+    p["kind"] = kind;
+    object.insert("pressure".into(), p);
+    object.insert("flow".into(), signal("flow", flow)?);
+    serde_path_to_error::deserialize(serde_json::Value::Object(object)).map_err(|e| {
+        let path = e.path().to_string();
+        ApiError::Validation(vec![FieldError::new(
+            format!("metadata.{path}"),
+            e.into_inner().to_string(),
+        )])
+    })
+}
+
 async fn create(
     State(state): State<AppState>,
     Id(participant_id): Id,
-    Body(input): Body<MeasurementInput>,
+    req: axum::extract::Request,
 ) -> Result<Response, ApiError> {
+    let input = upload(&state, req).await?;
     let participant = store::participants::get(&state.pool, participant_id)
         .await?
         .ok_or(ApiError::NotFound("participant"))?;

@@ -47,6 +47,9 @@ pub struct DetectionSettings {
     pub search_back_s: f64,
     /// Smallest upstroke rise relative to the median rise.
     pub min_rise_fraction: f64,
+    /// `false`: the foot is the lowest point before the upstroke (pressure). `true`: the
+    /// nearest local minimum below the steepest point (flow, whose diastole oscillates).
+    pub nearest_minimum: bool,
     /// Largest relative deviation of a beat's length from the median.
     pub period_tolerance: f64,
     /// Smallest pulse pressure relative to the median beat's.
@@ -57,6 +60,19 @@ pub struct DetectionSettings {
     pub min_correlation: f64,
 }
 
+impl DetectionSettings {
+    /// Settings for flow recordings: the foot where the ejection starts to rise.
+    pub fn for_flow(self) -> Self {
+        DetectionSettings {
+            nearest_minimum: true,
+            // The recovery from the backflow at valve closure is steep too, but small
+            // against the ejection.
+            min_rise_fraction: 0.6,
+            ..self
+        }
+    }
+}
+
 impl Default for DetectionSettings {
     fn default() -> Self {
         DetectionSettings {
@@ -65,6 +81,7 @@ impl Default for DetectionSettings {
             slope_fraction: 0.35,
             search_back_s: 0.25,
             min_rise_fraction: 0.3,
+            nearest_minimum: false,
             period_tolerance: 0.2,
             min_pulse_fraction: 0.4,
             clip_s: 0.04,
@@ -289,12 +306,22 @@ pub fn detect_onsets(rec: &Recording, s: &DetectionSettings) -> Result<Vec<f64>,
             }
             j += 1;
         }
-        // Refine on the raw samples near the smoothed minimum (smoothing moves the
+        // With the nearest-minimum rule, walk down the rising edge from the steepest
+        // point to where it stops falling (flow: an earlier diastolic oscillation can
+        // be lower than the flow just before ejection).
+        let mut j_base = j_min;
+        if s.nearest_minimum {
+            j_base = i;
+            while j_base > j_min && p[j_base - 1].is_finite() && p[j_base - 1] < p[j_base] {
+                j_base -= 1;
+            }
+        }
+        // Refine on the raw samples near the smoothed foot (smoothing moves the
         // minimum of an asymmetric V towards the slow side); among equal values the
         // latest, the last sample before the rise.
-        let lo = j_min.saturating_sub(w / 2);
-        let hi = (j_min + w / 2).min(i);
-        let mut j_foot = j_min;
+        let lo = j_base.saturating_sub(w / 2);
+        let hi = (j_base + w / 2).min(i);
+        let mut j_foot = j_base;
         for j in lo..=hi {
             let v = rec.values[j];
             if v.is_finite() && (!rec.values[j_foot].is_finite() || v <= rec.values[j_foot]) {

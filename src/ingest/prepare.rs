@@ -8,7 +8,8 @@
 //!    onset and the next, and scaled to [0, 1], are averaged sample by sample; in [`CycleMode::FirstClean`] (finger cuff) the first kept beat that overlaps
 //!    the first kept flow cycle in time is used, or the first kept beat.
 //! 3. The flow cycle: the first kept flow beat (the whole recording when it holds a
-//!    single cycle), from its onset, stretched to the heart period. Both cycles start at
+//!    single cycle), from the local minimum just before its rise (diastolic flow
+//!    oscillates, so the lowest point can lie well before the ejection), stretched to the heart period. Both cycles start at
 //!    their upstroke, so they are aligned; both are resampled on one uniform grid.
 //! 4. Calibration: pressure scaled linearly so that its maximum and minimum are the
 //!    brachial SBP and DBP (ABPM awake preferred, office otherwise; neither: the
@@ -205,7 +206,7 @@ pub fn prepare(
     let mut fallbacks = Vec::new();
     let cycles: Cycles = find_cycles(pressure, settings).map_err(PreprocessError::Pressure)?;
     let period = cycles.period;
-    let (flow_onset, flow_len, flow_found, flow_beats) = flow_cycle(flow, settings)?;
+    let (flow_onset, flow_len, flow_found, flow_beats) = flow_cycle(flow, &settings.for_flow())?;
     if flow_found == 0 {
         fallbacks.push("flow: no upstroke found; the whole recording is taken as one cycle".into());
     }
@@ -231,15 +232,20 @@ pub fn prepare(
             )
         }
         CycleMode::FirstClean => {
-            let flow_end = flow_onset + flow_len;
-            let beat = kept
+            // The clean beat that starts nearest the flow cycle (within half a period).
+            let nearest = kept
                 .iter()
-                .find(|b| b.onset < flow_end && b.end > flow_onset)
+                .min_by(|a, b| {
+                    (a.onset - flow_onset)
+                        .abs()
+                        .total_cmp(&(b.onset - flow_onset).abs())
+                })
                 .copied()
-                .unwrap_or_else(|| {
-                    fallbacks.push("pressure: no clean beat overlaps the flow cycle; the first clean beat is used".into());
-                    kept[0]
-                });
+                .filter(|b| (b.onset - flow_onset).abs() <= 0.5 * period);
+            let beat = nearest.unwrap_or_else(|| {
+                fallbacks.push("pressure: no clean beat starts with the flow cycle; the first clean beat is used".into());
+                kept[0]
+            });
             (
                 resample(pressure, beat.onset, beat.end - beat.onset, samples),
                 1,
