@@ -963,6 +963,18 @@ async fn csv_recordings_upload_as_multipart_and_errors_name_the_row() {
             q["pressure_abs_error"]["median"].as_f64().unwrap() < 10.0,
             "{q}"
         );
+        // Plausible: R_sys within 15 % of the beat's MAP/CO (the conventional estimate).
+        let r_sys = fit["estimate"]["r_sys"].as_f64().unwrap();
+        let map_over_co = fit["conventional"]["r_sys"].as_f64().unwrap();
+        eprintln!(
+            "{}: R_sys {r_sys:.3}, MAP/CO {map_over_co:.3}",
+            job["model"]
+        );
+        assert!(
+            (r_sys - map_over_co).abs() / map_over_co < 0.15,
+            "{}: R_sys {r_sys} vs MAP/CO {map_over_co}",
+            job["model"]
+        );
     }
     // A malformed row is refused, naming the part and the row; nothing is stored.
     let broken = pressure.replacen("\n0.5,", "\n0.5,x", 1);
