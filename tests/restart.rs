@@ -59,6 +59,31 @@ fn serve(database_url: &str) -> Server {
     }
 }
 
+async fn get_json(client: &reqwest::Client, url: &str, key: &str) -> Value {
+    client
+        .get(url)
+        .bearer_auth(key)
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap()
+}
+
+async fn post_json(client: &reqwest::Client, url: &str, key: &str, body: &Value) -> Value {
+    client
+        .post(url)
+        .bearer_auth(key)
+        .json(body)
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap()
+}
+
 fn visit(r_sys: f64, day: &str) -> Value {
     let p = Params {
         r_mv: 0.02,
@@ -94,29 +119,23 @@ async fn kill_9_with_jobs_queued_and_running_loses_and_duplicates_nothing() {
 
     let mut first = serve(&url);
     let key = first.key.clone().expect("first start prints an admin key");
-    let p: Value = client
-        .post(format!("{}/v1/participants", first.base))
-        .bearer_auth(&key)
-        .json(&json!({"external_id": "P-kill", "sex": "female", "birth_year": 1975, "height_cm": 170}))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let p: Value = post_json(
+        &client,
+        &format!("{}/v1/participants", first.base),
+        &key,
+        &json!({"external_id": "P-kill", "sex": "female", "birth_year": 1975, "height_cm": 170}),
+    )
+    .await;
     let pid = p["id"].as_i64().unwrap();
     let mut jobs = Vec::new();
     for k in 0..4 {
-        let m: Value = client
-            .post(format!("{}/v1/participants/{pid}/measurements", first.base))
-            .bearer_auth(&key)
-            .json(&visit(1.0 + 0.05 * k as f64, &format!("day {k}")))
-            .send()
-            .await
-            .unwrap()
-            .json()
-            .await
-            .unwrap();
+        let m: Value = post_json(
+            &client,
+            &format!("{}/v1/participants/{pid}/measurements", first.base),
+            &key,
+            &visit(1.0 + 0.05 * k as f64, &format!("day {k}")),
+        )
+        .await;
         jobs.extend(
             m["jobs"]
                 .as_array()
@@ -128,15 +147,12 @@ async fn kill_9_with_jobs_queued_and_running_loses_and_duplicates_nothing() {
     // Wait until a job is running, then kill the process without warning.
     let deadline = Instant::now() + Duration::from_secs(60);
     loop {
-        let running: Value = client
-            .get(format!("{}/v1/jobs?state=running", first.base))
-            .bearer_auth(&key)
-            .send()
-            .await
-            .unwrap()
-            .json()
-            .await
-            .unwrap();
+        let running: Value = get_json(
+            &client,
+            &format!("{}/v1/jobs?state=running", first.base),
+            &key,
+        )
+        .await;
         if !running["items"].as_array().unwrap().is_empty() {
             break;
         }
@@ -157,15 +173,8 @@ async fn kill_9_with_jobs_queued_and_running_loses_and_duplicates_nothing() {
     assert!(second.key.is_none(), "the admin key is created only once");
     let deadline = Instant::now() + Duration::from_secs(300);
     let finished = loop {
-        let all: Value = client
-            .get(format!("{}/v1/jobs?limit=500", second.base))
-            .bearer_auth(&key)
-            .send()
-            .await
-            .unwrap()
-            .json()
-            .await
-            .unwrap();
+        let all: Value =
+            get_json(&client, &format!("{}/v1/jobs?limit=500", second.base), &key).await;
         let items = all["items"].as_array().unwrap().clone();
         if items.iter().all(|j| j["state"] == "succeeded") {
             break items;
@@ -197,15 +206,12 @@ async fn kill_9_with_jobs_queued_and_running_loses_and_duplicates_nothing() {
             .to_string();
         assert!(fits.insert(fit), "two jobs share a fit");
     }
-    let history: Value = client
-        .get(format!("{}/v1/participants/{pid}/history", second.base))
-        .bearer_auth(&key)
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let history: Value = get_json(
+        &client,
+        &format!("{}/v1/participants/{pid}/history", second.base),
+        &key,
+    )
+    .await;
     for s in history["series"].as_array().unwrap() {
         assert_eq!(
             s["visits"].as_array().unwrap().len(),
@@ -216,19 +222,13 @@ async fn kill_9_with_jobs_queued_and_running_loses_and_duplicates_nothing() {
 
     // SIGTERM with a job running: the server exits cleanly and the job goes back to
     // the queue instead of staying `running`.
-    let m: Value = client
-        .post(format!(
-            "{}/v1/participants/{pid}/measurements",
-            second.base
-        ))
-        .bearer_auth(&key)
-        .json(&visit(1.3, "day 9"))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let m: Value = post_json(
+        &client,
+        &format!("{}/v1/participants/{pid}/measurements", second.base),
+        &key,
+        &visit(1.3, "day 9"),
+    )
+    .await;
     assert_eq!(m["jobs"].as_array().unwrap().len(), 2);
     let status = Command::new("kill")
         .args(["-TERM", &second.child.id().to_string()])

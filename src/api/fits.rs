@@ -22,8 +22,15 @@ pub fn router() -> Router<AppState> {
         .route("/v1/participants/{id}/trend.svg", get(trend_plot))
 }
 
-fn svg(body: String) -> Response {
-    ([(header::CONTENT_TYPE, "image/svg+xml")], body).into_response()
+/// Draw off the async threads and answer with the SVG.
+async fn svg(
+    draw: impl FnOnce() -> Result<String, crate::analysis::plots::PlotError> + Send + 'static,
+) -> Result<Response, ApiError> {
+    let body = tokio::task::spawn_blocking(draw)
+        .await
+        .map_err(|e| ApiError::Internal(e.into()))?
+        .map_err(|e| ApiError::Internal(e.into()))?;
+    Ok(([(header::CONTENT_TYPE, "image/svg+xml")], body).into_response())
 }
 
 async fn fit_plot(State(state): State<AppState>, Id(id): Id) -> Result<Response, ApiError> {
@@ -31,11 +38,7 @@ async fn fit_plot(State(state): State<AppState>, Id(id): Id) -> Result<Response,
         .await?
         .ok_or(ApiError::NotFound("fit"))?;
     let report: FitReport = serde_json::from_str(&row.result).map_err(anyhow::Error::from)?;
-    let body = tokio::task::spawn_blocking(move || crate::analysis::plots::fit_plot(&report))
-        .await
-        .map_err(|e| ApiError::Internal(e.into()))?
-        .map_err(|e| ApiError::Internal(e.into()))?;
-    Ok(svg(body))
+    svg(move || crate::analysis::plots::fit_plot(&report)).await
 }
 
 /// The trend of one series: `model` (default closed) and `pressure_kind` (default the
@@ -55,11 +58,7 @@ async fn trend_plot(
             "fitted visit of this participant, model and pressure kind",
         ));
     };
-    let body = tokio::task::spawn_blocking(move || crate::analysis::plots::trend_plot(&first))
-        .await
-        .map_err(|e| ApiError::Internal(e.into()))?
-        .map_err(|e| ApiError::Internal(e.into()))?;
-    Ok(svg(body))
+    svg(move || crate::analysis::plots::trend_plot(&first)).await
 }
 
 #[derive(Serialize)]
