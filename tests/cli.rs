@@ -104,3 +104,56 @@ fn errors_exit_non_zero_with_one_line_naming_the_problem() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent/m.json"));
 }
+
+#[test]
+fn preprocess_turns_the_pig_csv_recording_into_a_reported_cycle() {
+    let data = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/data/real/pig_invivo_aortic_pq/aortic_pressure_flow_all.csv");
+    if !data.exists() {
+        assert!(
+            std::env::var_os("CI").is_none(),
+            "{} is missing under CI",
+            data.display()
+        );
+        return;
+    }
+    let path = data.to_str().unwrap();
+    let out = hemotwin(&[
+        "preprocess",
+        "--pressure",
+        path,
+        "--pressure-column",
+        "aortic_pressure_mmHg",
+        "--flow",
+        path,
+        "--flow-column",
+        "aortic_flow_mL_per_s",
+        "--mode",
+        "first-clean",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let p: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(p["pressure"].as_array().unwrap().len(), 100);
+    assert!((p["period"].as_f64().unwrap() - 0.85).abs() < 0.05);
+    let fallbacks = p["report"]["fallbacks"].as_array().unwrap();
+    assert_eq!(
+        fallbacks.len(),
+        2,
+        "no cuff values, no stroke volume: {fallbacks:?}"
+    );
+    let out = hemotwin(&[
+        "preprocess",
+        "--pressure",
+        path,
+        "--pressure-column",
+        "nope",
+        "--flow",
+        path,
+    ]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("row 1"));
+}

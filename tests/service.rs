@@ -881,6 +881,32 @@ async fn raw_multi_cycle_recordings_are_preprocessed_reported_and_fitted() {
             .contains("flat"),
         "{problem}"
     );
+    // Fewer than two cycles, and a flow that only runs backwards.
+    let mut short = body.clone();
+    short["pressure"]["samples"] = json!(pressure[..300].to_vec());
+    let mut backwards = body.clone();
+    backwards["flow"]["samples"] = json!(flow.iter().map(|q| -q - 1.0).collect::<Vec<_>>());
+    for (what, bad, field, reason) in [
+        ("short", short, "pressure", "fewer than two"),
+        ("backwards", backwards, "flow", "no forward"),
+    ] {
+        let (status, problem) = app
+            .post(&format!("/v1/participants/{id}/measurements"), &bad)
+            .await;
+        assert_eq!(
+            status,
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "{what}: {problem}"
+        );
+        assert_eq!(problem["errors"][0]["field"], field, "{what}: {problem}");
+        assert!(
+            problem["errors"][0]["message"]
+                .as_str()
+                .unwrap()
+                .contains(reason),
+            "{what}: {problem}"
+        );
+    }
     assert_eq!(app.stored(id).await, (1, 1));
     app.stop().await;
 }
