@@ -40,58 +40,65 @@ async fn openapi() -> impl IntoResponse {
     ([(header::CONTENT_TYPE, "application/yaml")], OPENAPI)
 }
 
-async fn metrics(State(state): State<AppState>) -> impl IntoResponse {
-    let mut out = String::new();
-    let r = &state.request_metrics;
-    let _ = writeln!(
-        out,
-        "# HELP hemotwin_http_responses_total HTTP responses by status class."
-    );
-    let _ = writeln!(out, "# TYPE hemotwin_http_responses_total counter");
-    for (i, c) in r.by_class.iter().enumerate() {
-        let _ = writeln!(
-            out,
-            "hemotwin_http_responses_total{{class=\"{}xx\"}} {}",
-            i + 1,
-            c.load(Ordering::Relaxed)
-        );
+/// One metric in the Prometheus text format: HELP, TYPE and its samples
+/// (label set, value).
+fn metric(out: &mut String, name: &str, kind: &str, help: &str, samples: &[(String, f64)]) {
+    let _ = writeln!(out, "# HELP {name} {help}");
+    let _ = writeln!(out, "# TYPE {name} {kind}");
+    for (labels, value) in samples {
+        let _ = writeln!(out, "{name}{labels} {value}");
     }
-    let queued = crate::store::jobs::queued(&state.pool).await.unwrap_or(-1);
-    let _ = writeln!(out, "# HELP hemotwin_queue_depth Jobs waiting to run.");
-    let _ = writeln!(out, "# TYPE hemotwin_queue_depth gauge");
-    let _ = writeln!(out, "hemotwin_queue_depth {queued}");
+}
+
+async fn metrics(State(state): State<AppState>) -> impl IntoResponse {
+    let load = |c: &std::sync::atomic::AtomicU64| c.load(Ordering::Relaxed) as f64;
+    let r = &state.request_metrics;
     let w = &state.worker_metrics;
-    let _ = writeln!(out, "# HELP hemotwin_jobs_total Finished jobs by outcome.");
-    let _ = writeln!(out, "# TYPE hemotwin_jobs_total counter");
-    let _ = writeln!(
-        out,
-        "hemotwin_jobs_total{{outcome=\"succeeded\"}} {}",
-        w.jobs_succeeded.load(Ordering::Relaxed)
+    let queued = crate::store::jobs::queued(&state.pool).await.unwrap_or(-1);
+    let mut out = String::new();
+    let by_class: Vec<(String, f64)> = r
+        .by_class
+        .iter()
+        .enumerate()
+        .map(|(i, c)| (format!("{{class=\"{}xx\"}}", i + 1), load(c)))
+        .collect();
+    metric(
+        &mut out,
+        "hemotwin_http_responses_total",
+        "counter",
+        "HTTP responses by status class.",
+        &by_class,
     );
-    let _ = writeln!(
-        out,
-        "hemotwin_jobs_total{{outcome=\"failed\"}} {}",
-        w.jobs_failed.load(Ordering::Relaxed)
+    metric(
+        &mut out,
+        "hemotwin_queue_depth",
+        "gauge",
+        "Jobs waiting to run.",
+        &[(String::new(), queued as f64)],
     );
-    let _ = writeln!(
-        out,
-        "# HELP hemotwin_job_duration_seconds_sum Total run time of succeeded jobs."
+    metric(
+        &mut out,
+        "hemotwin_jobs_total",
+        "counter",
+        "Finished jobs by outcome.",
+        &[
+            ("{outcome=\"succeeded\"}".into(), load(&w.jobs_succeeded)),
+            ("{outcome=\"failed\"}".into(), load(&w.jobs_failed)),
+        ],
     );
-    let _ = writeln!(out, "# TYPE hemotwin_job_duration_seconds_sum counter");
-    let _ = writeln!(
-        out,
-        "hemotwin_job_duration_seconds_sum {}",
-        w.job_millis.load(Ordering::Relaxed) as f64 / 1000.0
+    metric(
+        &mut out,
+        "hemotwin_job_duration_seconds_sum",
+        "counter",
+        "Total run time of succeeded jobs.",
+        &[(String::new(), load(&w.job_millis) / 1000.0)],
     );
-    let _ = writeln!(
-        out,
-        "# HELP hemotwin_fits_total Single multi-start fits completed (rate() gives fits per second)."
-    );
-    let _ = writeln!(out, "# TYPE hemotwin_fits_total counter");
-    let _ = writeln!(
-        out,
-        "hemotwin_fits_total {}",
-        w.fits_completed.load(Ordering::Relaxed)
+    metric(
+        &mut out,
+        "hemotwin_fits_total",
+        "counter",
+        "Single multi-start fits completed (rate() gives fits per second).",
+        &[(String::new(), load(&w.fits_completed))],
     );
     ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], out)
 }

@@ -85,10 +85,15 @@ fn validate(p: &NewParticipant) -> Result<(), ApiError> {
     }
 }
 
-fn taken(external_id: &str) -> ApiError {
-    ApiError::Conflict(format!(
-        "a participant with external_id `{external_id}` exists"
-    ))
+/// A store error as the API answers it: a taken external id is a 409.
+fn store_error(e: sqlx::Error, external_id: &str) -> ApiError {
+    if store::is_unique_violation(&e) {
+        ApiError::Conflict(format!(
+            "a participant with external_id `{external_id}` exists"
+        ))
+    } else {
+        e.into()
+    }
 }
 
 async fn create(
@@ -105,13 +110,7 @@ async fn create(
     validate(&new)?;
     let p = store::participants::insert(&state.pool, &new)
         .await
-        .map_err(|e| {
-            if store::is_unique_violation(&e) {
-                taken(&new.external_id)
-            } else {
-                e.into()
-            }
-        })?;
+        .map_err(|e| store_error(e, &new.external_id))?;
     let location = format!("/v1/participants/{}", p.id);
     Ok((StatusCode::CREATED, [(header::LOCATION, location)], Json(p)).into_response())
 }
@@ -175,13 +174,7 @@ async fn update(
     validate(&new)?;
     let p = store::participants::update(&state.pool, id, &new)
         .await
-        .map_err(|e| {
-            if store::is_unique_violation(&e) {
-                taken(&new.external_id)
-            } else {
-                e.into()
-            }
-        })?
+        .map_err(|e| store_error(e, &new.external_id))?
         .ok_or(ApiError::NotFound("participant"))?;
     Ok(Json(p).into_response())
 }
