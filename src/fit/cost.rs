@@ -284,9 +284,10 @@ pub fn residuals(
 /// Jacobian of [`residuals`] with respect to the parameters of `sim.sensitivities`
 /// (one column each, rows as in [`residuals`]); `None` without sensitivities.
 ///
-/// Indices taken as extremes of the samples (P_sys, P_dia, Q_max, the V_lv swing, venous
-/// systolic and diastolic pressure) differentiate through the sample where the extreme
-/// is, as the residual does.
+/// P_sys, P_dia, Q_max and the stroke volume are properties of the continuous cycle
+/// (see [`Indices`](crate::model::Indices)) and differentiate smoothly; the venous
+/// systolic and diastolic pressures of costs 3 are extremes of the samples and
+/// differentiate through the sample where the extreme is, as the residual does.
 pub fn residual_jacobian(
     cost: &CostFunction,
     scales: &Scales,
@@ -295,9 +296,6 @@ pub fn residual_jacobian(
     let s = sim.sensitivities.as_ref()?;
     let argmax = |v: &[f64]| (0..v.len()).fold(0, |b, i| if v[i] > v[b] { i } else { b });
     let argmin = |v: &[f64]| (0..v.len()).fold(0, |b, i| if v[i] < v[b] { i } else { b });
-    let (k_sys, k_dia) = (argmax(&sim.p_ao), argmin(&sim.p_ao));
-    let k_qmax = argmax(&sim.q_ao);
-    let (k_vmax, k_vmin) = (argmax(&sim.v_lv), argmin(&sim.v_lv));
     let (k_svmax, k_svmin) = (argmax(&sim.p_sv), argmin(&sim.p_sv));
     let columns: Vec<Vec<f64>> = (0..s.params.len())
         .map(|j| {
@@ -306,14 +304,14 @@ pub fn residual_jacobian(
                 c.extend(s.p_ao[j].iter().map(|d| d / scales.k_p));
                 c.extend(s.q_ao[j].iter().map(|d| d / scales.k_q));
             };
-            let (d_sys, d_dia) = (s.p_ao[j][k_sys], s.p_ao[j][k_dia]);
+            let (d_sys, d_dia) = (s.p_sys[j], s.p_dia[j]);
             match cost {
                 CostFunction::ClinicalIndices | CostFunction::ClinicalIndicesVenous => {
                     c.push(d_sys / scales.k_psys);
                     c.push(d_dia / scales.k_pdia);
                     c.push((d_sys - d_dia) / scales.k_pp);
                     c.push(s.sv[j] / scales.k_sv);
-                    c.push(s.q_ao[j][k_qmax] / scales.k_qmax);
+                    c.push(s.q_max[j] / scales.k_qmax);
                     if *cost == CostFunction::ClinicalIndicesVenous {
                         c.push(s.p_sv[j][k_svmax] / scales.k_psv_sys);
                         c.push(s.p_sv[j][k_svmin] / scales.k_psv_dia);
@@ -333,7 +331,7 @@ pub fn residual_jacobian(
                     let sqrt_w = index_weight * sim.t.len() as f64 / 40.0;
                     c.push(sqrt_w * d_sys / scales.k_psys);
                     c.push(sqrt_w * d_dia / scales.k_pdia);
-                    c.push(sqrt_w * (s.v_lv[j][k_vmax] - s.v_lv[j][k_vmin]) / scales.k_sv);
+                    c.push(sqrt_w * s.sv[j] / scales.k_sv);
                     if sim.circulation == Circulation::Closed {
                         c.push(sqrt_w * mvp_weight * s.mvp[j] / scales.k_mvp);
                     }

@@ -109,8 +109,16 @@ pub struct Sensitivities {
     pub p_sv: Vec<Vec<f64>>,
     /// dV_lv(t_k)/dθ.
     pub v_lv: Vec<Vec<f64>>,
-    /// d(SV as the flow integral)/dθ.
+    /// d(SV as the flow integral)/dθ, which is also d(EDV − ESV)/dθ: the two stroke
+    /// volumes are the same quantity of the continuous cycle.
     pub sv: Vec<f64>,
+    /// dP_sys/dθ: ∂P_ao/∂θ at the time of the maximum (where ∂P_ao/∂t = 0, so the
+    /// maximum moving in time adds nothing).
+    pub p_sys: Vec<f64>,
+    /// dP_dia/dθ, including the move of the valve opening.
+    pub p_dia: Vec<f64>,
+    /// dQ_max/dθ, as for P_sys.
+    pub q_max: Vec<f64>,
     /// dMAP/dθ.
     pub map: Vec<f64>,
     /// dMVP/dθ.
@@ -146,9 +154,11 @@ pub struct Convergence {
 /// Clinical indices of the reported cycle (MODEL.md, "Outputs and clinical indices").
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Indices {
-    /// Systolic pressure, max of the sampled P_ao, mmHg.
+    /// Systolic pressure, the maximum of the continuous P_ao over the ejection, mmHg.
     pub p_sys: f64,
-    /// Diastolic pressure, min of the sampled P_ao, mmHg.
+    /// Diastolic pressure, P_ao at aortic-valve opening (end diastole, the minimum of the
+    /// cycle: P_sa falls while the valve is closed and P_ao = P_lv rises once it opens),
+    /// mmHg.
     pub p_dia: f64,
     /// Pulse pressure P_sys − P_dia, mmHg.
     pub pp: f64,
@@ -156,9 +166,10 @@ pub struct Indices {
     pub map: f64,
     /// Stroke volume as the integral of Q_lvao over the cycle (paper 1), mL.
     pub sv: f64,
-    /// Stroke volume as max − min of the sampled V_lv (paper 2), mL.
+    /// Stroke volume as the LV volume swing max V_lv − min V_lv = EDV − ESV (paper 2),
+    /// mL.
     pub sv_volume: f64,
-    /// Peak aortic flow, max of the sampled Q_ao, mL/s.
+    /// Peak aortic flow, the maximum of the continuous Q_lvao over the ejection, mL/s.
     pub q_max: f64,
     /// Cardiac output SV/T, mL/s.
     pub co: f64,
@@ -258,9 +269,16 @@ pub fn simulate(
             &mut record,
         )?,
     };
-    let mut sim = sample(&system, &record, x0, &end, convergence, opts)?;
+    let (mut sim, extremes) = sample(&system, &record, x0, &end, convergence, opts)?;
     if !directions.is_empty() {
-        sim.sensitivities = Some(differentiate(&system, &record, &directions, &sim, opts));
+        sim.sensitivities = Some(differentiate(
+            &system,
+            &record,
+            &directions,
+            &sim,
+            &extremes,
+            opts,
+        ));
     }
     Ok(sim)
 }
@@ -275,6 +293,7 @@ fn differentiate(
     record: &CycleRecord,
     dirs: &[Direction],
     sim: &Simulation,
+    extremes: &Extremes,
     opts: &SimulationOptions,
 ) -> Sensitivities {
     let period = system.period();
@@ -299,30 +318,39 @@ fn differentiate(
             0.0
         }
     };
-    // Per sample, per direction: (P_ao, Q_ao, P_sv, V_lv) derivatives.
-    let n = sim.t.len();
+    // Per point, per direction: (P_ao, Q_ao, P_sv, V_lv, P_sa) derivatives at cycle time
+    // `tc`, the point moving with the valve opening when `shifted`.
     let nd = dirs.len();
-    let mut raw = vec![[0.0; 4]; n * nd];
-    for (k, &t) in sim.t.iter().enumerate() {
-        let mut tc = t + sim.t_offset;
-        if tc >= period {
-            tc -= period;
-        }
+    let point = |tc: f64, shifted: bool, q_ao: f64, out: &mut Vec<[f64; 5]>| {
         let i = record.segment_index(tc);
         let seg = &record.segments[i];
         let x = seg.state_at(tc);
         let lin = system.linearise(tc, &x, seg.valves);
         let rate = system.rate(tc, &x, seg.valves);
         for (d, dir) in dirs.iter().enumerate() {
-            let dt = opening(d);
+            let dt = if shifted { opening(d) } else { 0.0 };
             let dx_dir = record.direction_at(i, d, tc);
             let dx: State = std::array::from_fn(|c| dx_dir[c] + rate[c] * dt);
             let ht = system.tangent(&lin, &dx, &dir.dtheta, dt);
             let p_ao = if seg.valves.aortic { ht.p_lv } else { ht.p_sa };
-            let q_ao = if sim.q_ao[k] > 0.0 { ht.q_ao } else { 0.0 };
-            raw[k * nd + d] = [p_ao, q_ao, ht.p_sv, dx[2]];
+            let q_ao = if q_ao > 0.0 { ht.q_ao } else { 0.0 };
+            out.push([p_ao, q_ao, ht.p_sv, dx[2], ht.p_sa]);
         }
+    };
+    let n = sim.t.len();
+    let mut raw = Vec::with_capacity((n + 3) * nd);
+    for (k, &t) in sim.t.iter().enumerate() {
+        let mut tc = t + sim.t_offset;
+        if tc >= period {
+            tc -= period;
+        }
+        point(tc, true, sim.q_ao[k], &mut raw);
     }
+    // The extremes, after the samples: P_sys, Q_max (fixed times, by the envelope
+    // theorem), and P_dia = P_sa at the moving valve opening.
+    point(extremes.t_p_sys, false, 1.0, &mut raw);
+    point(extremes.t_q_max, false, 1.0, &mut raw);
+    point(extremes.t_opening, true, 1.0, &mut raw);
     let total = |d: usize, c: &[f64; 2], value: &dyn Fn(usize) -> f64| {
         value(d) + c[0] * value(0) + c[1] * value(1)
     };
@@ -333,6 +361,9 @@ fn differentiate(
         p_sv: Vec::new(),
         v_lv: Vec::new(),
         sv: Vec::new(),
+        p_sys: Vec::new(),
+        p_dia: Vec::new(),
+        q_max: Vec::new(),
         map: Vec::new(),
         mvp: Vec::new(),
         t_offset: Vec::new(),
@@ -349,6 +380,9 @@ fn differentiate(
         s.p_sv.push(series(2));
         s.v_lv.push(series(3));
         s.sv.push(total(d, c, &|e| dirs[e].dq[0]));
+        s.p_sys.push(total(d, c, &|e| raw[n * nd + e][0]));
+        s.q_max.push(total(d, c, &|e| raw[(n + 1) * nd + e][1]));
+        s.p_dia.push(total(d, c, &|e| raw[(n + 2) * nd + e][4]));
         s.map.push(total(d, c, &|e| dirs[e].dq[1]) / period);
         s.mvp.push(total(d, c, &|e| dirs[e].dq[2]) / period);
         s.t_offset.push(total(d, c, &opening));
@@ -523,7 +557,7 @@ fn sample(
     end: &CycleEnd,
     convergence: Convergence,
     opts: &SimulationOptions,
-) -> Result<Simulation, SolveError> {
+) -> Result<(Simulation, Extremes), SolveError> {
     let period = system.period();
     let opening = record.events.iter().find(|e| e.aortic && e.opened);
     let closing = record.events.iter().find(|e| e.aortic && !e.opened);
@@ -600,13 +634,124 @@ fn sample(
         sim.p_sa.push(h.p_sa);
         sim.p_sv.push(h.p_sv);
     }
-    let max = |v: &[f64]| v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    let min = |v: &[f64]| v.iter().copied().fold(f64::INFINITY, f64::min);
+    let (opening, closing) = (opening.expect("checked"), closing.expect("checked"));
+    let extremes = ejection_extremes(system, record, opening.t, closing.t, &sim);
     let ix = &mut sim.indices;
-    ix.p_sys = max(&sim.p_ao);
-    ix.p_dia = min(&sim.p_ao);
+    ix.p_sys = extremes.p_sys;
+    ix.p_dia = system
+        .hemodynamics(opening.t, &opening.x, record.segment_at(opening.t).valves)
+        .p_sa;
     ix.pp = ix.p_sys - ix.p_dia;
-    ix.q_max = max(&sim.q_ao);
-    ix.sv_volume = max(&sim.v_lv) - min(&sim.v_lv);
-    Ok(sim)
+    ix.q_max = extremes.q_max;
+    ix.sv_volume = edv - esv;
+    Ok((sim, extremes))
+}
+
+/// Where the continuous cycle has its systolic pressure and peak flow.
+///
+/// The indices are taken from the continuous solution rather than from the samples:
+/// the largest of N samples switches from one sample to the next as parameters move,
+/// which puts kinks into any cost that compares P_sys or Q_max, and a least-squares fit
+/// stalls on such a kink. The maximum of the continuous P_ao (or Q_lvao) is a smooth
+/// function of the parameters wherever it is a single interior maximum, as it is in the
+/// ejection of this model (P_lv rises and falls once).
+#[derive(Clone, Copy, Debug)]
+struct Extremes {
+    /// Cycle time of the aortic-valve opening, s.
+    t_opening: f64,
+    /// Cycle time of the maximum of P_ao, s.
+    t_p_sys: f64,
+    /// Maximum of P_ao, mmHg.
+    p_sys: f64,
+    /// Cycle time of the maximum of Q_lvao, s.
+    t_q_max: f64,
+    /// Maximum of Q_lvao, mL/s.
+    q_max: f64,
+}
+
+/// The maxima of P_ao and Q_lvao over the ejection from `t_open` to `t_close` (cycle
+/// times): the best sample inside the ejection is refined by golden-section search
+/// between its neighbouring samples (or the ejection's ends) on the continuous extension.
+fn ejection_extremes(
+    system: &System,
+    record: &CycleRecord,
+    t_open: f64,
+    t_close: f64,
+    sim: &Simulation,
+) -> Extremes {
+    let period = system.period();
+    let wrap = |t: f64| if t >= period { t - period } else { t };
+    let duration = if t_close > t_open {
+        t_close - t_open
+    } else {
+        t_close + period - t_open
+    };
+    let at = |s: f64| {
+        let tc = wrap(t_open + s);
+        let seg = record.segment_at(tc);
+        system.hemodynamics(tc, &seg.state_at(tc), seg.valves)
+    };
+    // Sample times as offsets into the ejection, with its two ends.
+    let mut grid: Vec<f64> = sim
+        .t
+        .iter()
+        .map(|&t| {
+            let s = t + sim.t_offset - t_open;
+            s.rem_euclid(period)
+        })
+        .filter(|&s| s > 0.0 && s < duration)
+        .collect();
+    grid.sort_by(f64::total_cmp);
+    grid.insert(0, 0.0);
+    grid.push(duration);
+    let p = golden_max(&|s| at(s).p_ao(), &grid);
+    let q = golden_max(&|s| at(s).q_ao, &grid);
+    Extremes {
+        t_opening: t_open,
+        t_p_sys: wrap(t_open + p.0),
+        p_sys: p.1,
+        t_q_max: wrap(t_open + q.0),
+        q_max: q.1,
+    }
+}
+
+/// Maximiser and maximum of a unimodal `f` on [grid₀, grid_last]: the best grid point,
+/// then golden-section search between its neighbours down to 1e-7 of the bracket
+/// (about 10 ns for a bracket of one sample spacing; an error δt in the time moves the
+/// value only by ½f''δt², some 1e-13 mmHg).
+fn golden_max(f: &dyn Fn(f64) -> f64, grid: &[f64]) -> (f64, f64) {
+    let values: Vec<f64> = grid.iter().map(|&s| f(s)).collect();
+    let best = (0..grid.len())
+        .max_by(|&a, &b| values[a].total_cmp(&values[b]))
+        .expect("a grid with its two ends");
+    let (mut a, mut b) = (
+        grid[best.saturating_sub(1)],
+        grid[(best + 1).min(grid.len() - 1)],
+    );
+    let tol = 1e-7 * (b - a).max(f64::MIN_POSITIVE);
+    const INV_PHI: f64 = 0.618_033_988_749_894_9;
+    let mut c = b - INV_PHI * (b - a);
+    let mut d = a + INV_PHI * (b - a);
+    let (mut fc, mut fd) = (f(c), f(d));
+    while b - a > tol {
+        if fc >= fd {
+            b = d;
+            d = c;
+            fd = fc;
+            c = b - INV_PHI * (b - a);
+            fc = f(c);
+        } else {
+            a = c;
+            c = d;
+            fc = fd;
+            d = a + INV_PHI * (b - a);
+            fd = f(d);
+        }
+    }
+    let (s, v) = if fc >= fd { (c, fc) } else { (d, fd) };
+    if v >= values[best] {
+        (s, v)
+    } else {
+        (grid[best], values[best])
+    }
 }
