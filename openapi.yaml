@@ -136,6 +136,17 @@ components:
         bp_source: {type: string, enum: [abpm_awake, office]}
         sv: {type: number, exclusiveMinimum: 0, maximum: 300, description: Stroke volume, mL.}
         sv_source: {type: string, enum: ['4d', lvot]}
+        sbp_sd:
+          type: number
+          minimum: 0
+          maximum: 50
+          description: |
+            Measurement error (standard deviation) of sbp, mmHg. Defaults by bp_source:
+            3 (abpm_awake, the mean of many readings) or 6 (office). The fit pulls the
+            model hard to sbp, dbp and sv, so these errors often dominate the intervals
+            of R_sys and C_ao.
+        dbp_sd: {type: number, minimum: 0, maximum: 50, description: 'Of dbp, mmHg. Defaults: 2 (abpm_awake) or 4 (office).'}
+        sv_sd: {type: number, minimum: 0, maximum: 100, description: 'Of sv, mL. Defaults: 5 % of sv (4d) or 10 % (lvot).'}
         heart_rate: {type: number, minimum: 20, maximum: 250}
         vo2max: {type: number, minimum: 5, maximum: 100}
         esv: {type: number, minimum: 1, maximum: 500, description: End-systolic volume, mL (for the conventional E_max).}
@@ -229,10 +240,15 @@ components:
       type: object
       description: |
         The estimate (mean of the kept fits of paper 2's heuristic), raw and
-        BSA-indexed; the kept ensemble's spread (q25, median, q75, IQR/median); every
-        start and fit; cost; fit quality (percentage errors of P_sys, P_dia, SV, MVP and
-        quartiles of the absolute waveform errors, paper 2 Table 4); measured and fitted
-        waveforms; conventional estimates (C = SV/PP, R = MAP/CO, E_max = SBP/ESV).
+        BSA-indexed, and how sure it is: `convergence` (did the optimiser reach one
+        reproducible minimum), `uncertainty` (local standard errors and 95 % intervals,
+        bound hits, conditioning, the locally identifiable subset), `alignment` (how
+        the estimate moves when the flow is shifted against the pressure); the kept
+        fits' spread as `optimiser_agreement` (q25, median, q75, IQR/median: how well the
+        optimiser agrees with itself, not an uncertainty); every start and fit; cost;
+        fit quality (percentage errors of P_sys, P_dia, SV, MVP and quartiles of the
+        absolute waveform errors, paper 2 Table 4); measured and fitted waveforms;
+        conventional estimates (C = SV/PP, R = MAP/CO, E_max = SBP/ESV).
       properties:
         id: {type: integer}
         job_id: {type: integer}
@@ -241,7 +257,10 @@ components:
         estimate: {$ref: '#/components/schemas/Params'}
         estimate_bsa_indexed: {type: object, additionalProperties: {type: number}}
         bsa: {type: number}
-        spread: {type: array, items: {type: object}}
+        convergence: {$ref: '#/components/schemas/FitConvergence'}
+        uncertainty: {$ref: '#/components/schemas/Uncertainty'}
+        alignment: {$ref: '#/components/schemas/AlignmentSensitivity'}
+        optimiser_agreement: {type: array, items: {type: object}}
         cost: {type: number}
         kept: {type: array, items: {type: integer}}
         ensemble: {type: array, items: {type: object}}
@@ -250,6 +269,103 @@ components:
         indices: {type: object}
         waveforms: {type: object}
         created_at: {type: string}
+    FitConvergence:
+      type: object
+      description: |
+        `converged` is true when every kept fit stopped on ftol, xtol or gtol and the
+        kept fits' costs agree within 1e-6 (relative, against at least 1e-8): the
+        optimiser found one minimum from different starts. Otherwise `reasons` says why,
+        and changes involving this fit are never called resolvable.
+      properties:
+        converged: {type: boolean}
+        fits: {type: integer}
+        fits_converged: {type: integer, description: Fits that stopped on a tolerance.}
+        kept: {type: integer}
+        kept_converged: {type: integer}
+        best_cost: {type: number}
+        kept_cost_spread: {type: number, description: (max − min)/min of the kept fits' costs.}
+        estimate_cost_excess: {type: number, description: (cost at the estimate − best cost)/best cost.}
+        reasons: {type: array, items: {type: string}}
+    Uncertainty:
+      type: object
+      description: |
+        Local uncertainty from the exact Jacobian at the estimate. Noise variances:
+        estimated per group from the residuals (pressure samples, flow samples; the
+        closed loop's MVP penalty takes the pressure level) or stated (sbp, dbp, sv from
+        sbp_sd, dbp_sd, sv_sd), in the cost's scaled units. Covariance by the sandwich
+        A·JᵀΣJ·A, A = (JᵀJ)⁻¹ by SVD of the scaled Jacobian J·diag(|θ|), singular values
+        below 1e-6 of the largest dropped; intervals θ ± t(0.975, m_e − n)·se.
+        Assumptions: the model is right at the estimate, residuals are independent with
+        those variances, the cost is near quadratic over the interval. A parameter
+        `at_bound` is the edge of the box, not a measurement. Parameters after the rank
+        in `pivot_order` (column-pivoted QR) are not locally identifiable and get no se.
+      properties:
+        residuals: {type: integer}
+        free: {type: integer}
+        noise:
+          type: array
+          items:
+            type: object
+            properties:
+              group: {type: string}
+              residuals: {type: integer}
+              sd: {type: number}
+              stated: {type: boolean}
+        t_quantile: {type: [number, 'null']}
+        singular_values: {type: array, items: {type: number}}
+        condition_number: {type: [number, 'null'], description: Null (infinite) when rank-deficient.}
+        rank: {type: integer}
+        rank_deficient: {type: boolean}
+        pivot_order: {type: array, items: {type: string}}
+        identifiable: {type: array, items: {type: string}}
+        not_identifiable: {type: array, items: {type: string}}
+        correlation: {type: array, items: {type: array, items: {type: [number, 'null']}}}
+        parameters:
+          type: array
+          items:
+            type: object
+            properties:
+              name: {type: string}
+              estimate: {type: number}
+              bounds: {type: array, items: {type: number}}
+              at_bound: {type: [string, 'null'], enum: [lower, upper, null], description: Within 0.5 % of the range from a bound.}
+              identifiable: {type: boolean}
+              se: {type: [number, 'null']}
+              relative_se: {type: [number, 'null']}
+              ci95: {type: [array, 'null'], items: {type: number}}
+    AlignmentSensitivity:
+      type: object
+      description: |
+        The visit refitted from the estimate with the flow shifted earlier and later by
+        `shift_s` (a whole number of samples, at least 5 ms): the change of each
+        parameter, %. Pressure and flow come from different devices; an estimate that
+        moves more than its interval here hinges on their alignment.
+      properties:
+        shift_s: {type: number}
+        shift_samples: {type: integer}
+        converged: {type: boolean}
+        parameters:
+          type: array
+          items:
+            type: object
+            properties:
+              name: {type: string}
+              flow_earlier_pct: {type: number}
+              flow_later_pct: {type: number}
+    ParameterChange:
+      type: object
+      properties:
+        delta: {type: number, description: Later minus earlier estimate.}
+        change_pct: {type: number}
+        change_bsa_indexed_pct: {type: [number, 'null']}
+        se: {type: [number, 'null'], description: √(se_a² + se_b² + 2·repeatability_sd²).}
+        z: {type: [number, 'null']}
+        repeatability_sd: {type: [number, 'null']}
+        resolvable: {type: boolean}
+        reasons:
+          type: array
+          items: {type: string, enum: [not_converged, at_bound, not_identifiable, within_uncertainty]}
+        conventional_change_pct: {type: [number, 'null']}
     Simulation:
       type: object
       description: One periodic cycle at the sample times with clinical indices.
@@ -420,7 +536,7 @@ paths:
         - $ref: '#/components/parameters/PressureKind'
         - $ref: '#/components/parameters/IfNoneMatch'
       responses:
-        '200': {description: Series of visits with estimates, BSA-indexed estimates, spread and conventional estimates.}
+        '200': {description: 'Series of visits with estimates, BSA-indexed estimates, per parameter the uncertainty (se, 95 % interval, bound hit, identifiability), whether the fit converged, the optimiser agreement and conventional estimates.'}
         '304': {$ref: '#/components/responses/NotModified'}
         '404': {$ref: '#/components/responses/Problem'}
   /v1/participants/{id}/changes:
@@ -429,9 +545,14 @@ paths:
     get:
       summary: Changes between visits, consecutive and from baseline.
       description: |
-        Per parameter: relative change (%), raw and BSA-indexed; `resolvable` when the
-        two visits' kept ensembles' interquartile ranges do not overlap; and the change
-        of the conventional estimate where there is one.
+        Per parameter (schema ParameterChange): Δ, relative change (%), raw and
+        BSA-indexed, its standard error se(Δ) = √(se_a² + se_b² + 2·s_rep²) and z = Δ/se.
+        `resolvable` only when both fits converged, neither estimate is at a bound, the
+        parameter has a standard error in both, and |Δ| > 1.96·se(Δ); otherwise
+        `reasons` lists what failed. s_rep is the pooled within-day standard deviation
+        of the participant's repeated visits (same measured_on, or day_label without a
+        date), reported per parameter in `repeatability`. Also the change of the
+        conventional estimate where there is one.
       parameters:
         - $ref: '#/components/parameters/Model'
         - $ref: '#/components/parameters/PressureKind'

@@ -147,14 +147,20 @@ fn truth() -> Params {
 
 /// A visit made by the closed-loop model from `params`, as a platform would upload it.
 fn visit(params: &Params, measured_on: &str) -> Value {
-    let m =
-        synthetic_measurement(Circulation::Closed, params, 100, Noise::NONE, 178.0, 80.0).unwrap();
+    noisy_visit(params, measured_on, Noise::NONE)
+}
+
+/// [`visit`] with noise on the waveforms and cuff values.
+fn noisy_visit(params: &Params, measured_on: &str, noise: Noise) -> Value {
+    let m = synthetic_measurement(Circulation::Closed, params, 100, noise, 178.0, 80.0).unwrap();
     let fs = m.pressure.len() as f64 / m.period;
     json!({
         "measured_on": measured_on,
         "weight_kg": 80.0,
         "sbp": m.sbp, "dbp": m.dbp, "bp_source": "abpm_awake",
         "sv": m.sv, "sv_source": "4d",
+        // Synthetic cuff values are exact up to the noise added: say so.
+        "sbp_sd": noise.sd * m.sbp, "dbp_sd": noise.sd * m.dbp, "sv_sd": noise.sd * m.sv,
         "pressure": {"kind": "finger", "samples": m.pressure, "sampling_rate_hz": fs},
         "flow": {"samples": m.flow, "sampling_rate_hz": fs},
     })
@@ -192,15 +198,19 @@ async fn three_visits_show_the_resistance_fall_and_compliance_rise_as_resolvable
             },
             "2026-03-02",
         ),
+        // The first visit again, measured with 0.1 % noise: no change is real.
+        (base, "2026-04-06"),
     ];
     // Upload out of date order: the history must still be in visit order.
     let mut jobs = Vec::new();
-    for k in [1usize, 0, 2] {
+    for k in [1usize, 0, 2, 3] {
+        let body = if k == 3 {
+            noisy_visit(&visits[k].0, visits[k].1, Noise { sd: 0.001, seed: 4 })
+        } else {
+            visit(&visits[k].0, visits[k].1)
+        };
         let (status, m) = app
-            .post(
-                &format!("/v1/participants/{id}/measurements"),
-                &visit(&visits[k].0, visits[k].1),
-            )
+            .post(&format!("/v1/participants/{id}/measurements"), &body)
             .await;
         assert_eq!(status, StatusCode::CREATED, "{m}");
         jobs.extend(job_ids(&m));
@@ -223,7 +233,10 @@ async fn three_visits_show_the_resistance_fall_and_compliance_rise_as_resolvable
             .iter()
             .map(|v| v["measured_on"].as_str().unwrap())
             .collect();
-        assert_eq!(dates, ["2026-01-05", "2026-02-02", "2026-03-02"]);
+        assert_eq!(
+            dates,
+            ["2026-01-05", "2026-02-02", "2026-03-02", "2026-04-06"]
+        );
     }
     let (status, changes) = app.get(&format!("/v1/participants/{id}/changes")).await;
     assert_eq!(status, StatusCode::OK);
@@ -238,9 +251,19 @@ async fn three_visits_show_the_resistance_fall_and_compliance_rise_as_resolvable
                 s["model"]
             );
             assert_eq!(c["resolvable"], true, "{} {name}: {c}", s["model"]);
+            assert!(c["z"].as_f64().unwrap().abs() > 1.96, "{c}");
             assert!(c["conventional_change_pct"].is_number());
         }
-        assert_eq!(s["consecutive"].as_array().unwrap().len(), 2);
+        // The repeat of the first visit: the differences are noise, and say so.
+        let repeat = &s["from_baseline"][2]["parameters"];
+        for name in ["r_sys", "c_ao"] {
+            let c = &repeat[name];
+            eprintln!("{} {name}, repeat of the first visit: {c}", s["model"]);
+            assert_eq!(c["resolvable"], false, "{} {name}: {c}", s["model"]);
+            assert!(c["change_pct"].as_f64().unwrap().abs() < 3.0, "{c}");
+            assert!(!c["reasons"].as_array().unwrap().is_empty(), "{c}");
+        }
+        assert_eq!(s["consecutive"].as_array().unwrap().len(), 3);
     }
     // The pictures parse as SVG and hold the expected series.
     let fit = series[0]["visits"][2]["fit_id"].as_i64().unwrap();

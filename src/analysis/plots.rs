@@ -1,5 +1,5 @@
 //! Pictures for people: a fit's measured and fitted waveforms with its indices, and a
-//! participant's parameters over the visits with their ensemble spread. SVG, drawn with
+//! participant's parameters over the visits with their 95 % intervals and bound hits. SVG, drawn with
 //! `plotters` (its SVG backend writes text as SVG text, so no fonts are needed).
 
 use super::report::FitReport;
@@ -132,7 +132,7 @@ pub fn trend_plot(series: &Series) -> Result<String, PlotError> {
         let root = SVGBackend::with_string(&mut svg, (900, height)).into_drawing_area();
         root.fill(&WHITE).map_err(err)?;
         let title = format!(
-            "{} loop, {} pressure: estimates over {} visit(s) (bars: ensemble IQR; blue: conventional)",
+            "{} loop, {} pressure: {} visit(s) (bars: 95 % interval; open square: at a bound; x: not converged; blue: conventional)",
             series.model, series.pressure_kind, n
         );
         let root = root.titled(&title, ("sans-serif", 18)).map_err(err)?;
@@ -149,15 +149,27 @@ pub fn trend_plot(series: &Series) -> Result<String, PlotError> {
             .collect();
         for (row, name) in root.split_evenly((names.len(), 1)).iter().zip(&names) {
             let (panel, legend_area) = row.split_horizontally(700);
+            // (estimate, interval low, interval high) per visit; the interval collapses to
+            // the estimate where the parameter has no standard error.
             let spread: Vec<(f64, f64, f64)> = series
                 .visits
                 .iter()
                 .map(|v| {
-                    let s = v.spread.get(name);
                     let est = v.params.get(name).copied().unwrap_or(f64::NAN);
-                    (est, s.map_or(est, |s| s.q25), s.map_or(est, |s| s.q75))
+                    let ci = v.uncertainty.get(name).and_then(|u| u.ci95);
+                    (est, ci.map_or(est, |c| c[0]), ci.map_or(est, |c| c[1]))
                 })
                 .collect();
+            let at_bound: Vec<bool> = series
+                .visits
+                .iter()
+                .map(|v| {
+                    v.uncertainty
+                        .get(name)
+                        .is_some_and(|u| u.at_bound.is_some())
+                })
+                .collect();
+            let unconverged: Vec<bool> = series.visits.iter().map(|v| !v.converged).collect();
             let conventional: Vec<Option<f64>> = series
                 .visits
                 .iter()
@@ -210,6 +222,28 @@ pub fn trend_plot(series: &Series) -> Result<String, PlotError> {
                         .iter()
                         .enumerate()
                         .map(|(k, (e, _, _))| Circle::new((k as f64, *e), 4, FITTED.filled())),
+                )
+                .map_err(err)?;
+            let flagged = |flags: &[bool]| -> Vec<(f64, f64)> {
+                spread
+                    .iter()
+                    .zip(flags)
+                    .enumerate()
+                    .filter(|(_, (_, flag))| **flag)
+                    .map(|(k, ((e, _, _), _))| (k as f64, *e))
+                    .collect()
+            };
+            chart
+                .draw_series(flagged(&at_bound).into_iter().map(|point| {
+                    EmptyElement::at(point)
+                        + Rectangle::new([(-9, -9), (9, 9)], FITTED.stroke_width(2))
+                }))
+                .map_err(err)?;
+            chart
+                .draw_series(
+                    flagged(&unconverged)
+                        .into_iter()
+                        .map(|(k, e)| Cross::new((k - 0.15, e), 7, MEASURED.stroke_width(2))),
                 )
                 .map_err(err)?;
             if conventional.iter().any(Option::is_some) {

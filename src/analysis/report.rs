@@ -1,7 +1,11 @@
-//! The stored result of one visit's fit: estimate (raw and BSA-indexed), ensemble
-//! spread, fit quality (paper 2, Table 4) and conventional estimates (paper 2, eq. 8).
+//! The stored result of one visit's fit: estimate (raw and BSA-indexed), how sure it is
+//! (convergence, local intervals, identifiability, bound hits, alignment sensitivity),
+//! the optimiser's agreement over the kept starts, fit quality (paper 2, Table 4) and
+//! conventional estimates (paper 2, eq. 8).
 
 use crate::fit::estimate::{Spread, StartFit};
+use crate::fit::uncertainty::LocalUncertainty;
+use crate::fit::visit::{AlignmentSensitivity, FitConvergence};
 use crate::fit::{Measurement, VisitFit};
 use crate::model::{Circulation, ParamName, Params};
 use serde::{Deserialize, Serialize};
@@ -107,8 +111,17 @@ pub struct FitReport {
     pub estimate_bsa_indexed: BTreeMap<ParamName, f64>,
     /// Body surface area, m².
     pub bsa: f64,
-    /// Spread of the kept ensemble per free parameter.
-    pub spread: Vec<Spread>,
+    /// Whether the optimiser converged to one reproducible minimum.
+    pub convergence: FitConvergence,
+    /// Local standard errors, 95 % intervals, bound hits, conditioning and the locally
+    /// identifiable subset, from the exact Jacobian at the estimate.
+    pub uncertainty: LocalUncertainty,
+    /// How the estimate moves when the flow is shifted against the pressure.
+    pub alignment: AlignmentSensitivity,
+    /// Per free parameter, the spread of the kept fits (paper 2's single-day IQR): how
+    /// well the optimiser agrees with itself from different starts. Not an uncertainty
+    /// of the estimate; that is `uncertainty`.
+    pub optimiser_agreement: Vec<Spread>,
     /// Cost ½‖r‖² at the estimate.
     pub cost: f64,
     /// Indices into `ensemble` of the kept fits.
@@ -142,7 +155,10 @@ impl FitReport {
             estimate: fit.estimate.params,
             estimate_bsa_indexed: fit.bsa_indexed,
             bsa: fit.bsa,
-            spread: fit.estimate.spread,
+            convergence: fit.convergence,
+            uncertainty: fit.uncertainty,
+            alignment: fit.alignment,
+            optimiser_agreement: fit.estimate.spread,
             cost: fit.cost,
             kept: fit.estimate.kept,
             ensemble: fit.estimate.fits,

@@ -1,11 +1,30 @@
 //! Longitudinal tracking: a participant's parameters visit by visit, and the changes
-//! between visits, each judged against the spread of the two visits' ensembles.
+//! between visits, each judged against the uncertainty of the two estimates.
+//!
+//! A change Δ = θ_b − θ_a of one parameter is *resolvable* only when
+//!
+//! * both fits converged (the optimiser found one reproducible minimum),
+//! * neither estimate sits on a bound of its box (a bound is not a measurement),
+//! * the parameter is locally identifiable in both fits (it has a standard error), and
+//! * |Δ| > 1.96·se(Δ) with se(Δ)² = se_a² + se_b² + 2·s_rep²,
+//!
+//! where se_a, se_b are the local standard errors of the two estimates
+//! ([`crate::fit::uncertainty`]) and s_rep is the repeatability of the parameter: the
+//! pooled within-day standard deviation over the participant's repeated visits of one day
+//! (same `measured_on`, or same `day_label` where there is no date), when there are any.
+//! The two estimates are taken as independent measurements, each with its own error and
+//! the day-to-day repeatability. The spread of the kept multi-start fits says only how
+//! well the optimiser agrees with itself and plays no part in the rule.
 
 use super::report::FitReport;
 use crate::fit::estimate::Spread;
+use crate::fit::uncertainty::ParameterUncertainty;
 use crate::model::{Circulation, ParamName};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
+
+/// The two-sided 95 % normal quantile used for changes.
+pub const Z_95: f64 = 1.959_963_984_540_054;
 
 /// One visit's fit as tracking sees it.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -18,12 +37,17 @@ pub struct Visit {
     pub measured_on: Option<String>,
     /// Day label, if given.
     pub day_label: Option<String>,
+    /// Whether the fit converged to one reproducible minimum.
+    pub converged: bool,
     /// Estimated parameters (the free ones).
     pub params: BTreeMap<ParamName, f64>,
     /// BSA-indexed estimates.
     pub params_bsa_indexed: BTreeMap<ParamName, f64>,
-    /// Kept-ensemble spread per free parameter.
-    pub spread: BTreeMap<ParamName, Spread>,
+    /// Per free parameter: standard error, 95 % interval, bound hit, identifiability.
+    pub uncertainty: BTreeMap<ParamName, ParameterUncertainty>,
+    /// Per free parameter, the spread of the kept multi-start fits (optimiser agreement,
+    /// not uncertainty).
+    pub optimiser_agreement: BTreeMap<ParamName, Spread>,
     /// Conventional estimates (C_ao, R_sys, and E_max when ESV was measured).
     pub conventional: BTreeMap<ParamName, f64>,
 }
@@ -37,29 +61,44 @@ impl Visit {
         day_label: Option<String>,
         report: &FitReport,
     ) -> Visit {
-        let spread: BTreeMap<ParamName, Spread> =
-            report.spread.iter().map(|s| (s.name, *s)).collect();
+        let uncertainty: BTreeMap<ParamName, ParameterUncertainty> = report
+            .uncertainty
+            .parameters
+            .iter()
+            .map(|p| (p.name, p.clone()))
+            .collect();
         Visit {
             measurement_id,
             fit_id,
             measured_on,
             day_label,
-            params: spread
+            converged: report.convergence.converged,
+            params: uncertainty
                 .keys()
                 .map(|&n| (n, report.estimate.get(n)))
                 .collect(),
             params_bsa_indexed: report
                 .estimate_bsa_indexed
                 .iter()
-                .filter(|(n, _)| spread.contains_key(n))
+                .filter(|(n, _)| uncertainty.contains_key(n))
                 .map(|(n, v)| (*n, *v))
                 .collect(),
-            spread,
+            uncertainty,
+            optimiser_agreement: report
+                .optimiser_agreement
+                .iter()
+                .map(|s| (s.name, *s))
+                .collect(),
             conventional: [ParamName::CAo, ParamName::RSys, ParamName::EMax]
                 .into_iter()
                 .filter_map(|n| report.conventional.get(n).map(|v| (n, v)))
                 .collect(),
         }
+    }
+
+    /// The day this visit belongs to for repeatability: its date, else its label.
+    fn day(&self) -> Option<&str> {
+        self.measured_on.as_deref().or(self.day_label.as_deref())
     }
 }
 
@@ -74,16 +113,40 @@ pub struct Series {
     pub visits: Vec<Visit>,
 }
 
+/// Why a change is not resolvable.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum NotResolvable {
+    /// One of the fits did not converge to a reproducible minimum.
+    NotConverged,
+    /// One of the estimates sits on a bound of its box.
+    AtBound,
+    /// The parameter is not locally identifiable in one of the fits (no standard error).
+    NotIdentifiable,
+    /// |Δ| ≤ 1.96·se(Δ).
+    WithinUncertainty,
+}
+
 /// The change of one parameter between two visits.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ParameterChange {
+    /// Δ = later − earlier estimate, in the parameter's unit.
+    pub delta: f64,
     /// Relative change of the estimate, %.
     pub change_pct: f64,
     /// Relative change of the BSA-indexed estimate, % (equal unless the BSA changed).
     pub change_bsa_indexed_pct: Option<f64>,
-    /// Whether the change exceeds the spread of the two ensembles: their interquartile
-    /// ranges [q25, q75] do not overlap.
+    /// Standard error of Δ, √(se_a² + se_b² + 2·s_rep²); `None` without standard errors.
+    pub se: Option<f64>,
+    /// z = Δ/se(Δ).
+    pub z: Option<f64>,
+    /// The repeatability term s_rep used in `se` (pooled within-day standard deviation of
+    /// the participant's repeated visits), when there are repeated visits.
+    pub repeatability_sd: Option<f64>,
+    /// Whether the change is resolvable (see the module documentation).
     pub resolvable: bool,
+    /// Why not, when it is not.
+    pub reasons: Vec<NotResolvable>,
     /// Relative change of the conventional estimate, %, where there is one.
     pub conventional_change_pct: Option<f64>,
 }
@@ -106,43 +169,118 @@ pub struct SeriesChanges {
     pub model: Circulation,
     /// Pressure waveform kind.
     pub pressure_kind: String,
+    /// Per parameter, the pooled within-day standard deviation of repeated visits and the
+    /// degrees of freedom it rests on (parameters without repeated visits are absent).
+    pub repeatability: BTreeMap<ParamName, Repeatability>,
     /// Visit k−1 → k.
     pub consecutive: Vec<Change>,
     /// Visit 1 → k.
     pub from_baseline: Vec<Change>,
 }
 
+/// Day-to-day repeatability of one parameter.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Repeatability {
+    /// Pooled within-day standard deviation, in the parameter's unit.
+    pub sd: f64,
+    /// Σ (visits of the day − 1) over the days with repeated visits.
+    pub degrees_of_freedom: usize,
+}
+
 fn pct(a: f64, b: f64) -> f64 {
     100.0 * (b - a) / a
 }
 
-/// The change from visit `a` to visit `b`.
-pub fn change(a: &Visit, b: &Visit) -> Change {
+/// Pooled within-day standard deviation per parameter over the days with two or more
+/// visits: s² = Σ_days Σ_visits (θ − θ̄_day)² / Σ_days (n_day − 1).
+pub fn repeatability(visits: &[Visit]) -> BTreeMap<ParamName, Repeatability> {
+    let mut days: BTreeMap<&str, Vec<&Visit>> = BTreeMap::new();
+    for v in visits {
+        if let Some(d) = v.day() {
+            days.entry(d).or_default().push(v);
+        }
+    }
+    let names: Vec<ParamName> = visits
+        .iter()
+        .flat_map(|v| v.params.keys().copied())
+        .collect::<std::collections::BTreeSet<_>>()
+        .into_iter()
+        .collect();
+    names
+        .into_iter()
+        .filter_map(|name| {
+            let (mut ss, mut dof) = (0.0, 0usize);
+            for group in days.values() {
+                let values: Vec<f64> = group
+                    .iter()
+                    .filter_map(|v| v.params.get(&name).copied())
+                    .collect();
+                if values.len() < 2 {
+                    continue;
+                }
+                let mean = values.iter().sum::<f64>() / values.len() as f64;
+                ss += values.iter().map(|v| (v - mean).powi(2)).sum::<f64>();
+                dof += values.len() - 1;
+            }
+            (dof > 0).then(|| {
+                (
+                    name,
+                    Repeatability {
+                        sd: (ss / dof as f64).sqrt(),
+                        degrees_of_freedom: dof,
+                    },
+                )
+            })
+        })
+        .collect()
+}
+
+/// The change from visit `a` to visit `b`, with the repeatability of the series.
+pub fn change(a: &Visit, b: &Visit, repeatability: &BTreeMap<ParamName, Repeatability>) -> Change {
     let parameters = a
         .params
         .iter()
         .filter_map(|(name, va)| {
             let vb = *b.params.get(name)?;
-            let (sa, sb) = (a.spread.get(name)?, b.spread.get(name)?);
-            let overlap = sa.q25 <= sb.q75 && sb.q25 <= sa.q75;
-            let indexed = match (
-                a.params_bsa_indexed.get(name),
-                b.params_bsa_indexed.get(name),
-            ) {
-                (Some(x), Some(y)) => Some(pct(*x, *y)),
+            let (ua, ub) = (a.uncertainty.get(name)?, b.uncertainty.get(name)?);
+            let delta = vb - va;
+            let rep = repeatability.get(name).map(|r| r.sd);
+            let se = match (ua.se, ub.se) {
+                (Some(sa), Some(sb)) => {
+                    Some((sa * sa + sb * sb + 2.0 * rep.unwrap_or(0.0).powi(2)).sqrt())
+                }
                 _ => None,
             };
-            let conventional = match (a.conventional.get(name), b.conventional.get(name)) {
-                (Some(x), Some(y)) => Some(pct(*x, *y)),
-                _ => None,
+            let z = se.map(|s| delta / s);
+            let mut reasons = Vec::new();
+            if !(a.converged && b.converged) {
+                reasons.push(NotResolvable::NotConverged);
+            }
+            if ua.at_bound.is_some() || ub.at_bound.is_some() {
+                reasons.push(NotResolvable::AtBound);
+            }
+            match z {
+                None => reasons.push(NotResolvable::NotIdentifiable),
+                Some(z) if z.abs() <= Z_95 || z.is_nan() => {
+                    reasons.push(NotResolvable::WithinUncertainty)
+                }
+                Some(_) => {}
+            }
+            let relative = |x: &BTreeMap<ParamName, f64>, y: &BTreeMap<ParamName, f64>| {
+                Some(pct(*x.get(name)?, *y.get(name)?))
             };
             Some((
                 *name,
                 ParameterChange {
+                    delta,
                     change_pct: pct(*va, vb),
-                    change_bsa_indexed_pct: indexed,
-                    resolvable: !overlap,
-                    conventional_change_pct: conventional,
+                    change_bsa_indexed_pct: relative(&a.params_bsa_indexed, &b.params_bsa_indexed),
+                    se,
+                    z,
+                    repeatability_sd: rep,
+                    resolvable: reasons.is_empty(),
+                    reasons,
+                    conventional_change_pct: relative(&a.conventional, &b.conventional),
                 },
             ))
         })
@@ -157,60 +295,129 @@ pub fn change(a: &Visit, b: &Visit) -> Change {
 /// Consecutive and baseline changes of a series.
 pub fn changes(series: &Series) -> SeriesChanges {
     let v = &series.visits;
+    let rep = repeatability(v);
     SeriesChanges {
         model: series.model,
         pressure_kind: series.pressure_kind.clone(),
-        consecutive: v.windows(2).map(|w| change(&w[0], &w[1])).collect(),
-        from_baseline: v.iter().skip(1).map(|b| change(&v[0], b)).collect(),
+        consecutive: v.windows(2).map(|w| change(&w[0], &w[1], &rep)).collect(),
+        from_baseline: v.iter().skip(1).map(|b| change(&v[0], b, &rep)).collect(),
+        repeatability: rep,
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::fit::uncertainty::BoundSide;
 
-    fn visit(id: i64, r_sys: f64, q: (f64, f64)) -> Visit {
-        let spread = Spread {
+    fn visit(id: i64, day: &str, r_sys: f64, se: Option<f64>) -> Visit {
+        let u = ParameterUncertainty {
             name: ParamName::RSys,
-            mean: r_sys,
-            median: r_sys,
-            q25: q.0,
-            q75: q.1,
-            iqr_over_median: (q.1 - q.0) / r_sys,
+            estimate: r_sys,
+            bounds: [0.5, 3.0],
+            at_bound: None,
+            identifiable: se.is_some(),
+            se,
+            relative_se: se.map(|s| s / r_sys),
+            ci95: se.map(|s| [r_sys - 1.96 * s, r_sys + 1.96 * s]),
         };
         Visit {
             measurement_id: id,
             fit_id: id,
-            measured_on: None,
+            measured_on: Some(day.into()),
             day_label: None,
+            converged: true,
             params: [(ParamName::RSys, r_sys)].into(),
             params_bsa_indexed: [(ParamName::RSys, r_sys / 2.0)].into(),
-            spread: [(ParamName::RSys, spread)].into(),
+            uncertainty: [(ParamName::RSys, u)].into(),
+            optimiser_agreement: BTreeMap::new(),
             conventional: [(ParamName::RSys, 2.0 * r_sys)].into(),
         }
     }
 
+    fn rsys(c: &Change) -> &ParameterChange {
+        &c.parameters[&ParamName::RSys]
+    }
+
     #[test]
-    fn a_change_is_resolvable_only_when_the_ensembles_do_not_overlap() {
-        let a = visit(1, 1.0, (0.98, 1.02));
-        let b = visit(2, 0.9, (0.88, 0.92));
-        let c = visit(3, 0.99, (0.97, 1.01));
-        let ab = change(&a, &b).parameters[&ParamName::RSys];
+    fn a_change_is_resolvable_only_beyond_its_uncertainty() {
+        let none = BTreeMap::new();
+        let a = visit(1, "2026-01-01", 1.0, Some(0.02));
+        let b = visit(2, "2026-02-01", 0.9, Some(0.02));
+        let c = visit(3, "2026-03-01", 0.95, Some(0.02));
+        let ab = change(&a, &b, &none);
+        let ab = rsys(&ab);
         approx::assert_relative_eq!(ab.change_pct, -10.0, max_relative = 1e-12);
-        assert!(ab.resolvable);
+        approx::assert_relative_eq!(ab.se.unwrap(), 0.02 * 2f64.sqrt(), max_relative = 1e-12);
+        approx::assert_relative_eq!(
+            ab.z.unwrap(),
+            -0.1 / (0.02 * 2f64.sqrt()),
+            max_relative = 1e-12
+        );
+        assert!(ab.resolvable && ab.reasons.is_empty());
         approx::assert_relative_eq!(
             ab.conventional_change_pct.unwrap(),
             -10.0,
             max_relative = 1e-12
         );
-        assert!(!change(&a, &c).parameters[&ParamName::RSys].resolvable);
+        // 0.05 < 1.96·0.0283 = 0.0554.
+        let ac = change(&a, &c, &none);
+        assert_eq!(rsys(&ac).reasons, vec![NotResolvable::WithinUncertainty]);
+    }
+
+    #[test]
+    fn bounds_convergence_and_missing_errors_each_block_a_change() {
+        let none = BTreeMap::new();
+        let a = visit(1, "2026-01-01", 1.0, Some(0.001));
+        let mut b = visit(2, "2026-02-01", 0.5, Some(0.001));
+        b.uncertainty.get_mut(&ParamName::RSys).unwrap().at_bound = Some(BoundSide::Lower);
+        b.converged = false;
+        let ab = change(&a, &b, &none);
+        assert!(!rsys(&ab).resolvable);
+        assert_eq!(
+            rsys(&ab).reasons,
+            vec![NotResolvable::NotConverged, NotResolvable::AtBound]
+        );
+        let c = visit(3, "2026-03-01", 0.5, None);
+        let ac = change(&a, &c, &none);
+        assert_eq!(rsys(&ac).reasons, vec![NotResolvable::NotIdentifiable]);
+        assert!(rsys(&ac).se.is_none());
+    }
+
+    #[test]
+    fn repeated_visits_of_a_day_add_their_spread() {
+        let visits = vec![
+            visit(1, "2026-01-01", 1.00, Some(0.01)),
+            visit(2, "2026-01-01", 1.04, Some(0.01)),
+            visit(3, "2026-02-01", 0.95, Some(0.01)),
+            visit(4, "2026-03-01", 0.90, Some(0.01)),
+            visit(5, "2026-03-01", 0.88, Some(0.01)),
+        ];
+        let rep = repeatability(&visits);
+        // Days 1 and 3: squares 2·0.02² + 2·0.01² over 2 degrees of freedom.
+        let r = rep[&ParamName::RSys];
+        assert_eq!(r.degrees_of_freedom, 2);
+        approx::assert_relative_eq!(
+            r.sd,
+            ((2.0 * 4e-4 + 2.0 * 1e-4) / 2.0f64).sqrt(),
+            max_relative = 1e-12
+        );
         let s = changes(&Series {
             model: Circulation::Closed,
             pressure_kind: "finger".into(),
-            visits: vec![a, b, c],
+            visits,
         });
-        assert_eq!(s.consecutive.len(), 2);
-        assert_eq!(s.from_baseline.len(), 2);
-        assert_eq!(s.from_baseline[1].to_measurement_id, 3);
+        let first = rsys(&s.consecutive[0]);
+        approx::assert_relative_eq!(
+            first.se.unwrap(),
+            (2.0 * 1e-4 + 2.0 * r.sd * r.sd).sqrt(),
+            max_relative = 1e-12
+        );
+        assert_eq!(first.repeatability_sd, Some(r.sd));
+        assert_eq!(s.consecutive.len(), 4);
+        assert_eq!(s.from_baseline.len(), 4);
+        assert_eq!(s.from_baseline[3].to_measurement_id, 5);
+        // 1.00 → 0.88: |Δ| = 0.12 against 1.96·√(2e-4 + 2·2.5e-4) = 0.052.
+        assert!(rsys(&s.from_baseline[3]).resolvable);
     }
 }

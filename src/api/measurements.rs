@@ -3,7 +3,7 @@
 
 use super::extract::{Body, Id, QueryParams};
 use super::{ApiError, AppState, FieldError, Page, Paged, with_etag};
-use crate::fit::Measurement;
+use crate::fit::{CuffErrors, Measurement};
 use crate::ingest::prepare::{Calibration, CycleMode, PreprocessError};
 use crate::ingest::{PreparedVisit, Signal, cycles::DetectionSettings};
 use crate::store::{self, measurements::NewMeasurement};
@@ -30,6 +30,18 @@ enum BpSource {
     Office,
 }
 
+impl BpSource {
+    /// Default measurement errors (SBP, DBP), mmHg: the awake ABPM mean averages some
+    /// twenty readings (3 and 2 mmHg); an office value is one or a few readings, whose
+    /// device error alone may be 5 ± 8 mmHg under the validation standards (6 and 4).
+    fn default_sd(self) -> (f64, f64) {
+        match self {
+            BpSource::AbpmAwake => (3.0, 2.0),
+            BpSource::Office => (6.0, 4.0),
+        }
+    }
+}
+
 #[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq, Eq)]
 enum SvSource {
     #[serde(rename = "4d")]
@@ -52,6 +64,17 @@ impl PressureKind {
             PressureKind::Carotid => "carotid",
             PressureKind::Finger => "finger",
             PressureKind::Aortic => "aortic",
+        }
+    }
+}
+
+impl SvSource {
+    /// Default relative measurement error of the stroke volume: 5 % by 4D flow MRI, 10 %
+    /// by LVOT Doppler (the outflow-tract diameter enters squared).
+    fn default_relative_sd(self) -> f64 {
+        match self {
+            SvSource::FourD => 0.05,
+            SvSource::Lvot => 0.10,
         }
     }
 }
@@ -84,6 +107,15 @@ struct MeasurementInput {
     bp_source: BpSource,
     sv: f64,
     sv_source: SvSource,
+    /// Measurement error (standard deviation) of `sbp`, mmHg; by `bp_source` if absent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    sbp_sd: Option<f64>,
+    /// Of `dbp`, mmHg.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    dbp_sd: Option<f64>,
+    /// Of `sv`, mL; by `sv_source` if absent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    sv_sd: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     heart_rate: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -143,6 +175,15 @@ fn prepare(input: &MeasurementInput, participant_height: f64) -> Result<Prepared
     }
     if let Some(v) = input.esv {
         range("esv", v, 1.0, 500.0, "mL");
+    }
+    for (field, v, hi, unit) in [
+        ("sbp_sd", input.sbp_sd, 50.0, "mmHg"),
+        ("dbp_sd", input.dbp_sd, 50.0, "mmHg"),
+        ("sv_sd", input.sv_sd, 100.0, "mL"),
+    ] {
+        if let Some(v) = v {
+            range(field, v, 0.0, hi, unit);
+        }
     }
     if !(input.sv.is_finite() && input.sv > 0.0) {
         errors.push(FieldError::new(
@@ -214,7 +255,7 @@ fn prepare(input: &MeasurementInput, participant_height: f64) -> Result<Prepared
         return Err(ApiError::Validation(errors));
     }
     let height_cm = input.height_cm.unwrap_or(participant_height);
-    let (measurement, preprocessing) = match input.preprocessing {
+    let (mut measurement, preprocessing) = match input.preprocessing {
         None => (
             Measurement {
                 period: pressure.duration(),
@@ -225,6 +266,7 @@ fn prepare(input: &MeasurementInput, participant_height: f64) -> Result<Prepared
                 sv: input.sv,
                 height_cm,
                 weight_kg: input.weight_kg,
+                cuff_sd: None,
             },
             None,
         ),
@@ -258,6 +300,14 @@ fn prepare(input: &MeasurementInput, participant_height: f64) -> Result<Prepared
             )
         }
     };
+    let (sbp_sd, dbp_sd) = input.bp_source.default_sd();
+    measurement.cuff_sd = Some(CuffErrors {
+        sbp: input.sbp_sd.unwrap_or(sbp_sd),
+        dbp: input.dbp_sd.unwrap_or(dbp_sd),
+        sv: input
+            .sv_sd
+            .unwrap_or(input.sv_source.default_relative_sd() * measurement.sv),
+    });
     measurement
         .validate()
         .map_err(|e| ApiError::Validation(vec![FieldError::new(e.field, e.reason)]))?;

@@ -1,7 +1,7 @@
 //! Fitting the model to measurements: residual vectors ([`cost`]), the bounded
 //! trust-region-reflective solver ([`trf`]), the thesis' set-ups ([`setup`]), one fitting
-//! problem ([`problem`]), multi-start estimation ([`estimate`]), one visit end to end
-//! ([`visit`]) and synthetic data ([`synth`]).
+//! problem ([`problem`]), multi-start estimation ([`estimate`]), how sure an estimate is
+//! ([`uncertainty`]), one visit end to end ([`visit`]) and synthetic data ([`synth`]).
 
 pub mod cost;
 pub mod estimate;
@@ -9,11 +9,12 @@ pub mod problem;
 pub mod setup;
 pub mod synth;
 pub mod trf;
+pub mod uncertainty;
 pub mod visit;
 
 pub use cost::{CostFunction, Scales, Target};
 pub use estimate::{Estimate, EstimationOptions, StartScheme, estimate, fit_from};
 pub use problem::{Bound, FitSpec};
-pub use setup::Measurement;
+pub use setup::{CuffErrors, Measurement};
 pub use synth::{Noise, synthetic_measurement, synthetic_target};
 pub use visit::{VisitFit, fit_visit, fit_visit_with_progress};

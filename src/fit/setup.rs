@@ -116,6 +116,38 @@ pub struct Measurement {
     pub height_cm: f64,
     /// Body weight, kg.
     pub weight_kg: f64,
+    /// Standard deviations of `sbp`, `dbp` and `sv` as measured; [`CuffErrors::DEFAULT`]
+    /// when absent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cuff_sd: Option<CuffErrors>,
+}
+
+/// Standard deviations of the measurement errors of the cuff pressures and the stroke
+/// volume the fit is pulled towards. The paper-2 cost weighs these three values
+/// heavily (√w = 7.5·N/40 on each), so their errors, not the waveforms' noise, often
+/// dominate the uncertainty of R_sys and C_ao; [`crate::fit::uncertainty`] propagates
+/// them.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CuffErrors {
+    /// Of the systolic pressure, mmHg.
+    pub sbp: f64,
+    /// Of the diastolic pressure, mmHg.
+    pub dbp: f64,
+    /// Of the stroke volume, mL.
+    pub sv: f64,
+}
+
+impl CuffErrors {
+    /// Office cuff pressures (6 and 4 mmHg: single readings, whose device error alone may
+    /// be 5 ± 8 mmHg under the validation standards) and 7 mL of stroke volume (about
+    /// 10 % of a typical SV by LVOT Doppler): the cautious choice when the source is not
+    /// known.
+    pub const DEFAULT: CuffErrors = CuffErrors {
+        sbp: 6.0,
+        dbp: 4.0,
+        sv: 7.0,
+    };
 }
 
 /// A measurement that cannot be fitted, naming the field.
@@ -142,6 +174,17 @@ impl Measurement {
         ] {
             if !(v.is_finite() && (lo..=hi).contains(&v)) {
                 return err(field, format!("{v} is outside [{lo}, {hi}]"));
+            }
+        }
+        if let Some(e) = self.cuff_sd {
+            for (field, v, hi) in [
+                ("cuff_sd.sbp", e.sbp, 50.0),
+                ("cuff_sd.dbp", e.dbp, 50.0),
+                ("cuff_sd.sv", e.sv, 100.0),
+            ] {
+                if !(v.is_finite() && (0.0..=hi).contains(&v)) {
+                    return err(field, format!("{v} is outside [0, {hi}]"));
+                }
             }
         }
         if self.sbp <= self.dbp {

@@ -2,7 +2,7 @@
 //! (thesis paper 1, eq. 3: y_k^m = y(t_k, θ_true)·(1 + ξ_k), ξ_k ~ N(0, σ²)).
 
 use super::cost::{Target, target_from};
-use super::setup::Measurement;
+use super::setup::{CuffErrors, Measurement};
 use crate::model::{
     Alignment, Circulation, Params, Sampling, SimulationOptions, SolveError, simulate,
 };
@@ -73,8 +73,8 @@ pub fn synthetic_target(
 }
 
 /// A synthetic visit for paper 2's measurement cost: the model's pressure and flow, its
-/// P_sys and P_dia as the cuff pressures and its LV volume swing as the stroke volume,
-/// with noise as in [`synthetic_target`].
+/// P_sys and P_dia as the cuff pressures and its stroke volume, with noise as in
+/// [`synthetic_target`], and that noise's standard deviation as the cuff errors.
 pub fn synthetic_measurement(
     circulation: Circulation,
     params: &Params,
@@ -85,14 +85,21 @@ pub fn synthetic_measurement(
 ) -> Result<Measurement, SolveError> {
     let target = synthetic_target(circulation, params, samples, noise)?;
     let field = |v: Option<f64>| v.expect("filled by target_from");
+    let (sbp, dbp, sv) = (field(target.p_sys), field(target.p_dia), field(target.sv));
     Ok(Measurement {
         period: params.period,
         pressure: target.p_ao.expect("filled by target_from"),
         flow: target.q_ao.expect("filled by target_from"),
-        sbp: field(target.p_sys),
-        dbp: field(target.p_dia),
-        sv: field(target.sv),
+        sbp,
+        dbp,
+        sv,
         height_cm,
         weight_kg,
+        // The noise this function added, stated as the cuff values' errors.
+        cuff_sd: Some(CuffErrors {
+            sbp: noise.sd * sbp,
+            dbp: noise.sd * dbp,
+            sv: noise.sd * sv,
+        }),
     })
 }

@@ -2,8 +2,11 @@
 //! reads from it: the estimate raw and BSA-indexed, the fitted cycle and its cost.
 
 use super::cost::residuals;
-use super::estimate::{Estimate, EstimateError, EstimationOptions, estimate_with_progress};
-use super::setup::{Measurement, MeasurementError};
+use super::estimate::{
+    Estimate, EstimateError, EstimationOptions, StartFit, estimate_with_progress, fit_from,
+};
+use super::setup::{CuffErrors, Measurement, MeasurementError};
+use super::uncertainty::{LocalUncertainty, UncertaintyError, local_uncertainty};
 use crate::model::{Circulation, ParamName, Simulation, simulate};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -23,6 +26,130 @@ pub struct VisitFit {
     pub fitted: Simulation,
     /// The multi-start estimate with every fit.
     pub estimate: Estimate,
+    /// Whether the optimiser converged to one reproducible minimum.
+    pub convergence: FitConvergence,
+    /// Local standard errors, intervals and identifiability at the estimate.
+    pub uncertainty: LocalUncertainty,
+    /// How the estimate moves when the flow is shifted against the pressure.
+    pub alignment: AlignmentSensitivity,
+}
+
+/// Kept fits whose costs differ by more than this (relative) did not reach one minimum.
+pub const COST_AGREEMENT: f64 = 1e-6;
+
+/// Costs are compared relative to at least this: ½‖r‖² = 1e-8 over some 200 scaled
+/// residuals is an RMS misfit of 1e-5 of the scales (1e-3 mmHg of pressure), a perfect
+/// fit for every purpose, where relative differences are integrator noise.
+pub const COST_FLOOR: f64 = 1e-8;
+
+/// Whether the multi-start fits ended on a tolerance and agree.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FitConvergence {
+    /// Every kept fit stopped on ftol, xtol or gtol, and the kept fits' costs agree
+    /// within [`COST_AGREEMENT`]: the optimiser found the same minimum from different
+    /// starts. When false, `reasons` says why and the estimate is not a converged
+    /// optimum.
+    pub converged: bool,
+    /// Fits run.
+    pub fits: usize,
+    /// Fits that stopped on a tolerance (not on the evaluation budget or an error).
+    pub fits_converged: usize,
+    /// Fits kept for the estimate.
+    pub kept: usize,
+    /// Kept fits that stopped on a tolerance.
+    pub kept_converged: usize,
+    /// Lowest cost of any fit.
+    pub best_cost: f64,
+    /// (max − min)/min of the kept fits' costs (min at least [`COST_FLOOR`]).
+    pub kept_cost_spread: f64,
+    /// (cost at the estimate − best cost)/best cost (at least [`COST_FLOOR`]); the
+    /// estimate is the mean of the kept fits, so it can lie above the best one.
+    pub estimate_cost_excess: f64,
+    /// Why `converged` is false, in words.
+    pub reasons: Vec<String>,
+}
+
+impl FitConvergence {
+    /// The convergence of `estimate`, whose averaged point has cost `cost`.
+    pub fn of(estimate: &Estimate, cost: f64) -> FitConvergence {
+        let stopped = |f: &StartFit| f.termination.is_some_and(|t| t.converged());
+        let kept: Vec<&StartFit> = estimate.kept.iter().map(|&i| &estimate.fits[i]).collect();
+        let best_cost = estimate
+            .fits
+            .iter()
+            .map(|f| f.cost)
+            .fold(f64::INFINITY, f64::min);
+        let (lo, hi) = kept.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), f| {
+            (lo.min(f.cost), hi.max(f.cost))
+        });
+        let kept_cost_spread = (hi - lo) / lo.max(COST_FLOOR);
+        let kept_converged = kept.iter().filter(|f| stopped(f)).count();
+        let mut reasons = Vec::new();
+        if kept_converged < kept.len() {
+            reasons.push(format!(
+                "{} of {} kept fits stopped on the evaluation budget",
+                kept.len() - kept_converged,
+                kept.len()
+            ));
+        }
+        if kept_cost_spread > COST_AGREEMENT {
+            reasons.push(format!(
+                "the kept fits' costs differ by {kept_cost_spread:.1e} (relative), more than {COST_AGREEMENT:.0e}"
+            ));
+        }
+        FitConvergence {
+            converged: reasons.is_empty(),
+            fits: estimate.fits.len(),
+            fits_converged: estimate.fits.iter().filter(|f| stopped(f)).count(),
+            kept: kept.len(),
+            kept_converged,
+            best_cost,
+            kept_cost_spread,
+            estimate_cost_excess: (cost - best_cost) / best_cost.max(COST_FLOOR),
+            reasons,
+        }
+    }
+}
+
+/// The smallest flow shift the alignment check applies, s.
+pub const MIN_ALIGNMENT_SHIFT: f64 = 0.005;
+
+/// Refits with the flow shifted earlier and later against the pressure.
+///
+/// Pressure and flow usually come from different devices and are aligned at their
+/// upstrokes (thesis chapter 7, "Pressure and flow waveform alignment"); an error of a
+/// few milliseconds there is common. The refits start from the estimate.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct AlignmentSensitivity {
+    /// Shift applied, s: a whole number of samples, at least [`MIN_ALIGNMENT_SHIFT`].
+    pub shift_s: f64,
+    /// The same shift in samples.
+    pub shift_samples: usize,
+    /// Per free parameter, the change of the refitted estimate.
+    pub parameters: Vec<AlignmentChange>,
+    /// Whether both refits stopped on a tolerance.
+    pub converged: bool,
+}
+
+/// How one parameter moves with the alignment.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct AlignmentChange {
+    /// The parameter.
+    pub name: crate::model::ParamName,
+    /// Change, %, with the flow shifted earlier by `shift_s`.
+    pub flow_earlier_pct: f64,
+    /// Change, %, with the flow shifted later by `shift_s`.
+    pub flow_later_pct: f64,
+}
+
+/// The measurement with its flow cycle rotated by `k` samples (positive: later).
+fn shifted_flow(m: &Measurement, k: isize) -> Measurement {
+    let n = m.flow.len() as isize;
+    let mut shifted = m.clone();
+    shifted.flow = (0..n)
+        .map(|i| m.flow[(i - k).rem_euclid(n) as usize])
+        .collect();
+    shifted
 }
 
 /// Why a visit could not be fitted.
@@ -37,6 +164,9 @@ pub enum VisitError {
     /// The model at the averaged estimate could not be simulated.
     #[error("the averaged estimate cannot be simulated: {0}")]
     Simulation(#[from] crate::model::SolveError),
+    /// The uncertainty at the estimate could not be computed.
+    #[error(transparent)]
+    Uncertainty(#[from] UncertaintyError),
 }
 
 /// Fit `measurement` with the `circulation` model by paper 2's set-up.
@@ -65,6 +195,12 @@ pub fn fit_visit_with_progress(
         &spec.simulation_options(samples),
     )?;
     let r = residuals(&spec.cost, &spec.scales, &spec.target, &fitted);
+    let cost = 0.5 * r.iter().map(|v| v * v).sum::<f64>();
+    let x = spec.vector_of(&estimate.params);
+    let cuff = measurement.cuff_sd.unwrap_or(CuffErrors::DEFAULT);
+    let uncertainty = local_uncertainty(&spec, samples, &x, &cuff)?;
+    let alignment = alignment_sensitivity(measurement, circulation, &x, opts)?;
+    let convergence = FitConvergence::of(&estimate, cost);
     let bsa = measurement.bsa();
     let bsa_indexed = circulation
         .parameters()
@@ -76,8 +212,49 @@ pub fn fit_visit_with_progress(
         circulation,
         bsa,
         bsa_indexed,
-        cost: 0.5 * r.iter().map(|v| v * v).sum::<f64>(),
+        cost,
         fitted,
         estimate,
+        convergence,
+        uncertainty,
+        alignment,
+    })
+}
+
+/// Refit `measurement` from `x` with the flow shifted by ± the alignment shift.
+fn alignment_sensitivity(
+    measurement: &Measurement,
+    circulation: Circulation,
+    x: &[f64],
+    opts: &EstimationOptions,
+) -> Result<AlignmentSensitivity, VisitError> {
+    let n = measurement.flow.len();
+    let dt = measurement.period / n as f64;
+    let k = ((MIN_ALIGNMENT_SHIFT / dt - 1e-9).ceil() as usize).max(1);
+    let mut refits = Vec::with_capacity(2);
+    for sign in [-1isize, 1] {
+        let shifted = shifted_flow(measurement, sign * k as isize);
+        let spec = shifted.paper2_spec(circulation)?;
+        let (fit, _) = fit_from(&spec, n, x, &opts.trf, opts.jacobian, 0);
+        refits.push(fit);
+    }
+    let spec = measurement.paper2_spec(circulation)?;
+    let pct = |v: f64, j: usize| 100.0 * (v - x[j]) / x[j];
+    Ok(AlignmentSensitivity {
+        shift_s: k as f64 * dt,
+        shift_samples: k,
+        parameters: spec
+            .free
+            .iter()
+            .enumerate()
+            .map(|(j, b)| AlignmentChange {
+                name: b.name,
+                flow_earlier_pct: pct(refits[0].x[j], j),
+                flow_later_pct: pct(refits[1].x[j], j),
+            })
+            .collect(),
+        converged: refits
+            .iter()
+            .all(|f| f.termination.is_some_and(|t| t.converged())),
     })
 }

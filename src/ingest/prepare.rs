@@ -114,6 +114,7 @@ impl Prepared {
             sv: self.sv,
             height_cm,
             weight_kg,
+            cuff_sd: None,
         }
     }
 }
