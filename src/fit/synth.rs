@@ -4,7 +4,8 @@
 use super::cost::{Target, target_from};
 use super::setup::{CuffErrors, Measurement};
 use crate::model::{
-    Alignment, Circulation, Params, Sampling, SimulationOptions, SolveError, simulate,
+    Alignment, Circulation, FIT_SAMPLE_WINDOW, Params, Sampling, SimulationOptions, SolveError,
+    simulate,
 };
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -39,9 +40,12 @@ pub fn synthetic_target(
     samples: usize,
     noise: Noise,
 ) -> Result<Target, SolveError> {
+    // Sampled as fits sample the model (sample means over FIT_SAMPLE_WINDOW), so that
+    // noiseless data are exactly reproducible.
     let opts = SimulationOptions {
         sampling: Sampling::Uniform(samples),
         alignment: Alignment::ValveOpening,
+        sample_window: FIT_SAMPLE_WINDOW,
         ..Default::default()
     };
     let sim = simulate(circulation, params, &opts)?;

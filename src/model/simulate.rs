@@ -93,6 +93,81 @@ pub struct SimulationOptions {
     /// earlier simulation): with sensitivities, the differentiated cycle then also
     /// serves as the periodicity check, saving a cycle. Checked, not trusted.
     pub start_is_periodic: bool,
+    /// Each sample is the mean of the continuous cycle over a window of this fraction of
+    /// the mean sample spacing T/N, centred on the sample time; 0 (the default) samples
+    /// the cycle at the points themselves. See [`FIT_SAMPLE_WINDOW`].
+    pub sample_window: f64,
+}
+
+/// The sample window fits use: a quarter of the sample spacing.
+///
+/// P_ao = max(P_sa, P_lv) and the diode flow Q_lvao ≥ 0 have a corner in time at
+/// aortic-valve closure. A point sample that the closure crosses as the parameters move
+/// is therefore a kinked function of the parameters, and so is any cost that compares
+/// it with data: least-squares fits on measured beats stalled on that kink (xtol with
+/// first-order optimality ~0.1, or max_nfev zig-zagging across it). The mean over a
+/// window is a C¹ function of the parameters (the corner is integrated), so the cost is
+/// smooth. A quarter of the spacing changes a sample by at most (w²/24)·|f''|, some
+/// 0.06 mmHg at the sharpest corner (the upstroke), far inside any measurement's error.
+pub const FIT_SAMPLE_WINDOW: f64 = 0.25;
+
+/// Where each sample averages the continuous cycle: the nodes of sample k are
+/// `start[k]..start[k + 1]`, at cycle times `tc` with weights summing to one.
+struct SampleNodes {
+    tc: Vec<f64>,
+    weight: Vec<f64>,
+    start: Vec<usize>,
+}
+
+impl SampleNodes {
+    /// Two-point Gauss–Legendre nodes on each piece of every sample's window, the window
+    /// cut at the valve events inside it (so every piece is smooth); one node of weight
+    /// one per sample when `width` is 0.
+    fn new(times: &[f64], t_offset: f64, period: f64, width: f64, record: &CycleRecord) -> Self {
+        let wrap = |t: f64| t.rem_euclid(period);
+        let mut nodes = SampleNodes {
+            tc: Vec::with_capacity(2 * times.len()),
+            weight: Vec::with_capacity(2 * times.len()),
+            start: Vec::with_capacity(times.len() + 1),
+        };
+        let g = 0.5 / 3f64.sqrt();
+        let mut cuts = Vec::new();
+        for &t in times {
+            nodes.start.push(nodes.tc.len());
+            let centre = t + t_offset;
+            if width <= 0.0 {
+                nodes.tc.push(wrap(centre));
+                nodes.weight.push(1.0);
+                continue;
+            }
+            let (a, b) = (centre - 0.5 * width, centre + 0.5 * width);
+            cuts.clear();
+            cuts.push(a);
+            for e in &record.events {
+                for shift in [-period, 0.0, period] {
+                    let te = e.t + shift;
+                    if te > a && te < b {
+                        cuts.push(te);
+                    }
+                }
+            }
+            cuts.push(b);
+            cuts.sort_by(f64::total_cmp);
+            for piece in cuts.windows(2) {
+                let len = piece[1] - piece[0];
+                for node in [0.5 - g, 0.5 + g] {
+                    nodes.tc.push(wrap(piece[0] + node * len));
+                    nodes.weight.push(0.5 * len / width);
+                }
+            }
+        }
+        nodes.start.push(nodes.tc.len());
+        nodes
+    }
+
+    fn of(&self, k: usize) -> impl Iterator<Item = (f64, f64)> + '_ {
+        (self.start[k]..self.start[k + 1]).map(|i| (self.tc[i], self.weight[i]))
+    }
 }
 
 /// Derivatives of a sampled periodic cycle with respect to parameters, including how the
@@ -269,7 +344,7 @@ pub fn simulate(
             &mut record,
         )?,
     };
-    let (mut sim, extremes) = sample(&system, &record, x0, &end, convergence, opts)?;
+    let (mut sim, extremes, nodes) = sample(&system, &record, x0, &end, convergence, opts)?;
     if !directions.is_empty() {
         sim.sensitivities = Some(differentiate(
             &system,
@@ -277,6 +352,7 @@ pub fn simulate(
             &directions,
             &sim,
             &extremes,
+            &nodes,
             opts,
         ));
     }
@@ -294,6 +370,7 @@ fn differentiate(
     dirs: &[Direction],
     sim: &Simulation,
     extremes: &Extremes,
+    nodes: &SampleNodes,
     opts: &SimulationOptions,
 ) -> Sensitivities {
     let period = system.period();
@@ -319,9 +396,10 @@ fn differentiate(
         }
     };
     // Per point, per direction: (P_ao, Q_ao, P_sv, V_lv, P_sa) derivatives at cycle time
-    // `tc`, the point moving with the valve opening when `shifted`.
+    // `tc`, the point moving with the valve opening when `shifted`, times `weight`, added
+    // to `out[0..nd]`.
     let nd = dirs.len();
-    let point = |tc: f64, shifted: bool, q_ao: f64, out: &mut Vec<[f64; 5]>| {
+    let point = |tc: f64, shifted: bool, weight: f64, out: &mut [[f64; 5]]| {
         let i = record.segment_index(tc);
         let seg = &record.segments[i];
         let x = seg.state_at(tc);
@@ -333,24 +411,34 @@ fn differentiate(
             let dx: State = std::array::from_fn(|c| dx_dir[c] + rate[c] * dt);
             let ht = system.tangent(&lin, &dx, &dir.dtheta, dt);
             let p_ao = if seg.valves.aortic { ht.p_lv } else { ht.p_sa };
-            let q_ao = if q_ao > 0.0 { ht.q_ao } else { 0.0 };
-            out.push([p_ao, q_ao, ht.p_sv, dx[2], ht.p_sa]);
+            let q_ao = if lin.hemo.q_ao > 0.0 { ht.q_ao } else { 0.0 };
+            for (o, v) in out[d].iter_mut().zip([p_ao, q_ao, ht.p_sv, dx[2], ht.p_sa]) {
+                *o += weight * v;
+            }
         }
     };
     let n = sim.t.len();
-    let mut raw = Vec::with_capacity((n + 3) * nd);
-    for (k, &t) in sim.t.iter().enumerate() {
-        let mut tc = t + sim.t_offset;
-        if tc >= period {
-            tc -= period;
+    let mut raw = vec![[0.0; 5]; (n + 3) * nd];
+    for k in 0..n {
+        for (tc, weight) in nodes.of(k) {
+            point(tc, true, weight, &mut raw[k * nd..(k + 1) * nd]);
         }
-        point(tc, true, sim.q_ao[k], &mut raw);
     }
     // The extremes, after the samples: P_sys, Q_max (fixed times, by the envelope
     // theorem), and P_dia = P_sa at the moving valve opening.
-    point(extremes.t_p_sys, false, 1.0, &mut raw);
-    point(extremes.t_q_max, false, 1.0, &mut raw);
-    point(extremes.t_opening, true, 1.0, &mut raw);
+    point(extremes.t_p_sys, false, 1.0, &mut raw[n * nd..(n + 1) * nd]);
+    point(
+        extremes.t_q_max,
+        false,
+        1.0,
+        &mut raw[(n + 1) * nd..(n + 2) * nd],
+    );
+    point(
+        extremes.t_opening,
+        true,
+        1.0,
+        &mut raw[(n + 2) * nd..(n + 3) * nd],
+    );
     let total = |d: usize, c: &[f64; 2], value: &dyn Fn(usize) -> f64| {
         value(d) + c[0] * value(0) + c[1] * value(1)
     };
@@ -557,7 +645,7 @@ fn sample(
     end: &CycleEnd,
     convergence: Convergence,
     opts: &SimulationOptions,
-) -> Result<(Simulation, Extremes), SolveError> {
+) -> Result<(Simulation, Extremes, SampleNodes), SolveError> {
     let period = system.period();
     let opening = record.events.iter().find(|e| e.aortic && e.opened);
     let closing = record.events.iter().find(|e| e.aortic && !e.opened);
@@ -619,20 +707,27 @@ fn sample(
         initial_state: x0,
         sensitivities: None,
     };
-    for &t in &sim.t {
-        let mut tc = t + t_offset;
-        if tc >= period {
-            tc -= period;
+    let width = opts.sample_window * period / n as f64;
+    let nodes = SampleNodes::new(&sim.t, t_offset, period, width, record);
+    for k in 0..n {
+        let mut mean = [0.0; 6];
+        for (tc, weight) in nodes.of(k) {
+            let seg = record.segment_at(tc);
+            let x = seg.state_at(tc);
+            let h = system.hemodynamics(tc, &x, seg.valves);
+            for (m, v) in
+                mean.iter_mut()
+                    .zip([h.p_ao(), h.q_ao.max(0.0), h.p_lv, x[2], h.p_sa, h.p_sv])
+            {
+                *m += weight * v;
+            }
         }
-        let seg = record.segment_at(tc);
-        let x = seg.state_at(tc);
-        let h = system.hemodynamics(tc, &x, seg.valves);
-        sim.p_ao.push(h.p_ao());
-        sim.q_ao.push(h.q_ao.max(0.0));
-        sim.p_lv.push(h.p_lv);
-        sim.v_lv.push(x[2]);
-        sim.p_sa.push(h.p_sa);
-        sim.p_sv.push(h.p_sv);
+        sim.p_ao.push(mean[0]);
+        sim.q_ao.push(mean[1]);
+        sim.p_lv.push(mean[2]);
+        sim.v_lv.push(mean[3]);
+        sim.p_sa.push(mean[4]);
+        sim.p_sv.push(mean[5]);
     }
     let (opening, closing) = (opening.expect("checked"), closing.expect("checked"));
     let extremes = ejection_extremes(system, record, opening.t, closing.t, &sim);
@@ -644,7 +739,7 @@ fn sample(
     ix.pp = ix.p_sys - ix.p_dia;
     ix.q_max = extremes.q_max;
     ix.sv_volume = edv - esv;
-    Ok((sim, extremes))
+    Ok((sim, extremes, nodes))
 }
 
 /// Where the continuous cycle has its systolic pressure and peak flow.
