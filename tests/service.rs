@@ -223,7 +223,7 @@ async fn three_visits_show_the_resistance_fall_and_compliance_rise_as_resolvable
         );
     }
     let (status, history) = app.get(&format!("/v1/participants/{id}/history")).await;
-    assert_eq!(status, StatusCode::OK);
+    assert_eq!(status, StatusCode::OK, "{history}");
     let series = history["series"].as_array().unwrap();
     assert_eq!(series.len(), 2, "one series per model");
     for s in series {

@@ -13,7 +13,7 @@
 //! run in parallel on the rayon pool.
 
 use super::problem::{FitProblem, FitSpec, JacobianMethod, SpecError};
-use super::trf::{FiniteDifference, StepRule, Termination, TrfOptions, least_squares};
+use super::trf::{FiniteDifference, StepRule, Termination, TrfOptions, XScale, least_squares};
 use crate::model::{ParamName, Params};
 use nalgebra::DVector;
 use rand::{RngExt, SeedableRng};
@@ -100,15 +100,25 @@ impl Default for EstimationOptions {
     }
 }
 
-/// TRF settings for model fits: 2-point differences with relative step 1e-3 as in the
-/// thesis (with SciPy ≥ 1.8's rule h = 1e-3·|x|), tolerances 1e-10.
+/// TRF settings for model fits: tolerances 1e-10; variables scaled by the Jacobian's
+/// column norms (SciPy's `x_scale='jac'`); 2-point differences, where used, with
+/// relative step 1e-3 as in the thesis (with SciPy ≥ 1.8's rule h = 1e-3·|x|).
+///
+/// The thesis ran SciPy's default x_scale = 1, a spherical trust region over parameters
+/// from Z_ao ~ 0.03 to V_tot ~ 1000 mL. On measured beats that left the closed-loop
+/// fits crawling along the C_sv–V_tot valley until the evaluation budget ran out (43
+/// of 44 test visits converge with `jac`, 40 with 1, on the same sample-window cost).
+///
+/// The evaluation budget is 1500, about twice SciPy's 100·n for the seven closed-loop
+/// parameters: a uniform start with a small C_sv must cross the whole flat C_sv–V_tot
+/// valley, which took up to ~1000 evaluations on the test visits.
 pub fn default_fit_options() -> TrfOptions {
     TrfOptions {
         ftol: 1e-10,
         xtol: 1e-10,
         gtol: 1e-10,
-        max_nfev: None,
-        x_scale: None,
+        max_nfev: Some(1500),
+        x_scale: Some(XScale::Jac),
         finite_difference: FiniteDifference {
             diff_step: Some(1e-3),
             rule: StepRule::Relative,
@@ -141,9 +151,14 @@ pub struct StartFit {
     pub start: Vec<f64>,
     /// Fitted point (the start when the fit failed).
     pub x: Vec<f64>,
-    /// ½‖r‖² at `x` (infinite when the fit failed).
+    /// ½‖r‖² at `x` (infinite when the fit failed; null in JSON).
+    #[serde(
+        serialize_with = "finite_or_null",
+        deserialize_with = "null_as_infinity"
+    )]
     pub cost: f64,
-    /// First-order optimality at `x`.
+    /// First-order optimality at `x` (NaN when the fit failed; null in JSON).
+    #[serde(serialize_with = "finite_or_null", deserialize_with = "null_as_nan")]
     pub optimality: f64,
     /// Residual evaluations by the solver.
     pub nfev: usize,
@@ -153,6 +168,25 @@ pub struct StartFit {
     pub termination: Option<Termination>,
     /// Why the fit failed, if it did.
     pub error: Option<String>,
+}
+
+/// JSON has no infinities or NaN: a non-finite value is written as null …
+fn finite_or_null<S: serde::Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
+    if v.is_finite() {
+        s.serialize_f64(*v)
+    } else {
+        s.serialize_none()
+    }
+}
+
+/// … and read back as infinity (a cost) …
+fn null_as_infinity<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::INFINITY))
+}
+
+/// … or as NaN (an optimality).
+fn null_as_nan<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
 }
 
 /// Spread of one parameter over the kept fits.
@@ -422,4 +456,32 @@ pub fn quantile(sorted: &[f64], q: f64) -> f64 {
     let lo = pos.floor() as usize;
     let hi = pos.ceil() as usize;
     sorted[lo] + (pos - lo as f64) * (sorted[hi] - sorted[lo])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A start whose model cannot be simulated is stored with its error; JSON has no
+    /// infinity, so its cost travels as null and comes back infinite.
+    #[test]
+    fn a_failed_fit_survives_a_json_round_trip() {
+        let failed = StartFit {
+            stage: 1,
+            start: vec![1.0],
+            x: vec![1.0],
+            cost: f64::INFINITY,
+            optimality: f64::NAN,
+            nfev: 0,
+            njev: 0,
+            termination: None,
+            error: Some("residuals are not finite at the initial point".into()),
+        };
+        let json = serde_json::to_string(&failed).unwrap();
+        assert!(json.contains("\"cost\":null"), "{json}");
+        let back: StartFit = serde_json::from_str(&json).unwrap();
+        assert_eq!(back.cost, f64::INFINITY);
+        assert!(back.optimality.is_nan());
+        assert_eq!(back.error, failed.error);
+    }
 }

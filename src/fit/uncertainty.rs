@@ -115,8 +115,8 @@ pub struct LocalUncertainty {
     pub t_quantile: Option<f64>,
     /// Singular values of the scaled Jacobian J·diag(|θ̂|), largest first.
     pub singular_values: Vec<f64>,
-    /// s_max/s_min; infinite when the scaled Jacobian is rank-deficient.
-    pub condition_number: f64,
+    /// s_max/s_min; `None` (infinite) when the scaled Jacobian is rank-deficient.
+    pub condition_number: Option<f64>,
     /// Singular values above [`RANK_TOLERANCE`]·s_max.
     pub rank: usize,
     /// Whether rank < n: some parameters cannot be told apart by these data.
@@ -358,11 +358,7 @@ pub fn from_jacobian(
         free: n,
         noise,
         t_quantile,
-        condition_number: if rank < n || s_min == 0.0 {
-            f64::INFINITY
-        } else {
-            s_max / s_min
-        },
+        condition_number: (rank == n && s_min > 0.0).then(|| s_max / s_min),
         singular_values,
         rank,
         rank_deficient: rank < n,
@@ -507,7 +503,7 @@ mod tests {
         );
         assert_eq!(u.rank, 2);
         assert!(u.rank_deficient);
-        assert!(u.condition_number.is_infinite());
+        assert!(u.condition_number.is_none());
         assert_eq!(u.not_identifiable.len(), 1);
         assert_ne!(u.not_identifiable[0], ParamName::CAo);
         let lost = u
