@@ -2,12 +2,15 @@
 //!
 //! Every figure is the median wall time of repeated runs in this process; ratios in the
 //! report come from the same run. Synthetic data come from the paper-1 "true" values
-//! with paper 2's fixed R_mv and E_min, so the runs are reproducible.
+//! with paper 2's fixed R_mv and E_min, so the runs are reproducible. Two measured
+//! visits are timed end to end as the service fits them (heuristic, local uncertainty,
+//! alignment refits): `docs/example-visit.json` and, where the shared data folder is
+//! next to the repository, one beat of the pig's aortic pressure and flow.
 
 use crate::fit::estimate::{EstimationOptions, default_fit_options, estimate, fit_from};
 use crate::fit::problem::JacobianMethod;
 use crate::fit::setup::Measurement;
-use crate::fit::{Noise, synthetic_measurement};
+use crate::fit::{Noise, fit_visit, synthetic_measurement};
 use crate::model::{Circulation, Params, Sampling, SimulationOptions, simulate};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -68,6 +71,60 @@ fn measurement(circulation: Circulation, samples: usize) -> Measurement {
         75.0,
     )
     .expect("the benchmark parameters simulate")
+}
+
+/// `docs/example-visit.json` as the service prepares it (single cycles resampled at 100
+/// points) for the quick start's participant of 165 cm.
+pub fn example_visit() -> Measurement {
+    let v: serde_json::Value = serde_json::from_str(include_str!("../docs/example-visit.json"))
+        .expect("the example visit is JSON");
+    let signal = |k: &str| crate::ingest::Signal {
+        samples: serde_json::from_value(v[k]["samples"].clone()).expect("samples"),
+        sampling_rate_hz: v[k]["sampling_rate_hz"].as_f64(),
+        times_s: None,
+    };
+    let (p, q) = (signal("pressure"), signal("flow"));
+    let number = |k: &str| v[k].as_f64().expect("a number");
+    Measurement {
+        period: p.duration(),
+        pressure: p.resample(100),
+        flow: q.resample(100),
+        sbp: number("sbp"),
+        dbp: number("dbp"),
+        sv: number("sv"),
+        height_cm: 165.0,
+        weight_kg: number("weight_kg"),
+        cuff_sd: None,
+    }
+}
+
+/// The pig's aortic pressure and flow recording (`../shared/data/real`, next to the
+/// repository), its first clean beat calibrated to office 133.6/96.7 mmHg and 30 mL, for
+/// a 150 cm, 70 kg participant; `None` where the folder is absent.
+pub fn pig_visit() -> Option<Measurement> {
+    use crate::ingest::{csv::read_recording, cycles::DetectionSettings, prepare};
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../shared/data/real/pig_invivo_aortic_pq/aortic_pressure_flow_all.csv"
+    );
+    let text = std::fs::read_to_string(path).ok()?;
+    let (p, _) = read_recording(&text, Some("aortic_pressure_mmHg")).ok()?;
+    let (q, _) = read_recording(&text, Some("aortic_flow_mL_per_s")).ok()?;
+    let calibration = prepare::Calibration {
+        office: Some((133.6, 96.7)),
+        sv_lvot: Some(30.0),
+        ..Default::default()
+    };
+    let prepared = prepare::prepare(
+        &p,
+        &q,
+        &calibration,
+        prepare::CycleMode::FirstClean,
+        100,
+        &DetectionSettings::default(),
+    )
+    .ok()?;
+    Some(prepared.measurement(150.0, 70.0))
 }
 
 /// Run the benchmark; `quick` cuts repetitions for a smoke run.
@@ -158,6 +215,24 @@ pub fn run(quick: bool) -> Vec<Timing> {
                 estimate(&spec, &opts).expect("estimates");
             },
         ));
+    }
+
+    // Measured visits end to end, as the service's worker fits them.
+    let mut visits = vec![("example visit", example_visit())];
+    visits.extend(pig_visit().map(|m| ("pig aortic beat", m)));
+    for (name, m) in &visits {
+        for circulation in [Circulation::Closed, Circulation::Open] {
+            out.push(time_runs(
+                format!(
+                    "{name}, {circulation} loop: heuristic + uncertainty + alignment, {} threads",
+                    rayon::current_num_threads()
+                ),
+                reps(10).max(3),
+                |_| {
+                    fit_visit(m, circulation, &EstimationOptions::default()).expect("fits");
+                },
+            ));
+        }
     }
     out
 }

@@ -8,7 +8,6 @@ use hemotwin::fit::problem::JacobianMethod;
 use hemotwin::fit::uncertainty::{BoundSide, RowNoise, from_jacobian, local_uncertainty};
 use hemotwin::fit::visit::VisitFit;
 use hemotwin::fit::{CuffErrors, Measurement, Noise, fit_visit, synthetic_measurement};
-use hemotwin::ingest::Signal;
 use hemotwin::model::{Circulation, ParamName, Params, simulate};
 use nalgebra::DVector;
 use rayon::prelude::*;
@@ -31,57 +30,10 @@ fn shared(path: &str) -> Option<PathBuf> {
     }
 }
 
-/// The pig's aortic pressure and flow, one clean beat, calibrated as the service test does.
+/// The pig's aortic beat (see `hemotwin::bench::pig_visit`), or a skip outside CI.
 fn pig() -> Option<Measurement> {
-    use hemotwin::ingest::{csv::read_recording, cycles::DetectionSettings, prepare};
-    let text = std::fs::read_to_string(shared(
-        "data/real/pig_invivo_aortic_pq/aortic_pressure_flow_all.csv",
-    )?)
-    .unwrap();
-    let (p, _) = read_recording(&text, Some("aortic_pressure_mmHg")).unwrap();
-    let (q, _) = read_recording(&text, Some("aortic_flow_mL_per_s")).unwrap();
-    let calibration = prepare::Calibration {
-        office: Some((133.6, 96.7)),
-        sv_lvot: Some(30.0),
-        ..Default::default()
-    };
-    let prepared = prepare::prepare(
-        &p,
-        &q,
-        &calibration,
-        prepare::CycleMode::FirstClean,
-        100,
-        &DetectionSettings::default(),
-    )
-    .unwrap();
-    Some(prepared.measurement(150.0, 70.0))
-}
-
-/// `docs/example-visit.json` as the service prepares it for the quick start's
-/// participant (165 cm).
-fn example_visit() -> Measurement {
-    let text = std::fs::read_to_string(
-        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("docs/example-visit.json"),
-    )
-    .unwrap();
-    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
-    let signal = |k: &str| Signal {
-        samples: serde_json::from_value(v[k]["samples"].clone()).unwrap(),
-        sampling_rate_hz: v[k]["sampling_rate_hz"].as_f64(),
-        times_s: None,
-    };
-    let (p, q) = (signal("pressure"), signal("flow"));
-    Measurement {
-        period: p.duration(),
-        pressure: p.resample(100),
-        flow: q.resample(100),
-        sbp: v["sbp"].as_f64().unwrap(),
-        dbp: v["dbp"].as_f64().unwrap(),
-        sv: v["sv"].as_f64().unwrap(),
-        height_cm: 165.0,
-        weight_kg: v["weight_kg"].as_f64().unwrap(),
-        cuff_sd: None,
-    }
+    shared("data/real/pig_invivo_aortic_pq/aortic_pressure_flow_all.csv")?;
+    Some(hemotwin::bench::pig_visit().expect("the pig recording prepares"))
 }
 
 fn truth() -> Params {
@@ -119,7 +71,7 @@ fn bound_of(fit: &VisitFit, name: ParamName) -> Option<BoundSide> {
 
 #[test]
 fn fits_converge_on_the_pig_recording_and_the_example_visit() {
-    let mut cases = vec![("example visit", example_visit())];
+    let mut cases = vec![("example visit", hemotwin::bench::example_visit())];
     if let Some(m) = pig() {
         cases.push(("pig", m));
     }
@@ -148,8 +100,7 @@ fn fit_synthetic(params: &Params, circulation: Circulation) -> VisitFit {
 
 #[test]
 fn fits_converge_and_flag_the_bound_when_the_truth_lies_outside_the_box() {
-    // C_ao above its upper bound (3 mL/mmHg) in both loops, R_sys below its lower bound
-    // (0.917/BSA) in the open loop.
+    // C_ao above its upper bound (3 mL/mmHg), R_sys below its lower bound (0.917/BSA).
     let c_ao = Params {
         c_ao: 4.0,
         ..truth()
@@ -162,6 +113,12 @@ fn fits_converge_and_flag_the_bound_when_the_truth_lies_outside_the_box() {
         (c_ao, Circulation::Open, ParamName::CAo, BoundSide::Upper),
         (c_ao, Circulation::Closed, ParamName::CAo, BoundSide::Upper),
         (r_sys, Circulation::Open, ParamName::RSys, BoundSide::Lower),
+        (
+            r_sys,
+            Circulation::Closed,
+            ParamName::RSys,
+            BoundSide::Lower,
+        ),
     ] {
         let fit = fit_synthetic(&params, circulation);
         assert_converged(&format!("{name} outside, {circulation}"), &fit);
@@ -169,27 +126,26 @@ fn fits_converge_and_flag_the_bound_when_the_truth_lies_outside_the_box() {
     }
 }
 
-/// The closed loop with R_sys below its box does not converge yet (the fits crawl along
-/// a kink of the cost where a sample crosses aortic-valve closure, until the evaluation
-/// budget ends): the report must say so, and tracking must not use it.
+/// Fits cut short by the evaluation budget: the report must say the estimate is not a
+/// converged optimum, and why.
 #[test]
 fn a_fit_that_did_not_converge_says_so() {
-    let fit = fit_synthetic(
-        &Params {
-            r_sys: 0.4,
-            ..truth()
-        },
-        Circulation::Closed,
-    );
+    let m = synthetic_measurement(
+        Circulation::Open,
+        &truth(),
+        100,
+        Noise { sd: 0.02, seed: 5 },
+        178.0,
+        80.0,
+    )
+    .unwrap();
+    let mut opts = EstimationOptions::default();
+    opts.trf.max_nfev = Some(4);
+    let fit = fit_visit(&m, Circulation::Open, &opts).unwrap();
     let c = &fit.convergence;
-    eprintln!("R_sys outside, closed: {c:?}");
-    assert_eq!(bound_of(&fit, ParamName::RSys), Some(BoundSide::Lower));
     assert!(!c.converged, "{c:?}");
-    assert!(!c.reasons.is_empty());
-    assert!(
-        c.kept_converged < c.kept || c.kept_cost_spread > 1e-6,
-        "{c:?}"
-    );
+    assert_eq!(c.kept_converged, 0, "{c:?}");
+    assert!(c.reasons[0].contains("evaluation budget"), "{c:?}");
 }
 
 /// Coverage of the 95 % intervals, measured: an open-loop visit with Gaussian noise of 2 %
@@ -284,7 +240,7 @@ fn a_cost_of_only_the_cuff_pressures_and_stroke_volume_is_rank_deficient() {
     assert!(u.rank_deficient, "{u:?}");
     assert!(u.rank <= 3);
     assert_eq!(u.not_identifiable.len(), 5 - u.rank);
-    assert!(u.condition_number.is_infinite());
+    assert!(u.condition_number.is_none());
     assert!(
         u.parameters.iter().all(|q| q.se.is_none()),
         "no variance without residual degrees of freedom"
