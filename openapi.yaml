@@ -209,15 +209,19 @@ components:
         id: {type: integer}
         measurement_id: {type: integer}
         model: {type: string, enum: [open, closed]}
+        kind: {type: string, enum: [fit, profile], description: 'fit: fit the measurement; profile: profile the parameters of a stored fit.'}
+        profiles_fit: {type: string, description: URL of the fit a profile job profiles.}
         state: {type: string, enum: [queued, running, succeeded, failed, cancelled]}
         progress:
           type: object
+          description: Fits (or profile refits) done and planned.
           properties:
             fits_done: {type: integer}
             fits_planned: {type: integer}
         attempts: {type: integer}
         error: {type: string}
-        fit: {type: string, description: URL of the result once succeeded.}
+        fit: {type: string, description: URL of the fit once a fit job succeeded.}
+        profiles: {type: string, description: URL of the profiles once a profile job succeeded.}
         created_at: {type: string}
         started_at: {type: [string, 'null']}
         finished_at: {type: [string, 'null']}
@@ -366,6 +370,51 @@ components:
           type: array
           items: {type: string, enum: [not_converged, at_bound, not_identifiable, within_uncertainty]}
         conventional_change_pct: {type: [number, 'null']}
+    Profiles:
+      type: object
+      description: |
+        Profile likelihood of every free parameter of one fit: the parameter fixed on a
+        grid from its estimate to each bound (8 even steps out to three local 95 %
+        half-widths, then 5 growing steps; 13 quadratic steps where the local width is
+        unknown), the others refitted from the neighbouring point. The cost is read as a
+        Gaussian likelihood with one noise level sigma2 = 2·cost/(m − n), so the
+        pointwise 95 % interval is where the profile stays below threshold =
+        reference_cost + ½·χ²₁(0.95)·sigma2 (the cuff values' stated errors are not
+        added, unlike the local intervals). identifiable: the profile crosses the
+        threshold on both sides; practically_non_identifiable: the interval reaches a
+        bound (ci95_at_bound); structurally_non_identifiable: the profile rises by less
+        than 1/1000 of the threshold wherever the other parameters are off their bounds.
+      properties:
+        fit_id: {type: integer}
+        job_id: {type: integer}
+        created_at: {type: string}
+        cost: {type: number}
+        reference_cost: {type: number, description: The lowest cost seen; below cost when a profile found a better point.}
+        sigma2: {type: number}
+        chi2_quantile: {type: number}
+        threshold: {type: number}
+        parameters:
+          type: array
+          items:
+            type: object
+            properties:
+              name: {type: string}
+              estimate: {type: number}
+              bounds: {type: array, items: {type: number}}
+              others: {type: array, items: {type: string}}
+              ci95: {type: array, items: {type: number}}
+              ci95_at_bound: {type: array, items: {type: boolean}}
+              identifiability: {type: string, enum: [identifiable, practically_non_identifiable, structurally_non_identifiable]}
+              points:
+                type: array
+                items:
+                  type: object
+                  properties:
+                    value: {type: number}
+                    cost: {type: [number, 'null']}
+                    converged: {type: boolean}
+                    others: {type: array, items: {type: number}}
+                    others_at_bound: {type: boolean}
     Simulation:
       type: object
       description: One periodic cycle at the sample times with clinical indices.
@@ -646,11 +695,52 @@ paths:
           content:
             image/svg+xml: {}
         '404': {$ref: '#/components/responses/Problem'}
+  /v1/fits/{id}/profiles:
+    parameters:
+      - $ref: '#/components/parameters/Id'
+    post:
+      summary: Queue the profile likelihoods of every free parameter of a fit.
+      description: |
+        One job (kind profile) that refits the other parameters at 26 points per free
+        parameter; progress as for fit jobs. A profile job already queued or running for
+        this fit is returned instead of a second one. About 0.3 s for a closed-loop
+        visit on 2 cores.
+      responses:
+        '202':
+          description: The job (Location points to it).
+          content:
+            application/json:
+              schema: {$ref: '#/components/schemas/Job'}
+        '404': {$ref: '#/components/responses/Problem'}
+        '503': {$ref: '#/components/responses/Problem'}
+    get:
+      summary: The newest profiles of a fit.
+      parameters:
+        - $ref: '#/components/parameters/IfNoneMatch'
+      responses:
+        '200':
+          description: The profiles (with ETag).
+          content:
+            application/json:
+              schema: {$ref: '#/components/schemas/Profiles'}
+        '304': {$ref: '#/components/responses/NotModified'}
+        '404': {$ref: '#/components/responses/Problem'}
+  /v1/fits/{id}/profiles.svg:
+    parameters:
+      - $ref: '#/components/parameters/Id'
+    get:
+      summary: One panel per parameter, the profile with its 95 % threshold (SVG).
+      responses:
+        '200':
+          description: The picture.
+          content:
+            image/svg+xml: {}
+        '404': {$ref: '#/components/responses/Problem'}
   /v1/participants/{id}/trend.svg:
     parameters:
       - $ref: '#/components/parameters/Id'
     get:
-      summary: Each estimated parameter over the visits with its ensemble IQR, and the conventional estimate (SVG).
+      summary: Each estimated parameter over the visits with its 95 % interval, bound hits and unconverged fits marked, and the conventional estimate (SVG).
       parameters:
         - $ref: '#/components/parameters/Model'
         - $ref: '#/components/parameters/PressureKind'

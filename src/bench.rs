@@ -9,6 +9,7 @@
 
 use crate::fit::estimate::{EstimationOptions, default_fit_options, estimate, fit_from};
 use crate::fit::problem::JacobianMethod;
+use crate::fit::profile::profiles;
 use crate::fit::setup::Measurement;
 use crate::fit::{Noise, fit_visit, synthetic_measurement};
 use crate::model::{Circulation, Params, Sampling, SimulationOptions, simulate};
@@ -217,19 +218,35 @@ pub fn run(quick: bool) -> Vec<Timing> {
         ));
     }
 
-    // Measured visits end to end, as the service's worker fits them.
+    // Measured visits end to end, as the service's worker fits them, and the profile
+    // likelihoods of every free parameter around the estimate.
     let mut visits = vec![("example visit", example_visit())];
     visits.extend(pig_visit().map(|m| ("pig aortic beat", m)));
     for (name, m) in &visits {
         for circulation in [Circulation::Closed, Circulation::Open] {
+            let threads = rayon::current_num_threads();
+            let options = EstimationOptions::default();
             out.push(time_runs(
                 format!(
-                    "{name}, {circulation} loop: heuristic + uncertainty + alignment, {} threads",
-                    rayon::current_num_threads()
+                    "{name}, {circulation} loop: heuristic + uncertainty + alignment, {threads} threads"
                 ),
                 reps(10).max(3),
                 |_| {
-                    fit_visit(m, circulation, &EstimationOptions::default()).expect("fits");
+                    fit_visit(m, circulation, &options).expect("fits");
+                },
+            ));
+            let spec = m.paper2_spec(circulation).expect("valid");
+            let fit = fit_visit(m, circulation, &options).expect("fits");
+            let x = spec.vector_of(&fit.estimate.params);
+            out.push(time_runs(
+                format!(
+                    "{name}, {circulation} loop: profiles of all {} free parameters, {threads} threads",
+                    x.len()
+                ),
+                reps(10).max(3),
+                |_| {
+                    profiles(&spec, m.pressure.len(), &x, &options.trf, &|_| true)
+                        .expect("profiles");
                 },
             ));
         }

@@ -1,4 +1,4 @@
-//! The `hemotwin` command line: simulate, synthesise, fit and benchmark.
+//! The `hemotwin` command line: simulate, synthesise, fit, profile and benchmark.
 
 use clap::{Parser, Subcommand, ValueEnum};
 use hemotwin::fit::estimate::{EstimationOptions, StartScheme};
@@ -120,6 +120,22 @@ enum Command {
         /// Starts of the second stage (±10 % around the best first start).
         #[arg(long, default_value_t = 20)]
         second: usize,
+    },
+    /// Fit a measurement, then profile the likelihood of every free parameter and print
+    /// the estimate, its convergence and the profiles as JSON.
+    Profile {
+        /// Model.
+        #[arg(long, value_enum)]
+        model: Model,
+        /// Measurement JSON, as for `fit`.
+        #[arg(long)]
+        input: PathBuf,
+        /// Seed of the start generator.
+        #[arg(long, default_value_t = 112233)]
+        seed: u64,
+        /// Also draw the profiles into this SVG file.
+        #[arg(long)]
+        svg: Option<PathBuf>,
     },
     /// Turn raw pressure and flow recordings (CSV) into the calibrated cycle a fit uses,
     /// and print it with the preprocessing report as JSON.
@@ -394,6 +410,36 @@ fn run(cli: Cli) -> Result<String, String> {
             };
             let fit = fit_visit(&m, model.into(), &opts).map_err(|e| e.to_string())?;
             to_json(&fit)
+        }
+        Command::Profile {
+            model,
+            input,
+            seed,
+            svg,
+        } => {
+            let m: Measurement = read_json(&input)?;
+            let circulation: Circulation = model.into();
+            let opts = EstimationOptions {
+                seed,
+                ..Default::default()
+            };
+            let fit = fit_visit(&m, circulation, &opts).map_err(|e| e.to_string())?;
+            let spec = m.paper2_spec(circulation).map_err(|e| e.to_string())?;
+            let x = spec.vector_of(&fit.estimate.params);
+            let profiles =
+                hemotwin::fit::profile::profiles(&spec, m.pressure.len(), &x, &opts.trf, &|_| true)
+                    .map_err(|e| e.to_string())?;
+            if let Some(path) = svg {
+                let picture = hemotwin::analysis::plots::profiles_plot(&profiles)
+                    .map_err(|e| e.to_string())?;
+                std::fs::write(&path, picture)
+                    .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+            }
+            to_json(&serde_json::json!({
+                "estimate": fit.estimate.params,
+                "convergence": fit.convergence,
+                "profiles": profiles,
+            }))
         }
         Command::Bench { quick, json } => {
             let timings = hemotwin::bench::run(quick);

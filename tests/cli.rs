@@ -157,3 +157,53 @@ fn preprocess_turns_the_pig_csv_recording_into_a_reported_cycle() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("row 1"));
 }
+
+#[test]
+fn profile_prints_the_profiles_and_draws_them() {
+    let params = temp("profile-params.json");
+    std::fs::write(&params, PARAMS).unwrap();
+    let measurement = temp("profile-measurement.json");
+    let out = hemotwin(&[
+        "synth",
+        "--model",
+        "open",
+        "--params",
+        params.to_str().unwrap(),
+        "--noise",
+        "0.01",
+        "--output",
+        measurement.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let picture = temp("profiles.svg");
+    let out = hemotwin(&[
+        "profile",
+        "--model",
+        "open",
+        "--input",
+        measurement.to_str().unwrap(),
+        "--svg",
+        picture.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let result: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(
+        result["convergence"]["converged"], true,
+        "{}",
+        result["convergence"]
+    );
+    let parameters = result["profiles"]["parameters"].as_array().unwrap();
+    assert_eq!(parameters.len(), 5);
+    assert!(parameters.iter().all(|p| p["identifiability"].is_string()));
+    let svg = std::fs::read_to_string(&picture).unwrap();
+    assert!(roxmltree::Document::parse(&svg).is_ok());
+    assert!(svg.contains("r_sys (mmHg·s/mL)"));
+}

@@ -1048,3 +1048,60 @@ async fn csv_recordings_upload_as_multipart_and_errors_name_the_row() {
     assert_eq!(app.stored(id).await, (1, 2));
     app.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn profiles_are_queued_for_a_fit_stored_and_drawn() {
+    let app = TestApp::spawn().await;
+    let id = app.participant("P-profile").await;
+    let mut body = noisy_visit(&truth(), "2026-01-05", Noise { sd: 0.01, seed: 8 });
+    body["models"] = json!(["open"]);
+    let (status, m) = app
+        .post(&format!("/v1/participants/{id}/measurements"), &body)
+        .await;
+    assert_eq!(status, StatusCode::CREATED, "{m}");
+    let job = &app.wait_for_jobs(&job_ids(&m)).await[0];
+    assert_eq!(job["kind"], "fit", "{job}");
+    let fit_url = job["fit"].as_str().unwrap().to_string();
+    let (status, missing) = app.get(&format!("{fit_url}/profiles")).await;
+    assert_eq!(status, StatusCode::NOT_FOUND, "{missing}");
+    assert!(
+        missing["detail"].as_str().unwrap().contains("POST"),
+        "{missing}"
+    );
+    let (status, queued) = app.post(&format!("{fit_url}/profiles"), &json!({})).await;
+    assert_eq!(status, StatusCode::ACCEPTED, "{queued}");
+    assert_eq!(queued["kind"], "profile");
+    assert_eq!(queued["profiles_fit"], fit_url.as_str());
+    assert_eq!(queued["progress"]["fits_planned"], 2 * 13 * 5);
+    let done = &app.wait_for_jobs(&[queued["id"].as_i64().unwrap()]).await[0];
+    assert_eq!(done["state"], "succeeded", "{done}");
+    assert_eq!(
+        done["progress"]["fits_done"],
+        done["progress"]["fits_planned"]
+    );
+    assert_eq!(done["profiles"], format!("{fit_url}/profiles").as_str());
+    let (status, profiles) = app.get(&format!("{fit_url}/profiles")).await;
+    assert_eq!(status, StatusCode::OK, "{profiles}");
+    let parameters = profiles["parameters"].as_array().unwrap();
+    assert_eq!(parameters.len(), 5);
+    for p in parameters {
+        assert_eq!(p["points"].as_array().unwrap().len(), 27, "{}", p["name"]);
+        let ci = p["ci95"].as_array().unwrap();
+        let estimate = p["estimate"].as_f64().unwrap();
+        assert!(ci[0].as_f64().unwrap() <= estimate && estimate <= ci[1].as_f64().unwrap());
+    }
+    let r_sys = parameters.iter().find(|p| p["name"] == "r_sys").unwrap();
+    assert_eq!(r_sys["identifiability"], "identifiable", "{r_sys}");
+    let picture = app.svg(&format!("{fit_url}/profiles.svg")).await;
+    assert!(
+        picture
+            .texts
+            .iter()
+            .any(|t| t.starts_with("r_sys (mmHg·s/mL): Identifiable")),
+        "{:?}",
+        picture.texts
+    );
+    let (status, _) = app.post("/v1/fits/999/profiles", &json!({})).await;
+    assert_eq!(status, StatusCode::NOT_FOUND);
+    app.stop().await;
+}

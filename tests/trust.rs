@@ -5,7 +5,9 @@
 
 use hemotwin::fit::estimate::{EstimationOptions, default_fit_options, fit_from};
 use hemotwin::fit::problem::JacobianMethod;
-use hemotwin::fit::uncertainty::{BoundSide, RowNoise, from_jacobian, local_uncertainty};
+use hemotwin::fit::uncertainty::{
+    BoundSide, NoiseModel, RowNoise, from_jacobian, local_uncertainty,
+};
 use hemotwin::fit::visit::VisitFit;
 use hemotwin::fit::{CuffErrors, Measurement, Noise, fit_visit, synthetic_measurement};
 use hemotwin::model::{Circulation, ParamName, Params, simulate};
@@ -199,7 +201,8 @@ fn the_95_percent_intervals_cover_the_truth_in_90_to_99_percent_of_noise_draws()
                 1,
             );
             assert!(fit.termination.is_some_and(|t| t.converged()), "{fit:?}");
-            let u = local_uncertainty(&spec, 100, &fit.x, &m.cuff_sd.unwrap()).unwrap();
+            let u = local_uncertainty(&spec, 100, &fit.x, &NoiseModel::Cuff(m.cuff_sd.unwrap()))
+                .unwrap();
             names.map(|name| {
                 let q = u.parameters.iter().find(|q| q.name == name).unwrap();
                 let ci = q.ci95.expect("identifiable");
@@ -246,7 +249,7 @@ fn a_cost_of_only_the_cuff_pressures_and_stroke_volume_is_rank_deficient() {
         "no variance without residual degrees of freedom"
     );
     // The full cost identifies all five.
-    let full = local_uncertainty(&spec, 100, &x, &CuffErrors::DEFAULT).unwrap();
+    let full = local_uncertainty(&spec, 100, &x, &NoiseModel::Cuff(CuffErrors::DEFAULT)).unwrap();
     assert!(!full.rank_deficient, "{full:?}");
     assert_eq!(full.identifiable.len(), 5);
 }

@@ -1,9 +1,11 @@
-//! Pictures for people: a fit's measured and fitted waveforms with its indices, and a
-//! participant's parameters over the visits with their 95 % intervals and bound hits. SVG, drawn with
+//! Pictures for people: a fit's measured and fitted waveforms with its indices, its
+//! profile likelihoods, and a participant's parameters over the visits with their 95 %
+//! intervals and bound hits. SVG, drawn with
 //! `plotters` (its SVG backend writes text as SVG text, so no fonts are needed).
 
 use super::report::FitReport;
 use super::tracking::Series;
+use crate::fit::profile::Profiles;
 use crate::model::ParamName;
 use plotters::prelude::*;
 
@@ -113,9 +115,9 @@ fn side_legend(
     Ok(())
 }
 
-/// Each estimated parameter of a series over its visits: the estimate with the kept
-/// ensemble's interquartile range as error bars, and the conventional estimate beside
-/// it where there is one.
+/// Each estimated parameter of a series over its visits: the estimate with its 95 %
+/// interval as error bars (open squares on estimates at a bound, crosses on fits that
+/// did not converge), and the conventional estimate beside it where there is one.
 pub fn trend_plot(series: &Series) -> Result<String, PlotError> {
     let names: Vec<ParamName> = series
         .visits
@@ -260,6 +262,89 @@ pub fn trend_plot(series: &Series) -> Result<String, PlotError> {
                 entries.push((format!("{name} conventional"), CONVENTIONAL, true));
             }
             side_legend(&legend_area, &entries)?;
+        }
+        root.present().map_err(err)?;
+    }
+    Ok(svg)
+}
+
+/// One panel per profiled parameter: the cost above its minimum along the profile, the
+/// 95 % threshold as a horizontal line, the estimate as a dot, and the verdict in the
+/// panel's caption.
+pub fn profiles_plot(profiles: &Profiles) -> Result<String, PlotError> {
+    let n = profiles.parameters.len();
+    if n == 0 {
+        return Err(PlotError("no profiled parameter".into()));
+    }
+    let rows = n.div_ceil(2);
+    let delta = profiles.threshold - profiles.reference_cost;
+    let mut svg = String::new();
+    {
+        let root =
+            SVGBackend::with_string(&mut svg, (900, 60 + 260 * rows as u32)).into_drawing_area();
+        root.fill(&WHITE).map_err(err)?;
+        let title = format!(
+            "profile likelihoods: cost above its minimum (blue: 95 % threshold {delta:.3e})"
+        );
+        let root = root.titled(&title, ("sans-serif", 18)).map_err(err)?;
+        for (panel, p) in root
+            .split_evenly((rows, 2))
+            .iter()
+            .zip(&profiles.parameters)
+        {
+            let points: Vec<(f64, f64)> = p
+                .points
+                .iter()
+                .filter_map(|q| q.cost.map(|c| (q.value, c - profiles.reference_cost)))
+                .collect();
+            let (x_lo, x_hi) = bounds(points.iter().map(|q| q.0));
+            // Show up to four thresholds: the shape near the interval is what matters.
+            let y_hi = points
+                .iter()
+                .map(|q| q.1)
+                .fold(delta, f64::max)
+                .min(4.0 * delta)
+                * 1.08;
+            let caption = format!(
+                "{} ({}): {:?}, 95 % [{:.4}, {:.4}]",
+                p.name,
+                p.name.unit(),
+                p.identifiability,
+                p.ci95[0],
+                p.ci95[1]
+            );
+            let mut chart = ChartBuilder::on(panel)
+                .caption(caption, ("sans-serif", 13))
+                .margin(10)
+                .x_label_area_size(28)
+                .y_label_area_size(64)
+                .build_cartesian_2d(x_lo..x_hi, 0.0..y_hi.max(f64::MIN_POSITIVE))
+                .map_err(err)?;
+            chart
+                .configure_mesh()
+                .x_desc(format!("{}", p.name))
+                .y_desc("Δ cost")
+                .draw()
+                .map_err(err)?;
+            chart
+                .draw_series(LineSeries::new(
+                    points.iter().map(|&(x, y)| (x, y.min(y_hi))),
+                    FITTED.stroke_width(2),
+                ))
+                .map_err(err)?;
+            chart
+                .draw_series(LineSeries::new(
+                    [(x_lo, delta), (x_hi, delta)],
+                    CONVENTIONAL.stroke_width(1),
+                ))
+                .map_err(err)?;
+            chart
+                .draw_series(std::iter::once(Circle::new(
+                    (p.estimate, 0.0),
+                    4,
+                    MEASURED.filled(),
+                )))
+                .map_err(err)?;
         }
         root.present().map_err(err)?;
     }

@@ -1,4 +1,5 @@
-//! `/v1/fits/{id}` and the participant's `history` and `changes`.
+//! `/v1/fits/{id}`, its profile likelihoods, and the participant's `history` and
+//! `changes`.
 
 use super::extract::{Id, QueryParams};
 use super::{ApiError, AppState, FieldError, with_etag};
@@ -19,6 +20,11 @@ pub fn router() -> Router<AppState> {
         .route("/v1/participants/{id}/history", get(history))
         .route("/v1/participants/{id}/changes", get(participant_changes))
         .route("/v1/fits/{id}/plot.svg", get(fit_plot))
+        .route(
+            "/v1/fits/{id}/profiles",
+            get(show_profiles).post(queue_profiles),
+        )
+        .route("/v1/fits/{id}/profiles.svg", get(profiles_plot))
         .route("/v1/participants/{id}/trend.svg", get(trend_plot))
 }
 
@@ -59,6 +65,77 @@ async fn trend_plot(
         ));
     };
     svg(move || crate::analysis::plots::trend_plot(&first)).await
+}
+
+/// Queue the profile likelihoods of every free parameter of a fit (one job); a job
+/// already queued or running for the fit is returned instead of a second one.
+async fn queue_profiles(State(state): State<AppState>, Id(id): Id) -> Result<Response, ApiError> {
+    let row = store::measurements::fit(&state.pool, id)
+        .await?
+        .ok_or(ApiError::NotFound("fit"))?;
+    let report: FitReport = serde_json::from_str(&row.result).map_err(anyhow::Error::from)?;
+    let points = crate::fit::profile::planned_points(report.uncertainty.free) as i64;
+    let (job, created) = store::jobs::enqueue_profile(
+        &state.pool,
+        id,
+        row.measurement_id,
+        &row.model,
+        points,
+        state.config.queue_limit,
+    )
+    .await?
+    .ok_or(ApiError::QueueFull)?;
+    if created {
+        state.wake.notify_one();
+    }
+    let location = format!("/v1/jobs/{}", job.id);
+    let view = super::jobs::view(&state, job).await?;
+    Ok((
+        axum::http::StatusCode::ACCEPTED,
+        [(header::LOCATION, location)],
+        axum::Json(view),
+    )
+        .into_response())
+}
+
+#[derive(Serialize)]
+struct ProfilesView {
+    fit_id: i64,
+    job_id: i64,
+    created_at: String,
+    #[serde(flatten)]
+    profiles: crate::fit::profile::Profiles,
+}
+
+async fn latest_profiles(state: &AppState, id: i64) -> Result<ProfilesView, ApiError> {
+    store::measurements::fit(&state.pool, id)
+        .await?
+        .ok_or(ApiError::NotFound("fit"))?;
+    let (_, job_id, result, created_at) = store::jobs::latest_profile(&state.pool, id)
+        .await?
+        .ok_or(ApiError::NotFound(
+            "profile of this fit (POST /v1/fits/{id}/profiles queues one)",
+        ))?;
+    Ok(ProfilesView {
+        fit_id: id,
+        job_id,
+        created_at,
+        profiles: serde_json::from_str(&result).map_err(anyhow::Error::from)?,
+    })
+}
+
+async fn show_profiles(
+    State(state): State<AppState>,
+    headers: HeaderMap,
+    Id(id): Id,
+) -> Result<Response, ApiError> {
+    let view = latest_profiles(&state, id).await?;
+    Ok(with_etag(&headers, &view))
+}
+
+async fn profiles_plot(State(state): State<AppState>, Id(id): Id) -> Result<Response, ApiError> {
+    let view = latest_profiles(&state, id).await?;
+    svg(move || crate::analysis::plots::profiles_plot(&view.profiles)).await
 }
 
 #[derive(Serialize)]

@@ -1,4 +1,4 @@
-//! `/v1/jobs`: state and progress of fit jobs; cancellation.
+//! `/v1/jobs`: state and progress of fit and profile jobs; cancellation.
 
 use super::extract::{Id, QueryParams};
 use super::{ApiError, AppState, FieldError, Page, Paged, with_etag};
@@ -23,32 +23,50 @@ struct Progress {
 }
 
 #[derive(Serialize)]
-struct JobView {
+pub(super) struct JobView {
     id: i64,
     measurement_id: i64,
     model: String,
+    /// `fit` or `profile`.
+    kind: String,
+    /// The fit a profile job profiles.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    profiles_fit: Option<String>,
     state: String,
     progress: Progress,
     attempts: i64,
     #[serde(skip_serializing_if = "Option::is_none")]
     error: Option<String>,
-    /// The result, once the job succeeded.
+    /// The result, once the job succeeded: the fit, or the fit's profiles.
     #[serde(skip_serializing_if = "Option::is_none")]
     fit: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    profiles: Option<String>,
     created_at: String,
     started_at: Option<String>,
     finished_at: Option<String>,
     updated_at: String,
 }
 
-async fn view(state: &AppState, job: Job) -> Result<JobView, ApiError> {
-    let fit = store::jobs::fit_id(&state.pool, job.id)
-        .await?
-        .map(|id| format!("/v1/fits/{id}"));
+pub(super) async fn view(state: &AppState, job: Job) -> Result<JobView, ApiError> {
+    let (fit, profiles) = match job.fit_id {
+        Some(fit_id) => (
+            None,
+            (job.state == "succeeded").then(|| format!("/v1/fits/{fit_id}/profiles")),
+        ),
+        None => (
+            store::jobs::fit_id(&state.pool, job.id)
+                .await?
+                .map(|id| format!("/v1/fits/{id}")),
+            None,
+        ),
+    };
     Ok(JobView {
         id: job.id,
         measurement_id: job.measurement_id,
         model: job.model,
+        kind: job.kind,
+        profiles_fit: job.fit_id.map(|id| format!("/v1/fits/{id}")),
         state: job.state,
         progress: Progress {
             fits_done: job.fits_done,
@@ -57,6 +75,7 @@ async fn view(state: &AppState, job: Job) -> Result<JobView, ApiError> {
         attempts: job.attempts,
         error: job.error,
         fit,
+        profiles,
         created_at: job.created_at,
         started_at: job.started_at,
         finished_at: job.finished_at,

@@ -253,6 +253,9 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("delete", "/v1/jobs/{id}"),
     ("get", "/v1/fits/{id}"),
     ("get", "/v1/fits/{id}/plot.svg"),
+    ("get", "/v1/fits/{id}/profiles"),
+    ("post", "/v1/fits/{id}/profiles"),
+    ("get", "/v1/fits/{id}/profiles.svg"),
     ("get", "/v1/participants/{id}/trend.svg"),
     ("post", "/v1/simulate"),
 ];

@@ -1,11 +1,13 @@
 //! Fitting the model to measurements: residual vectors ([`cost`]), the bounded
 //! trust-region-reflective solver ([`trf`]), the thesis' set-ups ([`setup`]), one fitting
 //! problem ([`problem`]), multi-start estimation ([`estimate`]), how sure an estimate is
-//! ([`uncertainty`]), one visit end to end ([`visit`]) and synthetic data ([`synth`]).
+//! ([`uncertainty`], [`profile`]), one visit end to end ([`visit`]) and synthetic data
+//! ([`synth`]).
 
 pub mod cost;
 pub mod estimate;
 pub mod problem;
+pub mod profile;
 pub mod setup;
 pub mod synth;
 pub mod trf;

@@ -165,18 +165,27 @@ pub struct GroupNoise {
     pub stated: bool,
 }
 
-/// The noise model of `spec`'s residuals: for paper 2's measurement cost the pressure and
-/// flow samples estimated per group, SBP, DBP and SV stated from `cuff` (the MVP penalty
-/// of the closed loop is given the pressure samples' level); every other cost one
-/// estimated group.
+/// How the noise of the residuals is modelled.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum NoiseModel {
+    /// One noise level for every residual, estimated from them all: the textbook
+    /// σ̂²·(JᵀJ)⁻¹, and the model under which the cost is a likelihood (the profiles').
+    Common,
+    /// For paper 2's measurement cost, the pressure and flow samples estimated per group
+    /// and SBP, DBP and SV stated from their measurement errors (the MVP penalty of the
+    /// closed loop is given the pressure samples' level); other costs as `Common`.
+    Cuff(CuffErrors),
+}
+
+/// The noise of each of `spec`'s `residuals` under `model`.
 pub fn row_noise(
     spec: &FitSpec,
     samples: usize,
     residuals: usize,
-    cuff: &CuffErrors,
+    model: &NoiseModel,
 ) -> Vec<RowNoise> {
-    match spec.cost {
-        CostFunction::Measurement { index_weight, .. } => {
+    match (spec.cost, model) {
+        (CostFunction::Measurement { index_weight, .. }, NoiseModel::Cuff(cuff)) => {
             let sqrt_w = index_weight * samples as f64 / 40.0;
             let k = &spec.scales;
             let stated = |sd: f64, scale: f64| (sqrt_w * sd / scale).powi(2);
@@ -204,13 +213,13 @@ pub enum UncertaintyError {
 }
 
 /// The local uncertainty of `spec` at the free-parameter vector `x` (in `spec.free`
-/// order), with `samples` waveform samples (0 for index-only costs) and the cuff values'
-/// measurement errors `cuff`.
+/// order), with `samples` waveform samples (0 for index-only costs) and the noise
+/// model `noise`.
 pub fn local_uncertainty(
     spec: &FitSpec,
     samples: usize,
     x: &[f64],
-    cuff: &CuffErrors,
+    noise: &NoiseModel,
 ) -> Result<LocalUncertainty, UncertaintyError> {
     if spec.free.iter().any(|b| b.name == ParamName::Period) {
         return Err(UncertaintyError::NoJacobian);
@@ -221,7 +230,7 @@ pub fn local_uncertainty(
     let r = super::cost::residuals(&spec.cost, &spec.scales, &spec.target, &sim);
     let jac =
         residual_jacobian(&spec.cost, &spec.scales, &sim).ok_or(UncertaintyError::NoJacobian)?;
-    let rows = row_noise(spec, samples, r.len(), cuff);
+    let rows = row_noise(spec, samples, r.len(), noise);
     Ok(from_jacobian(
         &spec.free,
         x,

@@ -6,7 +6,7 @@ use super::estimate::{
     Estimate, EstimateError, EstimationOptions, StartFit, estimate_with_progress, fit_from,
 };
 use super::setup::{CuffErrors, Measurement, MeasurementError};
-use super::uncertainty::{LocalUncertainty, UncertaintyError, local_uncertainty};
+use super::uncertainty::{LocalUncertainty, NoiseModel, UncertaintyError, local_uncertainty};
 use crate::model::{Circulation, ParamName, Simulation, simulate};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -198,7 +198,7 @@ pub fn fit_visit_with_progress(
     let cost = 0.5 * r.iter().map(|v| v * v).sum::<f64>();
     let x = spec.vector_of(&estimate.params);
     let cuff = measurement.cuff_sd.unwrap_or(CuffErrors::DEFAULT);
-    let uncertainty = local_uncertainty(&spec, samples, &x, &cuff)?;
+    let uncertainty = local_uncertainty(&spec, samples, &x, &NoiseModel::Cuff(cuff))?;
     let alignment = alignment_sensitivity(measurement, circulation, &x, opts)?;
     let convergence = FitConvergence::of(&estimate, cost);
     let bsa = measurement.bsa();

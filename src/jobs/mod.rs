@@ -1,5 +1,8 @@
-//! The fit worker: claim a queued job → run paper 2's estimation on the rayon pool →
-//! store the report with the job's success in one transaction.
+//! The fit worker: claim a queued job → run it on the rayon pool → store its result
+//! with the job's success in one transaction. A `fit` job runs paper 2's estimation of
+//! one measurement with one model and stores the fit report; a `profile` job profiles
+//! every free parameter of a stored fit ([`crate::fit::profile`]) and stores the
+//! profiles.
 //!
 //! Progress (fits done of fits planned) is written as fits complete. A job cancelled
 //! through the API is noticed at the next progress update and its remaining fits are
@@ -11,6 +14,7 @@
 use crate::analysis::report::FitReport;
 use crate::fit::estimate::EstimationOptions;
 use crate::fit::fit_visit_with_progress;
+use crate::fit::profile::profiles;
 use crate::ingest::PreparedVisit;
 use crate::model::Circulation;
 use crate::store::{self, jobs::Job};
@@ -117,10 +121,48 @@ impl Worker {
         let visit: PreparedVisit = serde_json::from_str(&row.prepared)
             .map_err(|e| format!("stored measurement unreadable: {e}"))?;
         let circulation: Circulation = job.model.parse()?;
+        let options = self.options.clone();
+        let work: Work = match job.fit_id.filter(|_| job.kind == "profile") {
+            None => Box::new(move |progress| {
+                fit_visit_with_progress(&visit.measurement, circulation, &options, progress)
+                    .map(|fit| FitReport::new(&visit.measurement, fit, visit.esv))
+                    .map_err(|e| e.to_string())
+                    .and_then(|report| encode(&report))
+            }),
+            Some(fit_id) => {
+                let fit = store::measurements::fit(&self.pool, fit_id)
+                    .await
+                    .map_err(|e| format!("cannot load fit {fit_id}: {e}"))?
+                    .ok_or("the fit to profile no longer exists")?;
+                let report: FitReport = serde_json::from_str(&fit.result)
+                    .map_err(|e| format!("stored fit unreadable: {e}"))?;
+                Box::new(move |progress| {
+                    let spec = visit
+                        .measurement
+                        .paper2_spec(circulation)
+                        .map_err(|e| e.to_string())?;
+                    let x = spec.vector_of(&report.estimate);
+                    let samples = visit.measurement.pressure.len();
+                    profiles(&spec, samples, &x, &options.trf, progress)
+                        .map_err(|e| e.to_string())
+                        .and_then(|p| encode(&p))
+                })
+            }
+        };
+        self.run_on_pool(job, shutdown, work).await
+    }
+
+    /// Run `work` on the rayon pool, writing its progress and stopping it when the job is
+    /// cancelled or the worker shuts down.
+    async fn run_on_pool(
+        &self,
+        job: &Job,
+        shutdown: watch::Receiver<bool>,
+        work: Work,
+    ) -> Result<JobEnd, String> {
         let stop = Arc::new(AtomicBool::new(false));
         let (progress_tx, mut progress_rx) = mpsc::unbounded_channel::<usize>();
         let (done_tx, mut done_rx) = oneshot::channel();
-        let options = self.options.clone();
         let stop_flag = stop.clone();
         self.threads.spawn(move || {
             let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
@@ -128,8 +170,7 @@ impl Worker {
                     let _ = progress_tx.send(n);
                     !stop_flag.load(Ordering::Relaxed)
                 };
-                fit_visit_with_progress(&visit.measurement, circulation, &options, &progress)
-                    .map(|fit| FitReport::new(&visit.measurement, fit, visit.esv))
+                work(&progress)
             }));
             let _ = done_tx.send(result);
         });
@@ -155,12 +196,18 @@ impl Worker {
             Ok(Err(_panic)) => {
                 Err("internal error in the fit (a panic); the job was stopped".into())
             }
-            Ok(Ok(Err(e))) => Err(e.to_string()),
-            Ok(Ok(Ok(report))) => serde_json::to_string(&report)
-                .map(JobEnd::Succeeded)
-                .map_err(|e| format!("cannot encode the result: {e}")),
+            Ok(Ok(Err(e))) => Err(e),
+            Ok(Ok(Ok(json))) => Ok(JobEnd::Succeeded(json)),
         }
     }
+}
+
+/// A job's computation: given a progress callback (false = stop), the result as JSON or
+/// why it failed.
+type Work = Box<dyn FnOnce(&(dyn Fn(usize) -> bool + Sync)) -> Result<String, String> + Send>;
+
+fn encode(value: &impl serde::Serialize) -> Result<String, String> {
+    serde_json::to_string(value).map_err(|e| format!("cannot encode the result: {e}"))
 }
 
 enum JobEnd {

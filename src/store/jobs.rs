@@ -13,6 +13,10 @@ pub struct Job {
     pub measurement_id: i64,
     /// `open` or `closed`.
     pub model: String,
+    /// `fit` (fit the measurement) or `profile` (profile the parameters of `fit_id`).
+    pub kind: String,
+    /// The fit a `profile` job profiles.
+    pub fit_id: Option<i64>,
     /// `queued`, `running`, `succeeded`, `failed` or `cancelled`.
     pub state: String,
     /// Fits finished.
@@ -36,8 +40,8 @@ pub struct Job {
 /// The columns of [`Job`].
 macro_rules! columns {
     () => {
-        "id, measurement_id, model, state, fits_done, fits_planned, attempts, error, \
-         created_at, started_at, finished_at, updated_at"
+        "id, measurement_id, model, kind, fit_id, state, fits_done, fits_planned, attempts, \
+         error, created_at, started_at, finished_at, updated_at"
     };
 }
 
@@ -80,8 +84,54 @@ pub async fn progress(
     Ok(())
 }
 
-/// Finish a job with its fit, atomically; false when the job is no longer this
-/// worker's (cancelled meanwhile).
+/// Queue a profile job for fit `fit_id` (of `measurement_id`, fitted with `model`)
+/// planning `points` refits, unless one is already queued or running: returns that job
+/// then, with `false`. `None` when the queue holds `queue_limit` jobs; the count and the
+/// insert share one transaction.
+pub async fn enqueue_profile(
+    pool: &SqlitePool,
+    fit_id: i64,
+    measurement_id: i64,
+    model: &str,
+    points: i64,
+    queue_limit: i64,
+) -> sqlx::Result<Option<(Job, bool)>> {
+    let mut tx = pool.begin().await?;
+    let existing: Option<Job> = sqlx::query_as(concat!(
+        "SELECT ",
+        columns!(),
+        " FROM jobs WHERE kind = 'profile' AND fit_id = ? AND state IN ('queued', 'running')
+         ORDER BY id LIMIT 1"
+    ))
+    .bind(fit_id)
+    .fetch_optional(&mut *tx)
+    .await?;
+    if let Some(job) = existing {
+        return Ok(Some((job, false)));
+    }
+    let queued: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM jobs WHERE state = 'queued'")
+        .fetch_one(&mut *tx)
+        .await?;
+    if queued >= queue_limit {
+        return Ok(None);
+    }
+    let job: Job = sqlx::query_as(concat!(
+        "INSERT INTO jobs (measurement_id, model, kind, fit_id, fits_planned)
+         VALUES (?, ?, 'profile', ?, ?) RETURNING ",
+        columns!()
+    ))
+    .bind(measurement_id)
+    .bind(model)
+    .bind(fit_id)
+    .bind(points)
+    .fetch_one(&mut *tx)
+    .await?;
+    tx.commit().await?;
+    Ok(Some((job, true)))
+}
+
+/// Finish a job with its result (a fit, or a profile for a `profile` job), atomically;
+/// false when the job is no longer this worker's (cancelled meanwhile).
 pub async fn succeed(
     pool: &SqlitePool,
     job: &Job,
@@ -105,16 +155,31 @@ pub async fn succeed(
     if done.rows_affected() == 0 {
         return Ok(false);
     }
-    sqlx::query(
-        "INSERT INTO fits (job_id, measurement_id, model, result) VALUES (?, ?, ?, ?)
-         ON CONFLICT (job_id) DO NOTHING",
-    )
-    .bind(job.id)
-    .bind(job.measurement_id)
-    .bind(&job.model)
-    .bind(result)
-    .execute(&mut *tx)
-    .await?;
+    match job.fit_id.filter(|_| job.kind == "profile") {
+        Some(fit_id) => {
+            sqlx::query(
+                "INSERT INTO profiles (job_id, fit_id, result) VALUES (?, ?, ?)
+                 ON CONFLICT (job_id) DO NOTHING",
+            )
+            .bind(job.id)
+            .bind(fit_id)
+            .bind(result)
+            .execute(&mut *tx)
+            .await?;
+        }
+        None => {
+            sqlx::query(
+                "INSERT INTO fits (job_id, measurement_id, model, result) VALUES (?, ?, ?, ?)
+                 ON CONFLICT (job_id) DO NOTHING",
+            )
+            .bind(job.id)
+            .bind(job.measurement_id)
+            .bind(&job.model)
+            .bind(result)
+            .execute(&mut *tx)
+            .await?;
+        }
+    }
     tx.commit().await?;
     Ok(true)
 }
@@ -243,4 +308,18 @@ pub async fn fit_id(pool: &SqlitePool, job_id: i64) -> sqlx::Result<Option<i64>>
         .bind(job_id)
         .fetch_optional(pool)
         .await
+}
+
+/// The newest profile of a fit: (profile id, job id, result JSON, created at).
+pub async fn latest_profile(
+    pool: &SqlitePool,
+    fit_id: i64,
+) -> sqlx::Result<Option<(i64, i64, String, String)>> {
+    sqlx::query_as(
+        "SELECT id, job_id, result, created_at FROM profiles WHERE fit_id = ?
+         ORDER BY id DESC LIMIT 1",
+    )
+    .bind(fit_id)
+    .fetch_optional(pool)
+    .await
 }
