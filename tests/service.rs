@@ -1097,7 +1097,7 @@ async fn profiles_are_queued_for_a_fit_stored_and_drawn() {
         picture
             .texts
             .iter()
-            .any(|t| t.starts_with("r_sys (mmHg·s/mL): Identifiable")),
+            .any(|t| t.starts_with("r_sys (mmHg·s/mL): identifiable")),
         "{:?}",
         picture.texts
     );

@@ -297,19 +297,27 @@ pub fn profiles_plot(profiles: &Profiles) -> Result<String, PlotError> {
                 .iter()
                 .filter_map(|q| q.cost.map(|c| (q.value, c - profiles.reference_cost)))
                 .collect();
-            let (x_lo, x_hi) = bounds(points.iter().map(|q| q.0));
-            // Show up to four thresholds: the shape near the interval is what matters.
-            let y_hi = points
-                .iter()
-                .map(|q| q.1)
-                .fold(delta, f64::max)
-                .min(4.0 * delta)
-                * 1.08;
+            // Show up to four thresholds, and the values where the profile is that low
+            // with one point beyond on each side: the shape near the interval matters.
+            let y_cap = 4.0 * delta;
+            let low: Vec<usize> = (0..points.len())
+                .filter(|&k| points[k].1 <= y_cap)
+                .collect();
+            let (first, last) = match (low.first(), low.last()) {
+                (Some(&a), Some(&b)) => (a.saturating_sub(1), (b + 1).min(points.len() - 1)),
+                _ => (0, points.len().saturating_sub(1)),
+            };
+            let shown = &points[first..=last];
+            let (x_lo, x_hi) = bounds(shown.iter().map(|q| q.0));
+            let y_hi = shown.iter().map(|q| q.1).fold(delta, f64::max).min(y_cap) * 1.08;
+            let verdict = serde_json::to_value(p.identifiability)
+                .ok()
+                .and_then(|v| v.as_str().map(str::to_string))
+                .unwrap_or_default();
             let caption = format!(
-                "{} ({}): {:?}, 95 % [{:.4}, {:.4}]",
+                "{} ({}): {verdict}, 95 % [{:.4}, {:.4}]",
                 p.name,
                 p.name.unit(),
-                p.identifiability,
                 p.ci95[0],
                 p.ci95[1]
             );
@@ -324,11 +332,12 @@ pub fn profiles_plot(profiles: &Profiles) -> Result<String, PlotError> {
                 .configure_mesh()
                 .x_desc(format!("{}", p.name))
                 .y_desc("Δ cost")
+                .y_label_formatter(&|y| format!("{y:.1e}"))
                 .draw()
                 .map_err(err)?;
             chart
                 .draw_series(LineSeries::new(
-                    points.iter().map(|&(x, y)| (x, y.min(y_hi))),
+                    shown.iter().map(|&(x, y)| (x, y.min(y_hi))),
                     FITTED.stroke_width(2),
                 ))
                 .map_err(err)?;

@@ -109,8 +109,9 @@ pub struct Tolerances {
 }
 
 impl Default for Tolerances {
-    /// rtol = 1e-8, atol = 1e-8 mL: the discretisation error then sits far below the
-    /// finite-difference steps of the optimiser (relative 1e-3).
+    /// rtol = 1e-7, atol = 1e-7 mL: waveforms agree with a fine-step reference to
+    /// ~1e-6 of PP (tests/model_accuracy.rs); the adaptive step sequence leaves about
+    /// 1e-9 relative noise in a fit's cost.
     fn default() -> Self {
         Tolerances {
             rtol: 1e-7,
