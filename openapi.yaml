@@ -112,12 +112,15 @@ components:
       additionalProperties: false
       required: [samples]
       description: |
-        One cycle from the systolic upstroke: at least 20 finite samples, with either a
-        sampling rate or strictly increasing times of the same length.
+        One cycle from the systolic upstroke (or, with `preprocessing`, a raw recording):
+        20 to 120 000 finite samples, with either a sampling rate or strictly increasing
+        times of the same length; at most 5 000 samples per second and 600 s of
+        recording. Larger signals are refused with 422 naming the field. Recordings are
+        parsed and preprocessed off the request threads, within 20 s.
       properties:
-        samples: {type: array, items: {type: number}, minItems: 20}
-        sampling_rate_hz: {type: number, exclusiveMinimum: 0}
-        times_s: {type: array, items: {type: number}}
+        samples: {type: array, items: {type: number}, minItems: 20, maxItems: 120000}
+        sampling_rate_hz: {type: number, exclusiveMinimum: 0, maximum: 5000}
+        times_s: {type: array, items: {type: number}, maxItems: 120000}
     MeasurementInput:
       type: object
       additionalProperties: false

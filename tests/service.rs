@@ -1105,3 +1105,138 @@ async fn profiles_are_queued_for_a_fit_stored_and_drawn() {
     assert_eq!(status, StatusCode::NOT_FOUND);
     app.stop().await;
 }
+
+/// A raw recording of `samples` samples per signal at 1 kHz: the closed-loop model's
+/// pressure and flow cycle repeated.
+fn long_recording(samples: usize) -> Value {
+    let cycle = hemotwin::model::simulate(
+        Circulation::Closed,
+        &truth(),
+        &hemotwin::model::SimulationOptions {
+            sampling: hemotwin::model::Sampling::Uniform(850),
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let tile = |w: &[f64]| -> Vec<f64> { (0..samples).map(|i| w[i % w.len()]).collect() };
+    json!({
+        "day_label": "long", "weight_kg": 80.0, "sbp": cycle.indices.p_sys,
+        "dbp": cycle.indices.p_dia, "bp_source": "office", "sv": cycle.indices.sv,
+        "sv_source": "lvot", "preprocessing": {"mode": "average"},
+        "pressure": {"kind": "carotid", "samples": tile(&cycle.p_ao), "sampling_rate_hz": 1000.0},
+        "flow": {"samples": tile(&cycle.q_ao), "sampling_rate_hz": 1000.0},
+    })
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn oversized_recordings_are_refused_and_preprocessing_leaves_the_server_responsive() {
+    // A queue of zero: every valid upload is preprocessed, then refused with 503, so no
+    // fit competes for the cores.
+    let app = TestApp::spawn_with(8 * 1024 * 1024, 0).await;
+    let id = app.participant("P-long").await;
+    let url = format!("/v1/participants/{id}/measurements");
+    let largest = long_recording(hemotwin::ingest::MAX_SAMPLES_PER_SIGNAL);
+    for (what, body, field) in [
+        (
+            "a stated 1 MHz",
+            {
+                let mut b = largest.clone();
+                b["pressure"]["sampling_rate_hz"] = json!(1e6);
+                b
+            },
+            "pressure.sampling_rate_hz",
+        ),
+        (
+            "one sample too many",
+            long_recording(hemotwin::ingest::MAX_SAMPLES_PER_SIGNAL + 1),
+            "pressure.samples",
+        ),
+    ] {
+        let (status, problem) = app.post(&url, &body).await;
+        assert_eq!(
+            status,
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "{what}: {problem}"
+        );
+        assert_eq!(problem["errors"][0]["field"], field, "{what}: {problem}");
+    }
+    // A part sent twice is refused, naming it.
+    let form = reqwest::multipart::Form::new()
+        .text("metadata", "{}")
+        .text("metadata", "{}");
+    let r = app
+        .client
+        .post(format!("{}{url}", app.base))
+        .bearer_auth(&app.admin)
+        .multipart(form)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::UNPROCESSABLE_ENTITY);
+    let problem: Value = r.json().await.unwrap();
+    assert_eq!(problem["errors"][0]["field"], "metadata", "{problem}");
+    // Two of the largest recordings at a time, three rounds, while /healthz is probed.
+    let body = std::sync::Arc::new(largest);
+    let uploads: Vec<_> = (0..2)
+        .map(|_| {
+            let (client, base, key, url, body) = (
+                app.client.clone(),
+                app.base.clone(),
+                app.admin.clone(),
+                url.clone(),
+                body.clone(),
+            );
+            tokio::spawn(async move {
+                let mut statuses = Vec::new();
+                for _ in 0..3 {
+                    let r = client
+                        .post(format!("{base}{url}"))
+                        .bearer_auth(&key)
+                        .json(&*body)
+                        .send()
+                        .await
+                        .unwrap();
+                    statuses.push(r.status());
+                }
+                statuses
+            })
+        })
+        .collect();
+    let mut latencies = Vec::new();
+    while uploads.iter().any(|u| !u.is_finished()) {
+        let t0 = Instant::now();
+        let r = app
+            .client
+            .get(format!("{}/healthz", app.base))
+            .send()
+            .await
+            .unwrap();
+        assert!(r.status().is_success());
+        latencies.push(t0.elapsed());
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    for u in uploads {
+        for status in u.await.unwrap() {
+            assert_eq!(
+                status,
+                StatusCode::SERVICE_UNAVAILABLE,
+                "valid, but the queue is full"
+            );
+        }
+    }
+    latencies.sort();
+    let worst = *latencies.last().unwrap();
+    eprintln!(
+        "/healthz during 6 uploads of {} samples per signal: {} probes, median {:?}, worst {worst:?}",
+        hemotwin::ingest::MAX_SAMPLES_PER_SIGNAL,
+        latencies.len(),
+        latencies[latencies.len() / 2]
+    );
+    assert!(latencies.len() >= 3, "the uploads ended before any probe");
+    assert!(
+        worst < Duration::from_millis(50),
+        "worst /healthz {worst:?}"
+    );
+    assert_eq!(app.stored(id).await, (0, 0));
+    app.stop().await;
+}

@@ -407,18 +407,34 @@ async fn upload(
             .text()
             .await
             .map_err(|_| ApiError::PayloadTooLarge(state.config.body_limit))?;
-        match name.as_str() {
-            "metadata" => metadata = Some(text),
-            "pressure" => pressure = Some(text),
-            "flow" => flow = Some(text),
+        let slot = match name.as_str() {
+            "metadata" => &mut metadata,
+            "pressure" => &mut pressure,
+            "flow" => &mut flow,
             other => {
                 return Err(ApiError::Validation(vec![FieldError::new(
                     other,
                     "unknown part; send `metadata`, `pressure` and `flow`",
                 )]));
             }
+        };
+        if slot.replace(text).is_some() {
+            return Err(ApiError::Validation(vec![FieldError::new(
+                name,
+                "this part was sent twice; send each part once",
+            )]));
         }
     }
+    // Parsing the CSV parts is CPU work: off the async threads, like preprocessing.
+    off_runtime(move || multipart_input(metadata, pressure, flow)).await
+}
+
+/// The upload as a [`MeasurementInput`] from the texts of the multipart parts.
+fn multipart_input(
+    metadata: Option<String>,
+    pressure: Option<String>,
+    flow: Option<String>,
+) -> Result<MeasurementInput, ApiError> {
     let missing =
         |part: &str| ApiError::Validation(vec![FieldError::new(part, "this part is required")]);
     let metadata = metadata.ok_or_else(|| missing("metadata"))?;
@@ -480,7 +496,12 @@ async fn create(
     let participant = store::participants::get(&state.pool, participant_id)
         .await?
         .ok_or(ApiError::NotFound("participant"))?;
-    let prepared = prepare(&input, participant.height_cm)?;
+    let height = participant.height_cm;
+    let (input, prepared) = off_runtime(move || {
+        let prepared = prepare(&input, height)?;
+        Ok((input, prepared))
+    })
+    .await?;
     let models: Vec<&str> = match &input.models {
         Some(m) => {
             let mut v: Vec<&str> = m.iter().map(|c| c.as_str()).collect();
@@ -512,6 +533,27 @@ async fn create(
         Json(view(row, jobs)?),
     )
         .into_response())
+}
+
+/// Longest a preprocessing or CSV parse may take, s.
+pub const PREPROCESS_TIME_LIMIT_S: u64 = 20;
+
+/// Run CPU-bound request work on tokio's blocking pool, so the async threads keep
+/// answering (health checks, polling) while it runs, under [`PREPROCESS_TIME_LIMIT_S`].
+async fn off_runtime<T: Send + 'static>(
+    work: impl FnOnce() -> Result<T, ApiError> + Send + 'static,
+) -> Result<T, ApiError> {
+    let limit = std::time::Duration::from_secs(PREPROCESS_TIME_LIMIT_S);
+    match tokio::time::timeout(limit, tokio::task::spawn_blocking(work)).await {
+        Ok(Ok(result)) => result,
+        Ok(Err(e)) => Err(ApiError::Internal(e.into())),
+        Err(_) => Err(ApiError::Validation(vec![FieldError::new(
+            "pressure",
+            format!(
+                "preprocessing took longer than {PREPROCESS_TIME_LIMIT_S} s; send a shorter recording"
+            ),
+        )])),
+    }
 }
 
 async fn list(

@@ -38,6 +38,15 @@ pub struct SignalIssue {
 /// Fewest samples a cycle may have.
 pub const MIN_SAMPLES_PER_CYCLE: usize = 20;
 
+/// Most samples one uploaded signal may have: two minutes at 1 kHz.
+pub const MAX_SAMPLES_PER_SIGNAL: usize = 120_000;
+
+/// Highest sampling rate accepted, Hz (stated, or implied by explicit times).
+pub const MAX_SAMPLING_RATE_HZ: f64 = 5_000.0;
+
+/// Longest recording accepted, s.
+pub const MAX_RECORDING_S: f64 = 600.0;
+
 impl Signal {
     /// Check the signal; every problem found is listed.
     pub fn issues(&self) -> Vec<SignalIssue> {
@@ -48,6 +57,15 @@ impl Signal {
                 "samples".into(),
                 format!(
                     "{} samples; at least {MIN_SAMPLES_PER_CYCLE} per cycle are needed",
+                    self.samples.len()
+                ),
+            );
+        }
+        if self.samples.len() > MAX_SAMPLES_PER_SIGNAL {
+            push(
+                "samples".into(),
+                format!(
+                    "{} samples; at most {MAX_SAMPLES_PER_SIGNAL} per signal are accepted",
                     self.samples.len()
                 ),
             );
@@ -70,6 +88,19 @@ impl Signal {
                         "sampling_rate_hz".into(),
                         format!("must be a positive number, got {fs}"),
                     );
+                } else if *fs > MAX_SAMPLING_RATE_HZ {
+                    push(
+                        "sampling_rate_hz".into(),
+                        format!("{fs} Hz; at most {MAX_SAMPLING_RATE_HZ} Hz is accepted"),
+                    );
+                } else if self.samples.len() as f64 / fs > MAX_RECORDING_S {
+                    push(
+                        "samples".into(),
+                        format!(
+                            "{:.0} s of recording; at most {MAX_RECORDING_S} s is accepted",
+                            self.samples.len() as f64 / fs
+                        ),
+                    );
                 }
             }
             (None, Some(times)) => {
@@ -90,6 +121,24 @@ impl Signal {
                         format!("times_s[{i}]"),
                         "times must be strictly increasing".into(),
                     );
+                } else if times.len() >= 2 {
+                    let span = times[times.len() - 1] - times[0];
+                    let rate = (times.len() - 1) as f64 / span;
+                    if rate > MAX_SAMPLING_RATE_HZ {
+                        push(
+                            "times_s".into(),
+                            format!(
+                                "{rate:.0} samples per second; at most {MAX_SAMPLING_RATE_HZ} Hz is accepted"
+                            ),
+                        );
+                    } else if span > MAX_RECORDING_S {
+                        push(
+                            "times_s".into(),
+                            format!(
+                                "{span:.0} s of recording; at most {MAX_RECORDING_S} s is accepted"
+                            ),
+                        );
+                    }
                 }
             }
         }
