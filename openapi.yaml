@@ -128,7 +128,9 @@ components:
       description: |
         One visit. Give `measured_on` or `day_label` (or both). The heart period is the
         pressure cycle's duration; pressure and flow are resampled at 100 points over it
-        (the flow cycle stretched to it). `models` defaults to both.
+        (the flow cycle stretched to it). `models` defaults to both and is a set: one
+        fit job per distinct model. The queue bound is checked in the upload's own
+        transaction: concurrent uploads never queue more than the limit.
       properties:
         measured_on: {type: string, format: date}
         day_label: {type: string, maxLength: 100}

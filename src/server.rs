@@ -36,6 +36,10 @@ pub struct ServeConfig {
     /// Log format: `text` or `json`.
     #[arg(long, env = "HEMOTWIN_LOG_FORMAT", default_value = "text", value_parser = ["text", "json"])]
     pub log_format: String,
+    /// Serve the API without running jobs (they wait in the queue for a process that
+    /// runs them); such a process does not re-queue interrupted jobs at start either.
+    #[arg(long, env = "HEMOTWIN_NO_WORKER")]
+    pub no_worker: bool,
 }
 
 /// A started service.
@@ -79,7 +83,11 @@ pub async fn start(
     stop: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> anyhow::Result<Running> {
     let pool = store::connect(&config.database_url).await?;
-    let requeued = store::jobs::requeue_running(&pool).await?;
+    let requeued = if config.no_worker {
+        0
+    } else {
+        store::jobs::requeue_running(&pool).await?
+    };
     if requeued > 0 {
         tracing::info!(
             requeued,
@@ -116,7 +124,11 @@ pub async fn start(
         name: format!("worker-{}", std::process::id()),
         options,
     };
-    let worker = tokio::spawn(worker.run(shutdown_rx.clone()));
+    let worker = if config.no_worker {
+        tokio::spawn(async {})
+    } else {
+        tokio::spawn(worker.run(shutdown_rx.clone()))
+    };
     let state = AppState {
         pool,
         config: Arc::new(ApiConfig {

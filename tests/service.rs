@@ -22,6 +22,11 @@ struct TestApp {
 
 impl TestApp {
     async fn spawn_with(body_limit: usize, queue_limit: i64) -> TestApp {
+        TestApp::spawn_configured(body_limit, queue_limit, false).await
+    }
+
+    /// A service on a scratch database; `no_worker` leaves queued jobs queued.
+    async fn spawn_configured(body_limit: usize, queue_limit: i64, no_worker: bool) -> TestApp {
         let dir = std::env::temp_dir().join(format!(
             "hemotwin-test-{}-{}",
             std::process::id(),
@@ -37,6 +42,7 @@ impl TestApp {
             queue_limit,
             body_limit,
             log_format: "text".into(),
+            no_worker,
         };
         let running = start(&config, std::future::pending()).await.unwrap();
         TestApp {
@@ -1238,5 +1244,57 @@ async fn oversized_recordings_are_refused_and_preprocessing_leaves_the_server_re
         "worst /healthz {worst:?}"
     );
     assert_eq!(app.stored(id).await, (0, 0));
+    app.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn models_are_a_set_and_the_queue_bound_holds_under_concurrent_uploads() {
+    // No worker: queued jobs stay queued, so the bound is exactly observable.
+    let app = TestApp::spawn_configured(8 * 1024 * 1024, 5, true).await;
+    let id = app.participant("P-queue").await;
+    let url = format!("/v1/participants/{id}/measurements");
+    let mut body = visit(&truth(), "2026-01-05");
+    body["models"] = json!(["open", "closed", "open", "closed", "open"]);
+    let (status, m) = app.post(&url, &body).await;
+    assert_eq!(status, StatusCode::CREATED, "{m}");
+    assert_eq!(job_ids(&m).len(), 2, "one job per distinct model: {m}");
+    // Three places left in the queue of five; twenty uploads of one job at once.
+    body["models"] = json!(["open"]);
+    let body = std::sync::Arc::new(body);
+    let uploads: Vec<_> = (0..20)
+        .map(|_| {
+            let (client, base, key, url, body) = (
+                app.client.clone(),
+                app.base.clone(),
+                app.admin.clone(),
+                url.clone(),
+                body.clone(),
+            );
+            tokio::spawn(async move {
+                client
+                    .post(format!("{base}{url}"))
+                    .bearer_auth(&key)
+                    .json(&*body)
+                    .send()
+                    .await
+                    .unwrap()
+                    .status()
+            })
+        })
+        .collect();
+    let mut statuses = Vec::new();
+    for u in uploads {
+        statuses.push(u.await.unwrap());
+    }
+    let created = statuses
+        .iter()
+        .filter(|s| **s == StatusCode::CREATED)
+        .count();
+    let refused = statuses
+        .iter()
+        .filter(|s| **s == StatusCode::SERVICE_UNAVAILABLE)
+        .count();
+    assert_eq!((created, refused), (3, 17), "{statuses:?}");
+    assert_eq!(app.stored(id).await, (4, 5));
     app.stop().await;
 }

@@ -6,6 +6,7 @@ use super::{ApiError, AppState, FieldError, Page, Paged, with_etag};
 use crate::fit::{CuffErrors, Measurement};
 use crate::ingest::prepare::{Calibration, CycleMode, PreprocessError};
 use crate::ingest::{PreparedVisit, Signal, cycles::DetectionSettings};
+use crate::model::Circulation;
 use crate::store::{self, measurements::NewMeasurement};
 use axum::extract::State;
 use axum::http::{HeaderMap, StatusCode, header};
@@ -502,18 +503,12 @@ async fn create(
         Ok((input, prepared))
     })
     .await?;
-    let models: Vec<&str> = match &input.models {
-        Some(m) => {
-            let mut v: Vec<&str> = m.iter().map(|c| c.as_str()).collect();
-            v.dedup();
-            v
-        }
-        None => vec!["open", "closed"],
-    };
-    let queued = store::jobs::queued(&state.pool).await?;
-    if queued + models.len() as i64 > state.config.queue_limit {
-        return Err(ApiError::QueueFull);
-    }
+    // A set: each model once, in a fixed order, however often it was named.
+    let models: Vec<&str> = [Circulation::Open, Circulation::Closed]
+        .into_iter()
+        .filter(|c| input.models.as_ref().is_none_or(|m| m.contains(c)))
+        .map(|c| c.as_str())
+        .collect();
     let new = NewMeasurement {
         participant_id,
         measured_on: input.measured_on.as_deref(),
@@ -524,7 +519,10 @@ async fn create(
         models,
         fits_planned: state.config.fits_per_job,
     };
-    let (row, jobs) = store::measurements::insert_with_jobs(&state.pool, &new).await?;
+    let (row, jobs) =
+        store::measurements::insert_with_jobs(&state.pool, &new, state.config.queue_limit)
+            .await?
+            .ok_or(ApiError::QueueFull)?;
     state.wake.notify_one();
     let location = format!("/v1/measurements/{}", row.id);
     Ok((

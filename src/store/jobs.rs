@@ -96,7 +96,7 @@ pub async fn enqueue_profile(
     points: i64,
     queue_limit: i64,
 ) -> sqlx::Result<Option<(Job, bool)>> {
-    let mut tx = pool.begin().await?;
+    let mut tx = pool.begin_with("BEGIN IMMEDIATE").await?;
     let existing: Option<Job> = sqlx::query_as(concat!(
         "SELECT ",
         columns!(),

@@ -45,13 +45,22 @@ pub struct NewMeasurement<'a> {
     pub fits_planned: i64,
 }
 
-/// Store a measurement and enqueue its jobs in one transaction; returns the
-/// measurement and the job ids.
+/// Store a measurement and enqueue its jobs in one transaction, unless the queue would
+/// then hold more than `queue_limit` jobs (`None`, nothing stored). The transaction
+/// takes the write lock at its start (`BEGIN IMMEDIATE`), so concurrent uploads are
+/// counted one after the other and the bound holds exactly.
 pub async fn insert_with_jobs(
     pool: &SqlitePool,
     m: &NewMeasurement<'_>,
-) -> sqlx::Result<(MeasurementRow, Vec<i64>)> {
-    let mut tx = pool.begin().await?;
+    queue_limit: i64,
+) -> sqlx::Result<Option<(MeasurementRow, Vec<i64>)>> {
+    let mut tx = pool.begin_with("BEGIN IMMEDIATE").await?;
+    let queued: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM jobs WHERE state = 'queued'")
+        .fetch_one(&mut *tx)
+        .await?;
+    if queued + m.models.len() as i64 > queue_limit {
+        return Ok(None);
+    }
     let row: MeasurementRow = sqlx::query_as(
         "INSERT INTO measurements (participant_id, measured_on, day_label, pressure_kind, input, prepared)
          VALUES (?, ?, ?, ?, ?, ?) RETURNING *",
@@ -77,7 +86,7 @@ pub async fn insert_with_jobs(
         jobs.push(id);
     }
     tx.commit().await?;
-    Ok((row, jobs))
+    Ok(Some((row, jobs)))
 }
 
 /// One measurement.
