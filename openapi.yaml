@@ -9,8 +9,9 @@ info:
     multi-start trust-region-reflective estimation, stores the result, and tracks each
     participant's parameters across visits.
 
-    Every `/v1` route needs `Authorization: Bearer <key>`: GET needs a `read` key,
-    other methods a `write` key. Errors are `application/problem+json` (RFC 9457) with
+    Every `/v1` route needs `Authorization: Bearer <key>` of a key that was not
+    revoked (401 otherwise): `/v1/keys` needs an `admin` key, other GETs a `read` key,
+    other methods a `write` key (403 otherwise). Errors are `application/problem+json` (RFC 9457) with
     a field-level `errors` list for validation; a rejected request stores nothing.
     Lists are ordered by id and paged with `after` and `limit`; `updated_since` keeps
     items changed at or after a time. Single resources send an `ETag` and answer a
@@ -420,6 +421,16 @@ components:
                     converged: {type: boolean}
                     others: {type: array, items: {type: number}}
                     others_at_bound: {type: boolean}
+    Key:
+      type: object
+      description: An API key without its secret.
+      properties:
+        id: {type: integer}
+        role: {type: string, enum: [read, write, admin]}
+        label: {type: [string, 'null']}
+        created_at: {type: string}
+        last_used_at: {type: [string, 'null'], description: Last authenticated request, to the minute.}
+        revoked_at: {type: [string, 'null'], description: A revoked key gets 401 from its next request on.}
     Simulation:
       type: object
       description: One periodic cycle at the sample times with clinical indices.
@@ -778,3 +789,61 @@ paths:
             application/json:
               schema: {$ref: '#/components/schemas/Simulation'}
         '422': {$ref: '#/components/responses/Problem'}
+  /v1/keys:
+    get:
+      summary: Every API key (admin only).
+      responses:
+        '200':
+          description: The keys, oldest first.
+          content:
+            application/json:
+              schema:
+                type: object
+                properties:
+                  items: {type: array, items: {$ref: '#/components/schemas/Key'}}
+        '401': {$ref: '#/components/responses/Problem'}
+        '403': {$ref: '#/components/responses/Problem'}
+    post:
+      summary: Create a key (admin only); its token is in this response only.
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              type: object
+              additionalProperties: false
+              required: [role]
+              properties:
+                role: {type: string, enum: [read, write, admin]}
+                label: {type: string, maxLength: 200}
+      responses:
+        '201':
+          description: The key with its `token` (only the token's SHA-256 hash is stored).
+          content:
+            application/json:
+              schema:
+                allOf:
+                  - $ref: '#/components/schemas/Key'
+                  - type: object
+                    properties:
+                      token: {type: string}
+        '400': {$ref: '#/components/responses/Problem'}
+        '401': {$ref: '#/components/responses/Problem'}
+        '403': {$ref: '#/components/responses/Problem'}
+        '422': {$ref: '#/components/responses/Problem'}
+  /v1/keys/{id}:
+    parameters:
+      - $ref: '#/components/parameters/Id'
+    delete:
+      summary: Revoke a key at once (admin only).
+      description: Revoking a revoked key changes nothing. The last admin key that is not revoked cannot be revoked (409).
+      responses:
+        '200':
+          description: The key as it now is.
+          content:
+            application/json:
+              schema: {$ref: '#/components/schemas/Key'}
+        '401': {$ref: '#/components/responses/Problem'}
+        '403': {$ref: '#/components/responses/Problem'}
+        '404': {$ref: '#/components/responses/Problem'}
+        '409': {$ref: '#/components/responses/Problem'}

@@ -271,6 +271,28 @@ enum ApikeyAction {
         )]
         database_url: String,
     },
+    /// List every key (id, role, label, created, last used, revoked), one per line.
+    List {
+        /// SQLite database URL.
+        #[arg(
+            long,
+            env = "HEMOTWIN_DATABASE_URL",
+            default_value = "sqlite://hemotwin.db"
+        )]
+        database_url: String,
+    },
+    /// Revoke a key at once (the last admin key that works cannot be revoked).
+    Revoke {
+        /// The key's id, as `list` shows it.
+        id: i64,
+        /// SQLite database URL.
+        #[arg(
+            long,
+            env = "HEMOTWIN_DATABASE_URL",
+            default_value = "sqlite://hemotwin.db"
+        )]
+        database_url: String,
+    },
 }
 
 fn runtime() -> Result<tokio::runtime::Runtime, String> {
@@ -308,20 +330,47 @@ fn to_json<T: serde::Serialize>(value: &T) -> Result<String, String> {
 fn run(cli: Cli) -> Result<String, String> {
     match cli.command {
         Command::Serve(config) => serve(config),
-        Command::Apikey {
-            action:
-                ApikeyAction::Create {
-                    role,
-                    label,
-                    database_url,
-                },
-        } => runtime()?.block_on(async {
-            let pool = hemotwin::store::connect(&database_url)
+        Command::Apikey { action } => runtime()?.block_on(async {
+            let url = match &action {
+                ApikeyAction::Create { database_url, .. }
+                | ApikeyAction::List { database_url }
+                | ApikeyAction::Revoke { database_url, .. } => database_url,
+            };
+            let pool = hemotwin::store::connect(url)
                 .await
                 .map_err(|e| format!("{e:#}"))?;
-            hemotwin::store::keys::create(&pool, role, label.as_deref())
-                .await
-                .map_err(|e| e.to_string())
+            use hemotwin::store::keys;
+            match action {
+                ApikeyAction::Create { role, label, .. } => {
+                    keys::create(&pool, role, label.as_deref())
+                        .await
+                        .map_err(|e| e.to_string())
+                }
+                ApikeyAction::List { .. } => {
+                    let list = keys::list(&pool).await.map_err(|e| e.to_string())?;
+                    Ok(list
+                        .iter()
+                        .map(|k| {
+                            format!(
+                                "{}\t{}\t{}\tcreated {}\tlast used {}\t{}",
+                                k.id,
+                                k.role,
+                                k.label.as_deref().unwrap_or("-"),
+                                k.created_at,
+                                k.last_used_at.as_deref().unwrap_or("never"),
+                                k.revoked_at
+                                    .as_deref()
+                                    .map_or("active".to_string(), |t| format!("revoked {t}"))
+                            )
+                        })
+                        .collect::<Vec<_>>()
+                        .join("\n"))
+                }
+                ApikeyAction::Revoke { id, .. } => keys::revoke(&pool, id)
+                    .await
+                    .map(|k| format!("key {} ({}) revoked", k.id, k.role))
+                    .map_err(|e| e.to_string()),
+            }
         }),
         Command::Simulate {
             model,

@@ -139,6 +139,7 @@ pub async fn start(
         wake,
         worker_metrics,
         request_metrics: Arc::new(RequestMetrics::default()),
+        key_uses: Arc::default(),
     };
     let listener = tokio::net::TcpListener::bind(config.addr)
         .await

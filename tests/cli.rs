@@ -207,3 +207,44 @@ fn profile_prints_the_profiles_and_draws_them() {
     assert!(roxmltree::Document::parse(&svg).is_ok());
     assert!(svg.contains("r_sys (mmHg·s/mL)"));
 }
+
+#[test]
+fn apikey_create_list_and_revoke_on_the_command_line() {
+    let db = temp("keys.db");
+    let _ = std::fs::remove_file(&db);
+    let url = format!("sqlite://{}", db.display());
+    let run = |args: &[&str]| {
+        let mut all = vec!["apikey"];
+        all.extend_from_slice(args);
+        all.extend_from_slice(&["--database-url", &url]);
+        let out = hemotwin(&all);
+        (
+            out.status.success(),
+            String::from_utf8_lossy(&out.stdout).to_string(),
+            String::from_utf8_lossy(&out.stderr).to_string(),
+        )
+    };
+    let (ok, token, err) = run(&["create", "--role", "admin", "--label", "ops"]);
+    assert!(ok && token.trim().starts_with("ht_"), "{err}");
+    let (ok, _, err) = run(&["create", "--role", "read", "--label", "board"]);
+    assert!(ok, "{err}");
+    let (ok, list, _) = run(&["list"]);
+    assert!(ok);
+    let lines: Vec<&str> = list.lines().collect();
+    assert_eq!(lines.len(), 2, "{list}");
+    assert!(
+        lines[1].starts_with("2\tread\tboard") && lines[1].ends_with("active"),
+        "{list}"
+    );
+    assert!(!list.contains("ht_"), "no secret in the list: {list}");
+    let (ok, out, err) = run(&["revoke", "2"]);
+    assert!(ok && out.contains("revoked"), "{err}");
+    let (_, list, _) = run(&["list"]);
+    assert!(
+        list.lines().nth(1).unwrap().contains("revoked 20"),
+        "{list}"
+    );
+    // The last admin key stays.
+    let (ok, _, err) = run(&["revoke", "1"]);
+    assert!(!ok && err.contains("last admin key"), "{err}");
+}

@@ -1298,3 +1298,123 @@ async fn models_are_a_set_and_the_queue_bound_holds_under_concurrent_uploads() {
     assert_eq!(app.stored(id).await, (4, 5));
     app.stop().await;
 }
+
+/// Every route with no key, a read key, a write key and the admin key: 401 and 403
+/// exactly where the API documentation says.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_route_answers_each_role_as_documented() {
+    let app = TestApp::spawn().await;
+    let read = app.key(Role::Read).await;
+    let write = app.key(Role::Write).await;
+    for (method, path) in hemotwin::api::ROUTES {
+        let url = format!("{}{}", app.base, path.replace("{id}", "424242"));
+        let m = reqwest::Method::from_bytes(method.to_uppercase().as_bytes()).unwrap();
+        let secured = path.starts_with("/v1/");
+        let admin_only = path.starts_with("/v1/keys");
+        for (who, key) in [
+            ("no key", None),
+            ("read", Some(&read)),
+            ("write", Some(&write)),
+            ("admin", Some(&app.admin)),
+        ] {
+            let mut request = app
+                .client
+                .request(m.clone(), &url)
+                .header("content-type", "application/json")
+                .body("{}");
+            if let Some(k) = key {
+                request = request.bearer_auth(k);
+            }
+            let status = request.send().await.unwrap().status();
+            let expected = match who {
+                "no key" if secured => Some(StatusCode::UNAUTHORIZED),
+                "read" if admin_only || (secured && *method != "get") => {
+                    Some(StatusCode::FORBIDDEN)
+                }
+                "write" if admin_only => Some(StatusCode::FORBIDDEN),
+                _ => None,
+            };
+            match expected {
+                Some(e) => assert_eq!(status, e, "{who}: {method} {path}"),
+                None => assert!(
+                    status != StatusCode::UNAUTHORIZED && status != StatusCode::FORBIDDEN,
+                    "{who}: {method} {path} gave {status}"
+                ),
+            }
+        }
+    }
+    app.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn keys_are_created_listed_used_and_revoked_at_once() {
+    let app = TestApp::spawn().await;
+    let (status, created) = app
+        .post("/v1/keys", &json!({"role": "read", "label": "dashboard"}))
+        .await;
+    assert_eq!(status, StatusCode::CREATED, "{created}");
+    let token = created["token"].as_str().unwrap().to_string();
+    let id = created["id"].as_i64().unwrap();
+    assert_eq!(created["role"], "read");
+    assert!(created["last_used_at"].is_null());
+    let get = |key: String| {
+        let (client, base) = (app.client.clone(), app.base.clone());
+        async move {
+            client
+                .get(format!("{base}/v1/participants"))
+                .bearer_auth(key)
+                .send()
+                .await
+                .unwrap()
+                .status()
+        }
+    };
+    assert_eq!(get(token.clone()).await, StatusCode::OK);
+    let (_, list) = app.get("/v1/keys").await;
+    let listed = list["items"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|k| k["id"] == id)
+        .unwrap()
+        .clone();
+    assert_eq!(listed["label"], "dashboard");
+    assert!(listed["last_used_at"].is_string(), "{listed}");
+    assert!(listed.get("token").is_none() && listed.get("hash").is_none());
+    let r = app
+        .client
+        .delete(format!("{}/v1/keys/{id}", app.base))
+        .bearer_auth(&app.admin)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::OK);
+    let revoked: Value = r.json().await.unwrap();
+    assert!(revoked["revoked_at"].is_string(), "{revoked}");
+    assert_eq!(
+        get(token).await,
+        StatusCode::UNAUTHORIZED,
+        "revoked at once"
+    );
+    // The only admin key cannot be revoked: nobody could manage keys after it.
+    let (_, list) = app.get("/v1/keys").await;
+    let admin_id = list["items"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|k| k["role"] == "admin")
+        .unwrap()["id"]
+        .as_i64()
+        .unwrap();
+    let r = app
+        .client
+        .delete(format!("{}/v1/keys/{admin_id}", app.base))
+        .bearer_auth(&app.admin)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::CONFLICT);
+    let (status, bad) = app.post("/v1/keys", &json!({"role": "root"})).await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{bad}");
+    app.stop().await;
+}

@@ -5,6 +5,7 @@ mod error;
 mod extract;
 mod fits;
 mod jobs;
+mod keys;
 mod measurements;
 mod meta;
 mod participants;
@@ -57,6 +58,9 @@ pub struct AppState {
     pub worker_metrics: Arc<WorkerMetrics>,
     /// Request counters.
     pub request_metrics: Arc<RequestMetrics>,
+    /// When each key's `last_used_at` was last written, so that it is written at most
+    /// once a minute per key rather than on every request.
+    pub key_uses: Arc<std::sync::Mutex<std::collections::HashMap<i64, std::time::Instant>>>,
 }
 
 /// The whole application router.
@@ -67,6 +71,7 @@ pub fn router(state: AppState) -> Router {
         .merge(jobs::router())
         .merge(fits::router())
         .merge(simulate::router())
+        .merge(keys::router())
         .layer(middleware::from_fn_with_state(state.clone(), authenticate));
     Router::new()
         .merge(meta::router())
@@ -76,7 +81,8 @@ pub fn router(state: AppState) -> Router {
         .with_state(state)
 }
 
-/// Every `/v1` request needs a key: GET and HEAD need `read`, everything else `write`.
+/// Every `/v1` request needs a key that was not revoked: `/v1/keys` needs `admin`, other
+/// GET and HEAD requests `read`, everything else `write`.
 async fn authenticate(
     State(state): State<AppState>,
     req: Request,
@@ -89,10 +95,27 @@ async fn authenticate(
         .and_then(|v| v.strip_prefix("Bearer "))
         .map(str::trim)
         .ok_or(ApiError::Unauthorized)?;
-    let role = crate::store::keys::role_of(&state.pool, token)
+    let (key, role) = crate::store::keys::role_of(&state.pool, token)
         .await?
         .ok_or(ApiError::Unauthorized)?;
-    let needed = if matches!(*req.method(), Method::GET | Method::HEAD) {
+    let stale = {
+        let mut uses = state.key_uses.lock().unwrap_or_else(|e| e.into_inner());
+        let now = std::time::Instant::now();
+        let stale = uses
+            .get(&key)
+            .is_none_or(|t| now.duration_since(*t).as_secs() >= 60);
+        if stale {
+            uses.insert(key, now);
+        }
+        stale
+    };
+    if stale {
+        crate::store::keys::touch(&state.pool, key).await?;
+    }
+    let path = req.uri().path();
+    let needed = if path == "/v1/keys" || path.starts_with("/v1/keys/") {
+        Role::Admin
+    } else if matches!(*req.method(), Method::GET | Method::HEAD) {
         Role::Read
     } else {
         Role::Write
@@ -258,4 +281,7 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("get", "/v1/fits/{id}/profiles.svg"),
     ("get", "/v1/participants/{id}/trend.svg"),
     ("post", "/v1/simulate"),
+    ("get", "/v1/keys"),
+    ("post", "/v1/keys"),
+    ("delete", "/v1/keys/{id}"),
 ];

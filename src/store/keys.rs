@@ -1,9 +1,11 @@
-//! API keys: stored as SHA-256 hashes, with a role.
+//! API keys: stored as SHA-256 hashes, with a role; revocable, with the time of their
+//! last use.
 
+use crate::now;
 use rand::RngExt;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
-use sqlx::SqlitePool;
+use sqlx::{FromRow, SqlitePool};
 use std::str::FromStr;
 
 /// What a key may do. Each role includes the ones before it.
@@ -47,27 +49,138 @@ fn hash(token: &str) -> String {
     hex::encode(Sha256::digest(token.as_bytes()))
 }
 
+/// A stored key, without its secret.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, FromRow)]
+pub struct Key {
+    /// Id.
+    pub id: i64,
+    /// `read`, `write` or `admin`.
+    pub role: String,
+    /// Who uses it.
+    pub label: Option<String>,
+    /// Creation time.
+    pub created_at: String,
+    /// Last authenticated request, to the minute; `None` if never used.
+    pub last_used_at: Option<String>,
+    /// When it was revoked; a revoked key is refused.
+    pub revoked_at: Option<String>,
+}
+
+/// The columns of [`Key`].
+macro_rules! key_columns {
+    () => {
+        "id, role, label, created_at, last_used_at, revoked_at"
+    };
+}
+
 /// Create a key with `role`; returns the token, which is not stored and cannot be
 /// shown again.
 pub async fn create(pool: &SqlitePool, role: Role, label: Option<&str>) -> sqlx::Result<String> {
-    let bytes: [u8; 24] = rand::rng().random();
-    let token = format!("ht_{}", hex::encode(bytes));
-    sqlx::query("INSERT INTO api_keys (hash, role, label) VALUES (?, ?, ?)")
-        .bind(hash(&token))
-        .bind(role.as_str())
-        .bind(label)
-        .execute(pool)
-        .await?;
-    Ok(token)
+    Ok(create_key(pool, role, label).await?.1)
 }
 
-/// The role of `token`, if it is a known key.
-pub async fn role_of(pool: &SqlitePool, token: &str) -> sqlx::Result<Option<Role>> {
-    let role: Option<String> = sqlx::query_scalar("SELECT role FROM api_keys WHERE hash = ?")
-        .bind(hash(token))
-        .fetch_optional(pool)
+/// [`create`], returning the stored key too.
+pub async fn create_key(
+    pool: &SqlitePool,
+    role: Role,
+    label: Option<&str>,
+) -> sqlx::Result<(Key, String)> {
+    let bytes: [u8; 24] = rand::rng().random();
+    let token = format!("ht_{}", hex::encode(bytes));
+    let key: Key = sqlx::query_as(concat!(
+        "INSERT INTO api_keys (hash, role, label) VALUES (?, ?, ?) RETURNING ",
+        key_columns!()
+    ))
+    .bind(hash(&token))
+    .bind(role.as_str())
+    .bind(label)
+    .fetch_one(pool)
+    .await?;
+    Ok((key, token))
+}
+
+/// The id and role of `token`, if it is a known key that was not revoked.
+pub async fn role_of(pool: &SqlitePool, token: &str) -> sqlx::Result<Option<(i64, Role)>> {
+    let row: Option<(i64, String)> =
+        sqlx::query_as("SELECT id, role FROM api_keys WHERE hash = ? AND revoked_at IS NULL")
+            .bind(hash(token))
+            .fetch_optional(pool)
+            .await?;
+    Ok(row.and_then(|(id, r)| r.parse().ok().map(|role| (id, role))))
+}
+
+/// Record that key `id` was used now.
+pub async fn touch(pool: &SqlitePool, id: i64) -> sqlx::Result<()> {
+    sqlx::query(concat!(
+        "UPDATE api_keys SET last_used_at = ",
+        now!(),
+        " WHERE id = ?"
+    ))
+    .bind(id)
+    .execute(pool)
+    .await?;
+    Ok(())
+}
+
+/// Every key, oldest first.
+pub async fn list(pool: &SqlitePool) -> sqlx::Result<Vec<Key>> {
+    sqlx::query_as(concat!(
+        "SELECT ",
+        key_columns!(),
+        " FROM api_keys ORDER BY id"
+    ))
+    .fetch_all(pool)
+    .await
+}
+
+/// Why a key could not be revoked.
+#[derive(Debug, thiserror::Error)]
+pub enum RevokeError {
+    /// No such key.
+    #[error("no key {0}")]
+    NotFound(i64),
+    /// It is the last admin key that works: without it nobody could manage keys.
+    #[error("key {0} is the last admin key that is not revoked; create another admin key first")]
+    LastAdmin(i64),
+    /// The database failed.
+    #[error(transparent)]
+    Database(#[from] sqlx::Error),
+}
+
+/// Revoke key `id` (at once: the next request with it gets 401); revoking a revoked
+/// key changes nothing. Returns the key as it now is.
+pub async fn revoke(pool: &SqlitePool, id: i64) -> Result<Key, RevokeError> {
+    let mut tx = pool.begin_with("BEGIN IMMEDIATE").await?;
+    let key: Key = sqlx::query_as(concat!(
+        "SELECT ",
+        key_columns!(),
+        " FROM api_keys WHERE id = ?"
+    ))
+    .bind(id)
+    .fetch_optional(&mut *tx)
+    .await?
+    .ok_or(RevokeError::NotFound(id))?;
+    if key.revoked_at.is_none() && key.role == "admin" {
+        let admins: i64 = sqlx::query_scalar(
+            "SELECT COUNT(*) FROM api_keys WHERE role = 'admin' AND revoked_at IS NULL",
+        )
+        .fetch_one(&mut *tx)
         .await?;
-    Ok(role.and_then(|r| r.parse().ok()))
+        if admins <= 1 {
+            return Err(RevokeError::LastAdmin(id));
+        }
+    }
+    let key: Key = sqlx::query_as(concat!(
+        "UPDATE api_keys SET revoked_at = COALESCE(revoked_at, ",
+        now!(),
+        ") WHERE id = ? RETURNING ",
+        key_columns!()
+    ))
+    .bind(id)
+    .fetch_one(&mut *tx)
+    .await?;
+    tx.commit().await?;
+    Ok(key)
 }
 
 /// Number of keys.

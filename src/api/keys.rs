@@ -1,0 +1,73 @@
+//! `/v1/keys`: API keys for the admin role: list, create (the token is shown once) and
+//! revoke (refused at once from the next request on).
+
+use super::extract::{Body, Id};
+use super::{ApiError, AppState};
+use crate::store::keys::{self, Key, RevokeError, Role};
+use axum::extract::State;
+use axum::http::{StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{delete, get};
+use axum::{Json, Router};
+use serde::{Deserialize, Serialize};
+
+pub fn router() -> Router<AppState> {
+    Router::new()
+        .route("/v1/keys", get(list).post(create))
+        .route("/v1/keys/{id}", delete(revoke))
+}
+
+#[derive(Serialize)]
+struct KeyList {
+    items: Vec<Key>,
+}
+
+async fn list(State(state): State<AppState>) -> Result<Response, ApiError> {
+    let items = keys::list(&state.pool).await?;
+    Ok(Json(KeyList { items }).into_response())
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct NewKey {
+    role: Role,
+    #[serde(default)]
+    label: Option<String>,
+}
+
+#[derive(Serialize)]
+struct CreatedKey {
+    #[serde(flatten)]
+    key: Key,
+    /// The secret, shown in this response only; only its SHA-256 hash is stored.
+    token: String,
+}
+
+async fn create(
+    State(state): State<AppState>,
+    Body(new): Body<NewKey>,
+) -> Result<Response, ApiError> {
+    if new.label.as_ref().is_some_and(|l| l.len() > 200) {
+        return Err(ApiError::Validation(vec![super::FieldError::new(
+            "label",
+            "at most 200 characters",
+        )]));
+    }
+    let (key, token) = keys::create_key(&state.pool, new.role, new.label.as_deref()).await?;
+    let location = format!("/v1/keys/{}", key.id);
+    Ok((
+        StatusCode::CREATED,
+        [(header::LOCATION, location)],
+        Json(CreatedKey { key, token }),
+    )
+        .into_response())
+}
+
+async fn revoke(State(state): State<AppState>, Id(id): Id) -> Result<Response, ApiError> {
+    match keys::revoke(&state.pool, id).await {
+        Ok(key) => Ok(Json(key).into_response()),
+        Err(RevokeError::NotFound(_)) => Err(ApiError::NotFound("key")),
+        Err(e @ RevokeError::LastAdmin(_)) => Err(ApiError::Conflict(e.to_string())),
+        Err(RevokeError::Database(e)) => Err(e.into()),
+    }
+}
