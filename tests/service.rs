@@ -1418,3 +1418,38 @@ async fn keys_are_created_listed_used_and_revoked_at_once() {
     assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{bad}");
     app.stop().await;
 }
+
+/// A handler that panics answers 500 problem+json through the API's own layer, and the
+/// server goes on serving.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_panicking_handler_gets_a_500_problem_not_a_reset_connection() {
+    let app = hemotwin::api::catch_panics(axum::Router::new().route(
+        "/boom",
+        axum::routing::get(|| async {
+            if std::hint::black_box(true) {
+                panic!("boom");
+            }
+            "unreachable"
+        }),
+    ));
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    tokio::spawn(async move { axum::serve(listener, app).await });
+    let client = reqwest::Client::new();
+    for _ in 0..2 {
+        let r = client
+            .get(format!("http://{addr}/boom"))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), StatusCode::INTERNAL_SERVER_ERROR);
+        assert_eq!(
+            r.headers()["content-type"],
+            "application/problem+json",
+            "{:?}",
+            r.headers()
+        );
+        let problem: Value = r.json().await.unwrap();
+        assert_eq!(problem["status"], 500, "{problem}");
+    }
+}

@@ -73,12 +73,29 @@ pub fn router(state: AppState) -> Router {
         .merge(simulate::router())
         .merge(keys::router())
         .layer(middleware::from_fn_with_state(state.clone(), authenticate));
-    Router::new()
+    let app = Router::new()
         .merge(meta::router())
         .merge(v1)
-        .layer(DefaultBodyLimit::max(state.config.body_limit))
+        .layer(DefaultBodyLimit::max(state.config.body_limit));
+    catch_panics(app)
         .layer(middleware::from_fn_with_state(state.clone(), observe))
         .with_state(state)
+}
+
+/// Answer a handler that panics with a 500 problem+json (and log it), instead of a
+/// reset connection.
+pub fn catch_panics<S: Clone + Send + Sync + 'static>(router: Router<S>) -> Router<S> {
+    router.layer(tower_http::catch_panic::CatchPanicLayer::custom(
+        |panic: Box<dyn std::any::Any + Send>| {
+            let message = panic
+                .downcast_ref::<String>()
+                .map(String::as_str)
+                .or_else(|| panic.downcast_ref::<&str>().copied())
+                .unwrap_or("(no message)");
+            ApiError::Internal(anyhow::anyhow!("a request handler panicked: {message}"))
+                .into_response()
+        },
+    ))
 }
 
 /// Every `/v1` request needs a key that was not revoked: `/v1/keys` needs `admin`, other
