@@ -40,6 +40,13 @@ pub struct ServeConfig {
     /// runs them); such a process does not re-queue interrupted jobs at start either.
     #[arg(long, env = "HEMOTWIN_NO_WORKER")]
     pub no_worker: bool,
+    /// Attempts a job gets before it fails (a job claimed this often without finishing
+    /// stopped the process each time).
+    #[arg(long, env = "HEMOTWIN_MAX_ATTEMPTS", default_value_t = 3)]
+    pub max_attempts: i64,
+    /// Wall-clock limit of one job, s; it fails with the reason after that.
+    #[arg(long, env = "HEMOTWIN_JOB_TIME_LIMIT", default_value_t = 600.0)]
+    pub job_time_limit: f64,
 }
 
 /// A started service.
@@ -123,6 +130,9 @@ pub async fn start(
         metrics: worker_metrics.clone(),
         name: format!("worker-{}", std::process::id()),
         options,
+        max_attempts: config.max_attempts.max(1),
+        time_limit: std::time::Duration::try_from_secs_f64(config.job_time_limit.max(0.0))
+            .unwrap_or(std::time::Duration::MAX),
     };
     let worker = if config.no_worker {
         tokio::spawn(async {})

@@ -20,6 +20,28 @@ struct TestApp {
     running: Option<Running>,
 }
 
+/// The service's defaults on a new scratch database.
+fn scratch_config() -> ServeConfig {
+    let dir = std::env::temp_dir().join(format!(
+        "hemotwin-test-{}-{}",
+        std::process::id(),
+        APPS.fetch_add(1, Ordering::Relaxed)
+    ));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    ServeConfig {
+        addr: "127.0.0.1:0".parse().unwrap(),
+        database_url: format!("sqlite://{}", dir.join("test.db").display()),
+        worker_threads: Some(2),
+        queue_limit: 1000,
+        body_limit: 8 * 1024 * 1024,
+        log_format: "text".into(),
+        no_worker: false,
+        max_attempts: 3,
+        job_time_limit: 600.0,
+    }
+}
+
 impl TestApp {
     async fn spawn_with(body_limit: usize, queue_limit: i64) -> TestApp {
         TestApp::spawn_configured(body_limit, queue_limit, false).await
@@ -27,31 +49,22 @@ impl TestApp {
 
     /// A service on a scratch database; `no_worker` leaves queued jobs queued.
     async fn spawn_configured(body_limit: usize, queue_limit: i64, no_worker: bool) -> TestApp {
-        let dir = std::env::temp_dir().join(format!(
-            "hemotwin-test-{}-{}",
-            std::process::id(),
-            APPS.fetch_add(1, Ordering::Relaxed)
-        ));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
-        let database_url = format!("sqlite://{}", dir.join("test.db").display());
-        let config = ServeConfig {
-            addr: "127.0.0.1:0".parse().unwrap(),
-            database_url: database_url.clone(),
-            worker_threads: Some(2),
-            queue_limit,
-            body_limit,
-            log_format: "text".into(),
-            no_worker,
-        };
+        let mut config = scratch_config();
+        config.body_limit = body_limit;
+        config.queue_limit = queue_limit;
+        config.no_worker = no_worker;
+        TestApp::spawn_from(config, None).await
+    }
+
+    /// A service with `config`; `admin` is the admin key of an existing database.
+    async fn spawn_from(config: ServeConfig, admin: Option<String>) -> TestApp {
         let running = start(&config, std::future::pending()).await.unwrap();
         TestApp {
             base: format!("http://{}", running.addr),
-            admin: running
-                .bootstrap_key
-                .clone()
+            admin: admin
+                .or_else(|| running.bootstrap_key.clone())
                 .expect("a new database gets an admin key"),
-            database_url,
+            database_url: config.database_url.clone(),
             client: reqwest::Client::new(),
             running: Some(running),
         }
@@ -1452,4 +1465,71 @@ async fn a_panicking_handler_gets_a_500_problem_not_a_reset_connection() {
         let problem: Value = r.json().await.unwrap();
         assert_eq!(problem["status"], 500, "{problem}");
     }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_job_over_its_time_limit_fails_with_the_reason() {
+    let mut config = scratch_config();
+    config.job_time_limit = 0.001;
+    let app = TestApp::spawn_from(config, None).await;
+    let id = app.participant("P-slow").await;
+    let mut body = visit(&truth(), "2026-01-05");
+    body["models"] = json!(["open"]);
+    let (status, m) = app
+        .post(&format!("/v1/participants/{id}/measurements"), &body)
+        .await;
+    assert_eq!(status, StatusCode::CREATED, "{m}");
+    let job = &app.wait_for_jobs(&job_ids(&m)).await[0];
+    assert_eq!(job["state"], "failed", "{job}");
+    assert!(
+        job["error"]
+            .as_str()
+            .unwrap()
+            .contains("time limit of 0.001 s"),
+        "{job}"
+    );
+    app.stop().await;
+}
+
+/// A job that was running each of the three times the process died is not tried a
+/// fourth time: it fails with the reason, and the queue moves on.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_job_that_keeps_stopping_the_process_fails_after_its_attempts() {
+    let mut config = scratch_config();
+    config.no_worker = true;
+    let app = TestApp::spawn_from(config.clone(), None).await;
+    let admin = app.admin.clone();
+    let id = app.participant("P-crash").await;
+    let mut body = visit(&truth(), "2026-01-05");
+    body["models"] = json!(["open"]);
+    let url = format!("/v1/participants/{id}/measurements");
+    let (_, crashing) = app.post(&url, &body).await;
+    let (_, healthy) = app.post(&url, &body).await;
+    app.stop().await;
+    // As the store looks after three claims that each ended in a crash.
+    let pool = hemotwin::store::connect(&config.database_url)
+        .await
+        .unwrap();
+    sqlx::query("UPDATE jobs SET state = 'running', attempts = 3, locked_by = 'gone' WHERE id = ?")
+        .bind(job_ids(&crashing)[0])
+        .execute(&pool)
+        .await
+        .unwrap();
+    pool.close().await;
+    config.no_worker = false;
+    let app = TestApp::spawn_from(config, Some(admin)).await;
+    let jobs = app
+        .wait_for_jobs(&[job_ids(&crashing)[0], job_ids(&healthy)[0]])
+        .await;
+    assert_eq!(jobs[0]["state"], "failed", "{}", jobs[0]);
+    assert!(
+        jobs[0]["error"]
+            .as_str()
+            .unwrap()
+            .starts_with("gave up after 3 attempts"),
+        "{}",
+        jobs[0]
+    );
+    assert_eq!(jobs[1]["state"], "succeeded", "{}", jobs[1]);
+    app.stop().await;
 }

@@ -52,6 +52,34 @@ pub struct Worker {
     pub name: String,
     /// Estimation settings.
     pub options: EstimationOptions,
+    /// Attempts a job gets; a job claimed this often without finishing (the process
+    /// stopped while running it) fails instead of being tried again.
+    pub max_attempts: i64,
+    /// Wall-clock limit of one job; a job still running then fails with the reason.
+    pub time_limit: Duration,
+}
+
+/// Write a job's end to the store, retrying with backoff (0.1 s doubling, six tries)
+/// when the database fails, so that a passing lock or I/O error does not leave the job
+/// `running` until the next restart.
+async fn with_retries<T, F, Fut>(what: &str, job: i64, mut write: F) -> anyhow::Result<T>
+where
+    F: FnMut() -> Fut,
+    Fut: std::future::Future<Output = sqlx::Result<T>>,
+{
+    let mut delay = Duration::from_millis(100);
+    for attempt in 1.. {
+        match write().await {
+            Ok(v) => return Ok(v),
+            Err(e) if attempt < 6 => {
+                tracing::warn!(job, attempt, error = %e, "cannot {what}; retrying");
+                tokio::time::sleep(delay).await;
+                delay *= 2;
+            }
+            Err(e) => return Err(anyhow::Error::new(e).context(format!("cannot {what} job {job}"))),
+        }
+    }
+    unreachable!("the loop returns")
 }
 
 enum Outcome {
@@ -81,6 +109,17 @@ impl Worker {
 
     /// Claim and run one job, if any is queued.
     async fn try_execute(&self, shutdown: &watch::Receiver<bool>) -> anyhow::Result<Outcome> {
+        let gave_up = store::jobs::fail_exhausted(&self.pool, self.max_attempts).await?;
+        if gave_up > 0 {
+            tracing::warn!(
+                jobs = gave_up,
+                max_attempts = self.max_attempts,
+                "jobs failed after using up their attempts"
+            );
+            self.metrics
+                .jobs_failed
+                .fetch_add(gave_up, Ordering::Relaxed);
+        }
         let Some(job) = store::jobs::claim(&self.pool, &self.name).await? else {
             return Ok(Outcome::Empty);
         };
@@ -90,7 +129,11 @@ impl Worker {
         let millis = started.elapsed().as_millis() as u64;
         match outcome {
             Ok(JobEnd::Succeeded(report)) => {
-                if store::jobs::succeed(&self.pool, &job, &self.name, &report).await? {
+                let stored = with_retries("store the result of", job.id, || {
+                    store::jobs::succeed(&self.pool, &job, &self.name, &report)
+                })
+                .await?;
+                if stored {
                     self.metrics.jobs_succeeded.fetch_add(1, Ordering::Relaxed);
                     self.metrics.job_millis.fetch_add(millis, Ordering::Relaxed);
                     tracing::info!(job = job.id, millis, "job succeeded");
@@ -98,14 +141,20 @@ impl Worker {
             }
             Ok(JobEnd::Stopped) => {
                 if *shutdown.borrow() {
-                    store::jobs::release(&self.pool, job.id, &self.name).await?;
+                    with_retries("hand back", job.id, || {
+                        store::jobs::release(&self.pool, job.id, &self.name)
+                    })
+                    .await?;
                     tracing::info!(job = job.id, "job handed back to the queue at shutdown");
                 } else {
                     tracing::info!(job = job.id, "job cancelled");
                 }
             }
             Err(reason) => {
-                store::jobs::fail(&self.pool, job.id, &self.name, &reason).await?;
+                with_retries("fail", job.id, || {
+                    store::jobs::fail(&self.pool, job.id, &self.name, &reason)
+                })
+                .await?;
                 self.metrics.jobs_failed.fetch_add(1, Ordering::Relaxed);
                 tracing::warn!(job = job.id, %reason, "job failed");
             }
@@ -175,9 +224,16 @@ impl Worker {
             let _ = done_tx.send(result);
         });
         let mut shutdown = shutdown;
+        let deadline = tokio::time::sleep(self.time_limit);
+        tokio::pin!(deadline);
+        let mut timed_out = false;
         let result = loop {
             tokio::select! {
                 result = &mut done_rx => break result,
+                _ = &mut deadline, if !timed_out => {
+                    timed_out = true;
+                    stop.store(true, Ordering::Relaxed);
+                }
                 Some(n) = progress_rx.recv() => {
                     self.metrics.fits_completed.fetch_add(1, Ordering::Relaxed);
                     let _ = store::jobs::progress(&self.pool, job.id, &self.name, n as i64).await;
@@ -188,6 +244,12 @@ impl Worker {
                 _ = shutdown.changed() => stop.store(true, Ordering::Relaxed),
             }
         };
+        if timed_out {
+            return Err(format!(
+                "the job exceeded its time limit of {} s and was stopped",
+                self.time_limit.as_secs_f64()
+            ));
+        }
         if stop.load(Ordering::Relaxed) {
             return Ok(JobEnd::Stopped);
         }

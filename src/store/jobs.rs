@@ -63,6 +63,25 @@ pub async fn claim(pool: &SqlitePool, worker: &str) -> sqlx::Result<Option<Job>>
     .await
 }
 
+/// Fail the queued jobs that were already claimed `max_attempts` times without
+/// finishing (each claim counts; a job handed back at a graceful shutdown gets its
+/// attempt back); returns how many.
+pub async fn fail_exhausted(pool: &SqlitePool, max_attempts: i64) -> sqlx::Result<u64> {
+    let done = sqlx::query(concat!(
+        "UPDATE jobs SET state = 'failed', error = 'gave up after ' || attempts ||
+             ' attempts: the process stopped while running this job each time', finished_at = ",
+        now!(),
+        ", updated_at = ",
+        now!(),
+        "
+         WHERE state = 'queued' AND attempts >= ?"
+    ))
+    .bind(max_attempts)
+    .execute(pool)
+    .await?;
+    Ok(done.rows_affected())
+}
+
 /// Record progress of a running job.
 pub async fn progress(
     pool: &SqlitePool,
@@ -232,10 +251,11 @@ pub async fn requeue_running(pool: &SqlitePool) -> sqlx::Result<u64> {
     Ok(done.rows_affected())
 }
 
-/// Give a job back to the queue (graceful shutdown).
+/// Give a job back to the queue (graceful shutdown), with its attempt back.
 pub async fn release(pool: &SqlitePool, id: i64, worker: &str) -> sqlx::Result<()> {
     sqlx::query(concat!(
-        "UPDATE jobs SET state = 'queued', locked_by = NULL, fits_done = 0, updated_at = ",
+        "UPDATE jobs SET state = 'queued', locked_by = NULL, fits_done = 0,
+             attempts = MAX(attempts - 1, 0), updated_at = ",
         now!(),
         "
          WHERE id = ? AND locked_by = ? AND state = 'running'"
