@@ -208,6 +208,27 @@ components:
               href: {type: string}
         created_at: {type: string}
         updated_at: {type: string}
+    MeasurementSummary:
+      type: object
+      description: A measurement in a list; the upload and the preprocessing report are on its own route (href).
+      properties:
+        id: {type: integer}
+        href: {type: string}
+        participant_id: {type: integer}
+        measured_on: {type: [string, 'null']}
+        day_label: {type: [string, 'null']}
+        pressure_kind: {type: string}
+        period: {type: number}
+        bsa: {type: number}
+        jobs:
+          type: array
+          items:
+            type: object
+            properties:
+              id: {type: integer}
+              href: {type: string}
+        created_at: {type: string}
+        updated_at: {type: string}
     Job:
       type: object
       required: [id, measurement_id, model, state, progress, attempts, created_at, updated_at]
@@ -553,7 +574,7 @@ paths:
               schema:
                 type: object
                 properties:
-                  items: {type: array, items: {$ref: '#/components/schemas/Measurement'}}
+                  items: {type: array, items: {$ref: '#/components/schemas/MeasurementSummary'}}
                   next_after: {type: integer}
         '404': {$ref: '#/components/responses/Problem'}
     post:

@@ -1533,3 +1533,37 @@ async fn a_job_that_keeps_stopping_the_process_fails_after_its_attempts() {
     assert_eq!(jobs[1]["state"], "succeeded", "{}", jobs[1]);
     app.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn measurement_lists_hold_summaries_and_the_upload_is_on_its_own_route() {
+    let app = TestApp::spawn_configured(8 * 1024 * 1024, 1000, true).await;
+    let id = app.participant("P-list").await;
+    let (status, m) = app
+        .post(
+            &format!("/v1/participants/{id}/measurements"),
+            &visit(&truth(), "2026-01-05"),
+        )
+        .await;
+    assert_eq!(status, StatusCode::CREATED, "{m}");
+    let (_, list) = app
+        .get(&format!("/v1/participants/{id}/measurements"))
+        .await;
+    let item = &list["items"][0];
+    assert!(
+        item.get("input").is_none() && item.get("preprocessing").is_none(),
+        "{item}"
+    );
+    let (_, full) = app.get(item["href"].as_str().unwrap()).await;
+    assert!(full["input"]["pressure"]["samples"].is_array(), "{full}");
+    for field in [
+        "id",
+        "period",
+        "bsa",
+        "jobs",
+        "measured_on",
+        "pressure_kind",
+    ] {
+        assert_eq!(item[field], full[field], "{field}");
+    }
+    app.stop().await;
+}

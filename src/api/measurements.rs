@@ -563,7 +563,7 @@ async fn list(
         .await?
         .ok_or(ApiError::NotFound("participant"))?;
     let limit = page.limit()?;
-    let rows = store::measurements::for_participant(
+    let rows = store::measurements::summaries_for_participant(
         &state.pool,
         participant_id,
         page.after.unwrap_or(0),
@@ -571,12 +571,57 @@ async fn list(
         page.updated_since()?,
     )
     .await?;
-    let mut items = Vec::with_capacity(rows.len());
-    for row in rows {
-        let jobs = store::measurements::job_ids(&state.pool, row.id).await?;
-        items.push(view(row, jobs)?);
-    }
+    let items: Vec<MeasurementSummaryView> = rows.into_iter().map(summary).collect();
     Ok(Json(Paged::new(items, limit, |m| m.id)).into_response())
+}
+
+/// A measurement in a list: what identifies and dates it, the period and BSA used and
+/// its jobs; the upload and the preprocessing report are on its own route (`href`).
+#[derive(Serialize)]
+struct MeasurementSummaryView {
+    id: i64,
+    href: String,
+    participant_id: i64,
+    measured_on: Option<String>,
+    day_label: Option<String>,
+    pressure_kind: String,
+    period: f64,
+    bsa: f64,
+    jobs: Vec<JobLink>,
+    created_at: String,
+    updated_at: String,
+}
+
+fn summary(row: store::measurements::MeasurementSummary) -> MeasurementSummaryView {
+    // group_concat keeps no order: jobs in id order, as on the measurement's route.
+    let mut ids: Vec<i64> = row
+        .job_ids
+        .as_deref()
+        .unwrap_or("")
+        .split(',')
+        .filter_map(|id| id.parse::<i64>().ok())
+        .collect();
+    ids.sort_unstable();
+    let jobs = ids
+        .into_iter()
+        .map(|id| JobLink {
+            id,
+            href: format!("/v1/jobs/{id}"),
+        })
+        .collect();
+    MeasurementSummaryView {
+        id: row.id,
+        href: format!("/v1/measurements/{}", row.id),
+        participant_id: row.participant_id,
+        measured_on: row.measured_on,
+        day_label: row.day_label,
+        pressure_kind: row.pressure_kind,
+        period: row.period,
+        bsa: crate::fit::setup::body_surface_area(row.height_cm, row.weight_kg),
+        jobs,
+        created_at: row.created_at,
+        updated_at: row.updated_at,
+    }
 }
 
 async fn show(

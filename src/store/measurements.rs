@@ -97,17 +97,52 @@ pub async fn get(pool: &SqlitePool, id: i64) -> sqlx::Result<Option<MeasurementR
         .await
 }
 
-/// A participant's measurements in id order.
-pub async fn for_participant(
+/// A measurement as lists show it: without the stored upload, the fields read in SQL.
+#[derive(Clone, Debug, PartialEq, FromRow)]
+pub struct MeasurementSummary {
+    /// Id.
+    pub id: i64,
+    /// Participant.
+    pub participant_id: i64,
+    /// Visit date.
+    pub measured_on: Option<String>,
+    /// Day label.
+    pub day_label: Option<String>,
+    /// Pressure kind.
+    pub pressure_kind: String,
+    /// Heart period used, s.
+    pub period: f64,
+    /// Height used, cm.
+    pub height_cm: f64,
+    /// Weight used, kg.
+    pub weight_kg: f64,
+    /// Ids of its fit jobs, comma-separated.
+    pub job_ids: Option<String>,
+    /// Creation time.
+    pub created_at: String,
+    /// Last change.
+    pub updated_at: String,
+}
+
+/// A page of a participant's measurements in id order, as summaries: one query, no
+/// stored upload read or parsed.
+pub async fn summaries_for_participant(
     pool: &SqlitePool,
     participant_id: i64,
     after: i64,
     limit: i64,
     updated_since: Option<&str>,
-) -> sqlx::Result<Vec<MeasurementRow>> {
+) -> sqlx::Result<Vec<MeasurementSummary>> {
     sqlx::query_as(
-        "SELECT * FROM measurements WHERE participant_id = ? AND id > ?
-         AND (? IS NULL OR updated_at >= ?) ORDER BY id LIMIT ?",
+        "SELECT m.id, m.participant_id, m.measured_on, m.day_label, m.pressure_kind,
+                json_extract(m.prepared, '$.measurement.period') AS period,
+                json_extract(m.prepared, '$.measurement.height_cm') AS height_cm,
+                json_extract(m.prepared, '$.measurement.weight_kg') AS weight_kg,
+                (SELECT group_concat(j.id) FROM jobs j
+                  WHERE j.measurement_id = m.id AND j.kind = 'fit') AS job_ids,
+                m.created_at, m.updated_at
+         FROM measurements m WHERE m.participant_id = ? AND m.id > ?
+         AND (? IS NULL OR m.updated_at >= ?) ORDER BY m.id LIMIT ?",
     )
     .bind(participant_id)
     .bind(after)
@@ -118,9 +153,9 @@ pub async fn for_participant(
     .await
 }
 
-/// Ids of the jobs of a measurement.
+/// Ids of the fit jobs of a measurement.
 pub async fn job_ids(pool: &SqlitePool, measurement_id: i64) -> sqlx::Result<Vec<i64>> {
-    sqlx::query_scalar("SELECT id FROM jobs WHERE measurement_id = ? ORDER BY id")
+    sqlx::query_scalar("SELECT id FROM jobs WHERE measurement_id = ? AND kind = 'fit' ORDER BY id")
         .bind(measurement_id)
         .fetch_all(pool)
         .await
