@@ -251,6 +251,7 @@ components:
         profiles: {type: string, description: URL of the profiles once a profile job succeeded.}
         created_at: {type: string}
         started_at: {type: [string, 'null']}
+        lease_until: {type: string, description: 'While running: until when its worker holds it (renewed every third of the lease); an expired lease sends the job back to the queue.'}
         finished_at: {type: [string, 'null']}
         updated_at: {type: string}
     Params:

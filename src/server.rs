@@ -47,6 +47,10 @@ pub struct ServeConfig {
     /// Wall-clock limit of one job, s; it fails with the reason after that.
     #[arg(long, env = "HEMOTWIN_JOB_TIME_LIMIT", default_value_t = 600.0)]
     pub job_time_limit: f64,
+    /// How long a worker's claim on a running job lasts, s, renewed every third of it;
+    /// a job whose lease expired goes back to the queue at the next claim.
+    #[arg(long, env = "HEMOTWIN_JOB_LEASE", default_value_t = 60.0)]
+    pub job_lease: f64,
 }
 
 /// A started service.
@@ -133,6 +137,10 @@ pub async fn start(
         max_attempts: config.max_attempts.max(1),
         time_limit: std::time::Duration::try_from_secs_f64(config.job_time_limit.max(0.0))
             .unwrap_or(std::time::Duration::MAX),
+        lease: std::time::Duration::try_from_secs_f64(config.job_lease)
+            .ok()
+            .filter(|d| !d.is_zero())
+            .unwrap_or(std::time::Duration::from_secs(60)),
     };
     let worker = if config.no_worker {
         tokio::spawn(async {})

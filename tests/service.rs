@@ -39,6 +39,7 @@ fn scratch_config() -> ServeConfig {
         no_worker: false,
         max_attempts: 3,
         job_time_limit: 600.0,
+        job_lease: 60.0,
     }
 }
 
@@ -1565,5 +1566,72 @@ async fn measurement_lists_hold_summaries_and_the_upload_is_on_its_own_route() {
     ] {
         assert_eq!(item[field], full[field], "{field}");
     }
+    app.stop().await;
+}
+
+/// A job whose worker stopped renewing its lease goes back to the queue and finishes
+/// without a restart; a job whose lease is still valid is left to its worker.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_job_with_an_expired_lease_is_queued_again_without_a_restart() {
+    let mut config = scratch_config();
+    config.no_worker = true;
+    let app = TestApp::spawn_from(config.clone(), None).await;
+    let admin = app.admin.clone();
+    let id = app.participant("P-lease").await;
+    let mut body = visit(&truth(), "2026-01-05");
+    body["models"] = json!(["open"]);
+    let url = format!("/v1/participants/{id}/measurements");
+    let (_, m) = app.post(&url, &body).await;
+    app.stop().await;
+    config.no_worker = false;
+    let app = TestApp::spawn_from(config.clone(), Some(admin)).await;
+    assert_eq!(
+        app.wait_for_jobs(&job_ids(&m)).await[0]["state"],
+        "succeeded"
+    );
+    // Jobs another worker claimed after this one started: first one whose lease ran
+    // out a minute ago, then one holding a valid lease.
+    let (_, stale) = app
+        .post(&url, &{
+            let mut b = body.clone();
+            b["measured_on"] = json!("2026-02-02");
+            b
+        })
+        .await;
+    let pool = hemotwin::store::connect(&config.database_url)
+        .await
+        .unwrap();
+    sqlx::query(
+        "UPDATE jobs SET state = 'running', attempts = 1, locked_by = 'hung-worker',
+             lease_until = strftime('%Y-%m-%dT%H:%M:%fZ', 'now', '-60 seconds') WHERE id = ?",
+    )
+    .bind(job_ids(&stale)[0])
+    .execute(&pool)
+    .await
+    .unwrap();
+    let job = &app.wait_for_jobs(&job_ids(&stale)).await[0];
+    assert_eq!(job["state"], "succeeded", "{job}");
+    assert_eq!(job["attempts"], 2, "the expired attempt counts: {job}");
+    let (_, held) = app
+        .post(&url, &{
+            let mut b = body.clone();
+            b["measured_on"] = json!("2026-03-02");
+            b
+        })
+        .await;
+    let held_id = job_ids(&held)[0];
+    sqlx::query(
+        "UPDATE jobs SET state = 'running', attempts = 1, locked_by = 'busy-worker',
+             lease_until = strftime('%Y-%m-%dT%H:%M:%fZ', 'now', '+600 seconds') WHERE id = ?",
+    )
+    .bind(held_id)
+    .execute(&pool)
+    .await
+    .unwrap();
+    tokio::time::sleep(Duration::from_millis(1200)).await;
+    let (_, job) = app.get(&format!("/v1/jobs/{held_id}")).await;
+    assert_eq!(job["state"], "running", "left to its worker: {job}");
+    assert!(job["lease_until"].is_string(), "{job}");
+    pool.close().await;
     app.stop().await;
 }

@@ -44,6 +44,9 @@ pub(super) struct JobView {
     profiles: Option<String>,
     created_at: String,
     started_at: Option<String>,
+    /// Until when the worker running it holds it (renewed while it runs).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    lease_until: Option<String>,
     finished_at: Option<String>,
     updated_at: String,
 }
@@ -61,6 +64,7 @@ pub(super) async fn view(state: &AppState, job: Job) -> Result<JobView, ApiError
             None,
         ),
     };
+    let running = job.state == "running";
     Ok(JobView {
         id: job.id,
         measurement_id: job.measurement_id,
@@ -78,6 +82,7 @@ pub(super) async fn view(state: &AppState, job: Job) -> Result<JobView, ApiError
         profiles,
         created_at: job.created_at,
         started_at: job.started_at,
+        lease_until: job.lease_until.filter(|_| running),
         finished_at: job.finished_at,
         updated_at: job.updated_at,
     })

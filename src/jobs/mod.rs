@@ -35,6 +35,10 @@ pub struct WorkerMetrics {
     pub fits_completed: AtomicU64,
     /// Sum of job durations, ms.
     pub job_millis: AtomicU64,
+    /// Leases renewed while jobs ran.
+    pub lease_renewals: AtomicU64,
+    /// Running jobs put back in the queue because their lease expired.
+    pub lease_expiries: AtomicU64,
 }
 
 /// The worker's shared handles.
@@ -57,6 +61,8 @@ pub struct Worker {
     pub max_attempts: i64,
     /// Wall-clock limit of one job; a job still running then fails with the reason.
     pub time_limit: Duration,
+    /// How long a claim holds a job; renewed every third of it while the job runs.
+    pub lease: Duration,
 }
 
 /// Write a job's end to the store, retrying with backoff (0.1 s doubling, six tries)
@@ -109,6 +115,13 @@ impl Worker {
 
     /// Claim and run one job, if any is queued.
     async fn try_execute(&self, shutdown: &watch::Receiver<bool>) -> anyhow::Result<Outcome> {
+        let expired = store::jobs::requeue_expired(&self.pool).await?;
+        if expired > 0 {
+            tracing::warn!(jobs = expired, "jobs whose lease expired are queued again");
+            self.metrics
+                .lease_expiries
+                .fetch_add(expired, Ordering::Relaxed);
+        }
         let gave_up = store::jobs::fail_exhausted(&self.pool, self.max_attempts).await?;
         if gave_up > 0 {
             tracing::warn!(
@@ -120,7 +133,9 @@ impl Worker {
                 .jobs_failed
                 .fetch_add(gave_up, Ordering::Relaxed);
         }
-        let Some(job) = store::jobs::claim(&self.pool, &self.name).await? else {
+        let Some(job) =
+            store::jobs::claim(&self.pool, &self.name, self.lease.as_secs_f64()).await?
+        else {
             return Ok(Outcome::Empty);
         };
         let started = Instant::now();
@@ -227,9 +242,21 @@ impl Worker {
         let deadline = tokio::time::sleep(self.time_limit);
         tokio::pin!(deadline);
         let mut timed_out = false;
+        let mut renewal = tokio::time::interval(self.lease / 3);
+        renewal.tick().await;
         let result = loop {
             tokio::select! {
                 result = &mut done_rx => break result,
+                _ = renewal.tick() => {
+                    match store::jobs::renew(&self.pool, job.id, &self.name, self.lease.as_secs_f64()).await {
+                        Ok(true) => {
+                            self.metrics.lease_renewals.fetch_add(1, Ordering::Relaxed);
+                        }
+                        // Cancelled, or taken over after an expired lease: stop.
+                        Ok(false) => stop.store(true, Ordering::Relaxed),
+                        Err(e) => tracing::warn!(job = job.id, error = %e, "cannot renew the lease"),
+                    }
+                }
                 _ = &mut deadline, if !timed_out => {
                     timed_out = true;
                     stop.store(true, Ordering::Relaxed);

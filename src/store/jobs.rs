@@ -31,6 +31,8 @@ pub struct Job {
     pub created_at: String,
     /// Start of the latest attempt.
     pub started_at: Option<String>,
+    /// Until when the running job's worker holds it.
+    pub lease_until: Option<String>,
     /// End time.
     pub finished_at: Option<String>,
     /// Last change.
@@ -41,15 +43,16 @@ pub struct Job {
 macro_rules! columns {
     () => {
         "id, measurement_id, model, kind, fit_id, state, fits_done, fits_planned, attempts, \
-         error, created_at, started_at, finished_at, updated_at"
+         error, created_at, started_at, lease_until, finished_at, updated_at"
     };
 }
 
-/// Claim the oldest queued job for `worker`.
-pub async fn claim(pool: &SqlitePool, worker: &str) -> sqlx::Result<Option<Job>> {
+/// Claim the oldest queued job for `worker`, holding it for `lease_s` seconds.
+pub async fn claim(pool: &SqlitePool, worker: &str, lease_s: f64) -> sqlx::Result<Option<Job>> {
     sqlx::query_as(concat!(
         "UPDATE jobs SET state = 'running', locked_by = ?, attempts = attempts + 1,
-             fits_done = 0, started_at = ",
+             fits_done = 0, lease_until = strftime('%Y-%m-%dT%H:%M:%fZ', 'now', ? || ' seconds'),
+             started_at = ",
         now!(),
         ", updated_at = ",
         now!(),
@@ -59,8 +62,40 @@ pub async fn claim(pool: &SqlitePool, worker: &str) -> sqlx::Result<Option<Job>>
         columns!()
     ))
     .bind(worker)
+    .bind(lease_s)
     .fetch_optional(pool)
     .await
+}
+
+/// Extend `worker`'s lease on running job `id` to `lease_s` seconds from now; false when
+/// the job is no longer this worker's.
+pub async fn renew(pool: &SqlitePool, id: i64, worker: &str, lease_s: f64) -> sqlx::Result<bool> {
+    let done = sqlx::query(
+        "UPDATE jobs SET lease_until = strftime('%Y-%m-%dT%H:%M:%fZ', 'now', ? || ' seconds')
+         WHERE id = ? AND locked_by = ? AND state = 'running'",
+    )
+    .bind(lease_s)
+    .bind(id)
+    .bind(worker)
+    .execute(pool)
+    .await?;
+    Ok(done.rows_affected() > 0)
+}
+
+/// Put running jobs whose lease has expired back in the queue (their worker died or
+/// hung; the attempt stays counted); returns how many.
+pub async fn requeue_expired(pool: &SqlitePool) -> sqlx::Result<u64> {
+    let done = sqlx::query(concat!(
+        "UPDATE jobs SET state = 'queued', locked_by = NULL, fits_done = 0, lease_until = NULL,
+             updated_at = ",
+        now!(),
+        "
+         WHERE state = 'running' AND lease_until IS NOT NULL AND lease_until < ",
+        now!()
+    ))
+    .execute(pool)
+    .await?;
+    Ok(done.rows_affected())
 }
 
 /// Fail the queued jobs that were already claimed `max_attempts` times without
