@@ -100,5 +100,19 @@ async fn metrics(State(state): State<AppState>) -> impl IntoResponse {
         "Single multi-start fits completed (rate() gives fits per second).",
         &[(String::new(), load(&w.fits_completed))],
     );
+    metric(
+        &mut out,
+        "hemotwin_job_lease_renewals_total",
+        "counter",
+        "Leases on running jobs renewed by this process's worker.",
+        &[(String::new(), load(&w.lease_renewals))],
+    );
+    metric(
+        &mut out,
+        "hemotwin_job_lease_expiries_total",
+        "counter",
+        "Running jobs this process's worker sent back to the queue because their lease expired.",
+        &[(String::new(), load(&w.lease_expiries))],
+    );
     ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], out)
 }
