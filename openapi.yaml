@@ -11,7 +11,9 @@ info:
 
     Every `/v1` route needs `Authorization: Bearer <key>` of a key that was not
     revoked (401 otherwise): `/v1/keys` needs an `admin` key, other GETs a `read` key,
-    other methods a `write` key (403 otherwise). Errors are `application/problem+json` (RFC 9457) with
+    other methods a `write` key (403 otherwise). Writes (every method but GET) are
+    rate-limited per key (`--write-rate` per second, a burst of twice that): past it
+    they get 429 with Retry-After and store nothing. Errors are `application/problem+json` (RFC 9457) with
     a field-level `errors` list for validation; a rejected request stores nothing.
     Lists are ordered by id and paged with `after` and `limit`; `updated_since` keeps
     items changed at or after a time. Single resources send an `ETag` and answer a

@@ -51,6 +51,10 @@ pub struct ServeConfig {
     /// a job whose lease expired goes back to the queue at the next claim.
     #[arg(long, env = "HEMOTWIN_JOB_LEASE", default_value_t = 60.0)]
     pub job_lease: f64,
+    /// Sustained writes (POST, PATCH, DELETE) per second one API key may send; past it
+    /// (after a burst of twice as many, at least 1) they get 429 with Retry-After.
+    #[arg(long, env = "HEMOTWIN_WRITE_RATE", default_value_t = 10.0)]
+    pub write_rate: f64,
 }
 
 /// A started service.
@@ -153,11 +157,18 @@ pub async fn start(
             body_limit: config.body_limit,
             queue_limit: config.queue_limit,
             fits_per_job,
+            write_rate: if config.write_rate.is_finite() && config.write_rate > 0.0 {
+                config.write_rate
+            } else {
+                10.0
+            },
+            write_burst: (2.0 * config.write_rate).clamp(1.0, 1e9),
         }),
         wake,
         worker_metrics,
         request_metrics: Arc::new(RequestMetrics::default()),
         key_uses: Arc::default(),
+        write_buckets: Arc::default(),
     };
     let listener = tokio::net::TcpListener::bind(config.addr)
         .await

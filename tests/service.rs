@@ -40,6 +40,7 @@ fn scratch_config() -> ServeConfig {
         max_attempts: 3,
         job_time_limit: 600.0,
         job_lease: 60.0,
+        write_rate: 1000.0,
     }
 }
 
@@ -1646,5 +1647,56 @@ async fn a_job_with_an_expired_lease_is_queued_again_without_a_restart() {
     assert_eq!(job["state"], "running", "left to its worker: {job}");
     assert!(job["lease_until"].is_string(), "{job}");
     pool.close().await;
+    app.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn writes_past_a_keys_rate_get_429_with_retry_after_and_other_keys_go_on() {
+    let mut config = scratch_config();
+    config.write_rate = 0.5; // a burst of one, then one write every two seconds
+    config.no_worker = true;
+    let app = TestApp::spawn_from(config, None).await;
+    let other = app.key(Role::Write).await;
+    let post = |key: String, external_id: &str| {
+        let (client, base) = (app.client.clone(), app.base.clone());
+        let body = json!({"external_id": external_id, "sex": "female", "birth_year": 1970, "height_cm": 170});
+        async move {
+            client
+                .post(format!("{base}/v1/participants"))
+                .bearer_auth(key)
+                .json(&body)
+                .send()
+                .await
+                .unwrap()
+        }
+    };
+    assert_eq!(
+        post(app.admin.clone(), "P-1").await.status(),
+        StatusCode::CREATED
+    );
+    let r = post(app.admin.clone(), "P-2").await;
+    assert_eq!(r.status(), StatusCode::TOO_MANY_REQUESTS);
+    let after: u64 = r.headers()["retry-after"]
+        .to_str()
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!((1..=2).contains(&after), "Retry-After {after}");
+    let problem: Value = r.json().await.unwrap();
+    assert!(
+        problem["detail"]
+            .as_str()
+            .unwrap()
+            .contains("nothing was stored")
+    );
+    // Reads are not limited, and another key has its own bucket.
+    let (status, list) = app.get("/v1/participants").await;
+    assert_eq!(status, StatusCode::OK);
+    assert_eq!(
+        list["items"].as_array().unwrap().len(),
+        1,
+        "the refused write stored nothing"
+    );
+    assert_eq!(post(other, "P-3").await.status(), StatusCode::CREATED);
     app.stop().await;
 }

@@ -42,6 +42,8 @@ pub enum ApiError {
     PayloadTooLarge(usize),
     /// The job queue is full.
     QueueFull,
+    /// The key sent writes faster than its rate limit; retry after this many seconds.
+    TooManyRequests(u64),
     /// Anything else; logged, never shown.
     Internal(anyhow::Error),
 }
@@ -70,6 +72,10 @@ struct Problem<'a> {
 
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
+        let retry_after = match &self {
+            ApiError::TooManyRequests(after) => Some(*after),
+            _ => None,
+        };
         let (status, title, detail, errors) = match self {
             ApiError::BadRequest(d) => (StatusCode::BAD_REQUEST, "Malformed request", d, vec![]),
             ApiError::Validation(errors) => (
@@ -109,6 +115,14 @@ impl IntoResponse for ApiError {
                 "the fit queue is full; nothing was stored; retry later".into(),
                 vec![],
             ),
+            ApiError::TooManyRequests(after) => (
+                StatusCode::TOO_MANY_REQUESTS,
+                "Too many requests",
+                format!(
+                    "this API key sent writes faster than its limit; nothing was stored; retry after {after} s"
+                ),
+                vec![],
+            ),
             ApiError::Internal(e) => {
                 tracing::error!(error = %format!("{e:#}"), "internal error");
                 (
@@ -135,6 +149,9 @@ impl IntoResponse for ApiError {
         );
         if status == StatusCode::SERVICE_UNAVAILABLE {
             headers.insert(header::RETRY_AFTER, HeaderValue::from_static("30"));
+        }
+        if let Some(after) = retry_after {
+            headers.insert(header::RETRY_AFTER, HeaderValue::from(after));
         }
         if status == StatusCode::UNAUTHORIZED {
             headers.insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));

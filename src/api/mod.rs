@@ -36,6 +36,42 @@ pub struct ApiConfig {
     pub queue_limit: i64,
     /// Fits one job runs (for progress).
     pub fits_per_job: i64,
+    /// Sustained writes (non-GET requests) per second one key may send.
+    pub write_rate: f64,
+    /// Writes one key may send at once before the rate applies.
+    pub write_burst: f64,
+}
+
+/// A token bucket: `tokens` left at `at`, refilled at the write rate up to the burst.
+#[derive(Clone, Copy, Debug)]
+pub struct Bucket {
+    tokens: f64,
+    at: std::time::Instant,
+}
+
+impl ApiConfig {
+    /// Take one write from key `key`'s bucket, or the whole seconds until one is there.
+    fn take_write(
+        &self,
+        buckets: &std::sync::Mutex<std::collections::HashMap<i64, Bucket>>,
+        key: i64,
+    ) -> Result<(), u64> {
+        let now = std::time::Instant::now();
+        let mut buckets = buckets.lock().unwrap_or_else(|e| e.into_inner());
+        let bucket = buckets.entry(key).or_insert(Bucket {
+            tokens: self.write_burst,
+            at: now,
+        });
+        let refill = now.duration_since(bucket.at).as_secs_f64() * self.write_rate;
+        bucket.tokens = (bucket.tokens + refill).min(self.write_burst);
+        bucket.at = now;
+        if bucket.tokens >= 1.0 {
+            bucket.tokens -= 1.0;
+            Ok(())
+        } else {
+            Err(((1.0 - bucket.tokens) / self.write_rate).ceil().max(1.0) as u64)
+        }
+    }
 }
 
 /// Request counters for `/metrics`.
@@ -61,6 +97,8 @@ pub struct AppState {
     /// When each key's `last_used_at` was last written, so that it is written at most
     /// once a minute per key rather than on every request.
     pub key_uses: Arc<std::sync::Mutex<std::collections::HashMap<i64, std::time::Instant>>>,
+    /// Each key's write bucket.
+    pub write_buckets: Arc<std::sync::Mutex<std::collections::HashMap<i64, Bucket>>>,
 }
 
 /// The whole application router.
@@ -99,7 +137,9 @@ pub fn catch_panics<S: Clone + Send + Sync + 'static>(router: Router<S>) -> Rout
 }
 
 /// Every `/v1` request needs a key that was not revoked: `/v1/keys` needs `admin`, other
-/// GET and HEAD requests `read`, everything else `write`.
+/// GET and HEAD requests `read`, everything else `write`; writes are rate-limited per key
+/// (a token bucket of `write_burst` refilled at `write_rate` per second; 429 with
+/// Retry-After past it).
 async fn authenticate(
     State(state): State<AppState>,
     req: Request,
@@ -139,6 +179,12 @@ async fn authenticate(
     };
     if role < needed {
         return Err(ApiError::Forbidden);
+    }
+    if !matches!(*req.method(), Method::GET | Method::HEAD) {
+        state
+            .config
+            .take_write(&state.write_buckets, key)
+            .map_err(ApiError::TooManyRequests)?;
     }
     Ok(next.run(req).await)
 }
