@@ -18,17 +18,20 @@ fn temp(name: &str) -> std::path::PathBuf {
 const PARAMS: &str = r#"{"c_ao":1.13,"c_sv":11.0,"e_max":1.5,"e_min":0.055,"r_mv":0.02,
  "r_sys":1.11,"period":0.85,"t_peak":0.3,"v_tot":300,"z_ao":0.033}"#;
 
-#[test]
-fn synth_then_fit_recovers_the_open_loop_resistance() {
-    let params = temp("params.json");
+/// `hemotwin synth` of an open-loop visit from [`PARAMS`] with relative `noise`, written
+/// to a file named after `name`.
+fn synth_open(name: &str, noise: &str) -> std::path::PathBuf {
+    let params = temp(&format!("{name}-params.json"));
     std::fs::write(&params, PARAMS).unwrap();
-    let measurement = temp("measurement.json");
+    let measurement = temp(&format!("{name}-measurement.json"));
     let out = hemotwin(&[
         "synth",
         "--model",
         "open",
         "--params",
         params.to_str().unwrap(),
+        "--noise",
+        noise,
         "--output",
         measurement.to_str().unwrap(),
     ]);
@@ -37,6 +40,12 @@ fn synth_then_fit_recovers_the_open_loop_resistance() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
+    measurement
+}
+
+#[test]
+fn synth_then_fit_recovers_the_open_loop_resistance() {
+    let measurement = synth_open("synth", "0");
     let out = hemotwin(&[
         "fit",
         "--model",
@@ -160,25 +169,7 @@ fn preprocess_turns_the_pig_csv_recording_into_a_reported_cycle() {
 
 #[test]
 fn profile_prints_the_profiles_and_draws_them() {
-    let params = temp("profile-params.json");
-    std::fs::write(&params, PARAMS).unwrap();
-    let measurement = temp("profile-measurement.json");
-    let out = hemotwin(&[
-        "synth",
-        "--model",
-        "open",
-        "--params",
-        params.to_str().unwrap(),
-        "--noise",
-        "0.01",
-        "--output",
-        measurement.to_str().unwrap(),
-    ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let measurement = synth_open("profile", "0.01");
     let picture = temp("profiles.svg");
     let out = hemotwin(&[
         "profile",

@@ -171,6 +171,13 @@ fn visit(params: &Params, measured_on: &str) -> Value {
     noisy_visit(params, measured_on, Noise::NONE)
 }
 
+/// [`visit`] fitted with the open loop only (one quick job).
+fn open_loop_visit(measured_on: &str) -> Value {
+    let mut body = visit(&truth(), measured_on);
+    body["models"] = json!(["open"]);
+    body
+}
+
 /// [`visit`] with noise on the waveforms and cuff values.
 fn noisy_visit(params: &Params, measured_on: &str, noise: Noise) -> Value {
     let m = synthetic_measurement(Circulation::Closed, params, 100, noise, 178.0, 80.0).unwrap();
@@ -1475,8 +1482,7 @@ async fn a_job_over_its_time_limit_fails_with_the_reason() {
     config.job_time_limit = 0.001;
     let app = TestApp::spawn_from(config, None).await;
     let id = app.participant("P-slow").await;
-    let mut body = visit(&truth(), "2026-01-05");
-    body["models"] = json!(["open"]);
+    let body = open_loop_visit("2026-01-05");
     let (status, m) = app
         .post(&format!("/v1/participants/{id}/measurements"), &body)
         .await;
@@ -1502,8 +1508,7 @@ async fn a_job_that_keeps_stopping_the_process_fails_after_its_attempts() {
     let app = TestApp::spawn_from(config.clone(), None).await;
     let admin = app.admin.clone();
     let id = app.participant("P-crash").await;
-    let mut body = visit(&truth(), "2026-01-05");
-    body["models"] = json!(["open"]);
+    let body = open_loop_visit("2026-01-05");
     let url = format!("/v1/participants/{id}/measurements");
     let (_, crashing) = app.post(&url, &body).await;
     let (_, healthy) = app.post(&url, &body).await;
@@ -1579,8 +1584,7 @@ async fn a_job_with_an_expired_lease_is_queued_again_without_a_restart() {
     let app = TestApp::spawn_from(config.clone(), None).await;
     let admin = app.admin.clone();
     let id = app.participant("P-lease").await;
-    let mut body = visit(&truth(), "2026-01-05");
-    body["models"] = json!(["open"]);
+    let body = open_loop_visit("2026-01-05");
     let url = format!("/v1/participants/{id}/measurements");
     let (_, m) = app.post(&url, &body).await;
     app.stop().await;
@@ -1592,13 +1596,7 @@ async fn a_job_with_an_expired_lease_is_queued_again_without_a_restart() {
     );
     // Jobs another worker claimed after this one started: first one whose lease ran
     // out a minute ago, then one holding a valid lease.
-    let (_, stale) = app
-        .post(&url, &{
-            let mut b = body.clone();
-            b["measured_on"] = json!("2026-02-02");
-            b
-        })
-        .await;
+    let (_, stale) = app.post(&url, &open_loop_visit("2026-02-02")).await;
     let pool = hemotwin::store::connect(&config.database_url)
         .await
         .unwrap();
@@ -1626,13 +1624,7 @@ async fn a_job_with_an_expired_lease_is_queued_again_without_a_restart() {
         metrics.contains("hemotwin_job_lease_expiries_total 1"),
         "{metrics}"
     );
-    let (_, held) = app
-        .post(&url, &{
-            let mut b = body.clone();
-            b["measured_on"] = json!("2026-03-02");
-            b
-        })
-        .await;
+    let (_, held) = app.post(&url, &open_loop_visit("2026-03-02")).await;
     let held_id = job_ids(&held)[0];
     sqlx::query(
         "UPDATE jobs SET state = 'running', attempts = 1, locked_by = 'busy-worker',
