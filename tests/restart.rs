@@ -144,30 +144,34 @@ async fn kill_9_with_jobs_queued_and_running_loses_and_duplicates_nothing() {
                 .map(|j| j["id"].as_i64().unwrap()),
         );
     }
-    // Wait until a job is running, then kill the process without warning.
+    // Freeze the process (SIGSTOP) at a moment when the store shows a job running, then
+    // kill it without warning: the kill certainly interrupts that job.
+    let signal = |sig: &str| {
+        let status = std::process::Command::new("kill")
+            .args([sig, &first.child.id().to_string()])
+            .status()
+            .unwrap();
+        assert!(status.success(), "kill {sig}");
+    };
+    let pool = hemotwin::store::connect(&url).await.unwrap();
     let deadline = Instant::now() + Duration::from_secs(60);
-    loop {
-        let running: Value = get_json(
-            &client,
-            &format!("{}/v1/jobs?state=running", first.base),
-            &key,
-        )
-        .await;
-        if !running["items"].as_array().unwrap().is_empty() {
-            break;
+    let interrupted: Vec<i64> = loop {
+        signal("-STOP");
+        let running: Vec<i64> = sqlx::query_scalar("SELECT id FROM jobs WHERE state = 'running'")
+            .fetch_all(&pool)
+            .await
+            .unwrap();
+        if !running.is_empty() {
+            break running;
         }
+        signal("-CONT");
         assert!(Instant::now() < deadline, "no job started");
         tokio::time::sleep(Duration::from_millis(20)).await;
-    }
+    };
     first.child.kill().unwrap();
     first.child.wait().unwrap();
-    // What the database holds at the moment of the kill.
-    let pool = hemotwin::store::connect(&url).await.unwrap();
-    let interrupted: Vec<i64> = sqlx::query_scalar("SELECT id FROM jobs WHERE state = 'running'")
-        .fetch_all(&pool)
-        .await
-        .unwrap();
     pool.close().await;
+    assert!(!interrupted.is_empty());
 
     let mut second = serve(&url);
     assert!(second.key.is_none(), "the admin key is created only once");
