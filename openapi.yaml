@@ -45,6 +45,17 @@ components:
       in: query
       description: RFC 3339 UTC time, e.g. 2026-01-31T12:00:00Z.
       schema: {type: string}
+    IdempotencyKey:
+      name: Idempotency-Key
+      in: header
+      required: false
+      description: |
+        1 to 255 visible ASCII characters, per API key. A retry with the same key and
+        the same request gets the resource the first one created (201 with
+        `Idempotent-Replayed: true`) and stores nothing new, also after a crash (the key
+        is recorded in the creating transaction); the same key with another request
+        gets 422.
+      schema: {type: string, minLength: 1, maxLength: 255}
     IfNoneMatch:
       name: If-None-Match
       in: header
@@ -508,6 +519,8 @@ paths:
         '422': {$ref: '#/components/responses/Problem'}
     post:
       summary: Create a participant.
+      parameters:
+        - $ref: '#/components/parameters/IdempotencyKey'
       requestBody:
         required: true
         content:
@@ -582,6 +595,8 @@ paths:
         '404': {$ref: '#/components/responses/Problem'}
     post:
       summary: Upload one visit and queue its fits.
+      parameters:
+        - $ref: '#/components/parameters/IdempotencyKey'
       description: |
         JSON, or `multipart/form-data` with a `metadata` part (the JSON fields without
         `pressure` and `flow`, plus `pressure_kind`) and one CSV file part per signal,

@@ -128,14 +128,20 @@ async fn kill_9_with_jobs_queued_and_running_loses_and_duplicates_nothing() {
     .await;
     let pid = p["id"].as_i64().unwrap();
     let mut jobs = Vec::new();
+    let mut first_measurement = None;
     for k in 0..4 {
-        let m: Value = post_json(
-            &client,
-            &format!("{}/v1/participants/{pid}/measurements", first.base),
-            &key,
-            &visit(1.0 + 0.05 * k as f64, &format!("day {k}")),
-        )
-        .await;
+        let m: Value = client
+            .post(format!("{}/v1/participants/{pid}/measurements", first.base))
+            .bearer_auth(&key)
+            .header("Idempotency-Key", format!("upload-{k}"))
+            .json(&visit(1.0 + 0.05 * k as f64, &format!("day {k}")))
+            .send()
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
+        first_measurement.get_or_insert(m["id"].as_i64().unwrap());
         jobs.extend(
             m["jobs"]
                 .as_array()
@@ -175,6 +181,26 @@ async fn kill_9_with_jobs_queued_and_running_loses_and_duplicates_nothing() {
 
     let mut second = serve(&url);
     assert!(second.key.is_none(), "the admin key is created only once");
+    // A pipeline that lost its response in the crash retries its first upload.
+    let retry = client
+        .post(format!(
+            "{}/v1/participants/{pid}/measurements",
+            second.base
+        ))
+        .bearer_auth(&key)
+        .header("Idempotency-Key", "upload-0")
+        .json(&visit(1.0, "day 0"))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(retry.status(), reqwest::StatusCode::CREATED);
+    assert!(retry.headers().contains_key("idempotent-replayed"));
+    let retried: Value = retry.json().await.unwrap();
+    assert_eq!(
+        retried["id"].as_i64(),
+        first_measurement,
+        "the same measurement"
+    );
     let deadline = Instant::now() + Duration::from_secs(300);
     let finished = loop {
         let all: Value =

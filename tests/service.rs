@@ -1692,3 +1692,55 @@ async fn writes_past_a_keys_rate_get_429_with_retry_after_and_other_keys_go_on()
     assert_eq!(post(other, "P-3").await.status(), StatusCode::CREATED);
     app.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_retried_post_with_its_idempotency_key_returns_the_first_result_and_stores_nothing_new() {
+    let app = TestApp::spawn_configured(8 * 1024 * 1024, 1000, true).await;
+    let post = |path: String, key: &str, body: Value| {
+        let (client, base, admin, key) = (
+            app.client.clone(),
+            app.base.clone(),
+            app.admin.clone(),
+            key.to_string(),
+        );
+        async move {
+            let r = client
+                .post(format!("{base}{path}"))
+                .bearer_auth(admin)
+                .header("Idempotency-Key", key)
+                .json(&body)
+                .send()
+                .await
+                .unwrap();
+            let replayed = r.headers().contains_key("idempotent-replayed");
+            (r.status(), replayed, r.json::<Value>().await.unwrap())
+        }
+    };
+    let person =
+        json!({"external_id": "P-idem", "sex": "male", "birth_year": 1960, "height_cm": 180});
+    let (s1, r1, p1) = post("/v1/participants".into(), "create-P-idem", person.clone()).await;
+    let (s2, r2, p2) = post("/v1/participants".into(), "create-P-idem", person.clone()).await;
+    assert_eq!((s1, r1), (StatusCode::CREATED, false), "{p1}");
+    assert_eq!((s2, r2), (StatusCode::CREATED, true), "{p2}");
+    assert_eq!(p1["id"], p2["id"]);
+    // The same key for another request is refused.
+    let mut other = person.clone();
+    other["external_id"] = json!("P-other");
+    let (s3, _, problem) = post("/v1/participants".into(), "create-P-idem", other).await;
+    assert_eq!(s3, StatusCode::UNPROCESSABLE_ENTITY, "{problem}");
+    assert_eq!(problem["errors"][0]["field"], "Idempotency-Key");
+    let (s4, _, problem) = post("/v1/participants".into(), "", person).await;
+    assert_eq!(s4, StatusCode::UNPROCESSABLE_ENTITY, "{problem}");
+    // An upload retried: one measurement, one set of jobs.
+    let id = p1["id"].as_i64().unwrap();
+    let url = format!("/v1/participants/{id}/measurements");
+    let body = visit(&truth(), "2026-01-05");
+    let (s5, _, m1) = post(url.clone(), "visit-1", body.clone()).await;
+    let (s6, r6, m2) = post(url.clone(), "visit-1", body).await;
+    assert_eq!(s5, StatusCode::CREATED, "{m1}");
+    assert_eq!((s6, r6), (StatusCode::CREATED, true), "{m2}");
+    assert_eq!(m1["id"], m2["id"]);
+    assert_eq!(m1["jobs"], m2["jobs"]);
+    assert_eq!(app.stored(id).await, (1, 2));
+    app.stop().await;
+}

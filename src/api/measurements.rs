@@ -493,7 +493,16 @@ async fn create(
     Id(participant_id): Id,
     req: axum::extract::Request,
 ) -> Result<Response, ApiError> {
+    let headers = req.headers().clone();
+    let key = req.extensions().get::<super::idempotency::KeyId>().copied();
+    let path = req.uri().path().to_string();
     let input = upload(&state, req).await?;
+    let claim = super::idempotency::claim(&headers, key, &path, &input)?;
+    if let Some(claim) = &claim
+        && let Some(resource) = super::idempotency::earlier(&state.pool, claim).await?
+    {
+        return existing(&state, &resource).await;
+    }
     let participant = store::participants::get(&state.pool, participant_id)
         .await?
         .ok_or(ApiError::NotFound("participant"))?;
@@ -519,10 +528,23 @@ async fn create(
         models,
         fits_planned: state.config.fits_per_job,
     };
-    let (row, jobs) =
-        store::measurements::insert_with_jobs(&state.pool, &new, state.config.queue_limit)
-            .await?
-            .ok_or(ApiError::QueueFull)?;
+    let inserted = store::measurements::insert_with_jobs(
+        &state.pool,
+        &new,
+        state.config.queue_limit,
+        claim.as_ref(),
+    )
+    .await;
+    let (row, jobs) = match (inserted, &claim) {
+        // The same key and request at the same moment: the first one's answer.
+        (Err(e), Some(claim)) if store::is_unique_violation(&e) => {
+            let resource = super::idempotency::earlier(&state.pool, claim)
+                .await?
+                .ok_or(ApiError::Internal(e.into()))?;
+            return existing(&state, &resource).await;
+        }
+        (inserted, _) => inserted?.ok_or(ApiError::QueueFull)?,
+    };
     state.wake.notify_one();
     let location = format!("/v1/measurements/{}", row.id);
     Ok((
@@ -552,6 +574,26 @@ async fn off_runtime<T: Send + 'static>(
             ),
         )])),
     }
+}
+
+/// The answer to a retried upload: 201 with the measurement the first one stored.
+async fn existing(state: &AppState, resource: &str) -> Result<Response, ApiError> {
+    let id = super::idempotency::resource_id(resource)?;
+    let row = store::measurements::get(&state.pool, id)
+        .await?
+        .ok_or(ApiError::NotFound("measurement (it was deleted)"))?;
+    let jobs = store::measurements::job_ids(&state.pool, id).await?;
+    let mut response = (
+        StatusCode::CREATED,
+        [(header::LOCATION, resource.to_string())],
+        Json(view(row, jobs)?),
+    )
+        .into_response();
+    response.headers_mut().insert(
+        "idempotent-replayed",
+        axum::http::HeaderValue::from_static("true"),
+    );
+    Ok(response)
 }
 
 async fn list(

@@ -4,6 +4,7 @@
 mod error;
 mod extract;
 mod fits;
+mod idempotency;
 mod jobs;
 mod keys;
 mod measurements;
@@ -142,7 +143,7 @@ pub fn catch_panics<S: Clone + Send + Sync + 'static>(router: Router<S>) -> Rout
 /// Retry-After past it).
 async fn authenticate(
     State(state): State<AppState>,
-    req: Request,
+    mut req: Request,
     next: Next,
 ) -> Result<Response, ApiError> {
     let token = req
@@ -186,6 +187,7 @@ async fn authenticate(
             .take_write(&state.write_buckets, key)
             .map_err(ApiError::TooManyRequests)?;
     }
+    req.extensions_mut().insert(idempotency::KeyId(key));
     Ok(next.run(req).await)
 }
 

@@ -20,7 +20,7 @@ pub fn router() -> Router<AppState> {
 }
 
 /// A participant as sent by a client.
-#[derive(Debug, Deserialize)]
+#[derive(Debug, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 struct ParticipantInput {
     external_id: String,
@@ -98,8 +98,20 @@ fn store_error(e: sqlx::Error, external_id: &str) -> ApiError {
 
 async fn create(
     State(state): State<AppState>,
+    headers: HeaderMap,
+    key: Option<axum::Extension<super::idempotency::KeyId>>,
     Body(input): Body<ParticipantInput>,
 ) -> Result<Response, ApiError> {
+    let claim = super::idempotency::claim(&headers, key.map(|k| k.0), "/v1/participants", &input)?;
+    if let Some(claim) = &claim
+        && let Some(resource) = super::idempotency::earlier(&state.pool, claim).await?
+    {
+        let id = super::idempotency::resource_id(&resource)?;
+        let p = store::participants::get(&state.pool, id)
+            .await?
+            .ok_or(ApiError::NotFound("participant (it was deleted)"))?;
+        return Ok(created(p, true));
+    }
     let new = NewParticipant {
         external_id: input.external_id,
         sex: input.sex,
@@ -108,11 +120,24 @@ async fn create(
         cohort: input.cohort,
     };
     validate(&new)?;
-    let p = store::participants::insert(&state.pool, &new)
+    let p = store::participants::insert(&state.pool, &new, claim.as_ref())
         .await
         .map_err(|e| store_error(e, &new.external_id))?;
+    Ok(created(p, false))
+}
+
+/// 201 with the participant; `replayed` marks the answer to a retried request.
+fn created(p: store::participants::Participant, replayed: bool) -> Response {
     let location = format!("/v1/participants/{}", p.id);
-    Ok((StatusCode::CREATED, [(header::LOCATION, location)], Json(p)).into_response())
+    let mut response =
+        (StatusCode::CREATED, [(header::LOCATION, location)], Json(p)).into_response();
+    if replayed {
+        response.headers_mut().insert(
+            "idempotent-replayed",
+            axum::http::HeaderValue::from_static("true"),
+        );
+    }
+    response
 }
 
 #[derive(Debug, Deserialize)]

@@ -45,7 +45,8 @@ pub struct NewMeasurement<'a> {
     pub fits_planned: i64,
 }
 
-/// Store a measurement and enqueue its jobs in one transaction, unless the queue would
+/// Store a measurement and enqueue its jobs in one transaction (with an idempotency
+/// `claim`, recorded in it too), unless the queue would
 /// then hold more than `queue_limit` jobs (`None`, nothing stored). The transaction
 /// takes the write lock at its start (`BEGIN IMMEDIATE`), so concurrent uploads are
 /// counted one after the other and the bound holds exactly.
@@ -53,6 +54,7 @@ pub async fn insert_with_jobs(
     pool: &SqlitePool,
     m: &NewMeasurement<'_>,
     queue_limit: i64,
+    claim: Option<&super::idempotency::Claim>,
 ) -> sqlx::Result<Option<(MeasurementRow, Vec<i64>)>> {
     let mut tx = pool.begin_with("BEGIN IMMEDIATE").await?;
     let queued: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM jobs WHERE state = 'queued'")
@@ -84,6 +86,9 @@ pub async fn insert_with_jobs(
         .fetch_one(&mut *tx)
         .await?;
         jobs.push(id);
+    }
+    if let Some(claim) = claim {
+        super::idempotency::record(&mut tx, claim, &format!("/v1/measurements/{}", row.id)).await?;
     }
     tx.commit().await?;
     Ok(Some((row, jobs)))

@@ -40,9 +40,14 @@ pub struct NewParticipant {
     pub cohort: Option<String>,
 }
 
-/// Insert a participant.
-pub async fn insert(pool: &SqlitePool, p: &NewParticipant) -> sqlx::Result<Participant> {
-    sqlx::query_as(
+/// Insert a participant; with an idempotency `claim`, record it in the same transaction.
+pub async fn insert(
+    pool: &SqlitePool,
+    p: &NewParticipant,
+    claim: Option<&super::idempotency::Claim>,
+) -> sqlx::Result<Participant> {
+    let mut tx = pool.begin().await?;
+    let row: Participant = sqlx::query_as(
         "INSERT INTO participants (external_id, sex, birth_year, height_cm, cohort)
          VALUES (?, ?, ?, ?, ?) RETURNING *",
     )
@@ -51,8 +56,13 @@ pub async fn insert(pool: &SqlitePool, p: &NewParticipant) -> sqlx::Result<Parti
     .bind(p.birth_year)
     .bind(p.height_cm)
     .bind(&p.cohort)
-    .fetch_one(pool)
-    .await
+    .fetch_one(&mut *tx)
+    .await?;
+    if let Some(claim) = claim {
+        super::idempotency::record(&mut tx, claim, &format!("/v1/participants/{}", row.id)).await?;
+    }
+    tx.commit().await?;
+    Ok(row)
 }
 
 /// One participant.
