@@ -635,6 +635,11 @@ paths:
       - $ref: '#/components/parameters/Id'
     get:
       summary: Parameter history by visit, per model and pressure kind.
+      description: |
+        The ETag comes from a version of the participant's data (raised whenever a
+        measurement or fit is added or removed or the participant changes): a matching
+        If-None-Match gets 304 after one indexed read. The same holds for changes and
+        trend.svg.
       parameters:
         - $ref: '#/components/parameters/Model'
         - $ref: '#/components/parameters/PressureKind'

@@ -1744,3 +1744,50 @@ async fn a_retried_post_with_its_idempotency_key_returns_the_first_result_and_st
     assert_eq!(app.stored(id).await, (1, 2));
     app.stop().await;
 }
+
+/// History, changes and trend carry an ETag from the participant's version: a matching
+/// If-None-Match gets 304 until a fit is stored, then the view and its tag change.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn tracking_views_answer_304_until_the_participants_data_change() {
+    let app = TestApp::spawn().await;
+    let id = app.participant("P-poll").await;
+    let url = format!("/v1/participants/{id}/measurements");
+    let (_, m) = app.post(&url, &open_loop_visit("2026-01-05")).await;
+    app.wait_for_jobs(&job_ids(&m)).await;
+    let get = |path: String, tag: Option<String>| {
+        let (client, base, key) = (app.client.clone(), app.base.clone(), app.admin.clone());
+        async move {
+            let mut r = client.get(format!("{base}{path}")).bearer_auth(key);
+            if let Some(t) = tag {
+                r = r.header("if-none-match", t);
+            }
+            let r = r.send().await.unwrap();
+            let tag = r
+                .headers()
+                .get("etag")
+                .map(|v| v.to_str().unwrap().to_string());
+            (r.status(), tag)
+        }
+    };
+    let mut tags = Vec::new();
+    for view in ["history", "changes", "trend.svg?model=open"] {
+        let path = format!("/v1/participants/{id}/{view}");
+        let (status, tag) = get(path.clone(), None).await;
+        assert_eq!(status, StatusCode::OK, "{view}");
+        let tag = tag.expect("an ETag");
+        let (status, again) = get(path.clone(), Some(tag.clone())).await;
+        assert_eq!(status, StatusCode::NOT_MODIFIED, "{view}");
+        assert_eq!(again.as_deref(), Some(tag.as_str()));
+        tags.push((path, tag));
+    }
+    assert_ne!(tags[0].1, tags[1].1, "each view has its own tag");
+    // A second visit's fit changes every view.
+    let (_, m) = app.post(&url, &open_loop_visit("2026-02-02")).await;
+    app.wait_for_jobs(&job_ids(&m)).await;
+    for (path, old) in tags {
+        let (status, tag) = get(path.clone(), Some(old.clone())).await;
+        assert_eq!(status, StatusCode::OK, "{path}");
+        assert_ne!(tag.unwrap(), old, "{path}");
+    }
+    app.stop().await;
+}

@@ -51,9 +51,15 @@ async fn fit_plot(State(state): State<AppState>, Id(id): Id) -> Result<Response,
 /// first one with fits).
 async fn trend_plot(
     State(state): State<AppState>,
+    headers: HeaderMap,
+    uri: axum::http::Uri,
     Id(id): Id,
     QueryParams(q): QueryParams<SeriesQuery>,
 ) -> Result<Response, ApiError> {
+    let tag = match participant_tag(&state, &headers, &uri, "trend", id).await? {
+        Ok(tag) => tag,
+        Err(not_modified) => return Ok(not_modified),
+    };
     let q = SeriesQuery {
         model: q.model.or(Some(Circulation::Closed)),
         pressure_kind: q.pressure_kind,
@@ -64,7 +70,12 @@ async fn trend_plot(
             "fitted visit of this participant, model and pressure kind",
         ));
     };
-    svg(move || crate::analysis::plots::trend_plot(&first)).await
+    let mut response = svg(move || crate::analysis::plots::trend_plot(&first)).await?;
+    response.headers_mut().insert(
+        header::ETAG,
+        axum::http::HeaderValue::from_str(&tag).map_err(anyhow::Error::from)?,
+    );
+    Ok(response)
 }
 
 /// Queue the profile likelihoods of every free parameter of a fit (one job); a job
@@ -235,15 +246,39 @@ struct HistoryView {
     series: Vec<Series>,
 }
 
+/// The participant's version-based ETag for `view`, or the 304 that answers the request
+/// from it: one indexed read, before any view is built.
+async fn participant_tag(
+    state: &AppState,
+    headers: &HeaderMap,
+    uri: &axum::http::Uri,
+    view: &str,
+    id: i64,
+) -> Result<Result<String, Response>, ApiError> {
+    let version = store::participants::version(&state.pool, id)
+        .await?
+        .ok_or(ApiError::NotFound("participant"))?;
+    let tag = super::version_tag(view, id, version, uri.query().unwrap_or(""));
+    Ok(match super::not_modified(headers, &tag) {
+        Some(response) => Err(response),
+        None => Ok(tag),
+    })
+}
+
 async fn history(
     State(state): State<AppState>,
     headers: HeaderMap,
+    uri: axum::http::Uri,
     Id(id): Id,
     QueryParams(q): QueryParams<SeriesQuery>,
 ) -> Result<Response, ApiError> {
+    let tag = match participant_tag(&state, &headers, &uri, "history", id).await? {
+        Ok(tag) => tag,
+        Err(not_modified) => return Ok(not_modified),
+    };
     let series = series(&state, id, &q).await?;
-    Ok(with_etag(
-        &headers,
+    Ok(super::with_tag(
+        &tag,
         &HistoryView {
             participant_id: id,
             series,
@@ -260,12 +295,17 @@ struct ChangesView {
 async fn participant_changes(
     State(state): State<AppState>,
     headers: HeaderMap,
+    uri: axum::http::Uri,
     Id(id): Id,
     QueryParams(q): QueryParams<SeriesQuery>,
 ) -> Result<Response, ApiError> {
+    let tag = match participant_tag(&state, &headers, &uri, "changes", id).await? {
+        Ok(tag) => tag,
+        Err(not_modified) => return Ok(not_modified),
+    };
     let series = series(&state, id, &q).await?;
-    Ok(with_etag(
-        &headers,
+    Ok(super::with_tag(
+        &tag,
         &ChangesView {
             participant_id: id,
             series: series.iter().map(changes).collect(),

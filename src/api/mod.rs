@@ -297,14 +297,33 @@ pub fn with_etag<T: Serialize>(headers: &HeaderMap, value: &T) -> Response {
         Err(e) => return ApiError::Internal(e.into()).into_response(),
     };
     let tag = format!("\"{}\"", &hex::encode(Sha256::digest(&body))[..32]);
+    if let Some(not_modified) = not_modified(headers, &tag) {
+        return not_modified;
+    }
+    tagged(&tag, body)
+}
+
+/// The ETag of a view of a participant's data at `version` (`view` names the route,
+/// `query` its query string): known before the view is built.
+pub fn version_tag(view: &str, participant: i64, version: i64, query: &str) -> String {
+    let mut hash = Sha256::new();
+    hash.update(format!("{view}\n{participant}\n{version}\n{query}").as_bytes());
+    format!("\"v{}\"", &hex::encode(hash.finalize())[..32])
+}
+
+/// 304 when `If-None-Match` holds `tag` (or `*`).
+pub fn not_modified(headers: &HeaderMap, tag: &str) -> Option<Response> {
     let matches = headers
         .get(header::IF_NONE_MATCH)
         .and_then(|v| v.to_str().ok())
         .is_some_and(|v| v.split(',').any(|t| t.trim() == tag || t.trim() == "*"));
-    let etag = HeaderValue::from_str(&tag).expect("hex is a valid header value");
-    if matches {
-        return (StatusCode::NOT_MODIFIED, [(header::ETAG, etag)]).into_response();
-    }
+    let etag = HeaderValue::from_str(tag).expect("hex is a valid header value");
+    matches.then(|| (StatusCode::NOT_MODIFIED, [(header::ETAG, etag)]).into_response())
+}
+
+/// 200 with a JSON `body` and its ETag.
+fn tagged(tag: &str, body: Vec<u8>) -> Response {
+    let etag = HeaderValue::from_str(tag).expect("hex is a valid header value");
     (
         StatusCode::OK,
         [
@@ -317,6 +336,14 @@ pub fn with_etag<T: Serialize>(headers: &HeaderMap, value: &T) -> Response {
         body,
     )
         .into_response()
+}
+
+/// 200 with `value` as JSON under a precomputed ETag.
+pub fn with_tag<T: Serialize>(tag: &str, value: &T) -> Response {
+    match serde_json::to_vec(value) {
+        Ok(body) => tagged(tag, body),
+        Err(e) => ApiError::Internal(e.into()).into_response(),
+    }
 }
 
 /// Every route of the router, as (method, path) — kept in step with `openapi.yaml` by a

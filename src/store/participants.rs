@@ -65,6 +65,15 @@ pub async fn insert(
     Ok(row)
 }
 
+/// The version of a participant's data (raised by triggers on every change to it, its
+/// measurements and their fits); `None` if there is no such participant.
+pub async fn version(pool: &SqlitePool, id: i64) -> sqlx::Result<Option<i64>> {
+    sqlx::query_scalar("SELECT version FROM participants WHERE id = ?")
+        .bind(id)
+        .fetch_optional(pool)
+        .await
+}
+
 /// One participant.
 pub async fn get(pool: &SqlitePool, id: i64) -> sqlx::Result<Option<Participant>> {
     sqlx::query_as("SELECT * FROM participants WHERE id = ?")
