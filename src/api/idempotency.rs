@@ -63,6 +63,14 @@ pub async fn earlier(pool: &SqlitePool, claim: &Claim) -> Result<Option<String>,
     }
 }
 
+/// Mark the answer to a retried request.
+pub fn mark_replayed(response: &mut axum::response::Response) {
+    response.headers_mut().insert(
+        "idempotent-replayed",
+        axum::http::HeaderValue::from_static("true"),
+    );
+}
+
 /// The id at the end of a stored resource path such as `/v1/measurements/7`.
 pub fn resource_id(resource: &str) -> Result<i64, ApiError> {
     resource

@@ -589,10 +589,7 @@ async fn existing(state: &AppState, resource: &str) -> Result<Response, ApiError
         Json(view(row, jobs)?),
     )
         .into_response();
-    response.headers_mut().insert(
-        "idempotent-replayed",
-        axum::http::HeaderValue::from_static("true"),
-    );
+    super::idempotency::mark_replayed(&mut response);
     Ok(response)
 }
 

@@ -132,10 +132,7 @@ fn created(p: store::participants::Participant, replayed: bool) -> Response {
     let mut response =
         (StatusCode::CREATED, [(header::LOCATION, location)], Json(p)).into_response();
     if replayed {
-        response.headers_mut().insert(
-            "idempotent-replayed",
-            axum::http::HeaderValue::from_static("true"),
-        );
+        super::idempotency::mark_replayed(&mut response);
     }
     response
 }

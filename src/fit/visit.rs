@@ -5,6 +5,7 @@ use super::cost::residuals;
 use super::estimate::{
     Estimate, EstimateError, EstimationOptions, StartFit, estimate_with_progress, fit_from,
 };
+use super::problem::FitSpec;
 use super::setup::{CuffErrors, Measurement, MeasurementError};
 use super::uncertainty::{LocalUncertainty, NoiseModel, UncertaintyError, local_uncertainty};
 use crate::model::{Circulation, ParamName, Simulation, simulate};
@@ -142,14 +143,12 @@ pub struct AlignmentChange {
     pub flow_later_pct: f64,
 }
 
-/// The measurement with its flow cycle rotated by `k` samples (positive: later).
-fn shifted_flow(m: &Measurement, k: isize) -> Measurement {
-    let n = m.flow.len() as isize;
-    let mut shifted = m.clone();
-    shifted.flow = (0..n)
-        .map(|i| m.flow[(i - k).rem_euclid(n) as usize])
-        .collect();
-    shifted
+/// The flow cycle rotated by `k` samples (positive: later).
+fn shifted_flow(flow: &[f64], k: isize) -> Vec<f64> {
+    let n = flow.len() as isize;
+    (0..n)
+        .map(|i| flow[(i - k).rem_euclid(n) as usize])
+        .collect()
 }
 
 /// Why a visit could not be fitted.
@@ -199,7 +198,7 @@ pub fn fit_visit_with_progress(
     let x = spec.vector_of(&estimate.params);
     let cuff = measurement.cuff_sd.unwrap_or(CuffErrors::DEFAULT);
     let uncertainty = local_uncertainty(&spec, samples, &x, &NoiseModel::Cuff(cuff))?;
-    let alignment = alignment_sensitivity(measurement, circulation, &x, opts)?;
+    let alignment = alignment_sensitivity(measurement, &spec, &x, opts);
     let convergence = FitConvergence::of(&estimate, cost);
     let bsa = measurement.bsa();
     let bsa_indexed = circulation
@@ -221,26 +220,27 @@ pub fn fit_visit_with_progress(
     })
 }
 
-/// Refit `measurement` from `x` with the flow shifted by ± the alignment shift.
+/// Refit `spec` (the fit of `measurement`) from `x` with the flow shifted by ± the
+/// alignment shift.
 fn alignment_sensitivity(
     measurement: &Measurement,
-    circulation: Circulation,
+    spec: &FitSpec,
     x: &[f64],
     opts: &EstimationOptions,
-) -> Result<AlignmentSensitivity, VisitError> {
+) -> AlignmentSensitivity {
     let n = measurement.flow.len();
     let dt = measurement.period / n as f64;
     let k = ((MIN_ALIGNMENT_SHIFT / dt - 1e-9).ceil() as usize).max(1);
     let mut refits = Vec::with_capacity(2);
     for sign in [-1isize, 1] {
-        let shifted = shifted_flow(measurement, sign * k as isize);
-        let spec = shifted.paper2_spec(circulation)?;
-        let (fit, _) = fit_from(&spec, n, x, &opts.trf, opts.jacobian, 0);
+        // Only the flow target changes: the box and fixed values stay the visit's.
+        let mut shifted = spec.clone();
+        shifted.target.q_ao = Some(shifted_flow(&measurement.flow, sign * k as isize));
+        let (fit, _) = fit_from(&shifted, n, x, &opts.trf, opts.jacobian, 0);
         refits.push(fit);
     }
-    let spec = measurement.paper2_spec(circulation)?;
     let pct = |v: f64, j: usize| 100.0 * (v - x[j]) / x[j];
-    Ok(AlignmentSensitivity {
+    AlignmentSensitivity {
         shift_s: k as f64 * dt,
         shift_samples: k,
         parameters: spec
@@ -256,5 +256,5 @@ fn alignment_sensitivity(
         converged: refits
             .iter()
             .all(|f| f.termination.is_some_and(|t| t.converged())),
-    })
+    }
 }

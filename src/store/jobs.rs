@@ -163,10 +163,7 @@ pub async fn enqueue_profile(
     if let Some(job) = existing {
         return Ok(Some((job, false)));
     }
-    let queued: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM jobs WHERE state = 'queued'")
-        .fetch_one(&mut *tx)
-        .await?;
-    if queued >= queue_limit {
+    if queued(&mut *tx).await? >= queue_limit {
         return Ok(None);
     }
     let job: Job = sqlx::query_as(concat!(
@@ -302,10 +299,11 @@ pub async fn release(pool: &SqlitePool, id: i64, worker: &str) -> sqlx::Result<(
     Ok(())
 }
 
-/// Number of queued jobs.
-pub async fn queued(pool: &SqlitePool) -> sqlx::Result<i64> {
+/// Number of queued jobs, on the pool or inside a transaction (where enqueueing checks
+/// the queue bound).
+pub async fn queued<'e>(db: impl sqlx::SqliteExecutor<'e>) -> sqlx::Result<i64> {
     sqlx::query_scalar("SELECT COUNT(*) FROM jobs WHERE state = 'queued'")
-        .fetch_one(pool)
+        .fetch_one(db)
         .await
 }
 

@@ -57,10 +57,7 @@ pub async fn insert_with_jobs(
     claim: Option<&super::idempotency::Claim>,
 ) -> sqlx::Result<Option<(MeasurementRow, Vec<i64>)>> {
     let mut tx = pool.begin_with("BEGIN IMMEDIATE").await?;
-    let queued: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM jobs WHERE state = 'queued'")
-        .fetch_one(&mut *tx)
-        .await?;
-    if queued + m.models.len() as i64 > queue_limit {
+    if super::jobs::queued(&mut *tx).await? + m.models.len() as i64 > queue_limit {
         return Ok(None);
     }
     let row: MeasurementRow = sqlx::query_as(
