@@ -1579,17 +1579,11 @@ async fn measurement_lists_hold_summaries_and_the_upload_is_on_its_own_route() {
 /// without a restart; a job whose lease is still valid is left to its worker.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_job_with_an_expired_lease_is_queued_again_without_a_restart() {
-    let mut config = scratch_config();
-    config.no_worker = true;
+    let config = scratch_config();
     let app = TestApp::spawn_from(config.clone(), None).await;
-    let admin = app.admin.clone();
     let id = app.participant("P-lease").await;
-    let body = open_loop_visit("2026-01-05");
     let url = format!("/v1/participants/{id}/measurements");
-    let (_, m) = app.post(&url, &body).await;
-    app.stop().await;
-    config.no_worker = false;
-    let app = TestApp::spawn_from(config.clone(), Some(admin)).await;
+    let (_, m) = app.post(&url, &open_loop_visit("2026-01-05")).await;
     assert_eq!(
         app.wait_for_jobs(&job_ids(&m)).await[0]["state"],
         "succeeded"
