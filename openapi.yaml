@@ -30,12 +30,13 @@ components:
       name: id
       in: path
       required: true
-      schema: {type: integer}
+      description: A positive integer; anything else names no resource (404).
+      schema: {type: integer, minimum: 1, maximum: 9223372036854775807}
     After:
       name: after
       in: query
       description: Last id of the previous page.
-      schema: {type: integer}
+      schema: {type: integer, minimum: 0, maximum: 9223372036854775807}
     Limit:
       name: limit
       in: query
@@ -44,7 +45,7 @@ components:
       name: updated_since
       in: query
       description: RFC 3339 UTC time, e.g. 2026-01-31T12:00:00Z.
-      schema: {type: string}
+      schema: {type: string, pattern: '^[0-9]{4}-(0[1-9]|1[0-2])-(0[1-9]|[12][0-9]|3[01])T([01][0-9]|2[0-3]):[0-5][0-9]:[0-5][0-9](\.[0-9]+)?Z$'}
     IdempotencyKey:
       name: Idempotency-Key
       in: header
@@ -55,7 +56,7 @@ components:
         `Idempotent-Replayed: true`) and stores nothing new, also after a crash (the key
         is recorded in the creating transaction); the same key with another request
         gets 422.
-      schema: {type: string, minLength: 1, maxLength: 255}
+      schema: {type: string, pattern: '^[!-~]{1,255}$'}
     IfNoneMatch:
       name: If-None-Match
       in: header
@@ -76,6 +77,55 @@ components:
           schema: {$ref: '#/components/schemas/Problem'}
     NotModified:
       description: The resource matches If-None-Match.
+    BadRequest:
+      description: The body is not JSON, or not sent as `application/json`.
+      content:
+        application/problem+json:
+          schema: {$ref: '#/components/schemas/Problem'}
+    Unauthorized:
+      description: No API key, an unknown one, or a revoked one.
+      content:
+        application/problem+json:
+          schema: {$ref: '#/components/schemas/Problem'}
+    Forbidden:
+      description: "The key's role is below the route's: read for GET, write for other methods, admin for /v1/keys."
+      content:
+        application/problem+json:
+          schema: {$ref: '#/components/schemas/Problem'}
+    NotFound:
+      description: No such resource (an id that is not a number names none).
+      content:
+        application/problem+json:
+          schema: {$ref: '#/components/schemas/Problem'}
+    Conflict:
+      description: A unique value is taken, or the change is not allowed.
+      content:
+        application/problem+json:
+          schema: {$ref: '#/components/schemas/Problem'}
+    PayloadTooLarge:
+      description: The body exceeds `--body-limit` (default 8 MiB).
+      content:
+        application/problem+json:
+          schema: {$ref: '#/components/schemas/Problem'}
+    Unprocessable:
+      description: Invalid fields or an unknown query parameter, each named in `errors`; nothing was stored.
+      content:
+        application/problem+json:
+          schema: {$ref: '#/components/schemas/Problem'}
+    TooManyRequests:
+      description: The key sent writes faster than `--write-rate`; nothing was stored. Retry after Retry-After seconds.
+      headers:
+        Retry-After: {schema: {type: integer, minimum: 1}}
+      content:
+        application/problem+json:
+          schema: {$ref: '#/components/schemas/Problem'}
+    QueueFull:
+      description: The job queue is full; nothing was stored. Retry after Retry-After seconds.
+      headers:
+        Retry-After: {schema: {type: integer, minimum: 1}}
+      content:
+        application/problem+json:
+          schema: {$ref: '#/components/schemas/Problem'}
   schemas:
     Problem:
       type: object
@@ -93,34 +143,44 @@ components:
             properties:
               field: {type: string, description: 'JSON path, e.g. pressure.samples[3]'}
               message: {type: string}
+    ExternalId: {type: string, minLength: 1, maxLength: 100, pattern: '\S', description: 'Unique; not only white space.'}
+    Sex: {type: string, enum: [female, male, other]}
+    BirthYear: {type: integer, minimum: 1900, maximum: 2100}
+    HeightCm: {type: number, minimum: 50, maximum: 250, description: cm}
+    Cohort: {type: [string, 'null'], maxLength: 100, description: 'A tag for cohort statistics; null for none.'}
     ParticipantInput:
       type: object
       additionalProperties: false
       required: [external_id, sex, birth_year, height_cm]
       properties:
-        external_id: {type: string, minLength: 1, maxLength: 100, description: Unique.}
-        sex: {type: string, enum: [female, male, other]}
-        birth_year: {type: integer, minimum: 1900, maximum: 2100}
-        height_cm: {type: number, minimum: 50, maximum: 250}
-        cohort: {type: [string, 'null'], maxLength: 100}
+        external_id: {$ref: '#/components/schemas/ExternalId'}
+        sex: {$ref: '#/components/schemas/Sex'}
+        birth_year: {$ref: '#/components/schemas/BirthYear'}
+        height_cm: {$ref: '#/components/schemas/HeightCm'}
+        cohort: {$ref: '#/components/schemas/Cohort'}
     ParticipantPatch:
       type: object
       additionalProperties: false
+      description: The fields to change; `cohort` null clears it.
       properties:
-        external_id: {type: string}
-        sex: {type: string, enum: [female, male, other]}
-        birth_year: {type: integer}
-        height_cm: {type: number}
-        cohort: {type: [string, 'null']}
+        external_id: {$ref: '#/components/schemas/ExternalId'}
+        sex: {$ref: '#/components/schemas/Sex'}
+        birth_year: {$ref: '#/components/schemas/BirthYear'}
+        height_cm: {$ref: '#/components/schemas/HeightCm'}
+        cohort: {$ref: '#/components/schemas/Cohort'}
     Participant:
-      allOf:
-        - $ref: '#/components/schemas/ParticipantInput'
-        - type: object
-          required: [id, created_at, updated_at]
-          properties:
-            id: {type: integer}
-            created_at: {type: string}
-            updated_at: {type: string}
+      type: object
+      additionalProperties: false
+      required: [id, external_id, sex, birth_year, height_cm, cohort, created_at, updated_at]
+      properties:
+        id: {type: integer}
+        external_id: {$ref: '#/components/schemas/ExternalId'}
+        sex: {$ref: '#/components/schemas/Sex'}
+        birth_year: {$ref: '#/components/schemas/BirthYear'}
+        height_cm: {$ref: '#/components/schemas/HeightCm'}
+        cohort: {$ref: '#/components/schemas/Cohort'}
+        created_at: {type: string, format: date-time}
+        updated_at: {type: string, format: date-time}
     Signal:
       type: object
       additionalProperties: false
@@ -131,10 +191,28 @@ components:
         times of the same length; at most 5 000 samples per second and 600 s of
         recording. Larger signals are refused with 422 naming the field. Recordings are
         parsed and preprocessed off the request threads, within 20 s.
+        Give exactly one of `sampling_rate_hz` and `times_s`. Without `preprocessing` the
+        signal is one cycle of 0.25 to 3 s.
+      oneOf:
+        - required: [sampling_rate_hz]
+        - required: [times_s]
       properties:
         samples: {type: array, items: {type: number}, minItems: 20, maxItems: 120000}
         sampling_rate_hz: {type: number, exclusiveMinimum: 0, maximum: 5000}
-        times_s: {type: array, items: {type: number}, maxItems: 120000}
+        times_s: {type: array, items: {type: number}, minItems: 20, maxItems: 120000, description: 's, strictly increasing, one per sample.'}
+    PressureSignal:
+      type: object
+      additionalProperties: false
+      required: [kind, samples]
+      description: A Signal of pressure, with the kind of waveform.
+      oneOf:
+        - required: [sampling_rate_hz]
+        - required: [times_s]
+      properties:
+        kind: {type: string, enum: [carotid, finger, aortic]}
+        samples: {type: array, items: {type: number}, minItems: 20, maxItems: 120000}
+        sampling_rate_hz: {type: number, exclusiveMinimum: 0, maximum: 5000}
+        times_s: {type: array, items: {type: number}, minItems: 20, maxItems: 120000}
     MeasurementInput:
       type: object
       additionalProperties: false
@@ -147,13 +225,13 @@ components:
         transaction: concurrent uploads never queue more than the limit.
       properties:
         measured_on: {type: string, format: date}
-        day_label: {type: string, maxLength: 100}
+        day_label: {type: string, minLength: 1, maxLength: 100}
         weight_kg: {type: number, minimum: 2, maximum: 400}
         height_cm: {type: number, minimum: 50, maximum: 250, description: If changed since registration.}
         sbp: {type: number, minimum: 40, maximum: 300, description: 'Brachial systolic, mmHg; must exceed dbp.'}
         dbp: {type: number, minimum: 20, maximum: 200}
         bp_source: {type: string, enum: [abpm_awake, office]}
-        sv: {type: number, exclusiveMinimum: 0, maximum: 300, description: Stroke volume, mL.}
+        sv: {type: number, minimum: 1, maximum: 300, description: 'Stroke volume, mL.'}
         sv_source: {type: string, enum: ['4d', lvot]}
         sbp_sd:
           type: number
@@ -168,14 +246,8 @@ components:
         sv_sd: {type: number, minimum: 0, maximum: 100, description: 'Of sv, mL. Defaults: 5 % of sv (4d) or 10 % (lvot).'}
         heart_rate: {type: number, minimum: 20, maximum: 250}
         vo2max: {type: number, minimum: 5, maximum: 100}
-        esv: {type: number, minimum: 1, maximum: 500, description: End-systolic volume, mL (for the conventional E_max).}
-        pressure:
-          allOf:
-            - $ref: '#/components/schemas/Signal'
-            - type: object
-              required: [kind]
-              properties:
-                kind: {type: string, enum: [carotid, finger, aortic]}
+        esv: {type: number, minimum: 1, maximum: 500, description: 'End-systolic volume, mL (for the conventional E_max).'}
+        pressure: {$ref: '#/components/schemas/PressureSignal'}
         flow: {$ref: '#/components/schemas/Signal'}
         models:
           type: array
@@ -205,8 +277,8 @@ components:
         day_label: {type: [string, 'null']}
         pressure_kind: {type: string}
         input: {$ref: '#/components/schemas/MeasurementInput'}
-        period: {type: number, description: Heart period used, s.}
-        bsa: {type: number, description: Body surface area used, m².}
+        period: {type: number, description: 'Heart period used, s.'}
+        bsa: {type: number, description: 'Body surface area used, m².'}
         preprocessing:
           type: object
           description: |
@@ -464,8 +536,27 @@ components:
         role: {type: string, enum: [read, write, admin]}
         label: {type: [string, 'null']}
         created_at: {type: string}
-        last_used_at: {type: [string, 'null'], description: Last authenticated request, to the minute.}
+        last_used_at: {type: [string, 'null'], description: 'Last authenticated request, to the minute.'}
         revoked_at: {type: [string, 'null'], description: A revoked key gets 401 from its next request on.}
+    SimulationParams:
+      type: object
+      additionalProperties: false
+      required: [c_ao, e_max, e_min, r_mv, r_sys, period, t_peak, z_ao]
+      description: |
+        The parameters POST /v1/simulate accepts: paper 2's box for an adult (Table 6),
+        widened to round numbers. c_sv and v_tot are needed by the closed loop only.
+        e_min < e_max and t_peak < period.
+      properties:
+        c_ao: {type: number, minimum: 0.1, maximum: 3, description: mL/mmHg}
+        c_sv: {type: number, minimum: 1, maximum: 90, description: mL/mmHg}
+        e_max: {type: number, minimum: 0.5, maximum: 10, description: mmHg/mL}
+        e_min: {type: number, minimum: 0.01, maximum: 0.2, description: mmHg/mL}
+        r_mv: {type: number, minimum: 0.001, maximum: 0.1, description: mmHg·s/mL}
+        r_sys: {type: number, minimum: 0.3, maximum: 3, description: mmHg·s/mL}
+        period: {type: number, minimum: 0.3, maximum: 2, description: s}
+        t_peak: {type: number, minimum: 0.1, maximum: 0.5, description: s}
+        v_tot: {type: number, minimum: 150, maximum: 1500, description: mL}
+        z_ao: {type: number, minimum: 0.001, maximum: 0.2, description: mmHg·s/mL}
     Simulation:
       type: object
       description: One periodic cycle at the sample times with clinical indices.
@@ -515,8 +606,9 @@ paths:
                 properties:
                   items: {type: array, items: {$ref: '#/components/schemas/Participant'}}
                   next_after: {type: integer}
-        '401': {$ref: '#/components/responses/Problem'}
-        '422': {$ref: '#/components/responses/Problem'}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '403': {$ref: '#/components/responses/Forbidden'}
+        '422': {$ref: '#/components/responses/Unprocessable'}
     post:
       summary: Create a participant.
       parameters:
@@ -532,11 +624,13 @@ paths:
           content:
             application/json:
               schema: {$ref: '#/components/schemas/Participant'}
-        '400': {$ref: '#/components/responses/Problem'}
-        '401': {$ref: '#/components/responses/Problem'}
-        '403': {$ref: '#/components/responses/Problem'}
-        '409': {$ref: '#/components/responses/Problem'}
-        '422': {$ref: '#/components/responses/Problem'}
+        '400': {$ref: '#/components/responses/BadRequest'}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '403': {$ref: '#/components/responses/Forbidden'}
+        '409': {$ref: '#/components/responses/Conflict'}
+        '413': {$ref: '#/components/responses/PayloadTooLarge'}
+        '422': {$ref: '#/components/responses/Unprocessable'}
+        '429': {$ref: '#/components/responses/TooManyRequests'}
   /v1/participants/{id}:
     parameters:
       - $ref: '#/components/parameters/Id'
@@ -551,7 +645,9 @@ paths:
             application/json:
               schema: {$ref: '#/components/schemas/Participant'}
         '304': {$ref: '#/components/responses/NotModified'}
-        '404': {$ref: '#/components/responses/Problem'}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '403': {$ref: '#/components/responses/Forbidden'}
+        '404': {$ref: '#/components/responses/NotFound'}
     patch:
       summary: Change some fields.
       requestBody:
@@ -565,14 +661,22 @@ paths:
           content:
             application/json:
               schema: {$ref: '#/components/schemas/Participant'}
-        '404': {$ref: '#/components/responses/Problem'}
-        '409': {$ref: '#/components/responses/Problem'}
-        '422': {$ref: '#/components/responses/Problem'}
+        '400': {$ref: '#/components/responses/BadRequest'}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '403': {$ref: '#/components/responses/Forbidden'}
+        '404': {$ref: '#/components/responses/NotFound'}
+        '409': {$ref: '#/components/responses/Conflict'}
+        '413': {$ref: '#/components/responses/PayloadTooLarge'}
+        '422': {$ref: '#/components/responses/Unprocessable'}
+        '429': {$ref: '#/components/responses/TooManyRequests'}
     delete:
       summary: Delete the participant with every visit, job and fit.
       responses:
         '204': {description: Deleted.}
-        '404': {$ref: '#/components/responses/Problem'}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '403': {$ref: '#/components/responses/Forbidden'}
+        '404': {$ref: '#/components/responses/NotFound'}
+        '429': {$ref: '#/components/responses/TooManyRequests'}
   /v1/participants/{id}/measurements:
     parameters:
       - $ref: '#/components/parameters/Id'
@@ -592,7 +696,10 @@ paths:
                 properties:
                   items: {type: array, items: {$ref: '#/components/schemas/MeasurementSummary'}}
                   next_after: {type: integer}
-        '404': {$ref: '#/components/responses/Problem'}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '403': {$ref: '#/components/responses/Forbidden'}
+        '404': {$ref: '#/components/responses/NotFound'}
+        '422': {$ref: '#/components/responses/Unprocessable'}
     post:
       summary: Upload one visit and queue its fits.
       parameters:
@@ -610,9 +717,10 @@ paths:
           multipart/form-data:
             schema:
               type: object
+              additionalProperties: false
               required: [metadata, pressure, flow]
               properties:
-                metadata: {type: string, description: JSON object; the MeasurementInput fields without the signals, plus pressure_kind.}
+                metadata: {type: string, description: 'JSON object: the MeasurementInput fields without the signals, plus pressure_kind.'}
                 pressure: {type: string, format: binary, description: CSV recording.}
                 flow: {type: string, format: binary, description: CSV recording.}
       responses:
@@ -621,15 +729,14 @@ paths:
           content:
             application/json:
               schema: {$ref: '#/components/schemas/Measurement'}
-        '400': {$ref: '#/components/responses/Problem'}
-        '404': {$ref: '#/components/responses/Problem'}
-        '413': {$ref: '#/components/responses/Problem'}
-        '422': {$ref: '#/components/responses/Problem'}
-        '503':
-          description: The queue is full (Retry-After); nothing stored.
-          content:
-            application/problem+json:
-              schema: {$ref: '#/components/schemas/Problem'}
+        '400': {$ref: '#/components/responses/BadRequest'}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '403': {$ref: '#/components/responses/Forbidden'}
+        '404': {$ref: '#/components/responses/NotFound'}
+        '413': {$ref: '#/components/responses/PayloadTooLarge'}
+        '422': {$ref: '#/components/responses/Unprocessable'}
+        '429': {$ref: '#/components/responses/TooManyRequests'}
+        '503': {$ref: '#/components/responses/QueueFull'}
   /v1/participants/{id}/history:
     parameters:
       - $ref: '#/components/parameters/Id'
@@ -647,7 +754,10 @@ paths:
       responses:
         '200': {description: 'Series of visits with estimates, BSA-indexed estimates, per parameter the uncertainty (se, 95 % interval, bound hit, identifiability), whether the fit converged, the optimiser agreement and conventional estimates.'}
         '304': {$ref: '#/components/responses/NotModified'}
-        '404': {$ref: '#/components/responses/Problem'}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '403': {$ref: '#/components/responses/Forbidden'}
+        '404': {$ref: '#/components/responses/NotFound'}
+        '422': {$ref: '#/components/responses/Unprocessable'}
   /v1/participants/{id}/changes:
     parameters:
       - $ref: '#/components/parameters/Id'
@@ -669,7 +779,10 @@ paths:
       responses:
         '200': {description: Changes per series.}
         '304': {$ref: '#/components/responses/NotModified'}
-        '404': {$ref: '#/components/responses/Problem'}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '403': {$ref: '#/components/responses/Forbidden'}
+        '404': {$ref: '#/components/responses/NotFound'}
+        '422': {$ref: '#/components/responses/Unprocessable'}
   /v1/measurements/{id}:
     parameters:
       - $ref: '#/components/parameters/Id'
@@ -684,7 +797,9 @@ paths:
             application/json:
               schema: {$ref: '#/components/schemas/Measurement'}
         '304': {$ref: '#/components/responses/NotModified'}
-        '404': {$ref: '#/components/responses/Problem'}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '403': {$ref: '#/components/responses/Forbidden'}
+        '404': {$ref: '#/components/responses/NotFound'}
   /v1/jobs:
     get:
       summary: List jobs.
@@ -693,7 +808,7 @@ paths:
         - $ref: '#/components/parameters/Limit'
         - $ref: '#/components/parameters/UpdatedSince'
         - {name: state, in: query, schema: {type: string, enum: [queued, running, succeeded, failed, cancelled]}}
-        - {name: measurement_id, in: query, schema: {type: integer}}
+        - {name: measurement_id, in: query, schema: {type: integer, minimum: 1, maximum: 9223372036854775807}}
       responses:
         '200':
           description: A page.
@@ -704,7 +819,9 @@ paths:
                 properties:
                   items: {type: array, items: {$ref: '#/components/schemas/Job'}}
                   next_after: {type: integer}
-        '422': {$ref: '#/components/responses/Problem'}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '403': {$ref: '#/components/responses/Forbidden'}
+        '422': {$ref: '#/components/responses/Unprocessable'}
   /v1/jobs/{id}:
     parameters:
       - $ref: '#/components/parameters/Id'
@@ -719,7 +836,9 @@ paths:
             application/json:
               schema: {$ref: '#/components/schemas/Job'}
         '304': {$ref: '#/components/responses/NotModified'}
-        '404': {$ref: '#/components/responses/Problem'}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '403': {$ref: '#/components/responses/Forbidden'}
+        '404': {$ref: '#/components/responses/NotFound'}
     delete:
       summary: Cancel a queued or running job (a finished one is returned unchanged).
       responses:
@@ -728,7 +847,10 @@ paths:
           content:
             application/json:
               schema: {$ref: '#/components/schemas/Job'}
-        '404': {$ref: '#/components/responses/Problem'}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '403': {$ref: '#/components/responses/Forbidden'}
+        '404': {$ref: '#/components/responses/NotFound'}
+        '429': {$ref: '#/components/responses/TooManyRequests'}
   /v1/fits/{id}:
     parameters:
       - $ref: '#/components/parameters/Id'
@@ -743,7 +865,9 @@ paths:
             application/json:
               schema: {$ref: '#/components/schemas/Fit'}
         '304': {$ref: '#/components/responses/NotModified'}
-        '404': {$ref: '#/components/responses/Problem'}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '403': {$ref: '#/components/responses/Forbidden'}
+        '404': {$ref: '#/components/responses/NotFound'}
   /v1/fits/{id}/plot.svg:
     parameters:
       - $ref: '#/components/parameters/Id'
@@ -754,7 +878,9 @@ paths:
           description: The picture.
           content:
             image/svg+xml: {}
-        '404': {$ref: '#/components/responses/Problem'}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '403': {$ref: '#/components/responses/Forbidden'}
+        '404': {$ref: '#/components/responses/NotFound'}
   /v1/fits/{id}/profiles:
     parameters:
       - $ref: '#/components/parameters/Id'
@@ -771,8 +897,11 @@ paths:
           content:
             application/json:
               schema: {$ref: '#/components/schemas/Job'}
-        '404': {$ref: '#/components/responses/Problem'}
-        '503': {$ref: '#/components/responses/Problem'}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '403': {$ref: '#/components/responses/Forbidden'}
+        '404': {$ref: '#/components/responses/NotFound'}
+        '429': {$ref: '#/components/responses/TooManyRequests'}
+        '503': {$ref: '#/components/responses/QueueFull'}
     get:
       summary: The newest profiles of a fit.
       parameters:
@@ -784,7 +913,9 @@ paths:
             application/json:
               schema: {$ref: '#/components/schemas/Profiles'}
         '304': {$ref: '#/components/responses/NotModified'}
-        '404': {$ref: '#/components/responses/Problem'}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '403': {$ref: '#/components/responses/Forbidden'}
+        '404': {$ref: '#/components/responses/NotFound'}
   /v1/fits/{id}/profiles.svg:
     parameters:
       - $ref: '#/components/parameters/Id'
@@ -795,7 +926,9 @@ paths:
           description: The picture.
           content:
             image/svg+xml: {}
-        '404': {$ref: '#/components/responses/Problem'}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '403': {$ref: '#/components/responses/Forbidden'}
+        '404': {$ref: '#/components/responses/NotFound'}
   /v1/participants/{id}/trend.svg:
     parameters:
       - $ref: '#/components/parameters/Id'
@@ -809,10 +942,18 @@ paths:
           description: The picture (closed loop and the first pressure kind unless asked otherwise).
           content:
             image/svg+xml: {}
-        '404': {$ref: '#/components/responses/Problem'}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '403': {$ref: '#/components/responses/Forbidden'}
+        '404': {$ref: '#/components/responses/NotFound'}
+        '422': {$ref: '#/components/responses/Unprocessable'}
   /v1/simulate:
     post:
       summary: Simulate one periodic cycle synchronously (2–10000 points).
+      description: |
+        Parameters outside the box of SimulationParams get 422 naming the field, as do
+        E_min ≥ E_max and t_peak ≥ period. A set inside it without a periodic steady
+        state or without ejection (a weak ventricle against a high resistance, a period
+        too short to relax: about 2 % of uniform draws) gets 422 with the physical reason.
       requestBody:
         required: true
         content:
@@ -823,16 +964,24 @@ paths:
               required: [model, params]
               properties:
                 model: {type: string, enum: [open, closed]}
-                params: {$ref: '#/components/schemas/Params'}
+                params: {$ref: '#/components/schemas/SimulationParams'}
                 points: {type: integer, minimum: 2, maximum: 10000, default: 100}
                 from_valve_opening: {type: boolean, default: false}
+              oneOf:
+                - properties: {model: {const: open}}
+                - properties: {model: {const: closed}, params: {required: [c_sv, v_tot]}}
       responses:
         '200':
           description: The simulated cycle.
           content:
             application/json:
               schema: {$ref: '#/components/schemas/Simulation'}
-        '422': {$ref: '#/components/responses/Problem'}
+        '400': {$ref: '#/components/responses/BadRequest'}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '403': {$ref: '#/components/responses/Forbidden'}
+        '413': {$ref: '#/components/responses/PayloadTooLarge'}
+        '422': {$ref: '#/components/responses/Unprocessable'}
+        '429': {$ref: '#/components/responses/TooManyRequests'}
   /v1/keys:
     get:
       summary: Every API key (admin only).
@@ -845,8 +994,8 @@ paths:
                 type: object
                 properties:
                   items: {type: array, items: {$ref: '#/components/schemas/Key'}}
-        '401': {$ref: '#/components/responses/Problem'}
-        '403': {$ref: '#/components/responses/Problem'}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '403': {$ref: '#/components/responses/Forbidden'}
     post:
       summary: Create a key (admin only); its token is in this response only.
       requestBody:
@@ -859,7 +1008,7 @@ paths:
               required: [role]
               properties:
                 role: {type: string, enum: [read, write, admin]}
-                label: {type: string, maxLength: 200}
+                label: {type: [string, 'null'], maxLength: 200}
       responses:
         '201':
           description: The key with its `token` (only the token's SHA-256 hash is stored).
@@ -871,10 +1020,12 @@ paths:
                   - type: object
                     properties:
                       token: {type: string}
-        '400': {$ref: '#/components/responses/Problem'}
-        '401': {$ref: '#/components/responses/Problem'}
-        '403': {$ref: '#/components/responses/Problem'}
-        '422': {$ref: '#/components/responses/Problem'}
+        '400': {$ref: '#/components/responses/BadRequest'}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '403': {$ref: '#/components/responses/Forbidden'}
+        '413': {$ref: '#/components/responses/PayloadTooLarge'}
+        '422': {$ref: '#/components/responses/Unprocessable'}
+        '429': {$ref: '#/components/responses/TooManyRequests'}
   /v1/keys/{id}:
     parameters:
       - $ref: '#/components/parameters/Id'
@@ -887,7 +1038,8 @@ paths:
           content:
             application/json:
               schema: {$ref: '#/components/schemas/Key'}
-        '401': {$ref: '#/components/responses/Problem'}
-        '403': {$ref: '#/components/responses/Problem'}
-        '404': {$ref: '#/components/responses/Problem'}
-        '409': {$ref: '#/components/responses/Problem'}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '403': {$ref: '#/components/responses/Forbidden'}
+        '404': {$ref: '#/components/responses/NotFound'}
+        '409': {$ref: '#/components/responses/Conflict'}
+        '429': {$ref: '#/components/responses/TooManyRequests'}

@@ -1785,3 +1785,88 @@ async fn tracking_views_answer_304_until_the_participants_data_change() {
     }
     app.stop().await;
 }
+
+/// The request rules openapi.yaml states are the ones the server enforces (the contract
+/// check fuzzes them; these are the cases it found).
+#[tokio::test]
+async fn requests_are_judged_by_the_rules_openapi_states() {
+    let app = TestApp::spawn_configured(8 * 1024 * 1024, 1000, true).await;
+    // JSON Schema calls 1968.0 an integer.
+    let (status, p) = app
+        .post(
+            "/v1/participants",
+            &json!({"external_id": "R-1", "sex": "male", "birth_year": 1968.0, "height_cm": 180}),
+        )
+        .await;
+    assert_eq!(status, StatusCode::CREATED, "{p}");
+    assert_eq!(p["birth_year"], 1968);
+    let (status, _) = app
+        .post(
+            "/v1/participants",
+            &json!({"external_id": "R-2", "sex": "male", "birth_year": 1968.5, "height_cm": 180}),
+        )
+        .await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY);
+    // A patch may leave a field out but not send it as null (only cohort clears).
+    let patch = |body: Value| {
+        app.client
+            .patch(format!("{}/v1/participants/{}", app.base, p["id"]))
+            .bearer_auth(&app.admin)
+            .json(&body)
+            .send()
+    };
+    let r = patch(json!({"height_cm": null})).await.unwrap();
+    assert_eq!(r.status(), StatusCode::UNPROCESSABLE_ENTITY);
+    let r = patch(json!({"cohort": null, "birth_year": 1970.0}))
+        .await
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::OK);
+    // Cursors and times as documented.
+    for query in [
+        "after=-1",
+        "updated_since=2026-13-01T00:00:00Z",
+        "updated_since=2026-01-01T00:00:00ZZ",
+        "updated_since=",
+    ] {
+        let (status, body) = app.get(&format!("/v1/participants?{query}")).await;
+        assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{query}: {body}");
+    }
+    let (status, _) = app
+        .get("/v1/participants?updated_since=2026-01-01T00:00:00.5Z")
+        .await;
+    assert_eq!(status, StatusCode::OK);
+    let (status, _) = app.get("/v1/jobs?measurement_id=0").await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY);
+    // Simulation: the documented box, also for values the open loop ignores; null is
+    // not a value.
+    let mut params = serde_json::to_value(Params::PAPER1_TRUE).unwrap();
+    let (status, _) = app
+        .post(
+            "/v1/simulate",
+            &json!({"model": "open", "params": params, "points": 50.0}),
+        )
+        .await;
+    assert_eq!(status, StatusCode::OK);
+    params["v_tot"] = json!(5000.0);
+    let (status, body) = app
+        .post("/v1/simulate", &json!({"model": "open", "params": params}))
+        .await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY);
+    assert_eq!(body["errors"][0]["field"], "params.v_tot");
+    params["v_tot"] = Value::Null;
+    let (status, _) = app
+        .post("/v1/simulate", &json!({"model": "open", "params": params}))
+        .await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY);
+    // A measurement date must exist.
+    let id = p["id"].as_i64().unwrap();
+    let (status, body) = app
+        .post(
+            &format!("/v1/participants/{id}/measurements"),
+            &open_loop_visit("2026-02-30"),
+        )
+        .await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY);
+    assert_eq!(body["errors"][0]["field"], "measured_on");
+    app.stop().await;
+}

@@ -4,6 +4,7 @@ use super::AppState;
 use super::error::{ApiError, FieldError};
 use axum::body::Bytes;
 use axum::extract::{FromRequest, Request};
+use serde::Deserialize;
 use serde::de::DeserializeOwned;
 
 /// A JSON body: syntax errors are 400; a wrong shape, type or unknown field is 422
@@ -111,4 +112,38 @@ impl<S: Send + Sync> axum::extract::FromRequestParts<S> for Id {
             .map(Id)
             .map_err(|_| ApiError::NotFound("resource"))
     }
+}
+
+/// An integer field that also takes a JSON number with no fractional part (`2007.0`):
+/// JSON Schema, and so openapi.yaml, calls that an integer too.
+pub fn whole_number<'de, D, T>(d: D) -> Result<T, D::Error>
+where
+    D: serde::Deserializer<'de>,
+    T: TryFrom<i64>,
+{
+    use serde::de::Error;
+    let n = serde_json::Number::deserialize(d)?;
+    let value = match (n.as_i64(), n.as_f64()) {
+        (Some(i), _) => i,
+        (None, Some(f)) if f.fract() == 0.0 && f.abs() < 9.0e15 => f as i64,
+        _ => return Err(D::Error::custom(format!("expected an integer, got {n}"))),
+    };
+    T::try_from(value).map_err(|_| D::Error::custom(format!("{value} is out of range")))
+}
+
+/// An optional field that may be left out but not sent as `null`.
+pub fn not_null<'de, D, T>(d: D) -> Result<Option<T>, D::Error>
+where
+    D: serde::Deserializer<'de>,
+    T: serde::Deserialize<'de>,
+{
+    T::deserialize(d).map(Some)
+}
+
+/// [`whole_number`] for an optional field that may be left out but not sent as `null`.
+pub fn optional_whole_number<'de, D>(d: D) -> Result<Option<i64>, D::Error>
+where
+    D: serde::Deserializer<'de>,
+{
+    whole_number(d).map(Some)
 }

@@ -113,6 +113,12 @@ async fn list(
             "must be queued, running, succeeded, failed or cancelled",
         )]));
     }
+    if let Some(id) = q.measurement_id.filter(|&id| id < 1) {
+        return Err(ApiError::Validation(vec![FieldError::new(
+            "measurement_id",
+            format!("must be an id (1 or more), got {id}"),
+        )]));
+    }
     let page = Page {
         after: q.after,
         limit: q.limit,
@@ -121,7 +127,7 @@ async fn list(
     let limit = page.limit()?;
     let jobs = store::jobs::list(
         &state.pool,
-        page.after.unwrap_or(0),
+        page.after()?,
         limit,
         q.state.as_deref(),
         q.measurement_id,

@@ -139,16 +139,31 @@ struct PreprocessingInput {
     mode: CycleMode,
 }
 
+/// A calendar date `YYYY-MM-DD` (RFC 3339 full-date: the day exists in its month).
 fn is_date(s: &str) -> bool {
     let b = s.as_bytes();
-    b.len() == 10
-        && b[4] == b'-'
-        && b[7] == b'-'
-        && b.iter()
-            .enumerate()
-            .all(|(i, c)| i == 4 || i == 7 || c.is_ascii_digit())
-        && (1..=12).contains(&s[5..7].parse::<u32>().unwrap_or(0))
-        && (1..=31).contains(&s[8..10].parse::<u32>().unwrap_or(0))
+    let digits = |r: std::ops::Range<usize>| -> Option<u32> {
+        b[r.clone()]
+            .iter()
+            .all(u8::is_ascii_digit)
+            .then(|| s[r].parse().ok())
+            .flatten()
+    };
+    if b.len() != 10 || b[4] != b'-' || b[7] != b'-' {
+        return false;
+    }
+    let (Some(year), Some(month), Some(day)) = (digits(0..4), digits(5..7), digits(8..10)) else {
+        return false;
+    };
+    let leap = year % 4 == 0 && (year % 100 != 0 || year % 400 == 0);
+    let days = match month {
+        1 | 3 | 5 | 7 | 8 | 10 | 12 => 31,
+        4 | 6 | 9 | 11 => 30,
+        2 if leap => 29,
+        2 => 28,
+        _ => return false,
+    };
+    (1..=days).contains(&day)
 }
 
 /// Validate an upload; every problem is reported at once.
@@ -605,7 +620,7 @@ async fn list(
     let rows = store::measurements::summaries_for_participant(
         &state.pool,
         participant_id,
-        page.after.unwrap_or(0),
+        page.after()?,
         limit,
         page.updated_since()?,
     )
@@ -673,4 +688,28 @@ async fn show(
         .ok_or(ApiError::NotFound("measurement"))?;
     let jobs = store::measurements::job_ids(&state.pool, id).await?;
     Ok(with_etag(&headers, &view(row, jobs)?))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::is_date;
+
+    #[test]
+    fn measured_on_is_a_calendar_date() {
+        for good in ["2026-01-31", "2024-02-29", "2000-02-29", "1999-12-31"] {
+            assert!(is_date(good), "{good}");
+        }
+        for bad in [
+            "2026-02-29",
+            "1900-02-29",
+            "2026-04-31",
+            "2026-13-01",
+            "2026-00-10",
+            "2026-1-01",
+            "2026-01-01x",
+            "20é6-01-1",
+        ] {
+            assert!(!is_date(bad), "{bad}");
+        }
+    }
 }

@@ -234,6 +234,18 @@ pub struct Page {
 }
 
 impl Page {
+    /// Items after this id (0 without a cursor); a negative cursor is refused.
+    fn after(&self) -> Result<i64, ApiError> {
+        match self.after {
+            None => Ok(0),
+            Some(a) if a >= 0 => Ok(a),
+            Some(a) => Err(ApiError::Validation(vec![FieldError::new(
+                "after",
+                format!("must be an id (0 or more), got {a}"),
+            )])),
+        }
+    }
+
     fn limit(&self) -> Result<i64, ApiError> {
         match self.limit {
             None => Ok(50),
@@ -257,18 +269,34 @@ impl Page {
     }
 }
 
+/// `YYYY-MM-DDTHH:MM:SS[.fff…]Z` with each field in its range: the UTC form the store
+/// writes, compared as text (openapi.yaml gives the same rule as a pattern).
 fn looks_like_rfc3339(t: &str) -> bool {
-    let b = t.as_bytes();
-    b.len() >= 20
-        && b[4] == b'-'
-        && b[7] == b'-'
-        && b[10] == b'T'
-        && b[13] == b':'
-        && b[16] == b':'
-        && t.ends_with('Z')
-        && b.iter().enumerate().all(|(i, c)| {
-            matches!(i, 4 | 7 | 10 | 13 | 16) || c.is_ascii_digit() || *c == b'.' || *c == b'Z'
-        })
+    let Some(body) = t.strip_suffix('Z') else {
+        return false;
+    };
+    let (main, fraction) = body.split_once('.').unwrap_or((body, "0"));
+    let b = main.as_bytes();
+    let number = |range: std::ops::Range<usize>| -> Option<u32> {
+        let digits = &b[range];
+        digits
+            .iter()
+            .all(u8::is_ascii_digit)
+            .then(|| digits.iter().fold(0, |n, d| n * 10 + u32::from(d - b'0')))
+    };
+    let within = |range, lo, hi| number(range).is_some_and(|n| (lo..=hi).contains(&n));
+    !fraction.is_empty()
+        && fraction.bytes().all(|c| c.is_ascii_digit())
+        && b.len() == 19
+        && [(4, b'-'), (7, b'-'), (10, b'T'), (13, b':'), (16, b':')]
+            .iter()
+            .all(|&(i, c)| b[i] == c)
+        && number(0..4).is_some()
+        && within(5..7, 1, 12)
+        && within(8..10, 1, 31)
+        && within(11..13, 0, 23)
+        && within(14..16, 0, 59)
+        && within(17..19, 0, 59)
 }
 
 /// A page of items with the cursor of the next page.
@@ -377,3 +405,35 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("post", "/v1/keys"),
     ("delete", "/v1/keys/{id}"),
 ];
+
+#[cfg(test)]
+mod tests {
+    use super::looks_like_rfc3339;
+
+    #[test]
+    fn update_times_follow_the_documented_pattern() {
+        for good in [
+            "2026-01-31T12:00:00Z",
+            "2026-12-14T02:24:36.685Z",
+            "1999-02-31T23:59:59.1Z",
+        ] {
+            assert!(looks_like_rfc3339(good), "{good}");
+        }
+        for bad in [
+            "",
+            "2026-01-31",
+            "2026-01-31T12:00:00",
+            "2026-01-31T12:00:00ZZ",
+            "2026-01-31T12:00:00.Z",
+            "2026-13-01T12:00:00Z",
+            "2026-01-00T12:00:00Z",
+            "2026-01-31T24:00:00Z",
+            "2026-01-31T12:60:00Z",
+            "2026-01-31t12:00:00Z",
+            "2026-01-31T12:00:00+00:00",
+            "20é6-01-31T12:00:00Z",
+        ] {
+            assert!(!looks_like_rfc3339(bad), "{bad}");
+        }
+    }
+}

@@ -1,6 +1,6 @@
 //! `/v1/participants`: create, list, get, update, delete.
 
-use super::extract::{Body, Id, QueryParams};
+use super::extract::{Body, Id, QueryParams, not_null, optional_whole_number, whole_number};
 use super::{ApiError, AppState, FieldError, Page, Paged, with_etag};
 use crate::store::{self, participants::NewParticipant};
 use axum::extract::State;
@@ -25,6 +25,7 @@ pub fn router() -> Router<AppState> {
 struct ParticipantInput {
     external_id: String,
     sex: String,
+    #[serde(deserialize_with = "whole_number")]
     birth_year: i64,
     height_cm: f64,
     #[serde(default)]
@@ -35,9 +36,13 @@ struct ParticipantInput {
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct ParticipantPatch {
+    #[serde(default, deserialize_with = "not_null")]
     external_id: Option<String>,
+    #[serde(default, deserialize_with = "not_null")]
     sex: Option<String>,
+    #[serde(default, deserialize_with = "optional_whole_number")]
     birth_year: Option<i64>,
+    #[serde(default, deserialize_with = "not_null")]
     height_cm: Option<f64>,
     /// Absent: unchanged; `null`: cleared.
     #[serde(default, deserialize_with = "present")]
@@ -158,7 +163,7 @@ async fn list(
     let limit = page.limit()?;
     let items = store::participants::list(
         &state.pool,
-        page.after.unwrap_or(0),
+        page.after()?,
         limit,
         page.updated_since()?,
         q.cohort.as_deref(),

@@ -182,7 +182,11 @@ pub struct Params {
     /// Systemic arterial compliance C_ao, mL/mmHg.
     pub c_ao: f64,
     /// Systemic venous compliance C_sv, mL/mmHg (closed loop only).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(
+        default,
+        skip_serializing_if = "Option::is_none",
+        deserialize_with = "given"
+    )]
     pub c_sv: Option<f64>,
     /// Maximal LV elastance E_max, mmHg/mL.
     pub e_max: f64,
@@ -197,10 +201,19 @@ pub struct Params {
     /// Time of peak elastance t_peak, s after the cycle start.
     pub t_peak: f64,
     /// Total stressed blood volume V_tot, mL (closed loop only).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(
+        default,
+        skip_serializing_if = "Option::is_none",
+        deserialize_with = "given"
+    )]
     pub v_tot: Option<f64>,
     /// Characteristic aortic impedance Z_ao, mmHg·s/mL.
     pub z_ao: f64,
+}
+
+/// A closed-loop-only value: left out for the open loop, never `null`.
+fn given<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<f64>, D::Error> {
+    f64::deserialize(d).map(Some)
 }
 
 impl Params {

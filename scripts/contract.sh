@@ -1,0 +1,42 @@
+#!/usr/bin/env bash
+# The contract check: starts the release binary on a scratch database and runs
+# schemathesis (PyPI) with every check against its openapi.yaml; any failure fails.
+# Revoking keys runs last and alone: the fuzzer would revoke its own key.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+python3 -m pip install --quiet --disable-pip-version-check 'schemathesis==4.32.*' 2>&1 \
+    | grep -v 'WARNING: Running pip as' || true
+cargo build --release --quiet
+scratch=$(mktemp -d)
+port=${HEMOTWIN_CONTRACT_PORT:-18181}
+./target/release/hemotwin serve --database-url "sqlite://$scratch/contract.db" \
+    --addr "127.0.0.1:$port" --write-rate 100000 --worker-threads 1 >"$scratch/serve.log" 2>&1 &
+server=$!
+trap 'kill $server 2>/dev/null || true; rm -rf "$scratch"' EXIT
+for _ in $(seq 50); do
+    curl -fs "http://127.0.0.1:$port/healthz" >/dev/null && break
+    sleep 0.2
+done
+key=$(grep -m1 '^ht_' "$scratch/serve.log")
+# One fitted visit first, so the fit routes are fuzzed against a stored fit (id 1).
+api="http://127.0.0.1:$port"
+curl -fs -H "Authorization: Bearer $key" -H 'Content-Type: application/json' \
+    -d '{"external_id": "contract-1", "sex": "female", "birth_year": 1968, "height_cm": 165}' \
+    "$api/v1/participants" >/dev/null
+curl -fs -H "Authorization: Bearer $key" -H 'Content-Type: application/json' \
+    -d @docs/example-visit.json "$api/v1/participants/1/measurements" >/dev/null
+for _ in $(seq 300); do
+    done_jobs=$(curl -fs -H "Authorization: Bearer $key" "$api/v1/jobs?measurement_id=1&state=succeeded" \
+        | grep -o '"state":"succeeded"' | wc -l || true)
+    [ "$done_jobs" -eq 2 ] && break
+    sleep 0.2
+done
+[ "$done_jobs" -eq 2 ] || { echo "contract: the seed visit was not fitted"; exit 1; }
+config=tests/contract/schemathesis.toml
+run() {
+    schemathesis --config-file "$config" run "http://127.0.0.1:$port/openapi.yaml" \
+        -H "Authorization: Bearer $key" --checks all --seed 1 --no-color "$@"
+}
+run --exclude-path '/v1/keys/{id}'
+run --include-name 'DELETE /v1/keys/{id}' --phases examples,coverage,fuzzing
+echo "contract: schemathesis found 0 failures"
