@@ -98,6 +98,7 @@ pub async fn start(
     stop: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> anyhow::Result<Running> {
     let pool = store::connect(&config.database_url).await?;
+    track_older_fits(&pool).await?;
     let requeued = if config.no_worker {
         0
     } else {
@@ -152,6 +153,7 @@ pub async fn start(
         tokio::spawn(worker.run(shutdown_rx.clone()))
     };
     let state = AppState {
+        views: Arc::new(crate::api::view_cache::ViewCache::new(VIEW_CACHE_BYTES)),
         pool,
         config: Arc::new(ApiConfig {
             body_limit: config.body_limit,
@@ -231,5 +233,34 @@ pub fn init_logging(format: &str) {
         builder.json().init();
     } else {
         builder.init();
+    }
+}
+
+/// Size of the cache of rendered tracking views (history, changes, trend.svg), bytes:
+/// ~250 participants' full set of views of 20 visits × 2 models.
+pub const VIEW_CACHE_BYTES: usize = 64 << 20;
+
+/// Give fits stored before migration 0008 their tracking view (once; later starts find
+/// none). A report that cannot be read is logged and left out of the tracking views.
+async fn track_older_fits(pool: &sqlx::SqlitePool) -> anyhow::Result<()> {
+    use crate::analysis::{report::FitReport, tracking::TrackedFit};
+    let mut after = 0;
+    loop {
+        let batch = store::fits::untracked(pool, after, 200).await?;
+        if batch.is_empty() {
+            return Ok(());
+        }
+        for (id, result) in batch {
+            after = id;
+            match serde_json::from_str::<FitReport>(&result) {
+                Ok(report) => {
+                    let tracking = serde_json::to_string(&TrackedFit::new(&report))?;
+                    store::fits::set_tracking(pool, id, &tracking).await?;
+                }
+                Err(e) => {
+                    tracing::error!(fit = id, error = %e, "stored fit unreadable; left out of tracking");
+                }
+            }
+        }
     }
 }

@@ -1870,3 +1870,110 @@ async fn requests_are_judged_by_the_rules_openapi_states() {
     assert_eq!(body["errors"][0]["field"], "measured_on");
     app.stop().await;
 }
+
+/// The tracking views are built from each fit's stored tracking view, never from the
+/// whole report; a rendered view is reused only while the participant's data are
+/// unchanged; fits stored before the tracking column get it at the next start.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn tracking_views_come_from_stored_tracking_and_follow_every_change() {
+    let config = scratch_config();
+    let app = TestApp::spawn_from(config.clone(), None).await;
+    let pool = hemotwin::store::connect(&app.database_url).await.unwrap();
+    let id = app.participant("P-track").await;
+    let url = format!("/v1/participants/{id}/measurements");
+    let history = format!("/v1/participants/{id}/history");
+    let visits = |h: &Value| h["series"][0]["visits"].as_array().map_or(0, Vec::len);
+    let (_, m) = app.post(&url, &open_loop_visit("2026-01-05")).await;
+    app.wait_for_jobs(&job_ids(&m)).await;
+    let (_, first) = app.get(&history).await;
+    assert_eq!(visits(&first), 1, "{first}");
+    // Reports no longer readable: the views do not need them.
+    sqlx::query("UPDATE fits SET result = 'not a report'")
+        .execute(&pool)
+        .await
+        .unwrap();
+    let r = app
+        .client
+        .patch(format!("{}/v1/participants/{id}", app.base))
+        .bearer_auth(&app.admin)
+        .json(&json!({"cohort": "track"}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::OK);
+    let (status, rebuilt) = app.get(&history).await;
+    assert_eq!(status, StatusCode::OK, "{rebuilt}");
+    assert_eq!(rebuilt["series"], first["series"]);
+    for view in ["changes", "trend.svg?model=open"] {
+        let r = app
+            .client
+            .get(format!("{}/v1/participants/{id}/{view}", app.base))
+            .bearer_auth(&app.admin)
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), StatusCode::OK, "{view}");
+    }
+    // A new fit shows at once, though the view before it was rendered and kept.
+    let (_, m) = app.post(&url, &open_loop_visit("2026-02-05")).await;
+    let jobs = job_ids(&m);
+    app.wait_for_jobs(&jobs).await;
+    let (_, second) = app.get(&history).await;
+    assert_eq!(visits(&second), 2, "{second}");
+    // A fit stored without its tracking view (before migration 0008) is left out until
+    // the next start computes it from its report.
+    sqlx::query("UPDATE fits SET tracking = NULL WHERE job_id = ?")
+        .bind(jobs[0])
+        .execute(&pool)
+        .await
+        .unwrap();
+    sqlx::query("UPDATE participants SET version = version + 1 WHERE id = ?")
+        .bind(id)
+        .execute(&pool)
+        .await
+        .unwrap();
+    let (_, without) = app.get(&history).await;
+    assert_eq!(visits(&without), 1, "{without}");
+    let admin = app.admin.clone();
+    app.stop().await;
+    let app = TestApp::spawn_from(config, Some(admin)).await;
+    sqlx::query("UPDATE participants SET version = version + 1 WHERE id = ?")
+        .bind(id)
+        .execute(&pool)
+        .await
+        .unwrap();
+    let (_, after_start) = app.get(&history).await;
+    assert_json_close(&after_start["series"], &second["series"], "series");
+    app.stop().await;
+}
+
+/// Equal JSON up to the last digits of numbers (a report read back from its JSON can
+/// differ from the one in memory by an ulp).
+fn assert_json_close(a: &Value, b: &Value, path: &str) {
+    match (a, b) {
+        (Value::Number(x), Value::Number(y)) => {
+            let (x, y) = (x.as_f64().unwrap(), y.as_f64().unwrap());
+            assert!(
+                (x - y).abs() <= 1e-12 * x.abs().max(y.abs()),
+                "{path}: {x} vs {y}"
+            );
+        }
+        (Value::Array(x), Value::Array(y)) => {
+            assert_eq!(x.len(), y.len(), "{path}");
+            for (i, (x, y)) in x.iter().zip(y).enumerate() {
+                assert_json_close(x, y, &format!("{path}[{i}]"));
+            }
+        }
+        (Value::Object(x), Value::Object(y)) => {
+            assert_eq!(
+                x.keys().collect::<Vec<_>>(),
+                y.keys().collect::<Vec<_>>(),
+                "{path}"
+            );
+            for (k, v) in x {
+                assert_json_close(v, &y[k], &format!("{path}.{k}"));
+            }
+        }
+        _ => assert_eq!(a, b, "{path}"),
+    }
+}

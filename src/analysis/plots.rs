@@ -122,7 +122,7 @@ pub fn trend_plot(series: &Series) -> Result<String, PlotError> {
     let names: Vec<ParamName> = series
         .visits
         .first()
-        .map(|v| v.params.keys().copied().collect())
+        .map(|v| v.fit.params.keys().copied().collect())
         .unwrap_or_default();
     if names.is_empty() {
         return Err(PlotError("the series has no fitted visit".into()));
@@ -157,8 +157,8 @@ pub fn trend_plot(series: &Series) -> Result<String, PlotError> {
                 .visits
                 .iter()
                 .map(|v| {
-                    let est = v.params.get(name).copied().unwrap_or(f64::NAN);
-                    let ci = v.uncertainty.get(name).and_then(|u| u.ci95);
+                    let est = v.fit.params.get(name).copied().unwrap_or(f64::NAN);
+                    let ci = v.fit.uncertainty.get(name).and_then(|u| u.ci95);
                     (est, ci.map_or(est, |c| c[0]), ci.map_or(est, |c| c[1]))
                 })
                 .collect();
@@ -166,16 +166,17 @@ pub fn trend_plot(series: &Series) -> Result<String, PlotError> {
                 .visits
                 .iter()
                 .map(|v| {
-                    v.uncertainty
+                    v.fit
+                        .uncertainty
                         .get(name)
                         .is_some_and(|u| u.at_bound.is_some())
                 })
                 .collect();
-            let unconverged: Vec<bool> = series.visits.iter().map(|v| !v.converged).collect();
+            let unconverged: Vec<bool> = series.visits.iter().map(|v| !v.fit.converged).collect();
             let conventional: Vec<Option<f64>> = series
                 .visits
                 .iter()
-                .map(|v| v.conventional.get(name).copied())
+                .map(|v| v.fit.conventional.get(name).copied())
                 .collect();
             let (lo, hi) = bounds(
                 spread

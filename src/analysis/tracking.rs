@@ -26,17 +26,10 @@ use std::collections::BTreeMap;
 /// The two-sided 95 % normal quantile used for changes.
 pub const Z_95: f64 = 1.959_963_984_540_054;
 
-/// One visit's fit as tracking sees it.
+/// What tracking needs of one fit: computed from its report once, when the fit is
+/// stored (the `fits.tracking` column), so the tracking views never re-read whole reports.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Visit {
-    /// Measurement id.
-    pub measurement_id: i64,
-    /// Fit id.
-    pub fit_id: i64,
-    /// Visit date, if given.
-    pub measured_on: Option<String>,
-    /// Day label, if given.
-    pub day_label: Option<String>,
+pub struct TrackedFit {
     /// Whether the fit converged to one reproducible minimum.
     pub converged: bool,
     /// Estimated parameters (the free ones).
@@ -52,26 +45,16 @@ pub struct Visit {
     pub conventional: BTreeMap<ParamName, f64>,
 }
 
-impl Visit {
-    /// The tracking view of a stored report.
-    pub fn new(
-        measurement_id: i64,
-        fit_id: i64,
-        measured_on: Option<String>,
-        day_label: Option<String>,
-        report: &FitReport,
-    ) -> Visit {
+impl TrackedFit {
+    /// The tracking view of a fit's report.
+    pub fn new(report: &FitReport) -> TrackedFit {
         let uncertainty: BTreeMap<ParamName, ParameterUncertainty> = report
             .uncertainty
             .parameters
             .iter()
             .map(|p| (p.name, p.clone()))
             .collect();
-        Visit {
-            measurement_id,
-            fit_id,
-            measured_on,
-            day_label,
+        TrackedFit {
             converged: report.convergence.converged,
             params: uncertainty
                 .keys()
@@ -95,7 +78,25 @@ impl Visit {
                 .collect(),
         }
     }
+}
 
+/// One visit's fit as tracking sees it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Visit {
+    /// Measurement id.
+    pub measurement_id: i64,
+    /// Fit id.
+    pub fit_id: i64,
+    /// Visit date, if given.
+    pub measured_on: Option<String>,
+    /// Day label, if given.
+    pub day_label: Option<String>,
+    /// The fit's estimates, uncertainty and convergence.
+    #[serde(flatten)]
+    pub fit: TrackedFit,
+}
+
+impl Visit {
     /// The day this visit belongs to for repeatability: its date, else its label.
     fn day(&self) -> Option<&str> {
         self.measured_on.as_deref().or(self.day_label.as_deref())
@@ -202,7 +203,7 @@ pub fn repeatability(visits: &[Visit]) -> BTreeMap<ParamName, Repeatability> {
     }
     let names: Vec<ParamName> = visits
         .iter()
-        .flat_map(|v| v.params.keys().copied())
+        .flat_map(|v| v.fit.params.keys().copied())
         .collect::<std::collections::BTreeSet<_>>()
         .into_iter()
         .collect();
@@ -213,7 +214,7 @@ pub fn repeatability(visits: &[Visit]) -> BTreeMap<ParamName, Repeatability> {
             for group in days.values() {
                 let values: Vec<f64> = group
                     .iter()
-                    .filter_map(|v| v.params.get(&name).copied())
+                    .filter_map(|v| v.fit.params.get(&name).copied())
                     .collect();
                 if values.len() < 2 {
                     continue;
@@ -238,11 +239,12 @@ pub fn repeatability(visits: &[Visit]) -> BTreeMap<ParamName, Repeatability> {
 /// The change from visit `a` to visit `b`, with the repeatability of the series.
 pub fn change(a: &Visit, b: &Visit, repeatability: &BTreeMap<ParamName, Repeatability>) -> Change {
     let parameters = a
+        .fit
         .params
         .iter()
         .filter_map(|(name, va)| {
-            let vb = *b.params.get(name)?;
-            let (ua, ub) = (a.uncertainty.get(name)?, b.uncertainty.get(name)?);
+            let vb = *b.fit.params.get(name)?;
+            let (ua, ub) = (a.fit.uncertainty.get(name)?, b.fit.uncertainty.get(name)?);
             let delta = vb - va;
             let rep = repeatability.get(name).map(|r| r.sd);
             let se = match (ua.se, ub.se) {
@@ -253,7 +255,7 @@ pub fn change(a: &Visit, b: &Visit, repeatability: &BTreeMap<ParamName, Repeatab
             };
             let z = se.map(|s| delta / s);
             let mut reasons = Vec::new();
-            if !(a.converged && b.converged) {
+            if !(a.fit.converged && b.fit.converged) {
                 reasons.push(NotResolvable::NotConverged);
             }
             if ua.at_bound.is_some() || ub.at_bound.is_some() {
@@ -274,13 +276,16 @@ pub fn change(a: &Visit, b: &Visit, repeatability: &BTreeMap<ParamName, Repeatab
                 ParameterChange {
                     delta,
                     change_pct: pct(*va, vb),
-                    change_bsa_indexed_pct: relative(&a.params_bsa_indexed, &b.params_bsa_indexed),
+                    change_bsa_indexed_pct: relative(
+                        &a.fit.params_bsa_indexed,
+                        &b.fit.params_bsa_indexed,
+                    ),
                     se,
                     z,
                     repeatability_sd: rep,
                     resolvable: reasons.is_empty(),
                     reasons,
-                    conventional_change_pct: relative(&a.conventional, &b.conventional),
+                    conventional_change_pct: relative(&a.fit.conventional, &b.fit.conventional),
                 },
             ))
         })
@@ -326,12 +331,14 @@ mod tests {
             fit_id: id,
             measured_on: Some(day.into()),
             day_label: None,
-            converged: true,
-            params: [(ParamName::RSys, r_sys)].into(),
-            params_bsa_indexed: [(ParamName::RSys, r_sys / 2.0)].into(),
-            uncertainty: [(ParamName::RSys, u)].into(),
-            optimiser_agreement: BTreeMap::new(),
-            conventional: [(ParamName::RSys, 2.0 * r_sys)].into(),
+            fit: TrackedFit {
+                converged: true,
+                params: [(ParamName::RSys, r_sys)].into(),
+                params_bsa_indexed: [(ParamName::RSys, r_sys / 2.0)].into(),
+                uncertainty: [(ParamName::RSys, u)].into(),
+                optimiser_agreement: BTreeMap::new(),
+                conventional: [(ParamName::RSys, 2.0 * r_sys)].into(),
+            },
         }
     }
 
@@ -370,8 +377,12 @@ mod tests {
         let none = BTreeMap::new();
         let a = visit(1, "2026-01-01", 1.0, Some(0.001));
         let mut b = visit(2, "2026-02-01", 0.5, Some(0.001));
-        b.uncertainty.get_mut(&ParamName::RSys).unwrap().at_bound = Some(BoundSide::Lower);
-        b.converged = false;
+        b.fit
+            .uncertainty
+            .get_mut(&ParamName::RSys)
+            .unwrap()
+            .at_bound = Some(BoundSide::Lower);
+        b.fit.converged = false;
         let ab = change(&a, &b, &none);
         assert!(!rsys(&ab).resolvable);
         assert_eq!(

@@ -4,7 +4,7 @@
 use super::extract::{Id, QueryParams};
 use super::{ApiError, AppState, FieldError, with_etag};
 use crate::analysis::report::FitReport;
-use crate::analysis::tracking::{Series, Visit, changes};
+use crate::analysis::tracking::{Series, TrackedFit, Visit, changes};
 use crate::model::Circulation;
 use crate::store;
 use axum::Router;
@@ -40,7 +40,7 @@ async fn svg(
 }
 
 async fn fit_plot(State(state): State<AppState>, Id(id): Id) -> Result<Response, ApiError> {
-    let row = store::measurements::fit(&state.pool, id)
+    let row = store::fits::get(&state.pool, id)
         .await?
         .ok_or(ApiError::NotFound("fit"))?;
     let report: FitReport = serde_json::from_str(&row.result).map_err(anyhow::Error::from)?;
@@ -56,32 +56,30 @@ async fn trend_plot(
     Id(id): Id,
     QueryParams(q): QueryParams<SeriesQuery>,
 ) -> Result<Response, ApiError> {
-    let tag = match participant_tag(&state, &headers, &uri, "trend", id).await? {
-        Ok(tag) => tag,
-        Err(not_modified) => return Ok(not_modified),
-    };
-    let q = SeriesQuery {
-        model: q.model.or(Some(Circulation::Closed)),
-        pressure_kind: q.pressure_kind,
-    };
-    let series = series(&state, id, &q).await?;
-    let Some(first) = series.into_iter().next() else {
-        return Err(ApiError::NotFound(
-            "fitted visit of this participant, model and pressure kind",
-        ));
-    };
-    let mut response = svg(move || crate::analysis::plots::trend_plot(&first)).await?;
-    response.headers_mut().insert(
-        header::ETAG,
-        axum::http::HeaderValue::from_str(&tag).map_err(anyhow::Error::from)?,
-    );
-    Ok(response)
+    tracking_view(&state, &headers, &uri, "trend", id, async |state| {
+        let q = SeriesQuery {
+            model: q.model.or(Some(Circulation::Closed)),
+            pressure_kind: q.pressure_kind,
+        };
+        let series = series(state, id, &q).await?;
+        let Some(first) = series.into_iter().next() else {
+            return Err(ApiError::NotFound(
+                "fitted visit of this participant, model and pressure kind",
+            ));
+        };
+        let body = tokio::task::spawn_blocking(move || crate::analysis::plots::trend_plot(&first))
+            .await
+            .map_err(|e| ApiError::Internal(e.into()))?
+            .map_err(|e| ApiError::Internal(e.into()))?;
+        Ok((body.into_bytes(), "image/svg+xml"))
+    })
+    .await
 }
 
 /// Queue the profile likelihoods of every free parameter of a fit (one job); a job
 /// already queued or running for the fit is returned instead of a second one.
 async fn queue_profiles(State(state): State<AppState>, Id(id): Id) -> Result<Response, ApiError> {
-    let row = store::measurements::fit(&state.pool, id)
+    let row = store::fits::get(&state.pool, id)
         .await?
         .ok_or(ApiError::NotFound("fit"))?;
     let report: FitReport = serde_json::from_str(&row.result).map_err(anyhow::Error::from)?;
@@ -119,7 +117,7 @@ struct ProfilesView {
 }
 
 async fn latest_profiles(state: &AppState, id: i64) -> Result<ProfilesView, ApiError> {
-    store::measurements::fit(&state.pool, id)
+    store::fits::get(&state.pool, id)
         .await?
         .ok_or(ApiError::NotFound("fit"))?;
     let (_, job_id, result, created_at) = store::jobs::latest_profile(&state.pool, id)
@@ -164,7 +162,7 @@ async fn show(
     headers: HeaderMap,
     Id(id): Id,
 ) -> Result<Response, ApiError> {
-    let row = store::measurements::fit(&state.pool, id)
+    let row = store::fits::get(&state.pool, id)
         .await?
         .ok_or(ApiError::NotFound("fit"))?;
     let report: FitReport = serde_json::from_str(&row.result).map_err(anyhow::Error::from)?;
@@ -206,7 +204,7 @@ async fn series(
             "must be carotid, finger or aortic",
         )]));
     }
-    let rows = store::measurements::participant_fits(&state.pool, participant_id).await?;
+    let rows = store::fits::of_participant(&state.pool, participant_id).await?;
     let mut out: Vec<Series> = Vec::new();
     for row in rows {
         let model: Circulation = row.model.parse().map_err(|e: String| anyhow::anyhow!(e))?;
@@ -217,14 +215,14 @@ async fn series(
         {
             continue;
         }
-        let report: FitReport = serde_json::from_str(&row.result).map_err(anyhow::Error::from)?;
-        let visit = Visit::new(
-            row.measurement_id,
-            row.fit_id,
-            row.measured_on,
-            row.day_label,
-            &report,
-        );
+        let fit: TrackedFit = serde_json::from_str(&row.tracking).map_err(anyhow::Error::from)?;
+        let visit = Visit {
+            measurement_id: row.measurement_id,
+            fit_id: row.fit_id,
+            measured_on: row.measured_on,
+            day_label: row.day_label,
+            fit,
+        };
         match out
             .iter_mut()
             .find(|s| s.model == model && s.pressure_kind == row.pressure_kind)
@@ -246,23 +244,32 @@ struct HistoryView {
     series: Vec<Series>,
 }
 
-/// The participant's version-based ETag for `view`, or the 304 that answers the request
-/// from it: one indexed read, before any view is built.
-async fn participant_tag(
+/// A tracking view of participant `id` under its version-based ETag: a matching
+/// If-None-Match gets 304 and a view rendered before under the same tag comes from the
+/// cache, each after one indexed read of the version; otherwise `build` renders it
+/// (body, content type) and it is kept.
+async fn tracking_view(
     state: &AppState,
     headers: &HeaderMap,
     uri: &axum::http::Uri,
     view: &str,
     id: i64,
-) -> Result<Result<String, Response>, ApiError> {
+    build: impl AsyncFnOnce(&AppState) -> Result<(Vec<u8>, &'static str), ApiError>,
+) -> Result<Response, ApiError> {
     let version = store::participants::version(&state.pool, id)
         .await?
         .ok_or(ApiError::NotFound("participant"))?;
     let tag = super::version_tag(view, id, version, uri.query().unwrap_or(""));
-    Ok(match super::not_modified(headers, &tag) {
-        Some(response) => Err(response),
-        None => Ok(tag),
-    })
+    if let Some(not_modified) = super::not_modified(headers, &tag) {
+        return Ok(not_modified);
+    }
+    if let Some((body, content_type)) = state.views.get(&tag) {
+        return Ok(super::tagged_as(&tag, body, content_type));
+    }
+    let (body, content_type) = build(state).await?;
+    let body = axum::body::Bytes::from(body);
+    state.views.put(&tag, body.clone(), content_type);
+    Ok(super::tagged_as(&tag, body, content_type))
 }
 
 async fn history(
@@ -272,18 +279,19 @@ async fn history(
     Id(id): Id,
     QueryParams(q): QueryParams<SeriesQuery>,
 ) -> Result<Response, ApiError> {
-    let tag = match participant_tag(&state, &headers, &uri, "history", id).await? {
-        Ok(tag) => tag,
-        Err(not_modified) => return Ok(not_modified),
-    };
-    let series = series(&state, id, &q).await?;
-    Ok(super::with_tag(
-        &tag,
-        &HistoryView {
+    tracking_view(&state, &headers, &uri, "history", id, async |state| {
+        let view = HistoryView {
             participant_id: id,
-            series,
-        },
-    ))
+            series: series(state, id, &q).await?,
+        };
+        Ok((json(&view)?, "application/json"))
+    })
+    .await
+}
+
+/// A view as JSON.
+fn json(view: &impl Serialize) -> Result<Vec<u8>, ApiError> {
+    serde_json::to_vec(view).map_err(|e| ApiError::Internal(e.into()))
 }
 
 #[derive(Serialize)]
@@ -299,16 +307,13 @@ async fn participant_changes(
     Id(id): Id,
     QueryParams(q): QueryParams<SeriesQuery>,
 ) -> Result<Response, ApiError> {
-    let tag = match participant_tag(&state, &headers, &uri, "changes", id).await? {
-        Ok(tag) => tag,
-        Err(not_modified) => return Ok(not_modified),
-    };
-    let series = series(&state, id, &q).await?;
-    Ok(super::with_tag(
-        &tag,
-        &ChangesView {
+    tracking_view(&state, &headers, &uri, "changes", id, async |state| {
+        let series = series(state, id, &q).await?;
+        let view = ChangesView {
             participant_id: id,
             series: series.iter().map(changes).collect(),
-        },
-    ))
+        };
+        Ok((json(&view)?, "application/json"))
+    })
+    .await
 }

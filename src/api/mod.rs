@@ -11,6 +11,7 @@ mod measurements;
 mod meta;
 mod participants;
 mod simulate;
+pub mod view_cache;
 
 pub use error::{ApiError, FieldError};
 
@@ -100,6 +101,8 @@ pub struct AppState {
     pub key_uses: Arc<std::sync::Mutex<std::collections::HashMap<i64, std::time::Instant>>>,
     /// Each key's write bucket.
     pub write_buckets: Arc<std::sync::Mutex<std::collections::HashMap<i64, Bucket>>>,
+    /// Rendered tracking views by ETag.
+    pub views: Arc<view_cache::ViewCache>,
 }
 
 /// The whole application router.
@@ -351,15 +354,17 @@ pub fn not_modified(headers: &HeaderMap, tag: &str) -> Option<Response> {
 
 /// 200 with a JSON `body` and its ETag.
 fn tagged(tag: &str, body: Vec<u8>) -> Response {
+    tagged_as(tag, body.into(), "application/json")
+}
+
+/// 200 with `body` of `content_type` under the ETag `tag`.
+pub fn tagged_as(tag: &str, body: axum::body::Bytes, content_type: &'static str) -> Response {
     let etag = HeaderValue::from_str(tag).expect("hex is a valid header value");
     (
         StatusCode::OK,
         [
             (header::ETAG, etag),
-            (
-                header::CONTENT_TYPE,
-                HeaderValue::from_static("application/json"),
-            ),
+            (header::CONTENT_TYPE, HeaderValue::from_static(content_type)),
         ],
         body,
     )

@@ -12,12 +12,16 @@
 //! re-run from storing a second result.
 
 use crate::analysis::report::FitReport;
+use crate::analysis::tracking::TrackedFit;
 use crate::fit::estimate::EstimationOptions;
 use crate::fit::fit_visit_with_progress;
 use crate::fit::profile::profiles;
 use crate::ingest::PreparedVisit;
 use crate::model::Circulation;
-use crate::store::{self, jobs::Job};
+use crate::store::{
+    self,
+    jobs::{Job, JobOutput},
+};
 use sqlx::SqlitePool;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -143,9 +147,9 @@ impl Worker {
         let outcome = self.execute(&job, shutdown.clone()).await;
         let millis = started.elapsed().as_millis() as u64;
         match outcome {
-            Ok(JobEnd::Succeeded(report)) => {
+            Ok(JobEnd::Succeeded(output)) => {
                 let stored = with_retries("store the result of", job.id, || {
-                    store::jobs::succeed(&self.pool, &job, &self.name, &report)
+                    store::jobs::succeed(&self.pool, &job, &self.name, &output)
                 })
                 .await?;
                 if stored {
@@ -188,13 +192,17 @@ impl Worker {
         let options = self.options.clone();
         let work: Work = match job.fit_id.filter(|_| job.kind == "profile") {
             None => Box::new(move |progress| {
-                fit_visit_with_progress(&visit.measurement, circulation, &options, progress)
-                    .map(|fit| FitReport::new(&visit.measurement, fit, visit.esv))
-                    .map_err(|e| e.to_string())
-                    .and_then(|report| encode(&report))
+                let report =
+                    fit_visit_with_progress(&visit.measurement, circulation, &options, progress)
+                        .map(|fit| FitReport::new(&visit.measurement, fit, visit.esv))
+                        .map_err(|e| e.to_string())?;
+                Ok(JobOutput::Fit {
+                    tracking: encode(&TrackedFit::new(&report))?,
+                    report: encode(&report)?,
+                })
             }),
             Some(fit_id) => {
-                let fit = store::measurements::fit(&self.pool, fit_id)
+                let fit = store::fits::get(&self.pool, fit_id)
                     .await
                     .map_err(|e| format!("cannot load fit {fit_id}: {e}"))?
                     .ok_or("the fit to profile no longer exists")?;
@@ -210,6 +218,7 @@ impl Worker {
                     profiles(&spec, samples, &x, &options.trf, progress)
                         .map_err(|e| e.to_string())
                         .and_then(|p| encode(&p))
+                        .map(JobOutput::Profiles)
                 })
             }
         };
@@ -286,20 +295,20 @@ impl Worker {
                 Err("internal error in the fit (a panic); the job was stopped".into())
             }
             Ok(Ok(Err(e))) => Err(e),
-            Ok(Ok(Ok(json))) => Ok(JobEnd::Succeeded(json)),
+            Ok(Ok(Ok(output))) => Ok(JobEnd::Succeeded(output)),
         }
     }
 }
 
-/// A job's computation: given a progress callback (false = stop), the result as JSON or
+/// A job's computation: given a progress callback (false = stop), what it produced or
 /// why it failed.
-type Work = Box<dyn FnOnce(&(dyn Fn(usize) -> bool + Sync)) -> Result<String, String> + Send>;
+type Work = Box<dyn FnOnce(&(dyn Fn(usize) -> bool + Sync)) -> Result<JobOutput, String> + Send>;
 
 fn encode(value: &impl serde::Serialize) -> Result<String, String> {
     serde_json::to_string(value).map_err(|e| format!("cannot encode the result: {e}"))
 }
 
 enum JobEnd {
-    Succeeded(String),
+    Succeeded(JobOutput),
     Stopped,
 }

@@ -181,13 +181,27 @@ pub async fn enqueue_profile(
     Ok(Some((job, true)))
 }
 
-/// Finish a job with its result (a fit, or a profile for a `profile` job), atomically;
-/// false when the job is no longer this worker's (cancelled meanwhile).
+/// What a job produced, encoded for storage.
+#[derive(Clone, Debug, PartialEq)]
+pub enum JobOutput {
+    /// A fit job's report and its tracking view, JSON.
+    Fit {
+        /// `analysis::report::FitReport`.
+        report: String,
+        /// `analysis::tracking::TrackedFit`.
+        tracking: String,
+    },
+    /// A profile job's profiles, JSON.
+    Profiles(String),
+}
+
+/// Finish a job with what it produced, atomically; false when the job is no longer this
+/// worker's (cancelled meanwhile).
 pub async fn succeed(
     pool: &SqlitePool,
     job: &Job,
     worker: &str,
-    result: &str,
+    output: &JobOutput,
 ) -> sqlx::Result<bool> {
     let mut tx = pool.begin().await?;
     let done = sqlx::query(concat!(
@@ -206,29 +220,34 @@ pub async fn succeed(
     if done.rows_affected() == 0 {
         return Ok(false);
     }
-    match job.fit_id.filter(|_| job.kind == "profile") {
-        Some(fit_id) => {
+    match (output, job.fit_id) {
+        (JobOutput::Profiles(profiles), Some(fit_id)) => {
             sqlx::query(
                 "INSERT INTO profiles (job_id, fit_id, result) VALUES (?, ?, ?)
                  ON CONFLICT (job_id) DO NOTHING",
             )
             .bind(job.id)
             .bind(fit_id)
-            .bind(result)
+            .bind(profiles)
             .execute(&mut *tx)
             .await?;
         }
-        None => {
-            sqlx::query(
-                "INSERT INTO fits (job_id, measurement_id, model, result) VALUES (?, ?, ?, ?)
-                 ON CONFLICT (job_id) DO NOTHING",
+        (JobOutput::Fit { report, tracking }, _) => {
+            super::fits::insert(
+                &mut tx,
+                job.id,
+                job.measurement_id,
+                &job.model,
+                report,
+                tracking,
             )
-            .bind(job.id)
-            .bind(job.measurement_id)
-            .bind(&job.model)
-            .bind(result)
-            .execute(&mut *tx)
             .await?;
+        }
+        (JobOutput::Profiles(_), None) => {
+            return Err(sqlx::Error::Protocol(format!(
+                "job {} produced profiles but names no fit",
+                job.id
+            )));
         }
     }
     tx.commit().await?;

@@ -1,4 +1,4 @@
-//! Measurements (one visit each) and their fits.
+//! Measurements (one visit each).
 
 use sqlx::{FromRow, SqlitePool};
 
@@ -161,65 +161,4 @@ pub async fn job_ids(pool: &SqlitePool, measurement_id: i64) -> sqlx::Result<Vec
         .bind(measurement_id)
         .fetch_all(pool)
         .await
-}
-
-/// A stored fit.
-#[derive(Clone, Debug, PartialEq, FromRow)]
-pub struct FitRow {
-    /// Id.
-    pub id: i64,
-    /// The job that made it.
-    pub job_id: i64,
-    /// The measurement fitted.
-    pub measurement_id: i64,
-    /// `open` or `closed`.
-    pub model: String,
-    /// The result, JSON.
-    pub result: String,
-    /// Creation time.
-    pub created_at: String,
-}
-
-/// One fit.
-pub async fn fit(pool: &SqlitePool, id: i64) -> sqlx::Result<Option<FitRow>> {
-    sqlx::query_as("SELECT * FROM fits WHERE id = ?")
-        .bind(id)
-        .fetch_optional(pool)
-        .await
-}
-
-/// A fit with the visit it belongs to, for tracking.
-#[derive(Clone, Debug, PartialEq, FromRow)]
-pub struct VisitFitRow {
-    /// Fit id.
-    pub fit_id: i64,
-    /// Measurement id.
-    pub measurement_id: i64,
-    /// Visit date.
-    pub measured_on: Option<String>,
-    /// Day label.
-    pub day_label: Option<String>,
-    /// Pressure kind.
-    pub pressure_kind: String,
-    /// Model.
-    pub model: String,
-    /// Fit result, JSON.
-    pub result: String,
-}
-
-/// Every fit of a participant, ordered by visit date (undated last), then measurement id.
-pub async fn participant_fits(
-    pool: &SqlitePool,
-    participant_id: i64,
-) -> sqlx::Result<Vec<VisitFitRow>> {
-    sqlx::query_as(
-        "SELECT f.id AS fit_id, m.id AS measurement_id, m.measured_on, m.day_label,
-                m.pressure_kind, f.model, f.result
-         FROM fits f JOIN measurements m ON m.id = f.measurement_id
-         WHERE m.participant_id = ?
-         ORDER BY m.measured_on IS NULL, m.measured_on, m.id, f.model",
-    )
-    .bind(participant_id)
-    .fetch_all(pool)
-    .await
 }

@@ -2,6 +2,7 @@
 //! is a small async query; multi-row changes take a transaction so that a failure
 //! leaves nothing half-stored.
 
+pub mod fits;
 pub mod idempotency;
 pub mod jobs;
 pub mod keys;

@@ -1,0 +1,119 @@
+//! Fits: one per succeeded fit job, with the report and its tracking view.
+
+use sqlx::{FromRow, SqliteConnection, SqlitePool};
+
+/// A stored fit.
+#[derive(Clone, Debug, PartialEq, FromRow)]
+pub struct FitRow {
+    /// Id.
+    pub id: i64,
+    /// The job that made it.
+    pub job_id: i64,
+    /// The measurement fitted.
+    pub measurement_id: i64,
+    /// `open` or `closed`.
+    pub model: String,
+    /// The report, JSON.
+    pub result: String,
+    /// Creation time.
+    pub created_at: String,
+}
+
+/// One fit.
+pub async fn get(pool: &SqlitePool, id: i64) -> sqlx::Result<Option<FitRow>> {
+    sqlx::query_as(
+        "SELECT id, job_id, measurement_id, model, result, created_at FROM fits WHERE id = ?",
+    )
+    .bind(id)
+    .fetch_optional(pool)
+    .await
+}
+
+/// Store the fit of `job_id` with its tracking view, inside the transaction that marks the
+/// job succeeded (a second call for the same job stores nothing: one fit per job).
+pub async fn insert(
+    tx: &mut SqliteConnection,
+    job_id: i64,
+    measurement_id: i64,
+    model: &str,
+    result: &str,
+    tracking: &str,
+) -> sqlx::Result<()> {
+    sqlx::query(
+        "INSERT INTO fits (job_id, measurement_id, model, result, tracking) VALUES (?, ?, ?, ?, ?)
+         ON CONFLICT (job_id) DO NOTHING",
+    )
+    .bind(job_id)
+    .bind(measurement_id)
+    .bind(model)
+    .bind(result)
+    .bind(tracking)
+    .execute(tx)
+    .await?;
+    Ok(())
+}
+
+/// A fit with the visit it belongs to, for tracking.
+#[derive(Clone, Debug, PartialEq, FromRow)]
+pub struct VisitFitRow {
+    /// Fit id.
+    pub fit_id: i64,
+    /// Measurement id.
+    pub measurement_id: i64,
+    /// Visit date.
+    pub measured_on: Option<String>,
+    /// Day label.
+    pub day_label: Option<String>,
+    /// Pressure kind.
+    pub pressure_kind: String,
+    /// Model.
+    pub model: String,
+    /// The fit's tracking view, JSON (`analysis::tracking::TrackedFit`).
+    pub tracking: String,
+}
+
+/// Every fit of a participant with its tracking view, ordered by visit date (undated
+/// last), then measurement id.
+pub async fn of_participant(
+    pool: &SqlitePool,
+    participant_id: i64,
+) -> sqlx::Result<Vec<VisitFitRow>> {
+    sqlx::query_as(
+        "SELECT f.id AS fit_id, m.id AS measurement_id, m.measured_on, m.day_label,
+                m.pressure_kind, f.model, f.tracking
+         FROM fits f JOIN measurements m ON m.id = f.measurement_id
+         WHERE m.participant_id = ? AND f.tracking IS NOT NULL
+         ORDER BY m.measured_on IS NULL, m.measured_on, m.id, f.model",
+    )
+    .bind(participant_id)
+    .fetch_all(pool)
+    .await
+}
+
+/// Fits stored before the tracking column existed, (id, report), with ids after `after`,
+/// at most `limit`.
+pub async fn untracked(
+    pool: &SqlitePool,
+    after: i64,
+    limit: i64,
+) -> sqlx::Result<Vec<(i64, String)>> {
+    sqlx::query_as(
+        "SELECT id, result FROM fits WHERE tracking IS NULL AND id > ? ORDER BY id LIMIT ?",
+    )
+    .bind(after)
+    .bind(limit)
+    .fetch_all(pool)
+    .await
+}
+
+/// Write the tracking view of a fit stored without one.
+///
+/// The participant's version stays as it is: the views it tags do not change.
+pub async fn set_tracking(pool: &SqlitePool, id: i64, tracking: &str) -> sqlx::Result<()> {
+    sqlx::query("UPDATE fits SET tracking = ? WHERE id = ? AND tracking IS NULL")
+        .bind(tracking)
+        .bind(id)
+        .execute(pool)
+        .await?;
+    Ok(())
+}
