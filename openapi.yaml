@@ -578,10 +578,17 @@ paths:
         '503': {description: database unavailable}
   /metrics:
     get:
-      summary: Prometheus metrics (responses, queue depth, jobs, job durations, fits).
+      summary: Prometheus metrics of this process (OpenMetrics text).
+      description: |
+        Request latency histograms per route template and status class, job queue wait
+        and run time histograms per job kind and model, finished jobs by outcome, fits
+        completed, lease renewals and expiries, and the queue depth.
       security: []
       responses:
-        '200': {description: text exposition format}
+        '200':
+          description: OpenMetrics text.
+          content:
+            application/openmetrics-text: {}
   /openapi.yaml:
     get:
       summary: This document.

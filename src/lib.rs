@@ -16,6 +16,7 @@ pub mod bench;
 pub mod fit;
 pub mod ingest;
 pub mod jobs;
+pub mod metrics;
 pub mod model;
 pub mod server;
 pub mod store;

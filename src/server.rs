@@ -1,9 +1,9 @@
 //! Start-up of the service: configuration → database (created and migrated) → re-queue
 //! interrupted jobs → first admin key → fit worker → HTTP server, and graceful shutdown.
 
-use crate::api::{self, ApiConfig, AppState, RequestMetrics};
+use crate::api::{self, ApiConfig, AppState};
 use crate::fit::estimate::EstimationOptions;
-use crate::jobs::{Worker, WorkerMetrics};
+use crate::jobs::Worker;
 use crate::store;
 use anyhow::Context;
 use std::net::SocketAddr;
@@ -128,7 +128,7 @@ pub async fn start(
         .build()
         .context("cannot start the fit thread pool")?;
     let wake = Arc::new(Notify::new());
-    let worker_metrics = Arc::new(WorkerMetrics::default());
+    let metrics = Arc::new(crate::metrics::Metrics::default());
     let options = EstimationOptions::default();
     let fits_per_job = options.scheme.fits() as i64;
     let (shutdown, shutdown_rx) = watch::channel(false);
@@ -136,7 +136,7 @@ pub async fn start(
         pool: pool.clone(),
         threads: Arc::new(threads),
         wake: wake.clone(),
-        metrics: worker_metrics.clone(),
+        metrics: metrics.clone(),
         name: format!("worker-{}", std::process::id()),
         options,
         max_attempts: config.max_attempts.max(1),
@@ -167,8 +167,7 @@ pub async fn start(
             write_burst: (2.0 * config.write_rate).clamp(1.0, 1e9),
         }),
         wake,
-        worker_metrics,
-        request_metrics: Arc::new(RequestMetrics::default()),
+        metrics,
         key_uses: Arc::default(),
         write_buckets: Arc::default(),
     };

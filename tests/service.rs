@@ -1977,3 +1977,73 @@ fn assert_json_close(a: &Value, b: &Value, path: &str) {
         _ => assert_eq!(a, b, "{path}"),
     }
 }
+
+/// `/metrics` carries request latency per route template and status class, queue wait
+/// and run time per job kind and model, and the fit count, in OpenMetrics text.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn metrics_hold_latency_per_route_and_job_times_per_model() {
+    let app = TestApp::spawn().await;
+    let id = app.participant("P-metrics").await;
+    let (_, m) = app
+        .post(
+            &format!("/v1/participants/{id}/measurements"),
+            &open_loop_visit("2026-01-05"),
+        )
+        .await;
+    app.wait_for_jobs(&job_ids(&m)).await;
+    let (status, _) = app.get("/v1/participants/999999").await;
+    assert_eq!(status, StatusCode::NOT_FOUND);
+    let r = app
+        .client
+        .get(format!("{}/metrics", app.base))
+        .send()
+        .await
+        .unwrap();
+    assert!(
+        r.headers()[reqwest::header::CONTENT_TYPE]
+            .to_str()
+            .unwrap()
+            .starts_with("application/openmetrics-text")
+    );
+    let text = r.text().await.unwrap();
+    let value = |prefix: &str| -> f64 {
+        text.lines()
+            .find_map(|l| l.strip_prefix(prefix))
+            .unwrap_or_else(|| panic!("no `{prefix}` in\n{text}"))
+            .trim()
+            .parse()
+            .unwrap()
+    };
+    let route = |path: &str, status: &str| {
+        format!(
+            "hemotwin_http_request_duration_seconds_count{{method=\"{}\",route=\"{path}\",status=\"{status}\"}}",
+            if path.ends_with("measurements") {
+                "POST"
+            } else {
+                "GET"
+            }
+        )
+    };
+    assert_eq!(
+        value(&route("/v1/participants/{id}/measurements", "2xx")),
+        1.0
+    );
+    assert_eq!(value(&route("/v1/participants/{id}", "4xx")), 1.0);
+    assert!(value(&route("/v1/jobs/{id}", "2xx")) >= 1.0);
+    assert_eq!(
+        value("hemotwin_job_queue_wait_seconds_count{kind=\"fit\",model=\"open\"}"),
+        1.0
+    );
+    assert_eq!(
+        value("hemotwin_job_run_seconds_count{kind=\"fit\",model=\"open\",outcome=\"succeeded\"}"),
+        1.0
+    );
+    assert!(
+        value("hemotwin_job_run_seconds_sum{kind=\"fit\",model=\"open\",outcome=\"succeeded\"}")
+            > 0.0
+    );
+    assert_eq!(value("hemotwin_jobs_total{outcome=\"succeeded\"}"), 1.0);
+    assert_eq!(value("hemotwin_fits_total"), 50.0);
+    assert_eq!(value("hemotwin_queue_depth"), 0.0);
+    app.stop().await;
+}

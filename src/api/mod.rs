@@ -15,7 +15,6 @@ pub mod view_cache;
 
 pub use error::{ApiError, FieldError};
 
-use crate::jobs::WorkerMetrics;
 use crate::store::keys::Role;
 use axum::Router;
 use axum::extract::{DefaultBodyLimit, Request, State};
@@ -76,13 +75,6 @@ impl ApiConfig {
     }
 }
 
-/// Request counters for `/metrics`.
-#[derive(Debug, Default)]
-pub struct RequestMetrics {
-    /// Responses by status class: 1xx … 5xx.
-    pub by_class: [AtomicU64; 5],
-}
-
 /// Shared state of every handler.
 #[derive(Clone)]
 pub struct AppState {
@@ -92,10 +84,8 @@ pub struct AppState {
     pub config: Arc<ApiConfig>,
     /// Wakes the fit worker.
     pub wake: Arc<Notify>,
-    /// Worker counters.
-    pub worker_metrics: Arc<WorkerMetrics>,
-    /// Request counters.
-    pub request_metrics: Arc<RequestMetrics>,
+    /// Metrics of the process (requests, jobs, fits).
+    pub metrics: Arc<crate::metrics::Metrics>,
     /// When each key's `last_used_at` was last written, so that it is written at most
     /// once a minute per key rather than on every request.
     pub key_uses: Arc<std::sync::Mutex<std::collections::HashMap<i64, std::time::Instant>>>,
@@ -208,11 +198,20 @@ async fn observe(State(state): State<AppState>, req: Request, next: Next) -> Res
         .unwrap_or_else(|| format!("r{}", REQUEST_IDS.fetch_add(1, Ordering::Relaxed)));
     let method = req.method().clone();
     let path = req.uri().path().to_string();
+    let route = req
+        .extensions()
+        .get::<axum::extract::MatchedPath>()
+        .map_or("unmatched", |m| m.as_str())
+        .to_string();
     let started = std::time::Instant::now();
     let mut response = next.run(req).await;
     let status = response.status().as_u16();
-    let class = (status / 100).clamp(1, 5) as usize - 1;
-    state.request_metrics.by_class[class].fetch_add(1, Ordering::Relaxed);
+    state.metrics.request(
+        method.as_str(),
+        &route,
+        status,
+        started.elapsed().as_secs_f64(),
+    );
     tracing::info!(
         request_id = %id, %method, %path, status,
         millis = started.elapsed().as_millis() as u64, "request"

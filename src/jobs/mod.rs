@@ -17,6 +17,7 @@ use crate::fit::estimate::EstimationOptions;
 use crate::fit::fit_visit_with_progress;
 use crate::fit::profile::profiles;
 use crate::ingest::PreparedVisit;
+use crate::metrics::Metrics;
 use crate::model::Circulation;
 use crate::store::{
     self,
@@ -24,26 +25,9 @@ use crate::store::{
 };
 use sqlx::SqlitePool;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 use tokio::sync::{Notify, mpsc, oneshot, watch};
-
-/// Counters the worker keeps for `/metrics`.
-#[derive(Debug, Default)]
-pub struct WorkerMetrics {
-    /// Jobs finished successfully.
-    pub jobs_succeeded: AtomicU64,
-    /// Jobs failed.
-    pub jobs_failed: AtomicU64,
-    /// Single fits completed.
-    pub fits_completed: AtomicU64,
-    /// Sum of job durations, ms.
-    pub job_millis: AtomicU64,
-    /// Leases renewed while jobs ran.
-    pub lease_renewals: AtomicU64,
-    /// Running jobs put back in the queue because their lease expired.
-    pub lease_expiries: AtomicU64,
-}
 
 /// The worker's shared handles.
 #[derive(Clone)]
@@ -54,8 +38,8 @@ pub struct Worker {
     pub threads: Arc<rayon::ThreadPool>,
     /// Wakes the worker when a job is queued.
     pub wake: Arc<Notify>,
-    /// Counters.
-    pub metrics: Arc<WorkerMetrics>,
+    /// Metrics of the process.
+    pub metrics: Arc<Metrics>,
     /// Name written into `locked_by`.
     pub name: String,
     /// Estimation settings.
@@ -122,9 +106,7 @@ impl Worker {
         let expired = store::jobs::requeue_expired(&self.pool).await?;
         if expired > 0 {
             tracing::warn!(jobs = expired, "jobs whose lease expired are queued again");
-            self.metrics
-                .lease_expiries
-                .fetch_add(expired, Ordering::Relaxed);
+            self.metrics.lease_expiries.inc_by(expired);
         }
         let gave_up = store::jobs::fail_exhausted(&self.pool, self.max_attempts).await?;
         if gave_up > 0 {
@@ -133,9 +115,7 @@ impl Worker {
                 max_attempts = self.max_attempts,
                 "jobs failed after using up their attempts"
             );
-            self.metrics
-                .jobs_failed
-                .fetch_add(gave_up, Ordering::Relaxed);
+            self.metrics.jobs_ended("failed", gave_up);
         }
         let Some(job) =
             store::jobs::claim(&self.pool, &self.name, self.lease.as_secs_f64()).await?
@@ -144,8 +124,12 @@ impl Worker {
         };
         let started = Instant::now();
         tracing::info!(job = job.id, model = %job.model, attempt = job.attempts, "job started");
+        if let Ok(waited) = store::jobs::queue_wait(&self.pool, job.id).await {
+            self.metrics.job_started(&job.kind, &job.model, waited);
+        }
         let outcome = self.execute(&job, shutdown.clone()).await;
-        let millis = started.elapsed().as_millis() as u64;
+        let seconds = started.elapsed().as_secs_f64();
+        let millis = (seconds * 1000.0) as u64;
         match outcome {
             Ok(JobEnd::Succeeded(output)) => {
                 let stored = with_retries("store the result of", job.id, || {
@@ -153,12 +137,14 @@ impl Worker {
                 })
                 .await?;
                 if stored {
-                    self.metrics.jobs_succeeded.fetch_add(1, Ordering::Relaxed);
-                    self.metrics.job_millis.fetch_add(millis, Ordering::Relaxed);
+                    self.metrics
+                        .job_finished(&job.kind, &job.model, "succeeded", seconds);
                     tracing::info!(job = job.id, millis, "job succeeded");
                 }
             }
             Ok(JobEnd::Stopped) => {
+                self.metrics
+                    .job_finished(&job.kind, &job.model, "stopped", seconds);
                 if *shutdown.borrow() {
                     with_retries("hand back", job.id, || {
                         store::jobs::release(&self.pool, job.id, &self.name)
@@ -174,8 +160,9 @@ impl Worker {
                     store::jobs::fail(&self.pool, job.id, &self.name, &reason)
                 })
                 .await?;
-                self.metrics.jobs_failed.fetch_add(1, Ordering::Relaxed);
-                tracing::warn!(job = job.id, %reason, "job failed");
+                self.metrics
+                    .job_finished(&job.kind, &job.model, "failed", seconds);
+                tracing::warn!(job = job.id, millis, %reason, "job failed");
             }
         }
         Ok(Outcome::Done)
@@ -259,7 +246,7 @@ impl Worker {
                 _ = renewal.tick() => {
                     match store::jobs::renew(&self.pool, job.id, &self.name, self.lease.as_secs_f64()).await {
                         Ok(true) => {
-                            self.metrics.lease_renewals.fetch_add(1, Ordering::Relaxed);
+                            self.metrics.lease_renewals.inc();
                         }
                         // Cancelled, or taken over after an expired lease: stop.
                         Ok(false) => stop.store(true, Ordering::Relaxed),
@@ -271,7 +258,7 @@ impl Worker {
                     stop.store(true, Ordering::Relaxed);
                 }
                 Some(n) = progress_rx.recv() => {
-                    self.metrics.fits_completed.fetch_add(1, Ordering::Relaxed);
+                    self.metrics.fits.inc();
                     let _ = store::jobs::progress(&self.pool, job.id, &self.name, n as i64).await;
                     if !store::jobs::still_running(&self.pool, job.id, &self.name).await.unwrap_or(true) {
                         stop.store(true, Ordering::Relaxed);

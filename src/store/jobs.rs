@@ -395,3 +395,13 @@ pub async fn latest_profile(
     .fetch_optional(pool)
     .await
 }
+
+/// Seconds from a job's upload (creation) to the start of its current run.
+pub async fn queue_wait(pool: &SqlitePool, id: i64) -> sqlx::Result<f64> {
+    sqlx::query_scalar(
+        "SELECT (julianday(started_at) - julianday(created_at)) * 86400.0 FROM jobs WHERE id = ?",
+    )
+    .bind(id)
+    .fetch_one(pool)
+    .await
+}
