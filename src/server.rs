@@ -66,9 +66,16 @@ pub struct Running {
     shutdown: watch::Sender<bool>,
     server: JoinHandle<anyhow::Result<()>>,
     worker: JoinHandle<()>,
+    jobs: Worker,
 }
 
 impl Running {
+    /// Run every queued job to its end now, one after the other, and return how many ran
+    /// ([`Worker::drain`]); with `--no-worker` this is the only way jobs run in-process.
+    pub async fn drain(&self) -> anyhow::Result<usize> {
+        self.jobs.drain().await
+    }
+
     /// Stop accepting requests, stop the worker (a running job goes back to the queue)
     /// and wait for both.
     pub async fn shutdown(self) -> anyhow::Result<()> {
@@ -102,7 +109,7 @@ pub async fn start(
     let requeued = if config.no_worker {
         0
     } else {
-        store::jobs::requeue_running(&pool).await?
+        crate::jobs::queue::requeue_running(&pool).await?
     };
     if requeued > 0 {
         tracing::info!(
@@ -147,6 +154,7 @@ pub async fn start(
             .filter(|d| !d.is_zero())
             .unwrap_or(std::time::Duration::from_secs(60)),
     };
+    let jobs = worker.clone();
     let worker = if config.no_worker {
         tokio::spawn(async {})
     } else {
@@ -196,6 +204,7 @@ pub async fn start(
         shutdown,
         server,
         worker,
+        jobs,
     })
 }
 

@@ -1,207 +1,15 @@
 //! The service over HTTP: the real server on an ephemeral port with a temporary
 //! database, as the platform, pipelines and dashboards call it.
 
-use hemotwin::fit::{Noise, synthetic_measurement};
+mod common;
+
+use common::*;
+use hemotwin::fit::Noise;
 use hemotwin::model::{Circulation, Params};
-use hemotwin::server::{Running, ServeConfig, start};
 use hemotwin::store::keys::Role;
 use reqwest::StatusCode;
 use serde_json::{Value, json};
-use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
-
-static APPS: AtomicUsize = AtomicUsize::new(0);
-
-struct TestApp {
-    base: String,
-    admin: String,
-    database_url: String,
-    client: reqwest::Client,
-    running: Option<Running>,
-}
-
-/// The service's defaults on a new scratch database.
-fn scratch_config() -> ServeConfig {
-    let dir = std::env::temp_dir().join(format!(
-        "hemotwin-test-{}-{}",
-        std::process::id(),
-        APPS.fetch_add(1, Ordering::Relaxed)
-    ));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    ServeConfig {
-        addr: "127.0.0.1:0".parse().unwrap(),
-        database_url: format!("sqlite://{}", dir.join("test.db").display()),
-        worker_threads: Some(2),
-        queue_limit: 1000,
-        body_limit: 8 * 1024 * 1024,
-        log_format: "text".into(),
-        no_worker: false,
-        max_attempts: 3,
-        job_time_limit: 600.0,
-        job_lease: 60.0,
-        write_rate: 1000.0,
-    }
-}
-
-impl TestApp {
-    async fn spawn_with(body_limit: usize, queue_limit: i64) -> TestApp {
-        TestApp::spawn_configured(body_limit, queue_limit, false).await
-    }
-
-    /// A service on a scratch database; `no_worker` leaves queued jobs queued.
-    async fn spawn_configured(body_limit: usize, queue_limit: i64, no_worker: bool) -> TestApp {
-        let mut config = scratch_config();
-        config.body_limit = body_limit;
-        config.queue_limit = queue_limit;
-        config.no_worker = no_worker;
-        TestApp::spawn_from(config, None).await
-    }
-
-    /// A service with `config`; `admin` is the admin key of an existing database.
-    async fn spawn_from(config: ServeConfig, admin: Option<String>) -> TestApp {
-        let running = start(&config, std::future::pending()).await.unwrap();
-        TestApp {
-            base: format!("http://{}", running.addr),
-            admin: admin
-                .or_else(|| running.bootstrap_key.clone())
-                .expect("a new database gets an admin key"),
-            database_url: config.database_url.clone(),
-            client: reqwest::Client::new(),
-            running: Some(running),
-        }
-    }
-
-    async fn spawn() -> TestApp {
-        TestApp::spawn_with(8 * 1024 * 1024, 1000).await
-    }
-
-    async fn key(&self, role: Role) -> String {
-        let pool = hemotwin::store::connect(&self.database_url).await.unwrap();
-        hemotwin::store::keys::create(&pool, role, Some("test"))
-            .await
-            .unwrap()
-    }
-
-    async fn get(&self, path: &str) -> (StatusCode, Value) {
-        let r = self
-            .client
-            .get(format!("{}{path}", self.base))
-            .bearer_auth(&self.admin)
-            .send()
-            .await
-            .unwrap();
-        let status = r.status();
-        (status, r.json().await.unwrap_or(Value::Null))
-    }
-
-    async fn post(&self, path: &str, body: &Value) -> (StatusCode, Value) {
-        let r = self
-            .client
-            .post(format!("{}{path}", self.base))
-            .bearer_auth(&self.admin)
-            .json(body)
-            .send()
-            .await
-            .unwrap();
-        let status = r.status();
-        (status, r.json().await.unwrap_or(Value::Null))
-    }
-
-    async fn participant(&self, external_id: &str) -> i64 {
-        let (status, p) = self
-            .post(
-                "/v1/participants",
-                &json!({"external_id": external_id, "sex": "male", "birth_year": 1966, "height_cm": 178}),
-            )
-            .await;
-        assert_eq!(status, StatusCode::CREATED, "{p}");
-        p["id"].as_i64().unwrap()
-    }
-
-    /// Counts of the participant's measurements and of all jobs.
-    async fn stored(&self, participant: i64) -> (usize, usize) {
-        let (_, m) = self
-            .get(&format!("/v1/participants/{participant}/measurements"))
-            .await;
-        let (_, j) = self.get("/v1/jobs?limit=500").await;
-        (
-            m["items"].as_array().unwrap().len(),
-            j["items"].as_array().unwrap().len(),
-        )
-    }
-
-    async fn wait_for_jobs(&self, ids: &[i64]) -> Vec<Value> {
-        let deadline = Instant::now() + Duration::from_secs(300);
-        loop {
-            let mut jobs = Vec::new();
-            for id in ids {
-                jobs.push(self.get(&format!("/v1/jobs/{id}")).await.1);
-            }
-            if jobs.iter().all(|j| {
-                matches!(
-                    j["state"].as_str(),
-                    Some("succeeded" | "failed" | "cancelled")
-                )
-            }) {
-                return jobs;
-            }
-            assert!(Instant::now() < deadline, "jobs did not finish: {jobs:?}");
-            tokio::time::sleep(Duration::from_millis(100)).await;
-        }
-    }
-
-    async fn stop(mut self) {
-        if let Some(r) = self.running.take() {
-            r.shutdown().await.unwrap();
-        }
-    }
-}
-
-fn truth() -> Params {
-    Params {
-        r_mv: 0.02,
-        e_min: 0.055,
-        ..Params::PAPER1_TRUE
-    }
-}
-
-/// A visit made by the closed-loop model from `params`, as a platform would upload it.
-fn visit(params: &Params, measured_on: &str) -> Value {
-    noisy_visit(params, measured_on, Noise::NONE)
-}
-
-/// [`visit`] fitted with the open loop only (one quick job).
-fn open_loop_visit(measured_on: &str) -> Value {
-    let mut body = visit(&truth(), measured_on);
-    body["models"] = json!(["open"]);
-    body
-}
-
-/// [`visit`] with noise on the waveforms and cuff values.
-fn noisy_visit(params: &Params, measured_on: &str, noise: Noise) -> Value {
-    let m = synthetic_measurement(Circulation::Closed, params, 100, noise, 178.0, 80.0).unwrap();
-    let fs = m.pressure.len() as f64 / m.period;
-    json!({
-        "measured_on": measured_on,
-        "weight_kg": 80.0,
-        "sbp": m.sbp, "dbp": m.dbp, "bp_source": "abpm_awake",
-        "sv": m.sv, "sv_source": "4d",
-        // Synthetic cuff values are exact up to the noise added: say so.
-        "sbp_sd": noise.sd * m.sbp, "dbp_sd": noise.sd * m.dbp, "sv_sd": noise.sd * m.sv,
-        "pressure": {"kind": "finger", "samples": m.pressure, "sampling_rate_hz": fs},
-        "flow": {"samples": m.flow, "sampling_rate_hz": fs},
-    })
-}
-
-fn job_ids(measurement: &Value) -> Vec<i64> {
-    measurement["jobs"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|j| j["id"].as_i64().unwrap())
-        .collect()
-}
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn three_visits_show_the_resistance_fall_and_compliance_rise_as_resolvable_changes() {
@@ -1837,6 +1645,22 @@ async fn requests_are_judged_by_the_rules_openapi_states() {
     assert_eq!(status, StatusCode::OK);
     let (status, _) = app.get("/v1/jobs?measurement_id=0").await;
     assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY);
+    // Enumerated parameters are named when their value is not one of the names.
+    for (path, field) in [
+        ("/v1/jobs?state=done".to_string(), "state"),
+        (
+            format!("/v1/participants/{}/history?pressure_kind=radial", p["id"]),
+            "pressure_kind",
+        ),
+        (
+            format!("/v1/participants/{}/changes?model=two", p["id"]),
+            "model",
+        ),
+    ] {
+        let (status, body) = app.get(&path).await;
+        assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{path}");
+        assert_eq!(body["errors"][0]["field"], field, "{body}");
+    }
     // Simulation: the documented box, also for values the open loop ignores; null is
     // not a value.
     let mut params = serde_json::to_value(Params::PAPER1_TRUE).unwrap();

@@ -135,7 +135,9 @@ pub fn trend_plot(series: &Series) -> Result<String, PlotError> {
         root.fill(&WHITE).map_err(err)?;
         let title = format!(
             "{} loop, {} pressure: {} visit(s) (bars: 95 % interval; open square: at a bound; x: not converged; blue: conventional)",
-            series.model, series.pressure_kind, n
+            series.model,
+            series.pressure_kind.as_str(),
+            n
         );
         let root = root.titled(&title, ("sans-serif", 18)).map_err(err)?;
         let labels: Vec<String> = series

@@ -19,6 +19,7 @@
 use super::report::FitReport;
 use crate::fit::estimate::Spread;
 use crate::fit::uncertainty::ParameterUncertainty;
+use crate::ingest::PressureKind;
 use crate::model::{Circulation, ParamName};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -109,7 +110,7 @@ pub struct Series {
     /// Model.
     pub model: Circulation,
     /// Pressure waveform kind.
-    pub pressure_kind: String,
+    pub pressure_kind: PressureKind,
     /// Visits in order.
     pub visits: Vec<Visit>,
 }
@@ -169,7 +170,7 @@ pub struct SeriesChanges {
     /// Model.
     pub model: Circulation,
     /// Pressure waveform kind.
-    pub pressure_kind: String,
+    pub pressure_kind: PressureKind,
     /// Per parameter, the pooled within-day standard deviation of repeated visits and the
     /// degrees of freedom it rests on (parameters without repeated visits are absent).
     pub repeatability: BTreeMap<ParamName, Repeatability>,
@@ -303,7 +304,7 @@ pub fn changes(series: &Series) -> SeriesChanges {
     let rep = repeatability(v);
     SeriesChanges {
         model: series.model,
-        pressure_kind: series.pressure_kind.clone(),
+        pressure_kind: series.pressure_kind,
         consecutive: v.windows(2).map(|w| change(&w[0], &w[1], &rep)).collect(),
         from_baseline: v.iter().skip(1).map(|b| change(&v[0], b, &rep)).collect(),
         repeatability: rep,
@@ -415,7 +416,7 @@ mod tests {
         );
         let s = changes(&Series {
             model: Circulation::Closed,
-            pressure_kind: "finger".into(),
+            pressure_kind: PressureKind::Finger,
             visits,
         });
         let first = rsys(&s.consecutive[0]);

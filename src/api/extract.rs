@@ -88,10 +88,19 @@ impl<T: DeserializeOwned, S: Send + Sync> axum::extract::FromRequestParts<S> for
             .map_err(|e| {
                 let message = e.body_text();
                 let message = message.trim_start_matches("Failed to deserialize query string: ");
-                let field = unknown_field(message).unwrap_or("query").to_string();
+                // "name: what is wrong" names its parameter; "unknown field `name`, …" too.
+                let (field, message) = match message.split_once(": ") {
+                    Some((name, rest)) if is_parameter_name(name) => (name, rest),
+                    _ => (unknown_field(message).unwrap_or("query"), message),
+                };
                 ApiError::Validation(vec![FieldError::new(field, message.to_string())])
             })
     }
+}
+
+/// A query parameter's name as serde reports it: lowercase letters and `_`.
+fn is_parameter_name(s: &str) -> bool {
+    !s.is_empty() && s.bytes().all(|c| c.is_ascii_lowercase() || c == b'_')
 }
 
 /// A numeric id in the path; anything else is a 404.

@@ -2,9 +2,10 @@
 //! `changes`.
 
 use super::extract::{Id, QueryParams};
-use super::{ApiError, AppState, FieldError, with_etag};
+use super::{ApiError, AppState, with_etag};
 use crate::analysis::report::FitReport;
 use crate::analysis::tracking::{Series, TrackedFit, Visit, changes};
+use crate::ingest::PressureKind;
 use crate::model::Circulation;
 use crate::store;
 use axum::Router;
@@ -84,11 +85,11 @@ async fn queue_profiles(State(state): State<AppState>, Id(id): Id) -> Result<Res
         .ok_or(ApiError::NotFound("fit"))?;
     let report: FitReport = serde_json::from_str(&row.result).map_err(anyhow::Error::from)?;
     let points = crate::fit::profile::planned_points(report.uncertainty.free) as i64;
-    let (job, created) = store::jobs::enqueue_profile(
+    let (job, created) = crate::jobs::queue::enqueue_profile(
         &state.pool,
         id,
         row.measurement_id,
-        &row.model,
+        row.model,
         points,
         state.config.queue_limit,
     )
@@ -120,7 +121,7 @@ async fn latest_profiles(state: &AppState, id: i64) -> Result<ProfilesView, ApiE
     store::fits::get(&state.pool, id)
         .await?
         .ok_or(ApiError::NotFound("fit"))?;
-    let (_, job_id, result, created_at) = store::jobs::latest_profile(&state.pool, id)
+    let (_, job_id, result, created_at) = store::fits::latest_profiles(&state.pool, id)
         .await?
         .ok_or(ApiError::NotFound(
             "profile of this fit (POST /v1/fits/{id}/profiles queues one)",
@@ -183,7 +184,7 @@ async fn show(
 #[serde(deny_unknown_fields)]
 struct SeriesQuery {
     model: Option<Circulation>,
-    pressure_kind: Option<String>,
+    pressure_kind: Option<PressureKind>,
 }
 
 /// The participant's fitted visits grouped by model and pressure kind, in visit order
@@ -196,22 +197,12 @@ async fn series(
     store::participants::get(&state.pool, participant_id)
         .await?
         .ok_or(ApiError::NotFound("participant"))?;
-    if let Some(k) = &q.pressure_kind
-        && !matches!(k.as_str(), "carotid" | "finger" | "aortic")
-    {
-        return Err(ApiError::Validation(vec![FieldError::new(
-            "pressure_kind",
-            "must be carotid, finger or aortic",
-        )]));
-    }
     let rows = store::fits::of_participant(&state.pool, participant_id).await?;
     let mut out: Vec<Series> = Vec::new();
     for row in rows {
-        let model: Circulation = row.model.parse().map_err(|e: String| anyhow::anyhow!(e))?;
+        let model = row.model;
         if q.model.is_some_and(|m| m != model)
-            || q.pressure_kind
-                .as_ref()
-                .is_some_and(|k| *k != row.pressure_kind)
+            || q.pressure_kind.is_some_and(|k| k != row.pressure_kind)
         {
             continue;
         }

@@ -2,7 +2,9 @@
 
 use super::extract::{Id, QueryParams};
 use super::{ApiError, AppState, FieldError, Page, Paged, with_etag};
-use crate::store::{self, jobs::Job};
+use crate::jobs::{Job, JobKind, JobState, queue};
+use crate::model::Circulation;
+use crate::store;
 use axum::extract::State;
 use axum::http::HeaderMap;
 use axum::response::{IntoResponse, Response};
@@ -26,13 +28,12 @@ struct Progress {
 pub(super) struct JobView {
     id: i64,
     measurement_id: i64,
-    model: String,
-    /// `fit` or `profile`.
-    kind: String,
+    model: Circulation,
+    kind: JobKind,
     /// The fit a profile job profiles.
     #[serde(skip_serializing_if = "Option::is_none")]
     profiles_fit: Option<String>,
-    state: String,
+    state: JobState,
     progress: Progress,
     attempts: i64,
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -55,16 +56,16 @@ pub(super) async fn view(state: &AppState, job: Job) -> Result<JobView, ApiError
     let (fit, profiles) = match job.fit_id {
         Some(fit_id) => (
             None,
-            (job.state == "succeeded").then(|| format!("/v1/fits/{fit_id}/profiles")),
+            (job.state == JobState::Succeeded).then(|| format!("/v1/fits/{fit_id}/profiles")),
         ),
         None => (
-            store::jobs::fit_id(&state.pool, job.id)
+            store::fits::of_job(&state.pool, job.id)
                 .await?
                 .map(|id| format!("/v1/fits/{id}")),
             None,
         ),
     };
-    let running = job.state == "running";
+    let running = job.state == JobState::Running;
     Ok(JobView {
         id: job.id,
         measurement_id: job.measurement_id,
@@ -94,7 +95,7 @@ struct ListQuery {
     after: Option<i64>,
     limit: Option<i64>,
     updated_since: Option<String>,
-    state: Option<String>,
+    state: Option<JobState>,
     measurement_id: Option<i64>,
 }
 
@@ -102,17 +103,6 @@ async fn list(
     State(state): State<AppState>,
     QueryParams(q): QueryParams<ListQuery>,
 ) -> Result<Response, ApiError> {
-    if let Some(s) = &q.state
-        && !matches!(
-            s.as_str(),
-            "queued" | "running" | "succeeded" | "failed" | "cancelled"
-        )
-    {
-        return Err(ApiError::Validation(vec![FieldError::new(
-            "state",
-            "must be queued, running, succeeded, failed or cancelled",
-        )]));
-    }
     if let Some(id) = q.measurement_id.filter(|&id| id < 1) {
         return Err(ApiError::Validation(vec![FieldError::new(
             "measurement_id",
@@ -125,11 +115,11 @@ async fn list(
         updated_since: q.updated_since,
     };
     let limit = page.limit()?;
-    let jobs = store::jobs::list(
+    let jobs = queue::list(
         &state.pool,
         page.after()?,
         limit,
-        q.state.as_deref(),
+        q.state,
         q.measurement_id,
         page.updated_since()?,
     )
@@ -146,7 +136,7 @@ async fn show(
     headers: HeaderMap,
     Id(id): Id,
 ) -> Result<Response, ApiError> {
-    let job = store::jobs::get(&state.pool, id)
+    let job = queue::get(&state.pool, id)
         .await?
         .ok_or(ApiError::NotFound("job"))?;
     Ok(with_etag(&headers, &view(&state, job).await?))
@@ -154,7 +144,7 @@ async fn show(
 
 /// Cancel a queued or running job; a finished job is returned unchanged.
 async fn cancel(State(state): State<AppState>, Id(id): Id) -> Result<Response, ApiError> {
-    let job = store::jobs::cancel(&state.pool, id)
+    let job = queue::cancel(&state.pool, id)
         .await?
         .ok_or(ApiError::NotFound("job"))?;
     Ok(Json(view(&state, job).await?).into_response())

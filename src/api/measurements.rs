@@ -5,7 +5,7 @@ use super::extract::{Body, Id, QueryParams};
 use super::{ApiError, AppState, FieldError, Page, Paged, with_etag};
 use crate::fit::{CuffErrors, Measurement};
 use crate::ingest::prepare::{Calibration, CycleMode, PreprocessError};
-use crate::ingest::{PreparedVisit, Signal, cycles::DetectionSettings};
+use crate::ingest::{PreparedVisit, PressureKind, Signal, cycles::DetectionSettings};
 use crate::model::Circulation;
 use crate::store::{self, measurements::NewMeasurement};
 use axum::extract::State;
@@ -49,24 +49,6 @@ enum SvSource {
     FourD,
     #[serde(rename = "lvot")]
     Lvot,
-}
-
-#[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq, Eq)]
-#[serde(rename_all = "lowercase")]
-enum PressureKind {
-    Carotid,
-    Finger,
-    Aortic,
-}
-
-impl PressureKind {
-    fn as_str(self) -> &'static str {
-        match self {
-            PressureKind::Carotid => "carotid",
-            PressureKind::Finger => "finger",
-            PressureKind::Aortic => "aortic",
-        }
-    }
 }
 
 impl SvSource {
@@ -341,7 +323,7 @@ struct MeasurementView {
     participant_id: i64,
     measured_on: Option<String>,
     day_label: Option<String>,
-    pressure_kind: String,
+    pressure_kind: PressureKind,
     /// The upload as accepted.
     input: serde_json::Value,
     /// Heart period used, s.
@@ -528,24 +510,23 @@ async fn create(
     })
     .await?;
     // A set: each model once, in a fixed order, however often it was named.
-    let models: Vec<&str> = [Circulation::Open, Circulation::Closed]
+    let models: Vec<Circulation> = [Circulation::Open, Circulation::Closed]
         .into_iter()
         .filter(|c| input.models.as_ref().is_none_or(|m| m.contains(c)))
-        .map(|c| c.as_str())
         .collect();
     let new = NewMeasurement {
         participant_id,
         measured_on: input.measured_on.as_deref(),
         day_label: input.day_label.as_deref(),
-        pressure_kind: input.pressure.kind.as_str(),
+        pressure_kind: input.pressure.kind,
         input: serde_json::to_string(&input).map_err(anyhow::Error::from)?,
         prepared: serde_json::to_string(&prepared).map_err(anyhow::Error::from)?,
-        models,
-        fits_planned: state.config.fits_per_job,
     };
-    let inserted = store::measurements::insert_with_jobs(
+    let inserted = crate::jobs::enqueue_visit(
         &state.pool,
         &new,
+        &models,
+        state.config.fits_per_job,
         state.config.queue_limit,
         claim.as_ref(),
     )
@@ -638,7 +619,7 @@ struct MeasurementSummaryView {
     participant_id: i64,
     measured_on: Option<String>,
     day_label: Option<String>,
-    pressure_kind: String,
+    pressure_kind: PressureKind,
     period: f64,
     bsa: f64,
     jobs: Vec<JobLink>,

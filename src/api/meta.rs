@@ -40,7 +40,7 @@ async fn openapi() -> impl IntoResponse {
 
 /// The process's metrics ([`crate::metrics`]) with the queue depth read now.
 async fn metrics(State(state): State<AppState>) -> impl IntoResponse {
-    if let Ok(queued) = crate::store::jobs::queued(&state.pool).await {
+    if let Ok(queued) = crate::jobs::queue::queued(&state.pool).await {
         state.metrics.queue_depth.set(queued);
     }
     (

@@ -13,6 +13,43 @@ pub mod prepare;
 use serde::{Deserialize, Serialize};
 
 /// One uploaded signal over one cycle.
+/// The kind of pressure waveform a visit carries: where it was measured.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PressureKind {
+    /// Carotid tonometry (averaged over beats when preprocessed).
+    Carotid,
+    /// Finger cuff (the first clean beat when preprocessed).
+    Finger,
+    /// Invasive aortic pressure.
+    Aortic,
+}
+
+impl PressureKind {
+    /// The lowercase name used in JSON and in the database.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            PressureKind::Carotid => "carotid",
+            PressureKind::Finger => "finger",
+            PressureKind::Aortic => "aortic",
+        }
+    }
+}
+
+impl std::str::FromStr for PressureKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "carotid" => Ok(PressureKind::Carotid),
+            "finger" => Ok(PressureKind::Finger),
+            "aortic" => Ok(PressureKind::Aortic),
+            other => Err(format!(
+                "unknown pressure kind `{other}`: expected carotid, finger or aortic"
+            )),
+        }
+    }
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Signal {

@@ -1,5 +1,8 @@
-//! Fits: one per succeeded fit job, with the report and its tracking view.
+//! Fits, one per succeeded fit job, with the report and its tracking view; and the
+//! profiles computed for them.
 
+use crate::ingest::PressureKind;
+use crate::model::Circulation;
 use sqlx::{FromRow, SqliteConnection, SqlitePool};
 
 /// A stored fit.
@@ -11,8 +14,8 @@ pub struct FitRow {
     pub job_id: i64,
     /// The measurement fitted.
     pub measurement_id: i64,
-    /// `open` or `closed`.
-    pub model: String,
+    /// The model fitted.
+    pub model: Circulation,
     /// The report, JSON.
     pub result: String,
     /// Creation time.
@@ -35,7 +38,7 @@ pub async fn insert(
     tx: &mut SqliteConnection,
     job_id: i64,
     measurement_id: i64,
-    model: &str,
+    model: Circulation,
     result: &str,
     tracking: &str,
 ) -> sqlx::Result<()> {
@@ -65,9 +68,9 @@ pub struct VisitFitRow {
     /// Day label.
     pub day_label: Option<String>,
     /// Pressure kind.
-    pub pressure_kind: String,
+    pub pressure_kind: PressureKind,
     /// Model.
-    pub model: String,
+    pub model: Circulation,
     /// The fit's tracking view, JSON (`analysis::tracking::TrackedFit`).
     pub tracking: String,
 }
@@ -116,4 +119,26 @@ pub async fn set_tracking(pool: &SqlitePool, id: i64, tracking: &str) -> sqlx::R
         .execute(pool)
         .await?;
     Ok(())
+}
+
+/// The fit a job produced, if any.
+pub async fn of_job(pool: &SqlitePool, job_id: i64) -> sqlx::Result<Option<i64>> {
+    sqlx::query_scalar("SELECT id FROM fits WHERE job_id = ?")
+        .bind(job_id)
+        .fetch_optional(pool)
+        .await
+}
+
+/// The newest profile of a fit: (profile id, job id, result JSON, created at).
+pub async fn latest_profiles(
+    pool: &SqlitePool,
+    fit_id: i64,
+) -> sqlx::Result<Option<(i64, i64, String, String)>> {
+    sqlx::query_as(
+        "SELECT id, job_id, result, created_at FROM profiles WHERE fit_id = ?
+         ORDER BY id DESC LIMIT 1",
+    )
+    .bind(fit_id)
+    .fetch_optional(pool)
+    .await
 }

@@ -1,6 +1,7 @@
 //! Measurements (one visit each).
 
-use sqlx::{FromRow, SqlitePool};
+use crate::ingest::PressureKind;
+use sqlx::{FromRow, SqliteConnection, SqlitePool};
 
 /// A stored measurement.
 #[derive(Clone, Debug, PartialEq, FromRow)]
@@ -13,8 +14,8 @@ pub struct MeasurementRow {
     pub measured_on: Option<String>,
     /// Day label, if given.
     pub day_label: Option<String>,
-    /// `carotid`, `finger` or `aortic`.
-    pub pressure_kind: String,
+    /// Where the pressure waveform was measured.
+    pub pressure_kind: PressureKind,
     /// The accepted request, JSON.
     pub input: String,
     /// The prepared cycle the fits use, JSON.
@@ -34,33 +35,20 @@ pub struct NewMeasurement<'a> {
     /// Day label.
     pub day_label: Option<&'a str>,
     /// Pressure waveform kind.
-    pub pressure_kind: &'a str,
+    pub pressure_kind: PressureKind,
     /// Accepted request, JSON.
     pub input: String,
     /// Prepared cycle, JSON.
     pub prepared: String,
-    /// Models to fit, one job each.
-    pub models: Vec<&'a str>,
-    /// Fits each job plans (for progress).
-    pub fits_planned: i64,
 }
 
-/// Store a measurement and enqueue its jobs in one transaction (with an idempotency
-/// `claim`, recorded in it too), unless the queue would
-/// then hold more than `queue_limit` jobs (`None`, nothing stored). The transaction
-/// takes the write lock at its start (`BEGIN IMMEDIATE`), so concurrent uploads are
-/// counted one after the other and the bound holds exactly.
-pub async fn insert_with_jobs(
-    pool: &SqlitePool,
+/// Store a measurement inside `tx` (the transaction that queues its jobs:
+/// [`crate::jobs::enqueue_visit`]).
+pub async fn insert(
+    tx: &mut SqliteConnection,
     m: &NewMeasurement<'_>,
-    queue_limit: i64,
-    claim: Option<&super::idempotency::Claim>,
-) -> sqlx::Result<Option<(MeasurementRow, Vec<i64>)>> {
-    let mut tx = pool.begin_with("BEGIN IMMEDIATE").await?;
-    if super::jobs::queued(&mut *tx).await? + m.models.len() as i64 > queue_limit {
-        return Ok(None);
-    }
-    let row: MeasurementRow = sqlx::query_as(
+) -> sqlx::Result<MeasurementRow> {
+    sqlx::query_as(
         "INSERT INTO measurements (participant_id, measured_on, day_label, pressure_kind, input, prepared)
          VALUES (?, ?, ?, ?, ?, ?) RETURNING *",
     )
@@ -70,25 +58,8 @@ pub async fn insert_with_jobs(
     .bind(m.pressure_kind)
     .bind(&m.input)
     .bind(&m.prepared)
-    .fetch_one(&mut *tx)
-    .await?;
-    let mut jobs = Vec::new();
-    for model in &m.models {
-        let id: i64 = sqlx::query_scalar(
-            "INSERT INTO jobs (measurement_id, model, fits_planned) VALUES (?, ?, ?) RETURNING id",
-        )
-        .bind(row.id)
-        .bind(model)
-        .bind(m.fits_planned)
-        .fetch_one(&mut *tx)
-        .await?;
-        jobs.push(id);
-    }
-    if let Some(claim) = claim {
-        super::idempotency::record(&mut tx, claim, &format!("/v1/measurements/{}", row.id)).await?;
-    }
-    tx.commit().await?;
-    Ok(Some((row, jobs)))
+    .fetch_one(tx)
+    .await
 }
 
 /// One measurement.
@@ -111,7 +82,7 @@ pub struct MeasurementSummary {
     /// Day label.
     pub day_label: Option<String>,
     /// Pressure kind.
-    pub pressure_kind: String,
+    pub pressure_kind: PressureKind,
     /// Heart period used, s.
     pub period: f64,
     /// Height used, cm.

@@ -1,8 +1,60 @@
-//! The job queue: rows claimed atomically, finished only by their claimant.
+//! The job queue, the `jobs` table: rows queued with their measurement or for a stored
+//! fit, claimed atomically, leased while they run, finished only by their claimant.
 
+use crate::model::Circulation;
 use crate::now;
+use crate::store::idempotency::{self, Claim};
+use crate::store::measurements::{self, MeasurementRow, NewMeasurement};
 use serde::{Deserialize, Serialize};
 use sqlx::{FromRow, SqlitePool};
+
+/// Where a job is in its life (the `state` column; its CHECK lists the same names).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, sqlx::Type)]
+#[serde(rename_all = "lowercase")]
+#[sqlx(rename_all = "lowercase")]
+pub enum JobState {
+    /// Waiting for a worker.
+    Queued,
+    /// Claimed by a worker that holds its lease.
+    Running,
+    /// Finished with its result stored.
+    Succeeded,
+    /// Finished without a result; `error` says why.
+    Failed,
+    /// Cancelled through the API.
+    Cancelled,
+}
+
+impl JobState {
+    /// Whether the job will not change any more.
+    pub fn is_finished(self) -> bool {
+        matches!(
+            self,
+            JobState::Succeeded | JobState::Failed | JobState::Cancelled
+        )
+    }
+}
+
+/// What a job computes (the `kind` column).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, sqlx::Type)]
+#[serde(rename_all = "lowercase")]
+#[sqlx(rename_all = "lowercase")]
+pub enum JobKind {
+    /// Paper 2's estimation of one measurement with one model.
+    Fit,
+    /// The profile likelihoods of a stored fit.
+    Profile,
+}
+
+impl JobKind {
+    /// The name stored and shown.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            JobKind::Fit => "fit",
+            JobKind::Profile => "profile",
+        }
+    }
+}
 
 /// A stored job.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, FromRow)]
@@ -11,14 +63,14 @@ pub struct Job {
     pub id: i64,
     /// The measurement it fits.
     pub measurement_id: i64,
-    /// `open` or `closed`.
-    pub model: String,
-    /// `fit` (fit the measurement) or `profile` (profile the parameters of `fit_id`).
-    pub kind: String,
+    /// The model fitted (or profiled).
+    pub model: Circulation,
+    /// Fit the measurement, or profile the parameters of `fit_id`.
+    pub kind: JobKind,
     /// The fit a `profile` job profiles.
     pub fit_id: Option<i64>,
-    /// `queued`, `running`, `succeeded`, `failed` or `cancelled`.
-    pub state: String,
+    /// Where the job is.
+    pub state: JobState,
     /// Fits finished.
     pub fits_done: i64,
     /// Fits planned.
@@ -45,6 +97,45 @@ macro_rules! columns {
         "id, measurement_id, model, kind, fit_id, state, fits_done, fits_planned, attempts, \
          error, created_at, started_at, lease_until, finished_at, updated_at"
     };
+}
+
+/// Store a measurement and queue one fit job per model in one transaction (with an
+/// idempotency `claim`, recorded in it too), unless the queue would then hold more than
+/// `queue_limit` jobs (`None`, nothing stored). The transaction takes the write lock at
+/// its start (`BEGIN IMMEDIATE`), so concurrent uploads are counted one after the other
+/// and the bound holds exactly. Returns the measurement and its job ids.
+pub async fn enqueue_visit(
+    pool: &SqlitePool,
+    m: &NewMeasurement<'_>,
+    models: &[Circulation],
+    fits_planned: i64,
+    queue_limit: i64,
+    claim: Option<&Claim>,
+) -> sqlx::Result<Option<(MeasurementRow, Vec<i64>)>> {
+    let mut tx = pool.begin_with("BEGIN IMMEDIATE").await?;
+    if queued(&mut *tx).await? + models.len() as i64 > queue_limit {
+        return Ok(None);
+    }
+    let row = measurements::insert(&mut tx, m).await?;
+    let mut jobs = Vec::new();
+    for model in models {
+        let id: i64 = sqlx::query_scalar(
+            "INSERT INTO jobs (measurement_id, model, kind, fits_planned) VALUES (?, ?, ?, ?)
+             RETURNING id",
+        )
+        .bind(row.id)
+        .bind(model)
+        .bind(JobKind::Fit)
+        .bind(fits_planned)
+        .fetch_one(&mut *tx)
+        .await?;
+        jobs.push(id);
+    }
+    if let Some(claim) = claim {
+        idempotency::record(&mut tx, claim, &format!("/v1/measurements/{}", row.id)).await?;
+    }
+    tx.commit().await?;
+    Ok(Some((row, jobs)))
 }
 
 /// Claim the oldest queued job for `worker`, holding it for `lease_s` seconds.
@@ -146,7 +237,7 @@ pub async fn enqueue_profile(
     pool: &SqlitePool,
     fit_id: i64,
     measurement_id: i64,
-    model: &str,
+    model: Circulation,
     points: i64,
     queue_limit: i64,
 ) -> sqlx::Result<Option<(Job, bool)>> {
@@ -233,11 +324,11 @@ pub async fn succeed(
             .await?;
         }
         (JobOutput::Fit { report, tracking }, _) => {
-            super::fits::insert(
+            crate::store::fits::insert(
                 &mut tx,
                 job.id,
                 job.measurement_id,
-                &job.model,
+                job.model,
                 report,
                 tracking,
             )
@@ -351,7 +442,7 @@ pub async fn list(
     pool: &SqlitePool,
     after: i64,
     limit: i64,
-    state: Option<&str>,
+    state: Option<JobState>,
     measurement_id: Option<i64>,
     updated_since: Option<&str>,
 ) -> sqlx::Result<Vec<Job>> {
@@ -371,28 +462,6 @@ pub async fn list(
     .bind(updated_since)
     .bind(limit)
     .fetch_all(pool)
-    .await
-}
-
-/// The fit a job produced, if any.
-pub async fn fit_id(pool: &SqlitePool, job_id: i64) -> sqlx::Result<Option<i64>> {
-    sqlx::query_scalar("SELECT id FROM fits WHERE job_id = ?")
-        .bind(job_id)
-        .fetch_optional(pool)
-        .await
-}
-
-/// The newest profile of a fit: (profile id, job id, result JSON, created at).
-pub async fn latest_profile(
-    pool: &SqlitePool,
-    fit_id: i64,
-) -> sqlx::Result<Option<(i64, i64, String, String)>> {
-    sqlx::query_as(
-        "SELECT id, job_id, result, created_at FROM profiles WHERE fit_id = ?
-         ORDER BY id DESC LIMIT 1",
-    )
-    .bind(fit_id)
-    .fetch_optional(pool)
     .await
 }
 

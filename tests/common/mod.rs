@@ -1,0 +1,223 @@
+//! What the service tests share: a real server on an ephemeral port with a scratch
+//! database, a client with its admin key, and synthetic visits.
+//!
+//! Jobs run deterministically: [`TestApp::spawn`] starts the service without its
+//! background worker, and [`TestApp::wait_for_jobs`] runs the queue to its end on the
+//! test's own task ([`hemotwin::server::Running::drain`]) before reading the jobs. Only
+//! the tests of the worker itself (leases, time limits, crashes) start one.
+
+use hemotwin::fit::{Noise, synthetic_measurement};
+use hemotwin::model::{Circulation, Params};
+use hemotwin::server::{Running, ServeConfig, start};
+use hemotwin::store::keys::Role;
+use reqwest::StatusCode;
+use serde_json::{Value, json};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::{Duration, Instant};
+
+pub static APPS: AtomicUsize = AtomicUsize::new(0);
+
+/// A running service and a client with its admin key.
+pub struct TestApp {
+    pub base: String,
+    pub admin: String,
+    pub database_url: String,
+    pub client: reqwest::Client,
+    pub running: Option<Running>,
+    /// Whether the service runs its background worker (else jobs run in
+    /// [`TestApp::wait_for_jobs`]).
+    pub worker: bool,
+}
+
+/// The service's defaults on a new scratch database.
+pub fn scratch_config() -> ServeConfig {
+    let dir = std::env::temp_dir().join(format!(
+        "hemotwin-test-{}-{}",
+        std::process::id(),
+        APPS.fetch_add(1, Ordering::Relaxed)
+    ));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    ServeConfig {
+        addr: "127.0.0.1:0".parse().unwrap(),
+        database_url: format!("sqlite://{}", dir.join("test.db").display()),
+        worker_threads: Some(2),
+        queue_limit: 1000,
+        body_limit: 8 * 1024 * 1024,
+        log_format: "text".into(),
+        no_worker: false,
+        max_attempts: 3,
+        job_time_limit: 600.0,
+        job_lease: 60.0,
+        write_rate: 1000.0,
+    }
+}
+
+impl TestApp {
+    /// [`TestApp::spawn`] with another body limit and queue bound.
+    pub async fn spawn_with(body_limit: usize, queue_limit: i64) -> TestApp {
+        TestApp::spawn_configured(body_limit, queue_limit, true).await
+    }
+
+    /// A service on a scratch database; `no_worker` leaves queued jobs queued.
+    pub async fn spawn_configured(body_limit: usize, queue_limit: i64, no_worker: bool) -> TestApp {
+        let mut config = scratch_config();
+        config.body_limit = body_limit;
+        config.queue_limit = queue_limit;
+        config.no_worker = no_worker;
+        TestApp::spawn_from(config, None).await
+    }
+
+    /// A service with `config`; `admin` is the admin key of an existing database.
+    pub async fn spawn_from(config: ServeConfig, admin: Option<String>) -> TestApp {
+        let running = start(&config, std::future::pending()).await.unwrap();
+        TestApp {
+            base: format!("http://{}", running.addr),
+            admin: admin
+                .or_else(|| running.bootstrap_key.clone())
+                .expect("a new database gets an admin key"),
+            database_url: config.database_url.clone(),
+            client: reqwest::Client::new(),
+            running: Some(running),
+            worker: !config.no_worker,
+        }
+    }
+
+    pub async fn spawn() -> TestApp {
+        TestApp::spawn_with(8 * 1024 * 1024, 1000).await
+    }
+
+    pub async fn key(&self, role: Role) -> String {
+        let pool = hemotwin::store::connect(&self.database_url).await.unwrap();
+        hemotwin::store::keys::create(&pool, role, Some("test"))
+            .await
+            .unwrap()
+    }
+
+    pub async fn get(&self, path: &str) -> (StatusCode, Value) {
+        let r = self
+            .client
+            .get(format!("{}{path}", self.base))
+            .bearer_auth(&self.admin)
+            .send()
+            .await
+            .unwrap();
+        let status = r.status();
+        (status, r.json().await.unwrap_or(Value::Null))
+    }
+
+    pub async fn post(&self, path: &str, body: &Value) -> (StatusCode, Value) {
+        let r = self
+            .client
+            .post(format!("{}{path}", self.base))
+            .bearer_auth(&self.admin)
+            .json(body)
+            .send()
+            .await
+            .unwrap();
+        let status = r.status();
+        (status, r.json().await.unwrap_or(Value::Null))
+    }
+
+    pub async fn participant(&self, external_id: &str) -> i64 {
+        let (status, p) = self
+            .post(
+                "/v1/participants",
+                &json!({"external_id": external_id, "sex": "male", "birth_year": 1966, "height_cm": 178}),
+            )
+            .await;
+        assert_eq!(status, StatusCode::CREATED, "{p}");
+        p["id"].as_i64().unwrap()
+    }
+
+    /// Counts of the participant's measurements and of all jobs.
+    pub async fn stored(&self, participant: i64) -> (usize, usize) {
+        let (_, m) = self
+            .get(&format!("/v1/participants/{participant}/measurements"))
+            .await;
+        let (_, j) = self.get("/v1/jobs?limit=500").await;
+        (
+            m["items"].as_array().unwrap().len(),
+            j["items"].as_array().unwrap().len(),
+        )
+    }
+
+    /// The jobs `ids` once finished. Without a background worker the queue is run to
+    /// its end here first, so they are finished when read; with one, this polls.
+    pub async fn wait_for_jobs(&self, ids: &[i64]) -> Vec<Value> {
+        if !self.worker {
+            self.running.as_ref().unwrap().drain().await.unwrap();
+        }
+        let deadline = Instant::now() + Duration::from_secs(300);
+        loop {
+            let mut jobs = Vec::new();
+            for id in ids {
+                jobs.push(self.get(&format!("/v1/jobs/{id}")).await.1);
+            }
+            if jobs.iter().all(|j| {
+                matches!(
+                    j["state"].as_str(),
+                    Some("succeeded" | "failed" | "cancelled")
+                )
+            }) {
+                return jobs;
+            }
+            assert!(
+                self.worker && Instant::now() < deadline,
+                "jobs did not finish: {jobs:?}"
+            );
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+    }
+
+    pub async fn stop(mut self) {
+        if let Some(r) = self.running.take() {
+            r.shutdown().await.unwrap();
+        }
+    }
+}
+
+pub fn truth() -> Params {
+    Params {
+        r_mv: 0.02,
+        e_min: 0.055,
+        ..Params::PAPER1_TRUE
+    }
+}
+
+/// A visit made by the closed-loop model from `params`, as a platform would upload it.
+pub fn visit(params: &Params, measured_on: &str) -> Value {
+    noisy_visit(params, measured_on, Noise::NONE)
+}
+
+/// [`visit`] fitted with the open loop only (one quick job).
+pub fn open_loop_visit(measured_on: &str) -> Value {
+    let mut body = visit(&truth(), measured_on);
+    body["models"] = json!(["open"]);
+    body
+}
+
+/// [`visit`] with noise on the waveforms and cuff values.
+pub fn noisy_visit(params: &Params, measured_on: &str, noise: Noise) -> Value {
+    let m = synthetic_measurement(Circulation::Closed, params, 100, noise, 178.0, 80.0).unwrap();
+    let fs = m.pressure.len() as f64 / m.period;
+    json!({
+        "measured_on": measured_on,
+        "weight_kg": 80.0,
+        "sbp": m.sbp, "dbp": m.dbp, "bp_source": "abpm_awake",
+        "sv": m.sv, "sv_source": "4d",
+        // Synthetic cuff values are exact up to the noise added: say so.
+        "sbp_sd": noise.sd * m.sbp, "dbp_sd": noise.sd * m.dbp, "sv_sd": noise.sd * m.sv,
+        "pressure": {"kind": "finger", "samples": m.pressure, "sampling_rate_hz": fs},
+        "flow": {"samples": m.flow, "sampling_rate_hz": fs},
+    })
+}
+
+pub fn job_ids(measurement: &Value) -> Vec<i64> {
+    measurement["jobs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|j| j["id"].as_i64().unwrap())
+        .collect()
+}
