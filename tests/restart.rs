@@ -150,33 +150,7 @@ async fn kill_9_with_jobs_queued_and_running_loses_and_duplicates_nothing() {
                 .map(|j| j["id"].as_i64().unwrap()),
         );
     }
-    // Freeze the process (SIGSTOP) at a moment when the store shows a job running, then
-    // kill it without warning: the kill certainly interrupts that job.
-    let signal = |sig: &str| {
-        let status = std::process::Command::new("kill")
-            .args([sig, &first.child.id().to_string()])
-            .status()
-            .unwrap();
-        assert!(status.success(), "kill {sig}");
-    };
-    let pool = hemotwin::store::connect(&url).await.unwrap();
-    let deadline = Instant::now() + Duration::from_secs(60);
-    let interrupted: Vec<i64> = loop {
-        signal("-STOP");
-        let running: Vec<i64> = sqlx::query_scalar("SELECT id FROM jobs WHERE state = 'running'")
-            .fetch_all(&pool)
-            .await
-            .unwrap();
-        if !running.is_empty() {
-            break running;
-        }
-        signal("-CONT");
-        assert!(Instant::now() < deadline, "no job started");
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    };
-    first.child.kill().unwrap();
-    first.child.wait().unwrap();
-    pool.close().await;
+    let interrupted = kill_while_running(&mut first, &url).await;
     assert!(!interrupted.is_empty());
 
     let mut second = serve(&url);
@@ -280,5 +254,112 @@ async fn kill_9_with_jobs_queued_and_running_loses_and_duplicates_nothing() {
         "no job is left marked running after a graceful shutdown"
     );
     pool.close().await;
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `kill -9` the server at a moment the store shows a job running (frozen with SIGSTOP
+/// first, so the kill certainly interrupts it); returns the running jobs.
+async fn kill_while_running(server: &mut Server, url: &str) -> Vec<i64> {
+    let signal = |sig: &str| {
+        let status = Command::new("kill")
+            .args([sig, &server.child.id().to_string()])
+            .status()
+            .unwrap();
+        assert!(status.success(), "kill {sig}");
+    };
+    let pool = hemotwin::store::connect(url).await.unwrap();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let running = loop {
+        signal("-STOP");
+        let running: Vec<i64> = sqlx::query_scalar("SELECT id FROM jobs WHERE state = 'running'")
+            .fetch_all(&pool)
+            .await
+            .unwrap();
+        if !running.is_empty() {
+            break running;
+        }
+        signal("-CONT");
+        assert!(Instant::now() < deadline, "no job started");
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    };
+    server.child.kill().unwrap();
+    server.child.wait().unwrap();
+    pool.close().await;
+    running
+}
+
+/// A job during which the process dies every time is not retried forever: after its
+/// three attempts (the default) it fails with the reason, and the queue goes on.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_job_that_kills_the_process_each_time_fails_after_its_attempts() {
+    let dir = std::env::temp_dir().join(format!("hemotwin-attempts-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let url = format!("sqlite://{}", dir.join("attempts.db").display());
+    let client = reqwest::Client::new();
+    let mut server = serve(&url);
+    let key = server.key.clone().unwrap();
+    let p: Value = post_json(
+        &client,
+        &format!("{}/v1/participants", server.base),
+        &key,
+        &json!({"external_id": "P-abort", "sex": "male", "birth_year": 1960, "height_cm": 180}),
+    )
+    .await;
+    let mut body = visit(1.1, "day 1");
+    body["models"] = json!(["closed"]);
+    let m: Value = post_json(
+        &client,
+        &format!("{}/v1/participants/{}/measurements", server.base, p["id"]),
+        &key,
+        &body,
+    )
+    .await;
+    let job = m["jobs"][0]["id"].as_i64().unwrap();
+    for attempt in 1..=3 {
+        let running = kill_while_running(&mut server, &url).await;
+        assert_eq!(running, vec![job], "attempt {attempt}");
+        server = serve(&url);
+    }
+    // The fourth start finds it claimed three times and fails it instead of a fourth run.
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let failed = loop {
+        let j = get_json(&client, &format!("{}/v1/jobs/{job}", server.base), &key).await;
+        if j["state"] != "queued" && j["state"] != "running" {
+            break j;
+        }
+        assert!(Instant::now() < deadline, "still not failed: {j}");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    };
+    assert_eq!(failed["state"], "failed", "{failed}");
+    assert_eq!(failed["attempts"], 3, "{failed}");
+    assert!(
+        failed["error"]
+            .as_str()
+            .unwrap()
+            .starts_with("gave up after 3 attempts"),
+        "{failed}"
+    );
+    // Another visit is fitted as usual.
+    body["day_label"] = json!("day 2");
+    let m: Value = post_json(
+        &client,
+        &format!("{}/v1/participants/{}/measurements", server.base, p["id"]),
+        &key,
+        &body,
+    )
+    .await;
+    let next = m["jobs"][0]["id"].as_i64().unwrap();
+    let deadline = Instant::now() + Duration::from_secs(120);
+    loop {
+        let j = get_json(&client, &format!("{}/v1/jobs/{next}", server.base), &key).await;
+        if j["state"] == "succeeded" {
+            break;
+        }
+        assert!(j["state"] != "failed" && Instant::now() < deadline, "{j}");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    server.child.kill().unwrap();
+    server.child.wait().unwrap();
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -1307,48 +1307,6 @@ async fn a_job_over_its_time_limit_fails_with_the_reason() {
     app.stop().await;
 }
 
-/// A job that was running each of the three times the process died is not tried a
-/// fourth time: it fails with the reason, and the queue moves on.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_job_that_keeps_stopping_the_process_fails_after_its_attempts() {
-    let mut config = scratch_config();
-    config.no_worker = true;
-    let app = TestApp::spawn_from(config.clone(), None).await;
-    let admin = app.admin.clone();
-    let id = app.participant("P-crash").await;
-    let body = open_loop_visit("2026-01-05");
-    let url = format!("/v1/participants/{id}/measurements");
-    let (_, crashing) = app.post(&url, &body).await;
-    let (_, healthy) = app.post(&url, &body).await;
-    app.stop().await;
-    // As the store looks after three claims that each ended in a crash.
-    let pool = hemotwin::store::connect(&config.database_url)
-        .await
-        .unwrap();
-    sqlx::query("UPDATE jobs SET state = 'running', attempts = 3, locked_by = 'gone' WHERE id = ?")
-        .bind(job_ids(&crashing)[0])
-        .execute(&pool)
-        .await
-        .unwrap();
-    pool.close().await;
-    config.no_worker = false;
-    let app = TestApp::spawn_from(config, Some(admin)).await;
-    let jobs = app
-        .wait_for_jobs(&[job_ids(&crashing)[0], job_ids(&healthy)[0]])
-        .await;
-    assert_eq!(jobs[0]["state"], "failed", "{}", jobs[0]);
-    assert!(
-        jobs[0]["error"]
-            .as_str()
-            .unwrap()
-            .starts_with("gave up after 3 attempts"),
-        "{}",
-        jobs[0]
-    );
-    assert_eq!(jobs[1]["state"], "succeeded", "{}", jobs[1]);
-    app.stop().await;
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn measurement_lists_hold_summaries_and_the_upload_is_on_its_own_route() {
     let app = TestApp::spawn_configured(8 * 1024 * 1024, 1000, true).await;
