@@ -251,6 +251,27 @@ pub fn run(quick: bool) -> Vec<Timing> {
             ));
         }
     }
+    let threads = rayon::current_num_threads();
+    let samples = if quick { 250 } else { 2500 };
+    let study = crate::analysis::sensitivity::SensitivitySetup {
+        bootstrap: 100,
+        ..crate::analysis::sensitivity::SensitivitySetup::relative(
+            Circulation::Closed,
+            Params::PAPER1_TRUE,
+            0.1,
+            samples,
+        )
+    };
+    out.push(time_runs(
+        format!(
+            "Sobol study, closed loop, {samples} base samples x 9 parameters ({} simulations) + 100 bootstrap draws, {threads} threads",
+            samples * 11
+        ),
+        3,
+        |_| {
+            crate::analysis::sensitivity::model_sensitivity(&study).expect("study");
+        },
+    ));
     out
 }
 

@@ -4,7 +4,7 @@ use clap::{Parser, Subcommand, ValueEnum};
 use hemotwin::fit::estimate::{EstimationOptions, StartScheme};
 use hemotwin::fit::{Measurement, Noise, fit_visit, synthetic_measurement};
 use hemotwin::model::{
-    Alignment, Circulation, Params, Sampling, SimulationOptions, SteadyState, simulate,
+    Alignment, Circulation, ParamName, Params, Sampling, SimulationOptions, SteadyState, simulate,
 };
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -142,6 +142,35 @@ enum Command {
     Preprocess {
         #[command(flatten)]
         raw: RawInput,
+    },
+    /// Sobol main and total indices of the model outputs (waveforms as variance-weighted
+    /// time averages, paper 1 Table 4) with bootstrap 95 % intervals, as JSON.
+    Sensitivity {
+        /// Model.
+        #[arg(long, value_enum)]
+        model: Model,
+        /// Nominal parameter set as JSON (default: paper 1's Table 1 values).
+        #[arg(long)]
+        params: Option<PathBuf>,
+        /// Relative half-width of each parameter's uniform range (0.1 = ±10 %).
+        #[arg(long, default_value_t = 0.1)]
+        spread: f64,
+        /// A range for one parameter, `name=lower:upper` (repeatable; replaces its
+        /// relative range).
+        #[arg(long = "range", value_parser = parse_range)]
+        ranges: Vec<(ParamName, f64, f64)>,
+        /// Leave a parameter out of the study (repeatable; it stays nominal).
+        #[arg(long = "fix")]
+        fixed: Vec<ParamName>,
+        /// Base samples N (N·(d + 2) simulations).
+        #[arg(long, default_value_t = 2500)]
+        samples: usize,
+        /// Bootstrap draws for the intervals.
+        #[arg(long, default_value_t = 100)]
+        bootstrap: usize,
+        /// Seed of the bootstrap.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
     },
     /// Time the numerical core and print medians.
     Bench {
@@ -317,6 +346,18 @@ fn serve(config: hemotwin::server::ServeConfig) -> Result<String, String> {
     })
 }
 
+/// `name=lower:upper`.
+fn parse_range(s: &str) -> Result<(ParamName, f64, f64), String> {
+    let (name, range) = s
+        .split_once('=')
+        .ok_or_else(|| format!("expected name=lower:upper, got `{s}`"))?;
+    let (lower, upper) = range
+        .split_once(':')
+        .ok_or_else(|| format!("expected lower:upper after `{name}=`, got `{range}`"))?;
+    let number = |v: &str| v.trim().parse::<f64>().map_err(|e| format!("`{v}`: {e}"));
+    Ok((name.trim().parse()?, number(lower)?, number(upper)?))
+}
+
 fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, String> {
     let text = std::fs::read_to_string(path)
         .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
@@ -489,6 +530,34 @@ fn run(cli: Cli) -> Result<String, String> {
                 "convergence": fit.convergence,
                 "profiles": profiles,
             }))
+        }
+        Command::Sensitivity {
+            model,
+            params,
+            spread,
+            ranges,
+            fixed,
+            samples,
+            bootstrap,
+            seed,
+        } => {
+            use hemotwin::analysis::sensitivity::{SensitivitySetup, model_sensitivity};
+            let nominal = match params {
+                Some(path) => read_json(&path)?,
+                None => Params::PAPER1_TRUE,
+            };
+            let mut setup = SensitivitySetup::relative(model.into(), nominal, spread, samples);
+            setup.ranges.retain(|r| !fixed.contains(&r.name));
+            for (name, lower, upper) in ranges {
+                match setup.ranges.iter_mut().find(|r| r.name == name) {
+                    Some(r) => (r.lower, r.upper) = (lower, upper),
+                    None => return Err(format!("--range {name}: not a parameter of this study")),
+                }
+            }
+            setup.bootstrap = bootstrap;
+            setup.seed = seed;
+            let report = model_sensitivity(&setup).map_err(|e| e.to_string())?;
+            to_json(&report)
         }
         Command::Bench { quick, json } => {
             let timings = hemotwin::bench::run(quick);

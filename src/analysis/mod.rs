@@ -1,6 +1,7 @@
-//! What users read from fits: fit quality, conventional estimates, and change tracking
-//! across visits.
+//! What users read from fits and the model: fit quality, conventional estimates, change
+//! tracking across visits, and global sensitivity.
 
 pub mod plots;
 pub mod report;
+pub mod sensitivity;
 pub mod tracking;

@@ -285,6 +285,10 @@ impl Worker {
                 _ = shutdown.changed() => stop.store(true, Ordering::Relaxed),
             }
         };
+        // Fits that completed after the last progress message was read still count.
+        while progress_rx.try_recv().is_ok() {
+            self.metrics.fits.inc();
+        }
         if timed_out {
             return Err(format!(
                 "the job exceeded its time limit of {} s and was stopped",

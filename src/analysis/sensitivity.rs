@@ -1,0 +1,533 @@
+//! Global sensitivity of model outputs to the parameters: Sobol main and total indices
+//! (paper 1, section 2.4, eqs. 4a–4b), and for waveforms their variance-weighted time
+//! averages TAS_M and TAS_T (eqs. 5a–5b).
+//!
+//! With the parameters θ independent and uniform on given ranges, the main index of θ_i
+//! for an output y is S_M,i = Var(E(y|θ_i)) / Var(y) and the total index
+//! S_T,i = E(Var(y|θ_~i)) / Var(y). They are estimated by Saltelli's Monte-Carlo scheme:
+//! two N × d matrices A and B of points (the first and last d coordinates of a
+//! 2d-dimensional Sobol sequence, Joe–Kuo direction numbers, its first point — the
+//! origin — skipped), and for each i the matrix AB_i, A with its column i from B: N(d+2)
+//! model runs. With f the output at each point and V the variance of f over A and B,
+//!
+//! * S_M,i = (1/N) Σ_j f(B)_j (f(AB_i)_j − f(A)_j) / V   (Saltelli et al. 2010, eq. b),
+//! * S_T,i = (1/2N) Σ_j (f(A)_j − f(AB_i)_j)² / V        (Jansen 1999).
+//!
+//! For a waveform y(t_k) sampled at K points the indices are computed per point and
+//! averaged with the point's variance as weight:
+//! TAS_i = Σ_k S_i(y(t_k))·Var(y(t_k)) / Σ_k Var(y(t_k)), so that the flat parts of the
+//! cycle, where nothing varies, do not dilute the ranking.
+//!
+//! Confidence intervals come from a bootstrap over the N base rows (each draw resamples
+//! rows of A, B and every AB_i together): the 2.5 and 97.5 percentiles of the indices
+//! over the draws.
+
+use crate::model::{Circulation, ParamName, Params, Sampling, SimulationOptions, simulate};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use sobol::Sobol;
+use sobol::params::JoeKuoD6;
+
+/// Saltelli's matrices: `a` and `b` are N points each in the unit cube [0, 1)^d.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SaltelliDesign {
+    /// Dimension d.
+    pub dims: usize,
+    /// Matrix A, N rows of d coordinates.
+    pub a: Vec<Vec<f64>>,
+    /// Matrix B.
+    pub b: Vec<Vec<f64>>,
+}
+
+impl SaltelliDesign {
+    /// `n` base rows from the Sobol sequence in 2·`dims` dimensions.
+    pub fn new(n: usize, dims: usize) -> SaltelliDesign {
+        let params = JoeKuoD6::standard();
+        let (a, b) = Sobol::<f64>::new(2 * dims, &params)
+            .skip(1)
+            .take(n)
+            .map(|p| (p[..dims].to_vec(), p[dims..].to_vec()))
+            .unzip();
+        SaltelliDesign { dims, a, b }
+    }
+
+    /// Base rows N.
+    pub fn rows(&self) -> usize {
+        self.a.len()
+    }
+
+    /// Every point to evaluate, in the order [`Evaluations`] expects: the rows of A, of
+    /// B, then of AB_0 … AB_{d−1}.
+    pub fn points(&self) -> Vec<Vec<f64>> {
+        let mut out = Vec::with_capacity(self.rows() * (self.dims + 2));
+        out.extend(self.a.iter().cloned());
+        out.extend(self.b.iter().cloned());
+        for i in 0..self.dims {
+            out.extend(self.a.iter().zip(&self.b).map(|(a, b)| {
+                let mut p = a.clone();
+                p[i] = b[i];
+                p
+            }));
+        }
+        out
+    }
+}
+
+/// One scalar output evaluated at every point of a design, split as Saltelli's scheme
+/// uses it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Evaluations<'a> {
+    /// f(A), N values.
+    pub fa: &'a [f64],
+    /// f(B), N values.
+    pub fb: &'a [f64],
+    /// f(AB_i) for each i, N values each.
+    pub fab: Vec<&'a [f64]>,
+}
+
+impl<'a> Evaluations<'a> {
+    /// Split `values`, laid out as [`SaltelliDesign::points`], of a design of `n` rows
+    /// and `dims` dimensions.
+    pub fn split(values: &'a [f64], n: usize, dims: usize) -> Evaluations<'a> {
+        assert_eq!(values.len(), n * (dims + 2), "one value per design point");
+        Evaluations {
+            fa: &values[..n],
+            fb: &values[n..2 * n],
+            fab: (0..dims)
+                .map(|i| &values[(2 + i) * n..(3 + i) * n])
+                .collect(),
+        }
+    }
+
+    /// Main and total indices of each parameter and the output's variance, over the
+    /// base rows `rows` (all rows, or a bootstrap draw).
+    pub fn indices(&self, rows: &[usize]) -> (Vec<f64>, Vec<f64>, f64) {
+        let n = rows.len() as f64;
+        let mean = rows.iter().map(|&j| self.fa[j] + self.fb[j]).sum::<f64>() / (2.0 * n);
+        let variance = rows
+            .iter()
+            .map(|&j| (self.fa[j] - mean).powi(2) + (self.fb[j] - mean).powi(2))
+            .sum::<f64>()
+            / (2.0 * n);
+        let (main, total) = self
+            .fab
+            .iter()
+            .map(|fab| {
+                let (mut m, mut t) = (0.0, 0.0);
+                for &j in rows {
+                    let d = fab[j] - self.fa[j];
+                    m += self.fb[j] * d;
+                    t += d * d;
+                }
+                if variance > 0.0 {
+                    (m / n / variance, t / (2.0 * n) / variance)
+                } else {
+                    (0.0, 0.0)
+                }
+            })
+            .unzip();
+        (main, total, variance)
+    }
+}
+
+/// An index with its bootstrap 95 % interval.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Estimate {
+    /// The estimate from all base rows.
+    pub value: f64,
+    /// 2.5 and 97.5 percentiles over the bootstrap draws.
+    pub ci95: [f64; 2],
+}
+
+/// The indices of one parameter for one output.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ParameterIndices {
+    /// Parameter.
+    pub name: ParamName,
+    /// Main index S_M (TAS_M for a waveform).
+    pub main: Estimate,
+    /// Total index S_T (TAS_T for a waveform).
+    pub total: Estimate,
+}
+
+/// The sensitivity of one output (a clinical index, or a waveform through TAS).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct OutputSensitivity {
+    /// Output name, e.g. `p_ao` or `p_sys`.
+    pub output: String,
+    /// `waveform` (indices are the variance-weighted time averages) or `index`.
+    pub kind: OutputKind,
+    /// Per parameter, ordered by decreasing total index.
+    pub parameters: Vec<ParameterIndices>,
+    /// The parameters by decreasing total index.
+    pub ranking: Vec<ParamName>,
+}
+
+/// What kind of output.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OutputKind {
+    /// A signal over the cycle, summarised by TAS_M and TAS_T.
+    Waveform,
+    /// A scalar index of the cycle.
+    Index,
+}
+
+/// Outputs: groups of consecutive scalar outputs, a waveform's samples or one index.
+#[derive(Clone, Debug, PartialEq)]
+pub struct OutputGroup {
+    /// Name.
+    pub name: String,
+    /// Kind.
+    pub kind: OutputKind,
+    /// Range of the scalar outputs it covers.
+    pub columns: std::ops::Range<usize>,
+}
+
+/// Main and total indices (TAS for waveform groups) with bootstrap intervals, from the
+/// model outputs `values[point][column]` at the points of `design`.
+pub fn analyse(
+    design: &SaltelliDesign,
+    names: &[ParamName],
+    groups: &[OutputGroup],
+    values: &[Vec<f64>],
+    bootstrap: usize,
+    seed: u64,
+) -> Vec<OutputSensitivity> {
+    let (n, d) = (design.rows(), design.dims);
+    let columns = groups.iter().map(|g| g.columns.end).max().unwrap_or(0);
+    // Column-major copies: one contiguous slice per scalar output.
+    let by_column: Vec<Vec<f64>> = (0..columns)
+        .map(|c| values.iter().map(|v| v[c]).collect())
+        .collect();
+    let evaluations: Vec<Evaluations> = by_column
+        .iter()
+        .map(|v| Evaluations::split(v, n, d))
+        .collect();
+    let all: Vec<usize> = (0..n).collect();
+    let summarise = |rows: &[usize]| -> Vec<Summary> {
+        groups
+            .iter()
+            .map(|g| weighted(&evaluations[g.columns.clone()], rows, d))
+            .collect()
+    };
+    let point = summarise(&all);
+    let draws: Vec<Vec<Summary>> = (0..bootstrap)
+        .into_par_iter()
+        .map(|k| {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed.wrapping_add(k as u64));
+            let rows: Vec<usize> = (0..n).map(|_| rng.random_range(0..n)).collect();
+            summarise(&rows)
+        })
+        .collect();
+    groups
+        .iter()
+        .enumerate()
+        .map(|(g, group)| {
+            let interval = |pick: &dyn Fn(&Summary) -> f64| -> [f64; 2] {
+                let mut v: Vec<f64> = draws.iter().map(|draw| pick(&draw[g])).collect();
+                percentiles(&mut v)
+            };
+            let mut parameters: Vec<ParameterIndices> = names
+                .iter()
+                .enumerate()
+                .map(|(i, &name)| ParameterIndices {
+                    name,
+                    main: Estimate {
+                        value: point[g].main[i],
+                        ci95: interval(&|s| s.main[i]),
+                    },
+                    total: Estimate {
+                        value: point[g].total[i],
+                        ci95: interval(&|s| s.total[i]),
+                    },
+                })
+                .collect();
+            parameters.sort_by(|a, b| b.total.value.total_cmp(&a.total.value));
+            OutputSensitivity {
+                output: group.name.clone(),
+                kind: group.kind,
+                ranking: parameters.iter().map(|p| p.name).collect(),
+                parameters,
+            }
+        })
+        .collect()
+}
+
+/// Main and total indices of every parameter for one output group.
+struct Summary {
+    main: Vec<f64>,
+    total: Vec<f64>,
+}
+
+/// The variance-weighted means of the main and total indices over `outputs` (eqs.
+/// 5a–5b); for one output, its indices.
+fn weighted(outputs: &[Evaluations], rows: &[usize], d: usize) -> Summary {
+    let (mut main, mut total, mut weight) = (vec![0.0; d], vec![0.0; d], 0.0);
+    for e in outputs {
+        let (m, t, v) = e.indices(rows);
+        for i in 0..d {
+            main[i] += m[i] * v;
+            total[i] += t[i] * v;
+        }
+        weight += v;
+    }
+    if weight > 0.0 {
+        main.iter_mut()
+            .chain(total.iter_mut())
+            .for_each(|x| *x /= weight);
+    }
+    Summary { main, total }
+}
+
+/// The 2.5 and 97.5 percentiles (linear interpolation), NaN without draws.
+fn percentiles(v: &mut [f64]) -> [f64; 2] {
+    if v.is_empty() {
+        return [f64::NAN; 2];
+    }
+    v.sort_by(f64::total_cmp);
+    let at = |q: f64| {
+        let x = q * (v.len() - 1) as f64;
+        let (lo, hi) = (x.floor() as usize, x.ceil() as usize);
+        v[lo] + (v[hi] - v[lo]) * (x - lo as f64)
+    };
+    [at(0.025), at(0.975)]
+}
+
+/// How a model sensitivity study is set up.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SensitivitySetup {
+    /// Model.
+    pub model: Circulation,
+    /// Nominal parameters.
+    pub nominal: Params,
+    /// Parameters varied, each uniform on its range; the others stay nominal.
+    pub ranges: Vec<ParameterRange>,
+    /// Base rows N (N·(d + 2) simulations).
+    pub samples: usize,
+    /// Samples per waveform over the cycle.
+    pub points: usize,
+    /// Bootstrap draws for the intervals.
+    pub bootstrap: usize,
+    /// Seed of the bootstrap.
+    pub seed: u64,
+}
+
+/// One varied parameter and its range.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ParameterRange {
+    /// Parameter.
+    pub name: ParamName,
+    /// Lower end.
+    pub lower: f64,
+    /// Upper end.
+    pub upper: f64,
+}
+
+impl SensitivitySetup {
+    /// Paper 1's study: every parameter but the period uniform on ±`spread` (0.1) of
+    /// its nominal value, 100 samples per waveform, 100 bootstrap draws.
+    pub fn relative(model: Circulation, nominal: Params, spread: f64, samples: usize) -> Self {
+        let ranges = model
+            .parameters()
+            .iter()
+            .filter(|&&n| n != ParamName::Period)
+            .map(|&name| {
+                let v = nominal.get(name);
+                ParameterRange {
+                    name,
+                    lower: v * (1.0 - spread),
+                    upper: v * (1.0 + spread),
+                }
+            })
+            .collect();
+        SensitivitySetup {
+            model,
+            nominal,
+            ranges,
+            samples,
+            points: 100,
+            bootstrap: 100,
+            seed: 1,
+        }
+    }
+}
+
+/// The result of a model sensitivity study.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SensitivityReport {
+    /// The set-up.
+    pub setup: SensitivitySetup,
+    /// Simulations run, N·(d + 2).
+    pub simulations: usize,
+    /// Base rows dropped because a simulation of the row failed (no steady state).
+    pub rows_dropped: usize,
+    /// Waveforms P_ao, V_lv, Q_lvao (TAS) and the indices P_sys, P_dia, PP, MAP, SV,
+    /// Q_max, EDV, ESV.
+    pub outputs: Vec<OutputSensitivity>,
+}
+
+/// Why a study could not be run.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum SensitivityError {
+    /// A range is empty, reversed or not finite, or a parameter is repeated.
+    #[error("range of {0}: {1}")]
+    Range(ParamName, String),
+    /// Too few base rows.
+    #[error("at least 16 base samples are needed, got {0}")]
+    TooFewSamples(usize),
+    /// Too many rows failed.
+    #[error("{failed} of {rows} base samples had a failed simulation")]
+    Failures {
+        /// Rows with a failure.
+        failed: usize,
+        /// Rows.
+        rows: usize,
+    },
+}
+
+/// The index outputs, in the order of [`SensitivityReport::outputs`] after the waveforms.
+const INDEX_OUTPUTS: [&str; 8] = ["p_sys", "p_dia", "pp", "map", "sv", "q_max", "edv", "esv"];
+
+/// Run a model sensitivity study: N·(d + 2) simulations on the rayon pool, then the
+/// indices. Rows with a failed simulation are dropped (reported); over 1 % fails it.
+pub fn model_sensitivity(setup: &SensitivitySetup) -> Result<SensitivityReport, SensitivityError> {
+    let d = setup.ranges.len();
+    for (k, r) in setup.ranges.iter().enumerate() {
+        if !(r.lower.is_finite() && r.upper.is_finite() && r.lower < r.upper) {
+            return Err(SensitivityError::Range(
+                r.name,
+                format!("needs lower < upper, got {} – {}", r.lower, r.upper),
+            ));
+        }
+        if setup.ranges[..k].iter().any(|o| o.name == r.name) {
+            return Err(SensitivityError::Range(r.name, "given twice".into()));
+        }
+    }
+    if setup.samples < 16 {
+        return Err(SensitivityError::TooFewSamples(setup.samples));
+    }
+    let design = SaltelliDesign::new(setup.samples, d);
+    let opts = SimulationOptions {
+        sampling: Sampling::Uniform(setup.points),
+        ..Default::default()
+    };
+    let k = setup.points;
+    let width = 3 * k + INDEX_OUTPUTS.len();
+    let values: Vec<Option<Vec<f64>>> = design
+        .points()
+        .par_iter()
+        .map(|u| {
+            let mut p = setup.nominal;
+            for (r, &x) in setup.ranges.iter().zip(u) {
+                p.set(r.name, r.lower + x * (r.upper - r.lower));
+            }
+            let sim = simulate(setup.model, &p, &opts).ok()?;
+            let ix = &sim.indices;
+            let mut out = Vec::with_capacity(width);
+            out.extend_from_slice(&sim.p_ao);
+            out.extend_from_slice(&sim.v_lv);
+            out.extend_from_slice(&sim.q_ao);
+            out.extend([
+                ix.p_sys, ix.p_dia, ix.pp, ix.map, ix.sv, ix.q_max, ix.edv, ix.esv,
+            ]);
+            Some(out)
+        })
+        .collect();
+    let n = design.rows();
+    let failed_row = |j: usize| (0..d + 2).any(|block| values[block * n + j].is_none());
+    let keep: Vec<usize> = (0..n).filter(|&j| !failed_row(j)).collect();
+    let dropped = n - keep.len();
+    if dropped * 100 > n {
+        return Err(SensitivityError::Failures {
+            failed: dropped,
+            rows: n,
+        });
+    }
+    // The design and values of the kept rows only.
+    let kept = SaltelliDesign {
+        dims: d,
+        a: keep.iter().map(|&j| design.a[j].clone()).collect(),
+        b: keep.iter().map(|&j| design.b[j].clone()).collect(),
+    };
+    let kept_values: Vec<Vec<f64>> = {
+        let keep = &keep;
+        (0..d + 2)
+            .flat_map(|block| keep.iter().map(move |&j| block * n + j))
+            .map(|i| values[i].clone().expect("kept rows succeeded"))
+            .collect()
+    };
+    let mut groups = vec![
+        OutputGroup {
+            name: "p_ao".into(),
+            kind: OutputKind::Waveform,
+            columns: 0..k,
+        },
+        OutputGroup {
+            name: "v_lv".into(),
+            kind: OutputKind::Waveform,
+            columns: k..2 * k,
+        },
+        OutputGroup {
+            name: "q_lvao".into(),
+            kind: OutputKind::Waveform,
+            columns: 2 * k..3 * k,
+        },
+    ];
+    groups.extend(
+        INDEX_OUTPUTS
+            .iter()
+            .enumerate()
+            .map(|(i, name)| OutputGroup {
+                name: (*name).into(),
+                kind: OutputKind::Index,
+                columns: 3 * k + i..3 * k + i + 1,
+            }),
+    );
+    let names: Vec<ParamName> = setup.ranges.iter().map(|r| r.name).collect();
+    Ok(SensitivityReport {
+        setup: setup.clone(),
+        simulations: n * (d + 2),
+        rows_dropped: dropped,
+        outputs: analyse(
+            &kept,
+            &names,
+            &groups,
+            &kept_values,
+            setup.bootstrap,
+            setup.seed,
+        ),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sobol_points_fill_the_cube_and_ab_matrices_swap_one_column() {
+        let design = SaltelliDesign::new(64, 3);
+        assert_eq!(design.rows(), 64);
+        // The first 2^k points of a Sobol sequence put one point in each of the 2^k
+        // dyadic intervals of every coordinate (after the skipped origin, 63 of 64).
+        let mut halves = [0usize; 2];
+        for row in &design.a {
+            halves[(row[0] * 2.0) as usize] += 1;
+        }
+        assert!(halves[0].abs_diff(halves[1]) <= 1, "{halves:?}");
+        let points = design.points();
+        assert_eq!(points.len(), 64 * 5);
+        let ab1 = &points[3 * 64 + 5];
+        assert_eq!(ab1[0], design.a[5][0]);
+        assert_eq!(ab1[1], design.b[5][1]);
+        assert_eq!(ab1[2], design.a[5][2]);
+    }
+
+    #[test]
+    fn percentiles_interpolate() {
+        let mut v: Vec<f64> = (0..=40).map(f64::from).collect();
+        assert_eq!(percentiles(&mut v), [1.0, 39.0]);
+    }
+}
