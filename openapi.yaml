@@ -557,6 +557,42 @@ components:
         t_peak: {type: number, minimum: 0.1, maximum: 0.5, description: s}
         v_tot: {type: number, minimum: 150, maximum: 1500, description: mL}
         z_ao: {type: number, minimum: 0.001, maximum: 0.2, description: mmHg·s/mL}
+    ParamNameEnum: {type: string, enum: [c_ao, c_sv, e_max, e_min, r_mv, r_sys, period, t_peak, v_tot, z_ao]}
+    ParamChange:
+      description: A value (number, the parameter's unit) or a relative change (string, e.g. "-10%").
+      oneOf:
+        - {type: number}
+        - {type: string, pattern: '^\s*[+-]?([0-9]+\.?[0-9]*|\.[0-9]+)([eE][+-]?[0-9]+)?\s*%\s*$'}
+    ParamChangeText:
+      type: string
+      description: A value (e.g. 1.5) or a relative change (e.g. -10%).
+      pattern: '^\s*[+-]?([0-9]+\.?[0-9]*|\.[0-9]+)([eE][+-]?[0-9]+)?\s*%?\s*$'
+    WhatIf:
+      type: object
+      properties:
+        model: {type: string, enum: [open, closed]}
+        changes: {type: object}
+        fitted:
+          type: object
+          description: The fitted twin, its params and its simulation.
+          properties:
+            params: {$ref: '#/components/schemas/Params'}
+            simulation: {$ref: '#/components/schemas/Simulation'}
+        modified:
+          type: object
+          description: The twin with the changes.
+          properties:
+            params: {$ref: '#/components/schemas/Params'}
+            simulation: {$ref: '#/components/schemas/Simulation'}
+        indices:
+          type: object
+          description: 'Per clinical index (p_sys, p_dia, pp, map, sv, q_max, co, mvp, stroke_work, edv, esv, ef, sv_flow): fitted, modified, change_pct.'
+          additionalProperties:
+            type: object
+            properties:
+              fitted: {type: number}
+              modified: {type: number}
+              change_pct: {type: number}
     Simulation:
       type: object
       description: One periodic cycle at the sample times with clinical indices.
@@ -936,6 +972,71 @@ paths:
         '401': {$ref: '#/components/responses/Unauthorized'}
         '403': {$ref: '#/components/responses/Forbidden'}
         '404': {$ref: '#/components/responses/NotFound'}
+  /v1/fits/{id}/simulate:
+    parameters:
+      - $ref: '#/components/parameters/Id'
+    post:
+      summary: What-if on the fit's personalised twin.
+      description: |
+        The fitted parameters with some of them changed, each set to a value (a JSON
+        number, in the parameter's unit) or changed relatively (a string such as
+        "-10%"), simulated next to the fitted twin from the cycle start, with every
+        clinical index of both and its change. Nothing is stored. A change must name a
+        parameter of the fit's model and leave a valid set (positive values, E_min <
+        E_max, t_peak < period) with a periodic steady state; otherwise 422 names it.
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              type: object
+              additionalProperties: false
+              required: [changes]
+              properties:
+                changes:
+                  type: object
+                  propertyNames: {$ref: '#/components/schemas/ParamNameEnum'}
+                  additionalProperties: {$ref: '#/components/schemas/ParamChange'}
+                points: {type: integer, minimum: 2, maximum: 10000, default: 100}
+      responses:
+        '200':
+          description: Both twins and the change of each index.
+          content:
+            application/json:
+              schema: {$ref: '#/components/schemas/WhatIf'}
+        '400': {$ref: '#/components/responses/BadRequest'}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '403': {$ref: '#/components/responses/Forbidden'}
+        '404': {$ref: '#/components/responses/NotFound'}
+        '413': {$ref: '#/components/responses/PayloadTooLarge'}
+        '422': {$ref: '#/components/responses/Unprocessable'}
+        '429': {$ref: '#/components/responses/TooManyRequests'}
+  /v1/fits/{id}/simulate.svg:
+    parameters:
+      - $ref: '#/components/parameters/Id'
+    get:
+      summary: The what-if drawn, fitted and modified pressure and flow (SVG).
+      description: 'Each query parameter names a model parameter and its change, as in the JSON route: `?r_sys=-10%25&c_ao=1.5`.'
+      parameters:
+        - {name: c_ao, in: query, schema: {$ref: '#/components/schemas/ParamChangeText'}}
+        - {name: c_sv, in: query, schema: {$ref: '#/components/schemas/ParamChangeText'}}
+        - {name: e_max, in: query, schema: {$ref: '#/components/schemas/ParamChangeText'}}
+        - {name: e_min, in: query, schema: {$ref: '#/components/schemas/ParamChangeText'}}
+        - {name: r_mv, in: query, schema: {$ref: '#/components/schemas/ParamChangeText'}}
+        - {name: r_sys, in: query, schema: {$ref: '#/components/schemas/ParamChangeText'}}
+        - {name: period, in: query, schema: {$ref: '#/components/schemas/ParamChangeText'}}
+        - {name: t_peak, in: query, schema: {$ref: '#/components/schemas/ParamChangeText'}}
+        - {name: v_tot, in: query, schema: {$ref: '#/components/schemas/ParamChangeText'}}
+        - {name: z_ao, in: query, schema: {$ref: '#/components/schemas/ParamChangeText'}}
+      responses:
+        '200':
+          description: The picture.
+          content:
+            image/svg+xml: {}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '403': {$ref: '#/components/responses/Forbidden'}
+        '404': {$ref: '#/components/responses/NotFound'}
+        '422': {$ref: '#/components/responses/Unprocessable'}
   /v1/participants/{id}/trend.svg:
     parameters:
       - $ref: '#/components/parameters/Id'

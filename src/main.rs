@@ -44,14 +44,30 @@ enum Command {
         #[command(subcommand)]
         action: ApikeyAction,
     },
-    /// Simulate one periodic cycle and print the waveforms and indices as JSON.
+    /// Simulate one periodic cycle and print the waveforms and indices as JSON; with
+    /// `--from-fit`, a what-if on a fitted twin.
     Simulate {
-        /// Model.
-        #[arg(long, value_enum)]
-        model: Model,
+        /// Model (taken from the fit with `--from-fit`).
+        #[arg(long, value_enum, required_unless_present = "from_fit")]
+        model: Option<Model>,
         /// Parameter set as JSON (field names as in MODEL.md, e.g. `c_ao`).
-        #[arg(long)]
-        params: PathBuf,
+        #[arg(
+            long,
+            required_unless_present = "from_fit",
+            conflicts_with = "from_fit"
+        )]
+        params: Option<PathBuf>,
+        /// A fit (the JSON of `hemotwin fit` or of `GET /v1/fits/{id}`): simulate its
+        /// twin as fitted and with the `--change`s, and print both with the change of
+        /// every clinical index.
+        #[arg(long, conflicts_with_all = ["cycles", "from_valve_opening"])]
+        from_fit: Option<PathBuf>,
+        /// With `--from-fit`: `name=value` or `name=-10%` (repeatable).
+        #[arg(long = "change", requires = "from_fit", value_parser = parse_change)]
+        changes: Vec<(ParamName, hemotwin::analysis::whatif::ParamChange)>,
+        /// With `--from-fit`: also draw both twins into this SVG file.
+        #[arg(long, requires = "from_fit")]
+        svg: Option<PathBuf>,
         /// Uniform samples over the cycle.
         #[arg(long, default_value_t = 100)]
         points: usize,
@@ -346,6 +362,31 @@ fn serve(config: hemotwin::server::ServeConfig) -> Result<String, String> {
     })
 }
 
+/// `name=value` or `name=-10%`.
+fn parse_change(s: &str) -> Result<(ParamName, hemotwin::analysis::whatif::ParamChange), String> {
+    let (name, change) = s
+        .split_once('=')
+        .ok_or_else(|| format!("expected name=value or name=-10%, got `{s}`"))?;
+    Ok((name.trim().parse()?, change.parse()?))
+}
+
+/// The model and estimate of a fit: the output of `hemotwin fit` (`circulation`,
+/// `estimate.params`) or of `GET /v1/fits/{id}` (`model`, `estimate`).
+fn read_fit(path: &Path) -> Result<(Circulation, Params), String> {
+    let v: serde_json::Value = read_json(path)?;
+    let bad = |what: &str| format!("{}: {what}", path.display());
+    let model = v
+        .get("model")
+        .or_else(|| v.get("circulation"))
+        .and_then(|m| m.as_str())
+        .ok_or_else(|| bad("no `model` or `circulation`"))?
+        .parse()?;
+    let estimate = v.get("estimate").ok_or_else(|| bad("no `estimate`"))?;
+    let params = estimate.get("params").unwrap_or(estimate);
+    let params = serde_json::from_value(params.clone()).map_err(|e| bad(&e.to_string()))?;
+    Ok((model, params))
+}
+
 /// `name=lower:upper`.
 fn parse_range(s: &str) -> Result<(ParamName, f64, f64), String> {
     let (name, range) = s
@@ -416,10 +457,29 @@ fn run(cli: Cli) -> Result<String, String> {
         Command::Simulate {
             model,
             params,
+            from_fit,
+            changes,
+            svg,
             points,
             cycles,
             from_valve_opening,
         } => {
+            if let Some(path) = from_fit {
+                let (circulation, fitted) = read_fit(&path)?;
+                let changes = changes.into_iter().collect();
+                let w = hemotwin::analysis::whatif::what_if(circulation, &fitted, &changes, points)
+                    .map_err(|e| e.to_string())?;
+                if let Some(path) = svg {
+                    let picture =
+                        hemotwin::analysis::plots::what_if_plot(&w).map_err(|e| e.to_string())?;
+                    std::fs::write(&path, picture)
+                        .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+                }
+                return to_json(&w);
+            }
+            let (Some(model), Some(params)) = (model, params) else {
+                return Err("give --model and --params, or --from-fit".into());
+            };
             let params: Params = read_json(&params)?;
             let opts = SimulationOptions {
                 sampling: Sampling::Uniform(points),

@@ -239,3 +239,61 @@ fn apikey_create_list_and_revoke_on_the_command_line() {
     let (ok, _, err) = run(&["revoke", "1"]);
     assert!(!ok && err.contains("last admin key"), "{err}");
 }
+
+#[test]
+fn simulate_from_a_fit_answers_a_what_if_and_draws_it() {
+    let measurement = synth_open("whatif", "0");
+    let out = hemotwin(&[
+        "fit",
+        "--model",
+        "open",
+        "--input",
+        measurement.to_str().unwrap(),
+        "--first",
+        "8",
+        "--second",
+        "6",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let fit = temp("whatif-fit.json");
+    std::fs::write(&fit, &out.stdout).unwrap();
+    let svg = temp("whatif.svg");
+    let out = hemotwin(&[
+        "simulate",
+        "--from-fit",
+        fit.to_str().unwrap(),
+        "--change",
+        "r_sys=-10%",
+        "--change",
+        "e_max=2.0",
+        "--svg",
+        svg.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let w: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let before = w["fitted"]["params"]["r_sys"].as_f64().unwrap();
+    let after = w["modified"]["params"]["r_sys"].as_f64().unwrap();
+    assert!((after - 0.9 * before).abs() < 1e-12, "{before} → {after}");
+    assert_eq!(w["modified"]["params"]["e_max"], 2.0);
+    // A stronger ventricle against a lower resistance ejects more.
+    assert!(w["indices"]["sv"]["change_pct"].as_f64().unwrap() > 0.0);
+    assert!(std::fs::read_to_string(&svg).unwrap().contains("<svg"));
+    // A closed-loop parameter on an open-loop twin is refused by name.
+    let out = hemotwin(&[
+        "simulate",
+        "--from-fit",
+        fit.to_str().unwrap(),
+        "--change",
+        "v_tot=500",
+    ]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("v_tot"));
+}

@@ -1829,3 +1829,80 @@ async fn metrics_hold_latency_per_route_and_job_times_per_model() {
     assert_eq!(value("hemotwin_queue_depth"), 0.0);
     app.stop().await;
 }
+
+/// What-if on a stored fit's twin: the changed parameter, both cycles and the change of
+/// each index; a change the model cannot take is refused naming it; the picture draws both.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_fits_twin_answers_what_if_questions() {
+    let app = TestApp::spawn().await;
+    let id = app.participant("P-twin").await;
+    let (_, m) = app
+        .post(
+            &format!("/v1/participants/{id}/measurements"),
+            &open_loop_visit("2026-01-05"),
+        )
+        .await;
+    let jobs = app.wait_for_jobs(&job_ids(&m)).await;
+    let fit_url = jobs[0]["fit"].as_str().unwrap().to_string();
+    let (_, fit) = app.get(&fit_url).await;
+    let (status, w) = app
+        .post(
+            &format!("{fit_url}/simulate"),
+            &json!({"changes": {"r_sys": "-10%", "c_ao": 1.5}, "points": 50}),
+        )
+        .await;
+    assert_eq!(status, StatusCode::OK, "{w}");
+    let fitted_r = fit["estimate"]["r_sys"].as_f64().unwrap();
+    assert!((w["fitted"]["params"]["r_sys"].as_f64().unwrap() - fitted_r).abs() < 1e-12);
+    assert!((w["modified"]["params"]["r_sys"].as_f64().unwrap() - 0.9 * fitted_r).abs() < 1e-12);
+    assert_eq!(w["modified"]["params"]["c_ao"], 1.5);
+    assert_eq!(
+        w["modified"]["simulation"]["p_ao"]
+            .as_array()
+            .unwrap()
+            .len(),
+        50
+    );
+    let map = &w["indices"]["map"];
+    assert!(map["modified"].as_f64() < map["fitted"].as_f64(), "{map}");
+    // The fitted twin reproduces the fit's own indices.
+    let fitted_p_sys = w["indices"]["p_sys"]["fitted"].as_f64().unwrap();
+    let report_p_sys = fit["indices"]["p_sys"].as_f64().unwrap();
+    assert!((fitted_p_sys - report_p_sys).abs() < 1e-6 * report_p_sys);
+    for (changes, field) in [
+        (json!({"c_sv": 5.0}), "changes.c_sv"),
+        (json!({"c_ao": "-100%"}), "changes.c_ao"),
+        (json!({"r_sys": "lower"}), "changes.r_sys"),
+    ] {
+        let (status, problem) = app
+            .post(&format!("{fit_url}/simulate"), &json!({"changes": changes}))
+            .await;
+        assert_eq!(
+            status,
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "{changes}: {problem}"
+        );
+        assert_eq!(problem["errors"][0]["field"], field, "{problem}");
+    }
+    let svg = app
+        .client
+        .get(format!(
+            "{}{fit_url}/simulate.svg?r_sys=-10%25&c_ao=1.5",
+            app.base
+        ))
+        .bearer_auth(&app.admin)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(svg.status(), StatusCode::OK);
+    let text = svg.text().await.unwrap();
+    roxmltree::Document::parse(&text).unwrap();
+    assert!(
+        text.contains("r_sys -10.0 %") && text.contains("modified twin"),
+        "{text}"
+    );
+    let (status, problem) = app.get(&format!("{fit_url}/simulate.svg?x_ao=1")).await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY);
+    assert_eq!(problem["errors"][0]["field"], "x_ao");
+    app.stop().await;
+}

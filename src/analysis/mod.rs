@@ -5,3 +5,4 @@ pub mod plots;
 pub mod report;
 pub mod sensitivity;
 pub mod tracking;
+pub mod whatif;

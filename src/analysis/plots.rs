@@ -95,6 +95,84 @@ pub fn fit_plot(report: &FitReport) -> Result<String, PlotError> {
     Ok(svg)
 }
 
+const MODIFIED: RGBColor = RGBColor(30, 90, 200);
+
+/// A what-if on a twin: pressure (top) and flow (bottom) of the fitted twin and of the
+/// modified one over the cycle, the changes and the main indices in the title.
+pub fn what_if_plot(w: &super::whatif::WhatIf) -> Result<String, PlotError> {
+    let changes: Vec<String> = w
+        .changes
+        .iter()
+        .map(|(name, change)| match change {
+            super::whatif::ParamChange::Absolute(v) => format!("{name} = {v}"),
+            super::whatif::ParamChange::Relative(f) => format!("{name} {:+.1} %", 100.0 * f),
+        })
+        .collect();
+    let ix = |name: &str, label: &str, unit: &str| {
+        let c = w.indices[name];
+        format!("{label} {:.1} → {:.1} {unit}", c.fitted, c.modified)
+    };
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, (900, 660)).into_drawing_area();
+        root.fill(&WHITE).map_err(err)?;
+        let title = format!(
+            "{} loop twin, {}: {}, {}, {}",
+            w.model,
+            changes.join(", "),
+            ix("p_sys", "P_sys", "mmHg"),
+            ix("p_dia", "P_dia", "mmHg"),
+            ix("sv", "SV", "mL")
+        );
+        let root = root.titled(&title, ("sans-serif", 17)).map_err(err)?;
+        let panels = root.split_evenly((2, 1));
+        let (a, b) = (&w.fitted.simulation, &w.modified.simulation);
+        let period = a.t.last().copied().unwrap_or(1.0) * (1.0 + 1.0 / a.t.len().max(1) as f64);
+        let t_max = period.max(b.t.last().copied().unwrap_or(0.0));
+        for (panel, (label, fitted, modified)) in panels.iter().zip([
+            ("aortic pressure (mmHg)", (&a.t, &a.p_ao), (&b.t, &b.p_ao)),
+            ("aortic flow (mL/s)", (&a.t, &a.q_ao), (&b.t, &b.q_ao)),
+        ]) {
+            let (lo, hi) = bounds(fitted.1.iter().chain(modified.1.iter()).copied());
+            let mut chart = ChartBuilder::on(panel)
+                .margin(12)
+                .x_label_area_size(36)
+                .y_label_area_size(56)
+                .build_cartesian_2d(0.0..t_max, lo..hi)
+                .map_err(err)?;
+            chart
+                .configure_mesh()
+                .x_desc("time from the cycle start (s)")
+                .y_desc(label)
+                .draw()
+                .map_err(err)?;
+            for ((t, v), name, color) in
+                [(fitted, "fitted", FITTED), (modified, "modified", MODIFIED)]
+            {
+                chart
+                    .draw_series(LineSeries::new(
+                        t.iter().copied().zip(v.iter().copied()),
+                        color.stroke_width(2),
+                    ))
+                    .map_err(err)?
+                    .label(format!("{name} twin"))
+                    .legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
+                    });
+            }
+            chart
+                .configure_series_labels()
+                .position(SeriesLabelPosition::UpperRight)
+                .background_style(WHITE.mix(0.8))
+                .border_style(BLACK)
+                .draw()
+                .map_err(err)?;
+        }
+        root.present().map_err(err)?;
+    }
+    Ok(svg)
+}
+
 /// A legend in its own strip beside a chart: a marker and a label per entry.
 fn side_legend(
     area: &DrawingArea<SVGBackend, plotters::coord::Shift>,

@@ -1,12 +1,14 @@
 //! `/v1/fits/{id}`, its profile likelihoods, and the participant's `history` and
 //! `changes`.
 
-use super::extract::{Id, QueryParams};
+use super::FieldError;
+use super::extract::{Body, Id, QueryParams};
 use super::{ApiError, AppState, with_etag};
 use crate::analysis::report::FitReport;
 use crate::analysis::tracking::{Series, TrackedFit, Visit, changes};
+use crate::analysis::whatif::{ParamChange, WhatIf, what_if};
 use crate::ingest::PressureKind;
-use crate::model::Circulation;
+use crate::model::{Circulation, ParamName};
 use crate::store;
 use axum::Router;
 use axum::extract::State;
@@ -14,6 +16,7 @@ use axum::http::{HeaderMap, header};
 use axum::response::{IntoResponse, Response};
 use axum::routing::get;
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 
 pub fn router() -> Router<AppState> {
     Router::new()
@@ -27,6 +30,103 @@ pub fn router() -> Router<AppState> {
         )
         .route("/v1/fits/{id}/profiles.svg", get(profiles_plot))
         .route("/v1/participants/{id}/trend.svg", get(trend_plot))
+        .route("/v1/fits/{id}/simulate", axum::routing::post(simulate_twin))
+        .route("/v1/fits/{id}/simulate.svg", get(simulate_twin_plot))
+}
+
+/// `POST /v1/fits/{id}/simulate`: parameter changes and the samples per waveform.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct WhatIfInput {
+    /// Parameter → a value (number) or a relative change (string such as `-10%`). Keyed
+    /// by text so that an error in a value names its parameter.
+    changes: BTreeMap<String, ParamChange>,
+    #[serde(
+        default = "default_points",
+        deserialize_with = "super::extract::whole_number"
+    )]
+    points: usize,
+}
+
+fn default_points() -> usize {
+    100
+}
+
+/// The fit's twin with `changes`, simulated off the async threads.
+async fn twin(
+    state: &AppState,
+    id: i64,
+    changes: BTreeMap<ParamName, ParamChange>,
+    points: usize,
+    prefix: &str,
+) -> Result<WhatIf, ApiError> {
+    if !(2..=super::simulate::MAX_POINTS).contains(&points) {
+        return Err(ApiError::Validation(vec![FieldError::new(
+            "points",
+            format!(
+                "must be between 2 and {}, got {points}",
+                super::simulate::MAX_POINTS
+            ),
+        )]));
+    }
+    let row = store::fits::get(&state.pool, id)
+        .await?
+        .ok_or(ApiError::NotFound("fit"))?;
+    let report: FitReport = serde_json::from_str(&row.result).map_err(anyhow::Error::from)?;
+    let model = row.model;
+    let prefix = prefix.to_string();
+    tokio::task::spawn_blocking(move || what_if(model, &report.estimate, &changes, points))
+        .await
+        .map_err(|e| ApiError::Internal(e.into()))?
+        .map_err(|e| {
+            let field = if e.field == "changes" {
+                e.field
+            } else {
+                format!("{prefix}{}", e.field)
+            };
+            ApiError::Validation(vec![FieldError::new(field, e.reason)])
+        })
+}
+
+/// What-if: the fitted twin and the twin with some parameters changed, with every
+/// clinical index of both.
+async fn simulate_twin(
+    State(state): State<AppState>,
+    Id(id): Id,
+    Body(input): Body<WhatIfInput>,
+) -> Result<Response, ApiError> {
+    let mut changes = BTreeMap::new();
+    for (key, change) in input.changes {
+        let name: ParamName = key.parse().map_err(|e: String| {
+            ApiError::Validation(vec![FieldError::new(format!("changes.{key}"), e)])
+        })?;
+        changes.insert(name, change);
+    }
+    let w = twin(&state, id, changes, input.points, "changes.").await?;
+    Ok(axum::Json(w).into_response())
+}
+
+/// The what-if drawn: `?r_sys=-10%&c_ao=1.5` (each parameter once; values as in the
+/// JSON route).
+async fn simulate_twin_plot(
+    State(state): State<AppState>,
+    Id(id): Id,
+    uri: axum::http::Uri,
+) -> Result<Response, ApiError> {
+    let mut changes = BTreeMap::new();
+    let axum::extract::Query(pairs) =
+        axum::extract::Query::<Vec<(String, String)>>::try_from_uri(&uri)
+            .map_err(|e| ApiError::Validation(vec![FieldError::new("query", e.body_text())]))?;
+    for (key, value) in pairs {
+        let invalid = |m: String| ApiError::Validation(vec![FieldError::new(key.clone(), m)]);
+        let name: ParamName = key.parse().map_err(invalid)?;
+        let change: ParamChange = value.parse().map_err(invalid)?;
+        if changes.insert(name, change).is_some() {
+            return Err(invalid("given twice".into()));
+        }
+    }
+    let w = twin(&state, id, changes, 200, "").await?;
+    svg(move || crate::analysis::plots::what_if_plot(&w)).await
 }
 
 /// Draw off the async threads and answer with the SVG.

@@ -403,6 +403,8 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("get", "/v1/fits/{id}/profiles"),
     ("post", "/v1/fits/{id}/profiles"),
     ("get", "/v1/fits/{id}/profiles.svg"),
+    ("post", "/v1/fits/{id}/simulate"),
+    ("get", "/v1/fits/{id}/simulate.svg"),
     ("get", "/v1/participants/{id}/trend.svg"),
     ("post", "/v1/simulate"),
     ("get", "/v1/keys"),
