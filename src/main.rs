@@ -162,12 +162,19 @@ enum Command {
     /// Sobol main and total indices of the model outputs (waveforms as variance-weighted
     /// time averages, paper 1 Table 4) with bootstrap 95 % intervals, as JSON.
     Sensitivity {
-        /// Model.
-        #[arg(long, value_enum)]
-        model: Model,
+        /// Model (taken from the fit with `--from-fit`).
+        #[arg(long, value_enum, required_unless_present = "from_fit")]
+        model: Option<Model>,
         /// Nominal parameter set as JSON (default: paper 1's Table 1 values).
-        #[arg(long)]
+        #[arg(long, conflicts_with = "from_fit")]
         params: Option<PathBuf>,
+        /// A fit (JSON of `hemotwin fit` or `GET /v1/fits/{id}`): study its twin, the
+        /// free parameters over their 95 % intervals (±spread where there is none).
+        #[arg(long)]
+        from_fit: Option<PathBuf>,
+        /// With `--from-fit`: ±spread for every free parameter instead of the intervals.
+        #[arg(long, requires = "from_fit")]
+        relative: bool,
         /// Relative half-width of each parameter's uniform range (0.1 = ±10 %).
         #[arg(long, default_value_t = 0.1)]
         spread: f64,
@@ -594,6 +601,8 @@ fn run(cli: Cli) -> Result<String, String> {
         Command::Sensitivity {
             model,
             params,
+            from_fit,
+            relative,
             spread,
             ranges,
             fixed,
@@ -601,16 +610,31 @@ fn run(cli: Cli) -> Result<String, String> {
             bootstrap,
             seed,
         } => {
-            use hemotwin::analysis::sensitivity::{SensitivitySetup, model_sensitivity};
-            let nominal = match params {
-                Some(path) => read_json(&path)?,
-                None => Params::PAPER1_TRUE,
+            use hemotwin::analysis::sensitivity::{
+                RangeBasis, SensitivitySetup, model_sensitivity, twin_setup,
             };
-            let mut setup = SensitivitySetup::relative(model.into(), nominal, spread, samples);
+            let mut setup = match (from_fit, model) {
+                (Some(path), _) => {
+                    let (circulation, estimate) = read_fit(&path)?;
+                    let v: serde_json::Value = read_json(&path)?;
+                    let free: Vec<hemotwin::fit::uncertainty::ParameterUncertainty> =
+                        serde_json::from_value(v["uncertainty"]["parameters"].clone())
+                            .map_err(|e| format!("{}: uncertainty: {e}", path.display()))?;
+                    twin_setup(circulation, estimate, &free, spread, samples, !relative)
+                }
+                (None, Some(model)) => {
+                    let nominal = match params {
+                        Some(path) => read_json(&path)?,
+                        None => Params::PAPER1_TRUE,
+                    };
+                    SensitivitySetup::relative(model.into(), nominal, spread, samples)
+                }
+                (None, None) => return Err("give --model or --from-fit".into()),
+            };
             setup.ranges.retain(|r| !fixed.contains(&r.name));
             for (name, lower, upper) in ranges {
                 match setup.ranges.iter_mut().find(|r| r.name == name) {
-                    Some(r) => (r.lower, r.upper) = (lower, upper),
+                    Some(r) => (r.lower, r.upper, r.basis) = (lower, upper, RangeBasis::Given),
                     None => return Err(format!("--range {name}: not a parameter of this study")),
                 }
             }

@@ -324,6 +324,22 @@ pub struct ParameterRange {
     pub lower: f64,
     /// Upper end.
     pub upper: f64,
+    /// Where the range comes from.
+    #[serde(default)]
+    pub basis: RangeBasis,
+}
+
+/// Where a parameter's range comes from.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RangeBasis {
+    /// ± a fraction of the nominal value.
+    #[default]
+    Relative,
+    /// Given explicitly.
+    Given,
+    /// A fit's 95 % interval, clipped to its box.
+    Interval,
 }
 
 impl SensitivitySetup {
@@ -340,6 +356,7 @@ impl SensitivitySetup {
                     name,
                     lower: v * (1.0 - spread),
                     upper: v * (1.0 + spread),
+                    basis: RangeBasis::Relative,
                 }
             })
             .collect();
@@ -352,6 +369,48 @@ impl SensitivitySetup {
             bootstrap: 100,
             seed: 1,
         }
+    }
+}
+
+/// A study around a fitted twin: its free parameters vary, each over its 95 % interval
+/// clipped to the fit's box (`use_intervals`), or over ±`spread` of its estimate where it
+/// has no interval, sits at a bound, or intervals are not wanted; the parameters the fit
+/// held fixed stay at their values. With intervals, the indices say how much of the
+/// output's spread each parameter's remaining uncertainty after this visit causes: a
+/// parameter the data pin down contributes little, one they leave open contributes much.
+pub fn twin_setup(
+    model: Circulation,
+    estimate: Params,
+    free: &[crate::fit::uncertainty::ParameterUncertainty],
+    spread: f64,
+    samples: usize,
+    use_intervals: bool,
+) -> SensitivitySetup {
+    let ranges = free
+        .iter()
+        .filter(|u| u.name != ParamName::Period)
+        .map(|u| {
+            let v = estimate.get(u.name);
+            let interval = u
+                .ci95
+                .filter(|_| use_intervals && u.at_bound.is_none())
+                .map(|[lo, hi]| (lo.max(u.bounds[0]), hi.min(u.bounds[1])))
+                .filter(|(lo, hi)| lo < hi && *lo > 0.0);
+            let (lower, upper, basis) = match interval {
+                Some((lo, hi)) => (lo, hi, RangeBasis::Interval),
+                None => (v * (1.0 - spread), v * (1.0 + spread), RangeBasis::Relative),
+            };
+            ParameterRange {
+                name: u.name,
+                lower,
+                upper,
+                basis,
+            }
+        })
+        .collect();
+    SensitivitySetup {
+        ranges,
+        ..SensitivitySetup::relative(model, estimate, spread, samples)
     }
 }
 
@@ -505,6 +564,42 @@ pub fn model_sensitivity(setup: &SensitivitySetup) -> Result<SensitivityReport, 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::fit::uncertainty::{BoundSide, ParameterUncertainty};
+
+    #[test]
+    fn a_twin_varies_its_free_parameters_over_their_intervals_or_relatively() {
+        let u = |name, ci95: Option<[f64; 2]>, at_bound| ParameterUncertainty {
+            name,
+            estimate: 1.0,
+            bounds: [0.5, 3.0],
+            at_bound,
+            identifiable: ci95.is_some(),
+            se: None,
+            relative_se: None,
+            ci95,
+        };
+        let free = [
+            u(ParamName::RSys, Some([1.0, 1.2]), None),
+            u(ParamName::CAo, Some([0.2, 1.5]), None),
+            u(ParamName::EMax, None, None),
+            u(ParamName::TPeak, Some([0.25, 0.35]), Some(BoundSide::Upper)),
+        ];
+        let setup = twin_setup(Circulation::Open, Params::PAPER1_TRUE, &free, 0.1, 64, true);
+        let r: Vec<_> = setup
+            .ranges
+            .iter()
+            .map(|r| (r.name, r.lower, r.upper, r.basis))
+            .collect();
+        assert_eq!(r[0], (ParamName::RSys, 1.0, 1.2, RangeBasis::Interval));
+        // Clipped to the box.
+        assert_eq!(r[1], (ParamName::CAo, 0.5, 1.5, RangeBasis::Interval));
+        // No interval, or at a bound: ±10 % of the estimate.
+        assert_eq!(r[2].3, RangeBasis::Relative);
+        assert!((r[2].1 - 1.35).abs() < 1e-12 && (r[2].2 - 1.65).abs() < 1e-12);
+        assert_eq!(r[3].3, RangeBasis::Relative);
+        // Only the free parameters vary.
+        assert_eq!(setup.ranges.len(), 4);
+    }
 
     #[test]
     fn sobol_points_fill_the_cube_and_ab_matrices_swap_one_column() {
