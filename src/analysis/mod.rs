@@ -4,5 +4,6 @@
 pub mod plots;
 pub mod report;
 pub mod sensitivity;
+pub mod stats;
 pub mod tracking;
 pub mod whatif;
