@@ -1037,6 +1037,46 @@ paths:
         '403': {$ref: '#/components/responses/Forbidden'}
         '404': {$ref: '#/components/responses/NotFound'}
         '422': {$ref: '#/components/responses/Unprocessable'}
+  /v1/cohorts/{tag}/variability:
+    get:
+      summary: Variability of the estimates across a cohort (paper 2).
+      description: |
+        Over the fits of one model (default closed) and pressure kind (needed when the
+        cohort has more than one: 422 otherwise) of the participants whose `cohort` is
+        `tag`, per estimated parameter, each as quartiles with IQR/median:
+        `single_visit` over the fits of each fit's kept multi-start spread (how well the
+        optimiser agrees with itself); `multiple_visit` over the participants with two or
+        more visits of each one's spread across visits (`per_participant` lists them);
+        `population` over the participants of each one's median estimate.
+      parameters:
+        - {name: tag, in: path, required: true, schema: {type: string, minLength: 1, maxLength: 100}}
+        - $ref: '#/components/parameters/Model'
+        - $ref: '#/components/parameters/PressureKind'
+      responses:
+        '200': {description: 'cohort, model, pressure_kind, participants, visits and per parameter single_visit, multiple_visit, per_participant, population.'}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '403': {$ref: '#/components/responses/Forbidden'}
+        '404': {$ref: '#/components/responses/NotFound'}
+        '422': {$ref: '#/components/responses/Unprocessable'}
+  /v1/cohorts/{tag}/changes:
+    get:
+      summary: Model against conventional changes between visits across a cohort (paper 3).
+      description: |
+        For C_ao, R_sys and E_max (where ESV was measured): the relative changes (%)
+        between consecutive visits of each participant of the model estimate and of
+        the conventional estimate (C = SV/PP, R = MAP/CO, E_max = SBP/ESV), their
+        Pearson r with its two-sided p-value and Fisher-z 95 % interval, pooled and per
+        visit pair (from visit k to k + 1, where four or more participants have it).
+      parameters:
+        - {name: tag, in: path, required: true, schema: {type: string, minLength: 1, maxLength: 100}}
+        - $ref: '#/components/parameters/Model'
+        - $ref: '#/components/parameters/PressureKind'
+      responses:
+        '200': {description: 'cohort, model, pressure_kind, participants, visits and per parameter pooled, by_visit_pair and changes_pct.'}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '403': {$ref: '#/components/responses/Forbidden'}
+        '404': {$ref: '#/components/responses/NotFound'}
+        '422': {$ref: '#/components/responses/Unprocessable'}
   /v1/participants/{id}/trend.svg:
     parameters:
       - $ref: '#/components/parameters/Id'

@@ -21,7 +21,7 @@ key=$(grep -m1 '^ht_' "$scratch/serve.log")
 # One fitted visit first, so the fit routes are fuzzed against a stored fit (id 1).
 api="http://127.0.0.1:$port"
 curl -fs -H "Authorization: Bearer $key" -H 'Content-Type: application/json' \
-    -d '{"external_id": "contract-1", "sex": "female", "birth_year": 1968, "height_cm": 165}' \
+    -d '{"external_id": "contract-1", "sex": "female", "birth_year": 1968, "height_cm": 165, "cohort": "contract"}' \
     "$api/v1/participants" >/dev/null
 curl -fs -H "Authorization: Bearer $key" -H 'Content-Type: application/json' \
     -d @docs/example-visit.json "$api/v1/participants/1/measurements" >/dev/null

@@ -1906,3 +1906,141 @@ async fn a_fits_twin_answers_what_if_questions() {
     assert_eq!(problem["errors"][0]["field"], "x_ao");
     app.stop().await;
 }
+
+/// Cohort statistics over stored fits agree with the same statistics computed from each
+/// participant's own history, and a cohort with two pressure kinds asks which.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn cohort_variability_and_change_correlations_follow_the_participants_histories() {
+    use hemotwin::analysis::stats::{pearson, quartiles};
+    let app = TestApp::spawn().await;
+    let mut people = Vec::new();
+    for k in 0..4 {
+        let (status, p) = app
+            .post(
+                "/v1/participants",
+                &json!({"external_id": format!("C-{k}"), "sex": "female", "birth_year": 1960 + k,
+                        "height_cm": 160 + 5 * k, "cohort": "trial"}),
+            )
+            .await;
+        assert_eq!(status, StatusCode::CREATED, "{p}");
+        let id = p["id"].as_i64().unwrap();
+        people.push(id);
+        for (v, day) in ["2026-01-05", "2026-02-05", "2026-03-05"]
+            .iter()
+            .enumerate()
+        {
+            let params = Params {
+                r_sys: truth().r_sys * (1.0 + 0.04 * k as f64 - 0.05 * v as f64 * (k % 2) as f64),
+                c_ao: truth().c_ao * (1.0 + 0.03 * v as f64 * (k as f64 - 1.5)),
+                ..truth()
+            };
+            let mut body = noisy_visit(
+                &params,
+                day,
+                Noise {
+                    sd: 0.01,
+                    seed: (10 * k + v) as u64,
+                },
+            );
+            body["models"] = json!(["open"]);
+            let (status, m) = app
+                .post(&format!("/v1/participants/{id}/measurements"), &body)
+                .await;
+            assert_eq!(status, StatusCode::CREATED, "{m}");
+        }
+    }
+    app.running.as_ref().unwrap().drain().await.unwrap();
+    let (status, var) = app.get("/v1/cohorts/trial/variability?model=open").await;
+    assert_eq!(status, StatusCode::OK, "{var}");
+    assert_eq!(
+        (var["participants"].as_u64(), var["visits"].as_u64()),
+        (Some(4), Some(12))
+    );
+    // The same from the histories.
+    let mut series = Vec::new();
+    for id in &people {
+        let (_, h) = app
+            .get(&format!("/v1/participants/{id}/history?model=open"))
+            .await;
+        series.push(h["series"][0]["visits"].as_array().unwrap().clone());
+    }
+    let r_sys = var["parameters"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["name"] == "r_sys")
+        .unwrap();
+    let estimates = |visits: &[Value], name: &str| -> Vec<f64> {
+        visits
+            .iter()
+            .map(|v| v["params"][name].as_f64().unwrap())
+            .collect()
+    };
+    let spreads: Vec<f64> = series
+        .iter()
+        .map(|v| quartiles(&estimates(v, "r_sys")).unwrap().iqr_over_median)
+        .collect();
+    let expected = quartiles(&spreads).unwrap();
+    assert!((r_sys["multiple_visit"]["median"].as_f64().unwrap() - expected.median).abs() < 1e-12);
+    let medians: Vec<f64> = series
+        .iter()
+        .map(|v| quartiles(&estimates(v, "r_sys")).unwrap().median)
+        .collect();
+    let population = quartiles(&medians).unwrap();
+    assert!(
+        (r_sys["population"]["iqr_over_median"].as_f64().unwrap() - population.iqr_over_median)
+            .abs()
+            < 1e-12
+    );
+    assert!(r_sys["single_visit"]["median"].as_f64().unwrap() >= 0.0);
+    // Changes: model against conventional, pooled over 4 participants x 2 visit pairs.
+    let (status, ch) = app.get("/v1/cohorts/trial/changes?model=open").await;
+    assert_eq!(status, StatusCode::OK, "{ch}");
+    let c_ao = ch["parameters"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["name"] == "c_ao")
+        .unwrap();
+    let (mut model, mut conventional) = (Vec::new(), Vec::new());
+    for visits in &series {
+        for w in visits.windows(2) {
+            let pct = |key: &str| {
+                let (a, b) = (
+                    w[0][key]["c_ao"].as_f64().unwrap(),
+                    w[1][key]["c_ao"].as_f64().unwrap(),
+                );
+                100.0 * (b - a) / a
+            };
+            model.push(pct("params"));
+            conventional.push(pct("conventional"));
+        }
+    }
+    let expected = pearson(&model, &conventional).unwrap();
+    assert_eq!(c_ao["pooled"]["n"], 8);
+    assert!(
+        (c_ao["pooled"]["r"].as_f64().unwrap() - expected.r).abs() < 1e-12,
+        "{c_ao}"
+    );
+    assert_eq!(c_ao["by_visit_pair"].as_array().unwrap().len(), 2);
+    // A second pressure kind: say which.
+    let mut carotid = noisy_visit(&truth(), "2026-04-05", Noise::NONE);
+    carotid["models"] = json!(["open"]);
+    carotid["pressure"]["kind"] = json!("carotid");
+    app.post(
+        &format!("/v1/participants/{}/measurements", people[0]),
+        &carotid,
+    )
+    .await;
+    app.running.as_ref().unwrap().drain().await.unwrap();
+    let (status, problem) = app.get("/v1/cohorts/trial/variability?model=open").await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY);
+    assert_eq!(problem["errors"][0]["field"], "pressure_kind");
+    let (status, _) = app
+        .get("/v1/cohorts/trial/variability?model=open&pressure_kind=finger")
+        .await;
+    assert_eq!(status, StatusCode::OK);
+    let (status, _) = app.get("/v1/cohorts/nobody/variability").await;
+    assert_eq!(status, StatusCode::NOT_FOUND);
+    app.stop().await;
+}

@@ -1,6 +1,7 @@
 //! What users read from fits and the model: fit quality, conventional estimates, change
 //! tracking across visits, and global sensitivity.
 
+pub mod cohort;
 pub mod plots;
 pub mod report;
 pub mod sensitivity;

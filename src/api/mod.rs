@@ -1,6 +1,7 @@
 //! The HTTP API (axum): one router per resource, merged; API-key authentication;
 //! problem+json errors; ETags on single resources.
 
+mod cohorts;
 mod error;
 mod extract;
 mod fits;
@@ -104,6 +105,7 @@ pub fn router(state: AppState) -> Router {
         .merge(fits::router())
         .merge(simulate::router())
         .merge(keys::router())
+        .merge(cohorts::router())
         .layer(middleware::from_fn_with_state(state.clone(), authenticate));
     let app = Router::new()
         .merge(meta::router())
@@ -404,6 +406,8 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("post", "/v1/fits/{id}/profiles"),
     ("get", "/v1/fits/{id}/profiles.svg"),
     ("post", "/v1/fits/{id}/simulate"),
+    ("get", "/v1/cohorts/{tag}/variability"),
+    ("get", "/v1/cohorts/{tag}/changes"),
     ("get", "/v1/fits/{id}/simulate.svg"),
     ("get", "/v1/participants/{id}/trend.svg"),
     ("post", "/v1/simulate"),

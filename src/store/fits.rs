@@ -142,3 +142,44 @@ pub async fn latest_profiles(
     .fetch_optional(pool)
     .await
 }
+
+/// A fit of a cohort's participant with its visit, for cohort statistics.
+#[derive(Clone, Debug, PartialEq, FromRow)]
+pub struct CohortFitRow {
+    /// Participant.
+    pub participant_id: i64,
+    /// Fit id.
+    pub fit_id: i64,
+    /// Measurement id.
+    pub measurement_id: i64,
+    /// Visit date.
+    pub measured_on: Option<String>,
+    /// Day label.
+    pub day_label: Option<String>,
+    /// Pressure kind.
+    pub pressure_kind: PressureKind,
+    /// The fit's tracking view, JSON.
+    pub tracking: String,
+}
+
+/// Every fit with `model` of the participants tagged `cohort`, by participant, then in
+/// visit order (by date, undated last, then by upload).
+pub async fn of_cohort(
+    pool: &SqlitePool,
+    cohort: &str,
+    model: Circulation,
+) -> sqlx::Result<Vec<CohortFitRow>> {
+    sqlx::query_as(
+        "SELECT p.id AS participant_id, f.id AS fit_id, m.id AS measurement_id, m.measured_on,
+                m.day_label, m.pressure_kind, f.tracking
+         FROM participants p
+         JOIN measurements m ON m.participant_id = p.id
+         JOIN fits f ON f.measurement_id = m.id
+         WHERE p.cohort = ? AND f.model = ? AND f.tracking IS NOT NULL
+         ORDER BY p.id, m.measured_on IS NULL, m.measured_on, m.id",
+    )
+    .bind(cohort)
+    .bind(model)
+    .fetch_all(pool)
+    .await
+}
