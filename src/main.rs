@@ -195,6 +195,23 @@ enum Command {
         #[arg(long, default_value_t = 1)]
         seed: u64,
     },
+    /// Paper 1's stepwise subset reduction: the n most sensitive parameters estimated
+    /// from synthetic data, n = 9 … 1, and their errors after the 125 % cost filter.
+    Ssrm {
+        /// Scenario I … X of paper 1.
+        #[arg(long, value_parser = |s: &str| s.parse::<hemotwin::analysis::ssrm::Scenario>())]
+        scenario: hemotwin::analysis::ssrm::Scenario,
+        /// Fits per subset N_s.
+        #[arg(long, default_value_t = 50)]
+        starts: usize,
+        /// Seed of the starts.
+        #[arg(long, default_value_t = 112233)]
+        seed: u64,
+        /// Print JSON (MAPE, MPE and APE SD per parameter and subset) instead of the
+        /// MAPE table.
+        #[arg(long)]
+        json: bool,
+    },
     /// Time the numerical core and print medians.
     Bench {
         /// Fewer repetitions (a smoke run, not for quoting).
@@ -642,6 +659,27 @@ fn run(cli: Cli) -> Result<String, String> {
             setup.seed = seed;
             let report = model_sensitivity(&setup).map_err(|e| e.to_string())?;
             to_json(&report)
+        }
+        Command::Ssrm {
+            scenario,
+            starts,
+            seed,
+            json,
+        } => {
+            use hemotwin::analysis::ssrm::{SsrmSetup, ssrm, table};
+            if starts == 0 {
+                return Err("--starts must be at least 1".into());
+            }
+            let setup = SsrmSetup {
+                seed,
+                ..SsrmSetup::paper1(scenario, starts)
+            };
+            let report = ssrm(&setup).map_err(|e| e.to_string())?;
+            if json {
+                to_json(&report)
+            } else {
+                Ok(table(&report))
+            }
         }
         Command::Bench { quick, json } => {
             let timings = hemotwin::bench::run(quick);

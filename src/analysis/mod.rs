@@ -5,6 +5,7 @@ pub mod cohort;
 pub mod plots;
 pub mod report;
 pub mod sensitivity;
+pub mod ssrm;
 pub mod stats;
 pub mod tracking;
 pub mod whatif;
