@@ -211,6 +211,9 @@ enum Command {
         /// MAPE table.
         #[arg(long)]
         json: bool,
+        /// Also draw the MAPE as grouped bars into this SVG file.
+        #[arg(long)]
+        svg: Option<PathBuf>,
     },
     /// Time the numerical core and print medians.
     Bench {
@@ -665,6 +668,7 @@ fn run(cli: Cli) -> Result<String, String> {
             starts,
             seed,
             json,
+            svg,
         } => {
             use hemotwin::analysis::ssrm::{SsrmSetup, ssrm, table};
             if starts == 0 {
@@ -675,6 +679,12 @@ fn run(cli: Cli) -> Result<String, String> {
                 ..SsrmSetup::paper1(scenario, starts)
             };
             let report = ssrm(&setup).map_err(|e| e.to_string())?;
+            if let Some(path) = svg {
+                let picture =
+                    hemotwin::analysis::plots::ssrm_plot(&report).map_err(|e| e.to_string())?;
+                std::fs::write(&path, picture)
+                    .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+            }
             if json {
                 to_json(&report)
             } else {

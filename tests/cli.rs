@@ -297,3 +297,32 @@ fn simulate_from_a_fit_answers_a_what_if_and_draws_it() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("v_tot"));
 }
+
+#[test]
+fn ssrm_prints_the_mape_table_and_draws_the_bars() {
+    let svg = temp("ssrm.svg");
+    let out = hemotwin(&[
+        "ssrm",
+        "--scenario",
+        "ii",
+        "--starts",
+        "3",
+        "--svg",
+        svg.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let table = String::from_utf8(out.stdout).unwrap();
+    let rows: Vec<&str> = table.lines().collect();
+    assert_eq!(rows.len(), 10, "{table}");
+    assert!(rows[0].contains("v_tot") && rows[9].trim_start().starts_with('1'));
+    assert_eq!(rows[9].matches("fixed").count(), 8);
+    let picture = std::fs::read_to_string(&svg).unwrap();
+    roxmltree::Document::parse(&picture).unwrap();
+    assert!(picture.contains("9 free") && picture.contains("r_mv"));
+    let out = hemotwin(&["ssrm", "--scenario", "XI"]);
+    assert!(!out.status.success());
+}

@@ -440,3 +440,100 @@ pub fn profiles_plot(profiles: &Profiles) -> Result<String, PlotError> {
     }
     Ok(svg)
 }
+
+/// Nine distinguishable colours for parameters.
+const PARAMETER_COLOURS: [RGBColor; 9] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(214, 39, 40),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(127, 127, 127),
+    RGBColor(188, 189, 34),
+];
+
+/// An SSRM study as grouped bars: for each subset (most parameters left), the MAPE of
+/// each estimated parameter on a log scale, parameters in ranking order.
+pub fn ssrm_plot(report: &super::ssrm::SsrmReport) -> Result<String, PlotError> {
+    let names = &report.setup.ranking;
+    let floor = 1e-12_f64;
+    let values: Vec<f64> = report
+        .subsets
+        .iter()
+        .flat_map(|s| s.parameters.iter().map(|p| p.mape.max(floor)))
+        .collect();
+    let top = values.iter().copied().fold(floor, f64::max) * 3.0;
+    let bottom = values.iter().copied().fold(top, f64::min) / 3.0;
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, (980, 520)).into_drawing_area();
+        root.fill(&WHITE).map_err(err)?;
+        let title = format!(
+            "SSRM, scenario {:?}: MAPE of the kept fits ({} starts per subset)",
+            report.setup.scenario, report.setup.starts
+        );
+        let root = root.titled(&title, ("sans-serif", 18)).map_err(err)?;
+        let (plot, legend) = root.split_horizontally(840);
+        let groups = report.subsets.len();
+        let mut chart = ChartBuilder::on(&plot)
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(70)
+            .build_cartesian_2d(0.0..groups as f64, (bottom..top).log_scale())
+            .map_err(err)?;
+        let labels: Vec<String> = report
+            .subsets
+            .iter()
+            .map(|s| format!("{} free", s.free.len()))
+            .collect();
+        chart
+            .configure_mesh()
+            .disable_x_mesh()
+            // Labels every half unit, written only at the middle of each group.
+            .x_labels(2 * groups + 1)
+            .x_label_formatter(&|x| {
+                let half = (2.0 * x).round() as usize;
+                if half % 2 == 1 {
+                    labels.get(half / 2).cloned().unwrap_or_default()
+                } else {
+                    String::new()
+                }
+            })
+            .y_desc("MAPE (%)")
+            .y_label_formatter(&|y| format!("{y:.0e}"))
+            .draw()
+            .map_err(err)?;
+        let slot = 0.8 / names.len() as f64;
+        for (g, subset) in report.subsets.iter().enumerate() {
+            for (k, name) in names.iter().enumerate() {
+                let Some(p) = subset.parameters.iter().find(|p| p.name == *name) else {
+                    continue;
+                };
+                let x0 = g as f64 + 0.1 + k as f64 * slot;
+                let colour = PARAMETER_COLOURS[k % PARAMETER_COLOURS.len()];
+                chart
+                    .draw_series(std::iter::once(Rectangle::new(
+                        [(x0, bottom), (x0 + 0.9 * slot, p.mape.max(floor))],
+                        colour.filled(),
+                    )))
+                    .map_err(err)?;
+            }
+        }
+        let entries: Vec<(String, RGBColor, bool)> = names
+            .iter()
+            .enumerate()
+            .map(|(k, n)| {
+                (
+                    n.as_str().to_string(),
+                    PARAMETER_COLOURS[k % PARAMETER_COLOURS.len()],
+                    false,
+                )
+            })
+            .collect();
+        side_legend(&legend, &entries)?;
+        root.present().map_err(err)?;
+    }
+    Ok(svg)
+}
