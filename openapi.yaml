@@ -670,6 +670,11 @@ paths:
         '400': {$ref: '#/components/responses/BadRequest'}
         '401': {$ref: '#/components/responses/Unauthorized'}
         '403': {$ref: '#/components/responses/Forbidden'}
+        '404':
+          description: A retry (same Idempotency-Key and body) of a create whose participant has since been deleted.
+          content:
+            application/problem+json:
+              schema: {$ref: '#/components/schemas/Problem'}
         '409': {$ref: '#/components/responses/Conflict'}
         '413': {$ref: '#/components/responses/PayloadTooLarge'}
         '422': {$ref: '#/components/responses/Unprocessable'}
@@ -1073,6 +1078,36 @@ paths:
         - $ref: '#/components/parameters/PressureKind'
       responses:
         '200': {description: 'cohort, model, pressure_kind, participants, visits and per parameter pooled, by_visit_pair and changes_pct.'}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '403': {$ref: '#/components/responses/Forbidden'}
+        '404': {$ref: '#/components/responses/NotFound'}
+        '422': {$ref: '#/components/responses/Unprocessable'}
+  /v1/cohorts/{tag}/regression:
+    get:
+      summary: Regression to the mean and covariate models over a cohort (paper 3).
+      description: |
+        `method=ols` (default): ordinary least squares, with an intercept, of the
+        z-scored relative change (%) of `parameter` from each participant's first to
+        last visit on `covariates` (default `baseline`: regression to the mean).
+        `method=mixed`: a linear mixed model of the z-scored estimate at every visit on
+        the visit number and `covariates` (bmi, sv, vo2max at the visit; age, sex),
+        with a random intercept per participant, by REML (normal p-values). Coefficients
+        with standard errors and p-values; for OLS also R², adjusted R², F and its p;
+        for the mixed model the group and residual variances. Participants without what
+        a covariate needs are left out with the reason. A constant or collinear
+        covariate is a 422 naming `covariates`.
+      parameters:
+        - {name: tag, in: path, required: true, schema: {type: string, minLength: 1, maxLength: 100}}
+        - $ref: '#/components/parameters/Model'
+        - $ref: '#/components/parameters/PressureKind'
+        - {name: parameter, in: query, required: true, schema: {$ref: '#/components/schemas/ParamNameEnum'}}
+        - name: covariates
+          in: query
+          description: Comma-separated.
+          schema: {type: string, pattern: '^((baseline|age|sex|bmi|sv|vo2max|bmi_change|sv_change|vo2max_change)(,(baseline|age|sex|bmi|sv|vo2max|bmi_change|sv_change|vo2max_change))*)?$'}
+        - {name: method, in: query, schema: {type: string, enum: [ols, mixed], default: ols}}
+      responses:
+        '200': {description: 'cohort, model, pressure_kind, participants, visits, and parameters: parameter, dependent, participants, left_out, fit.'}
         '401': {$ref: '#/components/responses/Unauthorized'}
         '403': {$ref: '#/components/responses/Forbidden'}
         '404': {$ref: '#/components/responses/NotFound'}

@@ -1489,7 +1489,7 @@ async fn a_retried_post_with_its_idempotency_key_returns_the_first_result_and_st
     let (s3, _, problem) = post("/v1/participants".into(), "create-P-idem", other).await;
     assert_eq!(s3, StatusCode::UNPROCESSABLE_ENTITY, "{problem}");
     assert_eq!(problem["errors"][0]["field"], "Idempotency-Key");
-    let (s4, _, problem) = post("/v1/participants".into(), "", person).await;
+    let (s4, _, problem) = post("/v1/participants".into(), "", person.clone()).await;
     assert_eq!(s4, StatusCode::UNPROCESSABLE_ENTITY, "{problem}");
     // An upload retried: one measurement, one set of jobs.
     let id = p1["id"].as_i64().unwrap();
@@ -1502,6 +1502,17 @@ async fn a_retried_post_with_its_idempotency_key_returns_the_first_result_and_st
     assert_eq!(m1["id"], m2["id"]);
     assert_eq!(m1["jobs"], m2["jobs"]);
     assert_eq!(app.stored(id).await, (1, 2));
+    // A retry of a create whose participant was deleted since: 404, nothing re-created.
+    let r = app
+        .client
+        .delete(format!("{}/v1/participants/{id}", app.base))
+        .bearer_auth(&app.admin)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::NO_CONTENT);
+    let (s7, _, problem) = post("/v1/participants".into(), "create-P-idem", person).await;
+    assert_eq!(s7, StatusCode::NOT_FOUND, "{problem}");
     app.stop().await;
 }
 
@@ -2023,6 +2034,66 @@ async fn cohort_variability_and_change_correlations_follow_the_participants_hist
         "{c_ao}"
     );
     assert_eq!(c_ao["by_visit_pair"].as_array().unwrap().len(), 2);
+    // Regression to the mean: the z-scored change of R_sys on its baseline, and a
+    // random-intercept model over every visit, both as computed from the histories.
+    use hemotwin::analysis::stats::{ols, random_intercept_reml, z_scored};
+    let changes: Vec<f64> = series
+        .iter()
+        .map(|v| {
+            let e = estimates(v, "r_sys");
+            100.0 * (e[2] - e[0]) / e[0]
+        })
+        .collect();
+    let (status, reg) = app
+        .get("/v1/cohorts/trial/regression?model=open&parameter=r_sys")
+        .await;
+    assert_eq!(status, StatusCode::OK, "{reg}");
+    let baseline: Vec<f64> = series.iter().map(|v| estimates(v, "r_sys")[0]).collect();
+    let direct = ols(&z_scored(&changes).unwrap(), &[baseline], &["baseline"]).unwrap();
+    let slope = &reg["parameters"]["fit"]["coefficients"][1];
+    assert_eq!(slope["name"], "baseline");
+    assert!((slope["estimate"].as_f64().unwrap() - direct.coefficients[1].estimate).abs() < 1e-9);
+    assert!((slope["p"].as_f64().unwrap() - direct.coefficients[1].p).abs() < 1e-9);
+    assert_eq!(
+        reg["parameters"]["participants"].as_array().unwrap().len(),
+        4
+    );
+    let (status, mixed) = app
+        .get("/v1/cohorts/trial/regression?model=open&parameter=r_sys&method=mixed")
+        .await;
+    assert_eq!(status, StatusCode::OK, "{mixed}");
+    let all: Vec<f64> = series.iter().flat_map(|v| estimates(v, "r_sys")).collect();
+    let visit: Vec<f64> = (0..12).map(|i| (i % 3) as f64).collect();
+    let groups: Vec<i64> = people.iter().flat_map(|&p| [p; 3]).collect();
+    let direct =
+        random_intercept_reml(&z_scored(&all).unwrap(), &[visit], &["visit"], &groups).unwrap();
+    let fit = &mixed["parameters"]["fit"];
+    assert!((fit["group_variance"].as_f64().unwrap() - direct.group_variance).abs() < 1e-9);
+    assert!(
+        (fit["coefficients"][1]["estimate"].as_f64().unwrap() - direct.coefficients[1].estimate)
+            .abs()
+            < 1e-9
+    );
+    for (query, field) in [
+        ("parameter=r_sys&covariates=height", "covariates"),
+        ("parameter=x_ao", "parameter"),
+        (
+            "parameter=r_sys&method=mixed&covariates=baseline",
+            "covariates",
+        ),
+        // Everyone is female: a constant column.
+        ("parameter=r_sys&covariates=baseline,sex", "covariates"),
+    ] {
+        let (status, problem) = app
+            .get(&format!("/v1/cohorts/trial/regression?model=open&{query}"))
+            .await;
+        assert_eq!(
+            status,
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "{query}: {problem}"
+        );
+        assert_eq!(problem["errors"][0]["field"], field, "{problem}");
+    }
     // A second pressure kind: say which.
     let mut carotid = noisy_visit(&truth(), "2026-04-05", Noise::NONE);
     carotid["models"] = json!(["open"]);

@@ -5,7 +5,7 @@
 use super::stats::{Correlation, Quartiles, pearson, quartiles};
 use super::tracking::Visit;
 use crate::model::ParamName;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
 /// One participant's fitted visits, in visit order.
@@ -13,8 +13,27 @@ use std::collections::BTreeMap;
 pub struct ParticipantVisits {
     /// Participant.
     pub participant_id: i64,
+    /// `female`, `male` or `other`.
+    pub sex: String,
+    /// Year of birth.
+    pub birth_year: i64,
     /// Visits in order.
     pub visits: Vec<Visit>,
+    /// What was measured at each visit besides the waveforms, in the same order.
+    pub measured: Vec<VisitCovariates>,
+}
+
+/// Covariates measured at a visit.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct VisitCovariates {
+    /// Body mass index, kg/m².
+    pub bmi: f64,
+    /// Measured stroke volume, mL.
+    pub sv: f64,
+    /// VO2max, mL/kg/min, if measured.
+    pub vo2max: Option<f64>,
+    /// Year of the visit, if dated.
+    pub year: Option<i64>,
 }
 
 /// The variability of one parameter across a cohort, each part as IQR/median.
@@ -172,4 +191,250 @@ pub fn change_correlations(cohort: &[ParticipantVisits]) -> Vec<ChangeCorrelatio
             })
         })
         .collect()
+}
+
+/// A covariate of a cohort regression.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Covariate {
+    /// The parameter's estimate at the first visit (regression to the mean).
+    Baseline,
+    /// Age at the first visit, years (dated visits only).
+    Age,
+    /// 1 for male, 0 for female (participants recorded as `other` are left out).
+    Sex,
+    /// BMI at the first visit (the mixed model: at each visit).
+    Bmi,
+    /// Measured stroke volume at the first visit (the mixed model: at each visit).
+    Sv,
+    /// VO2max at the first visit (the mixed model: at each visit).
+    Vo2max,
+    /// Last minus first visit's BMI.
+    BmiChange,
+    /// Last minus first visit's stroke volume.
+    SvChange,
+    /// Last minus first visit's VO2max.
+    Vo2maxChange,
+}
+
+impl std::str::FromStr for Covariate {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        serde_json::from_value(serde_json::Value::String(s.trim().to_string())).map_err(|_| {
+            format!(
+                "unknown covariate `{s}`: expected baseline, age, sex, bmi, sv, vo2max, \
+                 bmi_change, sv_change or vo2max_change"
+            )
+        })
+    }
+}
+
+impl Covariate {
+    /// Its name in results.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Covariate::Baseline => "baseline",
+            Covariate::Age => "age",
+            Covariate::Sex => "sex",
+            Covariate::Bmi => "bmi",
+            Covariate::Sv => "sv",
+            Covariate::Vo2max => "vo2max",
+            Covariate::BmiChange => "bmi_change",
+            Covariate::SvChange => "sv_change",
+            Covariate::Vo2maxChange => "vo2max_change",
+        }
+    }
+}
+
+/// A participant left out of a regression, and why.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct LeftOut {
+    /// Participant.
+    pub participant_id: i64,
+    /// Why.
+    pub reason: String,
+}
+
+/// A regression over a cohort.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct CohortRegression {
+    /// The parameter.
+    pub parameter: ParamName,
+    /// What the dependent variable is.
+    pub dependent: &'static str,
+    /// Participants whose data entered.
+    pub participants: Vec<i64>,
+    /// Participants left out, with the reason.
+    pub left_out: Vec<LeftOut>,
+    /// The fit (OLS or mixed model).
+    pub fit: serde_json::Value,
+}
+
+/// The value of a static or baseline covariate of `p`, or why it is missing.
+fn participant_value(
+    p: &ParticipantVisits,
+    parameter: ParamName,
+    c: Covariate,
+) -> Result<f64, String> {
+    let first = &p.measured[0];
+    let last = p.measured.last().expect("one visit");
+    let missing = |what: &str| Err(format!("no {what}"));
+    let change = |a: Option<f64>, b: Option<f64>, what: &str| match (a, b) {
+        (Some(a), Some(b)) => Ok(b - a),
+        _ => missing(what),
+    };
+    match c {
+        Covariate::Baseline => p.visits[0]
+            .fit
+            .params
+            .get(&parameter)
+            .copied()
+            .ok_or_else(|| format!("{parameter} not estimated")),
+        Covariate::Age => first
+            .year
+            .map(|y| (y - p.birth_year) as f64)
+            .ok_or_else(|| "no date on the first visit".into()),
+        Covariate::Sex => match p.sex.as_str() {
+            "male" => Ok(1.0),
+            "female" => Ok(0.0),
+            _ => Err("sex recorded as other".into()),
+        },
+        Covariate::Bmi => Ok(first.bmi),
+        Covariate::Sv => Ok(first.sv),
+        Covariate::Vo2max => first
+            .vo2max
+            .ok_or_else(|| "no VO2max at the first visit".into()),
+        Covariate::BmiChange => Ok(last.bmi - first.bmi),
+        Covariate::SvChange => Ok(last.sv - first.sv),
+        Covariate::Vo2maxChange => change(first.vo2max, last.vo2max, "VO2max at both ends"),
+    }
+}
+
+/// Regression of the z-scored relative change of `parameter` from each participant's
+/// first to last visit on `covariates` (ordinary least squares with an intercept): with
+/// `baseline` alone, the regression to the mean of paper 3.
+pub fn change_regression(
+    cohort: &[ParticipantVisits],
+    parameter: ParamName,
+    covariates: &[Covariate],
+) -> Result<CohortRegression, super::stats::StatsError> {
+    let mut used = Vec::new();
+    let mut left_out = Vec::new();
+    let (mut y, mut columns) = (Vec::new(), vec![Vec::new(); covariates.len()]);
+    for p in cohort {
+        let estimates: Vec<f64> = p
+            .visits
+            .iter()
+            .filter_map(|v| v.fit.params.get(&parameter).copied())
+            .collect();
+        if estimates.len() < 2 {
+            left_out.push(LeftOut {
+                participant_id: p.participant_id,
+                reason: "fewer than two visits".into(),
+            });
+            continue;
+        }
+        let values: Result<Vec<f64>, String> = covariates
+            .iter()
+            .map(|&c| participant_value(p, parameter, c))
+            .collect();
+        match values {
+            Ok(values) => {
+                let (a, b) = (estimates[0], *estimates.last().expect("two"));
+                y.push(100.0 * (b - a) / a);
+                for (column, v) in columns.iter_mut().zip(values) {
+                    column.push(v);
+                }
+                used.push(p.participant_id);
+            }
+            Err(reason) => left_out.push(LeftOut {
+                participant_id: p.participant_id,
+                reason,
+            }),
+        }
+    }
+    let names: Vec<&str> = covariates.iter().map(|c| c.as_str()).collect();
+    let fit = super::stats::ols(&super::stats::z_scored(&y)?, &columns, &names)?;
+    Ok(CohortRegression {
+        parameter,
+        dependent: "relative change from the first to the last visit, %, z-scored",
+        participants: used,
+        left_out,
+        fit: serde_json::to_value(fit).expect("serialisable"),
+    })
+}
+
+/// A linear mixed model of the z-scored estimate of `parameter` at every visit on the
+/// visit number (0 at each participant's first) and `covariates` (BMI, SV and VO2max
+/// at the visit; age and sex of the participant), with a random intercept per
+/// participant, by REML.
+pub fn mixed_model(
+    cohort: &[ParticipantVisits],
+    parameter: ParamName,
+    covariates: &[Covariate],
+) -> Result<CohortRegression, super::stats::StatsError> {
+    let mut used = Vec::new();
+    let mut left_out = Vec::new();
+    let (mut y, mut groups) = (Vec::new(), Vec::new());
+    let mut columns = vec![Vec::new(); covariates.len() + 1];
+    for p in cohort {
+        let mut rows = Vec::new();
+        let mut reason = None;
+        for (k, (v, m)) in p.visits.iter().zip(&p.measured).enumerate() {
+            let Some(&value) = v.fit.params.get(&parameter) else {
+                continue;
+            };
+            let mut row = vec![k as f64];
+            for &c in covariates {
+                let x = match c {
+                    Covariate::Bmi => Ok(m.bmi),
+                    Covariate::Sv => Ok(m.sv),
+                    Covariate::Vo2max => m.vo2max.ok_or_else(|| "a visit without VO2max".into()),
+                    Covariate::Age | Covariate::Sex => participant_value(p, parameter, c),
+                    other => Err(format!(
+                        "{} is not a covariate of the mixed model",
+                        other.as_str()
+                    )),
+                };
+                match x {
+                    Ok(x) => row.push(x),
+                    Err(r) => reason = Some(r),
+                }
+            }
+            rows.push((value, row));
+        }
+        if let Some(reason) = reason {
+            if reason.contains("is not a covariate") {
+                return Err(super::stats::StatsError::Degenerate(reason));
+            }
+            left_out.push(LeftOut {
+                participant_id: p.participant_id,
+                reason,
+            });
+            continue;
+        }
+        for (value, row) in rows {
+            y.push(value);
+            groups.push(p.participant_id);
+            for (column, x) in columns.iter_mut().zip(row) {
+                column.push(x);
+            }
+        }
+        used.push(p.participant_id);
+    }
+    let mut names = vec!["visit"];
+    names.extend(covariates.iter().map(|c| c.as_str()));
+    let fit = super::stats::random_intercept_reml(
+        &super::stats::z_scored(&y)?,
+        &columns,
+        &names,
+        &groups,
+    )?;
+    Ok(CohortRegression {
+        parameter,
+        dependent: "estimate at each visit, z-scored over all visits",
+        participants: used,
+        left_out,
+        fit: serde_json::to_value(fit).expect("serialisable"),
+    })
 }

@@ -4,7 +4,10 @@
 
 use super::extract::QueryParams;
 use super::{ApiError, AppState, FieldError};
-use crate::analysis::cohort::{ParticipantVisits, change_correlations, variability};
+use crate::analysis::cohort::{
+    Covariate, ParticipantVisits, VisitCovariates, change_correlations, change_regression,
+    mixed_model, variability,
+};
 use crate::analysis::tracking::{TrackedFit, Visit};
 use crate::ingest::PressureKind;
 use crate::model::Circulation;
@@ -19,6 +22,7 @@ pub fn router() -> Router<AppState> {
     Router::new()
         .route("/v1/cohorts/{tag}/variability", get(show_variability))
         .route("/v1/cohorts/{tag}/changes", get(show_changes))
+        .route("/v1/cohorts/{tag}/regression", get(show_regression))
 }
 
 /// Which fits: `model` (default closed) and `pressure_kind` (needed when the cohort's
@@ -58,6 +62,15 @@ async fn cohort(
     let mut out: Vec<ParticipantVisits> = Vec::new();
     for row in rows.into_iter().filter(|r| r.pressure_kind == kind) {
         let fit: TrackedFit = serde_json::from_str(&row.tracking).map_err(anyhow::Error::from)?;
+        let measured = VisitCovariates {
+            bmi: row.weight_kg / (row.height_cm / 100.0).powi(2),
+            sv: row.sv,
+            vo2max: row.vo2max,
+            year: row
+                .measured_on
+                .as_ref()
+                .and_then(|d| d.get(..4)?.parse().ok()),
+        };
         let visit = Visit {
             measurement_id: row.measurement_id,
             fit_id: row.fit_id,
@@ -66,10 +79,16 @@ async fn cohort(
             fit,
         };
         match out.last_mut() {
-            Some(p) if p.participant_id == row.participant_id => p.visits.push(visit),
+            Some(p) if p.participant_id == row.participant_id => {
+                p.visits.push(visit);
+                p.measured.push(measured);
+            }
             _ => out.push(ParticipantVisits {
                 participant_id: row.participant_id,
+                sex: row.sex,
+                birth_year: row.birth_year,
                 visits: vec![visit],
+                measured: vec![measured],
             }),
         }
     }
@@ -129,5 +148,67 @@ async fn show_changes(
 ) -> Result<Response, ApiError> {
     let (model, kind, participants) = cohort(&state, &tag, &q).await?;
     let result = change_correlations(&participants);
+    Ok(view(tag, model, kind, &participants, result))
+}
+
+/// `GET /v1/cohorts/{tag}/regression`: which fits, which parameter, on what, how.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RegressionQuery {
+    model: Option<Circulation>,
+    pressure_kind: Option<PressureKind>,
+    parameter: crate::model::ParamName,
+    /// Comma-separated [`Covariate`]s (default `baseline`; for `mixed`, none).
+    covariates: Option<String>,
+    /// `ols` (default): the change from first to last visit; `mixed`: every visit's
+    /// estimate with a random intercept per participant.
+    method: Option<Method>,
+}
+
+#[derive(Clone, Copy, Debug, Deserialize, PartialEq)]
+#[serde(rename_all = "lowercase")]
+enum Method {
+    Ols,
+    Mixed,
+}
+
+/// Regression to the mean and covariate models (paper 3): OLS of the z-scored change
+/// of a parameter on covariates, or a random-intercept mixed model over all visits.
+async fn show_regression(
+    State(state): State<AppState>,
+    Path(tag): Path<String>,
+    QueryParams(q): QueryParams<RegressionQuery>,
+) -> Result<Response, ApiError> {
+    let method = q.method.unwrap_or(Method::Ols);
+    let covariates: Vec<Covariate> = match q.covariates.as_deref() {
+        None if method == Method::Ols => vec![Covariate::Baseline],
+        None | Some("") => vec![],
+        Some(list) => list
+            .split(',')
+            .map(str::parse)
+            .collect::<Result<_, String>>()
+            .map_err(|e| ApiError::Validation(vec![FieldError::new("covariates", e)]))?,
+    };
+    let select = CohortQuery {
+        model: q.model,
+        pressure_kind: q.pressure_kind,
+    };
+    let (model, kind, participants) = cohort(&state, &tag, &select).await?;
+    let result = match method {
+        Method::Ols => change_regression(&participants, q.parameter, &covariates),
+        Method::Mixed => mixed_model(&participants, q.parameter, &covariates),
+    }
+    .map_err(|e| {
+        // A constant or collinear covariate is the covariates' fault; too few
+        // participants with the parameter, the parameter's.
+        let field = match e {
+            crate::analysis::stats::StatsError::Degenerate(_) => "covariates",
+            _ => "parameter",
+        };
+        ApiError::Validation(vec![FieldError::new(
+            field,
+            format!("cannot fit the regression: {e}"),
+        )])
+    })?;
     Ok(view(tag, model, kind, &participants, result))
 }

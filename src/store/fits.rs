@@ -160,6 +160,18 @@ pub struct CohortFitRow {
     pub pressure_kind: PressureKind,
     /// The fit's tracking view, JSON.
     pub tracking: String,
+    /// The participant's sex.
+    pub sex: String,
+    /// The participant's year of birth.
+    pub birth_year: i64,
+    /// Height at the visit, cm.
+    pub height_cm: f64,
+    /// Weight at the visit, kg.
+    pub weight_kg: f64,
+    /// Measured stroke volume, mL.
+    pub sv: f64,
+    /// VO2max at the visit, mL/kg/min, if measured.
+    pub vo2max: Option<f64>,
 }
 
 /// Every fit with `model` of the participants tagged `cohort`, by participant, then in
@@ -171,7 +183,11 @@ pub async fn of_cohort(
 ) -> sqlx::Result<Vec<CohortFitRow>> {
     sqlx::query_as(
         "SELECT p.id AS participant_id, f.id AS fit_id, m.id AS measurement_id, m.measured_on,
-                m.day_label, m.pressure_kind, f.tracking
+                m.day_label, m.pressure_kind, f.tracking, p.sex, p.birth_year,
+                json_extract(m.prepared, '$.measurement.height_cm') AS height_cm,
+                json_extract(m.prepared, '$.measurement.weight_kg') AS weight_kg,
+                json_extract(m.prepared, '$.measurement.sv') AS sv,
+                json_extract(m.input, '$.vo2max') AS vo2max
          FROM participants p
          JOIN measurements m ON m.participant_id = p.id
          JOIN fits f ON f.measurement_id = m.id
