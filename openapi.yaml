@@ -1112,6 +1112,28 @@ paths:
         '403': {$ref: '#/components/responses/Forbidden'}
         '404': {$ref: '#/components/responses/NotFound'}
         '422': {$ref: '#/components/responses/Unprocessable'}
+  /v1/cohorts/{tag}/paired:
+    get:
+      summary: Paired t-test of one parameter between two kinds of estimate over a cohort.
+      description: |
+        `compare=models`: closed against open loop on the same visits (of one
+        `pressure_kind` if given); `compare=pressure_kinds`: finger against carotid
+        waveforms of the same participant and day (`measured_on`, else `day_label`), for
+        one model (default closed). Mean difference (b − a) with its 95 % interval, t,
+        degrees of freedom and the two-sided p-value. Fewer than two pairs, or pairs that
+        do not differ at all, are a 422 naming `compare`.
+      parameters:
+        - {name: tag, in: path, required: true, schema: {type: string, minLength: 1, maxLength: 100}}
+        - {name: parameter, in: query, required: true, schema: {$ref: '#/components/schemas/ParamNameEnum'}}
+        - {name: compare, in: query, required: true, schema: {type: string, enum: [models, pressure_kinds]}}
+        - $ref: '#/components/parameters/Model'
+        - $ref: '#/components/parameters/PressureKind'
+      responses:
+        '200': {description: 'cohort, parameter, b_minus_a, pairs, test (n, mean_difference, ci95, t, df, p).'}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '403': {$ref: '#/components/responses/Forbidden'}
+        '404': {$ref: '#/components/responses/NotFound'}
+        '422': {$ref: '#/components/responses/Unprocessable'}
   /v1/participants/{id}/trend.svg:
     parameters:
       - $ref: '#/components/parameters/Id'

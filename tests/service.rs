@@ -2115,3 +2115,82 @@ async fn cohort_variability_and_change_correlations_follow_the_participants_hist
     assert_eq!(status, StatusCode::NOT_FOUND);
     app.stop().await;
 }
+
+/// Paired comparisons over a cohort: closed against open loop on the same visits, and
+/// finger against carotid waveforms of the same participant and day.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn paired_tests_compare_models_and_waveform_kinds_on_the_same_visits() {
+    use hemotwin::analysis::stats::paired_t;
+    let app = TestApp::spawn().await;
+    let mut finger_jobs = Vec::new();
+    let mut carotid_jobs = Vec::new();
+    for k in 0..3u64 {
+        let (_, p) = app
+            .post(
+                "/v1/participants",
+                &json!({"external_id": format!("PT-{k}"), "sex": "male", "birth_year": 1970,
+                        "height_cm": 175, "cohort": "pairs"}),
+            )
+            .await;
+        let url = format!("/v1/participants/{}/measurements", p["id"]);
+        let params = Params {
+            r_sys: truth().r_sys * (1.0 + 0.05 * k as f64),
+            ..truth()
+        };
+        let finger = noisy_visit(&params, "2026-05-01", Noise { sd: 0.01, seed: k });
+        let (_, m) = app.post(&url, &finger).await;
+        finger_jobs.push(job_ids(&m));
+        let mut carotid = noisy_visit(
+            &params,
+            "2026-05-01",
+            Noise {
+                sd: 0.01,
+                seed: 100 + k,
+            },
+        );
+        carotid["pressure"]["kind"] = json!("carotid");
+        carotid["models"] = json!(["open"]);
+        let (_, m) = app.post(&url, &carotid).await;
+        carotid_jobs.push(job_ids(&m));
+    }
+    let r_sys = |job: &Value| {
+        let app = &app;
+        let fit = job["fit"].as_str().unwrap().to_string();
+        async move { app.get(&fit).await.1["estimate"]["r_sys"].as_f64().unwrap() }
+    };
+    let (mut open, mut closed, mut carotid) = (Vec::new(), Vec::new(), Vec::new());
+    for (f, c) in finger_jobs.iter().zip(&carotid_jobs) {
+        let jobs = app.wait_for_jobs(f).await;
+        let by_model = |m: &str| jobs.iter().find(|j| j["model"] == m).unwrap().clone();
+        open.push(r_sys(&by_model("open")).await);
+        closed.push(r_sys(&by_model("closed")).await);
+        let c = app.wait_for_jobs(c).await;
+        carotid.push(r_sys(&c[0]).await);
+    }
+    let (status, models) = app
+        .get("/v1/cohorts/pairs/paired?parameter=r_sys&compare=models&pressure_kind=finger")
+        .await;
+    assert_eq!(status, StatusCode::OK, "{models}");
+    let direct = paired_t(&open, &closed).unwrap();
+    assert_eq!(models["pairs"], 3);
+    assert!(
+        (models["test"]["t"].as_f64().unwrap() - direct.t).abs() < 1e-9,
+        "{models}"
+    );
+    let (status, kinds) = app
+        .get("/v1/cohorts/pairs/paired?parameter=r_sys&compare=pressure_kinds&model=open")
+        .await;
+    assert_eq!(status, StatusCode::OK, "{kinds}");
+    let direct = paired_t(&carotid, &open).unwrap();
+    assert!(
+        (kinds["test"]["mean_difference"].as_f64().unwrap() - direct.mean_difference).abs() < 1e-12
+    );
+    assert!((kinds["test"]["p"].as_f64().unwrap() - direct.p).abs() < 1e-9);
+    // The closed loop has no carotid fits: no pairs.
+    let (status, problem) = app
+        .get("/v1/cohorts/pairs/paired?parameter=r_sys&compare=pressure_kinds&model=closed")
+        .await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY);
+    assert_eq!(problem["errors"][0]["field"], "compare");
+    app.stop().await;
+}

@@ -23,6 +23,7 @@ pub fn router() -> Router<AppState> {
         .route("/v1/cohorts/{tag}/variability", get(show_variability))
         .route("/v1/cohorts/{tag}/changes", get(show_changes))
         .route("/v1/cohorts/{tag}/regression", get(show_regression))
+        .route("/v1/cohorts/{tag}/paired", get(show_paired))
 }
 
 /// Which fits: `model` (default closed) and `pressure_kind` (needed when the cohort's
@@ -211,4 +212,103 @@ async fn show_regression(
         )])
     })?;
     Ok(view(tag, model, kind, &participants, result))
+}
+
+/// `GET /v1/cohorts/{tag}/paired`: which parameter, and what against what.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PairedQuery {
+    parameter: crate::model::ParamName,
+    /// `models`: closed against open loop on the same visits (one pressure kind);
+    /// `pressure_kinds`: finger against carotid on the same participant and day (one
+    /// model).
+    compare: Comparison,
+    model: Option<Circulation>,
+    pressure_kind: Option<PressureKind>,
+}
+
+#[derive(Clone, Copy, Debug, Deserialize, PartialEq)]
+#[serde(rename_all = "snake_case")]
+enum Comparison {
+    Models,
+    PressureKinds,
+}
+
+#[derive(Serialize)]
+struct PairedView {
+    cohort: String,
+    parameter: crate::model::ParamName,
+    /// What b and a are.
+    b_minus_a: &'static str,
+    pairs: usize,
+    test: crate::analysis::stats::PairedT,
+}
+
+/// A paired t-test of one parameter's estimates: closed against open loop on the same
+/// visits, or finger against carotid waveforms of the same participant and day.
+async fn show_paired(
+    State(state): State<AppState>,
+    Path(tag): Path<String>,
+    QueryParams(q): QueryParams<PairedQuery>,
+) -> Result<Response, ApiError> {
+    let estimate = |row: &store::fits::CohortFitRow| -> Result<Option<f64>, ApiError> {
+        let fit: TrackedFit = serde_json::from_str(&row.tracking).map_err(anyhow::Error::from)?;
+        Ok(fit.params.get(&q.parameter).copied())
+    };
+    let mut pairs: Vec<(f64, f64)> = Vec::new();
+    let b_minus_a = match q.compare {
+        Comparison::Models => {
+            let open = store::fits::of_cohort(&state.pool, &tag, Circulation::Open).await?;
+            let closed = store::fits::of_cohort(&state.pool, &tag, Circulation::Closed).await?;
+            for a in open
+                .iter()
+                .filter(|r| q.pressure_kind.is_none_or(|k| k == r.pressure_kind))
+            {
+                let Some(b) = closed.iter().find(|b| b.measurement_id == a.measurement_id) else {
+                    continue;
+                };
+                if let (Some(x), Some(y)) = (estimate(a)?, estimate(b)?) {
+                    pairs.push((x, y));
+                }
+            }
+            "closed loop − open loop, same visits"
+        }
+        Comparison::PressureKinds => {
+            let model = q.model.unwrap_or(Circulation::Closed);
+            let rows = store::fits::of_cohort(&state.pool, &tag, model).await?;
+            let day = |r: &store::fits::CohortFitRow| r.measured_on.clone().or(r.day_label.clone());
+            for a in rows
+                .iter()
+                .filter(|r| r.pressure_kind == PressureKind::Carotid)
+            {
+                let Some(b) = rows.iter().find(|b| {
+                    b.pressure_kind == PressureKind::Finger
+                        && b.participant_id == a.participant_id
+                        && day(b).is_some()
+                        && day(b) == day(a)
+                }) else {
+                    continue;
+                };
+                if let (Some(x), Some(y)) = (estimate(a)?, estimate(b)?) {
+                    pairs.push((x, y));
+                }
+            }
+            "finger − carotid waveform, same participant and day"
+        }
+    };
+    let (a, b): (Vec<f64>, Vec<f64>) = pairs.iter().copied().unzip();
+    let test = crate::analysis::stats::paired_t(&a, &b).map_err(|e| {
+        ApiError::Validation(vec![FieldError::new(
+            "compare",
+            format!("{} pair(s) of {}: {e}", pairs.len(), q.parameter),
+        )])
+    })?;
+    Ok(Json(PairedView {
+        cohort: tag,
+        parameter: q.parameter,
+        b_minus_a,
+        pairs: pairs.len(),
+        test,
+    })
+    .into_response())
 }

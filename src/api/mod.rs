@@ -409,6 +409,7 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("get", "/v1/cohorts/{tag}/variability"),
     ("get", "/v1/cohorts/{tag}/changes"),
     ("get", "/v1/cohorts/{tag}/regression"),
+    ("get", "/v1/cohorts/{tag}/paired"),
     ("get", "/v1/fits/{id}/simulate.svg"),
     ("get", "/v1/participants/{id}/trend.svg"),
     ("post", "/v1/simulate"),
