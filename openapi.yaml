@@ -7,7 +7,9 @@ info:
     pressure and flow cycle with cuff pressures and stroke volume; hemotwin fits an
     LV-elastance + three-element-Windkessel model (open and closed loop) by paper 2's
     multi-start trust-region-reflective estimation, stores the result, and tracks each
-    participant's parameters across visits.
+    participant's parameters across visits. A fit's personalised twin answers what-if
+    questions (`/v1/fits/{id}/simulate`); cohort statistics (variability, change
+    correlations, regression, paired tests) run over the fits of a cohort tag.
 
     Every `/v1` route needs `Authorization: Bearer <key>` of a key that was not
     revoked (401 otherwise): `/v1/keys` needs an `admin` key, other GETs a `read` key,
