@@ -373,6 +373,17 @@ pub fn mixed_model(
     parameter: ParamName,
     covariates: &[Covariate],
 ) -> Result<CohortRegression, super::stats::StatsError> {
+    if let Some(c) = covariates.iter().find(|c| {
+        !matches!(
+            c,
+            Covariate::Bmi | Covariate::Sv | Covariate::Vo2max | Covariate::Age | Covariate::Sex
+        )
+    }) {
+        return Err(super::stats::StatsError::Degenerate(format!(
+            "{} is not a covariate of the mixed model (bmi, sv, vo2max, age, sex are)",
+            c.as_str()
+        )));
+    }
     let mut used = Vec::new();
     let mut left_out = Vec::new();
     let (mut y, mut groups) = (Vec::new(), Vec::new());
@@ -390,11 +401,8 @@ pub fn mixed_model(
                     Covariate::Bmi => Ok(m.bmi),
                     Covariate::Sv => Ok(m.sv),
                     Covariate::Vo2max => m.vo2max.ok_or_else(|| "a visit without VO2max".into()),
-                    Covariate::Age | Covariate::Sex => participant_value(p, parameter, c),
-                    other => Err(format!(
-                        "{} is not a covariate of the mixed model",
-                        other.as_str()
-                    )),
+                    // Age or sex (the others were refused above).
+                    _ => participant_value(p, parameter, c),
                 };
                 match x {
                     Ok(x) => row.push(x),
@@ -404,9 +412,6 @@ pub fn mixed_model(
             rows.push((value, row));
         }
         if let Some(reason) = reason {
-            if reason.contains("is not a covariate") {
-                return Err(super::stats::StatsError::Degenerate(reason));
-            }
             left_out.push(LeftOut {
                 participant_id: p.participant_id,
                 reason,

@@ -372,14 +372,6 @@ pub fn tagged_as(tag: &str, body: axum::body::Bytes, content_type: &'static str)
         .into_response()
 }
 
-/// 200 with `value` as JSON under a precomputed ETag.
-pub fn with_tag<T: Serialize>(tag: &str, value: &T) -> Response {
-    match serde_json::to_vec(value) {
-        Ok(body) => tagged(tag, body),
-        Err(e) => ApiError::Internal(e.into()).into_response(),
-    }
-}
-
 /// Every route of the router, as (method, path) — kept in step with `openapi.yaml` by a
 /// test.
 pub const ROUTES: &[(&str, &str)] = &[
