@@ -475,7 +475,7 @@ pub fn model_sensitivity(setup: &SensitivitySetup) -> Result<SensitivityReport, 
     };
     let k = setup.points;
     let width = 3 * k + INDEX_OUTPUTS.len();
-    let values: Vec<Option<Vec<f64>>> = design
+    let mut values: Vec<Option<Vec<f64>>> = design
         .points()
         .par_iter()
         .map(|u| {
@@ -511,13 +511,11 @@ pub fn model_sensitivity(setup: &SensitivitySetup) -> Result<SensitivityReport, 
         a: keep.iter().map(|&j| design.a[j].clone()).collect(),
         b: keep.iter().map(|&j| design.b[j].clone()).collect(),
     };
-    let kept_values: Vec<Vec<f64>> = {
-        let keep = &keep;
-        (0..d + 2)
-            .flat_map(|block| keep.iter().map(move |&j| block * n + j))
-            .map(|i| values[i].clone().expect("kept rows succeeded"))
-            .collect()
-    };
+    // Moved out, not copied: the outputs of a full study are ~70 MB.
+    let kept_values: Vec<Vec<f64>> = (0..d + 2)
+        .flat_map(|block| keep.iter().map(move |&j| block * n + j))
+        .map(|i| values[i].take().expect("kept rows succeeded"))
+        .collect();
     let mut groups = vec![
         OutputGroup {
             name: "p_ao".into(),
