@@ -586,6 +586,13 @@ components:
           properties:
             params: {$ref: '#/components/schemas/Params'}
             simulation: {$ref: '#/components/schemas/Simulation'}
+        fit:
+          type: object
+          description: How far the fitted twin can be trusted; a what-if inherits its fit's doubts (the picture says so too).
+          properties:
+            converged: {type: boolean}
+            at_bound: {type: array, items: {type: string}}
+            not_identifiable: {type: array, items: {type: string}}
         indices:
           type: object
           description: 'Per clinical index (p_sys, p_dia, pp, map, sv, q_max, co, mvp, stroke_work, edv, esv, ef, sv_flow): fitted, modified, change_pct.'

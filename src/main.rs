@@ -414,6 +414,34 @@ fn read_fit(path: &Path) -> Result<(Circulation, Params), String> {
     Ok((model, params))
 }
 
+/// The convergence, bound hits and unidentified parameters of a fit's JSON (either
+/// form [`read_fit`] reads), if it carries them.
+fn read_fit_trust(path: &Path) -> Result<Option<hemotwin::analysis::whatif::TwinTrust>, String> {
+    let v: serde_json::Value = read_json(path)?;
+    let Some(converged) = v["convergence"]["converged"].as_bool() else {
+        return Ok(None);
+    };
+    let names = |list: &serde_json::Value| -> Vec<ParamName> {
+        list.as_array()
+            .into_iter()
+            .flatten()
+            .filter_map(|n| n.as_str()?.parse().ok())
+            .collect()
+    };
+    let at_bound = v["uncertainty"]["parameters"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .filter(|p| !p["at_bound"].is_null())
+        .filter_map(|p| p["name"].as_str()?.parse().ok())
+        .collect();
+    Ok(Some(hemotwin::analysis::whatif::TwinTrust {
+        converged,
+        at_bound,
+        not_identifiable: names(&v["uncertainty"]["not_identifiable"]),
+    }))
+}
+
 /// `name=lower:upper`.
 fn parse_range(s: &str) -> Result<(ParamName, f64, f64), String> {
     let (name, range) = s
@@ -494,8 +522,10 @@ fn run(cli: Cli) -> Result<String, String> {
             if let Some(path) = from_fit {
                 let (circulation, fitted) = read_fit(&path)?;
                 let changes = changes.into_iter().collect();
-                let w = hemotwin::analysis::whatif::what_if(circulation, &fitted, &changes, points)
-                    .map_err(|e| e.to_string())?;
+                let mut w =
+                    hemotwin::analysis::whatif::what_if(circulation, &fitted, &changes, points)
+                        .map_err(|e| e.to_string())?;
+                w.fit = read_fit_trust(&path)?;
                 if let Some(path) = svg {
                     let picture =
                         hemotwin::analysis::plots::what_if_plot(&w).map_err(|e| e.to_string())?;

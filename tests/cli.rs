@@ -283,6 +283,7 @@ fn simulate_from_a_fit_answers_a_what_if_and_draws_it() {
     let after = w["modified"]["params"]["r_sys"].as_f64().unwrap();
     assert!((after - 0.9 * before).abs() < 1e-12, "{before} → {after}");
     assert_eq!(w["modified"]["params"]["e_max"], 2.0);
+    assert!(w["fit"]["converged"].is_boolean(), "{}", w["fit"]);
     // A stronger ventricle against a lower resistance ejects more.
     assert!(w["indices"]["sv"]["change_pct"].as_f64().unwrap() > 0.0);
     assert!(std::fs::read_to_string(&svg).unwrap().contains("<svg"));

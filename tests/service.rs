@@ -1867,6 +1867,20 @@ async fn a_fits_twin_answers_what_if_questions() {
     assert!((w["fitted"]["params"]["r_sys"].as_f64().unwrap() - fitted_r).abs() < 1e-12);
     assert!((w["modified"]["params"]["r_sys"].as_f64().unwrap() - 0.9 * fitted_r).abs() < 1e-12);
     assert_eq!(w["modified"]["params"]["c_ao"], 1.5);
+    // The twin carries its fit's doubts.
+    assert_eq!(w["fit"]["converged"], fit["convergence"]["converged"]);
+    let at_bound: Vec<Value> = fit["uncertainty"]["parameters"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|p| !p["at_bound"].is_null())
+        .map(|p| p["name"].clone())
+        .collect();
+    assert_eq!(w["fit"]["at_bound"], json!(at_bound));
+    assert_eq!(
+        w["fit"]["not_identifiable"],
+        fit["uncertainty"]["not_identifiable"]
+    );
     assert_eq!(
         w["modified"]["simulation"]["p_ao"]
             .as_array()

@@ -125,6 +125,26 @@ pub fn what_if_plot(w: &super::whatif::WhatIf) -> Result<String, PlotError> {
             ix("sv", "SV", "mL")
         );
         let root = root.titled(&title, ("sans-serif", 17)).map_err(err)?;
+        let root = match w.fit.as_ref().filter(|t| t.doubtful()) {
+            Some(t) => {
+                let mut doubts = Vec::new();
+                if !t.converged {
+                    doubts.push("the fit did not converge".to_string());
+                }
+                let list =
+                    |v: &[ParamName]| v.iter().map(|n| n.as_str()).collect::<Vec<_>>().join(", ");
+                if !t.at_bound.is_empty() {
+                    doubts.push(format!("at a bound: {}", list(&t.at_bound)));
+                }
+                if !t.not_identifiable.is_empty() {
+                    doubts.push(format!("not identifiable: {}", list(&t.not_identifiable)));
+                }
+                let note = format!("caution — {}", doubts.join("; "));
+                root.titled(&note, ("sans-serif", 14).into_font().color(&FITTED))
+                    .map_err(err)?
+            }
+            None => root,
+        };
         let panels = root.split_evenly((2, 1));
         let (a, b) = (&w.fitted.simulation, &w.modified.simulation);
         let period = a.t.last().copied().unwrap_or(1.0) * (1.0 + 1.0 / a.t.len().max(1) as f64);
@@ -536,4 +556,31 @@ pub fn ssrm_plot(report: &super::ssrm::SsrmReport) -> Result<String, PlotError> 
         root.present().map_err(err)?;
     }
     Ok(svg)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::analysis::whatif::{ParamChange, TwinTrust, what_if};
+    use crate::model::{Circulation, Params};
+    use std::collections::BTreeMap;
+
+    #[test]
+    fn a_what_if_on_a_doubtful_fit_says_so_in_the_picture() {
+        let changes = BTreeMap::from([(ParamName::RSys, ParamChange::Relative(-0.1))]);
+        let mut w = what_if(Circulation::Open, &Params::PAPER1_TRUE, &changes, 50).unwrap();
+        w.fit = Some(TwinTrust {
+            converged: true,
+            at_bound: vec![],
+            not_identifiable: vec![],
+        });
+        assert!(!what_if_plot(&w).unwrap().contains("caution"));
+        w.fit = Some(TwinTrust {
+            converged: false,
+            at_bound: vec![ParamName::CAo],
+            not_identifiable: vec![],
+        });
+        let svg = what_if_plot(&w).unwrap();
+        assert!(svg.contains("the fit did not converge") && svg.contains("at a bound: c_ao"));
+    }
 }

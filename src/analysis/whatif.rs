@@ -93,6 +93,24 @@ pub struct IndexChange {
     pub change_pct: f64,
 }
 
+/// How far the fitted twin itself can be trusted: a what-if inherits its fit's doubts.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct TwinTrust {
+    /// Whether the fit converged to one reproducible minimum.
+    pub converged: bool,
+    /// Fitted parameters at a bound of their box (the edge, not a measurement).
+    pub at_bound: Vec<ParamName>,
+    /// Fitted parameters the data do not locally identify.
+    pub not_identifiable: Vec<ParamName>,
+}
+
+impl TwinTrust {
+    /// Whether anything about the fit should make a reader wary.
+    pub fn doubtful(&self) -> bool {
+        !self.converged || !self.at_bound.is_empty() || !self.not_identifiable.is_empty()
+    }
+}
+
 /// The fitted and the modified twin side by side.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct WhatIf {
@@ -106,6 +124,10 @@ pub struct WhatIf {
     pub modified: Twin,
     /// Every clinical index of both, with its change.
     pub indices: BTreeMap<&'static str, IndexChange>,
+    /// The fit's convergence, bound hits and unidentified parameters, when the twin
+    /// comes from a fit.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fit: Option<TwinTrust>,
 }
 
 /// The indices compared, by name.
@@ -190,6 +212,7 @@ pub fn what_if(
             simulation: after,
         },
         indices,
+        fit: None,
     })
 }
 

@@ -6,7 +6,7 @@ use super::extract::{Body, Id, QueryParams};
 use super::{ApiError, AppState, with_etag};
 use crate::analysis::report::FitReport;
 use crate::analysis::tracking::{Series, TrackedFit, Visit, changes};
-use crate::analysis::whatif::{ParamChange, WhatIf, what_if};
+use crate::analysis::whatif::{ParamChange, TwinTrust, WhatIf, what_if};
 use crate::ingest::PressureKind;
 use crate::model::{Circulation, ParamName};
 use crate::store;
@@ -75,17 +75,31 @@ async fn twin(
     let report: FitReport = serde_json::from_str(&row.result).map_err(anyhow::Error::from)?;
     let model = row.model;
     let prefix = prefix.to_string();
-    tokio::task::spawn_blocking(move || what_if(model, &report.estimate, &changes, points))
-        .await
-        .map_err(|e| ApiError::Internal(e.into()))?
-        .map_err(|e| {
-            let field = if e.field == "changes" {
-                e.field
-            } else {
-                format!("{prefix}{}", e.field)
-            };
-            ApiError::Validation(vec![FieldError::new(field, e.reason)])
-        })
+    let trust = TwinTrust {
+        converged: report.convergence.converged,
+        at_bound: report
+            .uncertainty
+            .parameters
+            .iter()
+            .filter(|p| p.at_bound.is_some())
+            .map(|p| p.name)
+            .collect(),
+        not_identifiable: report.uncertainty.not_identifiable.clone(),
+    };
+    let mut w =
+        tokio::task::spawn_blocking(move || what_if(model, &report.estimate, &changes, points))
+            .await
+            .map_err(|e| ApiError::Internal(e.into()))?
+            .map_err(|e| {
+                let field = if e.field == "changes" {
+                    e.field
+                } else {
+                    format!("{prefix}{}", e.field)
+                };
+                ApiError::Validation(vec![FieldError::new(field, e.reason)])
+            })?;
+    w.fit = Some(trust);
+    Ok(w)
 }
 
 /// What-if: the fitted twin and the twin with some parameters changed, with every
