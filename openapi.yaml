@@ -318,29 +318,118 @@ components:
         updated_at: {type: string}
     Job:
       type: object
-      required: [id, measurement_id, model, state, progress, attempts, created_at, updated_at]
+      required: [id, model, kind, state, progress, attempts, created_at, updated_at]
       properties:
         id: {type: integer}
-        measurement_id: {type: integer}
+        measurement_id: {type: integer, description: 'The measurement a fit job fits (or whose fit a profile job or twin study works on); absent for an analysis of a model.'}
         model: {type: string, enum: [open, closed]}
-        kind: {type: string, enum: [fit, profile], description: 'fit: fit the measurement; profile: profile the parameters of a stored fit.'}
+        kind: {type: string, enum: [fit, profile, sensitivity, ssrm], description: 'fit: fit the measurement; profile: profile the parameters of a stored fit; sensitivity, ssrm: an analysis (see /v1/analyses).'}
         profiles_fit: {type: string, description: URL of the fit a profile job profiles.}
         state: {type: string, enum: [queued, running, succeeded, failed, cancelled]}
         progress:
-          type: object
-          description: Fits (or profile refits) done and planned.
-          properties:
-            fits_done: {type: integer}
-            fits_planned: {type: integer}
+          description: Fits (or profile refits, or SSRM fits) done and planned; for a sensitivity study, simulations.
+          oneOf:
+            - type: object
+              required: [fits_done, fits_planned]
+              additionalProperties: false
+              properties:
+                fits_done: {type: integer}
+                fits_planned: {type: integer}
+            - type: object
+              required: [simulations_done, simulations_planned]
+              additionalProperties: false
+              properties:
+                simulations_done: {type: integer}
+                simulations_planned: {type: integer}
         attempts: {type: integer}
         error: {type: string}
         fit: {type: string, description: URL of the fit once a fit job succeeded.}
         profiles: {type: string, description: URL of the profiles once a profile job succeeded.}
+        analysis: {type: string, description: URL of an analysis job's state and report.}
         created_at: {type: string}
         started_at: {type: [string, 'null']}
         lease_until: {type: string, description: 'While running: until when its worker holds it (renewed every third of the lease); an expired lease sends the job back to the queue.'}
         finished_at: {type: [string, 'null']}
         updated_at: {type: string}
+    SensitivityRequest:
+      type: object
+      additionalProperties: false
+      description: |
+        A Sobol study (paper 1 section 2.4): every parameter of the model but the period
+        (or, with fit_id, every free parameter of the fit) independent and uniform on its
+        range; Saltelli sampling of N base samples (N·(d + 2) simulations for d
+        parameters varied, at most 55 000), Saltelli 2010 main and Jansen total
+        indices with bootstrap 95 % intervals; for the waveforms P_ao, V_lv and Q_lvao their variance-weighted time
+        averages TAS_M and TAS_T, for the indices (P_sys, P_dia, PP, MAP, SV, Q_max, EDV,
+        ESV) the plain indices, each with a ranking. Ranges must lie in the box
+        /v1/simulate accepts (SimulationParams). About 12 000 simulations per second on
+        2 cores.
+      properties:
+        model: {type: string, enum: [open, closed], description: 'Default closed; with fit_id the fit''s (a different one is 422).'}
+        nominal: {$ref: '#/components/schemas/SimulationParams'}
+        fit_id: {type: integer, minimum: 1, maximum: 9223372036854775807, description: 'Study this fit''s twin: its free parameters over their 95 % intervals clipped to the fit''s box (±spread where a parameter has no interval or sits at a bound), the others at the estimate. Not with nominal.'}
+        relative: {type: boolean, description: 'With fit_id: ±spread around the estimate for every free parameter instead of the intervals.'}
+        spread: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1, default: 0.1, description: Relative half-width of the ranges not given explicitly.}
+        ranges:
+          type: object
+          description: 'Explicit ranges [lower, upper] by parameter name, replacing the relative or interval ones.'
+          propertyNames: {$ref: '#/components/schemas/ParamNameEnum'}
+          additionalProperties:
+            type: array
+            items: {type: number}
+            minItems: 2
+            maxItems: 2
+        fixed: {type: array, items: {$ref: '#/components/schemas/ParamNameEnum'}, description: 'Parameters left out of the study (they stay at the nominal value or estimate).'}
+        samples: {type: integer, minimum: 16, maximum: 5000, default: 2500, description: 'Base samples N.'}
+        bootstrap: {type: integer, minimum: 10, maximum: 1000, default: 100}
+        seed: {type: integer, minimum: 0, maximum: 9007199254740992, default: 1, description: Seed of the bootstrap.}
+    SsrmRequest:
+      type: object
+      additionalProperties: false
+      required: [scenario]
+      description: |
+        Paper 1's stepwise subset reduction on the closed loop: the n most sensitive
+        parameters estimated from synthetic data made with paper 1's true values (the
+        others fixed at their truth, or 30 % above in scenario X), n = 9 … 1, from
+        `starts` perturbed starts each; per parameter and subset MAPE, MPE and the SD of
+        the absolute percentage errors over the fits within 125 % of the subset's best
+        cost.
+      properties:
+        scenario:
+          type: string
+          enum: [I, II, III, IV, V, VI, VII, VIII, IX, X]
+          description: 'I/III clinical indices, II/IV waveforms (without/with 5 % noise), V/VI with the venous pressure, VII/VIII t_peak/C_sv always fixed, IX a new noise draw per fit, X the others fixed 30 % off.'
+        starts: {type: integer, minimum: 1, maximum: 200, default: 50, description: Fits per subset N_s.}
+        seed: {type: integer, minimum: 0, maximum: 9007199254740992, default: 112233, description: Seed of the starts.}
+        noise_seed: {type: integer, minimum: 0, maximum: 9007199254740992, default: 20231, description: Seed of the noise.}
+        ranking:
+          type: array
+          description: 'Parameters by decreasing sensitivity (default paper 1''s TAS_T(P_ao) ranking: v_tot, e_max, c_ao, r_sys, t_peak, c_sv, e_min, z_ao, r_mv); closed-loop parameters other than the period, each once.'
+          items: {$ref: '#/components/schemas/ParamNameEnum'}
+          minItems: 1
+    Analysis:
+      type: object
+      required: [id, kind, model, state, job, created_at, setup]
+      properties:
+        id: {type: integer, description: The analysis' job id.}
+        kind: {type: string, enum: [sensitivity, ssrm]}
+        model: {type: string, enum: [open, closed]}
+        fit: {type: string, description: URL of the fit whose twin a sensitivity study varies.}
+        state: {type: string, enum: [queued, running, succeeded, failed, cancelled]}
+        job: {type: string, description: URL of the job (progress, cancellation).}
+        error: {type: string}
+        created_at: {type: string}
+        finished_at: {type: [string, 'null']}
+        setup: {type: object, description: 'The study as resolved when it was accepted (every range with where it comes from: relative, given or interval); what runs.'}
+        report:
+          type: object
+          description: |
+            Once succeeded. Sensitivity: simulations, rows_dropped (base samples whose
+            simulation failed; over 1 % fails the job), and per output its kind
+            (waveform or index), each parameter's main and total index (TAS for
+            waveforms) with bootstrap 95 % intervals, and the ranking by total index.
+            SSRM: per subset (largest first) the free parameters, fits run and kept, and
+            per parameter mape, mpe and ape_sd (%).
     Params:
       type: object
       description: Model parameters (mL, mmHg, s); c_sv and v_tot only in the closed loop.
@@ -865,6 +954,7 @@ paths:
         - $ref: '#/components/parameters/Limit'
         - $ref: '#/components/parameters/UpdatedSince'
         - {name: state, in: query, schema: {type: string, enum: [queued, running, succeeded, failed, cancelled]}}
+        - {name: kind, in: query, schema: {type: string, enum: [fit, profile, sensitivity, ssrm]}}
         - {name: measurement_id, in: query, schema: {type: integer, minimum: 1, maximum: 9223372036854775807}}
       responses:
         '200':
@@ -1143,6 +1233,90 @@ paths:
         '403': {$ref: '#/components/responses/Forbidden'}
         '404': {$ref: '#/components/responses/NotFound'}
         '422': {$ref: '#/components/responses/Unprocessable'}
+  /v1/analyses/sensitivity:
+    post:
+      summary: Queue a Sobol sensitivity study of a model or of a fit's twin.
+      parameters:
+        - $ref: '#/components/parameters/IdempotencyKey'
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema: {$ref: '#/components/schemas/SensitivityRequest'}
+      responses:
+        '202':
+          description: The analysis, queued (Location points to it).
+          content:
+            application/json:
+              schema: {$ref: '#/components/schemas/Analysis'}
+        '400': {$ref: '#/components/responses/BadRequest'}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '403': {$ref: '#/components/responses/Forbidden'}
+        '413': {$ref: '#/components/responses/PayloadTooLarge'}
+        '422': {$ref: '#/components/responses/Unprocessable'}
+        '429': {$ref: '#/components/responses/TooManyRequests'}
+        '503': {$ref: '#/components/responses/QueueFull'}
+  /v1/analyses/ssrm:
+    post:
+      summary: Queue one of paper 1's stepwise subset reduction studies.
+      parameters:
+        - $ref: '#/components/parameters/IdempotencyKey'
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema: {$ref: '#/components/schemas/SsrmRequest'}
+      responses:
+        '202':
+          description: The analysis, queued (Location points to it).
+          content:
+            application/json:
+              schema: {$ref: '#/components/schemas/Analysis'}
+        '400': {$ref: '#/components/responses/BadRequest'}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '403': {$ref: '#/components/responses/Forbidden'}
+        '413': {$ref: '#/components/responses/PayloadTooLarge'}
+        '422': {$ref: '#/components/responses/Unprocessable'}
+        '429': {$ref: '#/components/responses/TooManyRequests'}
+        '503': {$ref: '#/components/responses/QueueFull'}
+  /v1/analyses/{id}:
+    parameters:
+      - $ref: '#/components/parameters/Id'
+    get:
+      summary: An analysis, with its report once it succeeded.
+      parameters:
+        - $ref: '#/components/parameters/IfNoneMatch'
+      responses:
+        '200':
+          description: The analysis (with ETag).
+          content:
+            application/json:
+              schema: {$ref: '#/components/schemas/Analysis'}
+        '304': {$ref: '#/components/responses/NotModified'}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '403': {$ref: '#/components/responses/Forbidden'}
+        '404': {$ref: '#/components/responses/NotFound'}
+    delete:
+      summary: Delete an analysis and its report (one still queued or running is cancelled first).
+      responses:
+        '204': {description: Deleted.}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '403': {$ref: '#/components/responses/Forbidden'}
+        '404': {$ref: '#/components/responses/NotFound'}
+        '429': {$ref: '#/components/responses/TooManyRequests'}
+  /v1/analyses/{id}/plot.svg:
+    parameters:
+      - $ref: '#/components/parameters/Id'
+    get:
+      summary: An SSRM's mean absolute percentage errors as grouped bars, one group per subset (SVG).
+      responses:
+        '200':
+          description: The picture.
+          content:
+            image/svg+xml: {}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '403': {$ref: '#/components/responses/Forbidden'}
+        '404': {$ref: '#/components/responses/NotFound'}
   /v1/participants/{id}/trend.svg:
     parameters:
       - $ref: '#/components/parameters/Id'

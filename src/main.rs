@@ -215,6 +215,43 @@ enum Command {
         #[arg(long)]
         svg: Option<PathBuf>,
     },
+    /// Cohort statistics over the stored fits of one cohort tag, as JSON: what
+    /// `GET /v1/cohorts/{tag}/{statistic}` answers, computed by the same code from the
+    /// database file (no server needed).
+    Cohort {
+        /// Cohort tag.
+        tag: String,
+        /// Which statistic.
+        #[arg(value_enum)]
+        statistic: CohortStatistic,
+        /// Database URL.
+        #[arg(
+            long,
+            env = "HEMOTWIN_DATABASE_URL",
+            default_value = "sqlite://hemotwin.db"
+        )]
+        database_url: String,
+        /// Model of the fits (default closed).
+        #[arg(long, value_enum)]
+        model: Option<Model>,
+        /// Pressure kind of the fits (needed when the cohort has several).
+        #[arg(long)]
+        pressure_kind: Option<String>,
+        /// Parameter (regression, paired).
+        #[arg(long)]
+        parameter: Option<ParamName>,
+        /// Comma-separated covariates (regression): baseline, age, sex, bmi, sv,
+        /// vo2max and their changes.
+        #[arg(long)]
+        covariates: Option<String>,
+        /// `ols` (the change from first to last visit) or `mixed` (random intercept
+        /// over all visits) (regression).
+        #[arg(long)]
+        method: Option<String>,
+        /// `models` or `pressure_kinds` (paired).
+        #[arg(long)]
+        compare: Option<String>,
+    },
     /// Time the numerical core and print medians.
     Bench {
         /// Fewer repetitions (a smoke run, not for quoting).
@@ -460,6 +497,69 @@ fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, String> {
     serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))
 }
 
+/// The statistics of `hemotwin cohort`.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum CohortStatistic {
+    /// Single-visit, multiple-visit and population IQR/median per parameter.
+    Variability,
+    /// Correlation of the model's and the conventional estimates' changes.
+    Changes,
+    /// OLS of a parameter's z-scored change, or a random-intercept mixed model.
+    Regression,
+    /// Paired t-test: closed against open loop, or finger against carotid.
+    Paired,
+}
+
+impl CohortStatistic {
+    fn path(self) -> &'static str {
+        match self {
+            CohortStatistic::Variability => "variability",
+            CohortStatistic::Changes => "changes",
+            CohortStatistic::Regression => "regression",
+            CohortStatistic::Paired => "paired",
+        }
+    }
+}
+
+/// `s` percent-encoded for a URI path segment or query value (RFC 3986 unreserved
+/// characters stay).
+fn percent_encode(s: &str) -> String {
+    s.bytes()
+        .map(|b| match b {
+            b'A'..=b'Z' | b'a'..=b'z' | b'0'..=b'9' | b'-' | b'.' | b'_' | b'~' => {
+                (b as char).to_string()
+            }
+            _ => format!("%{b:02X}"),
+        })
+        .collect()
+}
+
+/// The file of a `sqlite://` URL (none for `:memory:` or other schemes).
+fn sqlite_file(url: &str) -> Option<PathBuf> {
+    let rest = url
+        .strip_prefix("sqlite://")
+        .or(url.strip_prefix("sqlite:"))?;
+    let path = rest.split('?').next()?;
+    (!path.is_empty() && path != ":memory:").then(|| PathBuf::from(path))
+}
+
+/// A problem+json answer as one line: its detail and each invalid field.
+fn problem_text(problem: &serde_json::Value) -> String {
+    let mut text = problem["detail"]
+        .as_str()
+        .or(problem["title"].as_str())
+        .unwrap_or("the request failed")
+        .to_string();
+    for error in problem["errors"].as_array().into_iter().flatten() {
+        text.push_str(&format!(
+            "; {}: {}",
+            error["field"].as_str().unwrap_or("?"),
+            error["message"].as_str().unwrap_or("?")
+        ));
+    }
+    text
+}
+
 fn to_json<T: serde::Serialize>(value: &T) -> Result<String, String> {
     serde_json::to_string_pretty(value).map_err(|e| e.to_string())
 }
@@ -661,35 +761,39 @@ fn run(cli: Cli) -> Result<String, String> {
             seed,
         } => {
             use hemotwin::analysis::sensitivity::{
-                RangeBasis, SensitivitySetup, model_sensitivity, twin_setup,
+                StudyCentre, StudyChoices, model_sensitivity, study_setup,
             };
-            let mut setup = match (from_fit, model) {
+            let choices = StudyChoices {
+                spread,
+                relative,
+                ranges: ranges
+                    .into_iter()
+                    .map(|(name, lower, upper)| (name, (lower, upper)))
+                    .collect(),
+                fixed,
+                samples,
+                bootstrap,
+                seed,
+            };
+            let setup = match (from_fit, model) {
                 (Some(path), _) => {
                     let (circulation, estimate) = read_fit(&path)?;
                     let v: serde_json::Value = read_json(&path)?;
                     let free: Vec<hemotwin::fit::uncertainty::ParameterUncertainty> =
                         serde_json::from_value(v["uncertainty"]["parameters"].clone())
                             .map_err(|e| format!("{}: uncertainty: {e}", path.display()))?;
-                    twin_setup(circulation, estimate, &free, spread, samples, !relative)
+                    study_setup(StudyCentre::Twin(circulation, estimate, &free), &choices)
                 }
                 (None, Some(model)) => {
                     let nominal = match params {
                         Some(path) => read_json(&path)?,
                         None => Params::PAPER1_TRUE,
                     };
-                    SensitivitySetup::relative(model.into(), nominal, spread, samples)
+                    study_setup(StudyCentre::Model(model.into(), nominal), &choices)
                 }
                 (None, None) => return Err("give --model or --from-fit".into()),
-            };
-            setup.ranges.retain(|r| !fixed.contains(&r.name));
-            for (name, lower, upper) in ranges {
-                match setup.ranges.iter_mut().find(|r| r.name == name) {
-                    Some(r) => (r.lower, r.upper, r.basis) = (lower, upper, RangeBasis::Given),
-                    None => return Err(format!("--range {name}: not a parameter of this study")),
-                }
             }
-            setup.bootstrap = bootstrap;
-            setup.seed = seed;
+            .map_err(|e| e.to_string())?;
             let report = model_sensitivity(&setup).map_err(|e| e.to_string())?;
             to_json(&report)
         }
@@ -720,6 +824,57 @@ fn run(cli: Cli) -> Result<String, String> {
             } else {
                 Ok(table(&report))
             }
+        }
+        Command::Cohort {
+            tag,
+            statistic,
+            database_url,
+            model,
+            pressure_kind,
+            parameter,
+            covariates,
+            method,
+            compare,
+        } => {
+            let query: Vec<(&str, String)> = [
+                ("model", model.map(|m| Circulation::from(m).to_string())),
+                ("pressure_kind", pressure_kind),
+                ("parameter", parameter.map(|p| p.as_str().to_string())),
+                ("covariates", covariates),
+                ("method", method),
+                ("compare", compare),
+            ]
+            .into_iter()
+            .filter_map(|(name, value)| Some((name, value?)))
+            .collect();
+            let mut uri = format!("/v1/cohorts/{}/{}", percent_encode(&tag), statistic.path());
+            for (i, (name, value)) in query.iter().enumerate() {
+                uri.push(if i == 0 { '?' } else { '&' });
+                uri.push_str(&format!("{name}={}", percent_encode(value)));
+            }
+            if let Some(path) = sqlite_file(&database_url)
+                && !path.exists()
+            {
+                return Err(format!("no database at {}", path.display()));
+            }
+            runtime()?.block_on(async {
+                let pool = hemotwin::store::connect(&database_url)
+                    .await
+                    .map_err(|e| format!("{e:#}"))?;
+                let (status, body) = hemotwin::api::answer_cohort_query(pool, &uri)
+                    .await
+                    .map_err(|e| format!("{e:#}"))?;
+                // The API's body as it is: parsing and printing it again could move a
+                // float by one unit in the last place.
+                let text = String::from_utf8(body).map_err(|e| e.to_string())?;
+                if status.is_success() {
+                    Ok(text)
+                } else {
+                    let problem: serde_json::Value =
+                        serde_json::from_str(&text).map_err(|e| e.to_string())?;
+                    Err(problem_text(&problem))
+                }
+            })
         }
         Command::Bench { quick, json } => {
             let timings = hemotwin::bench::run(quick);

@@ -137,3 +137,37 @@ fn the_aortic_pressure_ranking_reproduces_paper_1_table_4() {
     println!("TAS_T(P_ao): {:#?}", p_ao.parameters);
     assert!(c_sv.total.value > 0.0 && c_sv.total.ci95[0] <= c_sv.total.value);
 }
+
+/// Progress counts simulations up to N·(d + 2); a callback that says stop ends the study
+/// early with `Stopped`, having run only part of it.
+#[test]
+fn a_study_reports_its_progress_and_stops_when_asked() {
+    use hemotwin::analysis::sensitivity::{SensitivityError, model_sensitivity_with_progress};
+    use std::sync::Mutex;
+    let mut setup = SensitivitySetup::relative(Circulation::Open, Params::PAPER1_TRUE, 0.1, 64);
+    setup.bootstrap = 10;
+    let total = setup.simulations();
+    assert_eq!(total, 64 * 9);
+    let seen = Mutex::new(Vec::new());
+    model_sensitivity_with_progress(&setup, &|n| {
+        seen.lock().unwrap().push(n);
+        true
+    })
+    .unwrap();
+    let seen = seen.into_inner().unwrap();
+    assert_eq!(seen.iter().max(), Some(&total));
+    assert!(
+        seen.len() >= 50,
+        "about a hundred updates, got {}",
+        seen.len()
+    );
+
+    let calls = Mutex::new(0usize);
+    let stopped = model_sensitivity_with_progress(&setup, &|n| {
+        *calls.lock().unwrap() += 1;
+        n < total / 10
+    });
+    assert_eq!(stopped.unwrap_err(), SensitivityError::Stopped);
+    // The simulations already started when stop was asked finish; the rest are skipped.
+    assert!(*calls.lock().unwrap() < 40, "{}", calls.lock().unwrap());
+}

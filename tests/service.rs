@@ -1740,37 +1740,6 @@ async fn tracking_views_come_from_stored_tracking_and_follow_every_change() {
     app.stop().await;
 }
 
-/// Equal JSON up to the last digits of numbers (a report read back from its JSON can
-/// differ from the one in memory by an ulp).
-fn assert_json_close(a: &Value, b: &Value, path: &str) {
-    match (a, b) {
-        (Value::Number(x), Value::Number(y)) => {
-            let (x, y) = (x.as_f64().unwrap(), y.as_f64().unwrap());
-            assert!(
-                (x - y).abs() <= 1e-12 * x.abs().max(y.abs()),
-                "{path}: {x} vs {y}"
-            );
-        }
-        (Value::Array(x), Value::Array(y)) => {
-            assert_eq!(x.len(), y.len(), "{path}");
-            for (i, (x, y)) in x.iter().zip(y).enumerate() {
-                assert_json_close(x, y, &format!("{path}[{i}]"));
-            }
-        }
-        (Value::Object(x), Value::Object(y)) => {
-            assert_eq!(
-                x.keys().collect::<Vec<_>>(),
-                y.keys().collect::<Vec<_>>(),
-                "{path}"
-            );
-            for (k, v) in x {
-                assert_json_close(v, &y[k], &format!("{path}.{k}"));
-            }
-        }
-        _ => assert_eq!(a, b, "{path}"),
-    }
-}
-
 /// `/metrics` carries request latency per route template and status class, queue wait
 /// and run time per job kind and model, and the fit count, in OpenMetrics text.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -2108,6 +2077,30 @@ async fn cohort_variability_and_change_correlations_follow_the_participants_hist
         );
         assert_eq!(problem["errors"][0]["field"], field, "{problem}");
     }
+    // `hemotwin cohort` answers the same from the database file, errors included.
+    let (ok, out) = cohort_cli(&app, &["trial", "variability", "--model", "open"]).await;
+    assert!(ok, "{out}");
+    assert_eq!(serde_json::from_str::<Value>(&out).unwrap(), var);
+    let (ok, out) = cohort_cli(
+        &app,
+        &[
+            "trial",
+            "regression",
+            "--model",
+            "open",
+            "--parameter",
+            "r_sys",
+            "--method",
+            "mixed",
+        ],
+    )
+    .await;
+    assert!(ok, "{out}");
+    assert_eq!(serde_json::from_str::<Value>(&out).unwrap(), mixed);
+    let (ok, out) = cohort_cli(&app, &["trial", "regression", "--model", "open"]).await;
+    assert!(!ok && out.contains("parameter"), "{out}");
+    let (ok, out) = cohort_cli(&app, &["nobody", "changes"]).await;
+    assert!(!ok && out.contains("no such fit in this cohort"), "{out}");
     // A second pressure kind: say which.
     let mut carotid = noisy_visit(&truth(), "2026-04-05", Noise::NONE);
     carotid["models"] = json!(["open"]);
@@ -2128,6 +2121,25 @@ async fn cohort_variability_and_change_correlations_follow_the_participants_hist
     let (status, _) = app.get("/v1/cohorts/nobody/variability").await;
     assert_eq!(status, StatusCode::NOT_FOUND);
     app.stop().await;
+}
+
+/// Run `hemotwin cohort ARGS` on the app's database: whether it succeeded, and its
+/// standard output (or error).
+async fn cohort_cli(app: &TestApp, args: &[&str]) -> (bool, String) {
+    let mut command = std::process::Command::new(env!("CARGO_BIN_EXE_hemotwin"));
+    command
+        .arg("cohort")
+        .args(args)
+        .args(["--database-url", &app.database_url]);
+    let out = tokio::task::spawn_blocking(move || command.output().unwrap())
+        .await
+        .unwrap();
+    let text = if out.status.success() {
+        out.stdout
+    } else {
+        out.stderr
+    };
+    (out.status.success(), String::from_utf8(text).unwrap())
 }
 
 /// Paired comparisons over a cohort: closed against open loop on the same visits, and

@@ -22,6 +22,7 @@
 //! rows of A, B and every AB_i together): the 2.5 and 97.5 percentiles of the indices
 //! over the draws.
 
+use crate::fit::uncertainty::ParameterUncertainty;
 use crate::model::{Circulation, ParamName, Params, Sampling, SimulationOptions, simulate};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -29,6 +30,8 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use sobol::Sobol;
 use sobol::params::JoeKuoD6;
+use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 /// Saltelli's matrices: `a` and `b` are N points each in the unit cube [0, 1)^d.
 #[derive(Clone, Debug, PartialEq)]
@@ -381,7 +384,7 @@ impl SensitivitySetup {
 pub fn twin_setup(
     model: Circulation,
     estimate: Params,
-    free: &[crate::fit::uncertainty::ParameterUncertainty],
+    free: &[ParameterUncertainty],
     spread: f64,
     samples: usize,
     use_intervals: bool,
@@ -414,6 +417,127 @@ pub fn twin_setup(
     }
 }
 
+impl SensitivitySetup {
+    /// Simulations the study runs, N·(d + 2).
+    pub fn simulations(&self) -> usize {
+        self.samples * (self.ranges.len() + 2)
+    }
+
+    /// Check that the study can run: at least one parameter varied, each a parameter of
+    /// the model (not the period) once, on a finite positive range lower < upper, and
+    /// at least 16 base rows.
+    pub fn check(&self) -> Result<(), SensitivityError> {
+        if self.ranges.is_empty() {
+            return Err(SensitivityError::NothingVaried);
+        }
+        for (k, r) in self.ranges.iter().enumerate() {
+            if !self.model.uses(r.name) || r.name == ParamName::Period {
+                return Err(SensitivityError::NotInStudy(r.name));
+            }
+            if !(r.lower.is_finite() && r.upper.is_finite() && 0.0 < r.lower && r.lower < r.upper) {
+                return Err(SensitivityError::Range(
+                    r.name,
+                    format!("needs 0 < lower < upper, got {} – {}", r.lower, r.upper),
+                ));
+            }
+            if self.ranges[..k].iter().any(|o| o.name == r.name) {
+                return Err(SensitivityError::Range(r.name, "given twice".into()));
+            }
+        }
+        if self.samples < 16 {
+            return Err(SensitivityError::TooFewSamples(self.samples));
+        }
+        Ok(())
+    }
+}
+
+/// What a study is centred on.
+#[derive(Clone, Copy, Debug)]
+pub enum StudyCentre<'a> {
+    /// A model at a nominal parameter set: every parameter but the period varies.
+    Model(Circulation, Params),
+    /// A fitted twin: its estimate, and the fit's free parameters with their intervals.
+    Twin(Circulation, Params, &'a [ParameterUncertainty]),
+}
+
+/// How a user shapes a study (the flags of `hemotwin sensitivity`, the body of
+/// `POST /v1/analyses/sensitivity`); the defaults are paper 1's.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StudyChoices {
+    /// Relative half-width of the ranges not given otherwise (0.1 = ±10 %).
+    pub spread: f64,
+    /// Around a twin: ±spread for every free parameter instead of its interval.
+    pub relative: bool,
+    /// Explicit ranges (lower, upper), replacing the relative or interval ones.
+    pub ranges: BTreeMap<ParamName, (f64, f64)>,
+    /// Parameters left out (they stay at the centre's value).
+    pub fixed: Vec<ParamName>,
+    /// Base samples N.
+    pub samples: usize,
+    /// Bootstrap draws.
+    pub bootstrap: usize,
+    /// Seed of the bootstrap.
+    pub seed: u64,
+}
+
+impl Default for StudyChoices {
+    fn default() -> Self {
+        StudyChoices {
+            spread: 0.1,
+            relative: false,
+            ranges: BTreeMap::new(),
+            fixed: Vec::new(),
+            samples: 2500,
+            bootstrap: 100,
+            seed: 1,
+        }
+    }
+}
+
+/// The study `choices` make around `centre`, checked ([`SensitivitySetup::check`]).
+pub fn study_setup(
+    centre: StudyCentre<'_>,
+    choices: &StudyChoices,
+) -> Result<SensitivitySetup, SensitivityError> {
+    let spread = choices.spread;
+    if !(spread > 0.0 && spread < 1.0) {
+        return Err(SensitivityError::Spread(spread));
+    }
+    let mut setup = match centre {
+        StudyCentre::Model(model, nominal) => {
+            SensitivitySetup::relative(model, nominal, spread, choices.samples)
+        }
+        StudyCentre::Twin(model, estimate, free) => twin_setup(
+            model,
+            estimate,
+            free,
+            spread,
+            choices.samples,
+            !choices.relative,
+        ),
+    };
+    if let Some(&name) = choices
+        .fixed
+        .iter()
+        .find(|&&n| !setup.ranges.iter().any(|r| r.name == n))
+    {
+        return Err(SensitivityError::NotInStudy(name));
+    }
+    setup.ranges.retain(|r| !choices.fixed.contains(&r.name));
+    for (&name, &(lower, upper)) in &choices.ranges {
+        let range = setup
+            .ranges
+            .iter_mut()
+            .find(|r| r.name == name)
+            .ok_or(SensitivityError::NotInStudy(name))?;
+        (range.lower, range.upper, range.basis) = (lower, upper, RangeBasis::Given);
+    }
+    setup.bootstrap = choices.bootstrap;
+    setup.seed = choices.seed;
+    setup.check()?;
+    Ok(setup)
+}
+
 /// The result of a model sensitivity study.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SensitivityReport {
@@ -437,6 +561,20 @@ pub enum SensitivityError {
     /// Too few base rows.
     #[error("at least 16 base samples are needed, got {0}")]
     TooFewSamples(usize),
+    /// A parameter named in the request is not one the study varies.
+    #[error(
+        "{0} is not a parameter of this study (fixed, not in the model, or not free in the fit)"
+    )]
+    NotInStudy(ParamName),
+    /// The relative half-width is not in (0, 1).
+    #[error("spread must be above 0 and below 1, got {0}")]
+    Spread(f64),
+    /// Nothing left to vary.
+    #[error("no parameter is left to vary")]
+    NothingVaried,
+    /// The progress callback asked to stop.
+    #[error("the study was stopped")]
+    Stopped,
     /// Too many rows failed.
     #[error("{failed} of {rows} base samples had a failed simulation")]
     Failures {
@@ -453,21 +591,18 @@ const INDEX_OUTPUTS: [&str; 8] = ["p_sys", "p_dia", "pp", "map", "sv", "q_max", 
 /// Run a model sensitivity study: N·(d + 2) simulations on the rayon pool, then the
 /// indices. Rows with a failed simulation are dropped (reported); over 1 % fails it.
 pub fn model_sensitivity(setup: &SensitivitySetup) -> Result<SensitivityReport, SensitivityError> {
+    model_sensitivity_with_progress(setup, &|_| true)
+}
+
+/// [`model_sensitivity`], calling `progress(simulations finished)` about a hundred times
+/// over the study (from the worker threads); when it returns false the remaining
+/// simulations are skipped and the study ends with [`SensitivityError::Stopped`].
+pub fn model_sensitivity_with_progress(
+    setup: &SensitivitySetup,
+    progress: &(dyn Fn(usize) -> bool + Sync),
+) -> Result<SensitivityReport, SensitivityError> {
+    setup.check()?;
     let d = setup.ranges.len();
-    for (k, r) in setup.ranges.iter().enumerate() {
-        if !(r.lower.is_finite() && r.upper.is_finite() && r.lower < r.upper) {
-            return Err(SensitivityError::Range(
-                r.name,
-                format!("needs lower < upper, got {} – {}", r.lower, r.upper),
-            ));
-        }
-        if setup.ranges[..k].iter().any(|o| o.name == r.name) {
-            return Err(SensitivityError::Range(r.name, "given twice".into()));
-        }
-    }
-    if setup.samples < 16 {
-        return Err(SensitivityError::TooFewSamples(setup.samples));
-    }
     let design = SaltelliDesign::new(setup.samples, d);
     let opts = SimulationOptions {
         sampling: Sampling::Uniform(setup.points),
@@ -475,10 +610,21 @@ pub fn model_sensitivity(setup: &SensitivitySetup) -> Result<SensitivityReport, 
     };
     let k = setup.points;
     let width = 3 * k + INDEX_OUTPUTS.len();
+    let total = setup.simulations();
+    let every = (total / 100).max(1);
+    let finished = AtomicUsize::new(0);
+    let stop = AtomicBool::new(false);
     let mut values: Vec<Option<Vec<f64>>> = design
         .points()
         .par_iter()
         .map(|u| {
+            if stop.load(Ordering::Relaxed) {
+                return None;
+            }
+            let done = finished.fetch_add(1, Ordering::Relaxed) + 1;
+            if (done.is_multiple_of(every) || done == total) && !progress(done) {
+                stop.store(true, Ordering::Relaxed);
+            }
             let mut p = setup.nominal;
             for (r, &x) in setup.ranges.iter().zip(u) {
                 p.set(r.name, r.lower + x * (r.upper - r.lower));
@@ -495,6 +641,9 @@ pub fn model_sensitivity(setup: &SensitivitySetup) -> Result<SensitivityReport, 
             Some(out)
         })
         .collect();
+    if stop.load(Ordering::Relaxed) {
+        return Err(SensitivityError::Stopped);
+    }
     let n = design.rows();
     let failed_row = |j: usize| (0..d + 2).any(|block| values[block * n + j].is_none());
     let keep: Vec<usize> = (0..n).filter(|&j| !failed_row(j)).collect();

@@ -10,12 +10,15 @@
 //! modulus) and the standard deviation of the absolute percentage errors (eq. 15) are
 //! computed over them. The ten scenarios I–X of paper 1 are available by name.
 
-use crate::fit::estimate::{EstimateError, EstimationOptions, StartScheme, estimate, fit_from};
+use crate::fit::estimate::{
+    EstimateError, EstimationOptions, StartScheme, estimate_with_progress, fit_from,
+};
 use crate::fit::setup::{paper1_bounds, paper1_reference};
 use crate::fit::{CostFunction, FitSpec, Noise, Scales, synthetic_target};
 use crate::model::{Circulation, ParamName, Params};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 /// Paper 1's ranking by TAS_T(P_ao) (Table 5), most sensitive first.
 pub const PAPER1_RANKING: [ParamName; 9] = [
@@ -76,7 +79,7 @@ impl std::str::FromStr for Scenario {
 }
 
 /// What a scenario fixes.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ScenarioSpec {
     /// Cost function.
     pub cost: CostFunction,
@@ -115,7 +118,7 @@ impl Scenario {
 }
 
 /// An SSRM study.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SsrmSetup {
     /// Scenario.
     pub scenario: Scenario,
@@ -140,10 +143,45 @@ impl SsrmSetup {
             ranking: PAPER1_RANKING.to_vec(),
         }
     }
+
+    /// The parameters ranked, without those the scenario always fixes.
+    fn ranked(&self) -> Vec<ParamName> {
+        let fixed = self.scenario.spec().always_fixed;
+        self.ranking
+            .iter()
+            .copied()
+            .filter(|n| !fixed.contains(n))
+            .collect()
+    }
+
+    /// Fits the study runs: N_s for each subset.
+    pub fn fits(&self) -> usize {
+        self.starts * self.ranked().len()
+    }
+
+    /// Check that the study can run: at least one start, and a ranking of distinct
+    /// closed-loop parameters other than the period that leaves one to estimate.
+    pub fn check(&self) -> Result<(), String> {
+        if self.starts == 0 {
+            return Err("starts: at least 1 fit per subset is needed".into());
+        }
+        for (k, name) in self.ranking.iter().enumerate() {
+            if *name == ParamName::Period || !Circulation::Closed.uses(*name) {
+                return Err(format!("ranking: {name} is not estimated by the SSRM"));
+            }
+            if self.ranking[..k].contains(name) {
+                return Err(format!("ranking: {name} is given twice"));
+            }
+        }
+        if self.ranked().is_empty() {
+            return Err("ranking: no parameter is left to estimate".into());
+        }
+        Ok(())
+    }
 }
 
 /// The error of one parameter over a subset's kept fits, %.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ParameterError {
     /// Parameter.
     pub name: ParamName,
@@ -156,7 +194,7 @@ pub struct ParameterError {
 }
 
 /// One subset's result.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SubsetResult {
     /// Estimated parameters, most sensitive first.
     pub free: Vec<ParamName>,
@@ -169,7 +207,7 @@ pub struct SubsetResult {
 }
 
 /// An SSRM study's result.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SsrmReport {
     /// The study.
     pub setup: SsrmSetup,
@@ -181,14 +219,21 @@ pub struct SsrmReport {
 
 /// Run the SSRM of `setup` on the closed loop with paper 1's true parameters.
 pub fn ssrm(setup: &SsrmSetup) -> Result<SsrmReport, EstimateError> {
+    ssrm_with_progress(setup, &|_| true)
+}
+
+/// [`ssrm`], calling `progress(fits finished)` after every fit; when it returns false
+/// the remaining fits are skipped and the study ends with [`EstimateError::Cancelled`].
+pub fn ssrm_with_progress(
+    setup: &SsrmSetup,
+    progress: &(dyn Fn(usize) -> bool + Sync),
+) -> Result<SsrmReport, EstimateError> {
     let spec = setup.scenario.spec();
     let truth = Params::PAPER1_TRUE;
-    let ranked: Vec<ParamName> = setup
-        .ranking
-        .iter()
-        .copied()
-        .filter(|n| !spec.always_fixed.contains(n))
-        .collect();
+    let ranked = setup.ranked();
+    // Fits of the subsets already done; the current subset's are added to it.
+    let earlier = AtomicUsize::new(0);
+    let stop = AtomicBool::new(false);
     let opts = EstimationOptions {
         scheme: StartScheme::paper1(setup.starts, paper1_reference()),
         seed: setup.seed,
@@ -222,20 +267,36 @@ pub fn ssrm(setup: &SsrmSetup) -> Result<SsrmReport, EstimateError> {
                 target,
             };
             // (x, cost) of every fit.
+            let before = earlier.load(Ordering::Relaxed);
             let fits: Vec<(Vec<f64>, f64)> = if spec.noise_per_fit {
                 let start: Vec<f64> = free.iter().map(|&p| paper1_reference().get(p)).collect();
-                (0..setup.starts)
+                let finished = AtomicUsize::new(0);
+                let fits: Vec<(Vec<f64>, f64)> = (0..setup.starts)
                     .into_par_iter()
-                    .map(|j| {
+                    .filter_map(|j| {
+                        if stop.load(Ordering::Relaxed) {
+                            return None;
+                        }
                         let s = fit_spec(target(setup.noise_seed + j as u64));
                         let (fit, _) = fit_from(&s, 100, &start, &opts.trf, opts.jacobian, 1);
-                        (fit.x, fit.cost)
+                        let done = finished.fetch_add(1, Ordering::Relaxed) + 1;
+                        if !progress(before + done) {
+                            stop.store(true, Ordering::Relaxed);
+                        }
+                        Some((fit.x, fit.cost))
                     })
-                    .collect()
+                    .collect();
+                if stop.load(Ordering::Relaxed) {
+                    return Err(EstimateError::Cancelled);
+                }
+                fits
             } else {
-                let est = estimate(&fit_spec(shared_target.clone()), &opts)?;
+                let est = estimate_with_progress(&fit_spec(shared_target.clone()), &opts, &|n| {
+                    progress(before + n)
+                })?;
                 est.fits.into_iter().map(|f| (f.x, f.cost)).collect()
             };
+            earlier.fetch_add(setup.starts, Ordering::Relaxed);
             let best = fits.iter().map(|f| f.1).fold(f64::INFINITY, f64::min);
             let kept: Vec<&Vec<f64>> = fits
                 .iter()

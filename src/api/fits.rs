@@ -144,7 +144,7 @@ async fn simulate_twin_plot(
 }
 
 /// Draw off the async threads and answer with the SVG.
-async fn svg(
+pub(super) async fn svg(
     draw: impl FnOnce() -> Result<String, crate::analysis::plots::PlotError> + Send + 'static,
 ) -> Result<Response, ApiError> {
     let body = tokio::task::spawn_blocking(draw)

@@ -1,4 +1,4 @@
-//! `/v1/jobs`: state and progress of fit and profile jobs; cancellation.
+//! `/v1/jobs`: state and progress of fit, profile and analysis jobs; cancellation.
 
 use super::extract::{Id, QueryParams};
 use super::{ApiError, AppState, FieldError, Page, Paged, with_etag};
@@ -18,16 +18,25 @@ pub fn router() -> Router<AppState> {
         .route("/v1/jobs/{id}", get(show).delete(cancel))
 }
 
+/// Fits done of planned, or for a sensitivity study simulations.
 #[derive(Serialize)]
-struct Progress {
-    fits_done: i64,
-    fits_planned: i64,
+#[serde(untagged)]
+enum Progress {
+    Fits {
+        fits_done: i64,
+        fits_planned: i64,
+    },
+    Simulations {
+        simulations_done: i64,
+        simulations_planned: i64,
+    },
 }
 
 #[derive(Serialize)]
 pub(super) struct JobView {
     id: i64,
-    measurement_id: i64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    measurement_id: Option<i64>,
     model: Circulation,
     kind: JobKind,
     /// The fit a profile job profiles.
@@ -43,6 +52,9 @@ pub(super) struct JobView {
     fit: Option<String>,
     #[serde(skip_serializing_if = "Option::is_none")]
     profiles: Option<String>,
+    /// An analysis job's state and, once it succeeded, its report.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    analysis: Option<String>,
     created_at: String,
     started_at: Option<String>,
     /// Until when the worker running it holds it (renewed while it runs).
@@ -53,34 +65,53 @@ pub(super) struct JobView {
 }
 
 pub(super) async fn view(state: &AppState, job: Job) -> Result<JobView, ApiError> {
-    let (fit, profiles) = match job.fit_id {
-        Some(fit_id) => (
-            None,
-            (job.state == JobState::Succeeded).then(|| format!("/v1/fits/{fit_id}/profiles")),
-        ),
-        None => (
+    let succeeded = job.state == JobState::Succeeded;
+    let (fit, profiles, analysis) = match (job.kind, job.fit_id) {
+        (JobKind::Fit, _) => (
             store::fits::of_job(&state.pool, job.id)
                 .await?
                 .map(|id| format!("/v1/fits/{id}")),
             None,
+            None,
         ),
+        (JobKind::Profile, Some(fit_id)) => (
+            None,
+            succeeded.then(|| format!("/v1/fits/{fit_id}/profiles")),
+            None,
+        ),
+        (JobKind::Profile, None) => (None, None, None),
+        (JobKind::Sensitivity | JobKind::Ssrm, _) => {
+            (None, None, Some(format!("/v1/analyses/{}", job.id)))
+        }
     };
     let running = job.state == JobState::Running;
+    let progress = if job.kind.counts_fits() {
+        Progress::Fits {
+            fits_done: job.fits_done,
+            fits_planned: job.fits_planned,
+        }
+    } else {
+        Progress::Simulations {
+            simulations_done: job.fits_done,
+            simulations_planned: job.fits_planned,
+        }
+    };
     Ok(JobView {
         id: job.id,
         measurement_id: job.measurement_id,
         model: job.model,
         kind: job.kind,
-        profiles_fit: job.fit_id.map(|id| format!("/v1/fits/{id}")),
+        profiles_fit: job
+            .fit_id
+            .filter(|_| job.kind == JobKind::Profile)
+            .map(|id| format!("/v1/fits/{id}")),
         state: job.state,
-        progress: Progress {
-            fits_done: job.fits_done,
-            fits_planned: job.fits_planned,
-        },
+        progress,
         attempts: job.attempts,
         error: job.error,
         fit,
         profiles,
+        analysis,
         created_at: job.created_at,
         started_at: job.started_at,
         lease_until: job.lease_until.filter(|_| running),
@@ -96,6 +127,7 @@ struct ListQuery {
     limit: Option<i64>,
     updated_since: Option<String>,
     state: Option<JobState>,
+    kind: Option<JobKind>,
     measurement_id: Option<i64>,
 }
 
@@ -120,6 +152,7 @@ async fn list(
         page.after()?,
         limit,
         q.state,
+        q.kind,
         q.measurement_id,
         page.updated_since()?,
     )

@@ -1,6 +1,7 @@
 //! The HTTP API (axum): one router per resource, merged; API-key authentication;
 //! problem+json errors; ETags on single resources.
 
+mod analyses;
 mod cohorts;
 mod error;
 mod extract;
@@ -106,6 +107,7 @@ pub fn router(state: AppState) -> Router {
         .merge(simulate::router())
         .merge(keys::router())
         .merge(cohorts::router())
+        .merge(analyses::router())
         .layer(middleware::from_fn_with_state(state.clone(), authenticate));
     let app = Router::new()
         .merge(meta::router())
@@ -114,6 +116,36 @@ pub fn router(state: AppState) -> Router {
     catch_panics(app)
         .layer(middleware::from_fn_with_state(state.clone(), observe))
         .with_state(state)
+}
+
+/// Answer one cohort-statistics request (`/v1/cohorts/…`, a GET) in-process, with no
+/// listener and no key: `hemotwin cohort` prints what the API would answer, computed by
+/// the same handlers. Returns the status and the body.
+pub async fn answer_cohort_query(
+    pool: SqlitePool,
+    uri: &str,
+) -> anyhow::Result<(StatusCode, Vec<u8>)> {
+    use tower::ServiceExt;
+    let state = AppState {
+        pool,
+        config: Arc::new(ApiConfig {
+            body_limit: 0,
+            queue_limit: 0,
+            fits_per_job: 0,
+            write_rate: 1.0,
+            write_burst: 1.0,
+        }),
+        wake: Arc::default(),
+        metrics: Arc::default(),
+        key_uses: Arc::default(),
+        write_buckets: Arc::default(),
+        views: Arc::new(view_cache::ViewCache::new(0)),
+    };
+    let request = Request::get(uri).body(axum::body::Body::empty())?;
+    let response = cohorts::router().with_state(state).oneshot(request).await?;
+    let status = response.status();
+    let body = axum::body::to_bytes(response.into_body(), usize::MAX).await?;
+    Ok((status, body.to_vec()))
 }
 
 /// Answer a handler that panics with a 500 problem+json (and log it), instead of a
@@ -402,6 +434,11 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("get", "/v1/cohorts/{tag}/changes"),
     ("get", "/v1/cohorts/{tag}/regression"),
     ("get", "/v1/cohorts/{tag}/paired"),
+    ("post", "/v1/analyses/sensitivity"),
+    ("post", "/v1/analyses/ssrm"),
+    ("get", "/v1/analyses/{id}"),
+    ("delete", "/v1/analyses/{id}"),
+    ("get", "/v1/analyses/{id}/plot.svg"),
     ("get", "/v1/fits/{id}/simulate.svg"),
     ("get", "/v1/participants/{id}/trend.svg"),
     ("post", "/v1/simulate"),

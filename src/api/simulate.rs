@@ -41,7 +41,7 @@ pub fn envelope(name: ParamName) -> (f64, f64) {
 
 /// The first parameter of `params` outside [`envelope`], as a field error (c_sv and
 /// v_tot also when given to the open loop, which ignores them).
-fn outside_envelope(params: &Params) -> Option<FieldError> {
+pub(super) fn outside_envelope(params: &Params) -> Option<FieldError> {
     ParamName::ALL.iter().find_map(|&name| {
         let value = params.get(name);
         let (lower, upper) = envelope(name);

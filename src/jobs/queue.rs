@@ -1,5 +1,6 @@
-//! The job queue, the `jobs` table: rows queued with their measurement or for a stored
-//! fit, claimed atomically, leased while they run, finished only by their claimant.
+//! The job queue, the `jobs` table: rows queued with their measurement, for a stored
+//! fit, or with an analysis request; claimed atomically, leased while they run, finished
+//! only by their claimant.
 
 use crate::model::Circulation;
 use crate::now;
@@ -44,6 +45,11 @@ pub enum JobKind {
     Fit,
     /// The profile likelihoods of a stored fit.
     Profile,
+    /// A Sobol sensitivity study (`analysis::sensitivity`), of a model or of a stored
+    /// fit's twin.
+    Sensitivity,
+    /// A stepwise subset reduction study (`analysis::ssrm`).
+    Ssrm,
 }
 
 impl JobKind {
@@ -52,7 +58,19 @@ impl JobKind {
         match self {
             JobKind::Fit => "fit",
             JobKind::Profile => "profile",
+            JobKind::Sensitivity => "sensitivity",
+            JobKind::Ssrm => "ssrm",
         }
+    }
+
+    /// Whether the job is an analysis (its result goes to `analyses`).
+    pub fn is_analysis(self) -> bool {
+        matches!(self, JobKind::Sensitivity | JobKind::Ssrm)
+    }
+
+    /// Whether its progress counts fits (a sensitivity study counts simulations).
+    pub fn counts_fits(self) -> bool {
+        self != JobKind::Sensitivity
     }
 }
 
@@ -61,14 +79,17 @@ impl JobKind {
 pub struct Job {
     /// Id.
     pub id: i64,
-    /// The measurement it fits.
-    pub measurement_id: i64,
-    /// The model fitted (or profiled).
+    /// The measurement it fits (or whose fit it profiles or studies); none for an
+    /// analysis of a model.
+    pub measurement_id: Option<i64>,
+    /// The model fitted, profiled or studied.
     pub model: Circulation,
-    /// Fit the measurement, or profile the parameters of `fit_id`.
+    /// Fit the measurement, profile the parameters of `fit_id`, or run an analysis.
     pub kind: JobKind,
-    /// The fit a `profile` job profiles.
+    /// The fit a `profile` job profiles, or whose twin a sensitivity study varies.
     pub fit_id: Option<i64>,
+    /// An analysis' resolved set-up, JSON.
+    pub request: Option<String>,
     /// Where the job is.
     pub state: JobState,
     /// Fits finished.
@@ -94,8 +115,8 @@ pub struct Job {
 /// The columns of [`Job`].
 macro_rules! columns {
     () => {
-        "id, measurement_id, model, kind, fit_id, state, fits_done, fits_planned, attempts, \
-         error, created_at, started_at, lease_until, finished_at, updated_at"
+        "id, measurement_id, model, kind, fit_id, request, state, fits_done, fits_planned, \
+         attempts, error, created_at, started_at, lease_until, finished_at, updated_at"
     };
 }
 
@@ -272,6 +293,61 @@ pub async fn enqueue_profile(
     Ok(Some((job, true)))
 }
 
+/// An analysis to queue.
+#[derive(Clone, Debug, PartialEq)]
+pub struct NewAnalysis {
+    /// `Sensitivity` or `Ssrm`.
+    pub kind: JobKind,
+    /// Model studied.
+    pub model: Circulation,
+    /// The stored fit whose twin is studied, with its measurement.
+    pub fit: Option<(i64, i64)>,
+    /// The resolved set-up, JSON.
+    pub request: String,
+    /// Units of progress planned (simulations or fits).
+    pub planned: i64,
+}
+
+/// Queue an analysis job, unless the queue holds `queue_limit` jobs (`None`), with an
+/// idempotency `claim` recorded in the same transaction.
+pub async fn enqueue_analysis(
+    pool: &SqlitePool,
+    analysis: &NewAnalysis,
+    queue_limit: i64,
+    claim: Option<&Claim>,
+) -> sqlx::Result<Option<Job>> {
+    let mut tx = pool.begin_with("BEGIN IMMEDIATE").await?;
+    if queued(&mut *tx).await? >= queue_limit {
+        return Ok(None);
+    }
+    let job: Job = sqlx::query_as(concat!(
+        "INSERT INTO jobs (measurement_id, model, kind, fit_id, request, fits_planned)
+         VALUES (?, ?, ?, ?, ?, ?) RETURNING ",
+        columns!()
+    ))
+    .bind(analysis.fit.map(|(_, measurement)| measurement))
+    .bind(analysis.model)
+    .bind(analysis.kind)
+    .bind(analysis.fit.map(|(fit, _)| fit))
+    .bind(&analysis.request)
+    .bind(analysis.planned)
+    .fetch_one(&mut *tx)
+    .await?;
+    if let Some(claim) = claim {
+        idempotency::record(&mut tx, claim, &format!("/v1/analyses/{}", job.id)).await?;
+    }
+    tx.commit().await?;
+    Ok(Some(job))
+}
+
+/// An analysis job's stored result, JSON, once it succeeded.
+pub async fn analysis_result(pool: &SqlitePool, job_id: i64) -> sqlx::Result<Option<String>> {
+    sqlx::query_scalar("SELECT result FROM analyses WHERE job_id = ?")
+        .bind(job_id)
+        .fetch_optional(pool)
+        .await
+}
+
 /// What a job produced, encoded for storage.
 #[derive(Clone, Debug, PartialEq)]
 pub enum JobOutput {
@@ -284,6 +360,8 @@ pub enum JobOutput {
     },
     /// A profile job's profiles, JSON.
     Profiles(String),
+    /// An analysis job's report, JSON.
+    Analysis(String),
 }
 
 /// Finish a job with what it produced, atomically; false when the job is no longer this
@@ -311,8 +389,8 @@ pub async fn succeed(
     if done.rows_affected() == 0 {
         return Ok(false);
     }
-    match (output, job.fit_id) {
-        (JobOutput::Profiles(profiles), Some(fit_id)) => {
+    match (output, job.fit_id, job.measurement_id) {
+        (JobOutput::Profiles(profiles), Some(fit_id), _) => {
             sqlx::query(
                 "INSERT INTO profiles (job_id, fit_id, result) VALUES (?, ?, ?)
                  ON CONFLICT (job_id) DO NOTHING",
@@ -323,20 +401,30 @@ pub async fn succeed(
             .execute(&mut *tx)
             .await?;
         }
-        (JobOutput::Fit { report, tracking }, _) => {
+        (JobOutput::Fit { report, tracking }, _, Some(measurement_id)) => {
             crate::store::fits::insert(
                 &mut tx,
                 job.id,
-                job.measurement_id,
+                measurement_id,
                 job.model,
                 report,
                 tracking,
             )
             .await?;
         }
-        (JobOutput::Profiles(_), None) => {
+        (JobOutput::Analysis(result), _, _) => {
+            sqlx::query(
+                "INSERT INTO analyses (job_id, result) VALUES (?, ?)
+                 ON CONFLICT (job_id) DO NOTHING",
+            )
+            .bind(job.id)
+            .bind(result)
+            .execute(&mut *tx)
+            .await?;
+        }
+        (JobOutput::Profiles(_), None, _) | (JobOutput::Fit { .. }, _, None) => {
             return Err(sqlx::Error::Protocol(format!(
-                "job {} produced profiles but names no fit",
+                "job {} produced a result it has no row to attach to",
                 job.id
             )));
         }
@@ -378,6 +466,17 @@ pub async fn cancel(pool: &SqlitePool, id: i64) -> sqlx::Result<Option<Job>> {
     .execute(pool)
     .await?;
     get(pool, id).await
+}
+
+/// Delete a finished job (an analysis with its report; fits and profiles cascade too).
+pub async fn delete(pool: &SqlitePool, id: i64) -> sqlx::Result<bool> {
+    let done = sqlx::query(
+        "DELETE FROM jobs WHERE id = ? AND state IN ('succeeded', 'failed', 'cancelled')",
+    )
+    .bind(id)
+    .execute(pool)
+    .await?;
+    Ok(done.rows_affected() > 0)
 }
 
 /// Put jobs left running by a previous process back in the queue; returns how many.
@@ -443,19 +542,22 @@ pub async fn list(
     after: i64,
     limit: i64,
     state: Option<JobState>,
+    kind: Option<JobKind>,
     measurement_id: Option<i64>,
     updated_since: Option<&str>,
 ) -> sqlx::Result<Vec<Job>> {
     sqlx::query_as(concat!(
         "SELECT ",
         columns!(),
-        " FROM jobs WHERE id > ? AND (? IS NULL OR state = ?)
+        " FROM jobs WHERE id > ? AND (? IS NULL OR state = ?) AND (? IS NULL OR kind = ?)
          AND (? IS NULL OR measurement_id = ?) AND (? IS NULL OR updated_at >= ?)
          ORDER BY id LIMIT ?"
     ))
     .bind(after)
     .bind(state)
     .bind(state)
+    .bind(kind)
+    .bind(kind)
     .bind(measurement_id)
     .bind(measurement_id)
     .bind(updated_since)

@@ -1,10 +1,12 @@
-//! The fit worker: claim a queued job → run it on the rayon pool → store its result
+//! The job worker: claim a queued job → run it on the rayon pool → store its result
 //! with the job's success in one transaction. A `fit` job runs paper 2's estimation of
 //! one measurement with one model and stores the fit report; a `profile` job profiles
 //! every free parameter of a stored fit ([`crate::fit::profile`]) and stores the
-//! profiles.
+//! profiles; a `sensitivity` or `ssrm` job runs the study stored with it
+//! ([`crate::analysis::sensitivity`], [`crate::analysis::ssrm`]) and stores its report.
 //!
-//! Progress (fits done of fits planned) is written as fits complete. A job cancelled
+//! Progress (fits, or a sensitivity study's simulations, done of planned) is written as
+//! they complete. A job cancelled
 //! through the API is noticed at the next progress update and its remaining fits are
 //! skipped. On shutdown a running job is stopped the same way and given back to the
 //! queue; after a crash, jobs left `running` are re-queued at start
@@ -13,6 +15,8 @@
 
 use super::queue::{self, Job, JobKind, JobOutput};
 use crate::analysis::report::FitReport;
+use crate::analysis::sensitivity::{SensitivitySetup, model_sensitivity_with_progress};
+use crate::analysis::ssrm::{SsrmSetup, ssrm_with_progress};
 use crate::analysis::tracking::TrackedFit;
 use crate::fit::estimate::EstimationOptions;
 use crate::fit::fit_visit_with_progress;
@@ -187,7 +191,17 @@ impl Worker {
     }
 
     async fn execute(&self, job: &Job, shutdown: watch::Receiver<bool>) -> Result<JobEnd, String> {
-        let row = store::measurements::get(&self.pool, job.measurement_id)
+        let work = match job.kind {
+            JobKind::Fit | JobKind::Profile => self.visit_work(job).await?,
+            JobKind::Sensitivity | JobKind::Ssrm => analysis_work(job)?,
+        };
+        self.run_on_pool(job, shutdown, work).await
+    }
+
+    /// A fit of the job's measurement, or the profiles of its fit.
+    async fn visit_work(&self, job: &Job) -> Result<Work, String> {
+        let measurement_id = job.measurement_id.ok_or("the job names no measurement")?;
+        let row = store::measurements::get(&self.pool, measurement_id)
             .await
             .map_err(|e| format!("cannot load the measurement: {e}"))?
             .ok_or("the measurement no longer exists")?;
@@ -195,8 +209,8 @@ impl Worker {
             .map_err(|e| format!("stored measurement unreadable: {e}"))?;
         let circulation = job.model;
         let options = self.options.clone();
-        let work: Work = match job.fit_id.filter(|_| job.kind == JobKind::Profile) {
-            None => Box::new(move |progress| {
+        if job.kind == JobKind::Fit {
+            return Ok(Box::new(move |progress| {
                 let report =
                     fit_visit_with_progress(&visit.measurement, circulation, &options, progress)
                         .map(|fit| FitReport::new(&visit.measurement, fit, visit.esv))
@@ -205,29 +219,27 @@ impl Worker {
                     tracking: encode(&TrackedFit::new(&report))?,
                     report: encode(&report)?,
                 })
-            }),
-            Some(fit_id) => {
-                let fit = store::fits::get(&self.pool, fit_id)
-                    .await
-                    .map_err(|e| format!("cannot load fit {fit_id}: {e}"))?
-                    .ok_or("the fit to profile no longer exists")?;
-                let report: FitReport = serde_json::from_str(&fit.result)
-                    .map_err(|e| format!("stored fit unreadable: {e}"))?;
-                Box::new(move |progress| {
-                    let spec = visit
-                        .measurement
-                        .paper2_spec(circulation)
-                        .map_err(|e| e.to_string())?;
-                    let x = spec.vector_of(&report.estimate);
-                    let samples = visit.measurement.pressure.len();
-                    profiles(&spec, samples, &x, &options.trf, progress)
-                        .map_err(|e| e.to_string())
-                        .and_then(|p| encode(&p))
-                        .map(JobOutput::Profiles)
-                })
-            }
-        };
-        self.run_on_pool(job, shutdown, work).await
+            }));
+        }
+        let fit_id = job.fit_id.ok_or("the profile job names no fit")?;
+        let fit = store::fits::get(&self.pool, fit_id)
+            .await
+            .map_err(|e| format!("cannot load fit {fit_id}: {e}"))?
+            .ok_or("the fit to profile no longer exists")?;
+        let report: FitReport =
+            serde_json::from_str(&fit.result).map_err(|e| format!("stored fit unreadable: {e}"))?;
+        Ok(Box::new(move |progress| {
+            let spec = visit
+                .measurement
+                .paper2_spec(circulation)
+                .map_err(|e| e.to_string())?;
+            let x = spec.vector_of(&report.estimate);
+            let samples = visit.measurement.pressure.len();
+            profiles(&spec, samples, &x, &options.trf, progress)
+                .map_err(|e| e.to_string())
+                .and_then(|p| encode(&p))
+                .map(JobOutput::Profiles)
+        }))
     }
 
     /// Run `work` on the rayon pool, writing its progress and stopping it when the job is
@@ -276,7 +288,9 @@ impl Worker {
                     stop.store(true, Ordering::Relaxed);
                 }
                 Some(n) = progress_rx.recv() => {
-                    self.metrics.fits.inc();
+                    if job.kind.counts_fits() {
+                        self.metrics.fits.inc();
+                    }
                     let _ = queue::progress(&self.pool, job.id, &self.name, n as i64).await;
                     if !queue::still_running(&self.pool, job.id, &self.name).await.unwrap_or(true) {
                         stop.store(true, Ordering::Relaxed);
@@ -287,7 +301,9 @@ impl Worker {
         };
         // Fits that completed after the last progress message was read still count.
         while progress_rx.try_recv().is_ok() {
-            self.metrics.fits.inc();
+            if job.kind.counts_fits() {
+                self.metrics.fits.inc();
+            }
         }
         if timed_out {
             return Err(format!(
@@ -307,6 +323,36 @@ impl Worker {
             Ok(Ok(Ok(output))) => Ok(JobEnd::Succeeded(output)),
         }
     }
+}
+
+/// An analysis job's study, from the set-up stored with it: everything it needs was
+/// resolved when it was accepted (a twin's ranges included), so it reads nothing else.
+fn analysis_work(job: &Job) -> Result<Work, String> {
+    let request = job
+        .request
+        .as_deref()
+        .ok_or("the analysis job has no request")?;
+    let unreadable = |e: serde_json::Error| format!("stored analysis request unreadable: {e}");
+    Ok(match job.kind {
+        JobKind::Sensitivity => {
+            let setup: SensitivitySetup = serde_json::from_str(request).map_err(unreadable)?;
+            Box::new(move |progress| {
+                model_sensitivity_with_progress(&setup, progress)
+                    .map_err(|e| e.to_string())
+                    .and_then(|report| encode(&report))
+                    .map(JobOutput::Analysis)
+            })
+        }
+        _ => {
+            let setup: SsrmSetup = serde_json::from_str(request).map_err(unreadable)?;
+            Box::new(move |progress| {
+                ssrm_with_progress(&setup, progress)
+                    .map_err(|e| e.to_string())
+                    .and_then(|report| encode(&report))
+                    .map(JobOutput::Analysis)
+            })
+        }
+    })
 }
 
 /// A job's computation: given a progress callback (false = stop), what it produced or

@@ -6,6 +6,9 @@
 //! test's own task ([`hemotwin::server::Running::drain`]) before reading the jobs. Only
 //! the tests of the worker itself (leases, time limits, crashes) start one.
 
+// Each test crate that includes this module uses part of it.
+#![allow(dead_code)]
+
 use hemotwin::fit::{Noise, synthetic_measurement};
 use hemotwin::model::{Circulation, Params};
 use hemotwin::server::{Running, ServeConfig, start};
@@ -220,4 +223,35 @@ pub fn job_ids(measurement: &Value) -> Vec<i64> {
         .iter()
         .map(|j| j["id"].as_i64().unwrap())
         .collect()
+}
+
+/// Equal JSON up to the last digits of numbers (a report read back from its JSON can
+/// differ from the one in memory by an ulp).
+pub fn assert_json_close(a: &Value, b: &Value, path: &str) {
+    match (a, b) {
+        (Value::Number(x), Value::Number(y)) => {
+            let (x, y) = (x.as_f64().unwrap(), y.as_f64().unwrap());
+            assert!(
+                (x - y).abs() <= 1e-12 * x.abs().max(y.abs()),
+                "{path}: {x} vs {y}"
+            );
+        }
+        (Value::Array(x), Value::Array(y)) => {
+            assert_eq!(x.len(), y.len(), "{path}");
+            for (i, (x, y)) in x.iter().zip(y).enumerate() {
+                assert_json_close(x, y, &format!("{path}[{i}]"));
+            }
+        }
+        (Value::Object(x), Value::Object(y)) => {
+            assert_eq!(
+                x.keys().collect::<Vec<_>>(),
+                y.keys().collect::<Vec<_>>(),
+                "{path}"
+            );
+            for (k, v) in x {
+                assert_json_close(v, &y[k], &format!("{path}.{k}"));
+            }
+        }
+        _ => assert_eq!(a, b, "{path}"),
+    }
 }
