@@ -67,6 +67,19 @@ components:
       name: model
       in: query
       schema: {type: string, enum: [open, closed]}
+    Estimates:
+      name: estimates
+      in: query
+      description: |
+        Which estimates the statistic uses. `trusted` (default): only what can be read
+        as a measurement — fits that converged, and of those the parameters neither at
+        a bound of their box nor outside the locally identifiable subset (a participant
+        left without visits drops out). `all`: every stored estimate, as the thesis'
+        cohort analyses did. Either way `quality` counts, over every fit, the
+        unconverged fits and per parameter the estimates at a bound, not identifiable,
+        and left out by `trusted`. A cohort without one converged fit is a 422 naming
+        `estimates` under `trusted`.
+      schema: {type: string, enum: [trusted, all], default: trusted}
     PressureKind:
       name: pressure_kind
       in: query
@@ -1156,8 +1169,9 @@ paths:
         - {name: tag, in: path, required: true, schema: {type: string, minLength: 1, maxLength: 100}}
         - $ref: '#/components/parameters/Model'
         - $ref: '#/components/parameters/PressureKind'
+        - $ref: '#/components/parameters/Estimates'
       responses:
-        '200': {description: 'cohort, model, pressure_kind, participants, visits and per parameter single_visit, multiple_visit, per_participant, population.'}
+        '200': {description: 'cohort, model, pressure_kind, estimates, quality, participants, visits and per parameter single_visit, multiple_visit, per_participant, population.'}
         '401': {$ref: '#/components/responses/Unauthorized'}
         '403': {$ref: '#/components/responses/Forbidden'}
         '404': {$ref: '#/components/responses/NotFound'}
@@ -1175,8 +1189,9 @@ paths:
         - {name: tag, in: path, required: true, schema: {type: string, minLength: 1, maxLength: 100}}
         - $ref: '#/components/parameters/Model'
         - $ref: '#/components/parameters/PressureKind'
+        - $ref: '#/components/parameters/Estimates'
       responses:
-        '200': {description: 'cohort, model, pressure_kind, participants, visits and per parameter pooled, by_visit_pair and changes_pct.'}
+        '200': {description: 'cohort, model, pressure_kind, estimates, quality, participants, visits and per parameter pooled, by_visit_pair and changes_pct.'}
         '401': {$ref: '#/components/responses/Unauthorized'}
         '403': {$ref: '#/components/responses/Forbidden'}
         '404': {$ref: '#/components/responses/NotFound'}
@@ -1199,6 +1214,7 @@ paths:
         - {name: tag, in: path, required: true, schema: {type: string, minLength: 1, maxLength: 100}}
         - $ref: '#/components/parameters/Model'
         - $ref: '#/components/parameters/PressureKind'
+        - $ref: '#/components/parameters/Estimates'
         - {name: parameter, in: query, required: true, schema: {$ref: '#/components/schemas/ParamNameEnum'}}
         - name: covariates
           in: query
@@ -1206,7 +1222,7 @@ paths:
           schema: {type: string, pattern: '^((baseline|age|sex|bmi|sv|vo2max|bmi_change|sv_change|vo2max_change)(,(baseline|age|sex|bmi|sv|vo2max|bmi_change|sv_change|vo2max_change))*)?$'}
         - {name: method, in: query, schema: {type: string, enum: [ols, mixed], default: ols}}
       responses:
-        '200': {description: 'cohort, model, pressure_kind, participants, visits, and parameters: parameter, dependent, participants, left_out, fit.'}
+        '200': {description: 'cohort, model, pressure_kind, estimates, quality, participants, visits, and parameters: parameter, dependent, participants, left_out, fit.'}
         '401': {$ref: '#/components/responses/Unauthorized'}
         '403': {$ref: '#/components/responses/Forbidden'}
         '404': {$ref: '#/components/responses/NotFound'}
@@ -1218,7 +1234,8 @@ paths:
         `compare=models`: closed against open loop on the same visits (of one
         `pressure_kind` if given); `compare=pressure_kinds`: finger against carotid
         waveforms of the same participant and day (`measured_on`, else `day_label`), for
-        one model (default closed). Mean difference (b − a) with its 95 % interval, t,
+        one model (default closed); with `estimates=trusted` (default) only pairs whose
+        two estimates are trusted. Mean difference (b − a) with its 95 % interval, t,
         degrees of freedom and the two-sided p-value. Fewer than two pairs, or pairs that
         do not differ at all, are a 422 naming `compare`.
       parameters:
@@ -1227,8 +1244,9 @@ paths:
         - {name: compare, in: query, required: true, schema: {type: string, enum: [models, pressure_kinds]}}
         - $ref: '#/components/parameters/Model'
         - $ref: '#/components/parameters/PressureKind'
+        - $ref: '#/components/parameters/Estimates'
       responses:
-        '200': {description: 'cohort, parameter, b_minus_a, pairs, test (n, mean_difference, ci95, t, df, p).'}
+        '200': {description: 'cohort, parameter, b_minus_a, estimates, pairs, pairs_left_out (a pair with an untrusted estimate), test (n, mean_difference, ci95, t, df, p).'}
         '401': {$ref: '#/components/responses/Unauthorized'}
         '403': {$ref: '#/components/responses/Forbidden'}
         '404': {$ref: '#/components/responses/NotFound'}

@@ -251,6 +251,10 @@ enum Command {
         /// `models` or `pressure_kinds` (paired).
         #[arg(long)]
         compare: Option<String>,
+        /// `trusted` (default: converged fits, estimates off their bounds and
+        /// identifiable) or `all`.
+        #[arg(long)]
+        estimates: Option<String>,
     },
     /// Time the numerical core and print medians.
     Bench {
@@ -835,6 +839,7 @@ fn run(cli: Cli) -> Result<String, String> {
             covariates,
             method,
             compare,
+            estimates,
         } => {
             let query: Vec<(&str, String)> = [
                 ("model", model.map(|m| Circulation::from(m).to_string())),
@@ -843,6 +848,7 @@ fn run(cli: Cli) -> Result<String, String> {
                 ("covariates", covariates),
                 ("method", method),
                 ("compare", compare),
+                ("estimates", estimates),
             ]
             .into_iter()
             .filter_map(|(name, value)| Some((name, value?)))

@@ -2123,6 +2123,103 @@ async fn cohort_variability_and_change_correlations_follow_the_participants_hist
     app.stop().await;
 }
 
+/// A cohort statistic reads as measurements only estimates that are: by default it leaves
+/// out estimates at a bound of their box, unidentifiable ones and unconverged fits,
+/// counts them in `quality`, and uses every estimate with `estimates=all`. One visit is
+/// made with C_ao = 4, above the box's 3, which drives the closed-loop fit onto a bound.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn cohort_statistics_leave_out_estimates_at_a_bound_unless_asked() {
+    let app = TestApp::spawn().await;
+    let mut people = Vec::new();
+    for (k, c_ao) in [(0, [1.0, 1.1]), (1, [1.2, 4.0])] {
+        let (_, p) = app
+            .post(
+                "/v1/participants",
+                &json!({"external_id": format!("B-{k}"), "sex": "male", "birth_year": 1955,
+                        "height_cm": 175, "cohort": "bounds"}),
+            )
+            .await;
+        let id = p["id"].as_i64().unwrap();
+        people.push(id);
+        for (v, c) in c_ao.iter().enumerate() {
+            let params = Params {
+                c_ao: *c,
+                ..truth()
+            };
+            let mut body = visit(&params, &format!("2026-0{}-01", v + 1));
+            body["models"] = json!(["closed"]);
+            let (status, m) = app
+                .post(&format!("/v1/participants/{id}/measurements"), &body)
+                .await;
+            assert_eq!(status, StatusCode::CREATED, "{m}");
+        }
+    }
+    app.running.as_ref().unwrap().drain().await.unwrap();
+    // Per participant and parameter: (estimates, trusted estimates), from the histories.
+    let mut counts: std::collections::BTreeMap<String, Vec<(usize, usize)>> = Default::default();
+    let mut at_bound = 0;
+    for id in &people {
+        let (_, h) = app.get(&format!("/v1/participants/{id}/history")).await;
+        for visit in h["series"][0]["visits"].as_array().unwrap() {
+            let converged = visit["converged"].as_bool().unwrap();
+            for (name, u) in visit["uncertainty"].as_object().unwrap() {
+                let bound = !u["at_bound"].is_null();
+                at_bound += bound as usize;
+                let trusted = converged && !bound && u["identifiable"].as_bool().unwrap();
+                let per = counts.entry(name.clone()).or_insert(vec![(0, 0); 2]);
+                let k = people.iter().position(|p| p == id).unwrap();
+                per[k].0 += 1;
+                per[k].1 += trusted as usize;
+            }
+        }
+    }
+    assert!(
+        at_bound >= 1,
+        "the C_ao = 4 visit puts an estimate on a bound"
+    );
+    let (status, trusted) = app.get("/v1/cohorts/bounds/variability").await;
+    assert_eq!(status, StatusCode::OK, "{trusted}");
+    assert_eq!(trusted["estimates"], "trusted");
+    assert_eq!(trusted["quality"]["fits"], 4);
+    let (_, all) = app
+        .get("/v1/cohorts/bounds/variability?estimates=all")
+        .await;
+    assert_eq!(all["estimates"], "all");
+    let find = |list: &Value, name: &str| -> Value {
+        list.as_array()
+            .unwrap()
+            .iter()
+            .find(|p| p["name"] == name)
+            .cloned()
+            .unwrap_or(Value::Null)
+    };
+    for (name, per) in &counts {
+        let quality = find(&trusted["quality"]["parameters"], name);
+        let untrusted: usize = per.iter().map(|(n, t)| n - t).sum();
+        assert_eq!(quality["untrusted"], untrusted, "{name}: {quality}");
+        // A participant has a multiple-visit spread with two estimates of the kind used.
+        let spread_n = |v: &Value| v["multiple_visit"]["n"].as_u64().unwrap_or(0) as usize;
+        let with_two =
+            |pick: fn(&(usize, usize)) -> usize| per.iter().filter(|c| pick(c) >= 2).count();
+        assert_eq!(
+            spread_n(&find(&all["parameters"], name)),
+            with_two(|c| c.0),
+            "{name}"
+        );
+        assert_eq!(
+            spread_n(&find(&trusted["parameters"], name)),
+            with_two(|c| c.1),
+            "{name}"
+        );
+    }
+    let (status, problem) = app
+        .get("/v1/cohorts/bounds/variability?estimates=some")
+        .await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY);
+    assert_eq!(problem["errors"][0]["field"], "estimates");
+    app.stop().await;
+}
+
 /// Run `hemotwin cohort ARGS` on the app's database: whether it succeeded, and its
 /// standard output (or error).
 async fn cohort_cli(app: &TestApp, args: &[&str]) -> (bool, String) {

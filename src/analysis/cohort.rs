@@ -4,6 +4,7 @@
 
 use super::stats::{Correlation, Quartiles, pearson, quartiles};
 use super::tracking::Visit;
+use crate::fit::uncertainty::ParameterUncertainty;
 use crate::model::ParamName;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -34,6 +35,126 @@ pub struct VisitCovariates {
     pub vo2max: Option<f64>,
     /// Year of the visit, if dated.
     pub year: Option<i64>,
+}
+
+/// Which estimates a cohort statistic uses.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum EstimateSelection {
+    /// Only what can be read as a measurement: fits that converged, and of those the
+    /// parameters neither at a bound of their box nor locally unidentifiable.
+    #[default]
+    Trusted,
+    /// Every stored estimate (as the thesis' cohort analyses did).
+    All,
+}
+
+/// What a cohort's estimates are worth: counted over the fits before any selection.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct CohortQuality {
+    /// Fits of the cohort (one per visit).
+    pub fits: usize,
+    /// Fits that did not converge to one reproducible minimum.
+    pub unconverged_fits: Vec<i64>,
+    /// Per estimated parameter.
+    pub parameters: Vec<ParameterQuality>,
+}
+
+/// How many of a parameter's estimates are not measurements.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ParameterQuality {
+    /// Parameter.
+    pub name: ParamName,
+    /// Fits that estimated it.
+    pub estimates: usize,
+    /// Of those, estimates on a bound of the fit's box.
+    pub at_bound: usize,
+    /// Of those, estimates outside the locally identifiable subset.
+    pub not_identifiable: usize,
+    /// Estimates a `trusted` selection leaves out (from unconverged fits, at a bound,
+    /// or not identifiable).
+    pub untrusted: usize,
+}
+
+/// Whether `name`'s estimate in `fit` can be read as a measurement.
+fn trusted(fit: &super::tracking::TrackedFit, name: ParamName) -> bool {
+    fit.converged
+        && fit
+            .uncertainty
+            .get(&name)
+            .is_some_and(|u| u.at_bound.is_none() && u.identifiable)
+}
+
+/// Counts of unconverged fits, bound hits and unidentifiable estimates in `cohort`.
+pub fn quality(cohort: &[ParticipantVisits]) -> CohortQuality {
+    let visits: Vec<&Visit> = cohort.iter().flat_map(|p| &p.visits).collect();
+    CohortQuality {
+        fits: visits.len(),
+        unconverged_fits: visits
+            .iter()
+            .filter(|v| !v.fit.converged)
+            .map(|v| v.fit_id)
+            .collect(),
+        parameters: parameters(cohort)
+            .into_iter()
+            .map(|name| {
+                let with: Vec<&&Visit> = visits
+                    .iter()
+                    .filter(|v| v.fit.params.contains_key(&name))
+                    .collect();
+                let count = |bad: &dyn Fn(&ParameterUncertainty) -> bool| {
+                    with.iter()
+                        .filter(|v| v.fit.uncertainty.get(&name).is_some_and(bad))
+                        .count()
+                };
+                ParameterQuality {
+                    name,
+                    estimates: with.len(),
+                    at_bound: count(&|u| u.at_bound.is_some()),
+                    not_identifiable: count(&|u| !u.identifiable),
+                    untrusted: with.iter().filter(|v| !trusted(&v.fit, name)).count(),
+                }
+            })
+            .collect(),
+    }
+}
+
+/// `cohort` with only the estimates `selection` keeps: for `Trusted`, visits whose fit
+/// did not converge are left out (with their covariates), and of the others each
+/// parameter at a bound or not identifiable is left out of that visit's estimates;
+/// participants left without visits go.
+pub fn select(
+    cohort: Vec<ParticipantVisits>,
+    selection: EstimateSelection,
+) -> Vec<ParticipantVisits> {
+    if selection == EstimateSelection::All {
+        return cohort;
+    }
+    cohort
+        .into_iter()
+        .filter_map(|mut p| {
+            let (visits, measured): (Vec<Visit>, Vec<VisitCovariates>) =
+                std::mem::take(&mut p.visits)
+                    .into_iter()
+                    .zip(std::mem::take(&mut p.measured))
+                    .filter(|(v, _)| v.fit.converged)
+                    .map(|(mut v, m)| {
+                        let fit = v.fit.clone();
+                        v.fit.params.retain(|&name, _| trusted(&fit, name));
+                        v.fit
+                            .optimiser_agreement
+                            .retain(|&name, _| trusted(&fit, name));
+                        (v, m)
+                    })
+                    .unzip();
+            if visits.is_empty() {
+                return None;
+            }
+            p.visits = visits;
+            p.measured = measured;
+            Some(p)
+        })
+        .collect()
 }
 
 /// The variability of one parameter across a cohort, each part as IQR/median.

@@ -5,8 +5,8 @@
 use super::extract::QueryParams;
 use super::{ApiError, AppState, FieldError};
 use crate::analysis::cohort::{
-    Covariate, ParticipantVisits, VisitCovariates, change_correlations, change_regression,
-    mixed_model, variability,
+    CohortQuality, Covariate, EstimateSelection, ParticipantVisits, VisitCovariates,
+    change_correlations, change_regression, mixed_model, quality, select, variability,
 };
 use crate::analysis::tracking::{TrackedFit, Visit};
 use crate::ingest::PressureKind;
@@ -27,16 +27,52 @@ pub fn router() -> Router<AppState> {
 }
 
 /// Which fits: `model` (default closed) and `pressure_kind` (needed when the cohort's
-/// fits have more than one).
+/// fits have more than one); which of their estimates: `estimates` (default `trusted`).
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct CohortQuery {
     model: Option<Circulation>,
     pressure_kind: Option<PressureKind>,
+    estimates: Option<EstimateSelection>,
 }
 
-/// The cohort's participants with their fitted visits of one model and pressure kind.
-async fn cohort(
+/// A cohort's fits of one model and pressure kind: what they are worth, and the
+/// participants with the estimates selected.
+struct Cohort {
+    model: Circulation,
+    pressure_kind: PressureKind,
+    estimates: EstimateSelection,
+    quality: CohortQuality,
+    participants: Vec<ParticipantVisits>,
+}
+
+/// The cohort's participants with their fitted visits of one model and pressure kind,
+/// after the selection of estimates (the quality is counted before it).
+async fn cohort(state: &AppState, tag: &str, q: &CohortQuery) -> Result<Cohort, ApiError> {
+    let (model, pressure_kind, all) = load(state, tag, q).await?;
+    let estimates = q.estimates.unwrap_or_default();
+    let quality = quality(&all);
+    let participants = select(all, estimates);
+    if participants.is_empty() {
+        return Err(ApiError::Validation(vec![FieldError::new(
+            "estimates",
+            format!(
+                "none of the cohort's {} fit(s) converged; estimates=all shows them anyway",
+                quality.fits
+            ),
+        )]));
+    }
+    Ok(Cohort {
+        model,
+        pressure_kind,
+        estimates,
+        quality,
+        participants,
+    })
+}
+
+/// Every fitted visit of the cohort with one model and pressure kind.
+async fn load(
     state: &AppState,
     tag: &str,
     q: &CohortQuery,
@@ -106,24 +142,26 @@ struct CohortView<T> {
     cohort: String,
     model: Circulation,
     pressure_kind: PressureKind,
+    /// The estimates used: `trusted` (converged fits, parameters off their bounds and
+    /// identifiable) or `all`.
+    estimates: EstimateSelection,
+    /// Counted over every fit, before the selection.
+    quality: CohortQuality,
+    /// Participants and visits with estimates used.
     participants: usize,
     visits: usize,
     parameters: T,
 }
 
-fn view<T: Serialize>(
-    tag: String,
-    model: Circulation,
-    pressure_kind: PressureKind,
-    cohort: &[ParticipantVisits],
-    parameters: T,
-) -> Response {
+fn view<T: Serialize>(tag: String, cohort: Cohort, parameters: T) -> Response {
     Json(CohortView {
         cohort: tag,
-        model,
-        pressure_kind,
-        participants: cohort.len(),
-        visits: cohort.iter().map(|p| p.visits.len()).sum(),
+        model: cohort.model,
+        pressure_kind: cohort.pressure_kind,
+        estimates: cohort.estimates,
+        participants: cohort.participants.len(),
+        visits: cohort.participants.iter().map(|p| p.visits.len()).sum(),
+        quality: cohort.quality,
         parameters,
     })
     .into_response()
@@ -135,9 +173,9 @@ async fn show_variability(
     Path(tag): Path<String>,
     QueryParams(q): QueryParams<CohortQuery>,
 ) -> Result<Response, ApiError> {
-    let (model, kind, participants) = cohort(&state, &tag, &q).await?;
-    let result = variability(&participants);
-    Ok(view(tag, model, kind, &participants, result))
+    let cohort = cohort(&state, &tag, &q).await?;
+    let result = variability(&cohort.participants);
+    Ok(view(tag, cohort, result))
 }
 
 /// Pearson correlation of the model's and the conventional estimates' changes between
@@ -147,9 +185,9 @@ async fn show_changes(
     Path(tag): Path<String>,
     QueryParams(q): QueryParams<CohortQuery>,
 ) -> Result<Response, ApiError> {
-    let (model, kind, participants) = cohort(&state, &tag, &q).await?;
-    let result = change_correlations(&participants);
-    Ok(view(tag, model, kind, &participants, result))
+    let cohort = cohort(&state, &tag, &q).await?;
+    let result = change_correlations(&cohort.participants);
+    Ok(view(tag, cohort, result))
 }
 
 /// `GET /v1/cohorts/{tag}/regression`: which fits, which parameter, on what, how.
@@ -158,6 +196,7 @@ async fn show_changes(
 struct RegressionQuery {
     model: Option<Circulation>,
     pressure_kind: Option<PressureKind>,
+    estimates: Option<EstimateSelection>,
     parameter: crate::model::ParamName,
     /// Comma-separated [`Covariate`]s (default `baseline`; for `mixed`, none).
     covariates: Option<String>,
@@ -190,14 +229,16 @@ async fn show_regression(
             .collect::<Result<_, String>>()
             .map_err(|e| ApiError::Validation(vec![FieldError::new("covariates", e)]))?,
     };
-    let select = CohortQuery {
+    let which = CohortQuery {
         model: q.model,
         pressure_kind: q.pressure_kind,
+        estimates: q.estimates,
     };
-    let (model, kind, participants) = cohort(&state, &tag, &select).await?;
+    let cohort = cohort(&state, &tag, &which).await?;
+    let participants = &cohort.participants;
     let result = match method {
-        Method::Ols => change_regression(&participants, q.parameter, &covariates),
-        Method::Mixed => mixed_model(&participants, q.parameter, &covariates),
+        Method::Ols => change_regression(participants, q.parameter, &covariates),
+        Method::Mixed => mixed_model(participants, q.parameter, &covariates),
     }
     .map_err(|e| {
         // A constant or collinear covariate is the covariates' fault; too few
@@ -211,7 +252,7 @@ async fn show_regression(
             format!("cannot fit the regression: {e}"),
         )])
     })?;
-    Ok(view(tag, model, kind, &participants, result))
+    Ok(view(tag, cohort, result))
 }
 
 /// `GET /v1/cohorts/{tag}/paired`: which parameter, and what against what.
@@ -225,6 +266,7 @@ struct PairedQuery {
     compare: Comparison,
     model: Option<Circulation>,
     pressure_kind: Option<PressureKind>,
+    estimates: Option<EstimateSelection>,
 }
 
 #[derive(Clone, Copy, Debug, Deserialize, PartialEq)]
@@ -240,7 +282,12 @@ struct PairedView {
     parameter: crate::model::ParamName,
     /// What b and a are.
     b_minus_a: &'static str,
+    /// `trusted`: pairs where both estimates are from converged fits, off their bounds
+    /// and identifiable; `all`: every pair.
+    estimates: EstimateSelection,
     pairs: usize,
+    /// Pairs left out because an estimate was not trusted.
+    pairs_left_out: usize,
     test: crate::analysis::stats::PairedT,
 }
 
@@ -251,11 +298,29 @@ async fn show_paired(
     Path(tag): Path<String>,
     QueryParams(q): QueryParams<PairedQuery>,
 ) -> Result<Response, ApiError> {
-    let estimate = |row: &store::fits::CohortFitRow| -> Result<Option<f64>, ApiError> {
+    let estimates = q.estimates.unwrap_or_default();
+    let parameter = q.parameter;
+    // The estimate and whether it is trusted.
+    let estimate = |row: &store::fits::CohortFitRow| -> Result<Option<(f64, bool)>, ApiError> {
         let fit: TrackedFit = serde_json::from_str(&row.tracking).map_err(anyhow::Error::from)?;
-        Ok(fit.params.get(&q.parameter).copied())
+        let trusted = fit.converged
+            && fit
+                .uncertainty
+                .get(&parameter)
+                .is_some_and(|u| u.at_bound.is_none() && u.identifiable);
+        Ok(fit.params.get(&parameter).map(|&v| (v, trusted)))
     };
     let mut pairs: Vec<(f64, f64)> = Vec::new();
+    let mut left_out = 0;
+    let mut pair = |a: Option<(f64, bool)>, b: Option<(f64, bool)>| {
+        if let (Some((x, x_ok)), Some((y, y_ok))) = (a, b) {
+            if estimates == EstimateSelection::All || (x_ok && y_ok) {
+                pairs.push((x, y));
+            } else {
+                left_out += 1;
+            }
+        }
+    };
     let b_minus_a = match q.compare {
         Comparison::Models => {
             let open = store::fits::of_cohort(&state.pool, &tag, Circulation::Open).await?;
@@ -267,9 +332,7 @@ async fn show_paired(
                 let Some(b) = closed.iter().find(|b| b.measurement_id == a.measurement_id) else {
                     continue;
                 };
-                if let (Some(x), Some(y)) = (estimate(a)?, estimate(b)?) {
-                    pairs.push((x, y));
-                }
+                pair(estimate(a)?, estimate(b)?);
             }
             "closed loop − open loop, same visits"
         }
@@ -289,9 +352,7 @@ async fn show_paired(
                 }) else {
                     continue;
                 };
-                if let (Some(x), Some(y)) = (estimate(a)?, estimate(b)?) {
-                    pairs.push((x, y));
-                }
+                pair(estimate(a)?, estimate(b)?);
             }
             "finger − carotid waveform, same participant and day"
         }
@@ -307,7 +368,9 @@ async fn show_paired(
         cohort: tag,
         parameter: q.parameter,
         b_minus_a,
+        estimates,
         pairs: pairs.len(),
+        pairs_left_out: left_out,
         test,
     })
     .into_response())
