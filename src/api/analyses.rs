@@ -37,8 +37,8 @@ pub fn router() -> Router<AppState> {
 }
 
 /// Most base samples of a sensitivity job. With at most 9 parameters varied that is at
-/// most 55 000 simulations, whose outputs (~2.5 kB each) are held until the indices
-/// are computed: a job's memory stays under ~150 MB.
+/// most 55 000 simulations, whose outputs (~2.5 kB each, held twice while the indices
+/// are computed) bound a job's memory near 280 MB (measured peak RSS of the CLI run).
 pub const MAX_SAMPLES: i64 = 5000;
 /// Most bootstrap draws of a sensitivity job.
 pub const MAX_BOOTSTRAP: i64 = 1000;
