@@ -54,7 +54,9 @@ fn time_runs(name: String, runs: usize, mut f: impl FnMut(usize)) -> Timing {
     }
 }
 
-fn truth() -> Params {
+/// The benchmark's parameter set: paper 1's true values with paper 2's fixed R_mv and
+/// E_min (shared with the criterion benches under `benches/`).
+pub fn truth() -> Params {
     Params {
         r_mv: 0.02,
         e_min: 0.055,
@@ -62,7 +64,8 @@ fn truth() -> Params {
     }
 }
 
-fn measurement(circulation: Circulation, samples: usize) -> Measurement {
+/// A synthetic visit of `circulation` from [`truth`] with 2 % noise, 175 cm, 75 kg.
+pub fn measurement(circulation: Circulation, samples: usize) -> Measurement {
     synthetic_measurement(
         circulation,
         &truth(),
@@ -128,6 +131,76 @@ pub fn pig_visit() -> Option<Measurement> {
     Some(prepared.measurement(150.0, 70.0))
 }
 
+/// `n` starts drawn uniformly in `spec`'s box, seeded.
+pub fn uniform_starts(spec: &crate::fit::FitSpec, n: usize, seed: u64) -> Vec<Vec<f64>> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    (0..n)
+        .map(|_| {
+            spec.free
+                .iter()
+                .map(|b| rng.random_range(b.lower..b.upper))
+                .collect()
+        })
+        .collect()
+}
+
+/// The peak resident memory while `work` runs, bytes: Linux's high-water mark of this
+/// process (`VmHWM`), reset first through `/proc/self/clear_refs`. `None` where the
+/// kernel offers neither.
+pub fn peak_rss_during(work: impl FnOnce()) -> Option<u64> {
+    std::fs::write("/proc/self/clear_refs", "5").ok()?;
+    work();
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib * 1024)
+}
+
+/// Peak resident memory of a workload.
+#[derive(Clone, Debug, Serialize)]
+pub struct Memory {
+    /// What ran.
+    pub name: String,
+    /// Peak resident set size of the whole process while it ran, bytes.
+    pub peak_rss_bytes: Option<u64>,
+}
+
+/// Peak memory of a 50-start closed-loop visit as the worker fits it, and of 10 000
+/// closed-loop simulations on the pool keeping their sampled waveforms (as a Sobol study
+/// does).
+pub fn memory() -> Vec<Memory> {
+    let visit = example_visit();
+    let fit = peak_rss_during(|| {
+        fit_visit(&visit, Circulation::Closed, &EstimationOptions::default()).expect("fits");
+    });
+    let simulations = peak_rss_during(|| {
+        use rayon::prelude::*;
+        let kept: Vec<Vec<f64>> = (0..10_000)
+            .into_par_iter()
+            .map(|i| {
+                let p = truth().with(
+                    crate::model::ParamName::RSys,
+                    truth().r_sys * (0.9 + 0.2 * i as f64 / 10_000.0),
+                );
+                simulate(Circulation::Closed, &p, &SimulationOptions::default())
+                    .expect("simulates")
+                    .p_ao
+            })
+            .collect();
+        std::hint::black_box(kept);
+    });
+    vec![
+        Memory {
+            name: "example visit, closed loop: heuristic + uncertainty + alignment".into(),
+            peak_rss_bytes: fit,
+        },
+        Memory {
+            name: "10 000 closed-loop simulations on the pool, waveforms kept".into(),
+            peak_rss_bytes: simulations,
+        },
+    ]
+}
+
 /// Run the benchmark; `quick` cuts repetitions for a smoke run.
 pub fn run(quick: bool) -> Vec<Timing> {
     let reps = |full: usize| if quick { (full / 10).max(1) } else { full };
@@ -172,15 +245,7 @@ pub fn run(quick: bool) -> Vec<Timing> {
             let m = measurement(circulation, samples);
             let mut spec = m.paper2_spec(circulation).expect("valid measurement");
             spec.free.truncate(free_count);
-            let mut rng = ChaCha8Rng::seed_from_u64(5);
-            let starts: Vec<Vec<f64>> = (0..reps(30))
-                .map(|_| {
-                    spec.free
-                        .iter()
-                        .map(|b| rng.random_range(b.lower..b.upper))
-                        .collect()
-                })
-                .collect();
+            let starts = uniform_starts(&spec, reps(30), 5);
             let trf = default_fit_options();
             for (jacobian, label) in [
                 (JacobianMethod::Exact, "exact Jacobian"),
@@ -276,7 +341,7 @@ pub fn run(quick: bool) -> Vec<Timing> {
 }
 
 /// Human-readable report.
-pub fn format_report(timings: &[Timing]) -> String {
+pub fn format_report(timings: &[Timing], memory: &[Memory]) -> String {
     let mut s = String::from("median wall time   runs  what\n");
     for t in timings {
         let (value, unit) = if t.median_s < 1e-3 {
@@ -287,6 +352,14 @@ pub fn format_report(timings: &[Timing]) -> String {
             (t.median_s, "s ")
         };
         s.push_str(&format!("{value:>12.1} {unit} {:>6}  {}\n", t.runs, t.name));
+    }
+    s.push_str("\n    peak RSS  what\n");
+    for m in memory {
+        let rss = match m.peak_rss_bytes {
+            Some(b) => format!("{:>9.1} MB", b as f64 / 1e6),
+            None => format!("{:>12}", "n/a"),
+        };
+        s.push_str(&format!("{rss}  {}\n", m.name));
     }
     s
 }

@@ -883,11 +883,13 @@ fn run(cli: Cli) -> Result<String, String> {
             })
         }
         Command::Bench { quick, json } => {
+            // Memory first, while the process holds little else.
+            let memory = hemotwin::bench::memory();
             let timings = hemotwin::bench::run(quick);
             if json {
-                to_json(&timings)
+                to_json(&serde_json::json!({"timings": timings, "memory": memory}))
             } else {
-                Ok(hemotwin::bench::format_report(&timings))
+                Ok(hemotwin::bench::format_report(&timings, &memory))
             }
         }
     }
