@@ -38,7 +38,7 @@ impl std::str::FromStr for ParamChange {
 }
 
 impl<'de> Deserialize<'de> for ParamChange {
-    /// A JSON number sets the value; a string is read as [`ParamChange::from_str`].
+    /// A JSON number sets the value; a string is read by `ParamChange`'s `FromStr`.
     fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
         #[derive(Deserialize)]
         #[serde(untagged)]

@@ -1,6 +1,6 @@
 //! Fitting the model to measurements: residual vectors ([`cost`]), the bounded
 //! trust-region-reflective solver ([`trf`]), the thesis' set-ups ([`setup`]), one fitting
-//! problem ([`problem`]), multi-start estimation ([`estimate`]), how sure an estimate is
+//! problem ([`problem`]), multi-start estimation ([`estimate`](mod@estimate)), how sure an estimate is
 //! ([`uncertainty`], [`profile`]), one visit end to end ([`visit`]) and synthetic data
 //! ([`synth`]).
 

@@ -178,7 +178,7 @@ pub fn fit_visit(
 }
 
 /// [`fit_visit`] with a progress callback (see
-/// [`estimate_with_progress`](super::estimate::estimate_with_progress)).
+/// [`super::estimate::estimate_with_progress`]).
 pub fn fit_visit_with_progress(
     measurement: &Measurement,
     circulation: Circulation,

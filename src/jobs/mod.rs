@@ -4,7 +4,7 @@
 //!   an upload with its fit jobs in one transaction (the queue bound counted inside it),
 //!   [`queue::enqueue_profile`] queues the profiles of a stored fit, [`queue::cancel`]
 //!   cancels; the worker's claim, lease renewal, progress and ending are there too.
-//! - [`worker`]: claim a queued job → run it on the rayon pool → store what it produced
+//! - `worker`: claim a queued job → run it on the rayon pool → store what it produced
 //!   with the job's success in one transaction.
 
 pub mod queue;

@@ -1,0 +1,205 @@
+//! The Dormand–Prince 5(4) pair (Dormand & Prince 1980; Hairer, Nørsett & Wanner,
+//! Table 5.2): one trial step with its embedded error estimate, the weighted RMS error
+//! norm and step-size factor, and the 4th-order continuous extension of an accepted
+//! step (Hairer's `contd5`).
+
+use super::rhs::{Act, Stage};
+use super::{Quadratures, State, System, Tolerances, Valves};
+
+// Dormand–Prince 5(4) tableau (Dormand & Prince 1980; Hairer, Nørsett & Wanner, Table 5.2).
+pub(super) const C: [f64; 7] = [0.0, 0.2, 0.3, 0.8, 8.0 / 9.0, 1.0, 1.0];
+pub(super) const A: [[f64; 6]; 7] = [
+    [0.0; 6],
+    [0.2, 0.0, 0.0, 0.0, 0.0, 0.0],
+    [3.0 / 40.0, 9.0 / 40.0, 0.0, 0.0, 0.0, 0.0],
+    [44.0 / 45.0, -56.0 / 15.0, 32.0 / 9.0, 0.0, 0.0, 0.0],
+    [
+        19372.0 / 6561.0,
+        -25360.0 / 2187.0,
+        64448.0 / 6561.0,
+        -212.0 / 729.0,
+        0.0,
+        0.0,
+    ],
+    [
+        9017.0 / 3168.0,
+        -355.0 / 33.0,
+        46732.0 / 5247.0,
+        49.0 / 176.0,
+        -5103.0 / 18656.0,
+        0.0,
+    ],
+    [
+        35.0 / 384.0,
+        0.0,
+        500.0 / 1113.0,
+        125.0 / 192.0,
+        -2187.0 / 6784.0,
+        11.0 / 84.0,
+    ],
+];
+/// 5th-order weights (equal to the last row of A: first same as last).
+pub(super) const B: [f64; 7] = [
+    35.0 / 384.0,
+    0.0,
+    500.0 / 1113.0,
+    125.0 / 192.0,
+    -2187.0 / 6784.0,
+    11.0 / 84.0,
+    0.0,
+];
+/// Difference between the 5th- and the embedded 4th-order weights.
+pub(super) const E: [f64; 7] = [
+    71.0 / 57600.0,
+    0.0,
+    -71.0 / 16695.0,
+    71.0 / 1920.0,
+    -17253.0 / 339200.0,
+    22.0 / 525.0,
+    -1.0 / 40.0,
+];
+/// Continuous-extension weights of Dormand–Prince (Hairer's `dopri5`, d1…d7).
+pub(super) const D: [f64; 7] = [
+    -12715105075.0 / 11282082432.0,
+    0.0,
+    87487479700.0 / 32700410799.0,
+    -10690763975.0 / 1880347072.0,
+    701980252875.0 / 199316789632.0,
+    -1453857185.0 / 822651844.0,
+    69997945.0 / 29380423.0,
+];
+
+/// One accepted step's continuous extension (Hairer's `contd5` form of Dormand–Prince).
+#[derive(Clone, Copy, Debug)]
+pub struct Segment {
+    /// Step start, s into the cycle.
+    pub t0: f64,
+    /// Step length, s.
+    pub h: f64,
+    /// Valve state held during the step.
+    pub valves: Valves,
+    coeffs: [State; 5],
+}
+
+impl Segment {
+    /// State at time `t` (t0 ≤ t ≤ t0 + h), 4th-order accurate.
+    pub fn state_at(&self, t: f64) -> State {
+        evaluate_dense(&self.coeffs, self.t0, self.h, t)
+    }
+}
+
+pub(super) fn evaluate_dense(c: &[State; 5], t0: f64, h: f64, t: f64) -> State {
+    let th = ((t - t0) / h).clamp(0.0, 1.0);
+    let th1 = 1.0 - th;
+    std::array::from_fn(|i| {
+        c[0][i] + th * (c[1][i] + th1 * (c[2][i] + th * (c[3][i] + th1 * c[4][i])))
+    })
+}
+
+/// Hairer's `contd5` coefficients of one step from x0 to x1 with stage derivatives k.
+pub(super) fn dense_coeffs(x0: &State, x1: &State, k: &[State; 7], h: f64) -> [State; 5] {
+    let mut coeffs = [[0.0; 3]; 5];
+    for i in 0..3 {
+        let ydiff = x1[i] - x0[i];
+        let bspl = h * k[0][i] - ydiff;
+        coeffs[0][i] = x0[i];
+        coeffs[1][i] = ydiff;
+        coeffs[2][i] = bspl;
+        coeffs[3][i] = ydiff - h * k[6][i] - bspl;
+        coeffs[4][i] = h * (0..7).map(|j| D[j] * k[j][i]).sum::<f64>();
+    }
+    coeffs
+}
+
+impl System {
+    /// One Dormand–Prince step; with `rates`, the stages also keep de/dt for the
+    /// directions' linearisation.
+    pub(super) fn try_step(
+        &self,
+        t: f64,
+        x: &State,
+        k1: &Stage,
+        h: f64,
+        valves: Valves,
+        rates: bool,
+    ) -> Step {
+        let mut k: [State; 7] = [[0.0; 3]; 7];
+        let mut dq: [Quadratures; 7] = [[0.0; 4]; 7];
+        let mut acts = [Act::default(); 7];
+        k[0] = k1.dx;
+        dq[0] = k1.dq;
+        acts[0] = if rates { self.act::<true>(t) } else { k1.act };
+        let mut last = None;
+        for s in 1..7 {
+            let xs: State =
+                std::array::from_fn(|i| x[i] + h * (0..s).map(|j| A[s][j] * k[j][i]).sum::<f64>());
+            // Stages 6 and 7 both sit at t + h: one elastance evaluation serves both.
+            let st = if s == 6 {
+                self.stage_with(acts[5], &xs, valves)
+            } else {
+                let act = if rates {
+                    self.act::<true>(t + C[s] * h)
+                } else {
+                    self.act::<false>(t + C[s] * h)
+                };
+                self.stage_with(act, &xs, valves)
+            };
+            k[s] = st.dx;
+            dq[s] = st.dq;
+            acts[s] = st.act;
+            if s == 6 {
+                last = Some((xs, st));
+            }
+        }
+        let (x1, k7) = last.expect("seven stages");
+        let err = std::array::from_fn(|i| h * (0..7).map(|j| E[j] * k[j][i]).sum::<f64>());
+        let dq_sum = std::array::from_fn(|i| h * (0..7).map(|j| B[j] * dq[j][i]).sum::<f64>());
+        Step {
+            h,
+            x1,
+            err,
+            k,
+            acts,
+            dq: dq_sum,
+            k7,
+        }
+    }
+}
+
+/// One trial step.
+pub(super) struct Step {
+    pub(super) h: f64,
+    pub(super) x1: State,
+    pub(super) err: State,
+    pub(super) k: [State; 7],
+    pub(super) acts: [Act; 7],
+    pub(super) dq: Quadratures,
+    pub(super) k7: Stage,
+}
+
+impl Step {
+    pub(super) fn segment(&self, t0: f64, x0: &State, valves: Valves) -> Segment {
+        Segment {
+            t0,
+            h: self.h,
+            valves,
+            coeffs: dense_coeffs(x0, &self.x1, &self.k, self.h),
+        }
+    }
+}
+
+/// The step-size factor 0.9·err^(−1/5) of a 5th-order step with error norm `err`, kept
+/// within [lo, hi].
+pub(super) fn step_factor(err: f64, lo: f64, hi: f64) -> f64 {
+    (0.9 * err.powf(-0.2)).clamp(lo, hi)
+}
+
+pub(super) fn error_norm(err: &State, x0: &State, x1: &State, tol: Tolerances) -> f64 {
+    let sum: f64 = (0..3)
+        .map(|i| {
+            let scale = tol.atol + tol.rtol * x0[i].abs().max(x1[i].abs());
+            (err[i] / scale).powi(2)
+        })
+        .sum();
+    (sum / 3.0).sqrt()
+}

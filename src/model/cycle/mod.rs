@@ -1,0 +1,399 @@
+//! One heart cycle of the ventricle–arterial(–venous) system.
+//!
+//! The right-hand side is MODEL.md's "Closed loop" / "Open loop", written on the stressed
+//! volumes x = [V_sa, V_sv, V_lv] (mL):
+//!
+//! ```text
+//! dV_sa/dt = Q_lvao − Q_sys     dV_sv/dt = Q_sys − Q_svlv     dV_lv/dt = Q_svlv − Q_lvao
+//! P_sa = V_sa/C_ao   P_sv = V_sv/C_sv (open loop: 6 mmHg)   P_lv = E(t)·V_lv + P_th
+//! Q_lvao = (P_lv − P_sa)/Z_ao while the aortic valve is open, else 0
+//! Q_svlv = (P_sv − P_lv)/R_mv while the mitral valve is open, else 0
+//! Q_sys  = (P_sa − P_sv)/R_sys
+//! ```
+//!
+//! Between valve events the system is linear in x, dx/dt = A(t)·x + b(t), so the cycle is
+//! integrated piecewise: an adaptive Dormand–Prince 5(4) method with the valve state held
+//! fixed inside each step, and each valve event (a sign change of P_lv − P_sa or
+//! P_sv − P_lv) located on the method's continuous extension and made a step boundary.
+//! The right-hand side is continuous across a valve event (the flow through a valve
+//! starts and ends at zero), so derivatives of the solution need no jump terms at the
+//! events: along a [`Direction`] (δx(0), δθ) the derivative δx(t) obeys the variational
+//! equation δx' = ∂f/∂x·δx + ∂f/∂θ·δθ, integrated with the same Runge–Kutta stages as
+//! the state (forward-mode differentiation of the discrete solution). Directions of the
+//! start state drive the Newton iteration on the cycle map in [`super::simulate`];
+//! parameter directions give exact Jacobians for the fits.
+//!
+//! One file per method: [`rhs`] the right-hand side and the hemodynamics, [`dopri`] the
+//! Dormand–Prince 5(4) tableau, its step and continuous extension, [`events`] the
+//! location of valve events, [`variational`] the directions (state and parameter
+//! derivatives); this file the types and the cycle driver that combines them.
+
+mod dopri;
+mod events;
+mod rhs;
+mod variational;
+
+pub use dopri::Segment;
+
+use super::SolveError;
+use super::elastance::Activation;
+use super::params::Circulation;
+use dopri::{error_norm, evaluate_dense, step_factor};
+
+/// Stressed volumes [V_sa, V_sv, V_lv], mL. The open loop keeps V_sv at 0 (unused).
+pub type State = [f64; 3];
+
+/// A direction of differentiation and the derivative of the solution along it.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Direction {
+    /// δx at the current time (δx(0) when the cycle starts), mL.
+    pub dx: State,
+    /// δθ, indexed like [`crate::model::ParamName::ALL`]; the period entry must be 0.
+    pub dtheta: [f64; 10],
+    /// Derivatives of the cycle integrals so far.
+    pub dq: Quadratures,
+}
+
+/// Derivatives of the pressures and flows along a direction.
+#[derive(Clone, Copy, Debug)]
+pub struct HemoTangent {
+    /// δP_sa, mmHg.
+    pub p_sa: f64,
+    /// δP_sv, mmHg.
+    pub p_sv: f64,
+    /// δP_lv, mmHg.
+    pub p_lv: f64,
+    /// δQ_lvao, mL/s.
+    pub q_ao: f64,
+    /// δQ_svlv, mL/s.
+    pub q_mv: f64,
+    /// δQ_sys, mL/s.
+    pub q_sys: f64,
+}
+
+/// A point of the solution with everything its derivatives need.
+#[derive(Clone, Copy, Debug)]
+pub struct Linearisation {
+    t: f64,
+    e: f64,
+    de_dt: f64,
+    elastance: f64,
+    x: State,
+    valves: Valves,
+    /// Pressures and flows at the point.
+    pub hemo: Hemodynamics,
+}
+
+/// Running integrals over the cycle: [∫Q_lvao dt (mL), ∫P_ao dt (mmHg·s),
+/// ∫P_sv dt (mmHg·s), ∫P_lv dV_lv (mmHg·mL)].
+pub type Quadratures = [f64; 4];
+
+/// Which valves are open.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Valves {
+    /// Aortic valve (LV → arteries).
+    pub aortic: bool,
+    /// Mitral valve (veins → LV).
+    pub mitral: bool,
+}
+
+/// A valve event: the time (s into the cycle), which valve, whether it opened, and the
+/// state at that instant.
+#[derive(Clone, Copy, Debug)]
+pub struct ValveEvent {
+    /// Time since the cycle start, s.
+    pub t: f64,
+    /// `true` for the aortic valve, `false` for the mitral valve.
+    pub aortic: bool,
+    /// `true` when the valve opened, `false` when it closed.
+    pub opened: bool,
+    /// State at the event.
+    pub x: State,
+}
+
+/// Error control of the integrator: a step is accepted when the weighted RMS of the
+/// local error estimate, with weights `atol + rtol·|x|`, is at most 1.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Tolerances {
+    /// Relative tolerance.
+    pub rtol: f64,
+    /// Absolute tolerance, mL.
+    pub atol: f64,
+}
+
+impl Default for Tolerances {
+    /// rtol = 1e-7, atol = 1e-7 mL: waveforms agree with a fine-step reference to
+    /// ~1e-6 of PP (tests/model_accuracy.rs); the adaptive step sequence leaves about
+    /// 1e-9 relative noise in a fit's cost.
+    fn default() -> Self {
+        Tolerances {
+            rtol: 1e-7,
+            atol: 1e-7,
+        }
+    }
+}
+
+/// What one cycle produced beyond its end state: the continuous solution and the events.
+#[derive(Clone, Debug, Default)]
+pub struct CycleRecord {
+    /// Accepted steps in time order, covering [0, T].
+    pub segments: Vec<Segment>,
+    /// Valve events in time order.
+    pub events: Vec<ValveEvent>,
+    /// Whether to keep the continuous extension of every direction.
+    pub keep_directions: bool,
+    /// Number of directions kept per segment.
+    pub directions: usize,
+    /// Continuous extensions of the directions, `segments.len() × directions`, row-major.
+    direction_coeffs: Vec<[State; 5]>,
+    /// Per direction, the derivative of the first aortic-valve opening time, s.
+    pub opening_dt: Vec<f64>,
+}
+
+impl CycleRecord {
+    fn clear(&mut self) {
+        self.segments.clear();
+        self.events.clear();
+        self.direction_coeffs.clear();
+        self.opening_dt.clear();
+    }
+
+    /// δx of direction `d` at time `t` in segment `index`.
+    pub fn direction_at(&self, index: usize, d: usize, t: f64) -> State {
+        let seg = &self.segments[index];
+        evaluate_dense(
+            &self.direction_coeffs[index * self.directions + d],
+            seg.t0,
+            seg.h,
+            t,
+        )
+    }
+
+    /// Index of the segment that covers `t`.
+    pub fn segment_index(&self, t: f64) -> usize {
+        self.segments
+            .partition_point(|s| s.t0 <= t)
+            .saturating_sub(1)
+    }
+
+    /// The segment that covers `t`.
+    pub fn segment_at(&self, t: f64) -> &Segment {
+        &self.segments[self.segment_index(t)]
+    }
+}
+
+/// End of one cycle.
+#[derive(Clone, Copy, Debug)]
+pub struct CycleEnd {
+    /// State at t = T.
+    pub x: State,
+    /// Integrals over the cycle.
+    pub quadratures: Quadratures,
+    /// Accepted steps.
+    pub steps: usize,
+}
+
+/// Pressures and flows at one instant.
+#[derive(Clone, Copy, Debug)]
+pub struct Hemodynamics {
+    /// Arterial pressure P_sa, mmHg.
+    pub p_sa: f64,
+    /// Venous pressure P_sv, mmHg.
+    pub p_sv: f64,
+    /// LV pressure P_lv, mmHg.
+    pub p_lv: f64,
+    /// Aortic valve flow Q_lvao, mL/s.
+    pub q_ao: f64,
+    /// Mitral valve flow Q_svlv, mL/s.
+    pub q_mv: f64,
+    /// Peripheral flow Q_sys, mL/s.
+    pub q_sys: f64,
+}
+
+impl Hemodynamics {
+    /// Measured "aortic" pressure P_ao = max(P_sa, P_lv), mmHg.
+    pub fn p_ao(&self) -> f64 {
+        self.p_sa.max(self.p_lv)
+    }
+}
+
+/// The model's right-hand side for one validated parameter set.
+#[derive(Clone, Debug)]
+pub struct System {
+    circulation: Circulation,
+    activation: Activation,
+    period: f64,
+    inv_c_ao: f64,
+    inv_c_sv: f64,
+    inv_r_sys: f64,
+    inv_r_mv: f64,
+    inv_z_ao: f64,
+    e_min: f64,
+    t_peak: f64,
+}
+
+/// Largest number of accepted plus rejected steps in one cycle before giving up.
+const MAX_STEPS_PER_CYCLE: usize = 200_000;
+/// Largest number of valve events in one cycle (a physiological cycle has four).
+const MAX_EVENTS_PER_CYCLE: usize = 64;
+
+impl System {
+    /// Integrate one cycle t ∈ [0, T] from `x0`, carrying each of `directions` from its
+    /// δx(0) to δx(T). The continuous solution and the valve events go into `record`
+    /// (with the directions' continuous extensions when `record.keep_directions`).
+    ///
+    /// Each pass tries a step of the current size ([`System::try_step`]); a step whose
+    /// error norm exceeds 1 is retried shorter; an accepted step that a valve event
+    /// falls inside is cut at the event ([`System::locate_event`]) and retried to it;
+    /// then the step is taken ([`Self::take_step`]), the valves switch
+    /// ([`Self::switch_valves`]), and the next size follows from the error norm.
+    pub fn integrate_cycle(
+        &self,
+        x0: State,
+        tol: Tolerances,
+        directions: &mut [Direction],
+        record: &mut CycleRecord,
+    ) -> Result<CycleEnd, SolveError> {
+        record.clear();
+        record.directions = directions.len();
+        let period = self.period;
+        let (h_max, h_min) = (period / 10.0, period * 1e-14);
+        let mut at = Position {
+            t: 0.0,
+            x: x0,
+            q: [0.0; 4],
+            valves: self.valves_for(0.0, &x0),
+        };
+        let mut k1 = self.stage(0.0, &x0, at.valves);
+        let mut h = period * 1e-3;
+        let end = |at: &Position, record: &CycleRecord| CycleEnd {
+            x: at.x,
+            quadratures: at.q,
+            steps: record.segments.len(),
+        };
+        for _ in 0..MAX_STEPS_PER_CYCLE {
+            if at.t >= period {
+                return Ok(end(&at, record));
+            }
+            let last = at.t + h >= period * (1.0 - 1e-12);
+            if last {
+                h = period - at.t;
+            }
+            let keep = record.keep_directions;
+            let mut step = self.try_step(at.t, &at.x, &k1, h, at.valves, keep);
+            let err = error_norm(&step.err, &at.x, &step.x1, tol);
+            if !err.is_finite() {
+                return Err(SolveError::NonFinite { t: at.t });
+            }
+            if err > 1.0 {
+                h *= step_factor(err, 0.2, 1.0);
+                if h < h_min {
+                    return Err(SolveError::StepSizeTooSmall { t: at.t });
+                }
+                continue;
+            }
+            // A valve whose pressure difference changed sign during the step closes the
+            // step at the crossing.
+            let mut toggle = self.crossed(&step, at.valves);
+            let event = toggle.aortic || toggle.mitral;
+            if event {
+                let (theta, which) = self.locate_event(&step, at.t, &at.x, at.valves, toggle);
+                toggle = which;
+                if theta * step.h > h_min {
+                    step = self.try_step(at.t, &at.x, &k1, theta * step.h, at.valves, keep);
+                } else {
+                    step.h = 0.0;
+                }
+            }
+            if step.h > 0.0 {
+                self.take_step(&mut at, &step, directions, record);
+            }
+            k1 = if event {
+                self.switch_valves(&mut at, toggle, directions, record)?;
+                self.stage(at.t, &at.x, at.valves)
+            } else {
+                step.k7
+            };
+            if last && !event {
+                return Ok(end(&at, record));
+            }
+            let factor = if err == 0.0 {
+                5.0
+            } else {
+                step_factor(err, 0.2, 5.0)
+            };
+            h = (step.h.max(h) * factor).min(h_max);
+        }
+        Err(SolveError::TooManySteps { t: at.t })
+    }
+
+    /// Advance `at` over an accepted step: carry the directions, record the step's
+    /// continuous extension, add its quadratures.
+    fn take_step(
+        &self,
+        at: &mut Position,
+        step: &dopri::Step,
+        directions: &mut [Direction],
+        record: &mut CycleRecord,
+    ) {
+        if !directions.is_empty() {
+            self.propagate_directions(directions, at.t, &at.x, step, at.valves, record);
+        }
+        record.segments.push(step.segment(at.t, &at.x, at.valves));
+        for (qi, dq) in at.q.iter_mut().zip(step.dq) {
+            *qi += dq;
+        }
+        at.t += step.h;
+        at.x = step.x1;
+    }
+
+    /// Open or close the valves `toggle` names at `at`, recording each event (and, at
+    /// the first aortic opening, the derivatives of its time along the directions).
+    fn switch_valves(
+        &self,
+        at: &mut Position,
+        toggle: Valves,
+        directions: &[Direction],
+        record: &mut CycleRecord,
+    ) -> Result<(), SolveError> {
+        if record.events.len() >= MAX_EVENTS_PER_CYCLE {
+            return Err(SolveError::ValveChatter { t: at.t });
+        }
+        if toggle.aortic {
+            let first_opening =
+                !at.valves.aortic && !record.events.iter().any(|e| e.aortic && e.opened);
+            if first_opening && !directions.is_empty() {
+                self.record_opening_derivatives(directions, at.t, &at.x, at.valves, record);
+            }
+            at.valves.aortic = !at.valves.aortic;
+            record.events.push(ValveEvent {
+                t: at.t,
+                aortic: true,
+                opened: at.valves.aortic,
+                x: at.x,
+            });
+        }
+        if toggle.mitral {
+            at.valves.mitral = !at.valves.mitral;
+            record.events.push(ValveEvent {
+                t: at.t,
+                aortic: false,
+                opened: at.valves.mitral,
+                x: at.x,
+            });
+        }
+        Ok(())
+    }
+}
+
+/// Where the integration of a cycle stands.
+struct Position {
+    /// Time since the cycle start, s.
+    t: f64,
+    /// State.
+    x: State,
+    /// Quadratures so far.
+    q: Quadratures,
+    /// Valves open now.
+    valves: Valves,
+}
