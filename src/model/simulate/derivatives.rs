@@ -1,0 +1,140 @@
+//! Exact sensitivities of the sampled periodic cycle: the derivatives along the start
+//! and parameter directions combined through the periodicity condition.
+
+use super::outputs::{Extremes, SampleNodes};
+use super::{Alignment, Sensitivities, Simulation, SimulationOptions};
+use crate::model::cycle::{CycleRecord, Direction, State, System};
+
+/// Combine the directions of the sensitivity cycle into total derivatives.
+///
+/// The periodic unknowns u* = (V_sa, V_lv) satisfy F(u*, θ) = P·x(T; u*, θ) − u* = 0, so
+/// du*/dθ = −(P·∂x(T)/∂u − I)⁻¹·P·∂x(T)/∂θ; every derivative along a parameter
+/// direction then gets du*/dθ times the derivatives along the two u directions.
+pub(super) fn differentiate(
+    system: &System,
+    record: &CycleRecord,
+    dirs: &[Direction],
+    sim: &Simulation,
+    extremes: &Extremes,
+    nodes: &SampleNodes,
+    opts: &SimulationOptions,
+) -> Sensitivities {
+    let period = system.period();
+    let coefficients = periodic_coefficients(dirs);
+    let opening: Vec<f64> = (0..dirs.len())
+        .map(|d| match opts.alignment {
+            Alignment::ValveOpening => record.opening_dt.get(d).copied().unwrap_or(0.0),
+            Alignment::CycleStart => 0.0,
+        })
+        .collect();
+    let points = Points {
+        system,
+        record,
+        dirs,
+        opening: &opening,
+    };
+    let nd = dirs.len();
+    let n = sim.t.len();
+    let mut raw = vec![[0.0; 5]; (n + 3) * nd];
+    for k in 0..n {
+        for (tc, weight) in nodes.of(k) {
+            points.add(tc, true, weight, &mut raw[k * nd..(k + 1) * nd]);
+        }
+    }
+    // The extremes, after the samples: P_sys, Q_max (fixed times, by the envelope
+    // theorem), and P_dia = P_sa at the moving valve opening.
+    let (sys, qmax, dia) = (n * nd, (n + 1) * nd, (n + 2) * nd);
+    points.add(extremes.t_p_sys, false, 1.0, &mut raw[sys..sys + nd]);
+    points.add(extremes.t_q_max, false, 1.0, &mut raw[qmax..qmax + nd]);
+    points.add(extremes.t_opening, true, 1.0, &mut raw[dia..dia + nd]);
+    let total = |d: usize, c: &[f64; 2], value: &dyn Fn(usize) -> f64| {
+        value(d) + c[0] * value(0) + c[1] * value(1)
+    };
+    let mut s = Sensitivities {
+        params: opts.sensitivities.clone(),
+        p_ao: Vec::new(),
+        q_ao: Vec::new(),
+        p_sv: Vec::new(),
+        v_lv: Vec::new(),
+        sv: Vec::new(),
+        p_sys: Vec::new(),
+        p_dia: Vec::new(),
+        q_max: Vec::new(),
+        map: Vec::new(),
+        mvp: Vec::new(),
+        t_offset: Vec::new(),
+    };
+    for (j, c) in coefficients.iter().enumerate() {
+        let d = j + 2;
+        let series = |q: usize| -> Vec<f64> {
+            (0..n)
+                .map(|k| total(d, c, &|e| raw[k * nd + e][q]))
+                .collect()
+        };
+        s.p_ao.push(series(0));
+        s.q_ao.push(series(1));
+        s.p_sv.push(series(2));
+        s.v_lv.push(series(3));
+        s.sv.push(total(d, c, &|e| dirs[e].dq[0]));
+        s.p_sys.push(total(d, c, &|e| raw[sys + e][0]));
+        s.q_max.push(total(d, c, &|e| raw[qmax + e][1]));
+        s.p_dia.push(total(d, c, &|e| raw[dia + e][4]));
+        s.map.push(total(d, c, &|e| dirs[e].dq[1]) / period);
+        s.mvp.push(total(d, c, &|e| dirs[e].dq[2]) / period);
+        s.t_offset.push(total(d, c, &|e| opening[e]));
+    }
+    s
+}
+
+/// du*/dθ of every parameter direction (after the two start directions): the solution
+/// of (P·∂x(T)/∂u − I)·c = −P·∂x(T)/∂θ.
+fn periodic_coefficients(dirs: &[Direction]) -> Vec<[f64; 2]> {
+    let (u0, u1) = (&dirs[0].dx, &dirs[1].dx);
+    let j = [[u0[0] - 1.0, u1[0]], [u0[2], u1[2] - 1.0]];
+    let det = j[0][0] * j[1][1] - j[0][1] * j[1][0];
+    dirs[2..]
+        .iter()
+        .map(|d| {
+            let rhs = [-d.dx[0], -d.dx[2]];
+            [
+                (j[1][1] * rhs[0] - j[0][1] * rhs[1]) / det,
+                (-j[1][0] * rhs[0] + j[0][0] * rhs[1]) / det,
+            ]
+        })
+        .collect()
+}
+
+/// The differentiated cycle, read at single points.
+struct Points<'a> {
+    system: &'a System,
+    record: &'a CycleRecord,
+    dirs: &'a [Direction],
+    /// Per direction, the derivative of the sample origin (the valve opening when the
+    /// samples are aligned to it, else 0), s.
+    opening: &'a [f64],
+}
+
+impl Points<'_> {
+    /// Per direction: the (P_ao, Q_ao, P_sv, V_lv, P_sa) derivatives at cycle time `tc`,
+    /// the point moving with the sample origin when `shifted`, times `weight`, added to
+    /// `out[direction]`.
+    fn add(&self, tc: f64, shifted: bool, weight: f64, out: &mut [[f64; 5]]) {
+        let (system, record) = (self.system, self.record);
+        let i = record.segment_index(tc);
+        let seg = &record.segments[i];
+        let x = seg.state_at(tc);
+        let lin = system.linearise(tc, &x, seg.valves);
+        let rate = system.rate(tc, &x, seg.valves);
+        for (d, dir) in self.dirs.iter().enumerate() {
+            let dt = if shifted { self.opening[d] } else { 0.0 };
+            let dx_dir = record.direction_at(i, d, tc);
+            let dx: State = std::array::from_fn(|c| dx_dir[c] + rate[c] * dt);
+            let ht = system.tangent(&lin, &dx, &dir.dtheta, dt);
+            let p_ao = if seg.valves.aortic { ht.p_lv } else { ht.p_sa };
+            let q_ao = if lin.hemo.q_ao > 0.0 { ht.q_ao } else { 0.0 };
+            for (o, v) in out[d].iter_mut().zip([p_ao, q_ao, ht.p_sv, dx[2], ht.p_sa]) {
+                *o += weight * v;
+            }
+        }
+    }
+}

@@ -1,0 +1,304 @@
+//! Periodic steady state, sampled waveforms and clinical indices.
+//!
+//! The thesis integrated ten cycles from a fixed initial state and reported the tenth
+//! (paper 1, section 2.2). Ten cycles are not a steady state when R_sys·C_ao is several
+//! seconds, so hemotwin solves the periodicity condition x(T) = x(0) directly: Newton's
+//! method on the cycle map Φ: x(0) ↦ x(T), with ∂Φ/∂x from the variational equation
+//! integrated alongside (see [`super::cycle`]). The closed loop conserves
+//! V_sa + V_sv + V_lv = V_tot, so the unknowns are u = (V_sa, V_lv) with
+//! V_sv = V_tot − V_sa − V_lv; the open loop has the same two unknowns. Starting from the
+//! thesis' initial state, Newton takes three to five cycles; a warm start from a nearby
+//! solution (as in finite-difference Jacobians) usually two. When a Newton step fails to
+//! reduce the periodicity residual, the iteration falls back to one plain cycle
+//! (u ← Φ(u)), which always makes progress towards the attracting cycle.
+//! `SteadyState::Cycles(n)` reproduces the thesis exactly: n cycles, report the last.
+//!
+//! The pieces: [`steady`] finds the periodic start state (Newton on the cycle map),
+//! [`outputs`] samples the cycle and computes the clinical indices, [`derivatives`]
+//! combines the differentiated cycle into the exact sensitivities fits use.
+
+mod derivatives;
+mod outputs;
+mod steady;
+
+pub use steady::initial_state;
+
+use derivatives::differentiate;
+use outputs::sample;
+use steady::{periodic, residual};
+
+use super::SolveError;
+use super::cycle::{CycleRecord, State, System, Tolerances};
+use super::params::ParamName;
+use super::params::{Circulation, Params};
+use serde::{Deserialize, Serialize};
+
+/// How the reported cycle is obtained.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SteadyState {
+    /// Solve x(T) = x(0) by Newton's method until the periodicity residual is at most
+    /// `tol`, within `max_cycles` integrated cycles.
+    Periodic {
+        /// Largest accepted relative change of the state over the reported cycle.
+        tol: f64,
+        /// Most cycles integrated before giving up.
+        max_cycles: usize,
+    },
+    /// Integrate this many cycles from the initial state and report the last (thesis).
+    Cycles(usize),
+}
+
+impl Default for SteadyState {
+    fn default() -> Self {
+        SteadyState::Periodic {
+            tol: 1e-9,
+            max_cycles: 60,
+        }
+    }
+}
+
+/// Where the sampled cycle starts.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Alignment {
+    /// At the start of the elastance cycle (t = 0, end diastole of the activation).
+    #[default]
+    CycleStart,
+    /// At aortic-valve opening, as measured waveforms aligned to the systolic upstroke
+    /// (MODEL.md, "Outputs and clinical indices").
+    ValveOpening,
+}
+
+/// Where the waveforms are sampled, as times since the alignment origin.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Sampling {
+    /// N uniform points t_k = k·T/N, k = 0…N−1.
+    Uniform(usize),
+    /// Given times, each in [0, T).
+    Times(Vec<f64>),
+}
+
+impl Default for Sampling {
+    fn default() -> Self {
+        Sampling::Uniform(100)
+    }
+}
+
+/// Everything that controls one simulation besides the parameters.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct SimulationOptions {
+    /// Sample times.
+    pub sampling: Sampling,
+    /// Origin of the sample times.
+    pub alignment: Alignment,
+    /// Steady-state method.
+    pub steady_state: SteadyState,
+    /// Integrator tolerances.
+    pub tolerances: Tolerances,
+    /// A periodic state of a nearby parameter set to start Newton from (only for
+    /// `SteadyState::Periodic`); the closed loop rescales it to this V_tot.
+    pub warm_start: Option<State>,
+    /// Parameters to differentiate the sampled cycle by (exact derivatives of the
+    /// periodic steady state; not for the period, not with `SteadyState::Cycles`).
+    pub sensitivities: Vec<ParamName>,
+    /// The warm start is the periodic state of exactly these parameters (from an
+    /// earlier simulation): with sensitivities, the differentiated cycle then also
+    /// serves as the periodicity check, saving a cycle. Checked, not trusted.
+    pub start_is_periodic: bool,
+    /// Each sample is the mean of the continuous cycle over a window of this fraction of
+    /// the mean sample spacing T/N, centred on the sample time; 0 (the default) samples
+    /// the cycle at the points themselves. See [`FIT_SAMPLE_WINDOW`].
+    pub sample_window: f64,
+}
+
+/// The sample window fits use: a quarter of the sample spacing.
+///
+/// P_ao = max(P_sa, P_lv) and the diode flow Q_lvao ≥ 0 have a corner in time at
+/// aortic-valve closure. A point sample that the closure crosses as the parameters move
+/// is therefore a kinked function of the parameters, and so is any cost that compares
+/// it with data: least-squares fits on measured beats stalled on that kink (xtol with
+/// first-order optimality ~0.1, or max_nfev zig-zagging across it). The mean over a
+/// window is a C¹ function of the parameters (the corner is integrated), so the cost is
+/// smooth. A quarter of the spacing changes a sample by at most (w²/24)·|f''|, some
+/// 0.06 mmHg at the sharpest corner (the upstroke), far inside any measurement's error.
+pub const FIT_SAMPLE_WINDOW: f64 = 0.25;
+
+/// Derivatives of a sampled periodic cycle with respect to parameters, including how the
+/// periodic state and the aortic-valve opening move with them. Rows follow `params`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Sensitivities {
+    /// The parameters, one row each below.
+    pub params: Vec<ParamName>,
+    /// dP_ao(t_k)/dθ, mmHg per unit of θ.
+    pub p_ao: Vec<Vec<f64>>,
+    /// dQ_ao(t_k)/dθ.
+    pub q_ao: Vec<Vec<f64>>,
+    /// dP_sv(t_k)/dθ.
+    pub p_sv: Vec<Vec<f64>>,
+    /// dV_lv(t_k)/dθ.
+    pub v_lv: Vec<Vec<f64>>,
+    /// d(SV as the flow integral)/dθ, which is also d(EDV − ESV)/dθ: the two stroke
+    /// volumes are the same quantity of the continuous cycle.
+    pub sv: Vec<f64>,
+    /// dP_sys/dθ: ∂P_ao/∂θ at the time of the maximum (where ∂P_ao/∂t = 0, so the
+    /// maximum moving in time adds nothing).
+    pub p_sys: Vec<f64>,
+    /// dP_dia/dθ, including the move of the valve opening.
+    pub p_dia: Vec<f64>,
+    /// dQ_max/dθ, as for P_sys.
+    pub q_max: Vec<f64>,
+    /// dMAP/dθ.
+    pub map: Vec<f64>,
+    /// dMVP/dθ.
+    pub mvp: Vec<f64>,
+    /// d(t_offset)/dθ (0 unless aligned to valve opening).
+    pub t_offset: Vec<f64>,
+}
+
+/// The method that produced the reported cycle.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SteadyMethod {
+    /// Newton's method on the cycle map.
+    Newton,
+    /// A fixed number of cycles from the initial state.
+    Cycles,
+}
+
+/// How the reported cycle was reached.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Convergence {
+    /// Method used.
+    pub method: SteadyMethod,
+    /// Cycles integrated in all.
+    pub cycles: usize,
+    /// Largest relative change of a state over the reported cycle,
+    /// max_i |x_i(T) − x_i(0)| / max(|x_i(0)|, 1 mL).
+    pub residual: f64,
+    /// Accepted integrator steps in the reported cycle.
+    pub steps: usize,
+}
+
+/// Clinical indices of the reported cycle (MODEL.md, "Outputs and clinical indices").
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Indices {
+    /// Systolic pressure, the maximum of the continuous P_ao over the ejection, mmHg.
+    pub p_sys: f64,
+    /// Diastolic pressure, P_ao at aortic-valve opening (end diastole, the minimum of the
+    /// cycle: P_sa falls while the valve is closed and P_ao = P_lv rises once it opens),
+    /// mmHg.
+    pub p_dia: f64,
+    /// Pulse pressure P_sys − P_dia, mmHg.
+    pub pp: f64,
+    /// Mean arterial pressure, (1/T)∫P_ao dt over the cycle, mmHg.
+    pub map: f64,
+    /// Stroke volume as the integral of Q_lvao over the cycle (paper 1), mL.
+    pub sv: f64,
+    /// Stroke volume as the LV volume swing max V_lv − min V_lv = EDV − ESV (paper 2),
+    /// mL.
+    pub sv_volume: f64,
+    /// Peak aortic flow, the maximum of the continuous Q_lvao over the ejection, mL/s.
+    pub q_max: f64,
+    /// Cardiac output SV/T, mL/s.
+    pub co: f64,
+    /// Mean venous pressure (1/T)∫P_sv dt, mmHg (6 in the open loop).
+    pub mvp: f64,
+    /// Stroke work, the area of the pressure–volume loop −∮P_lv dV_lv, mmHg·mL.
+    pub stroke_work: f64,
+    /// End-diastolic volume, V_lv at aortic-valve opening, mL.
+    pub edv: f64,
+    /// End-systolic volume, V_lv at aortic-valve closure, mL.
+    pub esv: f64,
+}
+
+/// One simulated cycle at its sample times.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Simulation {
+    /// Model that produced it.
+    pub circulation: Circulation,
+    /// Sample times since the alignment origin, s.
+    pub t: Vec<f64>,
+    /// Time of the alignment origin after the cycle start, s (0 for `CycleStart`).
+    pub t_offset: f64,
+    /// Aortic pressure P_ao = max(P_sa, P_lv), mmHg.
+    pub p_ao: Vec<f64>,
+    /// Aortic flow Q_lvao, mL/s.
+    pub q_ao: Vec<f64>,
+    /// LV pressure, mmHg.
+    pub p_lv: Vec<f64>,
+    /// LV stressed volume, mL.
+    pub v_lv: Vec<f64>,
+    /// Arterial pressure, mmHg.
+    pub p_sa: Vec<f64>,
+    /// Venous pressure, mmHg.
+    pub p_sv: Vec<f64>,
+    /// Clinical indices.
+    pub indices: Indices,
+    /// How the cycle was reached.
+    pub convergence: Convergence,
+    /// The state [V_sa, V_sv, V_lv] at the cycle start (a warm start for neighbours).
+    pub initial_state: State,
+    /// Parameter derivatives, when requested.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sensitivities: Option<Sensitivities>,
+}
+
+/// Simulate one periodic cycle of `circulation` with parameters `p`.
+pub fn simulate(
+    circulation: Circulation,
+    p: &Params,
+    opts: &SimulationOptions,
+) -> Result<Simulation, SolveError> {
+    let system = System::new(circulation, p)?;
+    let mut record = CycleRecord::default();
+    let mut directions = Vec::new();
+    let (x0, end, convergence) = match opts.steady_state {
+        SteadyState::Cycles(n) => {
+            if !opts.sensitivities.is_empty() {
+                return Err(SolveError::Unsupported(
+                    "sensitivities need the periodic steady state, not a fixed cycle count".into(),
+                ));
+            }
+            let n = n.max(1);
+            let mut x = initial_state(circulation, p);
+            let mut last = None;
+            for _ in 0..n {
+                let end = system.integrate_cycle(x, opts.tolerances, &mut [], &mut record)?;
+                last = Some((x, end));
+                x = end.x;
+            }
+            let (x0, end) = last.expect("at least one cycle");
+            let convergence = Convergence {
+                method: SteadyMethod::Cycles,
+                cycles: n,
+                residual: residual(circulation, &x0, &end.x),
+                steps: end.steps,
+            };
+            (x0, end, convergence)
+        }
+        SteadyState::Periodic { tol, max_cycles } => periodic(
+            &system,
+            p,
+            tol,
+            max_cycles,
+            opts,
+            &mut directions,
+            &mut record,
+        )?,
+    };
+    let (mut sim, extremes, nodes) = sample(&system, &record, x0, &end, convergence, opts)?;
+    if !directions.is_empty() {
+        sim.sensitivities = Some(differentiate(
+            &system,
+            &record,
+            &directions,
+            &sim,
+            &extremes,
+            &nodes,
+            opts,
+        ));
+    }
+    Ok(sim)
+}

@@ -1,0 +1,179 @@
+//! The periodic steady state: Newton's method on the cycle map u ↦ P·x(T; u) for the
+//! two unknowns u = (V_sa(0), V_lv(0)), its Jacobian from the two start directions
+//! integrated with the cycle, and a plain cycle when a Newton step does not help.
+
+use super::{Convergence, SimulationOptions, SteadyMethod};
+use crate::model::SolveError;
+use crate::model::cycle::{CycleEnd, CycleRecord, Direction, State, System, Tolerances};
+use crate::model::params::{Circulation, ParamName, Params};
+
+/// Thesis initial state (paper 1, eq. A.4): P_sa = 100 mmHg, V_lv = 100 mL, the rest of
+/// V_tot in the veins.
+pub fn initial_state(circulation: Circulation, p: &Params) -> State {
+    let v_sa = p.c_ao * 100.0;
+    let v_lv = 100.0;
+    match circulation {
+        Circulation::Closed => [v_sa, p.v_tot.unwrap_or(f64::NAN) - v_sa - v_lv, v_lv],
+        Circulation::Open => [v_sa, 0.0, v_lv],
+    }
+}
+
+/// The periodic cycle, and with sensitivities requested, the cycle differentiated along
+/// the start directions and every requested parameter.
+pub(super) fn periodic(
+    system: &System,
+    p: &Params,
+    tol: f64,
+    max_cycles: usize,
+    opts: &SimulationOptions,
+    directions: &mut Vec<Direction>,
+    record: &mut CycleRecord,
+) -> Result<(State, CycleEnd, Convergence), SolveError> {
+    let circulation = system.circulation();
+    if let Some(bad) = opts
+        .sensitivities
+        .iter()
+        .find(|n| **n == ParamName::Period || !circulation.uses(**n))
+    {
+        return Err(SolveError::Unsupported(format!(
+            "no exact derivative with respect to `{bad}` for the {circulation} loop"
+        )));
+    }
+    let start = match opts.warm_start {
+        Some(w) => rescale_warm_start(circulation, p, w),
+        None => initial_state(circulation, p),
+    };
+    let differentiate = !opts.sensitivities.is_empty();
+    let all_directions = || {
+        let mut d = system.start_directions().to_vec();
+        d.extend(
+            opts.sensitivities
+                .iter()
+                .map(|&n| system.parameter_direction(n)),
+        );
+        d
+    };
+    if differentiate && opts.start_is_periodic {
+        // The differentiated cycle doubles as the check that the start is periodic.
+        *directions = all_directions();
+        record.keep_directions = true;
+        let end = system.integrate_cycle(start, opts.tolerances, directions, record)?;
+        let r = residual(circulation, &start, &end.x);
+        if r <= tol {
+            let convergence = Convergence {
+                method: SteadyMethod::Newton,
+                cycles: 1,
+                residual: r,
+                steps: end.steps,
+            };
+            return Ok((start, end, convergence));
+        }
+        record.keep_directions = false;
+    }
+    let (x0, mut end, convergence) =
+        newton(system, p, start, tol, max_cycles, opts.tolerances, record)?;
+    if differentiate {
+        *directions = all_directions();
+        record.keep_directions = true;
+        end = system.integrate_cycle(x0, opts.tolerances, directions, record)?;
+    }
+    Ok((x0, end, convergence))
+}
+
+pub(super) fn rescale_warm_start(circulation: Circulation, p: &Params, w: State) -> State {
+    match circulation {
+        Circulation::Closed => [w[0], p.v_tot.unwrap_or(f64::NAN) - w[0] - w[2], w[2]],
+        Circulation::Open => [w[0], 0.0, w[2]],
+    }
+}
+
+pub(super) fn residual(circulation: Circulation, x0: &State, x1: &State) -> f64 {
+    let used: &[usize] = match circulation {
+        Circulation::Closed => &[0, 1, 2],
+        Circulation::Open => &[0, 2],
+    };
+    used.iter()
+        .map(|&i| (x1[i] - x0[i]).abs() / x0[i].abs().max(1.0))
+        .fold(0.0, f64::max)
+}
+
+/// Full state from the two unknowns u = (V_sa, V_lv).
+pub(super) fn state_from(circulation: Circulation, p: &Params, u: [f64; 2]) -> State {
+    match circulation {
+        Circulation::Closed => [u[0], p.v_tot.unwrap_or(f64::NAN) - u[0] - u[1], u[1]],
+        Circulation::Open => [u[0], 0.0, u[1]],
+    }
+}
+
+/// Newton step for F(u) = P·Φ(x(u)) − u, whose Jacobian is P·∂x(T)/∂u − I, with P
+/// picking V_sa and V_lv.
+pub(super) fn newton_step(x0: &State, end: &CycleEnd, m: &[Direction; 2]) -> Option<[f64; 2]> {
+    let rows = [0usize, 2];
+    let mut j = [[0.0f64; 2]; 2];
+    for (a, &r) in rows.iter().enumerate() {
+        for (b, jab) in j[a].iter_mut().enumerate() {
+            *jab = m[b].dx[r] - if a == b { 1.0 } else { 0.0 };
+        }
+    }
+    let f = [end.x[0] - x0[0], end.x[2] - x0[2]];
+    let det = j[0][0] * j[1][1] - j[0][1] * j[1][0];
+    if det == 0.0 || !det.is_finite() {
+        return None;
+    }
+    let du0 = -(j[1][1] * f[0] - j[0][1] * f[1]) / det;
+    let du1 = -(-j[1][0] * f[0] + j[0][0] * f[1]) / det;
+    Some([x0[0] + du0, x0[2] + du1])
+}
+
+pub(super) fn newton(
+    system: &System,
+    p: &Params,
+    start: State,
+    tol: f64,
+    max_cycles: usize,
+    tolerances: Tolerances,
+    record: &mut CycleRecord,
+) -> Result<(State, CycleEnd, Convergence), SolveError> {
+    let circulation = system.circulation();
+    let mut x = start;
+    let mut best: Option<(State, CycleEnd, [Direction; 2])> = None;
+    let mut best_residual = f64::INFINITY;
+    let mut best_ever = f64::INFINITY;
+    for cycle in 1..=max_cycles {
+        let mut dirs = system.start_directions();
+        let end = system.integrate_cycle(x, tolerances, &mut dirs, record)?;
+        let r = residual(circulation, &x, &end.x);
+        if r <= tol {
+            let convergence = Convergence {
+                method: SteadyMethod::Newton,
+                cycles: cycle,
+                residual: r,
+                steps: end.steps,
+            };
+            return Ok((x, end, convergence));
+        }
+        let improved = r < best_residual;
+        best_ever = best_ever.min(r);
+        if improved {
+            best_residual = r;
+            best = Some((x, end, dirs));
+        }
+        // Newton from the best iterate so far; a Newton step that did not help is
+        // followed by one plain cycle from the best iterate's end state.
+        let (bx, bend, m) = best.as_ref().expect("set on the first cycle");
+        let next = if improved {
+            newton_step(bx, bend, m).map(|u| state_from(circulation, p, u))
+        } else {
+            None
+        };
+        x = next.unwrap_or(bend.x);
+        if !improved {
+            // Make the fallback the new reference so a further failure keeps cycling.
+            best_residual = f64::INFINITY;
+        }
+    }
+    Err(SolveError::NotPeriodic {
+        residual: best_ever,
+        cycles: max_cycles,
+    })
+}
