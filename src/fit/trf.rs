@@ -194,6 +194,182 @@ pub fn least_squares(
     opts: &TrfOptions,
 ) -> Result<TrfResult, TrfError> {
     let (lb, ub) = bounds;
+    let scale_fixed = check_input(x0, bounds, opts)?;
+    let n = x0.len();
+    let max_nfev = opts.max_nfev.unwrap_or(100 * n);
+    let fd = opts.finite_difference;
+
+    let x = make_strictly_feasible(x0, lb, ub, 1e-10);
+    let f = match problem.residuals(&x) {
+        Some(f) if f.iter().all(|v| v.is_finite()) => f,
+        _ => return Err(TrfError::InitialResidualsNotFinite),
+    };
+    let mut at = Iterate::new(problem, x, f, bounds, fd)?;
+    let mut nfev = 1;
+    let mut njev = 1;
+    let (mut scale, mut scale_inv) = match &scale_fixed {
+        Some(s) => (s.clone(), s.map(|v| 1.0 / v)),
+        None => jac_scale(&at.jac, None),
+    };
+    let mut radius = Radius {
+        delta: initial_radius(&at, lb, ub, &scale_inv),
+        alpha: 0.0,
+    };
+    let mut termination = None;
+    let mut g_norm;
+    loop {
+        let (mut v, dv) = cl_scaling(&at.x, &at.g, lb, ub);
+        g_norm = (0..n).map(|i| (at.g[i] * v[i]).abs()).fold(0.0, f64::max);
+        if g_norm < opts.gtol {
+            termination = Some(Termination::Gtol);
+        }
+        if termination.is_some() || nfev == max_nfev {
+            break;
+        }
+        for i in 0..n {
+            if dv[i] != 0.0 {
+                v[i] *= scale_inv[i];
+            }
+        }
+        let sub = Subproblem::new(&at, &v, &dv, &scale)?;
+        let theta = (1.0 - g_norm).max(0.995);
+        let trial = try_steps(
+            problem,
+            &at,
+            &sub,
+            bounds,
+            theta,
+            &mut radius,
+            &mut nfev,
+            max_nfev,
+            opts,
+        );
+        termination = trial.termination;
+        let actual_reduction = trial.reduction;
+        let accepted = trial.accepted;
+        if actual_reduction > 0.0 {
+            let (x_new, f_new) = accepted.expect("a finite trial point");
+            at = Iterate::new(problem, x_new, f_new, bounds, fd)?;
+            njev += 1;
+            if scale_fixed.is_none() {
+                (scale, scale_inv) = jac_scale(&at.jac, Some(&scale_inv));
+            }
+        }
+    }
+
+    let active_mask = active_constraints(&at.x, lb, ub, opts.xtol);
+    Ok(TrfResult {
+        cost: at.cost,
+        residuals: at.f,
+        grad: at.g,
+        jacobian: at.jac,
+        optimality: g_norm,
+        active_mask,
+        nfev,
+        njev,
+        termination: termination.unwrap_or(Termination::MaxNfev),
+        x: at.x,
+    })
+}
+
+/// The trust radius Δ and the Levenberg–Marquardt parameter α carried between steps.
+struct Radius {
+    delta: f64,
+    alpha: f64,
+}
+
+/// What the trial steps of one iteration ended with.
+struct Trial {
+    /// Cost reduction of the last trial (≤ 0: none reduced the cost).
+    reduction: f64,
+    /// The last finite trial point and its residuals.
+    accepted: Option<(DVector<f64>, DVector<f64>)>,
+    termination: Option<Termination>,
+}
+
+/// SciPy's inner loop of `trf_bounds`: solve the subproblem for the current radius,
+/// choose the reflective step, evaluate it; shrink the radius after a step that does not
+/// reduce the cost (or cannot be evaluated), until one does, a tolerance ends the fit,
+/// or the evaluation budget is spent.
+#[allow(clippy::too_many_arguments)]
+fn try_steps(
+    problem: &impl LeastSquaresProblem,
+    at: &Iterate,
+    sub: &Subproblem,
+    (lb, ub): (&DVector<f64>, &DVector<f64>),
+    theta: f64,
+    radius: &mut Radius,
+    nfev: &mut usize,
+    max_nfev: usize,
+    opts: &TrfOptions,
+) -> Trial {
+    let mut trial = Trial {
+        reduction: -1.0,
+        accepted: None,
+        termination: None,
+    };
+    while trial.reduction <= 0.0 && *nfev < max_nfev {
+        let (p_h, alpha) =
+            solve_lsq_trust_region(sub.m, &sub.uf, &sub.s, &sub.vm, radius.delta, radius.alpha);
+        radius.alpha = alpha;
+        let p = sub.d.component_mul(&p_h);
+        let (step, step_h, predicted_reduction) = select_step(
+            &at.x,
+            &sub.j_h,
+            &sub.diag_h,
+            &sub.g_h,
+            p,
+            p_h,
+            &sub.d,
+            radius.delta,
+            lb,
+            ub,
+            theta,
+        );
+        let x_new = make_strictly_feasible(&(&at.x + &step), lb, ub, 0.0);
+        let f_new = problem.residuals(&x_new);
+        *nfev += 1;
+        let step_h_norm = step_h.norm();
+        let Some(f_new) = f_new.filter(|f| f.len() == sub.m && f.iter().all(|v| v.is_finite()))
+        else {
+            radius.delta = 0.25 * step_h_norm;
+            continue;
+        };
+        let cost_new = 0.5 * f_new.norm_squared();
+        trial.reduction = at.cost - cost_new;
+        let (delta_new, ratio) = update_tr_radius(
+            radius.delta,
+            trial.reduction,
+            predicted_reduction,
+            step_h_norm,
+            step_h_norm > 0.95 * radius.delta,
+        );
+        trial.termination = check_termination(
+            trial.reduction,
+            at.cost,
+            step.norm(),
+            at.x.norm(),
+            ratio,
+            opts.ftol,
+            opts.xtol,
+        );
+        trial.accepted = Some((x_new, f_new));
+        if trial.termination.is_some() {
+            break;
+        }
+        radius.alpha *= radius.delta / delta_new;
+        radius.delta = delta_new;
+    }
+    trial
+}
+
+/// The checks of SciPy's `least_squares` before it starts: x0 inside strictly ordered
+/// bounds, a valid `x_scale`. Returns the fixed scale (`None` for `x_scale='jac'`).
+fn check_input(
+    x0: &DVector<f64>,
+    (lb, ub): (&DVector<f64>, &DVector<f64>),
+    opts: &TrfOptions,
+) -> Result<Option<DVector<f64>>, TrfError> {
     let n = x0.len();
     if n == 0 || lb.len() != n || ub.len() != n {
         return Err(TrfError::InvalidInput(format!(
@@ -214,163 +390,117 @@ pub fn least_squares(
             x0[i], lb[i], ub[i]
         )));
     }
-    let scale_fixed = match &opts.x_scale {
-        None => Some(DVector::from_element(n, 1.0)),
-        Some(XScale::Jac) => None,
+    match &opts.x_scale {
+        None => Ok(Some(DVector::from_element(n, 1.0))),
+        Some(XScale::Jac) => Ok(None),
         Some(XScale::Fixed(s)) => {
             if s.len() != n || s.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
                 return Err(TrfError::InvalidInput(
                     "x_scale must hold one positive finite value per variable".into(),
                 ));
             }
-            Some(DVector::from_vec(s.clone()))
+            Ok(Some(DVector::from_vec(s.clone())))
         }
-    };
-    let max_nfev = opts.max_nfev.unwrap_or(100 * n);
-    let fd = opts.finite_difference;
+    }
+}
 
-    let mut x = make_strictly_feasible(x0, lb, ub, 1e-10);
-    let mut f = match problem.residuals(&x) {
-        Some(f) if f.iter().all(|v| v.is_finite()) => f,
-        _ => return Err(TrfError::InitialResidualsNotFinite),
-    };
-    let m = f.len();
-    let mut nfev = 1;
-    let mut jac = problem
-        .jacobian(&x, &f, bounds, fd)
-        .ok_or(TrfError::JacobianFailed)?;
-    let mut njev = 1;
-    let mut cost = 0.5 * f.norm_squared();
-    let mut g = jac.tr_mul(&f);
+/// An accepted point with what the next iteration needs: residuals f, Jacobian J,
+/// gradient g = Jᵀf and cost ½‖f‖².
+struct Iterate {
+    x: DVector<f64>,
+    f: DVector<f64>,
+    jac: DMatrix<f64>,
+    g: DVector<f64>,
+    cost: f64,
+}
 
-    let (mut scale, mut scale_inv) = match &scale_fixed {
-        Some(s) => (s.clone(), s.map(|v| 1.0 / v)),
-        None => jac_scale(&jac, None),
-    };
+impl Iterate {
+    fn new(
+        problem: &impl LeastSquaresProblem,
+        x: DVector<f64>,
+        f: DVector<f64>,
+        bounds: (&DVector<f64>, &DVector<f64>),
+        fd: FiniteDifference,
+    ) -> Result<Iterate, TrfError> {
+        let jac = problem
+            .jacobian(&x, &f, bounds, fd)
+            .ok_or(TrfError::JacobianFailed)?;
+        let g = jac.tr_mul(&f);
+        let cost = 0.5 * f.norm_squared();
+        Ok(Iterate { x, f, jac, g, cost })
+    }
+}
 
-    let (mut v, dv) = cl_scaling(&x, &g, lb, ub);
+/// SciPy's first trust radius Δ = ‖x ⊙ scale⁻¹ / √v‖ (1 when that is 0), with v the
+/// Coleman–Li scaling at the start.
+fn initial_radius(
+    at: &Iterate,
+    lb: &DVector<f64>,
+    ub: &DVector<f64>,
+    scale_inv: &DVector<f64>,
+) -> f64 {
+    let n = at.x.len();
+    let (mut v, dv) = cl_scaling(&at.x, &at.g, lb, ub);
     for i in 0..n {
         if dv[i] != 0.0 {
             v[i] *= scale_inv[i];
         }
     }
-    let mut delta = (0..n)
-        .map(|i| (x[i] * scale_inv[i] / v[i].sqrt()).powi(2))
+    let delta = (0..n)
+        .map(|i| (at.x[i] * scale_inv[i] / v[i].sqrt()).powi(2))
         .sum::<f64>()
         .sqrt();
-    if delta == 0.0 {
-        delta = 1.0;
-    }
+    if delta == 0.0 { 1.0 } else { delta }
+}
 
-    let mut alpha = 0.0;
-    let mut termination = None;
-    let mut g_norm;
-    loop {
-        let (mut v, dv) = cl_scaling(&x, &g, lb, ub);
-        g_norm = (0..n).map(|i| (g[i] * v[i]).abs()).fold(0.0, f64::max);
-        if g_norm < opts.gtol {
-            termination = Some(Termination::Gtol);
-        }
-        if termination.is_some() || nfev == max_nfev {
-            break;
-        }
-        for i in 0..n {
-            if dv[i] != 0.0 {
-                v[i] *= scale_inv[i];
-            }
-        }
+/// One iteration's trust-region subproblem in SciPy's "hat" space: d = √v ⊙ scale,
+/// J_h = J·diag(d), g_h = d ⊙ g, diag_h = g ⊙ dv ⊙ scale, and the SVD of the augmented
+/// [J_h; diag(√diag_h)] with Uᵀ[f; 0].
+struct Subproblem {
+    m: usize,
+    d: DVector<f64>,
+    diag_h: DVector<f64>,
+    g_h: DVector<f64>,
+    j_h: DMatrix<f64>,
+    uf: DVector<f64>,
+    s: DVector<f64>,
+    vm: DMatrix<f64>,
+}
+
+impl Subproblem {
+    fn new(
+        at: &Iterate,
+        v: &DVector<f64>,
+        dv: &DVector<f64>,
+        scale: &DVector<f64>,
+    ) -> Result<Subproblem, TrfError> {
+        let (m, n) = at.jac.shape();
         let d = DVector::from_fn(n, |i, _| v[i].sqrt() * scale[i]);
-        let diag_h = DVector::from_fn(n, |i, _| g[i] * dv[i] * scale[i]);
-        let g_h = d.component_mul(&g);
-        let j_h = DMatrix::from_fn(m, n, |r, c| jac[(r, c)] * d[c]);
+        let diag_h = DVector::from_fn(n, |i, _| at.g[i] * dv[i] * scale[i]);
+        let g_h = d.component_mul(&at.g);
+        let j_h = DMatrix::from_fn(m, n, |r, c| at.jac[(r, c)] * d[c]);
         let mut j_aug = DMatrix::zeros(m + n, n);
         j_aug.view_mut((0, 0), (m, n)).copy_from(&j_h);
         for i in 0..n {
             j_aug[(m + i, i)] = diag_h[i].sqrt();
         }
         let mut f_aug = DVector::zeros(m + n);
-        f_aug.rows_mut(0, m).copy_from(&f);
+        f_aug.rows_mut(0, m).copy_from(&at.f);
         let svd = j_aug.svd(true, true);
         let (Some(u), Some(v_t)) = (svd.u, svd.v_t) else {
             return Err(TrfError::JacobianFailed);
         };
-        let s = svd.singular_values;
-        let vm = v_t.transpose();
-        let uf = u.tr_mul(&f_aug);
-        let theta = (1.0 - g_norm).max(0.995);
-
-        let mut actual_reduction = -1.0;
-        let mut accepted: Option<(DVector<f64>, DVector<f64>, f64)> = None;
-        while actual_reduction <= 0.0 && nfev < max_nfev {
-            let (p_h, new_alpha) = solve_lsq_trust_region(m, &uf, &s, &vm, delta, alpha);
-            alpha = new_alpha;
-            let p = d.component_mul(&p_h);
-            let (step, step_h, predicted_reduction) =
-                select_step(&x, &j_h, &diag_h, &g_h, p, p_h, &d, delta, lb, ub, theta);
-            let x_new = make_strictly_feasible(&(&x + &step), lb, ub, 0.0);
-            let f_new = problem.residuals(&x_new);
-            nfev += 1;
-            let step_h_norm = step_h.norm();
-            let Some(f_new) = f_new.filter(|f| f.len() == m && f.iter().all(|v| v.is_finite()))
-            else {
-                delta = 0.25 * step_h_norm;
-                continue;
-            };
-            let cost_new = 0.5 * f_new.norm_squared();
-            actual_reduction = cost - cost_new;
-            let (delta_new, ratio) = update_tr_radius(
-                delta,
-                actual_reduction,
-                predicted_reduction,
-                step_h_norm,
-                step_h_norm > 0.95 * delta,
-            );
-            let step_norm = step.norm();
-            termination = check_termination(
-                actual_reduction,
-                cost,
-                step_norm,
-                x.norm(),
-                ratio,
-                opts.ftol,
-                opts.xtol,
-            );
-            accepted = Some((x_new, f_new, cost_new));
-            if termination.is_some() {
-                break;
-            }
-            alpha *= delta / delta_new;
-            delta = delta_new;
-        }
-        if actual_reduction > 0.0 {
-            let (x_new, f_new, cost_new) = accepted.expect("a finite trial point");
-            x = x_new;
-            f = f_new;
-            cost = cost_new;
-            jac = problem
-                .jacobian(&x, &f, bounds, fd)
-                .ok_or(TrfError::JacobianFailed)?;
-            njev += 1;
-            g = jac.tr_mul(&f);
-            if scale_fixed.is_none() {
-                (scale, scale_inv) = jac_scale(&jac, Some(&scale_inv));
-            }
-        }
+        Ok(Subproblem {
+            m,
+            d,
+            diag_h,
+            g_h,
+            j_h,
+            uf: u.tr_mul(&f_aug),
+            s: svd.singular_values,
+            vm: v_t.transpose(),
+        })
     }
-
-    let active_mask = active_constraints(&x, lb, ub, opts.xtol);
-    Ok(TrfResult {
-        cost,
-        residuals: f,
-        grad: g,
-        jacobian: jac,
-        optimality: g_norm,
-        active_mask,
-        nfev,
-        njev,
-        termination: termination.unwrap_or(Termination::MaxNfev),
-        x,
-    })
 }
 
 /// SciPy's 2-point forward-difference Jacobian, with steps flipped or shrunk to stay in
