@@ -6,9 +6,10 @@
 //! method on the cycle map Φ: x(0) ↦ x(T), with ∂Φ/∂x from the variational equation
 //! integrated alongside (see [`super::cycle`]). The closed loop conserves
 //! V_sa + V_sv + V_lv = V_tot, so the unknowns are u = (V_sa, V_lv) with
-//! V_sv = V_tot − V_sa − V_lv; the open loop has the same two unknowns. Starting from the
-//! thesis' initial state, Newton takes three to five cycles; a warm start from a nearby
-//! solution (as in finite-difference Jacobians) usually two. When a Newton step fails to
+//! V_sv = V_tot − V_sa − V_lv; the open loop has the same two unknowns. From the thesis'
+//! initial state, two Newton cycles at loose tolerances come first (`steady::presolve`),
+//! then usually two at the working tolerances; a warm start from a nearby solution (as
+//! in finite-difference Jacobians) usually takes two tight ones. When a Newton step fails to
 //! reduce the periodicity residual, the iteration falls back to one plain cycle
 //! (u ← Φ(u)), which always makes progress towards the attracting cycle.
 //! `SteadyState::Cycles(n)` reproduces the thesis exactly: n cycles, report the last.

@@ -70,6 +70,15 @@ pub(super) fn periodic(
         }
         record.keep_directions = false;
     }
+    // A cold start is far from the periodic state (residual ~1): two loose Newton
+    // cycles bring it within ~1e-4. A warm start is left to the tight iteration: from a
+    // fit's finite-difference neighbour (~1e-8 away) or its own periodic state a loose
+    // cycle would only add work, and the distance is not known before a cycle is run.
+    let start = if opts.warm_start.is_some() {
+        start
+    } else {
+        presolve(system, p, start, 2, record)
+    };
     let (x0, mut end, convergence) =
         newton(system, p, start, tol, max_cycles, opts.tolerances, record)?;
     if differentiate {
@@ -176,4 +185,95 @@ pub(super) fn newton(
         residual: best_ever,
         cycles: max_cycles,
     })
+}
+
+/// Tolerances of the presolve cycles.
+const PRESOLVE_TOLERANCES: Tolerances = Tolerances {
+    rtol: 1e-4,
+    atol: 1e-4,
+};
+
+/// `cycles` Newton steps on the cycle map integrated at [`PRESOLVE_TOLERANCES`] from
+/// `start`, the last unchecked: a start for the tight iteration near its periodic state.
+///
+/// Newton converges quadratically here (measured on paper 1's parameters: residuals
+/// 0.95, 4e-2, 2e-5, 3e-12 in successive tight cycles), so the cycles far from the
+/// solution need no tight integration: the loose map's fixed point lies within the loose
+/// integration error (~1e-4) of the tight one's, from where one tight Newton step lands
+/// within ~1e-10 and the next tight cycle confirms it. A cold start then takes two loose
+/// and two tight cycles instead of four tight ones (each loose cycle about half the
+/// steps); a start the loose cycle finds periodic to its resolution is kept as it is
+/// (after a cold start, rare). A loose cycle that
+/// fails, or a singular step, returns the state reached so far; the tight iteration
+/// (with its plain-cycle fallback) takes over from there either way.
+pub(super) fn presolve(
+    system: &System,
+    p: &Params,
+    start: State,
+    cycles: usize,
+    record: &mut CycleRecord,
+) -> State {
+    let loose = PRESOLVE_TOLERANCES;
+    let circulation = system.circulation();
+    let mut x = start;
+    for _ in 0..cycles {
+        let mut dirs = system.start_directions();
+        let Ok(end) = system.integrate_cycle(x, loose, &mut dirs, record) else {
+            return x;
+        };
+        // Periodic already, as far as the loose map can tell (a warm start from the
+        // same parameters leaves a loose residual of ~3e-5, a 0.1 % neighbour ~5e-4):
+        // the tight iteration confirms it in one cycle.
+        if residual(circulation, &x, &end.x) < loose.rtol {
+            return x;
+        }
+        match newton_step(&x, &end, &dirs) {
+            Some(u) => x = state_from(circulation, p, u),
+            None => return x,
+        }
+    }
+    x
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::{SimulationOptions, SteadyState, simulate};
+    use crate::model::{Circulation, Params};
+
+    /// After the loose presolve, two tight cycles reach the periodic state that plain
+    /// cycling settles on, for both loops; a warm start from that state takes one.
+    #[test]
+    fn the_presolved_newton_iteration_lands_on_the_attracting_cycle() {
+        let p = Params {
+            r_mv: 0.02,
+            e_min: 0.055,
+            ..Params::PAPER1_TRUE
+        };
+        for circulation in [Circulation::Closed, Circulation::Open] {
+            let newton = simulate(circulation, &p, &SimulationOptions::default()).unwrap();
+            assert_eq!(newton.convergence.cycles, 2, "{circulation}");
+            assert!(newton.convergence.residual <= 1e-9);
+            // R_sys·C_ao ≈ 1.3 s against T = 0.85 s: 200 plain cycles are far past any
+            // transient.
+            let plain = SimulationOptions {
+                steady_state: SteadyState::Cycles(200),
+                ..Default::default()
+            };
+            let cycled = simulate(circulation, &p, &plain).unwrap();
+            for (a, b) in newton.initial_state.iter().zip(cycled.initial_state) {
+                assert!(
+                    (a - b).abs() <= 1e-7 * b.abs().max(1.0),
+                    "{circulation}: {a} vs {b}"
+                );
+            }
+            let warm = SimulationOptions {
+                warm_start: Some(newton.initial_state),
+                ..Default::default()
+            };
+            assert_eq!(
+                simulate(circulation, &p, &warm).unwrap().convergence.cycles,
+                1
+            );
+        }
+    }
 }
