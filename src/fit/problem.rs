@@ -160,6 +160,8 @@ pub struct FitProblem<'a> {
     warm: Cell<Option<State>>,
     /// The point whose periodic state `warm` holds.
     warm_at: std::cell::RefCell<Vec<f64>>,
+    /// With exact Jacobians: the last simulation, differentiated, at `warm_at`.
+    differentiated: std::cell::RefCell<Option<Simulation>>,
     evaluations: Cell<usize>,
 }
 
@@ -179,6 +181,7 @@ impl<'a> FitProblem<'a> {
             },
             warm: Cell::new(None),
             warm_at: std::cell::RefCell::new(Vec::new()),
+            differentiated: std::cell::RefCell::new(None),
             evaluations: Cell::new(0),
         }
     }
@@ -219,9 +222,18 @@ impl FitProblem<'_> {
 }
 
 impl LeastSquaresProblem for FitProblem<'_> {
+    /// With exact Jacobians the residuals are simulated with their derivatives: the
+    /// periodic solver then differentiates the cycle that confirms the periodic state
+    /// (no cycle of its own), and the Jacobian at an accepted point, which the optimiser
+    /// asks for next, is already there.
     fn residuals(&self, x: &DVector<f64>) -> Option<DVector<f64>> {
-        let sim = self.simulate_at(x, false)?;
+        let exact = self.jacobian == JacobianMethod::Exact;
+        *self.differentiated.borrow_mut() = None;
+        let sim = self.simulate_at(x, exact)?;
         let r = residuals(&self.spec.cost, &self.spec.scales, &self.spec.target, &sim);
+        if exact {
+            *self.differentiated.borrow_mut() = Some(sim);
+        }
         Some(DVector::from_vec(r))
     }
 
@@ -235,7 +247,15 @@ impl LeastSquaresProblem for FitProblem<'_> {
         if self.jacobian == JacobianMethod::FiniteDifference {
             return two_point_jacobian(|x| self.residuals(x), x, f, bounds, step);
         }
-        let sim = self.simulate_at(x, true)?;
+        let cached = self
+            .differentiated
+            .borrow_mut()
+            .take()
+            .filter(|_| self.warm_at.borrow().as_slice() == x.as_slice());
+        let sim = match cached {
+            Some(sim) => sim,
+            None => self.simulate_at(x, true)?,
+        };
         residual_jacobian(&self.spec.cost, &self.spec.scales, &sim)
             .filter(|j| j.nrows() == f.len() && j.iter().all(|v| v.is_finite()))
     }

@@ -79,15 +79,39 @@ pub(super) fn periodic(
     } else {
         presolve(system, p, start, 2, record)
     };
-    let (x0, mut end, convergence) =
-        newton(system, p, start, tol, max_cycles, opts.tolerances, record)?;
+    let speculate: Option<&dyn Fn() -> Vec<Direction>> = if differentiate {
+        Some(&all_directions)
+    } else {
+        None
+    };
+    let (x0, mut end, convergence, differentiated) = newton(
+        system,
+        p,
+        start,
+        tol,
+        max_cycles,
+        opts.tolerances,
+        record,
+        speculate,
+    )?;
     if differentiate {
-        *directions = all_directions();
-        record.keep_directions = true;
-        end = system.integrate_cycle(x0, opts.tolerances, directions, record)?;
+        match differentiated {
+            Some(d) => *directions = d,
+            None => {
+                *directions = all_directions();
+                record.keep_directions = true;
+                end = system.integrate_cycle(x0, opts.tolerances, directions, record)?;
+            }
+        }
     }
     Ok((x0, end, convergence))
 }
+
+/// Below this periodicity residual the next Newton cycle is expected to converge
+/// (Newton's residuals fall as ~0.01–0.04·r²), so with derivatives wanted it is
+/// integrated with every direction: the cycle that confirms the periodic state is then
+/// also the differentiated one, instead of a further cycle after it.
+const SPECULATE_BELOW: f64 = 1e-4;
 
 pub(super) fn rescale_warm_start(circulation: Circulation, p: &Params, w: State) -> State {
     match circulation {
@@ -134,6 +158,16 @@ pub(super) fn newton_step(x0: &State, end: &CycleEnd, m: &[Direction; 2]) -> Opt
     Some([x0[0] + du0, x0[2] + du1])
 }
 
+/// The periodic start state, its cycle, how it was found, and the directions of the
+/// cycle when it was differentiated.
+type NewtonEnd = (State, CycleEnd, Convergence, Option<Vec<Direction>>);
+
+/// Newton's iteration on the cycle map from `start`, to a periodicity residual ≤ `tol`.
+/// With `speculate` (the directions a differentiated cycle carries, the two start
+/// directions first), a cycle expected to converge ([`SPECULATE_BELOW`]) carries them
+/// all, and when it converges they are returned with the cycle (its record keeps their
+/// continuous extensions).
+#[allow(clippy::too_many_arguments)]
 pub(super) fn newton(
     system: &System,
     p: &Params,
@@ -142,15 +176,31 @@ pub(super) fn newton(
     max_cycles: usize,
     tolerances: Tolerances,
     record: &mut CycleRecord,
-) -> Result<(State, CycleEnd, Convergence), SolveError> {
+    speculate: Option<&dyn Fn() -> Vec<Direction>>,
+) -> Result<NewtonEnd, SolveError> {
     let circulation = system.circulation();
     let mut x = start;
     let mut best: Option<(State, CycleEnd, [Direction; 2])> = None;
     let mut best_residual = f64::INFINITY;
     let mut best_ever = f64::INFINITY;
+    let mut last_residual = f64::INFINITY;
     for cycle in 1..=max_cycles {
-        let mut dirs = system.start_directions();
-        let end = system.integrate_cycle(x, tolerances, &mut dirs, record)?;
+        let mut all = speculate
+            .filter(|_| last_residual < SPECULATE_BELOW)
+            .map(|directions| directions());
+        let (end, dirs) = match all.as_mut() {
+            Some(all) => {
+                record.keep_directions = true;
+                let end = system.integrate_cycle(x, tolerances, all, record)?;
+                record.keep_directions = false;
+                (end, [all[0], all[1]])
+            }
+            None => {
+                let mut dirs = system.start_directions();
+                let end = system.integrate_cycle(x, tolerances, &mut dirs, record)?;
+                (end, dirs)
+            }
+        };
         let r = residual(circulation, &x, &end.x);
         if r <= tol {
             let convergence = Convergence {
@@ -159,8 +209,10 @@ pub(super) fn newton(
                 residual: r,
                 steps: end.steps,
             };
-            return Ok((x, end, convergence));
+            record.keep_directions = all.is_some();
+            return Ok((x, end, convergence, all));
         }
+        last_residual = r;
         let improved = r < best_residual;
         best_ever = best_ever.min(r);
         if improved {
