@@ -146,9 +146,15 @@ impl System {
         }
     }
 
-    /// dx/dt at (t, x) with the given valves.
-    pub fn rate(&self, t: f64, x: &State, valves: Valves) -> State {
-        self.stage(t, x, valves).dx
+    /// dx/dt at a linearised point, from the flows it holds (no second evaluation of the
+    /// activation).
+    pub fn rate_at(&self, lin: &Linearisation) -> State {
+        let h = &lin.hemo;
+        let dv_sv = match self.circulation {
+            Circulation::Closed => h.q_sys - h.q_mv,
+            Circulation::Open => 0.0,
+        };
+        [h.q_ao - h.q_sys, dv_sv, h.q_mv - h.q_ao]
     }
 
     /// The solution point (t, x) with the given valves, ready for differentiation.

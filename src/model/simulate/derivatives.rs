@@ -124,7 +124,7 @@ impl Points<'_> {
         let seg = &record.segments[i];
         let x = seg.state_at(tc);
         let lin = system.linearise(tc, &x, seg.valves);
-        let rate = system.rate(tc, &x, seg.valves);
+        let rate = system.rate_at(&lin);
         for (d, dir) in self.dirs.iter().enumerate() {
             let dt = if shifted { self.opening[d] } else { 0.0 };
             let dx_dir = record.direction_at(i, d, tc);
