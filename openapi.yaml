@@ -1000,7 +1000,7 @@ paths:
         '403': {$ref: '#/components/responses/Forbidden'}
         '404': {$ref: '#/components/responses/NotFound'}
     delete:
-      summary: Cancel a queued or running job (a finished one is returned unchanged).
+      summary: Cancel a queued or running job (a finished one is returned unchanged); the job stays readable, with state cancelled.
       responses:
         '200':
           description: The job.
@@ -1270,6 +1270,7 @@ paths:
         '400': {$ref: '#/components/responses/BadRequest'}
         '401': {$ref: '#/components/responses/Unauthorized'}
         '403': {$ref: '#/components/responses/Forbidden'}
+        '404': {description: 'A retry (same Idempotency-Key and body) of a request whose analysis was deleted since.', content: {application/problem+json: {schema: {$ref: '#/components/schemas/Problem'}}}}
         '413': {$ref: '#/components/responses/PayloadTooLarge'}
         '422': {$ref: '#/components/responses/Unprocessable'}
         '429': {$ref: '#/components/responses/TooManyRequests'}
@@ -1293,6 +1294,7 @@ paths:
         '400': {$ref: '#/components/responses/BadRequest'}
         '401': {$ref: '#/components/responses/Unauthorized'}
         '403': {$ref: '#/components/responses/Forbidden'}
+        '404': {description: 'A retry (same Idempotency-Key and body) of a request whose analysis was deleted since.', content: {application/problem+json: {schema: {$ref: '#/components/schemas/Problem'}}}}
         '413': {$ref: '#/components/responses/PayloadTooLarge'}
         '422': {$ref: '#/components/responses/Unprocessable'}
         '429': {$ref: '#/components/responses/TooManyRequests'}
