@@ -133,3 +133,49 @@ fn derivatives_are_refused_for_the_period_and_fixed_cycle_counts() {
     };
     assert!(simulate(Circulation::Closed, &p, &cycles).is_err());
 }
+
+/// d(V_sa(0), V_lv(0))/dθ of the periodic start state against central differences of the
+/// periodic states themselves (what a fit's warm start at a trial point is moved by).
+#[test]
+fn the_periodic_start_state_moves_as_its_derivative_says() {
+    let p = Params {
+        r_mv: 0.02,
+        e_min: 0.055,
+        ..Params::PAPER1_TRUE
+    };
+    for circulation in [Circulation::Closed, Circulation::Open] {
+        let names: Vec<ParamName> = circulation
+            .parameters()
+            .iter()
+            .copied()
+            .filter(|&n| n != ParamName::Period)
+            .collect();
+        let sim = simulate(
+            circulation,
+            &p,
+            &options(Alignment::ValveOpening, names.clone()),
+        )
+        .unwrap();
+        let start = &sim.sensitivities.as_ref().unwrap().start;
+        assert_eq!(start.len(), names.len());
+        for (j, &name) in names.iter().enumerate() {
+            let h = 1e-5 * p.get(name);
+            let at = |v: f64| {
+                simulate(
+                    circulation,
+                    &p.with(name, v),
+                    &options(Alignment::ValveOpening, vec![]),
+                )
+                .unwrap()
+                .initial_state
+            };
+            let (up, down) = (at(p.get(name) + h), at(p.get(name) - h));
+            let numeric = [(up[0] - down[0]) / (2.0 * h), (up[2] - down[2]) / (2.0 * h)];
+            assert_close(
+                &format!("{circulation} d(V_sa, V_lv)/d{name}"),
+                &start[j],
+                &numeric,
+            );
+        }
+    }
+}

@@ -160,6 +160,8 @@ pub struct FitProblem<'a> {
     warm: Cell<Option<State>>,
     /// The point whose periodic state `warm` holds.
     warm_at: std::cell::RefCell<Vec<f64>>,
+    /// d(V_sa, V_lv)/dθ of `warm`, when its simulation was differentiated.
+    warm_slope: std::cell::RefCell<Vec<[f64; 2]>>,
     /// With exact Jacobians: the last simulation, differentiated, at `warm_at`.
     differentiated: std::cell::RefCell<Option<Simulation>>,
     evaluations: Cell<usize>,
@@ -181,6 +183,7 @@ impl<'a> FitProblem<'a> {
             },
             warm: Cell::new(None),
             warm_at: std::cell::RefCell::new(Vec::new()),
+            warm_slope: std::cell::RefCell::new(Vec::new()),
             differentiated: std::cell::RefCell::new(None),
             evaluations: Cell::new(0),
         }
@@ -200,11 +203,36 @@ impl<'a> FitProblem<'a> {
 }
 
 impl FitProblem<'_> {
+    /// The warm start for `x`: the last periodic state, moved to first order by the
+    /// derivatives of its (V_sa, V_lv) when the last simulation had them (the closed
+    /// loop's V_sv follows from V_tot), so that the first cycle at a trial point starts
+    /// O(|Δθ|²) rather than O(|Δθ|) from its periodic state.
+    fn warm_start_for(&self, x: &DVector<f64>) -> Option<State> {
+        let warm = self.warm.get()?;
+        let at = self.warm_at.borrow();
+        let slope = self.warm_slope.borrow();
+        if slope.len() != x.len() || at.len() != x.len() {
+            return Some(warm);
+        }
+        let mut u = [warm[0], warm[2]];
+        for (j, d) in slope.iter().enumerate() {
+            let step = x[j] - at[j];
+            u[0] += d[0] * step;
+            u[1] += d[1] * step;
+        }
+        let moved = [u[0], warm[1], u[1]];
+        Some(if u.iter().all(|v| v.is_finite() && *v > 0.0) {
+            moved
+        } else {
+            warm
+        })
+    }
+
     /// Simulate at `x`, warm-started from the last successful simulation.
     fn simulate_at(&self, x: &DVector<f64>, sensitivities: bool) -> Option<Simulation> {
         let params = self.spec.params_at(x.as_slice());
         let options = SimulationOptions {
-            warm_start: self.warm.get(),
+            warm_start: self.warm_start_for(x),
             start_is_periodic: self.warm_at.borrow().as_slice() == x.as_slice(),
             sensitivities: if sensitivities {
                 self.spec.free.iter().map(|b| b.name).collect()
@@ -217,6 +245,11 @@ impl FitProblem<'_> {
         let sim = simulate(self.spec.circulation, &params, &options).ok()?;
         self.warm.set(Some(sim.initial_state));
         *self.warm_at.borrow_mut() = x.as_slice().to_vec();
+        *self.warm_slope.borrow_mut() = sim
+            .sensitivities
+            .as_ref()
+            .map(|s| s.start.clone())
+            .unwrap_or_default();
         Some(sim)
     }
 }

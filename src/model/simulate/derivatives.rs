@@ -63,6 +63,7 @@ pub(super) fn differentiate(
         map: Vec::new(),
         mvp: Vec::new(),
         t_offset: Vec::new(),
+        start: coefficients.clone(),
     };
     for (j, c) in coefficients.iter().enumerate() {
         let d = j + 2;

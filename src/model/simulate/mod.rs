@@ -156,6 +156,10 @@ pub struct Sensitivities {
     pub mvp: Vec<f64>,
     /// d(t_offset)/dθ (0 unless aligned to valve opening).
     pub t_offset: Vec<f64>,
+    /// d(V_sa(0), V_lv(0))/dθ of the periodic start state, mL per unit of θ: with it a
+    /// nearby parameter set's periodic state is predicted to first order.
+    #[serde(default)]
+    pub start: Vec<[f64; 2]>,
 }
 
 /// The method that produced the reported cycle.
