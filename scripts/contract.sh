@@ -37,6 +37,12 @@ run() {
     schemathesis --config-file "$config" run "http://127.0.0.1:$port/openapi.yaml" \
         -H "Authorization: Bearer $key" --checks all --seed 1 --no-color "$@"
 }
-run --exclude-path '/v1/keys/{id}'
+# DELETE /v1/jobs/{id} cancels a job, which stays readable with state `cancelled` (the
+# record of what ran, as openapi.yaml says), so the stateful read-after-delete check
+# (use_after_free) cannot hold for jobs, and schemathesis applies it to every operation
+# of a run alike. The full run leaves it out; a second stateful run over the resources
+# a DELETE removes (participants with their measurements, analyses) keeps it.
+run --exclude-path '/v1/keys/{id}' --exclude-checks use_after_free
+run --include-path-regex '^/v1/(participants|measurements|analyses)' --phases stateful
 run --include-name 'DELETE /v1/keys/{id}' --phases examples,coverage,fuzzing
 echo "contract: schemathesis found 0 failures"
