@@ -134,27 +134,29 @@ impl System {
     #[inline]
     pub(super) fn stage_with(&self, act: Act, x: &State, valves: Valves) -> Stage {
         let h = self.hemodynamics_with(act.elastance, x, valves);
-        let dv_sv = match self.circulation {
-            Circulation::Closed => h.q_sys - h.q_mv,
-            Circulation::Open => 0.0,
-        };
-        let dv_lv = h.q_mv - h.q_ao;
+        let dx = self.volume_rates(&h);
         Stage {
-            dx: [h.q_ao - h.q_sys, dv_sv, dv_lv],
-            dq: [h.q_ao, h.p_ao(), h.p_sv, h.p_lv * dv_lv],
+            dx,
+            dq: [h.q_ao, h.p_ao(), h.p_sv, h.p_lv * dx[2]],
             act,
         }
     }
 
-    /// dx/dt at a linearised point, from the flows it holds (no second evaluation of the
-    /// activation).
-    pub fn rate_at(&self, lin: &Linearisation) -> State {
-        let h = &lin.hemo;
+    /// dx/dt from the flows: dV_sa = Q_lvao − Q_sys, dV_sv = Q_sys − Q_svlv (0 in the open
+    /// loop), dV_lv = Q_svlv − Q_lvao.
+    #[inline]
+    fn volume_rates(&self, h: &Hemodynamics) -> State {
         let dv_sv = match self.circulation {
             Circulation::Closed => h.q_sys - h.q_mv,
             Circulation::Open => 0.0,
         };
         [h.q_ao - h.q_sys, dv_sv, h.q_mv - h.q_ao]
+    }
+
+    /// dx/dt at a linearised point, from the flows it holds (no second evaluation of the
+    /// activation).
+    pub fn rate_at(&self, lin: &Linearisation) -> State {
+        self.volume_rates(&lin.hemo)
     }
 
     /// The solution point (t, x) with the given valves, ready for differentiation.
