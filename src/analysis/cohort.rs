@@ -77,7 +77,7 @@ pub struct ParameterQuality {
 }
 
 /// Whether `name`'s estimate in `fit` can be read as a measurement.
-fn trusted(fit: &super::tracking::TrackedFit, name: ParamName) -> bool {
+pub fn trusted(fit: &super::tracking::TrackedFit, name: ParamName) -> bool {
     fit.converged
         && fit
             .uncertainty

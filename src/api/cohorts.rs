@@ -6,7 +6,7 @@ use super::extract::QueryParams;
 use super::{ApiError, AppState, FieldError};
 use crate::analysis::cohort::{
     CohortQuality, Covariate, EstimateSelection, ParticipantVisits, VisitCovariates,
-    change_correlations, change_regression, mixed_model, quality, select, variability,
+    change_correlations, change_regression, mixed_model, quality, select, trusted, variability,
 };
 use crate::analysis::tracking::{TrackedFit, Visit};
 use crate::ingest::PressureKind;
@@ -303,11 +303,7 @@ async fn show_paired(
     // The estimate and whether it is trusted.
     let estimate = |row: &store::fits::CohortFitRow| -> Result<Option<(f64, bool)>, ApiError> {
         let fit: TrackedFit = serde_json::from_str(&row.tracking).map_err(anyhow::Error::from)?;
-        let trusted = fit.converged
-            && fit
-                .uncertainty
-                .get(&parameter)
-                .is_some_and(|u| u.at_bound.is_none() && u.identifiable);
+        let trusted = trusted(&fit, parameter);
         Ok(fit.params.get(&parameter).map(|&v| (v, trusted)))
     };
     let mut pairs: Vec<(f64, f64)> = Vec::new();

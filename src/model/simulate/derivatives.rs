@@ -63,7 +63,7 @@ pub(super) fn differentiate(
         map: Vec::new(),
         mvp: Vec::new(),
         t_offset: Vec::new(),
-        start: coefficients.clone(),
+        start: Vec::new(),
     };
     for (j, c) in coefficients.iter().enumerate() {
         let d = j + 2;
@@ -84,6 +84,7 @@ pub(super) fn differentiate(
         s.mvp.push(total(d, c, &|e| dirs[e].dq[2]) / period);
         s.t_offset.push(total(d, c, &|e| opening[e]));
     }
+    s.start = coefficients;
     s
 }
 

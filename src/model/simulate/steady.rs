@@ -113,11 +113,10 @@ pub(super) fn periodic(
 /// also the differentiated one, instead of a further cycle after it.
 const SPECULATE_BELOW: f64 = 1e-4;
 
-pub(super) fn rescale_warm_start(circulation: Circulation, p: &Params, w: State) -> State {
-    match circulation {
-        Circulation::Closed => [w[0], p.v_tot.unwrap_or(f64::NAN) - w[0] - w[2], w[2]],
-        Circulation::Open => [w[0], 0.0, w[2]],
-    }
+/// A warm start `w` moved onto this parameter set: its (V_sa, V_lv), with the closed
+/// loop's V_sv from this V_tot.
+fn rescale_warm_start(circulation: Circulation, p: &Params, w: State) -> State {
+    state_from(circulation, p, [w[0], w[2]])
 }
 
 pub(super) fn residual(circulation: Circulation, x0: &State, x1: &State) -> f64 {
@@ -131,7 +130,7 @@ pub(super) fn residual(circulation: Circulation, x0: &State, x1: &State) -> f64 
 }
 
 /// Full state from the two unknowns u = (V_sa, V_lv).
-pub(super) fn state_from(circulation: Circulation, p: &Params, u: [f64; 2]) -> State {
+fn state_from(circulation: Circulation, p: &Params, u: [f64; 2]) -> State {
     match circulation {
         Circulation::Closed => [u[0], p.v_tot.unwrap_or(f64::NAN) - u[0] - u[1], u[1]],
         Circulation::Open => [u[0], 0.0, u[1]],
@@ -140,7 +139,7 @@ pub(super) fn state_from(circulation: Circulation, p: &Params, u: [f64; 2]) -> S
 
 /// Newton step for F(u) = P·Φ(x(u)) − u, whose Jacobian is P·∂x(T)/∂u − I, with P
 /// picking V_sa and V_lv.
-pub(super) fn newton_step(x0: &State, end: &CycleEnd, m: &[Direction; 2]) -> Option<[f64; 2]> {
+fn newton_step(x0: &State, end: &CycleEnd, m: &[Direction; 2]) -> Option<[f64; 2]> {
     let rows = [0usize, 2];
     let mut j = [[0.0f64; 2]; 2];
     for (a, &r) in rows.iter().enumerate() {
@@ -168,7 +167,7 @@ type NewtonEnd = (State, CycleEnd, Convergence, Option<Vec<Direction>>);
 /// all, and when it converges they are returned with the cycle (its record keeps their
 /// continuous extensions).
 #[allow(clippy::too_many_arguments)]
-pub(super) fn newton(
+fn newton(
     system: &System,
     p: &Params,
     start: State,
@@ -258,7 +257,7 @@ const PRESOLVE_TOLERANCES: Tolerances = Tolerances {
 /// (after a cold start, rare). A loose cycle that
 /// fails, or a singular step, returns the state reached so far; the tight iteration
 /// (with its plain-cycle fallback) takes over from there either way.
-pub(super) fn presolve(
+fn presolve(
     system: &System,
     p: &Params,
     start: State,
