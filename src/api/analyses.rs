@@ -295,15 +295,13 @@ where
         claim.as_ref(),
     )
     .await;
-    let job = match (queued, &claim) {
-        // The same key and request at the same moment: the first one's answer.
-        (Err(e), Some(claim)) if store::is_unique_violation(&e) => {
-            let resource = super::idempotency::earlier(&state.pool, claim)
-                .await?
-                .ok_or(ApiError::Internal(e.into()))?;
-            return replay(&state, &resource).await;
+    let job = match queued {
+        Ok(job) => job.ok_or(ApiError::QueueFull)?,
+        Err(e) => {
+            let first =
+                super::idempotency::created_concurrently(&state.pool, claim.as_ref(), e).await?;
+            return replay(&state, &first).await;
         }
-        (queued, _) => queued?.ok_or(ApiError::QueueFull)?,
     };
     state.wake.notify_one();
     let location = format!("/v1/analyses/{}", job.id);

@@ -63,6 +63,22 @@ pub async fn earlier(pool: &SqlitePool, claim: &Claim) -> Result<Option<String>,
     }
 }
 
+/// After a creating transaction failed with `e`: the resource a concurrent request with
+/// the same claim created first, when `e` is the UNIQUE violation of its idempotency
+/// record (same key and request at the same moment); otherwise `e` as the API answers it.
+pub async fn created_concurrently(
+    pool: &SqlitePool,
+    claim: Option<&Claim>,
+    e: sqlx::Error,
+) -> Result<String, ApiError> {
+    match claim {
+        Some(claim) if crate::store::is_unique_violation(&e) => earlier(pool, claim)
+            .await?
+            .ok_or(ApiError::Internal(e.into())),
+        _ => Err(e.into()),
+    }
+}
+
 /// Mark the answer to a retried request.
 pub fn mark_replayed(response: &mut axum::response::Response) {
     response.headers_mut().insert(

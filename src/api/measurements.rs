@@ -531,15 +531,13 @@ async fn create(
         claim.as_ref(),
     )
     .await;
-    let (row, jobs) = match (inserted, &claim) {
-        // The same key and request at the same moment: the first one's answer.
-        (Err(e), Some(claim)) if store::is_unique_violation(&e) => {
-            let resource = super::idempotency::earlier(&state.pool, claim)
-                .await?
-                .ok_or(ApiError::Internal(e.into()))?;
-            return existing(&state, &resource).await;
+    let (row, jobs) = match inserted {
+        Ok(inserted) => inserted.ok_or(ApiError::QueueFull)?,
+        Err(e) => {
+            let first =
+                super::idempotency::created_concurrently(&state.pool, claim.as_ref(), e).await?;
+            return existing(&state, &first).await;
         }
-        (inserted, _) => inserted?.ok_or(ApiError::QueueFull)?,
     };
     state.wake.notify_one();
     let location = format!("/v1/measurements/{}", row.id);
