@@ -224,7 +224,7 @@ enum Command {
         /// Which statistic.
         #[arg(value_enum)]
         statistic: CohortStatistic,
-        /// Database URL.
+        /// Database URL: `sqlite://FILE` or `postgres://USER@HOST/DB`.
         #[arg(
             long,
             env = "HEMOTWIN_DATABASE_URL",
@@ -376,7 +376,7 @@ enum ApikeyAction {
         /// A note on who uses the key.
         #[arg(long)]
         label: Option<String>,
-        /// SQLite database URL.
+        /// Database URL: `sqlite://FILE` or `postgres://USER@HOST/DB`.
         #[arg(
             long,
             env = "HEMOTWIN_DATABASE_URL",
@@ -386,7 +386,7 @@ enum ApikeyAction {
     },
     /// List every key (id, role, label, created, last used, revoked), one per line.
     List {
-        /// SQLite database URL.
+        /// Database URL: `sqlite://FILE` or `postgres://USER@HOST/DB`.
         #[arg(
             long,
             env = "HEMOTWIN_DATABASE_URL",
@@ -398,7 +398,7 @@ enum ApikeyAction {
     Revoke {
         /// The key's id, as `list` shows it.
         id: i64,
-        /// SQLite database URL.
+        /// Database URL: `sqlite://FILE` or `postgres://USER@HOST/DB`.
         #[arg(
             long,
             env = "HEMOTWIN_DATABASE_URL",

@@ -17,7 +17,9 @@ pub struct ServeConfig {
     /// Address to listen on.
     #[arg(long, env = "HEMOTWIN_ADDR", default_value = "127.0.0.1:8080")]
     pub addr: SocketAddr,
-    /// SQLite database URL (created if missing).
+    /// Database URL: `sqlite://FILE` (created if missing; the embedded default) or
+    /// `postgres://USER:PASSWORD@HOST:PORT/DB` (an existing database, shared by every
+    /// API and worker process of a deployment). Migrated at start either way.
     #[arg(
         long,
         env = "HEMOTWIN_DATABASE_URL",
@@ -106,7 +108,9 @@ pub async fn start(
 ) -> anyhow::Result<Running> {
     let pool = store::connect(&config.database_url).await?;
     track_older_fits(&pool).await?;
-    let requeued = if config.no_worker {
+    // A SQLite store belongs to this one process: what it left running was interrupted.
+    // On a shared PostgreSQL store other processes' jobs run too; leases tell.
+    let requeued = if config.no_worker || store::Dialect::of(&pool) != store::Dialect::Sqlite {
         0
     } else {
         crate::jobs::queue::requeue_running(&pool).await?
@@ -250,7 +254,7 @@ pub const VIEW_CACHE_BYTES: usize = 64 << 20;
 
 /// Give fits stored before migration 0008 their tracking view (once; later starts find
 /// none). A report that cannot be read is logged and left out of the tracking views.
-async fn track_older_fits(pool: &sqlx::SqlitePool) -> anyhow::Result<()> {
+async fn track_older_fits(pool: &sqlx::AnyPool) -> anyhow::Result<()> {
     use crate::analysis::{report::FitReport, tracking::TrackedFit};
     let mut after = 0;
     loop {

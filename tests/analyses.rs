@@ -308,7 +308,11 @@ async fn analyses_are_replayed_by_key_cancelled_and_deleted() {
 async fn the_jobs_rebuild_keeps_an_existing_databases_rows_and_cascades() {
     use sqlx::sqlite::{SqliteConnectOptions, SqlitePoolOptions};
     use std::str::FromStr;
-    let url = common::scratch_config().database_url;
+    // SQLite's own history: PostgreSQL starts at the schema of migration 10.
+    let url = format!(
+        "sqlite://{}",
+        common::scratch_dir().join("old.db").display()
+    );
     let options = SqliteConnectOptions::from_str(&url)
         .unwrap()
         .create_if_missing(true)
@@ -318,8 +322,8 @@ async fn the_jobs_rebuild_keeps_an_existing_databases_rows_and_cascades() {
         .connect_with(options)
         .await
         .unwrap();
-    let all = sqlx::migrate!("./migrations");
-    let mut before = sqlx::migrate!("./migrations");
+    let all = sqlx::migrate!("./migrations/sqlite");
+    let mut before = sqlx::migrate!("./migrations/sqlite");
     before.migrations = all
         .migrations
         .iter()

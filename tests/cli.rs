@@ -1,5 +1,7 @@
 //! The command line as a pipeline uses it: synth → fit, simulate, and one-line errors.
 
+mod common;
+
 use std::process::Command;
 
 fn hemotwin(args: &[&str]) -> std::process::Output {
@@ -201,9 +203,7 @@ fn profile_prints_the_profiles_and_draws_them() {
 
 #[test]
 fn apikey_create_list_and_revoke_on_the_command_line() {
-    let db = temp("keys.db");
-    let _ = std::fs::remove_file(&db);
-    let url = format!("sqlite://{}", db.display());
+    let url = common::scratch_database(&common::scratch_dir());
     let run = |args: &[&str]| {
         let mut all = vec!["apikey"];
         all.extend_from_slice(args);

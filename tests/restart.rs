@@ -1,6 +1,8 @@
 //! Durability: `kill -9` while jobs are queued and running loses nothing and duplicates
 //! nothing once the server starts again on the same database.
 
+mod common;
+
 use hemotwin::fit::{Noise, synthetic_measurement};
 use hemotwin::model::{Circulation, Params};
 use serde_json::{Value, json};
@@ -34,6 +36,10 @@ fn serve(database_url: &str) -> Server {
             database_url,
             "--worker-threads",
             "1",
+            // Short leases: on PostgreSQL a killed worker's job waits for its lease to
+            // end (no process may take a shared store's running jobs at start).
+            "--job-lease",
+            "3",
         ])
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
@@ -111,10 +117,8 @@ fn visit(r_sys: f64, day: &str) -> Value {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn kill_9_with_jobs_queued_and_running_loses_and_duplicates_nothing() {
-    let dir = std::env::temp_dir().join(format!("hemotwin-restart-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    let url = format!("sqlite://{}", dir.join("restart.db").display());
+    let dir = common::scratch_dir();
+    let url = common::scratch_database(&dir);
     let client = reqwest::Client::new();
 
     let mut first = serve(&url);
@@ -150,7 +154,7 @@ async fn kill_9_with_jobs_queued_and_running_loses_and_duplicates_nothing() {
                 .map(|j| j["id"].as_i64().unwrap()),
         );
     }
-    let interrupted = kill_while_running(&mut first, &url).await;
+    let interrupted = kill_while_running(&mut first, &url, 1).await;
     assert!(!interrupted.is_empty());
 
     let mut second = serve(&url);
@@ -257,9 +261,11 @@ async fn kill_9_with_jobs_queued_and_running_loses_and_duplicates_nothing() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// `kill -9` the server at a moment the store shows a job running (frozen with SIGSTOP
-/// first, so the kill certainly interrupts it); returns the running jobs.
-async fn kill_while_running(server: &mut Server, url: &str) -> Vec<i64> {
+/// `kill -9` the server at a moment the store shows a job running in its `attempt`-th
+/// run or later (frozen with SIGSTOP first, so the kill certainly interrupts it);
+/// returns the running jobs. (On PostgreSQL a job killed before stays `running` until
+/// its lease ends: the attempt count tells this server's run from the last one's.)
+async fn kill_while_running(server: &mut Server, url: &str, attempt: i64) -> Vec<i64> {
     let signal = |sig: &str| {
         let status = Command::new("kill")
             .args([sig, &server.child.id().to_string()])
@@ -271,10 +277,12 @@ async fn kill_while_running(server: &mut Server, url: &str) -> Vec<i64> {
     let deadline = Instant::now() + Duration::from_secs(60);
     let running = loop {
         signal("-STOP");
-        let running: Vec<i64> = sqlx::query_scalar("SELECT id FROM jobs WHERE state = 'running'")
-            .fetch_all(&pool)
-            .await
-            .unwrap();
+        let running: Vec<i64> =
+            sqlx::query_scalar("SELECT id FROM jobs WHERE state = 'running' AND attempts >= $1")
+                .bind(attempt)
+                .fetch_all(&pool)
+                .await
+                .unwrap();
         if !running.is_empty() {
             break running;
         }
@@ -292,10 +300,8 @@ async fn kill_while_running(server: &mut Server, url: &str) -> Vec<i64> {
 /// three attempts (the default) it fails with the reason, and the queue goes on.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_job_that_kills_the_process_each_time_fails_after_its_attempts() {
-    let dir = std::env::temp_dir().join(format!("hemotwin-attempts-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    let url = format!("sqlite://{}", dir.join("attempts.db").display());
+    let dir = common::scratch_dir();
+    let url = common::scratch_database(&dir);
     let client = reqwest::Client::new();
     let mut server = serve(&url);
     let key = server.key.clone().unwrap();
@@ -317,7 +323,7 @@ async fn a_job_that_kills_the_process_each_time_fails_after_its_attempts() {
     .await;
     let job = m["jobs"][0]["id"].as_i64().unwrap();
     for attempt in 1..=3 {
-        let running = kill_while_running(&mut server, &url).await;
+        let running = kill_while_running(&mut server, &url, attempt).await;
         assert_eq!(running, vec![job], "attempt {attempt}");
         server = serve(&url);
     }

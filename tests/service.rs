@@ -568,13 +568,13 @@ async fn a_job_that_cannot_run_fails_with_a_reason_and_the_worker_goes_on() {
     let pool = hemotwin::store::connect(&app.database_url).await.unwrap();
     let broken: i64 = sqlx::query_scalar(
         "INSERT INTO measurements (participant_id, day_label, pressure_kind, input, prepared)
-         VALUES (?, 'broken', 'finger', '{}', '{\"nonsense\": true}') RETURNING id",
+         VALUES ($1, 'broken', 'finger', '{}', '{\"nonsense\": true}') RETURNING id",
     )
     .bind(id)
     .fetch_one(&pool)
     .await
     .unwrap();
-    let bad_job: i64 = sqlx::query_scalar("INSERT INTO jobs (measurement_id, model, fits_planned) VALUES (?, 'open', 50) RETURNING id")
+    let bad_job: i64 = sqlx::query_scalar("INSERT INTO jobs (measurement_id, model, fits_planned) VALUES ($1, 'open', 50) RETURNING id")
         .bind(broken)
         .fetch_one(&pool)
         .await
@@ -1360,10 +1360,12 @@ async fn a_job_with_an_expired_lease_is_queued_again_without_a_restart() {
     let pool = hemotwin::store::connect(&config.database_url)
         .await
         .unwrap();
-    sqlx::query(
+    let dialect = hemotwin::store::Dialect::of(&pool);
+    sqlx::query(sqlx::AssertSqlSafe(format!(
         "UPDATE jobs SET state = 'running', attempts = 1, locked_by = 'hung-worker',
-             lease_until = strftime('%Y-%m-%dT%H:%M:%fZ', 'now', '-60 seconds') WHERE id = ?",
-    )
+             lease_until = {} WHERE id = $1",
+        dialect.now_plus("-60")
+    )))
     .bind(job_ids(&stale)[0])
     .execute(&pool)
     .await
@@ -1386,10 +1388,11 @@ async fn a_job_with_an_expired_lease_is_queued_again_without_a_restart() {
     );
     let (_, held) = app.post(&url, &open_loop_visit("2026-03-02")).await;
     let held_id = job_ids(&held)[0];
-    sqlx::query(
+    sqlx::query(sqlx::AssertSqlSafe(format!(
         "UPDATE jobs SET state = 'running', attempts = 1, locked_by = 'busy-worker',
-             lease_until = strftime('%Y-%m-%dT%H:%M:%fZ', 'now', '+600 seconds') WHERE id = ?",
-    )
+             lease_until = {} WHERE id = $1",
+        dialect.now_plus("600")
+    )))
     .bind(held_id)
     .execute(&pool)
     .await
@@ -1715,12 +1718,12 @@ async fn tracking_views_come_from_stored_tracking_and_follow_every_change() {
     assert_eq!(visits(&second), 2, "{second}");
     // A fit stored without its tracking view (before migration 0008) is left out until
     // the next start computes it from its report.
-    sqlx::query("UPDATE fits SET tracking = NULL WHERE job_id = ?")
+    sqlx::query("UPDATE fits SET tracking = NULL WHERE job_id = $1")
         .bind(jobs[0])
         .execute(&pool)
         .await
         .unwrap();
-    sqlx::query("UPDATE participants SET version = version + 1 WHERE id = ?")
+    sqlx::query("UPDATE participants SET version = version + 1 WHERE id = $1")
         .bind(id)
         .execute(&pool)
         .await
@@ -1730,7 +1733,7 @@ async fn tracking_views_come_from_stored_tracking_and_follow_every_change() {
     let admin = app.admin.clone();
     app.stop().await;
     let app = TestApp::spawn_from(config, Some(admin)).await;
-    sqlx::query("UPDATE participants SET version = version + 1 WHERE id = ?")
+    sqlx::query("UPDATE participants SET version = version + 1 WHERE id = $1")
         .bind(id)
         .execute(&pool)
         .await

@@ -8,7 +8,7 @@ use super::{ApiError, FieldError};
 use crate::store::idempotency::{self, Claim};
 use axum::http::HeaderMap;
 use sha2::{Digest, Sha256};
-use sqlx::SqlitePool;
+use sqlx::AnyPool;
 
 /// The API key a request was authenticated with (set by the authentication layer).
 #[derive(Clone, Copy, Debug)]
@@ -52,7 +52,7 @@ pub fn claim(
 
 /// The resource an earlier request with this claim created, if any; an error when the
 /// key was used for a different request.
-pub async fn earlier(pool: &SqlitePool, claim: &Claim) -> Result<Option<String>, ApiError> {
+pub async fn earlier(pool: &AnyPool, claim: &Claim) -> Result<Option<String>, ApiError> {
     match idempotency::lookup(pool, claim).await? {
         None => Ok(None),
         Some((hash, resource)) if hash == claim.request_hash => Ok(Some(resource)),
@@ -67,7 +67,7 @@ pub async fn earlier(pool: &SqlitePool, claim: &Claim) -> Result<Option<String>,
 /// the same claim created first, when `e` is the UNIQUE violation of its idempotency
 /// record (same key and request at the same moment); otherwise `e` as the API answers it.
 pub async fn created_concurrently(
-    pool: &SqlitePool,
+    pool: &AnyPool,
     claim: Option<&Claim>,
     e: sqlx::Error,
 ) -> Result<String, ApiError> {

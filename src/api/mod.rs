@@ -25,7 +25,7 @@ use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
-use sqlx::SqlitePool;
+use sqlx::AnyPool;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use tokio::sync::Notify;
@@ -81,7 +81,7 @@ impl ApiConfig {
 #[derive(Clone)]
 pub struct AppState {
     /// Database.
-    pub pool: SqlitePool,
+    pub pool: AnyPool,
     /// Settings.
     pub config: Arc<ApiConfig>,
     /// Wakes the fit worker.
@@ -122,7 +122,7 @@ pub fn router(state: AppState) -> Router {
 /// listener and no key: `hemotwin cohort` prints what the API would answer, computed by
 /// the same handlers. Returns the status and the body.
 pub async fn answer_cohort_query(
-    pool: SqlitePool,
+    pool: AnyPool,
     uri: &str,
 ) -> anyhow::Result<(StatusCode, Vec<u8>)> {
     use tower::ServiceExt;

@@ -3,16 +3,15 @@
 //! only by their claimant.
 
 use crate::model::Circulation;
-use crate::now;
 use crate::store::idempotency::{self, Claim};
 use crate::store::measurements::{self, MeasurementRow, NewMeasurement};
+use crate::store::{Dialect, begin_write};
 use serde::{Deserialize, Serialize};
-use sqlx::{FromRow, SqlitePool};
+use sqlx::{AnyPool, FromRow};
 
 /// Where a job is in its life (the `state` column; its CHECK lists the same names).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, sqlx::Type)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
-#[sqlx(rename_all = "lowercase")]
 pub enum JobState {
     /// Waiting for a worker.
     Queued,
@@ -27,6 +26,26 @@ pub enum JobState {
 }
 
 impl JobState {
+    /// Every state, in the order of a job's life.
+    pub const ALL: [JobState; 5] = [
+        JobState::Queued,
+        JobState::Running,
+        JobState::Succeeded,
+        JobState::Failed,
+        JobState::Cancelled,
+    ];
+
+    /// The name stored and shown.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            JobState::Queued => "queued",
+            JobState::Running => "running",
+            JobState::Succeeded => "succeeded",
+            JobState::Failed => "failed",
+            JobState::Cancelled => "cancelled",
+        }
+    }
+
     /// Whether the job will not change any more.
     pub fn is_finished(self) -> bool {
         matches!(
@@ -37,9 +56,8 @@ impl JobState {
 }
 
 /// What a job computes (the `kind` column).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, sqlx::Type)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
-#[sqlx(rename_all = "lowercase")]
 pub enum JobKind {
     /// Paper 2's estimation of one measurement with one model.
     Fit,
@@ -53,6 +71,14 @@ pub enum JobKind {
 }
 
 impl JobKind {
+    /// Every kind.
+    pub const ALL: [JobKind; 4] = [
+        JobKind::Fit,
+        JobKind::Profile,
+        JobKind::Sensitivity,
+        JobKind::Ssrm,
+    ];
+
     /// The name stored and shown.
     pub fn as_str(self) -> &'static str {
         match self {
@@ -73,6 +99,45 @@ impl JobKind {
         self != JobKind::Sensitivity
     }
 }
+
+/// A name that is not one of a column's values.
+#[derive(Debug, thiserror::Error)]
+#[error("unknown {column} {name:?}")]
+pub struct UnknownName {
+    column: &'static str,
+    name: String,
+}
+
+impl std::str::FromStr for JobState {
+    type Err = UnknownName;
+
+    fn from_str(name: &str) -> Result<Self, Self::Err> {
+        JobState::ALL
+            .into_iter()
+            .find(|s| s.as_str() == name)
+            .ok_or_else(|| UnknownName {
+                column: "job state",
+                name: name.to_string(),
+            })
+    }
+}
+
+impl std::str::FromStr for JobKind {
+    type Err = UnknownName;
+
+    fn from_str(name: &str) -> Result<Self, Self::Err> {
+        JobKind::ALL
+            .into_iter()
+            .find(|k| k.as_str() == name)
+            .ok_or_else(|| UnknownName {
+                column: "job kind",
+                name: name.to_string(),
+            })
+    }
+}
+
+crate::text_column!(JobState);
+crate::text_column!(JobKind);
 
 /// A stored job.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, FromRow)]
@@ -120,20 +185,36 @@ macro_rules! columns {
     };
 }
 
+/// The channel on which PostgreSQL announces queued jobs to idle workers
+/// (`NOTIFY`, delivered at the enqueueing transaction's commit).
+pub const JOBS_CHANNEL: &str = "hemotwin_jobs";
+
+/// Announce queued jobs inside the transaction that queues them (PostgreSQL only;
+/// a SQLite store has one process, woken in memory).
+async fn announce(tx: &mut sqlx::AnyConnection) -> sqlx::Result<()> {
+    if Dialect::of_connection(tx) == Dialect::Postgres {
+        sqlx::query("SELECT pg_notify($1, '')")
+            .bind(JOBS_CHANNEL)
+            .execute(&mut *tx)
+            .await?;
+    }
+    Ok(())
+}
+
 /// Store a measurement and queue one fit job per model in one transaction (with an
 /// idempotency `claim`, recorded in it too), unless the queue would then hold more than
-/// `queue_limit` jobs (`None`, nothing stored). The transaction takes the write lock at
-/// its start (`BEGIN IMMEDIATE`), so concurrent uploads are counted one after the other
-/// and the bound holds exactly. Returns the measurement and its job ids.
+/// `queue_limit` jobs (`None`, nothing stored). The transaction holds the store's write
+/// lock from its start ([`begin_write`]), so concurrent uploads are counted one after
+/// the other and the bound holds exactly. Returns the measurement and its job ids.
 pub async fn enqueue_visit(
-    pool: &SqlitePool,
+    pool: &AnyPool,
     m: &NewMeasurement<'_>,
     models: &[Circulation],
     fits_planned: i64,
     queue_limit: i64,
     claim: Option<&Claim>,
 ) -> sqlx::Result<Option<(MeasurementRow, Vec<i64>)>> {
-    let mut tx = pool.begin_with("BEGIN IMMEDIATE").await?;
+    let mut tx = begin_write(pool).await?;
     if queued(&mut *tx).await? + models.len() as i64 > queue_limit {
         return Ok(None);
     }
@@ -141,7 +222,7 @@ pub async fn enqueue_visit(
     let mut jobs = Vec::new();
     for model in models {
         let id: i64 = sqlx::query_scalar(
-            "INSERT INTO jobs (measurement_id, model, kind, fits_planned) VALUES (?, ?, ?, ?)
+            "INSERT INTO jobs (measurement_id, model, kind, fits_planned) VALUES ($1, $2, $3, $4)
              RETURNING id",
         )
         .bind(row.id)
@@ -155,37 +236,44 @@ pub async fn enqueue_visit(
     if let Some(claim) = claim {
         idempotency::record(&mut tx, claim, &format!("/v1/measurements/{}", row.id)).await?;
     }
+    announce(&mut tx).await?;
     tx.commit().await?;
     Ok(Some((row, jobs)))
 }
 
-/// Claim the oldest queued job for `worker`, holding it for `lease_s` seconds.
-pub async fn claim(pool: &SqlitePool, worker: &str, lease_s: f64) -> sqlx::Result<Option<Job>> {
-    sqlx::query_as(concat!(
-        "UPDATE jobs SET state = 'running', locked_by = ?, attempts = attempts + 1,
-             fits_done = 0, lease_until = strftime('%Y-%m-%dT%H:%M:%fZ', 'now', ? || ' seconds'),
-             started_at = ",
-        now!(),
-        ", updated_at = ",
-        now!(),
-        "
-         WHERE id = (SELECT id FROM jobs WHERE state = 'queued' ORDER BY id LIMIT 1)
-         RETURNING ",
+/// Claim the oldest queued job for `worker`, holding it for `lease_s` seconds. On
+/// PostgreSQL the candidate row is locked with `FOR UPDATE SKIP LOCKED`, so that
+/// workers claiming at once take different jobs without waiting for each other; SQLite
+/// has one writer, and the single statement is atomic there.
+pub async fn claim(pool: &AnyPool, worker: &str, lease_s: f64) -> sqlx::Result<Option<Job>> {
+    let dialect = Dialect::of(pool);
+    let lease_end = dialect.now_plus("$2");
+    let lock = match dialect {
+        Dialect::Sqlite => "",
+        Dialect::Postgres => " FOR UPDATE SKIP LOCKED",
+    };
+    let sql = format!(
+        "UPDATE jobs SET state = 'running', locked_by = $1, attempts = attempts + 1,
+             fits_done = 0, lease_until = {lease_end}, started_at = {{now}}, updated_at = {{now}}
+         WHERE id = (SELECT id FROM jobs WHERE state = 'queued' ORDER BY id LIMIT 1{lock})
+         RETURNING {}",
         columns!()
-    ))
-    .bind(worker)
-    .bind(lease_s)
-    .fetch_optional(pool)
-    .await
+    );
+    sqlx::query_as(dialect.sql(&sql))
+        .bind(worker)
+        .bind(lease_s)
+        .fetch_optional(pool)
+        .await
 }
 
 /// Extend `worker`'s lease on running job `id` to `lease_s` seconds from now; false when
 /// the job is no longer this worker's.
-pub async fn renew(pool: &SqlitePool, id: i64, worker: &str, lease_s: f64) -> sqlx::Result<bool> {
-    let done = sqlx::query(
-        "UPDATE jobs SET lease_until = strftime('%Y-%m-%dT%H:%M:%fZ', 'now', ? || ' seconds')
-         WHERE id = ? AND locked_by = ? AND state = 'running'",
-    )
+pub async fn renew(pool: &AnyPool, id: i64, worker: &str, lease_s: f64) -> sqlx::Result<bool> {
+    let lease_end = Dialect::of(pool).now_plus("$1");
+    let done = sqlx::query(sqlx::AssertSqlSafe(format!(
+        "UPDATE jobs SET lease_until = {lease_end}
+         WHERE id = $2 AND locked_by = $3 AND state = 'running'"
+    )))
     .bind(lease_s)
     .bind(id)
     .bind(worker)
@@ -195,15 +283,13 @@ pub async fn renew(pool: &SqlitePool, id: i64, worker: &str, lease_s: f64) -> sq
 }
 
 /// Put running jobs whose lease has expired back in the queue (their worker died or
-/// hung; the attempt stays counted); returns how many.
-pub async fn requeue_expired(pool: &SqlitePool) -> sqlx::Result<u64> {
-    let done = sqlx::query(concat!(
+/// hung; the attempt stays counted); returns how many. Any process may run this: the
+/// lease, not the process that took it, says whether a job is still being worked on.
+pub async fn requeue_expired(pool: &AnyPool) -> sqlx::Result<u64> {
+    let done = sqlx::query(Dialect::of(pool).sql(
         "UPDATE jobs SET state = 'queued', locked_by = NULL, fits_done = 0, lease_until = NULL,
-             updated_at = ",
-        now!(),
-        "
-         WHERE state = 'running' AND lease_until IS NOT NULL AND lease_until < ",
-        now!()
+             updated_at = {now}
+         WHERE state = 'running' AND lease_until IS NOT NULL AND lease_until < {now}",
     ))
     .execute(pool)
     .await?;
@@ -213,15 +299,12 @@ pub async fn requeue_expired(pool: &SqlitePool) -> sqlx::Result<u64> {
 /// Fail the queued jobs that were already claimed `max_attempts` times without
 /// finishing (each claim counts; a job handed back at a graceful shutdown gets its
 /// attempt back); returns how many.
-pub async fn fail_exhausted(pool: &SqlitePool, max_attempts: i64) -> sqlx::Result<u64> {
-    let done = sqlx::query(concat!(
+pub async fn fail_exhausted(pool: &AnyPool, max_attempts: i64) -> sqlx::Result<u64> {
+    let done = sqlx::query(Dialect::of(pool).sql(
         "UPDATE jobs SET state = 'failed', error = 'gave up after ' || attempts ||
-             ' attempts: the process stopped while running this job each time', finished_at = ",
-        now!(),
-        ", updated_at = ",
-        now!(),
-        "
-         WHERE state = 'queued' AND attempts >= ?"
+             ' attempts: the process stopped while running this job each time',
+             finished_at = {now}, updated_at = {now}
+         WHERE state = 'queued' AND attempts >= $1",
     ))
     .bind(max_attempts)
     .execute(pool)
@@ -230,17 +313,10 @@ pub async fn fail_exhausted(pool: &SqlitePool, max_attempts: i64) -> sqlx::Resul
 }
 
 /// Record progress of a running job.
-pub async fn progress(
-    pool: &SqlitePool,
-    id: i64,
-    worker: &str,
-    fits_done: i64,
-) -> sqlx::Result<()> {
-    sqlx::query(concat!(
-        "UPDATE jobs SET fits_done = ?, updated_at = ",
-        now!(),
-        "
-         WHERE id = ? AND locked_by = ? AND state = 'running'"
+pub async fn progress(pool: &AnyPool, id: i64, worker: &str, fits_done: i64) -> sqlx::Result<()> {
+    sqlx::query(Dialect::of(pool).sql(
+        "UPDATE jobs SET fits_done = $1, updated_at = {now}
+         WHERE id = $2 AND locked_by = $3 AND state = 'running'",
     ))
     .bind(fits_done)
     .bind(id)
@@ -255,18 +331,18 @@ pub async fn progress(
 /// then, with `false`. `None` when the queue holds `queue_limit` jobs; the count and the
 /// insert share one transaction.
 pub async fn enqueue_profile(
-    pool: &SqlitePool,
+    pool: &AnyPool,
     fit_id: i64,
     measurement_id: i64,
     model: Circulation,
     points: i64,
     queue_limit: i64,
 ) -> sqlx::Result<Option<(Job, bool)>> {
-    let mut tx = pool.begin_with("BEGIN IMMEDIATE").await?;
+    let mut tx = begin_write(pool).await?;
     let existing: Option<Job> = sqlx::query_as(concat!(
         "SELECT ",
         columns!(),
-        " FROM jobs WHERE kind = 'profile' AND fit_id = ? AND state IN ('queued', 'running')
+        " FROM jobs WHERE kind = 'profile' AND fit_id = $1 AND state IN ('queued', 'running')
          ORDER BY id LIMIT 1"
     ))
     .bind(fit_id)
@@ -280,7 +356,7 @@ pub async fn enqueue_profile(
     }
     let job: Job = sqlx::query_as(concat!(
         "INSERT INTO jobs (measurement_id, model, kind, fit_id, fits_planned)
-         VALUES (?, ?, 'profile', ?, ?) RETURNING ",
+         VALUES ($1, $2, 'profile', $3, $4) RETURNING ",
         columns!()
     ))
     .bind(measurement_id)
@@ -289,6 +365,7 @@ pub async fn enqueue_profile(
     .bind(points)
     .fetch_one(&mut *tx)
     .await?;
+    announce(&mut tx).await?;
     tx.commit().await?;
     Ok(Some((job, true)))
 }
@@ -311,18 +388,18 @@ pub struct NewAnalysis {
 /// Queue an analysis job, unless the queue holds `queue_limit` jobs (`None`), with an
 /// idempotency `claim` recorded in the same transaction.
 pub async fn enqueue_analysis(
-    pool: &SqlitePool,
+    pool: &AnyPool,
     analysis: &NewAnalysis,
     queue_limit: i64,
     claim: Option<&Claim>,
 ) -> sqlx::Result<Option<Job>> {
-    let mut tx = pool.begin_with("BEGIN IMMEDIATE").await?;
+    let mut tx = begin_write(pool).await?;
     if queued(&mut *tx).await? >= queue_limit {
         return Ok(None);
     }
     let job: Job = sqlx::query_as(concat!(
         "INSERT INTO jobs (measurement_id, model, kind, fit_id, request, fits_planned)
-         VALUES (?, ?, ?, ?, ?, ?) RETURNING ",
+         VALUES ($1, $2, $3, $4, $5, $6) RETURNING ",
         columns!()
     ))
     .bind(analysis.fit.map(|(_, measurement)| measurement))
@@ -336,13 +413,14 @@ pub async fn enqueue_analysis(
     if let Some(claim) = claim {
         idempotency::record(&mut tx, claim, &format!("/v1/analyses/{}", job.id)).await?;
     }
+    announce(&mut tx).await?;
     tx.commit().await?;
     Ok(Some(job))
 }
 
 /// An analysis job's stored result, JSON, once it succeeded.
-pub async fn analysis_result(pool: &SqlitePool, job_id: i64) -> sqlx::Result<Option<String>> {
-    sqlx::query_scalar("SELECT result FROM analyses WHERE job_id = ?")
+pub async fn analysis_result(pool: &AnyPool, job_id: i64) -> sqlx::Result<Option<String>> {
+    sqlx::query_scalar("SELECT result FROM analyses WHERE job_id = $1")
         .bind(job_id)
         .fetch_optional(pool)
         .await
@@ -365,22 +443,18 @@ pub enum JobOutput {
 }
 
 /// Finish a job with what it produced, atomically; false when the job is no longer this
-/// worker's (cancelled meanwhile).
+/// worker's (cancelled, or re-queued after its lease expired, meanwhile).
 pub async fn succeed(
-    pool: &SqlitePool,
+    pool: &AnyPool,
     job: &Job,
     worker: &str,
     output: &JobOutput,
 ) -> sqlx::Result<bool> {
     let mut tx = pool.begin().await?;
-    let done = sqlx::query(concat!(
-        "UPDATE jobs SET state = 'succeeded', fits_done = fits_planned, finished_at = ",
-        now!(),
-        ",
-             updated_at = ",
-        now!(),
-        ", locked_by = NULL
-         WHERE id = ? AND locked_by = ? AND state = 'running'"
+    let done = sqlx::query(Dialect::of(pool).sql(
+        "UPDATE jobs SET state = 'succeeded', fits_done = fits_planned, finished_at = {now},
+             updated_at = {now}, locked_by = NULL
+         WHERE id = $1 AND locked_by = $2 AND state = 'running'",
     ))
     .bind(job.id)
     .bind(worker)
@@ -392,7 +466,7 @@ pub async fn succeed(
     match (output, job.fit_id, job.measurement_id) {
         (JobOutput::Profiles(profiles), Some(fit_id), _) => {
             sqlx::query(
-                "INSERT INTO profiles (job_id, fit_id, result) VALUES (?, ?, ?)
+                "INSERT INTO profiles (job_id, fit_id, result) VALUES ($1, $2, $3)
                  ON CONFLICT (job_id) DO NOTHING",
             )
             .bind(job.id)
@@ -414,7 +488,7 @@ pub async fn succeed(
         }
         (JobOutput::Analysis(result), _, _) => {
             sqlx::query(
-                "INSERT INTO analyses (job_id, result) VALUES (?, ?)
+                "INSERT INTO analyses (job_id, result) VALUES ($1, $2)
                  ON CONFLICT (job_id) DO NOTHING",
             )
             .bind(job.id)
@@ -434,15 +508,11 @@ pub async fn succeed(
 }
 
 /// Fail a job with a reason.
-pub async fn fail(pool: &SqlitePool, id: i64, worker: &str, error: &str) -> sqlx::Result<()> {
-    sqlx::query(concat!(
-        "UPDATE jobs SET state = 'failed', error = ?, finished_at = ",
-        now!(),
-        ", updated_at = ",
-        now!(),
-        ",
+pub async fn fail(pool: &AnyPool, id: i64, worker: &str, error: &str) -> sqlx::Result<()> {
+    sqlx::query(Dialect::of(pool).sql(
+        "UPDATE jobs SET state = 'failed', error = $1, finished_at = {now}, updated_at = {now},
              locked_by = NULL
-         WHERE id = ? AND locked_by = ? AND state = 'running'"
+         WHERE id = $2 AND locked_by = $3 AND state = 'running'",
     ))
     .bind(error)
     .bind(id)
@@ -453,14 +523,11 @@ pub async fn fail(pool: &SqlitePool, id: i64, worker: &str, error: &str) -> sqlx
 }
 
 /// Cancel a queued or running job; the job as it now is, or `None` if absent.
-pub async fn cancel(pool: &SqlitePool, id: i64) -> sqlx::Result<Option<Job>> {
-    sqlx::query(concat!(
-        "UPDATE jobs SET state = 'cancelled', finished_at = ",
-        now!(),
-        ", updated_at = ",
-        now!(),
-        ", locked_by = NULL
-         WHERE id = ? AND state IN ('queued', 'running')"
+pub async fn cancel(pool: &AnyPool, id: i64) -> sqlx::Result<Option<Job>> {
+    sqlx::query(Dialect::of(pool).sql(
+        "UPDATE jobs SET state = 'cancelled', finished_at = {now}, updated_at = {now},
+             locked_by = NULL
+         WHERE id = $1 AND state IN ('queued', 'running')",
     ))
     .bind(id)
     .execute(pool)
@@ -469,9 +536,9 @@ pub async fn cancel(pool: &SqlitePool, id: i64) -> sqlx::Result<Option<Job>> {
 }
 
 /// Delete a finished job (an analysis with its report; fits and profiles cascade too).
-pub async fn delete(pool: &SqlitePool, id: i64) -> sqlx::Result<bool> {
+pub async fn delete(pool: &AnyPool, id: i64) -> sqlx::Result<bool> {
     let done = sqlx::query(
-        "DELETE FROM jobs WHERE id = ? AND state IN ('succeeded', 'failed', 'cancelled')",
+        "DELETE FROM jobs WHERE id = $1 AND state IN ('succeeded', 'failed', 'cancelled')",
     )
     .bind(id)
     .execute(pool)
@@ -480,12 +547,12 @@ pub async fn delete(pool: &SqlitePool, id: i64) -> sqlx::Result<bool> {
 }
 
 /// Put jobs left running by a previous process back in the queue; returns how many.
-pub async fn requeue_running(pool: &SqlitePool) -> sqlx::Result<u64> {
-    let done = sqlx::query(concat!(
-        "UPDATE jobs SET state = 'queued', locked_by = NULL, fits_done = 0, updated_at = ",
-        now!(),
-        "
-         WHERE state = 'running'"
+/// Only for a store that one process owns (SQLite): on a shared store another
+/// process's running jobs are its own, and their leases say when they are lost.
+pub async fn requeue_running(pool: &AnyPool) -> sqlx::Result<u64> {
+    let done = sqlx::query(Dialect::of(pool).sql(
+        "UPDATE jobs SET state = 'queued', locked_by = NULL, fits_done = 0, updated_at = {now}
+         WHERE state = 'running'",
     ))
     .execute(pool)
     .await?;
@@ -493,41 +560,41 @@ pub async fn requeue_running(pool: &SqlitePool) -> sqlx::Result<u64> {
 }
 
 /// Give a job back to the queue (graceful shutdown), with its attempt back.
-pub async fn release(pool: &SqlitePool, id: i64, worker: &str) -> sqlx::Result<()> {
-    sqlx::query(concat!(
+pub async fn release(pool: &AnyPool, id: i64, worker: &str) -> sqlx::Result<()> {
+    let mut tx = pool.begin().await?;
+    sqlx::query(Dialect::of(pool).sql(
         "UPDATE jobs SET state = 'queued', locked_by = NULL, fits_done = 0,
-             attempts = MAX(attempts - 1, 0), updated_at = ",
-        now!(),
-        "
-         WHERE id = ? AND locked_by = ? AND state = 'running'"
+             attempts = CASE WHEN attempts > 0 THEN attempts - 1 ELSE 0 END, updated_at = {now}
+         WHERE id = $1 AND locked_by = $2 AND state = 'running'",
     ))
     .bind(id)
     .bind(worker)
-    .execute(pool)
+    .execute(&mut *tx)
     .await?;
-    Ok(())
+    announce(&mut tx).await?;
+    tx.commit().await
 }
 
 /// Number of queued jobs, on the pool or inside a transaction (where enqueueing checks
 /// the queue bound).
-pub async fn queued<'e>(db: impl sqlx::SqliteExecutor<'e>) -> sqlx::Result<i64> {
+pub async fn queued<'e>(db: impl sqlx::AnyExecutor<'e>) -> sqlx::Result<i64> {
     sqlx::query_scalar("SELECT COUNT(*) FROM jobs WHERE state = 'queued'")
         .fetch_one(db)
         .await
 }
 
 /// One job.
-pub async fn get(pool: &SqlitePool, id: i64) -> sqlx::Result<Option<Job>> {
-    sqlx::query_as(concat!("SELECT ", columns!(), " FROM jobs WHERE id = ?"))
+pub async fn get(pool: &AnyPool, id: i64) -> sqlx::Result<Option<Job>> {
+    sqlx::query_as(concat!("SELECT ", columns!(), " FROM jobs WHERE id = $1"))
         .bind(id)
         .fetch_optional(pool)
         .await
 }
 
 /// Whether a job is still the given worker's running job (not cancelled).
-pub async fn still_running(pool: &SqlitePool, id: i64, worker: &str) -> sqlx::Result<bool> {
+pub async fn still_running(pool: &AnyPool, id: i64, worker: &str) -> sqlx::Result<bool> {
     let n: i64 = sqlx::query_scalar(
-        "SELECT COUNT(*) FROM jobs WHERE id = ? AND locked_by = ? AND state = 'running'",
+        "SELECT COUNT(*) FROM jobs WHERE id = $1 AND locked_by = $2 AND state = 'running'",
     )
     .bind(id)
     .bind(worker)
@@ -538,7 +605,7 @@ pub async fn still_running(pool: &SqlitePool, id: i64, worker: &str) -> sqlx::Re
 
 /// A page of jobs in id order, filtered.
 pub async fn list(
-    pool: &SqlitePool,
+    pool: &AnyPool,
     after: i64,
     limit: i64,
     state: Option<JobState>,
@@ -549,18 +616,14 @@ pub async fn list(
     sqlx::query_as(concat!(
         "SELECT ",
         columns!(),
-        " FROM jobs WHERE id > ? AND (? IS NULL OR state = ?) AND (? IS NULL OR kind = ?)
-         AND (? IS NULL OR measurement_id = ?) AND (? IS NULL OR updated_at >= ?)
-         ORDER BY id LIMIT ?"
+        " FROM jobs WHERE id > $1 AND ($2 IS NULL OR state = $2) AND ($3 IS NULL OR kind = $3)
+         AND ($4 IS NULL OR measurement_id = $4) AND ($5 IS NULL OR updated_at >= $5)
+         ORDER BY id LIMIT $6"
     ))
     .bind(after)
     .bind(state)
-    .bind(state)
-    .bind(kind)
     .bind(kind)
     .bind(measurement_id)
-    .bind(measurement_id)
-    .bind(updated_since)
     .bind(updated_since)
     .bind(limit)
     .fetch_all(pool)
@@ -568,10 +631,17 @@ pub async fn list(
 }
 
 /// Seconds from a job's upload (creation) to the start of its current run.
-pub async fn queue_wait(pool: &SqlitePool, id: i64) -> sqlx::Result<f64> {
-    sqlx::query_scalar(
-        "SELECT (julianday(started_at) - julianday(created_at)) * 86400.0 FROM jobs WHERE id = ?",
-    )
+pub async fn queue_wait(pool: &AnyPool, id: i64) -> sqlx::Result<f64> {
+    let seconds = match Dialect::of(pool) {
+        Dialect::Sqlite => "(julianday(started_at) - julianday(created_at)) * 86400.0",
+        Dialect::Postgres => {
+            "CAST(EXTRACT(EPOCH FROM CAST(started_at AS TIMESTAMPTZ) \
+             - CAST(created_at AS TIMESTAMPTZ)) AS DOUBLE PRECISION)"
+        }
+    };
+    sqlx::query_scalar(sqlx::AssertSqlSafe(format!(
+        "SELECT {seconds} FROM jobs WHERE id = $1"
+    )))
     .bind(id)
     .fetch_one(pool)
     .await

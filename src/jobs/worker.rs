@@ -24,7 +24,7 @@ use crate::fit::profile::profiles;
 use crate::ingest::PreparedVisit;
 use crate::metrics::Metrics;
 use crate::store;
-use sqlx::SqlitePool;
+use sqlx::AnyPool;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -34,7 +34,7 @@ use tokio::sync::{Notify, mpsc, oneshot, watch};
 #[derive(Clone)]
 pub struct Worker {
     /// Database.
-    pub pool: SqlitePool,
+    pub pool: AnyPool,
     /// Pool the fits run on.
     pub threads: Arc<rayon::ThreadPool>,
     /// Wakes the worker when a job is queued.

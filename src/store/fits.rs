@@ -1,9 +1,10 @@
 //! Fits, one per succeeded fit job, with the report and its tracking view; and the
 //! profiles computed for them.
 
+use super::Dialect;
 use crate::ingest::PressureKind;
 use crate::model::Circulation;
-use sqlx::{FromRow, SqliteConnection, SqlitePool};
+use sqlx::{AnyConnection, AnyPool, AssertSqlSafe, FromRow};
 
 /// A stored fit.
 #[derive(Clone, Debug, PartialEq, FromRow)]
@@ -23,9 +24,9 @@ pub struct FitRow {
 }
 
 /// One fit.
-pub async fn get(pool: &SqlitePool, id: i64) -> sqlx::Result<Option<FitRow>> {
+pub async fn get(pool: &AnyPool, id: i64) -> sqlx::Result<Option<FitRow>> {
     sqlx::query_as(
-        "SELECT id, job_id, measurement_id, model, result, created_at FROM fits WHERE id = ?",
+        "SELECT id, job_id, measurement_id, model, result, created_at FROM fits WHERE id = $1",
     )
     .bind(id)
     .fetch_optional(pool)
@@ -35,7 +36,7 @@ pub async fn get(pool: &SqlitePool, id: i64) -> sqlx::Result<Option<FitRow>> {
 /// Store the fit of `job_id` with its tracking view, inside the transaction that marks the
 /// job succeeded (a second call for the same job stores nothing: one fit per job).
 pub async fn insert(
-    tx: &mut SqliteConnection,
+    tx: &mut AnyConnection,
     job_id: i64,
     measurement_id: i64,
     model: Circulation,
@@ -43,7 +44,7 @@ pub async fn insert(
     tracking: &str,
 ) -> sqlx::Result<()> {
     sqlx::query(
-        "INSERT INTO fits (job_id, measurement_id, model, result, tracking) VALUES (?, ?, ?, ?, ?)
+        "INSERT INTO fits (job_id, measurement_id, model, result, tracking) VALUES ($1, $2, $3, $4, $5)
          ON CONFLICT (job_id) DO NOTHING",
     )
     .bind(job_id)
@@ -77,15 +78,12 @@ pub struct VisitFitRow {
 
 /// Every fit of a participant with its tracking view, ordered by visit date (undated
 /// last), then measurement id.
-pub async fn of_participant(
-    pool: &SqlitePool,
-    participant_id: i64,
-) -> sqlx::Result<Vec<VisitFitRow>> {
+pub async fn of_participant(pool: &AnyPool, participant_id: i64) -> sqlx::Result<Vec<VisitFitRow>> {
     sqlx::query_as(
         "SELECT f.id AS fit_id, m.id AS measurement_id, m.measured_on, m.day_label,
                 m.pressure_kind, f.model, f.tracking
          FROM fits f JOIN measurements m ON m.id = f.measurement_id
-         WHERE m.participant_id = ? AND f.tracking IS NOT NULL
+         WHERE m.participant_id = $1 AND f.tracking IS NOT NULL
          ORDER BY m.measured_on IS NULL, m.measured_on, m.id, f.model",
     )
     .bind(participant_id)
@@ -95,13 +93,9 @@ pub async fn of_participant(
 
 /// Fits stored before the tracking column existed, (id, report), with ids after `after`,
 /// at most `limit`.
-pub async fn untracked(
-    pool: &SqlitePool,
-    after: i64,
-    limit: i64,
-) -> sqlx::Result<Vec<(i64, String)>> {
+pub async fn untracked(pool: &AnyPool, after: i64, limit: i64) -> sqlx::Result<Vec<(i64, String)>> {
     sqlx::query_as(
-        "SELECT id, result FROM fits WHERE tracking IS NULL AND id > ? ORDER BY id LIMIT ?",
+        "SELECT id, result FROM fits WHERE tracking IS NULL AND id > $1 ORDER BY id LIMIT $2",
     )
     .bind(after)
     .bind(limit)
@@ -112,8 +106,8 @@ pub async fn untracked(
 /// Write the tracking view of a fit stored without one.
 ///
 /// The participant's version stays as it is: the views it tags do not change.
-pub async fn set_tracking(pool: &SqlitePool, id: i64, tracking: &str) -> sqlx::Result<()> {
-    sqlx::query("UPDATE fits SET tracking = ? WHERE id = ? AND tracking IS NULL")
+pub async fn set_tracking(pool: &AnyPool, id: i64, tracking: &str) -> sqlx::Result<()> {
+    sqlx::query("UPDATE fits SET tracking = $1 WHERE id = $2 AND tracking IS NULL")
         .bind(tracking)
         .bind(id)
         .execute(pool)
@@ -122,8 +116,8 @@ pub async fn set_tracking(pool: &SqlitePool, id: i64, tracking: &str) -> sqlx::R
 }
 
 /// The fit a job produced, if any.
-pub async fn of_job(pool: &SqlitePool, job_id: i64) -> sqlx::Result<Option<i64>> {
-    sqlx::query_scalar("SELECT id FROM fits WHERE job_id = ?")
+pub async fn of_job(pool: &AnyPool, job_id: i64) -> sqlx::Result<Option<i64>> {
+    sqlx::query_scalar("SELECT id FROM fits WHERE job_id = $1")
         .bind(job_id)
         .fetch_optional(pool)
         .await
@@ -131,11 +125,11 @@ pub async fn of_job(pool: &SqlitePool, job_id: i64) -> sqlx::Result<Option<i64>>
 
 /// The newest profile of a fit: (profile id, job id, result JSON, created at).
 pub async fn latest_profiles(
-    pool: &SqlitePool,
+    pool: &AnyPool,
     fit_id: i64,
 ) -> sqlx::Result<Option<(i64, i64, String, String)>> {
     sqlx::query_as(
-        "SELECT id, job_id, result, created_at FROM profiles WHERE fit_id = ?
+        "SELECT id, job_id, result, created_at FROM profiles WHERE fit_id = $1
          ORDER BY id DESC LIMIT 1",
     )
     .bind(fit_id)
@@ -177,25 +171,28 @@ pub struct CohortFitRow {
 /// Every fit with `model` of the participants tagged `cohort`, by participant, then in
 /// visit order (by date, undated last, then by upload).
 pub async fn of_cohort(
-    pool: &SqlitePool,
+    pool: &AnyPool,
     cohort: &str,
     model: Circulation,
 ) -> sqlx::Result<Vec<CohortFitRow>> {
-    sqlx::query_as(
+    let d = Dialect::of(pool);
+    let sql = format!(
         "SELECT p.id AS participant_id, f.id AS fit_id, m.id AS measurement_id, m.measured_on,
                 m.day_label, m.pressure_kind, f.tracking, p.sex, p.birth_year,
-                json_extract(m.prepared, '$.measurement.height_cm') AS height_cm,
-                json_extract(m.prepared, '$.measurement.weight_kg') AS weight_kg,
-                json_extract(m.prepared, '$.measurement.sv') AS sv,
-                json_extract(m.input, '$.vo2max') AS vo2max
+                {} AS height_cm, {} AS weight_kg, {} AS sv, {} AS vo2max
          FROM participants p
          JOIN measurements m ON m.participant_id = p.id
          JOIN fits f ON f.measurement_id = m.id
-         WHERE p.cohort = ? AND f.model = ? AND f.tracking IS NOT NULL
+         WHERE p.cohort = $1 AND f.model = $2 AND f.tracking IS NOT NULL
          ORDER BY p.id, m.measured_on IS NULL, m.measured_on, m.id",
-    )
-    .bind(cohort)
-    .bind(model)
-    .fetch_all(pool)
-    .await
+        d.json_number("m.prepared", "measurement.height_cm"),
+        d.json_number("m.prepared", "measurement.weight_kg"),
+        d.json_number("m.prepared", "measurement.sv"),
+        d.json_number("m.input", "vo2max"),
+    );
+    sqlx::query_as(AssertSqlSafe(sql))
+        .bind(cohort)
+        .bind(model)
+        .fetch_all(pool)
+        .await
 }

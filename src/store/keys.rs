@@ -1,11 +1,11 @@
 //! API keys: stored as SHA-256 hashes, with a role; revocable, with the time of their
 //! last use.
 
-use crate::now;
+use super::{Dialect, begin_write};
 use rand::RngExt;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
-use sqlx::{FromRow, SqlitePool};
+use sqlx::{AnyPool, FromRow};
 use std::str::FromStr;
 
 /// What a key may do. Each role includes the ones before it.
@@ -75,20 +75,20 @@ macro_rules! key_columns {
 
 /// Create a key with `role`; returns the token, which is not stored and cannot be
 /// shown again.
-pub async fn create(pool: &SqlitePool, role: Role, label: Option<&str>) -> sqlx::Result<String> {
+pub async fn create(pool: &AnyPool, role: Role, label: Option<&str>) -> sqlx::Result<String> {
     Ok(create_key(pool, role, label).await?.1)
 }
 
 /// [`create`], returning the stored key too.
 pub async fn create_key(
-    pool: &SqlitePool,
+    pool: &AnyPool,
     role: Role,
     label: Option<&str>,
 ) -> sqlx::Result<(Key, String)> {
     let bytes: [u8; 24] = rand::rng().random();
     let token = format!("ht_{}", hex::encode(bytes));
     let key: Key = sqlx::query_as(concat!(
-        "INSERT INTO api_keys (hash, role, label) VALUES (?, ?, ?) RETURNING ",
+        "INSERT INTO api_keys (hash, role, label) VALUES ($1, $2, $3) RETURNING ",
         key_columns!()
     ))
     .bind(hash(&token))
@@ -100,9 +100,9 @@ pub async fn create_key(
 }
 
 /// The id and role of `token`, if it is a known key that was not revoked.
-pub async fn role_of(pool: &SqlitePool, token: &str) -> sqlx::Result<Option<(i64, Role)>> {
+pub async fn role_of(pool: &AnyPool, token: &str) -> sqlx::Result<Option<(i64, Role)>> {
     let row: Option<(i64, String)> =
-        sqlx::query_as("SELECT id, role FROM api_keys WHERE hash = ? AND revoked_at IS NULL")
+        sqlx::query_as("SELECT id, role FROM api_keys WHERE hash = $1 AND revoked_at IS NULL")
             .bind(hash(token))
             .fetch_optional(pool)
             .await?;
@@ -110,20 +110,16 @@ pub async fn role_of(pool: &SqlitePool, token: &str) -> sqlx::Result<Option<(i64
 }
 
 /// Record that key `id` was used now.
-pub async fn touch(pool: &SqlitePool, id: i64) -> sqlx::Result<()> {
-    sqlx::query(concat!(
-        "UPDATE api_keys SET last_used_at = ",
-        now!(),
-        " WHERE id = ?"
-    ))
-    .bind(id)
-    .execute(pool)
-    .await?;
+pub async fn touch(pool: &AnyPool, id: i64) -> sqlx::Result<()> {
+    sqlx::query(Dialect::of(pool).sql("UPDATE api_keys SET last_used_at = {now} WHERE id = $1"))
+        .bind(id)
+        .execute(pool)
+        .await?;
     Ok(())
 }
 
 /// Every key, oldest first.
-pub async fn list(pool: &SqlitePool) -> sqlx::Result<Vec<Key>> {
+pub async fn list(pool: &AnyPool) -> sqlx::Result<Vec<Key>> {
     sqlx::query_as(concat!(
         "SELECT ",
         key_columns!(),
@@ -149,12 +145,12 @@ pub enum RevokeError {
 
 /// Revoke key `id` (at once: the next request with it gets 401); revoking a revoked
 /// key changes nothing. Returns the key as it now is.
-pub async fn revoke(pool: &SqlitePool, id: i64) -> Result<Key, RevokeError> {
-    let mut tx = pool.begin_with("BEGIN IMMEDIATE").await?;
+pub async fn revoke(pool: &AnyPool, id: i64) -> Result<Key, RevokeError> {
+    let mut tx = begin_write(pool).await?;
     let key: Key = sqlx::query_as(concat!(
         "SELECT ",
         key_columns!(),
-        " FROM api_keys WHERE id = ?"
+        " FROM api_keys WHERE id = $1"
     ))
     .bind(id)
     .fetch_optional(&mut *tx)
@@ -170,12 +166,10 @@ pub async fn revoke(pool: &SqlitePool, id: i64) -> Result<Key, RevokeError> {
             return Err(RevokeError::LastAdmin(id));
         }
     }
-    let key: Key = sqlx::query_as(concat!(
-        "UPDATE api_keys SET revoked_at = COALESCE(revoked_at, ",
-        now!(),
-        ") WHERE id = ? RETURNING ",
+    let key: Key = sqlx::query_as(Dialect::of(pool).sql(concat!(
+        "UPDATE api_keys SET revoked_at = COALESCE(revoked_at, {now}) WHERE id = $1 RETURNING ",
         key_columns!()
-    ))
+    )))
     .bind(id)
     .fetch_one(&mut *tx)
     .await?;
@@ -184,7 +178,7 @@ pub async fn revoke(pool: &SqlitePool, id: i64) -> Result<Key, RevokeError> {
 }
 
 /// Number of keys.
-pub async fn count(pool: &SqlitePool) -> sqlx::Result<i64> {
+pub async fn count(pool: &AnyPool) -> sqlx::Result<i64> {
     sqlx::query_scalar("SELECT COUNT(*) FROM api_keys")
         .fetch_one(pool)
         .await

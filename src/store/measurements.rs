@@ -1,7 +1,8 @@
 //! Measurements (one visit each).
 
+use super::Dialect;
 use crate::ingest::PressureKind;
-use sqlx::{FromRow, SqliteConnection, SqlitePool};
+use sqlx::{AnyConnection, AnyPool, AssertSqlSafe, FromRow};
 
 /// A stored measurement.
 #[derive(Clone, Debug, PartialEq, FromRow)]
@@ -45,12 +46,12 @@ pub struct NewMeasurement<'a> {
 /// Store a measurement inside `tx` (the transaction that queues its jobs:
 /// [`crate::jobs::enqueue_visit`]).
 pub async fn insert(
-    tx: &mut SqliteConnection,
+    tx: &mut AnyConnection,
     m: &NewMeasurement<'_>,
 ) -> sqlx::Result<MeasurementRow> {
     sqlx::query_as(
         "INSERT INTO measurements (participant_id, measured_on, day_label, pressure_kind, input, prepared)
-         VALUES (?, ?, ?, ?, ?, ?) RETURNING *",
+         VALUES ($1, $2, $3, $4, $5, $6) RETURNING *",
     )
     .bind(m.participant_id)
     .bind(m.measured_on)
@@ -63,8 +64,8 @@ pub async fn insert(
 }
 
 /// One measurement.
-pub async fn get(pool: &SqlitePool, id: i64) -> sqlx::Result<Option<MeasurementRow>> {
-    sqlx::query_as("SELECT * FROM measurements WHERE id = ?")
+pub async fn get(pool: &AnyPool, id: i64) -> sqlx::Result<Option<MeasurementRow>> {
+    sqlx::query_as("SELECT * FROM measurements WHERE id = $1")
         .bind(id)
         .fetch_optional(pool)
         .await
@@ -100,35 +101,38 @@ pub struct MeasurementSummary {
 /// A page of a participant's measurements in id order, as summaries: one query, no
 /// stored upload read or parsed.
 pub async fn summaries_for_participant(
-    pool: &SqlitePool,
+    pool: &AnyPool,
     participant_id: i64,
     after: i64,
     limit: i64,
     updated_since: Option<&str>,
 ) -> sqlx::Result<Vec<MeasurementSummary>> {
-    sqlx::query_as(
+    let d = Dialect::of(pool);
+    let sql = format!(
         "SELECT m.id, m.participant_id, m.measured_on, m.day_label, m.pressure_kind,
-                json_extract(m.prepared, '$.measurement.period') AS period,
-                json_extract(m.prepared, '$.measurement.height_cm') AS height_cm,
-                json_extract(m.prepared, '$.measurement.weight_kg') AS weight_kg,
-                (SELECT group_concat(j.id) FROM jobs j
-                  WHERE j.measurement_id = m.id AND j.kind = 'fit') AS job_ids,
+                {} AS period, {} AS height_cm, {} AS weight_kg,
+                (SELECT {} FROM jobs j WHERE j.measurement_id = m.id AND j.kind = 'fit')
+                  AS job_ids,
                 m.created_at, m.updated_at
-         FROM measurements m WHERE m.participant_id = ? AND m.id > ?
-         AND (? IS NULL OR m.updated_at >= ?) ORDER BY m.id LIMIT ?",
-    )
-    .bind(participant_id)
-    .bind(after)
-    .bind(updated_since)
-    .bind(updated_since)
-    .bind(limit)
-    .fetch_all(pool)
-    .await
+         FROM measurements m WHERE m.participant_id = $1 AND m.id > $2
+         AND ($3 IS NULL OR m.updated_at >= $3) ORDER BY m.id LIMIT $4",
+        d.json_number("m.prepared", "measurement.period"),
+        d.json_number("m.prepared", "measurement.height_cm"),
+        d.json_number("m.prepared", "measurement.weight_kg"),
+        d.join_ids("j.id"),
+    );
+    sqlx::query_as(AssertSqlSafe(sql))
+        .bind(participant_id)
+        .bind(after)
+        .bind(updated_since)
+        .bind(limit)
+        .fetch_all(pool)
+        .await
 }
 
 /// Ids of the fit jobs of a measurement.
-pub async fn job_ids(pool: &SqlitePool, measurement_id: i64) -> sqlx::Result<Vec<i64>> {
-    sqlx::query_scalar("SELECT id FROM jobs WHERE measurement_id = ? AND kind = 'fit' ORDER BY id")
+pub async fn job_ids(pool: &AnyPool, measurement_id: i64) -> sqlx::Result<Vec<i64>> {
+    sqlx::query_scalar("SELECT id FROM jobs WHERE measurement_id = $1 AND kind = 'fit' ORDER BY id")
         .bind(measurement_id)
         .fetch_all(pool)
         .await

@@ -1,8 +1,8 @@
 //! Participants: the people whose visits are fitted and tracked.
 
-use crate::now;
+use super::Dialect;
 use serde::{Deserialize, Serialize};
-use sqlx::{FromRow, SqlitePool};
+use sqlx::{AnyPool, FromRow};
 
 /// A stored participant.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, FromRow)]
@@ -42,14 +42,14 @@ pub struct NewParticipant {
 
 /// Insert a participant; with an idempotency `claim`, record it in the same transaction.
 pub async fn insert(
-    pool: &SqlitePool,
+    pool: &AnyPool,
     p: &NewParticipant,
     claim: Option<&super::idempotency::Claim>,
 ) -> sqlx::Result<Participant> {
     let mut tx = pool.begin().await?;
     let row: Participant = sqlx::query_as(
         "INSERT INTO participants (external_id, sex, birth_year, height_cm, cohort)
-         VALUES (?, ?, ?, ?, ?) RETURNING *",
+         VALUES ($1, $2, $3, $4, $5) RETURNING *",
     )
     .bind(&p.external_id)
     .bind(&p.sex)
@@ -67,16 +67,16 @@ pub async fn insert(
 
 /// The version of a participant's data (raised by triggers on every change to it, its
 /// measurements and their fits); `None` if there is no such participant.
-pub async fn version(pool: &SqlitePool, id: i64) -> sqlx::Result<Option<i64>> {
-    sqlx::query_scalar("SELECT version FROM participants WHERE id = ?")
+pub async fn version(pool: &AnyPool, id: i64) -> sqlx::Result<Option<i64>> {
+    sqlx::query_scalar("SELECT version FROM participants WHERE id = $1")
         .bind(id)
         .fetch_optional(pool)
         .await
 }
 
 /// One participant.
-pub async fn get(pool: &SqlitePool, id: i64) -> sqlx::Result<Option<Participant>> {
-    sqlx::query_as("SELECT * FROM participants WHERE id = ?")
+pub async fn get(pool: &AnyPool, id: i64) -> sqlx::Result<Option<Participant>> {
+    sqlx::query_as("SELECT * FROM participants WHERE id = $1")
         .bind(id)
         .fetch_optional(pool)
         .await
@@ -85,7 +85,7 @@ pub async fn get(pool: &SqlitePool, id: i64) -> sqlx::Result<Option<Participant>
 /// A page of participants in id order, after id `after`, optionally only those
 /// changed at or after `updated_since` or in `cohort`.
 pub async fn list(
-    pool: &SqlitePool,
+    pool: &AnyPool,
     after: i64,
     limit: i64,
     updated_since: Option<&str>,
@@ -93,8 +93,8 @@ pub async fn list(
 ) -> sqlx::Result<Vec<Participant>> {
     sqlx::query_as(
         "SELECT * FROM participants
-         WHERE id > ? AND (? IS NULL OR updated_at >= ?) AND (? IS NULL OR cohort = ?)
-         ORDER BY id LIMIT ?",
+         WHERE id > $1 AND ($2 IS NULL OR updated_at >= $3) AND ($4 IS NULL OR cohort = $5)
+         ORDER BY id LIMIT $6",
     )
     .bind(after)
     .bind(updated_since)
@@ -108,15 +108,13 @@ pub async fn list(
 
 /// Replace the editable fields of participant `id`.
 pub async fn update(
-    pool: &SqlitePool,
+    pool: &AnyPool,
     id: i64,
     p: &NewParticipant,
 ) -> sqlx::Result<Option<Participant>> {
-    sqlx::query_as(concat!(
-        "UPDATE participants SET external_id = ?, sex = ?, birth_year = ?, height_cm = ?,
-         cohort = ?, updated_at = ",
-        now!(),
-        " WHERE id = ? RETURNING *"
+    sqlx::query_as(Dialect::of(pool).sql(
+        "UPDATE participants SET external_id = $1, sex = $2, birth_year = $3, height_cm = $4,
+         cohort = $5, updated_at = {now} WHERE id = $6 RETURNING *",
     ))
     .bind(&p.external_id)
     .bind(&p.sex)
@@ -129,8 +127,8 @@ pub async fn update(
 }
 
 /// Delete participant `id` with all their visits, jobs and fits; whether it existed.
-pub async fn delete(pool: &SqlitePool, id: i64) -> sqlx::Result<bool> {
-    let done = sqlx::query("DELETE FROM participants WHERE id = ?")
+pub async fn delete(pool: &AnyPool, id: i64) -> sqlx::Result<bool> {
+    let done = sqlx::query("DELETE FROM participants WHERE id = $1")
         .bind(id)
         .execute(pool)
         .await?;

@@ -32,8 +32,12 @@ pub struct TestApp {
     pub worker: bool,
 }
 
-/// The service's defaults on a new scratch database.
-pub fn scratch_config() -> ServeConfig {
+/// The environment variable that moves the store-backed tests to PostgreSQL: the URL of
+/// a server's admin database (`bash scripts/postgres.sh` starts one and prints it).
+pub const POSTGRES_ENV: &str = "HEMOTWIN_TEST_POSTGRES";
+
+/// A new empty scratch directory.
+pub fn scratch_dir() -> std::path::PathBuf {
     let dir = std::env::temp_dir().join(format!(
         "hemotwin-test-{}-{}",
         std::process::id(),
@@ -41,9 +45,63 @@ pub fn scratch_config() -> ServeConfig {
     ));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// The URL of a new empty database for one test: a SQLite file in `dir`, or, when
+/// [`POSTGRES_ENV`] is set, a new database on that PostgreSQL server (named after this
+/// process and the directory, so parallel tests never share one).
+pub fn scratch_database(dir: &std::path::Path) -> String {
+    let admin = match std::env::var(POSTGRES_ENV) {
+        Ok(url) if !url.is_empty() => url,
+        _ => return format!("sqlite://{}", dir.join("test.db").display()),
+    };
+    let name = dir
+        .file_name()
+        .unwrap()
+        .to_string_lossy()
+        .replace(|c: char| !c.is_ascii_alphanumeric(), "_");
+    let (server, _) = admin.rsplit_once('/').expect("a URL ending in /database");
+    let url = format!("{server}/{name}");
+    // Its own runtime on its own thread: callers may be sync or inside a runtime.
+    std::thread::scope(|scope| {
+        scope
+            .spawn(|| {
+                tokio::runtime::Builder::new_current_thread()
+                    .enable_all()
+                    .build()
+                    .unwrap()
+                    .block_on(async {
+                        use sqlx::{Connection, Executor};
+                        let mut conn = sqlx::PgConnection::connect(&admin).await.unwrap();
+                        conn.execute(sqlx::AssertSqlSafe(format!(
+                            "DROP DATABASE IF EXISTS {name}"
+                        )))
+                        .await
+                        .unwrap();
+                        conn.execute(sqlx::AssertSqlSafe(format!("CREATE DATABASE {name}")))
+                            .await
+                            .unwrap();
+                        conn.close().await.unwrap();
+                    })
+            })
+            .join()
+            .unwrap()
+    });
+    url
+}
+
+/// Whether the tests run on PostgreSQL ([`POSTGRES_ENV`]).
+pub fn on_postgres() -> bool {
+    std::env::var(POSTGRES_ENV).is_ok_and(|url| !url.is_empty())
+}
+
+/// The service's defaults on a new scratch database.
+pub fn scratch_config() -> ServeConfig {
+    let dir = scratch_dir();
     ServeConfig {
         addr: "127.0.0.1:0".parse().unwrap(),
-        database_url: format!("sqlite://{}", dir.join("test.db").display()),
+        database_url: scratch_database(&dir),
         worker_threads: Some(2),
         queue_limit: 1000,
         body_limit: 8 * 1024 * 1024,
