@@ -718,7 +718,11 @@ paths:
         '200': {description: ok}
   /readyz:
     get:
-      summary: Readiness (the database answers).
+      summary: Readiness (the database answers within 2 s).
+      description: |
+        For load balancers in front of API replicas: 503 while this process cannot reach
+        its database (a PostgreSQL server down or unreachable, a SQLite file gone), 200
+        again as soon as it can.
       security: []
       responses:
         '200': {description: ready}

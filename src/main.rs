@@ -39,6 +39,10 @@ impl From<Model> for Circulation {
 enum Command {
     /// Run the HTTP service (creates and migrates the database on start).
     Serve(hemotwin::server::ServeConfig),
+    /// Run queued jobs without serving HTTP, until SIGTERM or Ctrl-C (a job running then
+    /// goes back to the queue): API replicas (`serve --no-worker`) and worker processes
+    /// scale separately on one PostgreSQL store.
+    Worker(hemotwin::server::WorkerConfig),
     /// Manage API keys.
     Apikey {
         #[command(subcommand)]
@@ -416,7 +420,7 @@ fn runtime() -> Result<tokio::runtime::Runtime, String> {
 }
 
 fn serve(config: hemotwin::server::ServeConfig) -> Result<String, String> {
-    hemotwin::server::init_logging(&config.log_format);
+    hemotwin::server::init_logging(&config.worker.log_format);
     runtime()?.block_on(async {
         let running = hemotwin::server::start(&config, hemotwin::server::termination_signal())
             .await
@@ -571,6 +575,15 @@ fn to_json<T: serde::Serialize>(value: &T) -> Result<String, String> {
 fn run(cli: Cli) -> Result<String, String> {
     match cli.command {
         Command::Serve(config) => serve(config),
+        Command::Worker(config) => {
+            hemotwin::server::init_logging(&config.log_format);
+            runtime()?.block_on(async {
+                hemotwin::server::run_worker(&config, hemotwin::server::termination_signal())
+                    .await
+                    .map_err(|e| format!("{e:#}"))?;
+                Ok(String::new())
+            })
+        }
         Command::Apikey { action } => runtime()?.block_on(async {
             let url = match &action {
                 ApikeyAction::Create { database_url, .. }

@@ -1,13 +1,17 @@
 //! Start-up of the service: configuration → database (created and migrated) → re-queue
-//! interrupted jobs → first admin key → fit worker → HTTP server, and graceful shutdown.
+//! interrupted jobs (SQLite) → first admin key → fit worker → HTTP server, and graceful
+//! shutdown; and of a worker process without HTTP ([`run_worker`]).
 
 use crate::api::{self, ApiConfig, AppState};
 use crate::fit::estimate::EstimationOptions;
 use crate::jobs::Worker;
+use crate::jobs::queue::JOBS_CHANNEL;
 use crate::store;
 use anyhow::Context;
+use sqlx::AnyPool;
 use std::net::SocketAddr;
 use std::sync::Arc;
+use std::time::Duration;
 use tokio::sync::{Notify, watch};
 use tokio::task::JoinHandle;
 
@@ -17,6 +21,30 @@ pub struct ServeConfig {
     /// Address to listen on.
     #[arg(long, env = "HEMOTWIN_ADDR", default_value = "127.0.0.1:8080")]
     pub addr: SocketAddr,
+    /// Most queued jobs; further uploads get 503 with Retry-After.
+    #[arg(long, env = "HEMOTWIN_QUEUE_LIMIT", default_value_t = 1000)]
+    pub queue_limit: i64,
+    /// Largest request body, bytes.
+    #[arg(long, env = "HEMOTWIN_BODY_LIMIT", default_value_t = 8 * 1024 * 1024)]
+    pub body_limit: usize,
+    /// Serve the API without running jobs (they wait in the queue for a process that
+    /// runs them: `hemotwin worker`); such a process does not re-queue interrupted jobs
+    /// at start either.
+    #[arg(long, env = "HEMOTWIN_NO_WORKER")]
+    pub no_worker: bool,
+    /// Sustained writes (POST, PATCH, DELETE) per second one API key may send; past it
+    /// (after a burst of twice as many, at least 1) they get 429 with Retry-After.
+    #[arg(long, env = "HEMOTWIN_WRITE_RATE", default_value_t = 10.0)]
+    pub write_rate: f64,
+    /// The store and the job settings, shared with `hemotwin worker`.
+    #[command(flatten)]
+    pub worker: WorkerConfig,
+}
+
+/// What a process that runs jobs needs: `hemotwin worker`, and `hemotwin serve` (which
+/// runs one in-process unless `--no-worker`).
+#[derive(clap::Args, Clone, Debug)]
+pub struct WorkerConfig {
     /// Database URL: `sqlite://FILE` (created if missing; the embedded default) or
     /// `postgres://USER:PASSWORD@HOST:PORT/DB` (an existing database, shared by every
     /// API and worker process of a deployment). Migrated at start either way.
@@ -29,19 +57,9 @@ pub struct ServeConfig {
     /// Threads of the fit pool (default: one per core).
     #[arg(long, env = "HEMOTWIN_WORKER_THREADS")]
     pub worker_threads: Option<usize>,
-    /// Most queued jobs; further uploads get 503 with Retry-After.
-    #[arg(long, env = "HEMOTWIN_QUEUE_LIMIT", default_value_t = 1000)]
-    pub queue_limit: i64,
-    /// Largest request body, bytes.
-    #[arg(long, env = "HEMOTWIN_BODY_LIMIT", default_value_t = 8 * 1024 * 1024)]
-    pub body_limit: usize,
     /// Log format: `text` or `json`.
     #[arg(long, env = "HEMOTWIN_LOG_FORMAT", default_value = "text", value_parser = ["text", "json"])]
     pub log_format: String,
-    /// Serve the API without running jobs (they wait in the queue for a process that
-    /// runs them); such a process does not re-queue interrupted jobs at start either.
-    #[arg(long, env = "HEMOTWIN_NO_WORKER")]
-    pub no_worker: bool,
     /// Attempts a job gets before it fails (a job claimed this often without finishing
     /// stopped the process each time).
     #[arg(long, env = "HEMOTWIN_MAX_ATTEMPTS", default_value_t = 3)]
@@ -50,13 +68,124 @@ pub struct ServeConfig {
     #[arg(long, env = "HEMOTWIN_JOB_TIME_LIMIT", default_value_t = 600.0)]
     pub job_time_limit: f64,
     /// How long a worker's claim on a running job lasts, s, renewed every third of it;
-    /// a job whose lease expired goes back to the queue at the next claim.
+    /// a job whose lease expired goes back to the queue at the next claim of any worker.
     #[arg(long, env = "HEMOTWIN_JOB_LEASE", default_value_t = 60.0)]
     pub job_lease: f64,
-    /// Sustained writes (POST, PATCH, DELETE) per second one API key may send; past it
-    /// (after a burst of twice as many, at least 1) they get 429 with Retry-After.
-    #[arg(long, env = "HEMOTWIN_WRITE_RATE", default_value_t = 10.0)]
-    pub write_rate: f64,
+}
+
+impl WorkerConfig {
+    /// The worker these settings describe, on `pool`.
+    fn worker(
+        &self,
+        pool: AnyPool,
+        wake: Arc<Notify>,
+        metrics: Arc<crate::metrics::Metrics>,
+    ) -> anyhow::Result<Worker> {
+        let threads = rayon::ThreadPoolBuilder::new()
+            .num_threads(self.worker_threads.unwrap_or(0))
+            .thread_name(|i| format!("hemotwin-fit-{i}"))
+            .build()
+            .context("cannot start the fit thread pool")?;
+        Ok(Worker {
+            pool,
+            threads: Arc::new(threads),
+            wake,
+            metrics,
+            name: format!("{}-{}", host_name(), std::process::id()),
+            options: EstimationOptions::default(),
+            max_attempts: self.max_attempts.max(1),
+            time_limit: Duration::try_from_secs_f64(self.job_time_limit.max(0.0))
+                .unwrap_or(Duration::MAX),
+            lease: Duration::try_from_secs_f64(self.job_lease)
+                .ok()
+                .filter(|d| !d.is_zero())
+                .unwrap_or(Duration::from_secs(60)),
+        })
+    }
+}
+
+/// This machine's name (for the `locked_by` of its jobs), or `worker` if unknown.
+fn host_name() -> String {
+    std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .ok()
+        .or_else(|| std::env::var("HOSTNAME").ok())
+        .map(|name| name.trim().to_string())
+        .filter(|name| !name.is_empty())
+        .unwrap_or_else(|| "worker".to_string())
+}
+
+/// Open and migrate the store, give older fits their tracking view, and, on a SQLite
+/// store that this process runs jobs on, put back the jobs the last process left
+/// running. On a shared PostgreSQL store other processes' jobs run too; their leases
+/// say when they are lost.
+async fn open_store(config: &WorkerConfig, runs_jobs: bool) -> anyhow::Result<AnyPool> {
+    let pool = store::connect(&config.database_url).await?;
+    track_older_fits(&pool).await?;
+    if runs_jobs && store::Dialect::of(&pool) == store::Dialect::Sqlite {
+        let requeued = crate::jobs::queue::requeue_running(&pool).await?;
+        if requeued > 0 {
+            tracing::info!(
+                requeued,
+                "jobs interrupted by the last shutdown are queued again"
+            );
+        }
+    }
+    Ok(pool)
+}
+
+/// Wake `wake` whenever a job is queued in the PostgreSQL store at `url` (`LISTEN` on
+/// [`JOBS_CHANNEL`]), reconnecting after a lost connection; the worker's polling
+/// stays the fallback, so a missed notification only delays a job by one poll.
+async fn wake_on_notify(url: String, wake: Arc<Notify>) {
+    loop {
+        match sqlx::postgres::PgListener::connect(&url).await {
+            Ok(mut listener) => match listener.listen(JOBS_CHANNEL).await {
+                Ok(()) => loop {
+                    match listener.recv().await {
+                        Ok(_) => wake.notify_one(),
+                        Err(e) => {
+                            tracing::warn!(error = %e, "job notifications lost; polling");
+                            break;
+                        }
+                    }
+                },
+                Err(e) => tracing::warn!(error = %e, "cannot listen for jobs; polling"),
+            },
+            Err(e) => tracing::warn!(error = %e, "cannot listen for jobs; polling"),
+        }
+        tokio::time::sleep(Duration::from_secs(1)).await;
+    }
+}
+
+/// Start `worker`'s loop (and, on PostgreSQL, its notification listener) until
+/// `shutdown` turns true.
+fn spawn_worker(worker: Worker, url: &str, shutdown: watch::Receiver<bool>) -> JoinHandle<()> {
+    if store::Dialect::of_url(url) == store::Dialect::Postgres {
+        let listener = tokio::spawn(wake_on_notify(url.to_string(), worker.wake.clone()));
+        tokio::spawn(async move {
+            worker.run(shutdown).await;
+            listener.abort();
+        })
+    } else {
+        tokio::spawn(worker.run(shutdown))
+    }
+}
+
+/// Run jobs without serving HTTP (`hemotwin worker`) until `stop` resolves; a job
+/// running then is stopped and handed back to the queue.
+pub async fn run_worker(
+    config: &WorkerConfig,
+    stop: impl std::future::Future<Output = ()> + Send + 'static,
+) -> anyhow::Result<()> {
+    let pool = open_store(config, true).await?;
+    let metrics = Arc::new(crate::metrics::Metrics::default());
+    let worker = config.worker(pool, Arc::new(Notify::new()), metrics)?;
+    tracing::info!(name = %worker.name, "hemotwin worker running jobs");
+    let (shutdown, shutdown_rx) = watch::channel(false);
+    let running = spawn_worker(worker, &config.database_url, shutdown_rx);
+    stop.await;
+    let _ = shutdown.send(true);
+    running.await.context("worker task")
 }
 
 /// A started service.
@@ -106,21 +235,7 @@ pub async fn start(
     config: &ServeConfig,
     stop: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> anyhow::Result<Running> {
-    let pool = store::connect(&config.database_url).await?;
-    track_older_fits(&pool).await?;
-    // A SQLite store belongs to this one process: what it left running was interrupted.
-    // On a shared PostgreSQL store other processes' jobs run too; leases tell.
-    let requeued = if config.no_worker || store::Dialect::of(&pool) != store::Dialect::Sqlite {
-        0
-    } else {
-        crate::jobs::queue::requeue_running(&pool).await?
-    };
-    if requeued > 0 {
-        tracing::info!(
-            requeued,
-            "jobs interrupted by the last shutdown are queued again"
-        );
-    }
+    let pool = open_store(&config.worker, !config.no_worker).await?;
     let bootstrap_key = if store::keys::count(&pool).await? == 0 {
         Some(
             store::keys::create(
@@ -133,36 +248,18 @@ pub async fn start(
     } else {
         None
     };
-    let threads = rayon::ThreadPoolBuilder::new()
-        .num_threads(config.worker_threads.unwrap_or(0))
-        .thread_name(|i| format!("hemotwin-fit-{i}"))
-        .build()
-        .context("cannot start the fit thread pool")?;
     let wake = Arc::new(Notify::new());
     let metrics = Arc::new(crate::metrics::Metrics::default());
-    let options = EstimationOptions::default();
-    let fits_per_job = options.scheme.fits() as i64;
+    let worker = config
+        .worker
+        .worker(pool.clone(), wake.clone(), metrics.clone())?;
+    let fits_per_job = worker.options.scheme.fits() as i64;
     let (shutdown, shutdown_rx) = watch::channel(false);
-    let worker = Worker {
-        pool: pool.clone(),
-        threads: Arc::new(threads),
-        wake: wake.clone(),
-        metrics: metrics.clone(),
-        name: format!("worker-{}", std::process::id()),
-        options,
-        max_attempts: config.max_attempts.max(1),
-        time_limit: std::time::Duration::try_from_secs_f64(config.job_time_limit.max(0.0))
-            .unwrap_or(std::time::Duration::MAX),
-        lease: std::time::Duration::try_from_secs_f64(config.job_lease)
-            .ok()
-            .filter(|d| !d.is_zero())
-            .unwrap_or(std::time::Duration::from_secs(60)),
-    };
     let jobs = worker.clone();
     let worker = if config.no_worker {
         tokio::spawn(async {})
     } else {
-        tokio::spawn(worker.run(shutdown_rx.clone()))
+        spawn_worker(worker, &config.worker.database_url, shutdown_rx.clone())
     };
     let state = AppState {
         views: Arc::new(crate::api::view_cache::ViewCache::new(VIEW_CACHE_BYTES)),
@@ -254,7 +351,7 @@ pub const VIEW_CACHE_BYTES: usize = 64 << 20;
 
 /// Give fits stored before migration 0008 their tracking view (once; later starts find
 /// none). A report that cannot be read is logged and left out of the tracking views.
-async fn track_older_fits(pool: &sqlx::AnyPool) -> anyhow::Result<()> {
+async fn track_older_fits(pool: &AnyPool) -> anyhow::Result<()> {
     use crate::analysis::{report::FitReport, tracking::TrackedFit};
     let mut after = 0;
     loop {

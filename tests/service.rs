@@ -1287,7 +1287,7 @@ async fn a_panicking_handler_gets_a_500_problem_not_a_reset_connection() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_job_over_its_time_limit_fails_with_the_reason() {
     let mut config = scratch_config();
-    config.job_time_limit = 0.001;
+    config.worker.job_time_limit = 0.001;
     let app = TestApp::spawn_from(config, None).await;
     let id = app.participant("P-slow").await;
     let body = open_loop_visit("2026-01-05");
@@ -1357,7 +1357,7 @@ async fn a_job_with_an_expired_lease_is_queued_again_without_a_restart() {
     // Jobs another worker claimed after this one started: first one whose lease ran
     // out a minute ago, then one holding a valid lease.
     let (_, stale) = app.post(&url, &open_loop_visit("2026-02-02")).await;
-    let pool = hemotwin::store::connect(&config.database_url)
+    let pool = hemotwin::store::connect(&config.worker.database_url)
         .await
         .unwrap();
     let dialect = hemotwin::store::Dialect::of(&pool);

@@ -11,7 +11,7 @@
 
 use hemotwin::fit::{Noise, synthetic_measurement};
 use hemotwin::model::{Circulation, Params};
-use hemotwin::server::{Running, ServeConfig, start};
+use hemotwin::server::{Running, ServeConfig, WorkerConfig, start};
 use hemotwin::store::keys::Role;
 use reqwest::StatusCode;
 use serde_json::{Value, json};
@@ -101,16 +101,18 @@ pub fn scratch_config() -> ServeConfig {
     let dir = scratch_dir();
     ServeConfig {
         addr: "127.0.0.1:0".parse().unwrap(),
-        database_url: scratch_database(&dir),
-        worker_threads: Some(2),
         queue_limit: 1000,
         body_limit: 8 * 1024 * 1024,
-        log_format: "text".into(),
         no_worker: false,
-        max_attempts: 3,
-        job_time_limit: 600.0,
-        job_lease: 60.0,
         write_rate: 1000.0,
+        worker: WorkerConfig {
+            database_url: scratch_database(&dir),
+            worker_threads: Some(2),
+            log_format: "text".into(),
+            max_attempts: 3,
+            job_time_limit: 600.0,
+            job_lease: 60.0,
+        },
     }
 }
 
@@ -137,7 +139,7 @@ impl TestApp {
             admin: admin
                 .or_else(|| running.bootstrap_key.clone())
                 .expect("a new database gets an admin key"),
-            database_url: config.database_url.clone(),
+            database_url: config.worker.database_url.clone(),
             client: reqwest::Client::new(),
             running: Some(running),
             worker: !config.no_worker,

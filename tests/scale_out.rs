@@ -1,0 +1,302 @@
+//! Scale-out on PostgreSQL with the real binary: 2 API replicas (`serve --no-worker`)
+//! and 3 worker processes (`hemotwin worker`) on one database, 200 uploads spread over
+//! both replicas, and `kill -9` of a worker that is running a job every ~1.5 s (it is
+//! started again at once). Every accepted measurement is stored once, every job ends
+//! `succeeded` once, and there is one fit per job.
+//!
+//! Needs a PostgreSQL server: `HEMOTWIN_TEST_POSTGRES=$(bash scripts/postgres.sh)
+//! cargo test --release -- --include-ignored` (`.ci/run` does this).
+
+mod common;
+
+use serde_json::{Value, json};
+use std::collections::BTreeSet;
+use std::io::{BufRead, BufReader};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+const UPLOADS: usize = 200;
+const WORKERS: usize = 3;
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// An API replica: (process, base URL, the admin key if this start created it).
+fn replica(url: &str) -> (Child, String, Option<String>) {
+    let port = free_port();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_hemotwin"))
+        .args(["serve", "--no-worker", "--write-rate", "10000", "--addr"])
+        .arg(format!("127.0.0.1:{port}"))
+        .args(["--database-url", url])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+    let mut key = None;
+    for line in lines.by_ref() {
+        let line = line.unwrap();
+        if line.starts_with("ht_") {
+            key = Some(line.trim().to_string());
+        }
+        if line.contains("listening on") {
+            break;
+        }
+    }
+    std::thread::spawn(move || for _ in lines {});
+    (child, format!("http://127.0.0.1:{port}"), key)
+}
+
+/// A worker process with one fit thread and 2 s leases.
+fn worker(url: &str) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_hemotwin"))
+        .args(["worker", "--worker-threads", "1", "--job-lease", "2"])
+        .args(["--database-url", url])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap()
+}
+
+fn signal(sig: &str, pid: u32) {
+    let status = Command::new("kill")
+        .args([sig, &pid.to_string()])
+        .status()
+        .unwrap();
+    assert!(status.success(), "kill {sig} {pid}");
+}
+
+/// Upload visit `k` to `base` with its own Idempotency-Key, retrying until a 201.
+async fn upload(client: &reqwest::Client, base: &str, key: &str, pid: i64, k: usize) -> Value {
+    let mut body = common::open_loop_visit(&format!("2026-{:02}-{:02}", 1 + k / 28, 1 + k % 28));
+    body["day_label"] = json!(format!("visit {k}"));
+    for _ in 0..20 {
+        let sent = client
+            .post(format!("{base}/v1/participants/{pid}/measurements"))
+            .bearer_auth(key)
+            .header("Idempotency-Key", format!("scale-{k}"))
+            .json(&body)
+            .send()
+            .await;
+        if let Ok(r) = sent
+            && r.status() == reqwest::StatusCode::CREATED
+        {
+            return r.json().await.unwrap();
+        }
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+    panic!("upload {k} never accepted");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "needs PostgreSQL: set HEMOTWIN_TEST_POSTGRES (scripts/postgres.sh)"]
+async fn replicas_and_workers_killed_at_random_lose_and_duplicate_nothing() {
+    assert!(
+        common::on_postgres(),
+        "set HEMOTWIN_TEST_POSTGRES to a PostgreSQL admin URL (bash scripts/postgres.sh)"
+    );
+    let url = common::scratch_database(&common::scratch_dir());
+    let (first, first_base, key) = replica(&url);
+    let key = key.expect("the first replica creates the admin key");
+    let (second, second_base, second_key) = replica(&url);
+    assert!(
+        second_key.is_none(),
+        "one admin key, made by the first start"
+    );
+    let api = [first, second];
+    let mut workers: Vec<Child> = (0..WORKERS).map(|_| worker(&url)).collect();
+    let client = reqwest::Client::new();
+    let p: Value = client
+        .post(format!("{first_base}/v1/participants"))
+        .bearer_auth(&key)
+        .json(&json!({"external_id": "P-scale", "sex": "female", "birth_year": 1970, "height_cm": 170}))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    let pid = p["id"].as_i64().unwrap();
+
+    // Uploads from 8 clients at once, alternating replicas.
+    let bases = [first_base.clone(), second_base.clone()];
+    let mut uploads = tokio::task::JoinSet::new();
+    let next = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+    for _ in 0..8 {
+        let (client, bases, key, next) = (client.clone(), bases.clone(), key.clone(), next.clone());
+        uploads.spawn(async move {
+            let mut got = Vec::new();
+            loop {
+                let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                if k >= UPLOADS {
+                    return got;
+                }
+                got.push((k, upload(&client, &bases[k % 2], &key, pid, k).await));
+            }
+        });
+    }
+
+    // Meanwhile: kill -9 a worker that holds a running job, every ~1.5 s, and start a
+    // new one in its place, until every job has ended.
+    let pool = hemotwin::store::connect(&url).await.unwrap();
+    let mut kills = 0;
+    let mut interrupted = BTreeSet::new();
+    let deadline = Instant::now() + Duration::from_secs(600);
+    let mut last_kill = Instant::now();
+    loop {
+        let (accepted, open): (i64, i64) = sqlx::query_as(
+            "SELECT COUNT(*), COUNT(*) FILTER (WHERE state IN ('queued', 'running')) FROM jobs",
+        )
+        .fetch_one(&pool)
+        .await
+        .unwrap();
+        if accepted == UPLOADS as i64 && open == 0 {
+            break;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "{open} of {accepted} jobs still open"
+        );
+        if last_kill.elapsed() > Duration::from_millis(1500) {
+            let running: Vec<(i64, String)> =
+                sqlx::query_as("SELECT id, locked_by FROM jobs WHERE state = 'running'")
+                    .fetch_all(&pool)
+                    .await
+                    .unwrap();
+            for (job, locked_by) in running {
+                let pid: u32 = locked_by.rsplit('-').next().unwrap().parse().unwrap();
+                // A job killed three times fails by design (`--max-attempts`): each
+                // job is interrupted once at most here.
+                let Some(i) = workers.iter().position(|w| w.id() == pid) else {
+                    continue;
+                };
+                if interrupted.contains(&job) {
+                    continue;
+                }
+                // Frozen first, so that the job is certainly interrupted if the store
+                // still shows it running: its worker cannot finish it any more.
+                signal("-STOP", pid);
+                let still: i64 = sqlx::query_scalar(
+                    "SELECT COUNT(*) FROM jobs WHERE id = $1 AND state = 'running'
+                     AND locked_by = $2",
+                )
+                .bind(job)
+                .bind(&locked_by)
+                .fetch_one(&pool)
+                .await
+                .unwrap();
+                let mut victim = workers.swap_remove(i);
+                victim.kill().unwrap();
+                victim.wait().unwrap();
+                workers.push(worker(&url));
+                if still == 1 {
+                    interrupted.insert(job);
+                }
+                kills += 1;
+                last_kill = Instant::now();
+                break;
+            }
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    let mut accepted = Vec::new();
+    while let Some(done) = uploads.join_next().await {
+        accepted.extend(done.unwrap());
+    }
+    assert_eq!(accepted.len(), UPLOADS);
+    eprintln!(
+        "{kills} workers killed, {} of them in a job",
+        interrupted.len()
+    );
+    assert!(
+        kills >= 3,
+        "only {kills} workers were killed while running a job"
+    );
+
+    // Every accepted measurement once: one row per upload, its id the one answered.
+    let measurements: Vec<(i64, String)> =
+        sqlx::query_as("SELECT id, day_label FROM measurements ORDER BY id")
+            .fetch_all(&pool)
+            .await
+            .unwrap();
+    assert_eq!(measurements.len(), UPLOADS);
+    for (k, m) in &accepted {
+        let id = m["id"].as_i64().unwrap();
+        assert!(
+            measurements.contains(&(id, format!("visit {k}"))),
+            "upload {k} answered measurement {id}, which is not stored as it"
+        );
+    }
+    // Every job finished once, with one fit.
+    let jobs: Vec<(i64, String, i64, i64)> = sqlx::query_as(
+        "SELECT j.id, j.state, j.attempts, (SELECT COUNT(*) FROM fits f WHERE f.job_id = j.id)
+         FROM jobs j ORDER BY j.id",
+    )
+    .fetch_all(&pool)
+    .await
+    .unwrap();
+    assert_eq!(jobs.len(), UPLOADS, "one job per upload (open loop only)");
+    for (id, state, attempts, fits) in &jobs {
+        assert_eq!(state, "succeeded", "job {id} after {attempts} attempts");
+        assert_eq!(*fits, 1, "job {id} has {fits} fits");
+        if interrupted.contains(id) {
+            assert!(*attempts >= 2, "interrupted job {id} ran again");
+        }
+    }
+    let fits: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM fits")
+        .fetch_one(&pool)
+        .await
+        .unwrap();
+    assert_eq!(fits, UPLOADS as i64, "one fit per job, none left over");
+    pool.close().await;
+    for mut child in workers.into_iter().chain(api) {
+        let _ = child.kill();
+        let _ = child.wait();
+    }
+}
+
+/// `/readyz` answers 503 once the database is gone (dropped, its connections ended),
+/// within its 2 s bound, while `/healthz` still answers: a load balancer takes the
+/// replica out instead of sending it requests that would fail.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "needs PostgreSQL: set HEMOTWIN_TEST_POSTGRES (scripts/postgres.sh)"]
+async fn readyz_reports_a_database_that_went_away() {
+    assert!(common::on_postgres(), "set HEMOTWIN_TEST_POSTGRES");
+    let app = common::TestApp::spawn().await;
+    let ready = |app: &common::TestApp| {
+        let request = app.client.get(format!("{}/readyz", app.base)).send();
+        async move { request.await.unwrap().status() }
+    };
+    assert_eq!(ready(&app).await, reqwest::StatusCode::OK);
+    let admin = std::env::var(common::POSTGRES_ENV).unwrap();
+    let name = app.database_url.rsplit('/').next().unwrap().to_string();
+    {
+        use sqlx::{Connection, Executor};
+        let mut conn = sqlx::PgConnection::connect(&admin).await.unwrap();
+        conn.execute(sqlx::AssertSqlSafe(format!(
+            "DROP DATABASE {name} WITH (FORCE)"
+        )))
+        .await
+        .unwrap();
+        conn.close().await.unwrap();
+    }
+    let started = Instant::now();
+    assert_eq!(ready(&app).await, reqwest::StatusCode::SERVICE_UNAVAILABLE);
+    assert!(
+        started.elapsed() < Duration::from_secs(5),
+        "{:?}",
+        started.elapsed()
+    );
+    let health = app
+        .client
+        .get(format!("{}/healthz", app.base))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(health.status(), reqwest::StatusCode::OK);
+}
