@@ -260,6 +260,30 @@ enum Command {
         #[arg(long)]
         estimates: Option<String>,
     },
+    /// Write every row of a store to JSON lines (stdout or `--output`), from one
+    /// snapshot: the way from SQLite to PostgreSQL (`import` loads it) and back.
+    Export {
+        /// Database URL: `sqlite://FILE` or `postgres://USER@HOST/DB`.
+        #[arg(
+            long,
+            env = "HEMOTWIN_DATABASE_URL",
+            default_value = "sqlite://hemotwin.db"
+        )]
+        database_url: String,
+        /// File to write (default: standard output).
+        #[arg(long)]
+        output: Option<PathBuf>,
+    },
+    /// Load an export into a new, empty store (created and migrated first): every row,
+    /// or none if any line is refused.
+    Import {
+        /// Database URL of the new store.
+        #[arg(long, env = "HEMOTWIN_DATABASE_URL")]
+        database_url: String,
+        /// File to read (default: standard input).
+        #[arg(long)]
+        input: Option<PathBuf>,
+    },
     /// Time the numerical core and print medians.
     Bench {
         /// Fewer repetitions (a smoke run, not for quoting).
@@ -895,6 +919,52 @@ fn run(cli: Cli) -> Result<String, String> {
                 }
             })
         }
+        Command::Export {
+            database_url,
+            output,
+        } => runtime()?.block_on(async {
+            if let Some(path) = sqlite_file(&database_url)
+                && !path.exists()
+            {
+                return Err(format!("no database at {}", path.display()));
+            }
+            let pool = hemotwin::store::connect(&database_url)
+                .await
+                .map_err(|e| format!("{e:#}"))?;
+            let counts = match &output {
+                Some(path) => {
+                    let file = std::fs::File::create(path)
+                        .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+                    let mut out = std::io::BufWriter::new(file);
+                    hemotwin::store::transfer::export(&pool, &mut out).await
+                }
+                None => {
+                    let mut out = std::io::BufWriter::new(std::io::stdout().lock());
+                    hemotwin::store::transfer::export(&pool, &mut out).await
+                }
+            }
+            .map_err(|e| format!("{e:#}"))?;
+            eprintln!("hemotwin: exported {}", counts_text(&counts));
+            Ok(String::new())
+        }),
+        Command::Import {
+            database_url,
+            input,
+        } => runtime()?.block_on(async {
+            let pool = hemotwin::store::connect(&database_url)
+                .await
+                .map_err(|e| format!("{e:#}"))?;
+            let counts = match &input {
+                Some(path) => {
+                    let file = std::fs::File::open(path)
+                        .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+                    hemotwin::store::transfer::import(&pool, std::io::BufReader::new(file)).await
+                }
+                None => hemotwin::store::transfer::import(&pool, std::io::stdin().lock()).await,
+            }
+            .map_err(|e| format!("{e:#}"))?;
+            Ok(format!("hemotwin: imported {}", counts_text(&counts)))
+        }),
         Command::Bench { quick, json } => {
             // Memory first, while the process holds little else.
             let memory = hemotwin::bench::memory();
@@ -906,6 +976,22 @@ fn run(cli: Cli) -> Result<String, String> {
             }
         }
     }
+}
+
+/// `3 participants, 6 measurements, …`.
+fn counts_text(counts: &hemotwin::store::transfer::Counts) -> String {
+    let mut merged: Vec<(&str, u64)> = Vec::new();
+    for &(table, n) in counts {
+        match merged.iter_mut().find(|(t, _)| *t == table) {
+            Some((_, total)) => *total += n,
+            None => merged.push((table, n)),
+        }
+    }
+    merged
+        .iter()
+        .map(|(table, n)| format!("{n} {table}"))
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 fn main() -> ExitCode {
