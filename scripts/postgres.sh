@@ -45,9 +45,15 @@ rm -rf "$PGDATA_DIR"
 mkdir -p "$PGDATA_DIR"
 [ "$(id -u)" = 0 ] && chown postgres "$PGDATA_DIR"
 as_postgres "'$BIN/initdb' -D '$PGDATA_DIR' -U postgres --auth=trust --no-sync -E UTF8 --locale=C" >/dev/null
-# Settings for a scratch server: no fsync (its data is thrown away), enough connections
-# for the test suite's parallel tests (each opens a pool of up to 8).
+# Settings for a scratch server: no fsync (its data is thrown away; PGDURABLE=1 keeps
+# PostgreSQL's durable defaults, for benchmarks), enough connections for the test
+# suite's parallel tests (each opens a pool of up to 8).
+if [ "${PGDURABLE:-0}" = 1 ]; then
+  SCRATCH=""
+else
+  SCRATCH="-c fsync=off -c synchronous_commit=off -c full_page_writes=off"
+fi
 as_postgres "'$BIN/pg_ctl' -D '$PGDATA_DIR' -l '$PGDATA_DIR/server.log' -w \
-  -o \"-p $PGPORT -k '$PGDATA_DIR' -c listen_addresses=127.0.0.1 -c fsync=off \
-       -c synchronous_commit=off -c full_page_writes=off -c max_connections=400\" start" >&2
+  -o \"-p $PGPORT -k '$PGDATA_DIR' -c listen_addresses=127.0.0.1 $SCRATCH \
+       -c max_connections=400\" start" >&2
 echo "postgres://postgres@127.0.0.1:$PGPORT/postgres"

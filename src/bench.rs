@@ -353,7 +353,9 @@ pub fn format_report(timings: &[Timing], memory: &[Memory]) -> String {
         };
         s.push_str(&format!("{value:>12.1} {unit} {:>6}  {}\n", t.runs, t.name));
     }
-    s.push_str("\n    peak RSS  what\n");
+    if !memory.is_empty() {
+        s.push_str("\n    peak RSS  what\n");
+    }
     for m in memory {
         let rss = match m.peak_rss_bytes {
             Some(b) => format!("{:>9.1} MB", b as f64 / 1e6),
@@ -362,4 +364,79 @@ pub fn format_report(timings: &[Timing], memory: &[Memory]) -> String {
         s.push_str(&format!("{rss}  {}\n", m.name));
     }
     s
+}
+
+/// Claim latency of the job queue on the store at `pool` while it holds `queued` jobs:
+/// `claims` claims one after the other, then the same number by `claimers` workers at
+/// once (each claim must take a different job, checked). The store must hold no jobs;
+/// the benchmark's jobs are deleted afterwards.
+pub async fn queue(
+    pool: &sqlx::AnyPool,
+    queued: usize,
+    claims: usize,
+    claimers: usize,
+) -> anyhow::Result<Vec<Timing>> {
+    use crate::jobs::queue;
+    let existing: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM jobs")
+        .fetch_one(pool)
+        .await?;
+    anyhow::ensure!(
+        existing == 0,
+        "the store holds {existing} jobs: run the queue benchmark on a new database"
+    );
+    let mut tx = pool.begin().await?;
+    for _ in 0..queued + 2 * claims {
+        sqlx::query(
+            "INSERT INTO jobs (model, kind, request, fits_planned)
+             VALUES ('open', 'sensitivity', '{}', 1)",
+        )
+        .execute(&mut *tx)
+        .await?;
+    }
+    tx.commit().await?;
+    let mut sequential = Vec::with_capacity(claims);
+    for _ in 0..claims {
+        let t0 = Instant::now();
+        queue::claim(pool, "bench", 60.0)
+            .await?
+            .ok_or_else(|| anyhow::anyhow!("queue ran dry"))?;
+        sequential.push(t0.elapsed().as_secs_f64());
+    }
+    let mut tasks = tokio::task::JoinSet::new();
+    for c in 0..claimers {
+        let pool = pool.clone();
+        let share = claims / claimers;
+        tasks.spawn(async move {
+            let mut out = Vec::with_capacity(share);
+            for _ in 0..share {
+                let t0 = Instant::now();
+                let job = queue::claim(&pool, &format!("bench-{c}"), 60.0).await?;
+                out.push((t0.elapsed().as_secs_f64(), job.map(|j| j.id)));
+            }
+            anyhow::Ok(out)
+        });
+    }
+    let mut concurrent = Vec::new();
+    let mut ids = std::collections::BTreeSet::new();
+    while let Some(done) = tasks.join_next().await {
+        for (seconds, id) in done?? {
+            let id = id.ok_or_else(|| anyhow::anyhow!("queue ran dry"))?;
+            anyhow::ensure!(ids.insert(id), "job {id} was claimed twice");
+            concurrent.push(seconds);
+        }
+    }
+    sqlx::query("DELETE FROM jobs").execute(pool).await?;
+    let runs = concurrent.len();
+    Ok(vec![
+        Timing {
+            name: format!("claim one job, {queued} queued, one worker"),
+            median_s: median(sequential),
+            runs: claims,
+        },
+        Timing {
+            name: format!("claim one job, {queued} queued, {claimers} workers at once"),
+            median_s: median(concurrent),
+            runs,
+        },
+    ])
 }

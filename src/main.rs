@@ -289,6 +289,10 @@ enum Command {
         /// Fewer repetitions (a smoke run, not for quoting).
         #[arg(long)]
         quick: bool,
+        /// Time the job queue's claim instead, on this new, empty store (10 000 jobs
+        /// queued; deleted afterwards).
+        #[arg(long, value_name = "DATABASE_URL")]
+        queue: Option<String>,
         /// Print JSON instead of a table.
         #[arg(long)]
         json: bool,
@@ -965,7 +969,28 @@ fn run(cli: Cli) -> Result<String, String> {
             .map_err(|e| format!("{e:#}"))?;
             Ok(format!("hemotwin: imported {}", counts_text(&counts)))
         }),
-        Command::Bench { quick, json } => {
+        Command::Bench {
+            queue: Some(url),
+            json,
+            ..
+        } => runtime()?.block_on(async {
+            let pool = hemotwin::store::connect(&url)
+                .await
+                .map_err(|e| format!("{e:#}"))?;
+            let timings = hemotwin::bench::queue(&pool, 10_000, 1000, 4)
+                .await
+                .map_err(|e| format!("{e:#}"))?;
+            if json {
+                to_json(&serde_json::json!({"timings": timings}))
+            } else {
+                Ok(hemotwin::bench::format_report(&timings, &[]))
+            }
+        }),
+        Command::Bench {
+            quick,
+            json,
+            queue: None,
+        } => {
             // Memory first, while the process holds little else.
             let memory = hemotwin::bench::memory();
             let timings = hemotwin::bench::run(quick);

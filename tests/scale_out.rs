@@ -123,6 +123,27 @@ async fn replicas_and_workers_killed_at_random_lose_and_duplicate_nothing() {
         .unwrap();
     let pid = p["id"].as_i64().unwrap();
 
+    // Each worker listens for queued jobs (its last statement stays the LISTEN).
+    let pool = hemotwin::store::connect(&url).await.unwrap();
+    let deadline = Instant::now() + Duration::from_secs(30);
+    loop {
+        let listening: i64 = sqlx::query_scalar(
+            "SELECT COUNT(*) FROM pg_stat_activity
+             WHERE datname = current_database() AND query LIKE 'LISTEN %hemotwin_jobs%'",
+        )
+        .fetch_one(&pool)
+        .await
+        .unwrap();
+        if listening == WORKERS as i64 {
+            break;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "{listening} of {WORKERS} workers listen"
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+
     // Uploads from 8 clients at once, alternating replicas.
     let bases = [first_base.clone(), second_base.clone()];
     let mut uploads = tokio::task::JoinSet::new();
@@ -143,7 +164,6 @@ async fn replicas_and_workers_killed_at_random_lose_and_duplicate_nothing() {
 
     // Meanwhile: kill -9 a worker that holds a running job, every ~1.5 s, and start a
     // new one in its place, until every job has ended.
-    let pool = hemotwin::store::connect(&url).await.unwrap();
     let mut kills = 0;
     let mut interrupted = BTreeSet::new();
     let deadline = Instant::now() + Duration::from_secs(600);
