@@ -236,18 +236,7 @@ pub async fn start(
     stop: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> anyhow::Result<Running> {
     let pool = open_store(&config.worker, !config.no_worker).await?;
-    let bootstrap_key = if store::keys::count(&pool).await? == 0 {
-        Some(
-            store::keys::create(
-                &pool,
-                store::keys::Role::Admin,
-                Some("created at first start"),
-            )
-            .await?,
-        )
-    } else {
-        None
-    };
+    let bootstrap_key = store::keys::create_first_admin(&pool, "created at first start").await?;
     let wake = Arc::new(Notify::new());
     let metrics = Arc::new(crate::metrics::Metrics::default());
     let worker = config

@@ -26,10 +26,10 @@ fn free_port() -> u16 {
         .port()
 }
 
-/// An API replica: (process, base URL, the admin key if this start created it).
-fn replica(url: &str) -> (Child, String, Option<String>) {
+/// Start an API replica (`serve --no-worker`) on a free port; see [`listening`].
+fn spawn_replica(url: &str) -> (Child, u16) {
     let port = free_port();
-    let mut child = Command::new(env!("CARGO_BIN_EXE_hemotwin"))
+    let child = Command::new(env!("CARGO_BIN_EXE_hemotwin"))
         .args(["serve", "--no-worker", "--write-rate", "10000", "--addr"])
         .arg(format!("127.0.0.1:{port}"))
         .args(["--database-url", url])
@@ -37,6 +37,12 @@ fn replica(url: &str) -> (Child, String, Option<String>) {
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
+    (child, port)
+}
+
+/// Wait for a replica's "listening" line: (its base URL, the admin key if this start
+/// created it).
+fn listening(child: &mut Child, port: u16) -> (String, Option<String>) {
     let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
     let mut key = None;
     for line in lines.by_ref() {
@@ -49,7 +55,14 @@ fn replica(url: &str) -> (Child, String, Option<String>) {
         }
     }
     std::thread::spawn(move || for _ in lines {});
-    (child, format!("http://127.0.0.1:{port}"), key)
+    (format!("http://127.0.0.1:{port}"), key)
+}
+
+/// An API replica: (process, base URL, the admin key if this start created it).
+fn replica(url: &str) -> (Child, String, Option<String>) {
+    let (mut child, port) = spawn_replica(url);
+    let (base, key) = listening(&mut child, port);
+    (child, base, key)
 }
 
 /// A worker process with one fit thread and 2 s leases.
@@ -319,4 +332,54 @@ async fn readyz_reports_a_database_that_went_away() {
         .await
         .unwrap();
     assert_eq!(health.status(), reqwest::StatusCode::OK);
+}
+
+/// Replicas started at once on a new store migrate it once and create one admin key
+/// between them (the first-start check and insert share a write transaction).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "needs PostgreSQL: set HEMOTWIN_TEST_POSTGRES (scripts/postgres.sh)"]
+async fn replicas_starting_together_create_one_admin_key() {
+    assert!(common::on_postgres(), "set HEMOTWIN_TEST_POSTGRES");
+    let url = common::scratch_database(&common::scratch_dir());
+    let mut started: Vec<(Child, u16)> = (0..4).map(|_| spawn_replica(&url)).collect();
+    let keys: Vec<String> = started
+        .iter_mut()
+        .filter_map(|(child, port)| listening(child, *port).1)
+        .collect();
+    assert_eq!(keys.len(), 1, "one replica prints the admin key: {keys:?}");
+    let pool = hemotwin::store::connect(&url).await.unwrap();
+    let stored: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM api_keys")
+        .fetch_one(&pool)
+        .await
+        .unwrap();
+    assert_eq!(stored, 1);
+    let migrations: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM _sqlx_migrations")
+        .fetch_one(&pool)
+        .await
+        .unwrap();
+    assert_eq!(
+        migrations, 1,
+        "the PostgreSQL folder's one migration, applied once"
+    );
+    for (mut child, _) in started {
+        let _ = child.kill();
+        let _ = child.wait();
+    }
+    // The same race, closer: 16 first-start checks at once on another new store.
+    let url = common::scratch_database(&common::scratch_dir());
+    let pool = hemotwin::store::connect(&url).await.unwrap();
+    let mut racers = tokio::task::JoinSet::new();
+    for _ in 0..16 {
+        let pool = pool.clone();
+        racers.spawn(async move {
+            hemotwin::store::keys::create_first_admin(&pool, "race")
+                .await
+                .unwrap()
+        });
+    }
+    let created = racers.join_all().await.into_iter().flatten().count();
+    assert_eq!(
+        created, 1,
+        "of 16 concurrent first starts, {created} made a key"
+    );
 }

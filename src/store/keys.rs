@@ -85,6 +85,16 @@ pub async fn create_key(
     role: Role,
     label: Option<&str>,
 ) -> sqlx::Result<(Key, String)> {
+    let mut conn = pool.acquire().await?;
+    insert_key(&mut conn, role, label).await
+}
+
+/// Insert a new key on `conn`; returns it with its token.
+async fn insert_key(
+    conn: &mut sqlx::AnyConnection,
+    role: Role,
+    label: Option<&str>,
+) -> sqlx::Result<(Key, String)> {
     let bytes: [u8; 24] = rand::rng().random();
     let token = format!("ht_{}", hex::encode(bytes));
     let key: Key = sqlx::query_as(concat!(
@@ -94,9 +104,25 @@ pub async fn create_key(
     .bind(hash(&token))
     .bind(role.as_str())
     .bind(label)
-    .fetch_one(pool)
+    .fetch_one(conn)
     .await?;
     Ok((key, token))
+}
+
+/// Create the first admin key if the store has no key at all; returns its token. The
+/// check and the insert share a write transaction, so that of several API replicas
+/// starting at once on a new shared store exactly one creates (and prints) it.
+pub async fn create_first_admin(pool: &AnyPool, label: &str) -> sqlx::Result<Option<String>> {
+    let mut tx = begin_write(pool).await?;
+    let keys: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM api_keys")
+        .fetch_one(&mut *tx)
+        .await?;
+    if keys > 0 {
+        return Ok(None);
+    }
+    let (_, token) = insert_key(&mut tx, Role::Admin, Some(label)).await?;
+    tx.commit().await?;
+    Ok(Some(token))
 }
 
 /// The id and role of `token`, if it is a known key that was not revoked.
@@ -175,11 +201,4 @@ pub async fn revoke(pool: &AnyPool, id: i64) -> Result<Key, RevokeError> {
     .await?;
     tx.commit().await?;
     Ok(key)
-}
-
-/// Number of keys.
-pub async fn count(pool: &AnyPool) -> sqlx::Result<i64> {
-    sqlx::query_scalar("SELECT COUNT(*) FROM api_keys")
-        .fetch_one(pool)
-        .await
 }
