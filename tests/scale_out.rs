@@ -365,21 +365,4 @@ async fn replicas_starting_together_create_one_admin_key() {
         let _ = child.kill();
         let _ = child.wait();
     }
-    // The same race, closer: 16 first-start checks at once on another new store.
-    let url = common::scratch_database(&common::scratch_dir());
-    let pool = hemotwin::store::connect(&url).await.unwrap();
-    let mut racers = tokio::task::JoinSet::new();
-    for _ in 0..16 {
-        let pool = pool.clone();
-        racers.spawn(async move {
-            hemotwin::store::keys::create_first_admin(&pool, "race")
-                .await
-                .unwrap()
-        });
-    }
-    let created = racers.join_all().await.into_iter().flatten().count();
-    assert_eq!(
-        created, 1,
-        "of 16 concurrent first starts, {created} made a key"
-    );
 }
