@@ -5,7 +5,8 @@
 //! residuals from [`model`] simulations and runs bounded trust-region-reflective least
 //! squares from many starts → [`analysis`] turns the estimate into a report and tracks
 //! changes across visits. The service wraps this: [`api`] (axum) stores uploads through
-//! [`store`] (SQLite) and queues fits that [`jobs`] runs on a rayon pool.
+//! [`store`] (SQLite embedded, or PostgreSQL shared by many processes) and queues fits
+//! that [`jobs`] runs on a rayon pool, in-process or in `hemotwin worker` processes.
 //!
 //! `model`, `fit`, `ingest` and `analysis` are pure and synchronous: no I/O, no async
 //! runtime; a script can call them directly.

@@ -9,9 +9,10 @@
 //! they complete. A job cancelled
 //! through the API is noticed at the next progress update and its remaining fits are
 //! skipped. On shutdown a running job is stopped the same way and given back to the
-//! queue; after a crash, jobs left `running` are re-queued at start
-//! ([`super::queue::requeue_running`]), and the UNIQUE job id of a fit keeps a
-//! re-run from storing a second result.
+//! queue; after a crash, jobs left `running` are re-queued at start on SQLite
+//! ([`super::queue::requeue_running`]) and by any worker once their lease has ended
+//! ([`super::queue::requeue_expired`]), and the UNIQUE job id of a fit keeps a re-run
+//! from storing a second result.
 
 use super::queue::{self, Job, JobKind, JobOutput};
 use crate::analysis::report::FitReport;
