@@ -54,7 +54,7 @@ services:
 
   worker:
     <<: *hemotwin
-    command: ["worker"]
+    command: ["worker", "--metrics-addr", "0.0.0.0:9090"]
     deploy:
       replicas: 2
     # SIGTERM hands a running job back to the queue; give it time to stop the fit.

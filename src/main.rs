@@ -42,7 +42,7 @@ enum Command {
     /// Run queued jobs without serving HTTP, until SIGTERM or Ctrl-C (a job running then
     /// goes back to the queue): API replicas (`serve --no-worker`) and worker processes
     /// scale separately on one PostgreSQL store.
-    Worker(hemotwin::server::WorkerConfig),
+    Worker(hemotwin::server::WorkerCommand),
     /// Manage API keys.
     Apikey {
         #[command(subcommand)]
@@ -603,10 +603,11 @@ fn to_json<T: serde::Serialize>(value: &T) -> Result<String, String> {
 fn run(cli: Cli) -> Result<String, String> {
     match cli.command {
         Command::Serve(config) => serve(config),
-        Command::Worker(config) => {
-            hemotwin::server::init_logging(&config.log_format);
+        Command::Worker(command) => {
+            hemotwin::server::init_logging(&command.worker.log_format);
             runtime()?.block_on(async {
-                hemotwin::server::run_worker(&config, hemotwin::server::termination_signal())
+                let stop = hemotwin::server::termination_signal();
+                hemotwin::server::run_worker(&command, stop)
                     .await
                     .map_err(|e| format!("{e:#}"))?;
                 Ok(String::new())

@@ -171,17 +171,57 @@ fn spawn_worker(worker: Worker, url: &str, shutdown: watch::Receiver<bool>) -> J
     }
 }
 
-/// Run jobs without serving HTTP (`hemotwin worker`) until `stop` resolves; a job
+/// `hemotwin worker`: run jobs without serving the API.
+#[derive(clap::Args, Clone, Debug)]
+pub struct WorkerCommand {
+    /// Serve this process's `/metrics` (job run times, outcomes, fits, lease renewals
+    /// and expiries) and `/healthz` on this address; off by default.
+    #[arg(long, env = "HEMOTWIN_METRICS_ADDR")]
+    pub metrics_addr: Option<SocketAddr>,
+    /// The store and the job settings.
+    #[command(flatten)]
+    pub worker: WorkerConfig,
+}
+
+/// Run jobs without serving the API (`hemotwin worker`) until `stop` resolves; a job
 /// running then is stopped and handed back to the queue.
 pub async fn run_worker(
-    config: &WorkerConfig,
+    command: &WorkerCommand,
     stop: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> anyhow::Result<()> {
+    let config = &command.worker;
     let pool = open_store(config, true).await?;
     let metrics = Arc::new(crate::metrics::Metrics::default());
-    let worker = config.worker(pool, Arc::new(Notify::new()), metrics)?;
+    let worker = config.worker(pool.clone(), Arc::new(Notify::new()), metrics.clone())?;
     tracing::info!(name = %worker.name, "hemotwin worker running jobs");
     let (shutdown, shutdown_rx) = watch::channel(false);
+    if let Some(addr) = command.metrics_addr {
+        let listener = tokio::net::TcpListener::bind(addr)
+            .await
+            .with_context(|| format!("cannot listen on {addr}"))?;
+        let addr = listener.local_addr()?;
+        tracing::info!(%addr, "worker metrics on /metrics");
+        let router = axum::Router::new()
+            .route("/healthz", axum::routing::get(|| async { "ok\n" }))
+            .route(
+                "/metrics",
+                axum::routing::get(move || {
+                    let (pool, metrics) = (pool.clone(), metrics.clone());
+                    async move { api::meta::render_metrics(&pool, &metrics).await }
+                }),
+            );
+        let mut stopped = shutdown_rx.clone();
+        tokio::spawn(async move {
+            let served = axum::serve(listener, router)
+                .with_graceful_shutdown(async move {
+                    let _ = stopped.wait_for(|stopped| *stopped).await;
+                })
+                .await;
+            if let Err(e) = served {
+                tracing::error!(error = %e, "worker metrics server stopped");
+            }
+        });
+    }
     let running = spawn_worker(worker, &config.database_url, shutdown_rx);
     stop.await;
     let _ = shutdown.send(true);

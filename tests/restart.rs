@@ -369,3 +369,108 @@ async fn a_job_that_kills_the_process_each_time_fails_after_its_attempts() {
     server.child.wait().unwrap();
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The API and the jobs in separate processes on one store: `serve --no-worker` takes
+/// the upload, `hemotwin worker` fits it and shows what it did on its own `/metrics`;
+/// SIGTERM ends the worker cleanly.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_separate_worker_process_runs_the_jobs_an_api_replica_queues() {
+    let dir = common::scratch_dir();
+    let url = common::scratch_database(&dir);
+    let port = free_port();
+    let mut api = Command::new(env!("CARGO_BIN_EXE_hemotwin"))
+        .args([
+            "serve",
+            "--no-worker",
+            "--addr",
+            &format!("127.0.0.1:{port}"),
+        ])
+        .args(["--database-url", &url])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut lines = BufReader::new(api.stdout.take().unwrap()).lines();
+    let mut key = None;
+    for line in lines.by_ref() {
+        let line = line.unwrap();
+        if line.starts_with("ht_") {
+            key = Some(line.trim().to_string());
+        }
+        if line.contains("listening on") {
+            break;
+        }
+    }
+    std::thread::spawn(move || for _ in lines {});
+    let key = key.expect("a new store prints its admin key");
+    let base = format!("http://127.0.0.1:{port}");
+    let metrics_port = free_port();
+    let mut worker = Command::new(env!("CARGO_BIN_EXE_hemotwin"))
+        .args(["worker", "--worker-threads", "1", "--database-url", &url])
+        .args(["--metrics-addr", &format!("127.0.0.1:{metrics_port}")])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let client = reqwest::Client::new();
+    let p = post_json(
+        &client,
+        &format!("{base}/v1/participants"),
+        &key,
+        &json!({"external_id": "P-apart", "sex": "male", "birth_year": 1970, "height_cm": 180}),
+    )
+    .await;
+    let mut body = visit(1.0, "day 1");
+    body["models"] = json!(["open"]);
+    let m = post_json(
+        &client,
+        &format!("{base}/v1/participants/{}/measurements", p["id"]),
+        &key,
+        &body,
+    )
+    .await;
+    let job = m["jobs"][0]["id"].as_i64().unwrap();
+    let deadline = Instant::now() + Duration::from_secs(120);
+    loop {
+        let j = get_json(&client, &format!("{base}/v1/jobs/{job}"), &key).await;
+        if j["state"] == "succeeded" {
+            break;
+        }
+        assert!(j["state"] != "failed" && Instant::now() < deadline, "{j}");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    let text = |url: String| {
+        let request = client.get(url).send();
+        async move { request.await.unwrap().text().await.unwrap() }
+    };
+    // The worker counts a job just after committing it: poll until it has.
+    let worker_metrics = loop {
+        let now = text(format!("http://127.0.0.1:{metrics_port}/metrics")).await;
+        if now.contains("hemotwin_jobs_total{outcome=\"succeeded\"} 1") {
+            break now;
+        }
+        assert!(Instant::now() < deadline, "{now}");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    };
+    assert!(
+        worker_metrics.contains("hemotwin_queue_depth 0"),
+        "{worker_metrics}"
+    );
+    let api_metrics = text(format!("{base}/metrics")).await;
+    assert!(
+        !api_metrics.contains("hemotwin_jobs_total{outcome=\"succeeded\"} 1"),
+        "the API replica ran no job"
+    );
+    let status = Command::new("kill")
+        .args(["-TERM", &worker.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let exit = worker.wait().unwrap();
+    assert!(
+        exit.success(),
+        "the worker exits cleanly on SIGTERM: {exit}"
+    );
+    api.kill().unwrap();
+    api.wait().unwrap();
+}

@@ -43,14 +43,24 @@ async fn openapi() -> impl IntoResponse {
 
 /// The process's metrics ([`crate::metrics`]) with the queue depth read now.
 async fn metrics(State(state): State<AppState>) -> impl IntoResponse {
-    if let Ok(queued) = crate::jobs::queue::queued(&state.pool).await {
-        state.metrics.queue_depth.set(queued);
+    render_metrics(&state.pool, &state.metrics).await
+}
+
+/// `/metrics`' answer: `metrics` in OpenMetrics text, with the queue depth read from
+/// `pool` now (left at its last value if the database does not answer). Served by API
+/// replicas and by `hemotwin worker --metrics-addr`.
+pub async fn render_metrics(
+    pool: &sqlx::AnyPool,
+    metrics: &crate::metrics::Metrics,
+) -> impl IntoResponse + use<> {
+    if let Ok(queued) = crate::jobs::queue::queued(pool).await {
+        metrics.queue_depth.set(queued);
     }
     (
         [(
             header::CONTENT_TYPE,
             "application/openmetrics-text; version=1.0.0; charset=utf-8",
         )],
-        state.metrics.render(),
+        metrics.render(),
     )
 }

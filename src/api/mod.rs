@@ -10,7 +10,7 @@ mod idempotency;
 mod jobs;
 mod keys;
 mod measurements;
-mod meta;
+pub(crate) mod meta;
 mod participants;
 mod simulate;
 pub mod view_cache;
