@@ -16,6 +16,14 @@ struct Server {
     key: Option<String>,
 }
 
+impl Drop for Server {
+    /// A failing test leaves no server behind (killing an ended one does nothing).
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
 fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")
         .unwrap()
@@ -402,16 +410,19 @@ async fn a_separate_worker_process_runs_the_jobs_an_api_replica_queues() {
         }
     }
     std::thread::spawn(move || for _ in lines {});
+    let _api = common::KillOnDrop(vec![api]);
     let key = key.expect("a new store prints its admin key");
     let base = format!("http://127.0.0.1:{port}");
     let metrics_port = free_port();
-    let mut worker = Command::new(env!("CARGO_BIN_EXE_hemotwin"))
-        .args(["worker", "--worker-threads", "1", "--database-url", &url])
-        .args(["--metrics-addr", &format!("127.0.0.1:{metrics_port}")])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
+    let mut worker = common::KillOnDrop(vec![
+        Command::new(env!("CARGO_BIN_EXE_hemotwin"))
+            .args(["worker", "--worker-threads", "1", "--database-url", &url])
+            .args(["--metrics-addr", &format!("127.0.0.1:{metrics_port}")])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    ]);
     let client = reqwest::Client::new();
     let p = post_json(
         &client,
@@ -462,15 +473,13 @@ async fn a_separate_worker_process_runs_the_jobs_an_api_replica_queues() {
         "the API replica ran no job"
     );
     let status = Command::new("kill")
-        .args(["-TERM", &worker.id().to_string()])
+        .args(["-TERM", &worker.0[0].id().to_string()])
         .status()
         .unwrap();
     assert!(status.success());
-    let exit = worker.wait().unwrap();
+    let exit = worker.0[0].wait().unwrap();
     assert!(
         exit.success(),
         "the worker exits cleanly on SIGTERM: {exit}"
     );
-    api.kill().unwrap();
-    api.wait().unwrap();
 }

@@ -121,8 +121,8 @@ async fn replicas_and_workers_killed_at_random_lose_and_duplicate_nothing() {
         second_key.is_none(),
         "one admin key, made by the first start"
     );
-    let api = [first, second];
-    let mut workers: Vec<Child> = (0..WORKERS).map(|_| worker(&url)).collect();
+    let _api = common::KillOnDrop(vec![first, second]);
+    let mut workers = common::KillOnDrop((0..WORKERS).map(|_| worker(&url)).collect());
     let client = reqwest::Client::new();
     let p: Value = client
         .post(format!("{first_base}/v1/participants"))
@@ -205,7 +205,7 @@ async fn replicas_and_workers_killed_at_random_lose_and_duplicate_nothing() {
                 let pid: u32 = locked_by.rsplit('-').next().unwrap().parse().unwrap();
                 // A job killed three times fails by design (`--max-attempts`): each
                 // job is interrupted once at most here.
-                let Some(i) = workers.iter().position(|w| w.id() == pid) else {
+                let Some(i) = workers.0.iter().position(|w| w.id() == pid) else {
                     continue;
                 };
                 if interrupted.contains(&job) {
@@ -223,10 +223,10 @@ async fn replicas_and_workers_killed_at_random_lose_and_duplicate_nothing() {
                 .fetch_one(&pool)
                 .await
                 .unwrap();
-                let mut victim = workers.swap_remove(i);
+                let mut victim = workers.0.swap_remove(i);
                 victim.kill().unwrap();
                 victim.wait().unwrap();
-                workers.push(worker(&url));
+                workers.0.push(worker(&url));
                 if still == 1 {
                     interrupted.insert(job);
                 }
@@ -287,10 +287,6 @@ async fn replicas_and_workers_killed_at_random_lose_and_duplicate_nothing() {
         .unwrap();
     assert_eq!(fits, UPLOADS as i64, "one fit per job, none left over");
     pool.close().await;
-    for mut child in workers.into_iter().chain(api) {
-        let _ = child.kill();
-        let _ = child.wait();
-    }
 }
 
 /// `/readyz` answers 503 once the database is gone (dropped, its connections ended),
@@ -341,10 +337,13 @@ async fn readyz_reports_a_database_that_went_away() {
 async fn replicas_starting_together_create_one_admin_key() {
     assert!(common::on_postgres(), "set HEMOTWIN_TEST_POSTGRES");
     let url = common::scratch_database(&common::scratch_dir());
-    let mut started: Vec<(Child, u16)> = (0..4).map(|_| spawn_replica(&url)).collect();
+    let (children, ports): (Vec<Child>, Vec<u16>) = (0..4).map(|_| spawn_replica(&url)).unzip();
+    let mut started = common::KillOnDrop(children);
     let keys: Vec<String> = started
+        .0
         .iter_mut()
-        .filter_map(|(child, port)| listening(child, *port).1)
+        .zip(ports)
+        .filter_map(|(child, port)| listening(child, port).1)
         .collect();
     assert_eq!(keys.len(), 1, "one replica prints the admin key: {keys:?}");
     let pool = hemotwin::store::connect(&url).await.unwrap();
@@ -361,8 +360,4 @@ async fn replicas_starting_together_create_one_admin_key() {
         migrations, 1,
         "the PostgreSQL folder's one migration, applied once"
     );
-    for (mut child, _) in started {
-        let _ = child.kill();
-        let _ = child.wait();
-    }
 }

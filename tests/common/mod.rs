@@ -20,6 +20,19 @@ use std::time::{Duration, Instant};
 
 pub static APPS: AtomicUsize = AtomicUsize::new(0);
 
+/// Child processes that are killed when this goes out of scope, so that a failing test
+/// leaves no server or worker running behind it.
+pub struct KillOnDrop(pub Vec<std::process::Child>);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        for child in &mut self.0 {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
+
 /// A running service and a client with its admin key.
 pub struct TestApp {
     pub base: String,
