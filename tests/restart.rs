@@ -6,7 +6,6 @@ mod common;
 use hemotwin::fit::{Noise, synthetic_measurement};
 use hemotwin::model::{Circulation, Params};
 use serde_json::{Value, json};
-use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -24,17 +23,9 @@ impl Drop for Server {
     }
 }
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
 /// Start `hemotwin serve` and wait for its "listening" line.
 fn serve(database_url: &str) -> Server {
-    let port = free_port();
+    let port = common::free_port();
     let mut child = Command::new(env!("CARGO_BIN_EXE_hemotwin"))
         .args([
             "serve",
@@ -53,19 +44,7 @@ fn serve(database_url: &str) -> Server {
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
-    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
-    let mut key = None;
-    for line in lines.by_ref() {
-        let line = line.unwrap();
-        if line.starts_with("ht_") {
-            key = Some(line.trim().to_string());
-        }
-        if line.contains("listening on") {
-            break;
-        }
-    }
-    // Keep draining stdout so the server never blocks on a full pipe.
-    std::thread::spawn(move || for _ in lines {});
+    let key = common::await_listening(&mut child);
     Server {
         child,
         base: format!("http://127.0.0.1:{port}"),
@@ -385,7 +364,7 @@ async fn a_job_that_kills_the_process_each_time_fails_after_its_attempts() {
 async fn a_separate_worker_process_runs_the_jobs_an_api_replica_queues() {
     let dir = common::scratch_dir();
     let url = common::scratch_database(&dir);
-    let port = free_port();
+    let port = common::free_port();
     let mut api = Command::new(env!("CARGO_BIN_EXE_hemotwin"))
         .args([
             "serve",
@@ -398,22 +377,11 @@ async fn a_separate_worker_process_runs_the_jobs_an_api_replica_queues() {
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
-    let mut lines = BufReader::new(api.stdout.take().unwrap()).lines();
-    let mut key = None;
-    for line in lines.by_ref() {
-        let line = line.unwrap();
-        if line.starts_with("ht_") {
-            key = Some(line.trim().to_string());
-        }
-        if line.contains("listening on") {
-            break;
-        }
-    }
-    std::thread::spawn(move || for _ in lines {});
+    let key = common::await_listening(&mut api);
     let _api = common::KillOnDrop(vec![api]);
     let key = key.expect("a new store prints its admin key");
     let base = format!("http://127.0.0.1:{port}");
-    let metrics_port = free_port();
+    let metrics_port = common::free_port();
     let mut worker = common::KillOnDrop(vec![
         Command::new(env!("CARGO_BIN_EXE_hemotwin"))
             .args(["worker", "--worker-threads", "1", "--database-url", &url])

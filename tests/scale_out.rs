@@ -11,24 +11,15 @@ mod common;
 
 use serde_json::{Value, json};
 use std::collections::BTreeSet;
-use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 const UPLOADS: usize = 200;
 const WORKERS: usize = 3;
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
 /// Start an API replica (`serve --no-worker`) on a free port; see [`listening`].
 fn spawn_replica(url: &str) -> (Child, u16) {
-    let port = free_port();
+    let port = common::free_port();
     let child = Command::new(env!("CARGO_BIN_EXE_hemotwin"))
         .args(["serve", "--no-worker", "--write-rate", "10000", "--addr"])
         .arg(format!("127.0.0.1:{port}"))
@@ -43,18 +34,7 @@ fn spawn_replica(url: &str) -> (Child, u16) {
 /// Wait for a replica's "listening" line: (its base URL, the admin key if this start
 /// created it).
 fn listening(child: &mut Child, port: u16) -> (String, Option<String>) {
-    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
-    let mut key = None;
-    for line in lines.by_ref() {
-        let line = line.unwrap();
-        if line.starts_with("ht_") {
-            key = Some(line.trim().to_string());
-        }
-        if line.contains("listening on") {
-            break;
-        }
-    }
-    std::thread::spawn(move || for _ in lines {});
+    let key = common::await_listening(child);
     (format!("http://127.0.0.1:{port}"), key)
 }
 

@@ -20,6 +20,36 @@ use std::time::{Duration, Instant};
 
 pub static APPS: AtomicUsize = AtomicUsize::new(0);
 
+/// A free local TCP port (for a process the test starts).
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// Read a started `hemotwin serve`'s standard output (piped) up to its "listening on"
+/// line and return the admin key if this start printed one; the rest of the output is
+/// drained on a thread, so the server never blocks on a full pipe.
+pub fn await_listening(child: &mut std::process::Child) -> Option<String> {
+    use std::io::BufRead;
+    let stdout = child.stdout.take().expect("stdout piped");
+    let mut lines = std::io::BufReader::new(stdout).lines();
+    let mut key = None;
+    for line in lines.by_ref() {
+        let line = line.unwrap();
+        if line.starts_with("ht_") {
+            key = Some(line.trim().to_string());
+        }
+        if line.contains("listening on") {
+            break;
+        }
+    }
+    std::thread::spawn(move || for _ in lines {});
+    key
+}
+
 /// Child processes that are killed when this goes out of scope, so that a failing test
 /// leaves no server or worker running behind it.
 pub struct KillOnDrop(pub Vec<std::process::Child>);
