@@ -123,30 +123,32 @@ impl System {
         valves: Valves,
         rates: bool,
     ) -> Step {
+        // The activation depends on time alone, so the stages' values are computed
+        // first, independently of one another (their ln/exp chains overlap instead of
+        // waiting on each stage's state); stages 6 and 7 both sit at t + h.
+        let mut acts = [k1.act; 7];
+        if rates {
+            acts[0] = self.act::<true>(t);
+        }
+        for s in 1..6 {
+            acts[s] = if rates {
+                self.act::<true>(t + C[s] * h)
+            } else {
+                self.act::<false>(t + C[s] * h)
+            };
+        }
+        acts[6] = acts[5];
         let mut k: [State; 7] = [[0.0; 3]; 7];
         let mut dq: [Quadratures; 7] = [[0.0; 4]; 7];
-        let mut acts = [Act::default(); 7];
         k[0] = k1.dx;
         dq[0] = k1.dq;
-        acts[0] = if rates { self.act::<true>(t) } else { k1.act };
         let mut last = None;
         for s in 1..7 {
             let xs: State =
                 std::array::from_fn(|i| x[i] + h * (0..s).map(|j| A[s][j] * k[j][i]).sum::<f64>());
-            // Stages 6 and 7 both sit at t + h: one elastance evaluation serves both.
-            let st = if s == 6 {
-                self.stage_with(acts[5], &xs, valves)
-            } else {
-                let act = if rates {
-                    self.act::<true>(t + C[s] * h)
-                } else {
-                    self.act::<false>(t + C[s] * h)
-                };
-                self.stage_with(act, &xs, valves)
-            };
+            let st = self.stage_with(acts[s], &xs, valves);
             k[s] = st.dx;
             dq[s] = st.dq;
-            acts[s] = st.act;
             if s == 6 {
                 last = Some((xs, st));
             }
@@ -189,9 +191,9 @@ impl Step {
 }
 
 /// The step-size factor 0.9·err^(−1/5) of a 5th-order step with error norm `err`, kept
-/// within [lo, hi].
+/// within [lo, hi]; the power as exp(−ln(err)/5), which costs a third of `powf` here.
 pub(super) fn step_factor(err: f64, lo: f64, hi: f64) -> f64 {
-    (0.9 * err.powf(-0.2)).clamp(lo, hi)
+    (0.9 * (-0.2 * err.ln()).exp()).clamp(lo, hi)
 }
 
 pub(super) fn error_norm(err: &State, x0: &State, x1: &State, tol: Tolerances) -> f64 {
