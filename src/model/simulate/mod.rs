@@ -257,7 +257,30 @@ pub fn simulate(
     opts: &SimulationOptions,
 ) -> Result<Simulation, SolveError> {
     let system = System::new(circulation, p)?;
-    let mut record = CycleRecord::default();
+    let mut record = RECORD.take();
+    let result = simulate_with(&system, p, opts, &mut record);
+    RECORD.set(record);
+    result
+}
+
+thread_local! {
+    /// The cycle record of this thread's last simulation, handed to the next: its
+    /// buffers (a differentiated cycle keeps ~70 kB of continuous extensions) are then
+    /// allocated once per thread instead of grown from empty in every simulation. Taken
+    /// out while in use, so a nested call would simply start a new one.
+    static RECORD: std::cell::Cell<CycleRecord> = std::cell::Cell::new(CycleRecord::default());
+}
+
+/// [`simulate`] with the record its cycles are integrated into.
+fn simulate_with(
+    system: &System,
+    p: &Params,
+    opts: &SimulationOptions,
+    record: &mut CycleRecord,
+) -> Result<Simulation, SolveError> {
+    let circulation = system.circulation();
+    // Only the buffers carry over from the last simulation.
+    record.keep_directions = false;
     let mut directions = Vec::new();
     let (x0, end, convergence) = match opts.steady_state {
         SteadyState::Cycles(n) => {
@@ -270,7 +293,7 @@ pub fn simulate(
             let mut x = initial_state(circulation, p);
             let mut last = None;
             for _ in 0..n {
-                let end = system.integrate_cycle(x, opts.tolerances, &mut [], &mut record)?;
+                let end = system.integrate_cycle(x, opts.tolerances, &mut [], record)?;
                 last = Some((x, end));
                 x = end.x;
             }
@@ -284,20 +307,20 @@ pub fn simulate(
             (x0, end, convergence)
         }
         SteadyState::Periodic { tol, max_cycles } => periodic(
-            &system,
+            system,
             p,
             tol,
             max_cycles,
             opts,
             &mut directions,
-            &mut record,
+            record,
         )?,
     };
-    let (mut sim, extremes, nodes) = sample(&system, &record, x0, &end, convergence, opts)?;
+    let (mut sim, extremes, nodes) = sample(system, record, x0, &end, convergence, opts)?;
     if !directions.is_empty() {
         sim.sensitivities = Some(differentiate(
-            &system,
-            &record,
+            system,
+            record,
             &directions,
             &sim,
             &extremes,
