@@ -305,7 +305,10 @@ mod tests {
             assert!(e >= 0.0 && (e - e_formula).abs() <= 1e-14, "e({t}) = {e}");
         }
         assert!(worst_e <= 1e-14, "largest |Δe| {worst_e:e}");
-        assert!(worst_rate <= 1e-11, "largest relative Δ(de/dt) {worst_rate:e}");
+        assert!(
+            worst_rate <= 1e-11,
+            "largest relative Δ(de/dt) {worst_rate:e}"
+        );
         eprintln!("table: |Δe| ≤ {worst_e:e}, |Δ(de/dt)| ≤ {worst_rate:e} of max");
     }
 }

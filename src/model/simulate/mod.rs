@@ -306,15 +306,9 @@ fn simulate_with(
             };
             (x0, end, convergence)
         }
-        SteadyState::Periodic { tol, max_cycles } => periodic(
-            system,
-            p,
-            tol,
-            max_cycles,
-            opts,
-            &mut directions,
-            record,
-        )?,
+        SteadyState::Periodic { tol, max_cycles } => {
+            periodic(system, p, tol, max_cycles, opts, &mut directions, record)?
+        }
     };
     let (mut sim, extremes, nodes) = sample(system, record, x0, &end, convergence, opts)?;
     if !directions.is_empty() {

@@ -165,7 +165,7 @@ type NewtonEnd = (State, CycleEnd, Convergence, Option<Vec<Direction>>);
 /// With `speculate` (the directions a differentiated cycle carries, the two start
 /// directions first), a cycle expected to converge ([`SPECULATE_BELOW`]) carries them
 /// all, and when it converges they are returned with the cycle (its record keeps their
-/// continuous extensions).
+/// continuous extensions); without `speculate`, such a cycle carries no directions.
 #[allow(clippy::too_many_arguments)]
 fn newton(
     system: &System,
@@ -184,20 +184,27 @@ fn newton(
     let mut best_ever = f64::INFINITY;
     let mut last_residual = f64::INFINITY;
     for cycle in 1..=max_cycles {
+        let expect_converged = last_residual < SPECULATE_BELOW;
         let mut all = speculate
-            .filter(|_| last_residual < SPECULATE_BELOW)
+            .filter(|_| expect_converged)
             .map(|directions| directions());
         let (end, dirs) = match all.as_mut() {
             Some(all) => {
                 record.keep_directions = true;
                 let end = system.integrate_cycle(x, tolerances, all, record)?;
                 record.keep_directions = false;
-                (end, [all[0], all[1]])
+                (end, Some([all[0], all[1]]))
             }
+            // Without derivatives wanted, a cycle expected to converge needs no
+            // directions: they serve only a further Newton step.
+            None if expect_converged => (
+                system.integrate_cycle(x, tolerances, &mut [], record)?,
+                None,
+            ),
             None => {
                 let mut dirs = system.start_directions();
                 let end = system.integrate_cycle(x, tolerances, &mut dirs, record)?;
-                (end, dirs)
+                (end, Some(dirs))
             }
         };
         let r = residual(circulation, &x, &end.x);
@@ -211,6 +218,17 @@ fn newton(
             record.keep_directions = all.is_some();
             return Ok((x, end, convergence, all));
         }
+        // A cycle run without directions that did not converge after all: the same
+        // cycle again with them, for the Newton step (not counted as a cycle of its
+        // own; rare).
+        let (end, dirs) = match dirs {
+            Some(dirs) => (end, dirs),
+            None => {
+                let mut dirs = system.start_directions();
+                let end = system.integrate_cycle(x, tolerances, &mut dirs, record)?;
+                (end, dirs)
+            }
+        };
         last_residual = r;
         let improved = r < best_residual;
         best_ever = best_ever.min(r);
