@@ -252,8 +252,16 @@ pub(super) fn ejection_extremes(
     grid.sort_by(f64::total_cmp);
     grid.insert(0, 0.0);
     grid.push(duration);
-    let p = golden_max(&|s| at(s).p_ao(), &grid);
-    let q = golden_max(&|s| at(s).q_ao, &grid);
+    // One pass over the grid serves both maxima.
+    let (p_grid, q_grid): (Vec<f64>, Vec<f64>) = grid
+        .iter()
+        .map(|&s| {
+            let h = at(s);
+            (h.p_ao(), h.q_ao)
+        })
+        .unzip();
+    let p = golden_max(&|s| at(s).p_ao(), &grid, &p_grid);
+    let q = golden_max(&|s| at(s).q_ao, &grid, &q_grid);
     Extremes {
         t_opening: t_open,
         t_p_sys: wrap(t_open + p.0),
@@ -263,12 +271,11 @@ pub(super) fn ejection_extremes(
     }
 }
 
-/// Maximiser and maximum of a unimodal `f` on [grid₀, grid_last]: the best grid point,
-/// then golden-section search between its neighbours down to 1e-7 of the bracket
-/// (about 10 ns for a bracket of one sample spacing; an error δt in the time moves the
-/// value only by ½f''δt², some 1e-13 mmHg).
-pub(super) fn golden_max(f: &dyn Fn(f64) -> f64, grid: &[f64]) -> (f64, f64) {
-    let values: Vec<f64> = grid.iter().map(|&s| f(s)).collect();
+/// Maximiser and maximum of a unimodal `f` on [grid₀, grid_last], given its `values`
+/// on the grid: the best grid point, then golden-section search between its neighbours
+/// down to 1e-7 of the bracket (about 10 ns for a bracket of one sample spacing; an
+/// error δt in the time moves the value only by ½f''δt², some 1e-13 mmHg).
+pub(super) fn golden_max(f: &dyn Fn(f64) -> f64, grid: &[f64], values: &[f64]) -> (f64, f64) {
     let best = (0..grid.len())
         .max_by(|&a, &b| values[a].total_cmp(&values[b]))
         .expect("a grid with its two ends");
