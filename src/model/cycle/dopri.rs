@@ -84,16 +84,32 @@ pub struct Segment {
 impl Segment {
     /// State at time `t` (t0 ≤ t ≤ t0 + h), 4th-order accurate.
     pub fn state_at(&self, t: f64) -> State {
-        evaluate_dense(&self.coeffs, self.t0, self.h, t)
+        DensePoint::new(self.t0, self.h, t).eval(&self.coeffs)
     }
 }
 
-pub(super) fn evaluate_dense(c: &[State; 5], t0: f64, h: f64, t: f64) -> State {
-    let th = ((t - t0) / h).clamp(0.0, 1.0);
-    let th1 = 1.0 - th;
-    std::array::from_fn(|i| {
-        c[0][i] + th * (c[1][i] + th1 * (c[2][i] + th * (c[3][i] + th1 * c[4][i])))
-    })
+/// A time inside a step, as the weights of its continuous extension: θ = (t − t0)/h and
+/// 1 − θ, computed once for every quantity interpolated there.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct DensePoint {
+    th: f64,
+    th1: f64,
+}
+
+impl DensePoint {
+    pub(super) fn new(t0: f64, h: f64, t: f64) -> Self {
+        let th = ((t - t0) / h).clamp(0.0, 1.0);
+        DensePoint { th, th1: 1.0 - th }
+    }
+
+    /// c0 + θ·(c1 + (1 − θ)·(c2 + θ·(c3 + (1 − θ)·c4))).
+    #[inline]
+    pub(super) fn eval(&self, c: &[State; 5]) -> State {
+        let (th, th1) = (self.th, self.th1);
+        std::array::from_fn(|i| {
+            c[0][i] + th * (c[1][i] + th1 * (c[2][i] + th * (c[3][i] + th1 * c[4][i])))
+        })
+    }
 }
 
 /// Hairer's `contd5` coefficients of one step from x0 to x1 with stage derivatives k.

@@ -38,7 +38,7 @@ pub use dopri::Segment;
 use super::SolveError;
 use super::elastance::Activation;
 use super::params::Circulation;
-use dopri::{error_norm, evaluate_dense, step_factor};
+use dopri::{DensePoint, error_norm, step_factor};
 
 /// Stressed volumes [V_sa, V_sv, V_lv], mL. The open loop keeps V_sv at 0 (unused).
 pub type State = [f64; 3];
@@ -158,15 +158,15 @@ impl CycleRecord {
         self.opening_dt.clear();
     }
 
-    /// δx of direction `d` at time `t` in segment `index`.
-    pub fn direction_at(&self, index: usize, d: usize, t: f64) -> State {
+    /// δx of every direction at time `t` in segment `index`, in the order the
+    /// directions were carried (the interpolation weights computed once for all).
+    pub fn directions_at(&self, index: usize, t: f64) -> impl Iterator<Item = State> + '_ {
         let seg = &self.segments[index];
-        evaluate_dense(
-            &self.direction_coeffs[index * self.directions + d],
-            seg.t0,
-            seg.h,
-            t,
-        )
+        let point = DensePoint::new(seg.t0, seg.h, t);
+        let n = self.directions;
+        self.direction_coeffs[index * n..(index + 1) * n]
+            .iter()
+            .map(move |c| point.eval(c))
     }
 
     /// Index of the segment that covers `t`.

@@ -127,9 +127,9 @@ impl Points<'_> {
         let x = seg.state_at(tc);
         let lin = system.linearise(tc, &x, seg.valves);
         let rate = system.rate_at(&lin);
-        for (d, dir) in self.dirs.iter().enumerate() {
+        let along = record.directions_at(i, tc);
+        for ((d, dir), dx_dir) in self.dirs.iter().enumerate().zip(along) {
             let dt = if shifted { self.opening[d] } else { 0.0 };
-            let dx_dir = record.direction_at(i, d, tc);
             let dx: State = std::array::from_fn(|c| dx_dir[c] + rate[c] * dt);
             let ht = system.tangent(&lin, &dx, &dir.dtheta, dt);
             let p_ao = if seg.valves.aortic { ht.p_lv } else { ht.p_sa };
