@@ -74,7 +74,9 @@ pub struct HemoTangent {
 /// A point of the solution with everything its derivatives need.
 #[derive(Clone, Copy, Debug)]
 pub struct Linearisation {
-    t: f64,
+    /// t/t_peak, which the activation's t_peak derivative −(t/t_peak)·de/dt needs (once
+    /// per point rather than once per direction).
+    t_rel: f64,
     e: f64,
     de_dt: f64,
     elastance: f64,

@@ -172,7 +172,7 @@ impl System {
         valves: Valves,
     ) -> Linearisation {
         Linearisation {
-            t,
+            t_rel: t / self.t_peak,
             e: act.e,
             de_dt: act.de_dt,
             elastance: act.elastance,

@@ -35,7 +35,7 @@ impl System {
             Circulation::Closed => (dx[1] - h.p_sv * d(ParamName::CSv)) * self.inv_c_sv,
             Circulation::Open => 0.0,
         };
-        let de = lin.de_dt * (dt - lin.t / self.t_peak * d(ParamName::TPeak));
+        let de = lin.de_dt * (dt - lin.t_rel * d(ParamName::TPeak));
         let d_elastance = lin.e * d(ParamName::EMax)
             + (1.0 - lin.e) * d(ParamName::EMin)
             + self.activation.span() * de;
