@@ -313,19 +313,8 @@ fn try_steps(
             solve_lsq_trust_region(sub.m, &sub.uf, &sub.s, &sub.vm, radius.delta, radius.alpha);
         radius.alpha = alpha;
         let p = sub.d.component_mul(&p_h);
-        let (step, step_h, predicted_reduction) = select_step(
-            &at.x,
-            &sub.j_h,
-            &sub.diag_h,
-            &sub.g_h,
-            p,
-            p_h,
-            &sub.d,
-            radius.delta,
-            lb,
-            ub,
-            theta,
-        );
+        let (step, step_h, predicted_reduction) =
+            select_step(&at.x, sub, p, p_h, radius.delta, (lb, ub), theta);
         let x_new = make_strictly_feasible(&(&at.x + &step), lb, ub, 0.0);
         let f_new = problem.residuals(&x_new);
         *nfev += 1;
@@ -767,45 +756,75 @@ fn intersect_trust_region(x: &DVector<f64>, s: &DVector<f64>, delta: f64) -> (f6
     if t1 < t2 { (t1, t2) } else { (t2, t1) }
 }
 
-/// The reflective step selection of TRF.md: returns (step, step in hat space, predicted
-/// reduction).
-#[allow(clippy::too_many_arguments)]
+/// A candidate step: the step, the step in hat space, and the quadratic model's value
+/// there (negative: a predicted reduction).
+type Candidate = (DVector<f64>, DVector<f64>, f64);
+
+/// The reflective step selection of TRF.md (SciPy's `select_step`): the trust-region
+/// step p when x + p stays in the box; otherwise the best by the quadratic model of
+/// three candidates: p cut at the first bound it hits and stepped back by θ, its
+/// reflection off that bound ([`reflected_step`]), and the scaled Cauchy step
+/// ([`cauchy_step`]). Returns (step, step in hat space, predicted reduction).
 fn select_step(
     x: &DVector<f64>,
-    j_h: &DMatrix<f64>,
-    diag_h: &DVector<f64>,
-    g_h: &DVector<f64>,
+    sub: &Subproblem,
     mut p: DVector<f64>,
     mut p_h: DVector<f64>,
-    d: &DVector<f64>,
     delta: f64,
-    lb: &DVector<f64>,
-    ub: &DVector<f64>,
+    (lb, ub): (&DVector<f64>, &DVector<f64>),
     theta: f64,
 ) -> (DVector<f64>, DVector<f64>, f64) {
-    let n = x.len();
     let x_p = x + &p;
-    if (0..n).all(|i| x_p[i] >= lb[i] && x_p[i] <= ub[i]) {
-        let value = evaluate_quadratic(j_h, g_h, &p_h, diag_h);
+    if (0..x.len()).all(|i| x_p[i] >= lb[i] && x_p[i] <= ub[i]) {
+        let value = evaluate_quadratic(&sub.j_h, &sub.g_h, &p_h, &sub.diag_h);
         return (p, p_h, -value);
     }
     let (p_stride, hits) = step_size_to_bound(x, &p, lb, ub);
-
-    // Reflected direction.
+    // The reflected direction: p_h with the components that hit a bound negated.
     let mut r_h = p_h.clone();
-    for i in 0..n {
-        if hits[i] != 0 {
+    for (i, hit) in hits.iter().enumerate() {
+        if *hit != 0 {
             r_h[i] = -r_h[i];
         }
     }
-    let r = d.component_mul(&r_h);
-
-    // Trust-region step restricted to hit the bound.
+    // The trust-region step restricted to hit the bound, and its reflection there.
     p *= p_stride;
     p_h *= p_stride;
-    let x_on_bound = x + &p;
+    let reflected = reflected_step(x, sub, (&p, &p_h), r_h, p_stride, delta, (lb, ub), theta);
+    // Step back from the bound to stay strictly interior.
+    p *= theta;
+    p_h *= theta;
+    let p_value = evaluate_quadratic(&sub.j_h, &sub.g_h, &p_h, &sub.diag_h);
+    let (r, r_h, r_value) = reflected;
+    let (ag, ag_h, ag_value) = cauchy_step(x, sub, delta, (lb, ub), theta);
+    if p_value < r_value && p_value < ag_value {
+        (p, p_h, -p_value)
+    } else if r_value < p_value && r_value < ag_value {
+        (r, r_h, -r_value)
+    } else {
+        (ag, ag_h, -ag_value)
+    }
+}
 
-    let (_, to_tr) = intersect_trust_region(&p_h, &r_h, delta);
+/// The step (p, p_h), already cut at the first bound it hits (p_stride of the
+/// trust-region step), continued along the reflected direction r_h: minimised by the
+/// quadratic model between (1 − θ)·p_stride and θ times the distance to the next bound
+/// (or the trust-region boundary), in units of r_h. Infinite value when that interval
+/// is empty.
+#[allow(clippy::too_many_arguments)]
+fn reflected_step(
+    x: &DVector<f64>,
+    sub: &Subproblem,
+    (p, p_h): (&DVector<f64>, &DVector<f64>),
+    r_h: DVector<f64>,
+    p_stride: f64,
+    delta: f64,
+    (lb, ub): (&DVector<f64>, &DVector<f64>),
+    theta: f64,
+) -> Candidate {
+    let r = sub.d.component_mul(&r_h);
+    let x_on_bound = x + p;
+    let (_, to_tr) = intersect_trust_region(p_h, &r_h, delta);
     let (to_bound, _) = step_size_to_bound(&x_on_bound, &r, lb, ub);
     let r_stride = to_bound.min(to_tr);
     let (r_stride_l, r_stride_u) = if r_stride > 0.0 {
@@ -819,23 +838,26 @@ fn select_step(
     } else {
         (0.0, -1.0)
     };
-    let (r_step, r_step_h, r_value) = if r_stride_l <= r_stride_u {
-        let (a, b, c) = build_quadratic_1d(j_h, g_h, &r_h, diag_h, Some(&p_h));
-        let (stride, value) = minimize_quadratic_1d(a, b, r_stride_l, r_stride_u, c);
-        let r_h = &r_h * stride + &p_h;
-        (d.component_mul(&r_h), r_h, value)
-    } else {
-        (r, r_h, f64::INFINITY)
-    };
+    if r_stride_l > r_stride_u {
+        return (r, r_h, f64::INFINITY);
+    }
+    let (a, b, c) = build_quadratic_1d(&sub.j_h, &sub.g_h, &r_h, &sub.diag_h, Some(p_h));
+    let (stride, value) = minimize_quadratic_1d(a, b, r_stride_l, r_stride_u, c);
+    let r_h = &r_h * stride + p_h;
+    (sub.d.component_mul(&r_h), r_h, value)
+}
 
-    // Step back from the bound to stay strictly interior.
-    p *= theta;
-    p_h *= theta;
-    let p_value = evaluate_quadratic(j_h, g_h, &p_h, diag_h);
-
-    // Scaled Cauchy step.
-    let ag_h = -g_h;
-    let ag = d.component_mul(&ag_h);
+/// The scaled Cauchy step: along −g_h, minimised by the quadratic model up to the
+/// trust-region boundary or θ times the distance to the nearest bound.
+fn cauchy_step(
+    x: &DVector<f64>,
+    sub: &Subproblem,
+    delta: f64,
+    (lb, ub): (&DVector<f64>, &DVector<f64>),
+    theta: f64,
+) -> Candidate {
+    let ag_h = -&sub.g_h;
+    let ag = sub.d.component_mul(&ag_h);
     let to_tr = delta / ag_h.norm();
     let (to_bound, _) = step_size_to_bound(x, &ag, lb, ub);
     let ag_stride = if to_bound < to_tr {
@@ -843,18 +865,9 @@ fn select_step(
     } else {
         to_tr
     };
-    let (a, b, _) = build_quadratic_1d(j_h, g_h, &ag_h, diag_h, None);
+    let (a, b, _) = build_quadratic_1d(&sub.j_h, &sub.g_h, &ag_h, &sub.diag_h, None);
     let (ag_stride, ag_value) = minimize_quadratic_1d(a, b, 0.0, ag_stride, 0.0);
-    let ag_h = ag_h * ag_stride;
-    let ag = ag * ag_stride;
-
-    if p_value < r_value && p_value < ag_value {
-        (p, p_h, -p_value)
-    } else if r_value < p_value && r_value < ag_value {
-        (r_step, r_step_h, -r_value)
-    } else {
-        (ag, ag_h, -ag_value)
-    }
+    (ag * ag_stride, ag_h * ag_stride, ag_value)
 }
 
 fn update_tr_radius(
