@@ -202,8 +202,7 @@ fn newton(
                 None,
             ),
             None => {
-                let mut dirs = system.start_directions();
-                let end = system.integrate_cycle(x, tolerances, &mut dirs, record)?;
+                let (end, dirs) = start_direction_cycle(system, x, tolerances, record)?;
                 (end, Some(dirs))
             }
         };
@@ -223,11 +222,7 @@ fn newton(
         // own; rare).
         let (end, dirs) = match dirs {
             Some(dirs) => (end, dirs),
-            None => {
-                let mut dirs = system.start_directions();
-                let end = system.integrate_cycle(x, tolerances, &mut dirs, record)?;
-                (end, dirs)
-            }
+            None => start_direction_cycle(system, x, tolerances, record)?,
         };
         last_residual = r;
         let improved = r < best_residual;
@@ -254,6 +249,19 @@ fn newton(
         residual: best_ever,
         cycles: max_cycles,
     })
+}
+
+/// One cycle from `x` carrying the two start directions: the cycle's end and δx(T)
+/// along each, for a Newton step.
+fn start_direction_cycle(
+    system: &System,
+    x: State,
+    tolerances: Tolerances,
+    record: &mut CycleRecord,
+) -> Result<(CycleEnd, [Direction; 2]), SolveError> {
+    let mut dirs = system.start_directions();
+    let end = system.integrate_cycle(x, tolerances, &mut dirs, record)?;
+    Ok((end, dirs))
 }
 
 /// Tolerances of the presolve cycles.
