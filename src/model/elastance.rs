@@ -115,7 +115,7 @@ const TAU_HI: f64 = 4.0;
 /// [a, a + δ] (δ = 1/64), the interpolant of the formula at the DEGREE + 1 Chebyshev
 /// points, written in the local variable s = 2(τ − a)/δ − 1 ∈ [−1, 1].
 ///
-/// Error: the interpolant of degree n is within (δ/4)^(n+1)·max|e^(n+1)|/(2^n·(n+1)!)
+/// Error: the interpolant of degree n is within 2·(δ/4)^(n+1)·max|e^(n+1)|/(n+1)!
 /// of the function. Measured against the formula in double precision over the whole
 /// table (degree 7, 9, 11 at 32, 64, 128 pieces per unit, 200 points per piece): degree
 /// 9 at 64 reaches the formula's own rounding, |Δe| ≤ 2e-15 near τ = 1.2 where the
