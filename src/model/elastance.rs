@@ -118,7 +118,7 @@ const TAU_HI: f64 = 4.0;
 /// Error: the interpolant of degree n is within 2·(δ/4)^(n+1)·max|e^(n+1)|/(n+1)!
 /// of the function. Measured against the formula in double precision over the whole
 /// table (degree 7, 9, 11 at 32, 64, 128 pieces per unit, 200 points per piece): degree
-/// 9 at 64 reaches the formula's own rounding, |Δe| ≤ 2e-15 near τ = 1.2 where the
+/// 9 at 64 reaches the formula's own rounding, |Δe| ≤ 3e-15 near τ = 1.2 where the
 /// τ^21.9 term turns; degree 7 at 64 leaves 1e-13. The tests check |Δe| ≤ 1e-14 and
 /// E to 1e-13 relative. One evaluation is 9 multiply–adds instead of one `ln`, two
 /// `exp` and divisions; the table is 248 pieces, 20 kB.
