@@ -25,6 +25,9 @@ pub const N2: f64 = 21.9;
 /// formula (one `ln`, two `exp`) outside it.
 #[derive(Clone, Copy, Debug)]
 pub struct Activation {
+    /// The table, fetched once here rather than through [`TABLE`]'s initialisation
+    /// check at every evaluation.
+    table: &'static ActivationTable,
     inv_t_peak: f64,
     ln_a1: f64,
     ln_a2: f64,
@@ -36,6 +39,7 @@ impl Activation {
     /// Activation peaking at `t_peak` s, between `e_min` and `e_max` mmHg/mL.
     pub fn new(t_peak: f64, e_min: f64, e_max: f64) -> Self {
         Activation {
+            table: &TABLE,
             inv_t_peak: 1.0 / t_peak,
             ln_a1: (K1 * t_peak).ln(),
             ln_a2: (K2 * t_peak).ln(),
@@ -45,9 +49,9 @@ impl Activation {
     }
 
     /// Normalised activation e(t) ∈ [0, 1] at `t` s after the cycle start (0 ≤ t < T).
-    #[inline]
+    #[inline(always)]
     pub fn normalised(&self, t: f64) -> f64 {
-        match TABLE.piece(t * self.inv_t_peak) {
+        match self.table.piece(t * self.inv_t_peak) {
             Some((c, s)) => polynomial(c, s),
             None => self.formula(t).0,
         }
@@ -56,12 +60,12 @@ impl Activation {
     /// e(t) and its time derivative de/dt (1/s). Since e depends on t/t_peak only,
     /// ∂e/∂t_peak = −(t/t_peak)·de/dt. Inside the table the rate is the derivative of
     /// the interpolant itself, so it is the exact derivative of the e the model uses.
-    #[inline]
+    #[inline(always)]
     pub fn with_rate(&self, t: f64) -> (f64, f64) {
-        match TABLE.piece(t * self.inv_t_peak) {
+        match self.table.piece(t * self.inv_t_peak) {
             Some((c, s)) => {
                 let (e, de_ds) = polynomial_with_slope(c, s);
-                (e, de_ds * TABLE.ds_dtau * self.inv_t_peak)
+                (e, de_ds * self.table.ds_dtau * self.inv_t_peak)
             }
             None => self.formula(t),
         }
@@ -110,6 +114,9 @@ const PIECES_PER_TAU: f64 = 64.0;
 /// the cycle (the first 4 % and the late diastole).
 const TAU_LO: f64 = 1.0 / 8.0;
 const TAU_HI: f64 = 4.0;
+/// Number of pieces: (TAU_HI − TAU_LO)·PIECES_PER_TAU.
+const PIECES: usize = 248;
+const _: () = assert!((TAU_HI - TAU_LO) * PIECES_PER_TAU == PIECES as f64);
 
 /// e(τ) on [TAU_LO, TAU_HI) as piecewise polynomials of degree [`DEGREE`]: on each piece
 /// [a, a + δ] (δ = 1/64), the interpolant of the formula at the DEGREE + 1 Chebyshev
@@ -124,9 +131,15 @@ const TAU_HI: f64 = 4.0;
 /// `exp` and divisions; the table is 248 pieces, 20 kB.
 pub struct ActivationTable {
     /// Monomial coefficients in s, lowest first, one row per piece.
-    pieces: Vec<[f64; DEGREE + 1]>,
+    pieces: Box<[[f64; DEGREE + 1]; PIECES]>,
     /// ds/dτ = 2/δ.
     ds_dtau: f64,
+}
+
+impl std::fmt::Debug for ActivationTable {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "ActivationTable({PIECES} pieces of degree {DEGREE})")
+    }
 }
 
 /// The process-wide table, built on first use (2 480 evaluations of the formula).
@@ -137,7 +150,6 @@ impl ActivationTable {
     fn build() -> Self {
         let n = DEGREE + 1;
         let width = 1.0 / PIECES_PER_TAU;
-        let count = ((TAU_HI - TAU_LO) * PIECES_PER_TAU).round() as usize;
         let nodes: Vec<f64> = (0..n)
             .map(|k| (std::f64::consts::PI * (k as f64 + 0.5) / n as f64).cos())
             .collect();
@@ -151,7 +163,7 @@ impl ActivationTable {
                 cheb[j][i] = shifted - cheb[j - 2][i];
             }
         }
-        let pieces = (0..count)
+        let pieces: Vec<[f64; DEGREE + 1]> = (0..PIECES)
             .map(|p| {
                 let mid = TAU_LO + (p as f64 + 0.5) * width;
                 let f: Vec<f64> = nodes
@@ -176,7 +188,7 @@ impl ActivationTable {
             })
             .collect();
         ActivationTable {
-            pieces,
+            pieces: pieces.try_into().expect("PIECES pieces"),
             ds_dtau: 2.0 * PIECES_PER_TAU,
         }
     }
@@ -188,7 +200,9 @@ impl ActivationTable {
             return None;
         }
         let x = (tau - TAU_LO) * PIECES_PER_TAU;
-        let index = (x as usize).min(self.pieces.len() - 1);
+        // x ∈ [0, PIECES] here, so the conversion through i32 (one instruction, where a
+        // float-to-usize conversion takes a dozen) loses nothing.
+        let index = ((x as i32) as usize).min(PIECES - 1);
         Some((&self.pieces[index], 2.0 * (x - index as f64) - 1.0))
     }
 }

@@ -176,16 +176,15 @@ impl System {
         for dir in directions.iter_mut() {
             let mut k = [[0.0; 3]; 7];
             let mut kq = [[0.0; 4]; 7];
+            // The seventh stage is the step's end point, so its dxs is δx(t + h).
+            let mut dx1 = dir.dx;
             for s in 0..7 {
                 let dxs: State = std::array::from_fn(|i| {
                     dir.dx[i] + h * (0..s).map(|j| A[s][j] * k[j][i]).sum::<f64>()
                 });
                 (k[s], kq[s]) = self.tangent_rhs(&lins[s], &dxs, &dir.dtheta);
+                dx1 = dxs;
             }
-            // The seventh stage is the step's end point, so dxs at s = 6 is δx(t + h).
-            let dx1: State = std::array::from_fn(|i| {
-                dir.dx[i] + h * (0..6).map(|j| A[6][j] * k[j][i]).sum::<f64>()
-            });
             if record.keep_directions {
                 record
                     .direction_coeffs
