@@ -257,19 +257,33 @@ pub fn least_squares(
         }
     }
 
-    let active_mask = active_constraints(&at.x, lb, ub, opts.xtol);
-    Ok(TrfResult {
+    let counts = (nfev, njev);
+    let termination = termination.unwrap_or(Termination::MaxNfev);
+    Ok(finish(at, g_norm, counts, termination, bounds, opts.xtol))
+}
+
+/// The result at the final iterate (SciPy's `OptimizeResult`), with the constraints
+/// active within `xtol` and the (nfev, njev) counts.
+fn finish(
+    at: Iterate,
+    g_norm: f64,
+    (nfev, njev): (usize, usize),
+    termination: Termination,
+    (lb, ub): (&DVector<f64>, &DVector<f64>),
+    xtol: f64,
+) -> TrfResult {
+    TrfResult {
+        active_mask: active_constraints(&at.x, lb, ub, xtol),
         cost: at.cost,
         residuals: at.f,
         grad: at.g,
         jacobian: at.jac,
         optimality: g_norm,
-        active_mask,
         nfev,
         njev,
-        termination: termination.unwrap_or(Termination::MaxNfev),
+        termination,
         x: at.x,
-    })
+    }
 }
 
 /// The trust radius Δ and the Levenberg–Marquardt parameter α carried between steps.

@@ -30,15 +30,7 @@ pub(super) fn periodic(
     record: &mut CycleRecord,
 ) -> Result<(State, CycleEnd, Convergence), SolveError> {
     let circulation = system.circulation();
-    if let Some(bad) = opts
-        .sensitivities
-        .iter()
-        .find(|n| **n == ParamName::Period || !circulation.uses(**n))
-    {
-        return Err(SolveError::Unsupported(format!(
-            "no exact derivative with respect to `{bad}` for the {circulation} loop"
-        )));
-    }
+    check_sensitivities(circulation, &opts.sensitivities)?;
     let start = match opts.warm_start {
         Some(w) => rescale_warm_start(circulation, p, w),
         None => initial_state(circulation, p),
@@ -105,6 +97,20 @@ pub(super) fn periodic(
         }
     }
     Ok((x0, end, convergence))
+}
+
+/// The parameters a periodic cycle can be differentiated by: every one the loop uses but
+/// the period (which moves the cycle's end).
+fn check_sensitivities(circulation: Circulation, names: &[ParamName]) -> Result<(), SolveError> {
+    match names
+        .iter()
+        .find(|n| **n == ParamName::Period || !circulation.uses(**n))
+    {
+        Some(bad) => Err(SolveError::Unsupported(format!(
+            "no exact derivative with respect to `{bad}` for the {circulation} loop"
+        ))),
+        None => Ok(()),
+    }
 }
 
 /// Below this periodicity residual the next Newton cycle is expected to converge
@@ -185,27 +191,8 @@ fn newton(
     let mut last_residual = f64::INFINITY;
     for cycle in 1..=max_cycles {
         let expect_converged = last_residual < SPECULATE_BELOW;
-        let mut all = speculate
-            .filter(|_| expect_converged)
-            .map(|directions| directions());
-        let (end, dirs) = match all.as_mut() {
-            Some(all) => {
-                record.keep_directions = true;
-                let end = system.integrate_cycle(x, tolerances, all, record)?;
-                record.keep_directions = false;
-                (end, Some([all[0], all[1]]))
-            }
-            // Without derivatives wanted, a cycle expected to converge needs no
-            // directions: they serve only a further Newton step.
-            None if expect_converged => (
-                system.integrate_cycle(x, tolerances, &mut [], record)?,
-                None,
-            ),
-            None => {
-                let (end, dirs) = start_direction_cycle(system, x, tolerances, record)?;
-                (end, Some(dirs))
-            }
-        };
+        let (end, dirs, all) =
+            newton_cycle(system, x, tolerances, record, speculate, expect_converged)?;
         let r = residual(circulation, &x, &end.x);
         if r <= tol {
             let convergence = Convergence {
@@ -249,6 +236,42 @@ fn newton(
         residual: best_ever,
         cycles: max_cycles,
     })
+}
+
+/// One cycle of the Newton iteration from `x`, its start directions' δx(T) for a Newton
+/// step, and with `speculate` the directions of the differentiated cycle. A cycle
+/// `expect_converged` carries every direction of `speculate` (the start directions
+/// among them, and the record keeps their continuous extensions), or none when no
+/// derivatives are wanted (they would serve only a further Newton step); any other
+/// cycle carries the two start directions.
+fn newton_cycle(
+    system: &System,
+    x: State,
+    tolerances: Tolerances,
+    record: &mut CycleRecord,
+    speculate: Option<&dyn Fn() -> Vec<Direction>>,
+    expect_converged: bool,
+) -> Result<(CycleEnd, Option<[Direction; 2]>, Option<Vec<Direction>>), SolveError> {
+    let mut all = speculate
+        .filter(|_| expect_converged)
+        .map(|directions| directions());
+    let (end, dirs) = match all.as_mut() {
+        Some(all) => {
+            record.keep_directions = true;
+            let end = system.integrate_cycle(x, tolerances, all, record)?;
+            record.keep_directions = false;
+            (end, Some([all[0], all[1]]))
+        }
+        None if expect_converged => (
+            system.integrate_cycle(x, tolerances, &mut [], record)?,
+            None,
+        ),
+        None => {
+            let (end, dirs) = start_direction_cycle(system, x, tolerances, record)?;
+            (end, Some(dirs))
+        }
+    };
+    Ok((end, dirs, all))
 }
 
 /// One cycle from `x` carrying the two start directions: the cycle's end and δx(T)
