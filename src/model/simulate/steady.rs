@@ -238,6 +238,10 @@ fn newton(
     })
 }
 
+/// A Newton cycle's end, its start directions (when carried) and all its directions
+/// (when it was the speculated differentiated cycle).
+type NewtonCycle = (CycleEnd, Option<[Direction; 2]>, Option<Vec<Direction>>);
+
 /// One cycle of the Newton iteration from `x`, its start directions' δx(T) for a Newton
 /// step, and with `speculate` the directions of the differentiated cycle. A cycle
 /// `expect_converged` carries every direction of `speculate` (the start directions
@@ -251,7 +255,7 @@ fn newton_cycle(
     record: &mut CycleRecord,
     speculate: Option<&dyn Fn() -> Vec<Direction>>,
     expect_converged: bool,
-) -> Result<(CycleEnd, Option<[Direction; 2]>, Option<Vec<Direction>>), SolveError> {
+) -> Result<NewtonCycle, SolveError> {
     let mut all = speculate
         .filter(|_| expect_converged)
         .map(|directions| directions());
