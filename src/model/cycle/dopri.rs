@@ -206,63 +206,18 @@ impl Step {
     }
 }
 
-/// The step-size factor 0.9·err^(−1/5) of a 5th-order step, from the squared error norm
-/// `err2` = err², kept within [lo, hi].
-///
-/// err^(−1/5) = (err²)^(−1/10) is read off the bits of err²: a positive double's bit
-/// pattern, as an integer, is 2⁵²·(log2(x) + 1023) up to a piecewise-linear error, so
-/// moving it by −1/10 of its distance from the pattern of 1.0 gives x^(−1/10) to within
-/// 7 % (exact at x = 1, monotone in x; see the test). The factor only sizes the next trial
-/// step — a step is accepted on err² ≤ 1 alone — and a few per cent of it act like a
-/// safety factor between 0.84 and 0.96 instead of 0.9. Exact `ln` and `exp` here sat on
-/// the integrator's critical path, between one step's error and every stage of the
-/// next, and cost ~9 % of a simulation.
-pub(super) fn step_factor(err2: f64, lo: f64, hi: f64) -> f64 {
-    const ONE: i64 = 0x3ff0_0000_0000_0000; // the bits of 1.0
-    let bits = err2.to_bits() as i64;
-    let root = f64::from_bits((ONE + (ONE - bits) / 10) as u64);
-    (0.9 * root).clamp(lo, hi)
+/// The step-size factor 0.9·err^(−1/5) of a 5th-order step with error norm `err`, kept
+/// within [lo, hi]; the power as exp(−ln(err)/5), which costs a third of `powf` here.
+pub(super) fn step_factor(err: f64, lo: f64, hi: f64) -> f64 {
+    (0.9 * (-0.2 * err.ln()).exp()).clamp(lo, hi)
 }
 
-/// The squared weighted RMS norm of the local error estimate,
-/// err² = Σ (e_i/w_i)²/3 with weights w_i = atol + rtol·max(|x0_i|, |x1_i|): the step
-/// is accepted when err² ≤ 1, which needs no square root.
-pub(super) fn error_norm_squared(err: &State, x0: &State, x1: &State, tol: Tolerances) -> f64 {
+pub(super) fn error_norm(err: &State, x0: &State, x1: &State, tol: Tolerances) -> f64 {
     let sum: f64 = (0..3)
         .map(|i| {
             let scale = tol.atol + tol.rtol * x0[i].abs().max(x1[i].abs());
             (err[i] / scale).powi(2)
         })
         .sum();
-    sum / 3.0
-}
-
-#[cfg(test)]
-mod tests {
-    use super::step_factor;
-
-    /// The bit-pattern power is within 7 % of 0.9·(err²)^(−1/10), exact at err² = 1,
-    /// never increasing in err², and clamped at the ends.
-    #[test]
-    fn the_step_factor_follows_the_fifth_root() {
-        assert_eq!(step_factor(1.0, 0.0, 10.0), 0.9);
-        let mut previous = f64::INFINITY;
-        let mut worst: f64 = 0.0;
-        for i in 0..=200_000 {
-            let err2 = 10f64.powf(-12.0 + 24.0 * i as f64 / 200_000.0);
-            let factor = step_factor(err2, 0.0, f64::INFINITY);
-            let exact = 0.9 * err2.powf(-0.1);
-            worst = worst.max((factor / exact - 1.0).abs());
-            assert!(factor <= previous, "increases at err² = {err2:e}");
-            previous = factor;
-        }
-        assert!(worst < 0.07, "worst relative error {worst}");
-        assert!(
-            worst > 0.01,
-            "an approximation this rough is what the doc says: {worst}"
-        );
-        assert_eq!(step_factor(1e-300, 0.2, 5.0), 5.0);
-        assert_eq!(step_factor(1e300, 0.2, 5.0), 0.2);
-        assert_eq!(step_factor(f64::MIN_POSITIVE / 4.0, 0.2, 5.0), 5.0);
-    }
+    (sum / 3.0).sqrt()
 }

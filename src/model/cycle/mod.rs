@@ -38,7 +38,7 @@ pub use dopri::Segment;
 use super::SolveError;
 use super::elastance::Activation;
 use super::params::Circulation;
-use dopri::{DensePoint, error_norm_squared, step_factor};
+use dopri::{DensePoint, error_norm, step_factor};
 
 /// Stressed volumes [V_sa, V_sv, V_lv], mL. The open loop keeps V_sv at 0 (unused).
 pub type State = [f64; 3];
@@ -283,12 +283,12 @@ impl System {
             }
             let keep = record.keep_directions;
             let mut step = self.try_step(at.t, &at.x, &k1, h, at.valves, keep);
-            let err2 = error_norm_squared(&step.err, &at.x, &step.x1, tol);
-            if !err2.is_finite() {
+            let err = error_norm(&step.err, &at.x, &step.x1, tol);
+            if !err.is_finite() {
                 return Err(SolveError::NonFinite { t: at.t });
             }
-            if err2 > 1.0 {
-                h *= step_factor(err2, 0.2, 1.0);
+            if err > 1.0 {
+                h *= step_factor(err, 0.2, 1.0);
                 if h < h_min {
                     return Err(SolveError::StepSizeTooSmall { t: at.t });
                 }
@@ -319,10 +319,10 @@ impl System {
             if last && !event {
                 return Ok(end(&at, record));
             }
-            let factor = if err2 == 0.0 {
+            let factor = if err == 0.0 {
                 5.0
             } else {
-                step_factor(err2, 0.2, 5.0)
+                step_factor(err, 0.2, 5.0)
             };
             h = (step.h.max(h) * factor).min(h_max);
         }
