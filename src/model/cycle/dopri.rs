@@ -208,6 +208,13 @@ impl Step {
 
 /// The step-size factor 0.9·err^(−1/5) of a 5th-order step with error norm `err`, kept
 /// within [lo, hi]; the power as exp(−ln(err)/5), which costs a third of `powf` here.
+///
+/// The factor must be a smooth function of `err`: the step sizes, and through them the
+/// discrete solution and a fit's cost, follow the parameters through it. A faster
+/// bit-pattern approximation of the power (within 7 %, continuous, but with kinks at
+/// powers of two) cut a simulation's time by ~10 %, and left kinks in the cost at the
+/// integration tolerance: the kept fits of an estimate at a bound (tests/trust.rs,
+/// R_sys outside, closed loop) then spread over 5e-7 of the cost instead of 4e-9.
 pub(super) fn step_factor(err: f64, lo: f64, hi: f64) -> f64 {
     (0.9 * (-0.2 * err.ln()).exp()).clamp(lo, hi)
 }
