@@ -125,6 +125,17 @@ fn fits_converge_and_flag_the_bound_when_the_truth_lies_outside_the_box() {
         let fit = fit_synthetic(&params, circulation);
         assert_converged(&format!("{name} outside, {circulation}"), &fit);
         assert_eq!(bound_of(&fit, name), Some(side), "{name}, {circulation}");
+        // The cost is smooth in the parameters down to the integrator's rounding, so the
+        // kept fits of a synthetic visit that end on the same bound agree to a few 1e-9
+        // of the cost (observed ≤ 7e-9). A step-size control with kinks (a bit-pattern
+        // power, tried and reverted) put kinks into the cost at the integration
+        // tolerance and spread these fits over 5e-7, which the 1e-6 convergence
+        // criterion above lets through.
+        let spread = fit.convergence.kept_cost_spread;
+        assert!(
+            spread <= 1e-7,
+            "{name} outside, {circulation}: kept-cost spread {spread:e}"
+        );
     }
 }
 
