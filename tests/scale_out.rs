@@ -192,8 +192,13 @@ async fn replicas_and_workers_killed_at_random_lose_and_duplicate_nothing() {
                     continue;
                 }
                 // Frozen first, so that the job is certainly interrupted if the store
-                // still shows it running: its worker cannot finish it any more.
+                // still shows it running: its worker cannot finish it any more. A
+                // commit the worker had already sent when it froze still lands, so the
+                // store is read only after the server has had time to apply it
+                // (without this pause a job that finished at that instant was counted
+                // as interrupted, and its single attempt failed the test).
                 signal("-STOP", pid);
+                tokio::time::sleep(Duration::from_millis(250)).await;
                 let still: i64 = sqlx::query_scalar(
                     "SELECT COUNT(*) FROM jobs WHERE id = $1 AND state = 'running'
                      AND locked_by = $2",
