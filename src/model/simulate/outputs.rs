@@ -1,6 +1,6 @@
 //! The sampled cycle and its clinical indices: samples (point values, or window means
 //! by two-point Gauss–Legendre on the pieces between valve events), EDV and ESV at the
-//! aortic valve's opening and closing, and P_sys and Q_max by golden-section search on
+//! aortic valve's opening and closing, and P_sys and Q_max by Brent's method on
 //! the continuous solution.
 
 use super::{Alignment, Convergence, Indices, Sampling, Simulation, SimulationOptions};
@@ -218,7 +218,7 @@ pub(super) struct Extremes {
 }
 
 /// The maxima of P_ao and Q_lvao over the ejection from `t_open` to `t_close` (cycle
-/// times): the best sample inside the ejection is refined by golden-section search
+/// times): the best sample inside the ejection is refined by Brent's method
 /// between its neighbouring samples (or the ejection's ends) on the continuous extension.
 pub(super) fn ejection_extremes(
     system: &System,
@@ -260,8 +260,8 @@ pub(super) fn ejection_extremes(
             (h.p_ao(), h.q_ao)
         })
         .unzip();
-    let p = golden_max(&|s| at(s).p_ao(), &grid, &p_grid);
-    let q = golden_max(&|s| at(s).q_ao, &grid, &q_grid);
+    let p = refine_max(&|s| at(s).p_ao(), &grid, &p_grid);
+    let q = refine_max(&|s| at(s).q_ao, &grid, &q_grid);
     Extremes {
         t_opening: t_open,
         t_p_sys: wrap(t_open + p.0),
@@ -272,41 +272,135 @@ pub(super) fn ejection_extremes(
 }
 
 /// Maximiser and maximum of a unimodal `f` on [grid₀, grid_last], given its `values`
-/// on the grid: the best grid point, then golden-section search between its neighbours
-/// down to 1e-7 of the bracket (about 10 ns for a bracket of one sample spacing; an
-/// error δt in the time moves the value only by ½f''δt², some 1e-13 mmHg).
-pub(super) fn golden_max(f: &dyn Fn(f64) -> f64, grid: &[f64], values: &[f64]) -> (f64, f64) {
+/// on the grid: the best grid point, then Brent's method (parabolic interpolation
+/// through the three best points, a golden-section step whenever the parabola is not
+/// trusted; Brent 1973, ch. 5) between its neighbours down to 1e-7 of the bracket
+/// (about 10 ns for a bracket of one sample spacing; an error δt in the time moves the
+/// value only by ½f''δt², some 1e-13 mmHg). On a smooth peak it takes ~7 evaluations
+/// where golden-section search alone took 34, each one waiting on the last.
+pub(super) fn refine_max(f: &dyn Fn(f64) -> f64, grid: &[f64], values: &[f64]) -> (f64, f64) {
     let best = (0..grid.len())
         .max_by(|&a, &b| values[a].total_cmp(&values[b]))
         .expect("a grid with its two ends");
-    let (mut a, mut b) = (
+    let (a, b) = (
         grid[best.saturating_sub(1)],
         grid[(best + 1).min(grid.len() - 1)],
     );
     let tol = 1e-7 * (b - a).max(f64::MIN_POSITIVE);
-    const INV_PHI: f64 = 0.618_033_988_749_894_9;
-    let mut c = b - INV_PHI * (b - a);
-    let mut d = a + INV_PHI * (b - a);
-    let (mut fc, mut fd) = (f(c), f(d));
-    while b - a > tol {
-        if fc >= fd {
-            b = d;
-            d = c;
-            fd = fc;
-            c = b - INV_PHI * (b - a);
-            fc = f(c);
-        } else {
-            a = c;
-            c = d;
-            fc = fd;
-            d = a + INV_PHI * (b - a);
-            fd = f(d);
-        }
-    }
-    let (s, v) = if fc >= fd { (c, fc) } else { (d, fd) };
+    let (s, v) = brent_max(f, (a, b), (grid[best], values[best]), tol);
     if v >= values[best] {
         (s, v)
     } else {
         (grid[best], values[best])
+    }
+}
+
+/// Brent's minimisation of −f on [a, b] from the point `start` = (x, f(x)) inside it,
+/// to an absolute tolerance `tol` in x: the maximiser found and f there.
+fn brent_max(
+    f: &dyn Fn(f64) -> f64,
+    (mut a, mut b): (f64, f64),
+    start: (f64, f64),
+    tol: f64,
+) -> (f64, f64) {
+    const GOLDEN: f64 = 0.381_966_011_250_105_1; // (3 − √5)/2
+    // x: best so far, w: second best, v: the previous w; g = −f at each.
+    let (mut x, mut w, mut v) = (start.0, start.0, start.0);
+    let (mut gx, mut gw, mut gv) = (-start.1, -start.1, -start.1);
+    let (mut d, mut e) = (0.0f64, 0.0f64);
+    for _ in 0..100 {
+        let mid = 0.5 * (a + b);
+        if (x - mid).abs() <= 2.0 * tol - 0.5 * (b - a) {
+            break;
+        }
+        let golden = |x: f64| if x >= mid { a - x } else { b - x };
+        let mut parabolic = false;
+        if e.abs() > tol {
+            // The vertex of the parabola through (x, gx), (w, gw), (v, gv), as x + p/q.
+            let r = (x - w) * (gx - gv);
+            let mut q = (x - v) * (gx - gw);
+            let mut p = (x - v) * q - (x - w) * r;
+            q = 2.0 * (q - r);
+            if q > 0.0 {
+                p = -p;
+            }
+            q = q.abs();
+            let previous = e;
+            e = d;
+            // Trusted only inside the bracket and shorter than half the step before last.
+            if p.abs() < (0.5 * q * previous).abs() && p > q * (a - x) && p < q * (b - x) {
+                d = p / q;
+                let u = x + d;
+                if u - a < 2.0 * tol || b - u < 2.0 * tol {
+                    d = tol.copysign(mid - x);
+                }
+                parabolic = true;
+            }
+        }
+        if !parabolic {
+            e = golden(x);
+            d = GOLDEN * e;
+        }
+        let u = if d.abs() >= tol {
+            x + d
+        } else {
+            x + tol.copysign(d)
+        };
+        let gu = -f(u);
+        if gu <= gx {
+            if u >= x {
+                a = x;
+            } else {
+                b = x;
+            }
+            (v, gv, w, gw, x, gx) = (w, gw, x, gx, u, gu);
+        } else {
+            if u < x {
+                a = u;
+            } else {
+                b = u;
+            }
+            if gu <= gw || w == x {
+                (v, gv, w, gw) = (w, gw, u, gu);
+            } else if gu <= gv || v == x || v == w {
+                (v, gv) = (u, gu);
+            }
+        }
+    }
+    (x, -gx)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::refine_max;
+    use std::cell::Cell;
+
+    /// Brent's method lands within its tolerance of the maximiser of a smooth peak and of
+    /// a corner (where only its golden-section steps work), from a coarse grid, in far
+    /// fewer evaluations than golden-section search's 34 for the smooth one.
+    #[test]
+    fn the_maximum_is_refined_to_its_tolerance() {
+        let peak = 0.3141;
+        let cases: [(&dyn Fn(f64) -> f64, usize); 2] = [
+            (
+                &|t: f64| 120.0 - 4e3 * (t - peak).powi(2) + 50.0 * (t - peak).powi(3),
+                10,
+            ),
+            (&|t: f64| 120.0 - 30.0 * (t - peak).abs(), 30),
+        ];
+        for (f, most) in cases {
+            let grid: Vec<f64> = (0..=10).map(|k| 0.1 * k as f64).collect();
+            let values: Vec<f64> = grid.iter().map(|&t| f(t)).collect();
+            let calls = Cell::new(0);
+            let counted = |t: f64| {
+                calls.set(calls.get() + 1);
+                f(t)
+            };
+            let (t, v) = refine_max(&counted, &grid, &values);
+            // The bracket is two grid spacings, so the tolerance is 2e-8 s.
+            assert!((t - peak).abs() <= 3e-8, "argmax {t} vs {peak}");
+            assert_eq!(v, f(t));
+            assert!(calls.get() <= most, "{} evaluations", calls.get());
+        }
     }
 }
