@@ -787,7 +787,7 @@ fn select_step(
     delta: f64,
     (lb, ub): (&DVector<f64>, &DVector<f64>),
     theta: f64,
-) -> (DVector<f64>, DVector<f64>, f64) {
+) -> Candidate {
     let x_p = x + &p;
     if (0..x.len()).all(|i| x_p[i] >= lb[i] && x_p[i] <= ub[i]) {
         let value = evaluate_quadratic(&sub.j_h, &sub.g_h, &p_h, &sub.diag_h);

@@ -79,16 +79,16 @@ impl Activation {
         }
         let ln_t = t.ln();
         let h1 = (N1 * (ln_t - self.ln_a1)).exp();
+        let inv1 = 1.0 / (1.0 + h1);
         if t * self.inv_t_peak < TAU_LO {
             // Below the table h2 = (τ/k2)^21.9 < 5e-22, so 1/(1 + h2) rounds to exactly
             // 1 and N2·h2/(1 + h2) vanishes beside N1/(1 + h1) ≥ 0.66: the same bits
             // without the second `exp`.
-            let inv1 = 1.0 / (1.0 + h1);
             let e = ALPHA * h1 * inv1;
             return (e, e * (N1 * inv1) / t);
         }
         let h2 = (N2 * (ln_t - self.ln_a2)).exp();
-        let (inv1, inv2) = (1.0 / (1.0 + h1), 1.0 / (1.0 + h2));
+        let inv2 = 1.0 / (1.0 + h2);
         let e = ALPHA * h1 * inv1 * inv2;
         (e, e * (N1 * inv1 - N2 * h2 * inv2) / t)
     }

@@ -321,8 +321,7 @@ fn presolve(
     let circulation = system.circulation();
     let mut x = start;
     for _ in 0..cycles {
-        let mut dirs = system.start_directions();
-        let Ok(end) = system.integrate_cycle(x, loose, &mut dirs, record) else {
+        let Ok((end, dirs)) = start_direction_cycle(system, x, loose, record) else {
             return x;
         };
         // Periodic already, as far as the loose map can tell (a warm start from the
