@@ -3,6 +3,7 @@
 //! norm and step-size factor, and the 4th-order continuous extension of an accepted
 //! step (Hairer's `contd5`).
 
+use super::lanes::{Lane, weighted_sum};
 use super::rhs::{Act, Stage};
 use super::{Quadratures, State, System, Tolerances, Valves};
 
@@ -112,9 +113,17 @@ impl DensePoint {
     }
 }
 
-/// Hairer's `contd5` coefficients of one step from x0 to x1 with stage derivatives k.
-pub(super) fn dense_coeffs(x0: &State, x1: &State, k: &[State; 7], h: f64) -> [State; 5] {
-    let mut coeffs = [[0.0; 3]; 5];
+/// Hairer's `contd5` coefficients of one step from x0 to x1 with stage derivatives k
+/// (for the state, or for directions side by side).
+#[inline(always)]
+pub(super) fn dense_coeffs<L: Lane>(
+    x0: &[L; 3],
+    x1: &[L; 3],
+    k: &[[L; 3]; 7],
+    h: f64,
+) -> [[L; 3]; 5] {
+    let h = L::splat(h);
+    let mut coeffs = [[L::splat(0.0); 3]; 5];
     for i in 0..3 {
         let ydiff = x1[i] - x0[i];
         let bspl = h * k[0][i] - ydiff;
@@ -122,7 +131,7 @@ pub(super) fn dense_coeffs(x0: &State, x1: &State, k: &[State; 7], h: f64) -> [S
         coeffs[1][i] = ydiff;
         coeffs[2][i] = bspl;
         coeffs[3][i] = ydiff - h * k[6][i] - bspl;
-        coeffs[4][i] = h * (0..7).map(|j| D[j] * k[j][i]).sum::<f64>();
+        coeffs[4][i] = h * weighted_sum(&D, |j| k[j][i]);
     }
     coeffs
 }

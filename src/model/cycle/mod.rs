@@ -30,6 +30,7 @@
 
 mod dopri;
 mod events;
+mod lanes;
 mod rhs;
 mod variational;
 
@@ -54,21 +55,22 @@ pub struct Direction {
     pub dq: Quadratures,
 }
 
-/// Derivatives of the pressures and flows along a direction.
+/// Derivatives of the pressures and flows along a direction (or, with `L` a lane type,
+/// along several directions side by side).
 #[derive(Clone, Copy, Debug)]
-pub struct HemoTangent {
+pub struct HemoTangent<L = f64> {
     /// δP_sa, mmHg.
-    pub p_sa: f64,
+    pub p_sa: L,
     /// δP_sv, mmHg.
-    pub p_sv: f64,
+    pub p_sv: L,
     /// δP_lv, mmHg.
-    pub p_lv: f64,
+    pub p_lv: L,
     /// δQ_lvao, mL/s.
-    pub q_ao: f64,
+    pub q_ao: L,
     /// δQ_svlv, mL/s.
-    pub q_mv: f64,
+    pub q_mv: L,
     /// δQ_sys, mL/s.
-    pub q_sys: f64,
+    pub q_sys: L,
 }
 
 /// A point of the solution with everything its derivatives need.

@@ -4,9 +4,8 @@
 //! and the derivative of the aortic-valve opening time.
 
 use super::dopri::{A, B, C, Step, dense_coeffs};
-use super::{
-    CycleRecord, Direction, HemoTangent, Linearisation, Quadratures, State, System, Valves,
-};
+use super::lanes::{F64x4, Lane, WIDTH, gather, weighted_sum};
+use super::{CycleRecord, Direction, HemoTangent, Linearisation, State, System, Valves};
 use crate::model::params::{Circulation, ParamName};
 
 impl System {
@@ -28,27 +27,40 @@ impl System {
         dtheta: &[f64; 10],
         dt: f64,
     ) -> HemoTangent {
+        self.tangent_of(lin, dx, dtheta, dt)
+    }
+
+    /// [`Self::tangent`] for one direction (`f64`) or several side by side.
+    #[inline(always)]
+    fn tangent_of<L: Lane>(
+        &self,
+        lin: &Linearisation,
+        dx: &[L; 3],
+        dtheta: &[L; 10],
+        dt: L,
+    ) -> HemoTangent<L> {
         let h = &lin.hemo;
+        let s = L::splat;
         let d = |name: ParamName| dtheta[name.index()];
-        let p_sa = (dx[0] - h.p_sa * d(ParamName::CAo)) * self.inv_c_ao;
+        let p_sa = (dx[0] - s(h.p_sa) * d(ParamName::CAo)) * s(self.inv_c_ao);
         let p_sv = match self.circulation {
-            Circulation::Closed => (dx[1] - h.p_sv * d(ParamName::CSv)) * self.inv_c_sv,
-            Circulation::Open => 0.0,
+            Circulation::Closed => (dx[1] - s(h.p_sv) * d(ParamName::CSv)) * s(self.inv_c_sv),
+            Circulation::Open => s(0.0),
         };
-        let de = lin.de_dt * (dt - lin.t_rel * d(ParamName::TPeak));
-        let d_elastance = lin.e * d(ParamName::EMax)
-            + (1.0 - lin.e) * d(ParamName::EMin)
-            + self.activation.span() * de;
-        let p_lv = lin.elastance * dx[2] + lin.x[2] * d_elastance;
+        let de = s(lin.de_dt) * (dt - s(lin.t_rel) * d(ParamName::TPeak));
+        let d_elastance = s(lin.e) * d(ParamName::EMax)
+            + s(1.0 - lin.e) * d(ParamName::EMin)
+            + s(self.activation.span()) * de;
+        let p_lv = s(lin.elastance) * dx[2] + s(lin.x[2]) * d_elastance;
         let q_ao = if lin.valves.aortic {
-            (p_lv - p_sa - h.q_ao * d(ParamName::ZAo)) * self.inv_z_ao
+            (p_lv - p_sa - s(h.q_ao) * d(ParamName::ZAo)) * s(self.inv_z_ao)
         } else {
-            0.0
+            s(0.0)
         };
         let q_mv = if lin.valves.mitral {
-            (p_sv - p_lv - h.q_mv * d(ParamName::RMv)) * self.inv_r_mv
+            (p_sv - p_lv - s(h.q_mv) * d(ParamName::RMv)) * s(self.inv_r_mv)
         } else {
-            0.0
+            s(0.0)
         };
         HemoTangent {
             p_sa,
@@ -56,7 +68,7 @@ impl System {
             p_lv,
             q_ao,
             q_mv,
-            q_sys: (p_sa - p_sv - h.q_sys * d(ParamName::RSys)) * self.inv_r_sys,
+            q_sys: (p_sa - p_sv - s(h.q_sys) * d(ParamName::RSys)) * s(self.inv_r_sys),
         }
     }
 
@@ -89,25 +101,31 @@ impl System {
     }
 
     /// Derivative of the right-hand side and of the quadrature integrands along a
-    /// direction (the variational equation).
-    pub(super) fn tangent_rhs(
+    /// direction, or several side by side (the variational equation).
+    #[inline(always)]
+    fn tangent_rhs<L: Lane>(
         &self,
         lin: &Linearisation,
-        dx: &State,
-        dtheta: &[f64; 10],
-    ) -> (State, Quadratures) {
-        let t = self.tangent(lin, dx, dtheta, 0.0);
+        dx: &[L; 3],
+        dtheta: &[L; 10],
+    ) -> ([L; 3], [L; 4]) {
+        let t = self.tangent_of(lin, dx, dtheta, L::splat(0.0));
         let h = &lin.hemo;
         let dv_lv = h.q_mv - h.q_ao;
         let d_dv_lv = t.q_mv - t.q_ao;
         let d_dv_sv = match self.circulation {
             Circulation::Closed => t.q_sys - t.q_mv,
-            Circulation::Open => 0.0,
+            Circulation::Open => L::splat(0.0),
         };
         let d_p_ao = if lin.valves.aortic { t.p_lv } else { t.p_sa };
         (
             [t.q_ao - t.q_sys, d_dv_sv, d_dv_lv],
-            [t.q_ao, d_p_ao, t.p_sv, t.p_lv * dv_lv + h.p_lv * d_dv_lv],
+            [
+                t.q_ao,
+                d_p_ao,
+                t.p_sv,
+                t.p_lv * L::splat(dv_lv) + L::splat(h.p_lv) * d_dv_lv,
+            ],
         )
     }
 
@@ -173,26 +191,89 @@ impl System {
             });
             self.linearise_with(t + C[s] * h, step.acts[s], &xs, valves)
         });
-        for dir in directions.iter_mut() {
-            let mut k = [[0.0; 3]; 7];
-            let mut kq = [[0.0; 4]; 7];
-            // The seventh stage is the step's end point, so its dxs is δx(t + h).
-            let mut dx1 = dir.dx;
-            for s in 0..7 {
-                let dxs: State = std::array::from_fn(|i| {
-                    dir.dx[i] + h * (0..s).map(|j| A[s][j] * k[j][i]).sum::<f64>()
-                });
-                (k[s], kq[s]) = self.tangent_rhs(&lins[s], &dxs, &dir.dtheta);
-                dx1 = dxs;
+        for chunk in directions.chunks_mut(WIDTH) {
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the processor has AVX2, checked just above.
+                unsafe { self.propagate_chunk_avx2(chunk, &lins, h, record) };
+                continue;
             }
-            if record.keep_directions {
-                record
-                    .direction_coeffs
-                    .push(dense_coeffs(&dir.dx, &dx1, &k, h));
+            self.propagate_chunk(chunk, &lins, h, record);
+        }
+    }
+
+    /// [`Self::propagate_chunk`] compiled for AVX2, where the four lanes of [`F64x4`]
+    /// are one register.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn propagate_chunk_avx2(
+        &self,
+        chunk: &mut [Direction],
+        lins: &[Linearisation; 7],
+        h: f64,
+        record: &mut CycleRecord,
+    ) {
+        self.propagate_chunk(chunk, lins, h, record);
+    }
+
+    /// Carry up to [`WIDTH`] directions over a step whose stages are linearised at
+    /// `lins`: δx_s = δx + h·Σ_j a_sj·δk_j, δk_s = ∂f/∂x(s)·δx_s + ∂f/∂θ(s)·δθ, the
+    /// four side by side (unused lanes carry zeros).
+    #[inline(always)]
+    fn propagate_chunk(
+        &self,
+        chunk: &mut [Direction],
+        lins: &[Linearisation; 7],
+        h: f64,
+        record: &mut CycleRecord,
+    ) {
+        let zero = F64x4::splat(0.0);
+        let (mut dx, mut dtheta, mut dq) = ([zero; 3], [zero; 10], [zero; 4]);
+        for (i, v) in dx.iter_mut().enumerate() {
+            *v = gather(chunk, |d| d.dx[i]);
+        }
+        for (i, v) in dtheta.iter_mut().enumerate() {
+            *v = gather(chunk, |d| d.dtheta[i]);
+        }
+        for (i, v) in dq.iter_mut().enumerate() {
+            *v = gather(chunk, |d| d.dq[i]);
+        }
+        let hl = F64x4::splat(h);
+        let mut k = [[zero; 3]; 7];
+        let mut kq = [[zero; 4]; 7];
+        // The seventh stage is the step's end point, so its δx_s is δx(t + h).
+        let mut dx1 = dx;
+        // Explicit loops rather than `array::from_fn`, whose closures are not always
+        // inlined into the AVX2 instance (a call out of it costs more than the step).
+        for s in 0..7 {
+            let mut dxs = dx;
+            for (i, v) in dxs.iter_mut().enumerate() {
+                *v = dx[i] + hl * weighted_sum(&A[s][..s], |j| k[j][i]);
             }
-            dir.dx = dx1;
-            for (q, i) in dir.dq.iter_mut().zip(0..4) {
-                *q += h * (0..7).map(|j| B[j] * kq[j][i]).sum::<f64>();
+            (k[s], kq[s]) = self.tangent_rhs(&lins[s], &dxs, &dtheta);
+            dx1 = dxs;
+        }
+        if record.keep_directions {
+            let coeffs = dense_coeffs(&dx, &dx1, &k, h);
+            for l in 0..chunk.len() {
+                let mut c = [[0.0; 3]; 5];
+                for (row, lanes) in c.iter_mut().zip(&coeffs) {
+                    for (v, lane) in row.iter_mut().zip(lanes) {
+                        *v = lane.0[l];
+                    }
+                }
+                record.direction_coeffs.push(c);
+            }
+        }
+        for (i, q) in dq.iter_mut().enumerate() {
+            *q = *q + hl * weighted_sum(&B, |j| kq[j][i]);
+        }
+        for (l, dir) in chunk.iter_mut().enumerate() {
+            for (v, lane) in dir.dx.iter_mut().zip(&dx1) {
+                *v = lane.0[l];
+            }
+            for (v, lane) in dir.dq.iter_mut().zip(&dq) {
+                *v = lane.0[l];
             }
         }
     }
