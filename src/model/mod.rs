@@ -7,6 +7,7 @@
 
 mod cycle;
 mod elastance;
+mod lanes;
 mod params;
 mod simulate;
 

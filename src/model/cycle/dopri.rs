@@ -3,9 +3,9 @@
 //! norm and step-size factor, and the 4th-order continuous extension of an accepted
 //! step (Hairer's `contd5`).
 
-use super::lanes::{Lane, weighted_sum};
 use super::rhs::{Act, Stage};
 use super::{Quadratures, State, System, Tolerances, Valves};
+use crate::model::lanes::{Lane, weighted_sum};
 
 // Dormand–Prince 5(4) tableau (Dormand & Prince 1980; Hairer, Nørsett & Wanner, Table 5.2).
 pub(super) const C: [f64; 7] = [0.0, 0.2, 0.3, 0.8, 8.0 / 9.0, 1.0, 1.0];
@@ -85,14 +85,19 @@ pub struct Segment {
 impl Segment {
     /// State at time `t` (t0 ≤ t ≤ t0 + h), 4th-order accurate.
     pub fn state_at(&self, t: f64) -> State {
-        DensePoint::new(self.t0, self.h, t).eval(&self.coeffs)
+        self.point(t).eval(&self.coeffs)
+    }
+
+    /// Time `t` (t0 ≤ t ≤ t0 + h) as the weights of this segment's continuous extension.
+    pub fn point(&self, t: f64) -> DensePoint {
+        DensePoint::new(self.t0, self.h, t)
     }
 }
 
 /// A time inside a step, as the weights of its continuous extension: θ = (t − t0)/h and
 /// 1 − θ, computed once for every quantity interpolated there.
 #[derive(Clone, Copy, Debug)]
-pub(super) struct DensePoint {
+pub struct DensePoint {
     th: f64,
     th1: f64,
 }
@@ -103,13 +108,16 @@ impl DensePoint {
         DensePoint { th, th1: 1.0 - th }
     }
 
-    /// c0 + θ·(c1 + (1 − θ)·(c2 + θ·(c3 + (1 − θ)·c4))).
-    #[inline]
-    pub(super) fn eval(&self, c: &[State; 5]) -> State {
-        let (th, th1) = (self.th, self.th1);
-        std::array::from_fn(|i| {
-            c[0][i] + th * (c[1][i] + th1 * (c[2][i] + th * (c[3][i] + th1 * c[4][i])))
-        })
+    /// c0 + θ·(c1 + (1 − θ)·(c2 + θ·(c3 + (1 − θ)·c4))), for the state or for
+    /// directions side by side.
+    #[inline(always)]
+    pub(crate) fn eval<L: Lane>(&self, c: &[[L; 3]; 5]) -> [L; 3] {
+        let (th, th1) = (L::splat(self.th), L::splat(self.th1));
+        let mut x = c[0];
+        for (i, v) in x.iter_mut().enumerate() {
+            *v = c[0][i] + th * (c[1][i] + th1 * (c[2][i] + th * (c[3][i] + th1 * c[4][i])));
+        }
+        x
     }
 }
 

@@ -30,7 +30,6 @@
 
 mod dopri;
 mod events;
-mod lanes;
 mod rhs;
 mod variational;
 
@@ -38,8 +37,9 @@ pub use dopri::Segment;
 
 use super::SolveError;
 use super::elastance::Activation;
+use super::lanes::{F64x4, WIDTH};
 use super::params::Circulation;
-use dopri::{DensePoint, error_norm, step_factor};
+use dopri::{error_norm, step_factor};
 
 /// Stressed volumes [V_sa, V_sv, V_lv], mL. The open loop keeps V_sv at 0 (unused).
 pub type State = [f64; 3];
@@ -148,8 +148,9 @@ pub struct CycleRecord {
     pub keep_directions: bool,
     /// Number of directions kept per segment.
     pub directions: usize,
-    /// Continuous extensions of the directions, `segments.len() × directions`, row-major.
-    direction_coeffs: Vec<[State; 5]>,
+    /// Continuous extensions of the directions, [`WIDTH`] side by side: per segment
+    /// ⌈directions/WIDTH⌉ chunks, row-major.
+    direction_coeffs: Vec<[[F64x4; 3]; 5]>,
     /// Per direction, the derivative of the first aortic-valve opening time, s.
     pub opening_dt: Vec<f64>,
 }
@@ -162,15 +163,12 @@ impl CycleRecord {
         self.opening_dt.clear();
     }
 
-    /// δx of every direction at time `t` in segment `index`, in the order the
-    /// directions were carried (the interpolation weights computed once for all).
-    pub fn directions_at(&self, index: usize, t: f64) -> impl Iterator<Item = State> + '_ {
-        let seg = &self.segments[index];
-        let point = DensePoint::new(seg.t0, seg.h, t);
-        let n = self.directions;
-        self.direction_coeffs[index * n..(index + 1) * n]
-            .iter()
-            .map(move |c| point.eval(c))
+    /// The continuous extensions of the directions over segment `index`, [`WIDTH`] side
+    /// by side in the order they were carried (lanes past the last direction are 0);
+    /// evaluated with the segment's [`Segment::point`].
+    pub(crate) fn direction_chunks(&self, index: usize) -> &[[[F64x4; 3]; 5]] {
+        let n = self.directions.div_ceil(WIDTH);
+        &self.direction_coeffs[index * n..(index + 1) * n]
     }
 
     /// Index of the segment that covers `t`.

@@ -4,8 +4,8 @@
 //! and the derivative of the aortic-valve opening time.
 
 use super::dopri::{A, B, C, Step, dense_coeffs};
-use super::lanes::{F64x4, Lane, WIDTH, gather, weighted_sum};
 use super::{CycleRecord, Direction, HemoTangent, Linearisation, State, System, Valves};
+use crate::model::lanes::{F64x4, Lane, WIDTH, gather, weighted_sum};
 use crate::model::params::{Circulation, ParamName};
 
 impl System {
@@ -32,7 +32,7 @@ impl System {
 
     /// [`Self::tangent`] for one direction (`f64`) or several side by side.
     #[inline(always)]
-    fn tangent_of<L: Lane>(
+    pub(crate) fn tangent_of<L: Lane>(
         &self,
         lin: &Linearisation,
         dx: &[L; 3],
@@ -254,16 +254,7 @@ impl System {
             dx1 = dxs;
         }
         if record.keep_directions {
-            let coeffs = dense_coeffs(&dx, &dx1, &k, h);
-            for l in 0..chunk.len() {
-                let mut c = [[0.0; 3]; 5];
-                for (row, lanes) in c.iter_mut().zip(&coeffs) {
-                    for (v, lane) in row.iter_mut().zip(lanes) {
-                        *v = lane.0[l];
-                    }
-                }
-                record.direction_coeffs.push(c);
-            }
+            record.direction_coeffs.push(dense_coeffs(&dx, &dx1, &k, h));
         }
         for (i, q) in dq.iter_mut().enumerate() {
             *q = *q + hl * weighted_sum(&B, |j| kq[j][i]);

@@ -3,7 +3,8 @@
 
 use super::outputs::{Extremes, SampleNodes};
 use super::{Alignment, Sensitivities, Simulation, SimulationOptions};
-use crate::model::cycle::{CycleRecord, Direction, State, System};
+use crate::model::cycle::{CycleRecord, Direction, System};
+use crate::model::lanes::{F64x4, Lane, WIDTH, gather};
 
 /// Combine the directions of the sensitivity cycle into total derivatives.
 ///
@@ -27,12 +28,7 @@ pub(super) fn differentiate(
             Alignment::CycleStart => 0.0,
         })
         .collect();
-    let points = Points {
-        system,
-        record,
-        dirs,
-        opening: &opening,
-    };
+    let points = Points::new(system, record, dirs, &opening);
     let nd = dirs.len();
     let n = sim.t.len();
     let mut raw = vec![[0.0; 5]; (n + 3) * nd];
@@ -106,36 +102,91 @@ fn periodic_coefficients(dirs: &[Direction]) -> Vec<[f64; 2]> {
         .collect()
 }
 
-/// The differentiated cycle, read at single points.
+/// The differentiated cycle, read at single points, its directions [`WIDTH`] side by
+/// side (as the record keeps their continuous extensions).
 struct Points<'a> {
     system: &'a System,
     record: &'a CycleRecord,
-    dirs: &'a [Direction],
-    /// Per direction, the derivative of the sample origin (the valve opening when the
-    /// samples are aligned to it, else 0), s.
-    opening: &'a [f64],
+    /// Number of directions.
+    directions: usize,
+    /// Per chunk of directions, δθ.
+    dtheta: Vec<[F64x4; 10]>,
+    /// Per chunk of directions, the derivative of the sample origin (the valve opening
+    /// when the samples are aligned to it, else 0), s.
+    opening: Vec<F64x4>,
 }
 
-impl Points<'_> {
+impl<'a> Points<'a> {
+    fn new(
+        system: &'a System,
+        record: &'a CycleRecord,
+        dirs: &[Direction],
+        opening: &[f64],
+    ) -> Self {
+        let dtheta = dirs
+            .chunks(WIDTH)
+            .map(|chunk| std::array::from_fn(|p| gather(chunk, |d| d.dtheta[p])))
+            .collect();
+        let opening = opening.chunks(WIDTH).map(|c| gather(c, |t| *t)).collect();
+        Points {
+            system,
+            record,
+            directions: dirs.len(),
+            dtheta,
+            opening,
+        }
+    }
+
     /// Per direction: the (P_ao, Q_ao, P_sv, V_lv, P_sa) derivatives at cycle time `tc`,
     /// the point moving with the sample origin when `shifted`, times `weight`, added to
     /// `out[direction]`.
     fn add(&self, tc: f64, shifted: bool, weight: f64, out: &mut [[f64; 5]]) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the processor has AVX2, checked just above.
+            unsafe { self.add_avx2(tc, shifted, weight, out) };
+            return;
+        }
+        self.add_lanes(tc, shifted, weight, out);
+    }
+
+    /// [`Self::add_lanes`] compiled for AVX2.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn add_avx2(&self, tc: f64, shifted: bool, weight: f64, out: &mut [[f64; 5]]) {
+        self.add_lanes(tc, shifted, weight, out);
+    }
+
+    #[inline(always)]
+    fn add_lanes(&self, tc: f64, shifted: bool, weight: f64, out: &mut [[f64; 5]]) {
         let (system, record) = (self.system, self.record);
         let i = record.segment_index(tc);
         let seg = &record.segments[i];
+        let point = seg.point(tc);
         let x = seg.state_at(tc);
         let lin = system.linearise(tc, &x, seg.valves);
         let rate = system.rate_at(&lin);
-        let along = record.directions_at(i, tc);
-        for ((d, dir), dx_dir) in self.dirs.iter().enumerate().zip(along) {
-            let dt = if shifted { self.opening[d] } else { 0.0 };
-            let dx: State = std::array::from_fn(|c| dx_dir[c] + rate[c] * dt);
-            let ht = system.tangent(&lin, &dx, &dir.dtheta, dt);
+        let chunks = record.direction_chunks(i);
+        let zero = F64x4::splat(0.0);
+        // Over a slice, not a mapped iterator: the latter's `next` was not inlined into
+        // the AVX2 instance, and a call out of it costs more than a chunk.
+        for (c, coeffs) in chunks.iter().enumerate() {
+            let dx_dir = point.eval(coeffs);
+            let dt = if shifted { self.opening[c] } else { zero };
+            let mut dx = dx_dir;
+            for (v, r) in dx.iter_mut().zip(rate) {
+                *v = *v + F64x4::splat(r) * dt;
+            }
+            let ht = system.tangent_of(&lin, &dx, &self.dtheta[c], dt);
             let p_ao = if seg.valves.aortic { ht.p_lv } else { ht.p_sa };
-            let q_ao = if lin.hemo.q_ao > 0.0 { ht.q_ao } else { 0.0 };
-            for (o, v) in out[d].iter_mut().zip([p_ao, q_ao, ht.p_sv, dx[2], ht.p_sa]) {
-                *o += weight * v;
+            let q_ao = if lin.hemo.q_ao > 0.0 { ht.q_ao } else { zero };
+            let values = [p_ao, q_ao, ht.p_sv, dx[2], ht.p_sa];
+            let first = c * WIDTH;
+            let last = self.directions.min(first + WIDTH);
+            for (l, o) in out[first..last].iter_mut().enumerate() {
+                for (o, v) in o.iter_mut().zip(&values) {
+                    *o += weight * v.0[l];
+                }
             }
         }
     }

@@ -10,7 +10,7 @@
 use std::ops::{Add, Mul, Sub};
 
 /// A value of one direction (`f64`) or of [`WIDTH`] directions ([`F64x4`]).
-pub(super) trait Lane:
+pub(crate) trait Lane:
     Copy + Add<Output = Self> + Sub<Output = Self> + Mul<Output = Self>
 {
     /// The same value in every lane.
@@ -25,11 +25,11 @@ impl Lane for f64 {
 }
 
 /// Directions carried together.
-pub(super) const WIDTH: usize = 4;
+pub(crate) const WIDTH: usize = 4;
 
 /// One value of [`WIDTH`] directions.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub(super) struct F64x4(pub(super) [f64; WIDTH]);
+pub(crate) struct F64x4(pub(crate) [f64; WIDTH]);
 
 impl Lane for F64x4 {
     #[inline(always)]
@@ -58,7 +58,7 @@ elementwise!(Mul, mul, *);
 /// an iterator's `fold` is not always inlined into the AVX2 instances, and a call out
 /// of them (with its register spills) costs more than the sum.
 #[inline(always)]
-pub(super) fn weighted_sum<L: Lane>(w: &[f64], v: impl Fn(usize) -> L) -> L {
+pub(crate) fn weighted_sum<L: Lane>(w: &[f64], v: impl Fn(usize) -> L) -> L {
     let mut acc = L::splat(-0.0);
     let mut j = 0;
     while j < w.len() {
@@ -71,7 +71,7 @@ pub(super) fn weighted_sum<L: Lane>(w: &[f64], v: impl Fn(usize) -> L) -> L {
 /// Lane l holds `f(&items[l])`, lanes past the end 0. Built in registers: lanes
 /// written one by one into memory and read back as a vector would stall the load.
 #[inline(always)]
-pub(super) fn gather<T>(items: &[T], f: impl Fn(&T) -> f64) -> F64x4 {
+pub(crate) fn gather<T>(items: &[T], f: impl Fn(&T) -> f64) -> F64x4 {
     let get = |l: usize| if l < items.len() { f(&items[l]) } else { 0.0 };
     F64x4([get(0), get(1), get(2), get(3)])
 }
