@@ -170,10 +170,11 @@ impl System {
     ) {
         let h = step.h;
         if !record.keep_directions && directions.iter().all(|d| d.dtheta == [0.0; 10]) {
-            // Newton directions: only δx(T) is needed, and ∂f/∂x depends on E alone.
+            // Newton directions: only δx(T) is needed, and ∂f/∂x depends on E alone;
+            // six stages, since the seventh has weight 0 in δx(t + h).
             for dir in directions.iter_mut() {
-                let mut k = [[0.0; 3]; 7];
-                for s in 0..7 {
+                let mut k = [[0.0; 3]; 6];
+                for s in 0..6 {
                     let dxs: State = std::array::from_fn(|i| {
                         dir.dx[i] + h * (0..s).map(|j| A[s][j] * k[j][i]).sum::<f64>()
                     });
