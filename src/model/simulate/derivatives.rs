@@ -3,7 +3,7 @@
 
 use super::outputs::{Extremes, SampleNodes};
 use super::{Alignment, Sensitivities, Simulation, SimulationOptions};
-use crate::model::cycle::{CycleRecord, Direction, System};
+use crate::model::cycle::{CycleRecord, Direction, Linearisation, System};
 use crate::model::lanes::{F64x4, Lane, WIDTH, gather};
 
 /// Combine the directions of the sensitivity cycle into total derivatives.
@@ -33,8 +33,11 @@ pub(super) fn differentiate(
     let n = sim.t.len();
     let mut raw = vec![[0.0; 5]; (n + 3) * nd];
     for k in 0..n {
-        for (tc, weight) in nodes.of(k) {
-            points.add(tc, true, weight, &mut raw[k * nd..(k + 1) * nd]);
+        for node in nodes.start[k]..nodes.start[k + 1] {
+            let at = &nodes.points[node];
+            let (tc, weight) = (nodes.tc[node], nodes.weight[node]);
+            let out = &mut raw[k * nd..(k + 1) * nd];
+            points.add_linearised(at.segment, tc, &at.lin, true, weight, out);
         }
     }
     // The extremes, after the samples: P_sys, Q_max (fixed times, by the envelope
@@ -141,32 +144,60 @@ impl<'a> Points<'a> {
     /// the point moving with the sample origin when `shifted`, times `weight`, added to
     /// `out[direction]`.
     fn add(&self, tc: f64, shifted: bool, weight: f64, out: &mut [[f64; 5]]) {
+        let segment = self.record.segment_index(tc);
+        let seg = &self.record.segments[segment];
+        let lin = self.system.linearise(tc, &seg.state_at(tc), seg.valves);
+        self.add_linearised(segment, tc, &lin, shifted, weight, out);
+    }
+
+    /// [`Self::add`] at a point already found: in `segment`, linearised as `lin`.
+    fn add_linearised(
+        &self,
+        segment: usize,
+        tc: f64,
+        lin: &Linearisation,
+        shifted: bool,
+        weight: f64,
+        out: &mut [[f64; 5]],
+    ) {
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: the processor has AVX2, checked just above.
-            unsafe { self.add_avx2(tc, shifted, weight, out) };
+            unsafe { self.add_avx2(segment, tc, lin, shifted, weight, out) };
             return;
         }
-        self.add_lanes(tc, shifted, weight, out);
+        self.add_lanes(segment, tc, lin, shifted, weight, out);
     }
 
     /// [`Self::add_lanes`] compiled for AVX2.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    fn add_avx2(&self, tc: f64, shifted: bool, weight: f64, out: &mut [[f64; 5]]) {
-        self.add_lanes(tc, shifted, weight, out);
+    fn add_avx2(
+        &self,
+        segment: usize,
+        tc: f64,
+        lin: &Linearisation,
+        shifted: bool,
+        weight: f64,
+        out: &mut [[f64; 5]],
+    ) {
+        self.add_lanes(segment, tc, lin, shifted, weight, out);
     }
 
     #[inline(always)]
-    fn add_lanes(&self, tc: f64, shifted: bool, weight: f64, out: &mut [[f64; 5]]) {
-        let (system, record) = (self.system, self.record);
-        let i = record.segment_index(tc);
-        let seg = &record.segments[i];
+    fn add_lanes(
+        &self,
+        segment: usize,
+        tc: f64,
+        lin: &Linearisation,
+        shifted: bool,
+        weight: f64,
+        out: &mut [[f64; 5]],
+    ) {
+        let seg = &self.record.segments[segment];
         let point = seg.point(tc);
-        let x = seg.state_at(tc);
-        let lin = system.linearise(tc, &x, seg.valves);
-        let rate = system.rate_at(&lin);
-        let chunks = record.direction_chunks(i);
+        let rate = self.system.rate_at(lin);
+        let chunks = self.record.direction_chunks(segment);
         let zero = F64x4::splat(0.0);
         // Over a slice, not a mapped iterator: the latter's `next` was not inlined into
         // the AVX2 instance, and a call out of it costs more than a chunk.
@@ -177,7 +208,7 @@ impl<'a> Points<'a> {
             for (v, r) in dx.iter_mut().zip(rate) {
                 *v = *v + F64x4::splat(r) * dt;
             }
-            let ht = system.tangent_of(&lin, &dx, &self.dtheta[c], dt);
+            let ht = self.system.tangent_of(lin, &dx, &self.dtheta[c], dt);
             let p_ao = if seg.valves.aortic { ht.p_lv } else { ht.p_sa };
             let q_ao = if lin.hemo.q_ao > 0.0 { ht.q_ao } else { zero };
             let values = [p_ao, q_ao, ht.p_sv, dx[2], ht.p_sa];

@@ -5,7 +5,7 @@
 
 use super::{Alignment, Convergence, Indices, Sampling, Simulation, SimulationOptions};
 use crate::model::SolveError;
-use crate::model::cycle::{CycleEnd, CycleRecord, State, System};
+use crate::model::cycle::{CycleEnd, CycleRecord, Linearisation, State, System};
 
 /// Where each sample averages the continuous cycle: the nodes of sample k are
 /// `start[k]..start[k + 1]`, at cycle times `tc` with weights summing to one.
@@ -13,6 +13,16 @@ pub(super) struct SampleNodes {
     pub(super) tc: Vec<f64>,
     pub(super) weight: Vec<f64>,
     pub(super) start: Vec<usize>,
+    /// Per node, when the cycle is differentiated: where the sampling found it, for the
+    /// derivatives at the same node.
+    pub(super) points: Vec<NodePoint>,
+}
+
+/// A node's segment of the cycle and the solution there, linearised.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct NodePoint {
+    pub(super) segment: usize,
+    pub(super) lin: Linearisation,
 }
 
 impl SampleNodes {
@@ -31,6 +41,7 @@ impl SampleNodes {
             tc: Vec::with_capacity(2 * times.len()),
             weight: Vec::with_capacity(2 * times.len()),
             start: Vec::with_capacity(times.len() + 1),
+            points: Vec::new(),
         };
         let g = 0.5 / 3f64.sqrt();
         let mut cuts = Vec::new();
@@ -65,10 +76,6 @@ impl SampleNodes {
         }
         nodes.start.push(nodes.tc.len());
         nodes
-    }
-
-    pub(super) fn of(&self, k: usize) -> impl Iterator<Item = (f64, f64)> + '_ {
-        (self.start[k]..self.start[k + 1]).map(|i| (self.tc[i], self.weight[i]))
     }
 }
 
@@ -122,9 +129,10 @@ pub(super) fn sample(
         sensitivities: None,
     };
     let width = opts.sample_window * period / n as f64;
-    let nodes = SampleNodes::new(&sim.t, t_offset, period, width, record);
+    let mut nodes = SampleNodes::new(&sim.t, t_offset, period, width, record);
+    let differentiated = !opts.sensitivities.is_empty();
     for k in 0..n {
-        let mean = sample_means(system, record, &nodes, k);
+        let mean = sample_means(system, record, &mut nodes, k, differentiated);
         for (series, v) in [
             &mut sim.p_ao,
             &mut sim.q_ao,
@@ -178,13 +186,29 @@ fn sample_times(sampling: &Sampling, period: f64) -> Result<Vec<f64>, SolveError
 }
 
 /// Sample `k`: the weighted mean over its nodes of P_ao, Q_lvao (≥ 0), P_lv, V_lv, P_sa
-/// and P_sv.
-fn sample_means(system: &System, record: &CycleRecord, nodes: &SampleNodes, k: usize) -> [f64; 6] {
+/// and P_sv; with `linearise`, each node's [`NodePoint`] is kept for the derivatives.
+fn sample_means(
+    system: &System,
+    record: &CycleRecord,
+    nodes: &mut SampleNodes,
+    k: usize,
+    linearise: bool,
+) -> [f64; 6] {
     let mut mean = [0.0; 6];
-    for (tc, weight) in nodes.of(k) {
-        let seg = record.segment_at(tc);
+    for node in nodes.start[k]..nodes.start[k + 1] {
+        let (tc, weight) = (nodes.tc[node], nodes.weight[node]);
+        let segment = record.segment_index(tc);
+        let seg = &record.segments[segment];
         let x = seg.state_at(tc);
-        let h = system.hemodynamics(tc, &x, seg.valves);
+        // The linearisation's pressures and flows are the same numbers (the same
+        // activation value), with de/dt besides.
+        let h = if linearise {
+            let lin = system.linearise(tc, &x, seg.valves);
+            nodes.points.push(NodePoint { segment, lin });
+            lin.hemo
+        } else {
+            system.hemodynamics(tc, &x, seg.valves)
+        };
         for (m, v) in mean
             .iter_mut()
             .zip([h.p_ao(), h.q_ao.max(0.0), h.p_lv, x[2], h.p_sa, h.p_sv])
