@@ -240,25 +240,38 @@ impl System {
             *v = gather(chunk, |d| d.dq[i]);
         }
         let hl = F64x4::splat(h);
-        let mut k = [[zero; 3]; 7];
-        let mut kq = [[zero; 4]; 7];
+        // Σ_j b_j·δkq_j summed as the stages come, in the same order as a sum after them.
+        let mut kq_sum = [F64x4::splat(-0.0); 4];
+        let mut add_quadratures = |s: usize, kq: [F64x4; 4]| {
+            for (sum, v) in kq_sum.iter_mut().zip(kq) {
+                *sum = *sum + F64x4::splat(B[s]) * v;
+            }
+        };
+        // The first stage is at δx itself (δx + h·(−0.0)); filling the stage array with
+        // it rather than zeros keeps a `memset` call out of the AVX2 instance.
+        let first = dx.map(|v| v + hl * F64x4::splat(-0.0));
+        let (k0, kq0) = self.tangent_rhs(&lins[0], &first, &dtheta);
+        add_quadratures(0, kq0);
+        let mut k = [k0; 7];
         // The seventh stage is the step's end point, so its δx_s is δx(t + h).
         let mut dx1 = dx;
         // Explicit loops rather than `array::from_fn`, whose closures are not always
         // inlined into the AVX2 instance (a call out of it costs more than the step).
-        for s in 0..7 {
+        for s in 1..7 {
             let mut dxs = dx;
             for (i, v) in dxs.iter_mut().enumerate() {
                 *v = dx[i] + hl * weighted_sum(&A[s][..s], |j| k[j][i]);
             }
-            (k[s], kq[s]) = self.tangent_rhs(&lins[s], &dxs, &dtheta);
+            let kq;
+            (k[s], kq) = self.tangent_rhs(&lins[s], &dxs, &dtheta);
+            add_quadratures(s, kq);
             dx1 = dxs;
         }
         if record.keep_directions {
             record.direction_coeffs.push(dense_coeffs(&dx, &dx1, &k, h));
         }
-        for (i, q) in dq.iter_mut().enumerate() {
-            *q = *q + hl * weighted_sum(&B, |j| kq[j][i]);
+        for (q, sum) in dq.iter_mut().zip(kq_sum) {
+            *q = *q + hl * sum;
         }
         for (l, dir) in chunk.iter_mut().enumerate() {
             for (v, lane) in dir.dx.iter_mut().zip(&dx1) {
