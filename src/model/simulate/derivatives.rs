@@ -49,19 +49,20 @@ pub(super) fn differentiate(
     let total = |d: usize, c: &[f64; 2], value: &dyn Fn(usize) -> f64| {
         value(d) + c[0] * value(0) + c[1] * value(1)
     };
+    let rows = coefficients.len();
     let mut s = Sensitivities {
         params: opts.sensitivities.clone(),
-        p_ao: Vec::new(),
-        q_ao: Vec::new(),
-        p_sv: Vec::new(),
-        v_lv: Vec::new(),
-        sv: Vec::new(),
-        p_sys: Vec::new(),
-        p_dia: Vec::new(),
-        q_max: Vec::new(),
-        map: Vec::new(),
-        mvp: Vec::new(),
-        t_offset: Vec::new(),
+        p_ao: Vec::with_capacity(rows),
+        q_ao: Vec::with_capacity(rows),
+        p_sv: Vec::with_capacity(rows),
+        v_lv: Vec::with_capacity(rows),
+        sv: Vec::with_capacity(rows),
+        p_sys: Vec::with_capacity(rows),
+        p_dia: Vec::with_capacity(rows),
+        q_max: Vec::with_capacity(rows),
+        map: Vec::with_capacity(rows),
+        mvp: Vec::with_capacity(rows),
+        t_offset: Vec::with_capacity(rows),
         start: Vec::new(),
     };
     for (j, c) in coefficients.iter().enumerate() {

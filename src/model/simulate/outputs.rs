@@ -131,6 +131,9 @@ pub(super) fn sample(
     let width = opts.sample_window * period / n as f64;
     let mut nodes = SampleNodes::new(&sim.t, t_offset, period, width, record);
     let differentiated = !opts.sensitivities.is_empty();
+    if differentiated {
+        nodes.points.reserve_exact(nodes.tc.len());
+    }
     for k in 0..n {
         let mean = sample_means(system, record, &mut nodes, k, differentiated);
         for (series, v) in [
