@@ -178,6 +178,23 @@ impl CycleRecord {
             .saturating_sub(1)
     }
 
+    /// [`Self::segment_index`] for times read in increasing order: `near` (the last
+    /// index found) or the one after it when either covers `t`, else the binary search.
+    /// The same index either way.
+    pub fn segment_index_near(&self, near: usize, t: f64) -> usize {
+        let covers = |i: usize| {
+            self.segments.get(i).is_some_and(|s| s.t0 <= t)
+                && self.segments.get(i + 1).is_none_or(|next| next.t0 > t)
+        };
+        if covers(near) {
+            near
+        } else if covers(near + 1) {
+            near + 1
+        } else {
+            self.segment_index(t)
+        }
+    }
+
     /// The segment that covers `t`.
     pub fn segment_at(&self, t: f64) -> &Segment {
         &self.segments[self.segment_index(t)]
@@ -398,4 +415,43 @@ struct Position {
     q: Quadratures,
     /// Valves open now.
     valves: Valves,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{CycleRecord, System, Tolerances};
+    use crate::model::{Circulation, Params, initial_state};
+
+    /// The search from a nearby index finds the binary search's segment for every
+    /// time and every starting index, including the times of the segment starts.
+    #[test]
+    fn the_search_near_an_index_finds_the_same_segment() {
+        let p = Params::PAPER1_TRUE;
+        let system = System::new(Circulation::Closed, &p).unwrap();
+        let mut record = CycleRecord::default();
+        let x0 = initial_state(Circulation::Closed, &p);
+        system
+            .integrate_cycle(x0, Tolerances::default(), &mut [], &mut record)
+            .unwrap();
+        let n = record.segments.len();
+        assert!(n > 20, "{n} segments");
+        let starts = record.segments.iter().map(|s| s.t0);
+        let times: Vec<f64> = (0..=500)
+            .map(|k| k as f64 * p.period / 500.0)
+            .chain(starts)
+            .collect();
+        for &t in &times {
+            let expected = record.segment_index(t);
+            for near in [
+                0,
+                expected.saturating_sub(1),
+                expected,
+                expected + 1,
+                n - 1,
+                n,
+            ] {
+                assert_eq!(record.segment_index_near(near, t), expected, "t = {t}");
+            }
+        }
+    }
 }

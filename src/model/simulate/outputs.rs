@@ -134,8 +134,9 @@ pub(super) fn sample(
     if differentiated {
         nodes.points.reserve_exact(nodes.tc.len());
     }
+    let mut near = 0;
     for k in 0..n {
-        let mean = sample_means(system, record, &mut nodes, k, differentiated);
+        let mean = sample_means(system, record, &mut nodes, k, differentiated, &mut near);
         for (series, v) in [
             &mut sim.p_ao,
             &mut sim.q_ao,
@@ -190,17 +191,21 @@ fn sample_times(sampling: &Sampling, period: f64) -> Result<Vec<f64>, SolveError
 
 /// Sample `k`: the weighted mean over its nodes of P_ao, Q_lvao (≥ 0), P_lv, V_lv, P_sa
 /// and P_sv; with `linearise`, each node's [`NodePoint`] is kept for the derivatives.
+/// `near` is the segment of the node before, where the search for the next starts.
 fn sample_means(
     system: &System,
     record: &CycleRecord,
     nodes: &mut SampleNodes,
     k: usize,
     linearise: bool,
+    near: &mut usize,
 ) -> [f64; 6] {
     let mut mean = [0.0; 6];
     for node in nodes.start[k]..nodes.start[k + 1] {
         let (tc, weight) = (nodes.tc[node], nodes.weight[node]);
-        let segment = record.segment_index(tc);
+        // Nodes come in time order but for the wrap at the period.
+        let segment = record.segment_index_near(*near, tc);
+        *near = segment;
         let seg = &record.segments[segment];
         let x = seg.state_at(tc);
         // The linearisation's pressures and flows are the same numbers (the same
