@@ -147,6 +147,7 @@ pub(super) fn dense_coeffs<L: Lane>(
 impl System {
     /// One Dormand–Prince step; with `rates`, the stages also keep de/dt for the
     /// directions' linearisation.
+    #[inline(always)]
     pub(super) fn try_step(
         &self,
         t: f64,

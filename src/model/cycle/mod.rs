@@ -273,6 +273,35 @@ impl System {
         directions: &mut [Direction],
         record: &mut CycleRecord,
     ) -> Result<CycleEnd, SolveError> {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the processor has AVX2, checked just above.
+            return unsafe { self.integrate_cycle_avx2(x0, tol, directions, record) };
+        }
+        self.integrate_cycle_with(x0, tol, directions, record)
+    }
+
+    /// [`Self::integrate_cycle`] compiled for AVX2 (its trial steps inlined).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn integrate_cycle_avx2(
+        &self,
+        x0: State,
+        tol: Tolerances,
+        directions: &mut [Direction],
+        record: &mut CycleRecord,
+    ) -> Result<CycleEnd, SolveError> {
+        self.integrate_cycle_with(x0, tol, directions, record)
+    }
+
+    #[inline(always)]
+    fn integrate_cycle_with(
+        &self,
+        x0: State,
+        tol: Tolerances,
+        directions: &mut [Direction],
+        record: &mut CycleRecord,
+    ) -> Result<CycleEnd, SolveError> {
         record.clear();
         record.directions = directions.len();
         let period = self.period;
