@@ -377,6 +377,7 @@ impl System {
 
     /// Advance `at` over an accepted step: carry the directions, record the step's
     /// continuous extension, add its quadratures.
+    #[inline(always)]
     fn take_step(
         &self,
         at: &mut Position,
