@@ -26,7 +26,10 @@
 //! One file per method: [`rhs`] the right-hand side and the hemodynamics, [`dopri`] the
 //! Dormand–Prince 5(4) tableau, its step and continuous extension, [`events`] the
 //! location of valve events, [`variational`] the directions (state and parameter
-//! derivatives); this file the types and the cycle driver that combines them.
+//! derivatives, carried four side by side in [`super::lanes`]); this file the types and
+//! the cycle driver that combines them. The driver and the direction kernels are also
+//! compiled for AVX2 and chosen at run time; without fused multiply–adds or
+//! reassociation, both builds give the same bits.
 
 mod dopri;
 mod events;
