@@ -186,12 +186,7 @@ impl System {
             }
             return;
         }
-        let lins: [Linearisation; 7] = std::array::from_fn(|s| {
-            let xs: State = std::array::from_fn(|i| {
-                x0[i] + h * (0..s).map(|j| A[s][j] * step.k[j][i]).sum::<f64>()
-            });
-            self.linearise_with(t + C[s] * h, step.acts[s], &xs, valves)
-        });
+        let lins = self.stage_linearisations(t, x0, step, valves);
         for chunk in directions.chunks_mut(WIDTH) {
             #[cfg(target_arch = "x86_64")]
             if std::arch::is_x86_feature_detected!("avx2") {
@@ -201,6 +196,23 @@ impl System {
             }
             self.propagate_chunk(chunk, &lins, h, record);
         }
+    }
+
+    /// The solution at each stage of `step` (from `x0` at `t`), linearised.
+    fn stage_linearisations(
+        &self,
+        t: f64,
+        x0: &State,
+        step: &Step,
+        valves: Valves,
+    ) -> [Linearisation; 7] {
+        let h = step.h;
+        std::array::from_fn(|s| {
+            let xs: State = std::array::from_fn(|i| {
+                x0[i] + h * (0..s).map(|j| A[s][j] * step.k[j][i]).sum::<f64>()
+            });
+            self.linearise_with(t + C[s] * h, step.acts[s], &xs, valves)
+        })
     }
 
     /// [`Self::propagate_chunk`] compiled for AVX2, where the four lanes of [`F64x4`]
@@ -304,5 +316,144 @@ impl System {
                 -(dg.p_lv - dg.p_sa) / g_dot
             })
             .collect();
+    }
+}
+
+#[cfg(all(test, target_arch = "x86_64"))]
+mod tests {
+    use super::super::{CycleRecord, Direction, System, Tolerances};
+    use crate::model::{Circulation, ParamName, Params, initial_state};
+
+    fn direction_bits(dirs: &[Direction]) -> Vec<u64> {
+        dirs.iter()
+            .flat_map(|d| d.dx.iter().chain(&d.dq))
+            .map(|v| v.to_bits())
+            .collect()
+    }
+
+    fn record_bits(record: &CycleRecord) -> Vec<u64> {
+        let segments = record.segments.iter().flat_map(|s| {
+            let mid = s.state_at(s.t0 + 0.5 * s.h);
+            [s.t0, s.h].into_iter().chain(mid)
+        });
+        let events = record.events.iter().map(|e| e.t);
+        let coeffs = record
+            .direction_coeffs
+            .iter()
+            .flat_map(|c| c.iter().flatten().flat_map(|lane| lane.0));
+        segments
+            .chain(events)
+            .chain(coeffs)
+            .chain(record.opening_dt.iter().copied())
+            .map(f64::to_bits)
+            .collect()
+    }
+
+    /// Every direction a loop can be differentiated along, the start directions first.
+    fn all_directions(system: &System, circulation: Circulation) -> Vec<Direction> {
+        let mut dirs = system.start_directions().to_vec();
+        dirs.extend(
+            ParamName::ALL
+                .iter()
+                .filter(|&&n| n != ParamName::Period && circulation.uses(n))
+                .map(|&n| system.parameter_direction(n)),
+        );
+        dirs
+    }
+
+    /// Where the processor has AVX2, its instances of the cycle driver and of the
+    /// direction kernel give the baseline build's bits: the end state, every direction
+    /// and quadrature derivative, every recorded step, event and continuous extension,
+    /// for both loops (the baseline instances are the `#[inline(always)]` bodies
+    /// called from here, compiled without AVX2).
+    #[test]
+    fn the_avx2_instances_give_the_baseline_bits() {
+        if !std::arch::is_x86_feature_detected!("avx2") {
+            eprintln!("no AVX2 on this processor: only the baseline build runs here");
+            return;
+        }
+        let p = Params::PAPER1_TRUE;
+        let tol = Tolerances::default();
+        for circulation in [Circulation::Closed, Circulation::Open] {
+            let system = System::new(circulation, &p).unwrap();
+            let x0 = initial_state(circulation, &p);
+            let mut runs = Vec::new();
+            for avx2 in [false, true] {
+                let mut dirs = all_directions(&system, circulation);
+                let mut record = CycleRecord {
+                    keep_directions: true,
+                    ..CycleRecord::default()
+                };
+                let end = if avx2 {
+                    // SAFETY: AVX2 was checked above.
+                    unsafe { system.integrate_cycle_avx2(x0, tol, &mut dirs, &mut record) }
+                } else {
+                    system.integrate_cycle_with(x0, tol, &mut dirs, &mut record)
+                }
+                .unwrap();
+                let mut bits: Vec<u64> = end
+                    .x
+                    .iter()
+                    .chain(&end.quadratures)
+                    .map(|v| v.to_bits())
+                    .collect();
+                bits.extend(direction_bits(&dirs));
+                bits.extend(record_bits(&record));
+                runs.push(bits);
+            }
+            assert!(
+                runs[0].len() > 1000,
+                "{circulation}: {} values",
+                runs[0].len()
+            );
+            assert_eq!(runs[0], runs[1], "{circulation}: the cycle driver");
+
+            // The direction kernel alone, on one step, for a full and a partial chunk
+            // of directions with every part non-zero.
+            let valves = system.valves_for(0.0, &x0);
+            let k1 = system.stage(0.0, &x0, valves);
+            let step = system.try_step(0.0, &x0, &k1, 1e-3, valves, true);
+            let lins = system.stage_linearisations(0.0, &x0, &step, valves);
+            for n in [4, 3] {
+                let chunk: Vec<Direction> = (0..n)
+                    .map(|d| {
+                        let v = |i: usize| 0.1 + (d * 17 + i) as f64 * 0.37;
+                        Direction {
+                            dx: [v(0), v(1), v(2)],
+                            dtheta: std::array::from_fn(|i| if i == 9 { 0.0 } else { v(i + 3) }),
+                            dq: [v(13), v(14), v(15), v(16)],
+                        }
+                    })
+                    .collect();
+                let mut runs = Vec::new();
+                for avx2 in [false, true] {
+                    let mut dirs = chunk.clone();
+                    let mut record = CycleRecord {
+                        keep_directions: true,
+                        ..CycleRecord::default()
+                    };
+                    if avx2 {
+                        // SAFETY: AVX2 was checked above.
+                        unsafe {
+                            system.propagate_chunk_avx2(&mut dirs, &lins, step.h, &mut record)
+                        };
+                    } else {
+                        system.propagate_chunk(&mut dirs, &lins, step.h, &mut record);
+                    }
+                    let mut bits = direction_bits(&dirs);
+                    bits.extend(record_bits(&record));
+                    runs.push(bits);
+                }
+                assert_ne!(
+                    direction_bits(&chunk),
+                    runs[0],
+                    "the step moved the directions"
+                );
+                assert_eq!(
+                    runs[0], runs[1],
+                    "{circulation}: the direction kernel, {n} directions"
+                );
+            }
+        }
     }
 }

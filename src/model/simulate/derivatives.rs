@@ -223,3 +223,59 @@ impl<'a> Points<'a> {
         }
     }
 }
+
+#[cfg(all(test, target_arch = "x86_64"))]
+mod tests {
+    use super::Points;
+    use crate::model::cycle::{CycleRecord, System, Tolerances};
+    use crate::model::{Circulation, ParamName, Params, initial_state};
+
+    /// Where the processor has AVX2, the AVX2 instance of the derivatives at a point
+    /// gives the baseline build's bits, moved with the sample origin or not, for 9
+    /// directions (two full chunks and one lane of a third).
+    #[test]
+    fn the_avx2_point_derivatives_give_the_baseline_bits() {
+        if !std::arch::is_x86_feature_detected!("avx2") {
+            eprintln!("no AVX2 on this processor: only the baseline build runs here");
+            return;
+        }
+        let p = Params::PAPER1_TRUE;
+        let circulation = Circulation::Closed;
+        let system = System::new(circulation, &p).unwrap();
+        let mut dirs = system.start_directions().to_vec();
+        dirs.extend(
+            ParamName::ALL
+                .iter()
+                .filter(|&&n| n != ParamName::Period)
+                .map(|&n| system.parameter_direction(n)),
+        );
+        assert_eq!(dirs.len(), 11);
+        dirs.truncate(9);
+        let mut record = CycleRecord::default();
+        record.keep_directions = true;
+        let x0 = initial_state(circulation, &p);
+        system
+            .integrate_cycle(x0, Tolerances::default(), &mut dirs, &mut record)
+            .unwrap();
+        let opening: Vec<f64> = (0..dirs.len()).map(|d| 1e-3 * (d as f64 - 4.0)).collect();
+        let points = Points::new(&system, &record, &dirs, &opening);
+        for k in 0..97 {
+            let tc = k as f64 * p.period / 97.0;
+            let segment = record.segment_index(tc);
+            let seg = &record.segments[segment];
+            let lin = system.linearise(tc, &seg.state_at(tc), seg.valves);
+            for shifted in [false, true] {
+                let mut baseline = vec![[0.0; 5]; dirs.len()];
+                let mut avx2 = baseline.clone();
+                points.add_lanes(segment, tc, &lin, shifted, 0.3, &mut baseline);
+                // SAFETY: AVX2 was checked above.
+                unsafe { points.add_avx2(segment, tc, &lin, shifted, 0.3, &mut avx2) };
+                let bits = |v: &[[f64; 5]]| -> Vec<u64> {
+                    v.iter().flatten().map(|x| x.to_bits()).collect()
+                };
+                assert!(baseline.iter().flatten().any(|v| *v != 0.0));
+                assert_eq!(bits(&baseline), bits(&avx2), "t = {tc}, shifted {shifted}");
+            }
+        }
+    }
+}
