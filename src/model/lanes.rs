@@ -6,6 +6,7 @@
 //! The lane arithmetic is the scalar arithmetic, operation for operation and in the same
 //! order (no fused multiply–adds, no reassociation), so every lane is bit-identical to
 //! its direction carried on its own: the processor changes the speed, never the result.
+//! [`avx2_dispatch`] gives a method its AVX2 instance.
 
 use std::ops::{Add, Mul, Sub};
 
@@ -75,6 +76,42 @@ pub(crate) fn gather<T>(items: &[T], f: impl Fn(&T) -> f64) -> F64x4 {
     let get = |l: usize| if l < items.len() { f(&items[l]) } else { 0.0 };
     F64x4([get(0), get(1), get(2), get(3)])
 }
+
+/// A method with a second instance compiled for AVX2, chosen at run time:
+///
+/// ```text
+/// avx2_dispatch! { fn name, name_avx2 => name_with(&self, a: A, …) -> R; }
+/// ```
+///
+/// defines `name`, which calls `name_avx2` (`name_with` compiled with AVX2) where the
+/// processor has AVX2 and `name_with` itself elsewhere. `name_with` is the body, marked
+/// `#[inline(always)]` so that each instance compiles it in its own way; with no fused
+/// multiply–adds or reassociation in it, both give the same bits.
+macro_rules! avx2_dispatch {
+    (
+        $(#[$attr:meta])*
+        $vis:vis fn $name:ident, $avx2:ident => $body:ident(&self $(, $arg:ident: $ty:ty)* $(,)?)
+        $(-> $ret:ty)?;
+    ) => {
+        $(#[$attr])*
+        $vis fn $name(&self $(, $arg: $ty)*) $(-> $ret)? {
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the processor has AVX2, checked just above.
+                return unsafe { self.$avx2($($arg),*) };
+            }
+            self.$body($($arg),*)
+        }
+
+        #[doc = concat!("[`Self::", stringify!($body), "`] compiled for AVX2.")]
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx2")]
+        fn $avx2(&self $(, $arg: $ty)*) $(-> $ret)? {
+            self.$body($($arg),*)
+        }
+    };
+}
+pub(crate) use avx2_dispatch;
 
 #[cfg(test)]
 mod tests {

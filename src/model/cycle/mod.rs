@@ -40,7 +40,7 @@ pub use dopri::Segment;
 
 use super::SolveError;
 use super::elastance::Activation;
-use super::lanes::{F64x4, WIDTH};
+use super::lanes::{F64x4, WIDTH, avx2_dispatch};
 use super::params::Circulation;
 use dopri::{error_norm, step_factor};
 
@@ -260,41 +260,23 @@ const MAX_STEPS_PER_CYCLE: usize = 200_000;
 const MAX_EVENTS_PER_CYCLE: usize = 64;
 
 impl System {
-    /// Integrate one cycle t ∈ [0, T] from `x0`, carrying each of `directions` from its
-    /// δx(0) to δx(T). The continuous solution and the valve events go into `record`
-    /// (with the directions' continuous extensions when `record.keep_directions`).
-    ///
-    /// Each pass tries a step of the current size ([`System::try_step`]); a step whose
-    /// error norm exceeds 1 is retried shorter; an accepted step that a valve event
-    /// falls inside is cut at the event ([`System::locate_event`]) and retried to it;
-    /// then the step is taken ([`Self::take_step`]), the valves switch
-    /// ([`Self::switch_valves`]), and the next size follows from the error norm.
-    pub fn integrate_cycle(
-        &self,
-        x0: State,
-        tol: Tolerances,
-        directions: &mut [Direction],
-        record: &mut CycleRecord,
-    ) -> Result<CycleEnd, SolveError> {
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the processor has AVX2, checked just above.
-            return unsafe { self.integrate_cycle_avx2(x0, tol, directions, record) };
-        }
-        self.integrate_cycle_with(x0, tol, directions, record)
-    }
-
-    /// [`Self::integrate_cycle`] compiled for AVX2 (its trial steps inlined).
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    fn integrate_cycle_avx2(
-        &self,
-        x0: State,
-        tol: Tolerances,
-        directions: &mut [Direction],
-        record: &mut CycleRecord,
-    ) -> Result<CycleEnd, SolveError> {
-        self.integrate_cycle_with(x0, tol, directions, record)
+    avx2_dispatch! {
+        /// Integrate one cycle t ∈ [0, T] from `x0`, carrying each of `directions` from its
+        /// δx(0) to δx(T). The continuous solution and the valve events go into `record`
+        /// (with the directions' continuous extensions when `record.keep_directions`).
+        ///
+        /// Each pass tries a step of the current size ([`System::try_step`]); a step whose
+        /// error norm exceeds 1 is retried shorter; an accepted step that a valve event
+        /// falls inside is cut at the event ([`System::locate_event`]) and retried to it;
+        /// then the step is taken ([`Self::take_step`]), the valves switch
+        /// ([`Self::switch_valves`]), and the next size follows from the error norm.
+        pub fn integrate_cycle, integrate_cycle_avx2 => integrate_cycle_with(
+            &self,
+            x0: State,
+            tol: Tolerances,
+            directions: &mut [Direction],
+            record: &mut CycleRecord,
+        ) -> Result<CycleEnd, SolveError>;
     }
 
     #[inline(always)]

@@ -5,7 +5,7 @@
 
 use super::dopri::{A, B, C, Step, dense_coeffs};
 use super::{CycleRecord, Direction, HemoTangent, Linearisation, State, System, Valves};
-use crate::model::lanes::{F64x4, Lane, WIDTH, gather, weighted_sum};
+use crate::model::lanes::{F64x4, Lane, WIDTH, avx2_dispatch, gather, weighted_sum};
 use crate::model::params::{Circulation, ParamName};
 
 impl System {
@@ -188,12 +188,6 @@ impl System {
         }
         let lins = self.stage_linearisations(t, x0, step, valves);
         for chunk in directions.chunks_mut(WIDTH) {
-            #[cfg(target_arch = "x86_64")]
-            if std::arch::is_x86_feature_detected!("avx2") {
-                // SAFETY: the processor has AVX2, checked just above.
-                unsafe { self.propagate_chunk_avx2(chunk, &lins, h, record) };
-                continue;
-            }
             self.propagate_chunk(chunk, &lins, h, record);
         }
     }
@@ -215,25 +209,22 @@ impl System {
         })
     }
 
-    /// [`Self::propagate_chunk`] compiled for AVX2, where the four lanes of [`F64x4`]
-    /// are one register.
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    fn propagate_chunk_avx2(
-        &self,
-        chunk: &mut [Direction],
-        lins: &[Linearisation; 7],
-        h: f64,
-        record: &mut CycleRecord,
-    ) {
-        self.propagate_chunk(chunk, lins, h, record);
+    avx2_dispatch! {
+        /// Carry up to [`WIDTH`] directions over a step whose stages are linearised at
+        /// `lins`: δx_s = δx + h·Σ_j a_sj·δk_j, δk_s = ∂f/∂x(s)·δx_s + ∂f/∂θ(s)·δθ, the
+        /// four side by side (unused lanes carry zeros), in one AVX2 register each where
+        /// the processor has them.
+        fn propagate_chunk, propagate_chunk_avx2 => propagate_chunk_with(
+            &self,
+            chunk: &mut [Direction],
+            lins: &[Linearisation; 7],
+            h: f64,
+            record: &mut CycleRecord,
+        );
     }
 
-    /// Carry up to [`WIDTH`] directions over a step whose stages are linearised at
-    /// `lins`: δx_s = δx + h·Σ_j a_sj·δk_j, δk_s = ∂f/∂x(s)·δx_s + ∂f/∂θ(s)·δθ, the
-    /// four side by side (unused lanes carry zeros).
     #[inline(always)]
-    fn propagate_chunk(
+    fn propagate_chunk_with(
         &self,
         chunk: &mut [Direction],
         lins: &[Linearisation; 7],
@@ -438,7 +429,7 @@ mod tests {
                             system.propagate_chunk_avx2(&mut dirs, &lins, step.h, &mut record)
                         };
                     } else {
-                        system.propagate_chunk(&mut dirs, &lins, step.h, &mut record);
+                        system.propagate_chunk_with(&mut dirs, &lins, step.h, &mut record);
                     }
                     let mut bits = direction_bits(&dirs);
                     bits.extend(record_bits(&record));

@@ -4,7 +4,7 @@
 use super::outputs::{Extremes, SampleNodes};
 use super::{Alignment, Sensitivities, Simulation, SimulationOptions};
 use crate::model::cycle::{CycleRecord, Direction, Linearisation, System};
-use crate::model::lanes::{F64x4, Lane, WIDTH, gather};
+use crate::model::lanes::{F64x4, Lane, WIDTH, avx2_dispatch, gather};
 
 /// Combine the directions of the sensitivity cycle into total derivatives.
 ///
@@ -151,42 +151,21 @@ impl<'a> Points<'a> {
         self.add_linearised(segment, tc, &lin, shifted, weight, out);
     }
 
-    /// [`Self::add`] at a point already found: in `segment`, linearised as `lin`.
-    fn add_linearised(
-        &self,
-        segment: usize,
-        tc: f64,
-        lin: &Linearisation,
-        shifted: bool,
-        weight: f64,
-        out: &mut [[f64; 5]],
-    ) {
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the processor has AVX2, checked just above.
-            unsafe { self.add_avx2(segment, tc, lin, shifted, weight, out) };
-            return;
-        }
-        self.add_lanes(segment, tc, lin, shifted, weight, out);
-    }
-
-    /// [`Self::add_lanes`] compiled for AVX2.
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    fn add_avx2(
-        &self,
-        segment: usize,
-        tc: f64,
-        lin: &Linearisation,
-        shifted: bool,
-        weight: f64,
-        out: &mut [[f64; 5]],
-    ) {
-        self.add_lanes(segment, tc, lin, shifted, weight, out);
+    avx2_dispatch! {
+        /// [`Self::add`] at a point already found: in `segment`, linearised as `lin`.
+        fn add_linearised, add_linearised_avx2 => add_linearised_with(
+            &self,
+            segment: usize,
+            tc: f64,
+            lin: &Linearisation,
+            shifted: bool,
+            weight: f64,
+            out: &mut [[f64; 5]],
+        );
     }
 
     #[inline(always)]
-    fn add_lanes(
+    fn add_linearised_with(
         &self,
         segment: usize,
         tc: f64,
@@ -267,9 +246,9 @@ mod tests {
             for shifted in [false, true] {
                 let mut baseline = vec![[0.0; 5]; dirs.len()];
                 let mut avx2 = baseline.clone();
-                points.add_lanes(segment, tc, &lin, shifted, 0.3, &mut baseline);
+                points.add_linearised_with(segment, tc, &lin, shifted, 0.3, &mut baseline);
                 // SAFETY: AVX2 was checked above.
-                unsafe { points.add_avx2(segment, tc, &lin, shifted, 0.3, &mut avx2) };
+                unsafe { points.add_linearised_avx2(segment, tc, &lin, shifted, 0.3, &mut avx2) };
                 let bits = |v: &[[f64; 5]]| -> Vec<u64> {
                     v.iter().flatten().map(|x| x.to_bits()).collect()
                 };
