@@ -272,7 +272,7 @@ async fn queue_ssrm(State(state): State<AppState>, req: Request) -> Result<Respo
 /// queue it: 202 with the analysis and its Location.
 async fn accept<T, F, Fut>(state: AppState, req: Request, resolve: F) -> Result<Response, ApiError>
 where
-    T: serde::de::DeserializeOwned + Serialize,
+    T: serde::de::DeserializeOwned + Serialize + Send + 'static,
     F: FnOnce(AppState, T) -> Fut,
     Fut: std::future::Future<Output = Result<NewAnalysis, ApiError>>,
 {

@@ -11,7 +11,7 @@ use serde::de::DeserializeOwned;
 /// naming the field's path; an oversized body is 413.
 pub struct Body<T>(pub T);
 
-impl<T: DeserializeOwned> FromRequest<AppState> for Body<T> {
+impl<T: DeserializeOwned + Send + 'static> FromRequest<AppState> for Body<T> {
     type Rejection = ApiError;
 
     async fn from_request(req: Request, state: &AppState) -> Result<Self, Self::Rejection> {
@@ -28,35 +28,51 @@ impl<T: DeserializeOwned> FromRequest<AppState> for Body<T> {
         let bytes = Bytes::from_request(req, state)
             .await
             .map_err(|_| ApiError::PayloadTooLarge(state.config.body_limit))?;
-        let de = &mut serde_json::Deserializer::from_slice(&bytes);
-        serde_path_to_error::deserialize(de).map(Body).map_err(|e| {
-            let path = e.path().to_string();
-            let inner = e.into_inner();
-            let out_of_range = inner.to_string().starts_with("number out of range");
-            if (inner.is_syntax() || inner.is_eof()) && !out_of_range {
-                ApiError::BadRequest(format!("the body is not valid JSON: {inner}"))
-            } else {
-                let message = strip_position(&inner.to_string());
-                let mut field = if path == "." { String::new() } else { path };
-                if let Some(name) = unknown_field(&message)
-                    && !field.ends_with(name)
-                {
-                    field = if field.is_empty() {
-                        name.to_string()
-                    } else {
-                        format!("{field}.{name}")
-                    };
-                }
-                if out_of_range {
-                    return ApiError::Validation(vec![FieldError::new(
-                        field,
-                        "must be a finite number",
-                    )]);
-                }
-                ApiError::Validation(vec![FieldError::new(field, message)])
-            }
-        })
+        if bytes.len() < OFF_RUNTIME_BYTES {
+            return parse(&bytes).map(Body);
+        }
+        let parsed = tokio::task::spawn_blocking(move || parse(&bytes))
+            .await
+            .map_err(|e| ApiError::Internal(e.into()))?;
+        parsed.map(Body)
     }
+}
+
+/// Bodies from this size on (a raw recording is megabytes) are parsed on tokio's
+/// blocking pool, so the async threads keep answering health checks and polls meanwhile;
+/// smaller ones are parsed in place, where a thread hop would cost more than the parse.
+const OFF_RUNTIME_BYTES: usize = 64 * 1024;
+
+/// Parse a JSON body into the service's error format (see [`Body`]).
+fn parse<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
+    let de = &mut serde_json::Deserializer::from_slice(bytes);
+    serde_path_to_error::deserialize(de).map_err(|e| {
+        let path = e.path().to_string();
+        let inner = e.into_inner();
+        let out_of_range = inner.to_string().starts_with("number out of range");
+        if (inner.is_syntax() || inner.is_eof()) && !out_of_range {
+            ApiError::BadRequest(format!("the body is not valid JSON: {inner}"))
+        } else {
+            let message = strip_position(&inner.to_string());
+            let mut field = if path == "." { String::new() } else { path };
+            if let Some(name) = unknown_field(&message)
+                && !field.ends_with(name)
+            {
+                field = if field.is_empty() {
+                    name.to_string()
+                } else {
+                    format!("{field}.{name}")
+                };
+            }
+            if out_of_range {
+                return ApiError::Validation(vec![FieldError::new(
+                    field,
+                    "must be a finite number",
+                )]);
+            }
+            ApiError::Validation(vec![FieldError::new(field, message)])
+        }
+    })
 }
 
 /// serde_json appends " at line L column C"; the path says where already.

@@ -494,7 +494,12 @@ async fn create(
     let key = req.extensions().get::<super::idempotency::KeyId>().copied();
     let path = req.uri().path().to_string();
     let input = upload(&state, req).await?;
-    let claim = super::idempotency::claim(&headers, key, &path, &input)?;
+    // Hashing a recording for its idempotency claim is megabytes of work too.
+    let (input, claim) = off_runtime(move || {
+        let claim = super::idempotency::claim(&headers, key, &path, &input)?;
+        Ok((input, claim))
+    })
+    .await?;
     if let Some(claim) = &claim
         && let Some(resource) = super::idempotency::earlier(&state.pool, claim).await?
     {
@@ -504,9 +509,11 @@ async fn create(
         .await?
         .ok_or(ApiError::NotFound("participant"))?;
     let height = participant.height_cm;
-    let (input, prepared) = off_runtime(move || {
+    let (input, input_json, prepared_json) = off_runtime(move || {
         let prepared = prepare(&input, height)?;
-        Ok((input, prepared))
+        let input_json = serde_json::to_string(&input).map_err(anyhow::Error::from)?;
+        let prepared_json = serde_json::to_string(&prepared).map_err(anyhow::Error::from)?;
+        Ok((input, input_json, prepared_json))
     })
     .await?;
     // A set: each model once, in a fixed order, however often it was named.
@@ -519,8 +526,8 @@ async fn create(
         measured_on: input.measured_on.as_deref(),
         day_label: input.day_label.as_deref(),
         pressure_kind: input.pressure.kind,
-        input: serde_json::to_string(&input).map_err(anyhow::Error::from)?,
-        prepared: serde_json::to_string(&prepared).map_err(anyhow::Error::from)?,
+        input: input_json,
+        prepared: prepared_json,
     };
     let inserted = crate::jobs::enqueue_visit(
         &state.pool,
