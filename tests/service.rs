@@ -964,10 +964,11 @@ fn long_recording(samples: usize) -> Value {
     })
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(flavor = "multi_thread", worker_threads = 1)]
 async fn oversized_recordings_are_refused_and_preprocessing_leaves_the_server_responsive() {
     // A queue of zero: every valid upload is preprocessed, then refused with 503, so no
-    // fit competes for the cores.
+    // fit competes for the cores. One async thread, shared by server and client: any CPU
+    // work of an upload left on it holds every probe meanwhile.
     let app = TestApp::spawn_with(8 * 1024 * 1024, 0).await;
     let id = app.participant("P-long").await;
     let url = format!("/v1/participants/{id}/measurements");
@@ -1012,7 +1013,9 @@ async fn oversized_recordings_are_refused_and_preprocessing_leaves_the_server_re
     let problem: Value = r.json().await.unwrap();
     assert_eq!(problem["errors"][0]["field"], "metadata", "{problem}");
     // Two of the largest recordings at a time, three rounds, while /healthz is probed.
-    let body = std::sync::Arc::new(largest);
+    // Serialised once here: the client shares the server's runtime, and must not be what
+    // holds its threads.
+    let body = axum::body::Bytes::from(serde_json::to_vec(&largest).unwrap());
     let uploads: Vec<_> = (0..2)
         .map(|_| {
             let (client, base, key, url, body) = (
@@ -1028,7 +1031,8 @@ async fn oversized_recordings_are_refused_and_preprocessing_leaves_the_server_re
                     let r = client
                         .post(format!("{base}{url}"))
                         .bearer_auth(&key)
-                        .json(&*body)
+                        .header("content-type", "application/json")
+                        .body(body.clone())
                         .send()
                         .await
                         .unwrap();
@@ -1039,6 +1043,7 @@ async fn oversized_recordings_are_refused_and_preprocessing_leaves_the_server_re
         })
         .collect();
     let mut latencies = Vec::new();
+    let probing = Instant::now();
     while uploads.iter().any(|u| !u.is_finished()) {
         let t0 = Instant::now();
         let r = app
@@ -1069,9 +1074,20 @@ async fn oversized_recordings_are_refused_and_preprocessing_leaves_the_server_re
         latencies[latencies.len() / 2]
     );
     assert!(latencies.len() >= 3, "the uploads ended before any probe");
+    // Judged by the share of the uploads' time that probes spent held (over 10 ms each),
+    // not by the worst probe: one scheduler stall on a loaded machine can hold a single
+    // probe for tens of ms. On this test's one async thread, parsing and preprocessing
+    // the uploads there instead holds 41-64 % of the time (measured with the work moved
+    // back); off it, none.
+    let period = probing.elapsed();
+    let held: Duration = latencies
+        .iter()
+        .filter(|d| **d > Duration::from_millis(10))
+        .sum();
     assert!(
-        worst < Duration::from_millis(50),
-        "worst /healthz {worst:?}"
+        held < period / 4,
+        "/healthz probes were held {held:?} of the uploads' {period:?} (worst {worst:?}): \
+         the async threads were busy with the uploads"
     );
     assert_eq!(app.stored(id).await, (0, 0));
     app.stop().await;
