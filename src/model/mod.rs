@@ -9,6 +9,7 @@ mod cycle;
 mod elastance;
 mod lanes;
 mod params;
+mod power;
 mod simulate;
 
 pub use cycle::{State, Tolerances};

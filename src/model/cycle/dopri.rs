@@ -6,6 +6,7 @@
 use super::rhs::{Act, Stage};
 use super::{Quadratures, State, System, Tolerances, Valves};
 use crate::model::lanes::{Lane, weighted_sum};
+use crate::model::power::FixedPower;
 
 // Dormand–Prince 5(4) tableau (Dormand & Prince 1980; Hairer, Nørsett & Wanner, Table 5.2).
 pub(super) const C: [f64; 7] = [0.0, 0.2, 0.3, 0.8, 8.0 / 9.0, 1.0, 1.0];
@@ -225,17 +226,23 @@ impl Step {
 }
 
 /// The step-size factor 0.9·err^(−1/5) of a 5th-order step with error norm `err`, kept
-/// within [lo, hi]; the power as exp(−ln(err)/5), which costs a third of `powf` here.
+/// within [lo, hi]; the power from [`FixedPower`]'s tables, a fifth of the time of
+/// `exp(−ln(err)/5)` and within a few ulps of it.
 ///
 /// The factor must be a smooth function of `err`: the step sizes, and through them the
 /// discrete solution and a fit's cost, follow the parameters through it. A faster
 /// bit-pattern approximation of the power (within 7 %, continuous, but with kinks at
 /// powers of two) cut a simulation's time by ~10 %, and left kinks in the cost at the
 /// integration tolerance: the kept fits of an estimate at a bound (tests/trust.rs,
-/// R_sys outside, closed loop) then spread over 5e-7 of the cost instead of 4e-9.
+/// R_sys outside, closed loop) then spread over 5e-7 of the cost instead of 4e-9. The
+/// table power has steps of a few ulps only, as `exp` and `ln` have.
 pub(super) fn step_factor(err: f64, lo: f64, hi: f64) -> f64 {
-    (0.9 * (-0.2 * err.ln()).exp()).clamp(lo, hi)
+    (0.9 * STEP_POWER.pow(err)).clamp(lo, hi)
 }
+
+/// x^(−1/5), for [`step_factor`].
+static STEP_POWER: std::sync::LazyLock<FixedPower> =
+    std::sync::LazyLock::new(|| FixedPower::new(-1, 5));
 
 pub(super) fn error_norm(err: &State, x0: &State, x1: &State, tol: Tolerances) -> f64 {
     let sum: f64 = (0..3)
