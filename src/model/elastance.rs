@@ -9,6 +9,8 @@
 //! E(t) = (E_max − E_min) · e(t mod T) + E_min
 //! ```
 
+use super::power::FixedPower;
+
 /// Normalisation α that puts e(t_peak) = 1.
 pub const ALPHA: f64 = 1.672;
 /// Contraction time constant as a fraction of t_peak.
@@ -17,6 +19,10 @@ pub const K1: f64 = 0.7073;
 pub const K2: f64 = 1.1858;
 /// Contraction steepness n1.
 pub const N1: f64 = 1.32;
+const _: () = assert!(N1 == 33.0 / 25.0, "RISE is x^(33/25)");
+
+/// x ↦ x^N1, for h1 = (t/(k1·t_peak))^N1 below the table.
+static RISE: std::sync::LazyLock<FixedPower> = std::sync::LazyLock::new(|| FixedPower::new(33, 25));
 /// Relaxation steepness n2.
 pub const N2: f64 = 21.9;
 
@@ -28,7 +34,10 @@ pub struct Activation {
     /// The table, fetched once here rather than through [`TABLE`]'s initialisation
     /// check at every evaluation.
     table: &'static ActivationTable,
+    /// x ↦ x^N1, fetched once like the table.
+    rise: &'static FixedPower,
     inv_t_peak: f64,
+    inv_a1: f64,
     ln_a1: f64,
     ln_a2: f64,
     e_min: f64,
@@ -40,7 +49,9 @@ impl Activation {
     pub fn new(t_peak: f64, e_min: f64, e_max: f64) -> Self {
         Activation {
             table: &TABLE,
+            rise: &RISE,
             inv_t_peak: 1.0 / t_peak,
+            inv_a1: 1.0 / (K1 * t_peak),
             ln_a1: (K1 * t_peak).ln(),
             ln_a2: (K2 * t_peak).ln(),
             e_min,
@@ -71,22 +82,25 @@ impl Activation {
         }
     }
 
-    /// e and de/dt from the formula, with the logarithms of k1·t_peak and k2·t_peak
-    /// precomputed: h_i = exp(n_i·(ln t − ln(k_i·t_peak))).
+    /// e and de/dt from the formula: below the table (where h2 does not count)
+    /// h1 = (t/(k1·t_peak))^n1 from [`FixedPower`]'s tables; above it, with the
+    /// logarithms of k1·t_peak and k2·t_peak precomputed, h_i = exp(n_i·(ln t − ln(k_i·t_peak))).
     fn formula(&self, t: f64) -> (f64, f64) {
         if t <= 0.0 {
             return (0.0, 0.0);
         }
-        let ln_t = t.ln();
-        let h1 = (N1 * (ln_t - self.ln_a1)).exp();
-        let inv1 = 1.0 / (1.0 + h1);
         if t * self.inv_t_peak < TAU_LO {
+            let h1 = self.rise.pow(t * self.inv_a1);
+            let inv1 = 1.0 / (1.0 + h1);
             // Below the table h2 = (τ/k2)^21.9 < 5e-22, so 1/(1 + h2) rounds to exactly
             // 1 and N2·h2/(1 + h2) vanishes beside N1/(1 + h1) ≥ 0.66: the same bits
             // without the second `exp`.
             let e = ALPHA * h1 * inv1;
             return (e, e * (N1 * inv1) / t);
         }
+        let ln_t = t.ln();
+        let h1 = (N1 * (ln_t - self.ln_a1)).exp();
+        let inv1 = 1.0 / (1.0 + h1);
         let h2 = (N2 * (ln_t - self.ln_a2)).exp();
         let inv2 = 1.0 / (1.0 + h2);
         let e = ALPHA * h1 * inv1 * inv2;
