@@ -7,7 +7,8 @@
 //! integrated alongside (see [`super::cycle`]). The closed loop conserves
 //! V_sa + V_sv + V_lv = V_tot, so the unknowns are u = (V_sa, V_lv) with
 //! V_sv = V_tot − V_sa − V_lv; the open loop has the same two unknowns. From the thesis'
-//! initial state, two Newton cycles at loose tolerances come first (`steady::presolve`),
+//! initial state (with the veins given a fifth of V_tot where it leaves them less,
+//! `steady::cold_start`), two Newton cycles at loose tolerances come first (`steady::presolve`),
 //! then usually two at the working tolerances; a warm start from a nearby solution (as
 //! in finite-difference Jacobians) usually takes two tight ones. When a Newton step fails to
 //! reduce the periodicity residual, the iteration falls back to one plain cycle

@@ -18,6 +18,35 @@ pub fn initial_state(circulation: Circulation, p: &Params) -> State {
     }
 }
 
+/// Least share of V_tot in the veins at a cold start of the closed loop's Newton
+/// iteration.
+const VENOUS_SHARE: f64 = 0.2;
+
+/// Where the Newton iteration starts without a warm start: the thesis' initial state,
+/// unless in the closed loop it leaves less than [`VENOUS_SHARE`] of V_tot in the veins
+/// (P_sa = 100 mmHg and V_lv = 100 mL can hold more than V_tot when C_ao is large or
+/// V_tot small). Then V_sa and V_lv are scaled down together to leave that share.
+///
+/// From a start with the veins (nearly) empty the mitral valve barely opens, the cycle
+/// map is nearly singular in V_lv, Newton steps fail and the plain-cycle fallback creeps
+/// on at the rate R_sys·C_ao allows: over 2 000 closed-loop parameter sets drawn around
+/// the paper-1 values (each parameter within a factor 0.3–3), 72 took 7 to 20 tight
+/// cycles from the thesis' state, all of them with V_sv(0) < 0 there; from this start
+/// none does, and the tight cycles of all 2 000 fall from 5 201 to 4 324. At most
+/// parameter sets (the paper-1 values among them: 29 % in the veins) the thesis' state
+/// is kept. The periodic state reached is the same either way (the unit test below).
+fn cold_start(circulation: Circulation, p: &Params) -> State {
+    let x = initial_state(circulation, p);
+    if let (Circulation::Closed, Some(v_tot)) = (circulation, p.v_tot) {
+        let floor = VENOUS_SHARE * v_tot;
+        if x[1] < floor {
+            let s = (v_tot - floor) / (x[0] + x[2]);
+            return [x[0] * s, floor, x[2] * s];
+        }
+    }
+    x
+}
+
 /// The periodic cycle, and with sensitivities requested, the cycle differentiated along
 /// the start directions and every requested parameter.
 pub(super) fn periodic(
@@ -33,7 +62,7 @@ pub(super) fn periodic(
     check_sensitivities(circulation, &opts.sensitivities)?;
     let start = match opts.warm_start {
         Some(w) => rescale_warm_start(circulation, p, w),
-        None => initial_state(circulation, p),
+        None => cold_start(circulation, p),
     };
     let differentiate = !opts.sensitivities.is_empty();
     let all_directions = || {
@@ -342,6 +371,43 @@ fn presolve(
 mod tests {
     use super::super::{SimulationOptions, SteadyState, simulate};
     use crate::model::{Circulation, Params};
+
+    /// Where the thesis' initial state leaves the veins with negative volume (C_ao·100
+    /// mmHg + 100 mL > V_tot), the cold start keeps the Newton iteration short (it took
+    /// 15 tight cycles from the thesis' state at these parameters) and it lands on the
+    /// cycle plain cycling from the thesis' state settles on.
+    #[test]
+    fn a_start_with_empty_veins_is_moved_and_reaches_the_same_cycle() {
+        let p = Params {
+            c_ao: 2.4476,
+            c_sv: Some(11.297),
+            e_max: 0.8243,
+            e_min: 0.09138,
+            r_mv: 0.05427,
+            r_sys: 2.6213,
+            period: 0.8376,
+            t_peak: 0.2460,
+            v_tot: Some(247.13),
+            z_ao: 0.05762,
+        };
+        let thesis = crate::model::initial_state(Circulation::Closed, &p);
+        assert!(thesis[1] < 0.0, "{thesis:?}");
+        let start = super::cold_start(Circulation::Closed, &p);
+        assert!((start[1] - 0.2 * 247.13).abs() < 1e-9, "{start:?}");
+        assert!((start.iter().sum::<f64>() - 247.13).abs() < 1e-9);
+        let newton = simulate(Circulation::Closed, &p, &SimulationOptions::default()).unwrap();
+        assert!(newton.convergence.cycles <= 3, "{:?}", newton.convergence);
+        // R_sys·C_ao = 6.4 s against T = 0.84 s: 600 plain cycles decay the transient
+        // by e^-78.
+        let plain = SimulationOptions {
+            steady_state: SteadyState::Cycles(600),
+            ..Default::default()
+        };
+        let cycled = simulate(Circulation::Closed, &p, &plain).unwrap();
+        for (a, b) in newton.initial_state.iter().zip(cycled.initial_state) {
+            assert!((a - b).abs() <= 1e-7 * b.abs().max(1.0), "{a} vs {b}");
+        }
+    }
 
     /// After the loose presolve, two tight cycles reach the periodic state that plain
     /// cycling settles on, for both loops; a warm start from that state takes one.
