@@ -36,7 +36,7 @@ impl SampleNodes {
         width: f64,
         record: &CycleRecord,
     ) -> Self {
-        let wrap = |t: f64| t.rem_euclid(period);
+        let wrap = |t: f64| wrap_time(t, period);
         let mut nodes = SampleNodes {
             tc: Vec::with_capacity(2 * times.len()),
             weight: Vec::with_capacity(2 * times.len()),
@@ -277,7 +277,7 @@ pub(super) fn ejection_extremes(
         .iter()
         .map(|&t| {
             let s = t + sim.t_offset - t_open;
-            s.rem_euclid(period)
+            wrap_time(s, period)
         })
         .filter(|&s| s > 0.0 && s < duration)
         .collect();
@@ -402,10 +402,45 @@ fn brent_max(
     (x, -gx)
 }
 
+/// `t` moved into the cycle [0, T), bit for bit `t.rem_euclid(period)`, without its
+/// `fmod` for the times within a period of the cycle that sampling produces: on
+/// [T, 2T) t − T is exact (Sterbenz' lemma), as `fmod` is; on (−T, 0) `fmod` returns t
+/// and `rem_euclid` adds T, as here (at −T, `fmod` gives −0).
+#[inline]
+fn wrap_time(t: f64, period: f64) -> f64 {
+    if (0.0..period).contains(&t) {
+        t
+    } else if (period..2.0 * period).contains(&t) {
+        t - period
+    } else if t > -period && t < 0.0 {
+        t + period
+    } else {
+        t.rem_euclid(period)
+    }
+}
+
 #[cfg(test)]
 mod tests {
-    use super::refine_max;
+    use super::{refine_max, wrap_time};
     use std::cell::Cell;
+
+    /// The same bits as `rem_euclid` everywhere: inside, at and around the ends of the
+    /// fast ranges, for tiny and far-away times and for several periods.
+    #[test]
+    fn wrapping_a_time_gives_rem_euclids_bits() {
+        for period in [0.85, 0.6, 1.0, 1.3333, 0.1] {
+            let mut times = vec![0.0, -0.0, 1e-300, -1e-300, 1e-17, -1e-17, 57.3, -41.9];
+            for k in -3..=3 {
+                let edge = k as f64 * period;
+                times.extend([edge, edge.next_up(), edge.next_down()]);
+            }
+            times.extend((0..4000).map(|i| -2.5 * period + i as f64 * 1.25e-3 * period));
+            for t in times {
+                let (got, want) = (wrap_time(t, period), t.rem_euclid(period));
+                assert_eq!(got.to_bits(), want.to_bits(), "{t} mod {period}");
+            }
+        }
+    }
 
     /// Brent's method lands within its tolerance of the maximiser of a smooth peak and of
     /// a corner (where only its golden-section steps work), from a coarse grid, in far
