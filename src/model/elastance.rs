@@ -19,12 +19,12 @@ pub const K1: f64 = 0.7073;
 pub const K2: f64 = 1.1858;
 /// Contraction steepness n1.
 pub const N1: f64 = 1.32;
-const _: () = assert!(N1 == 33.0 / 25.0, "RISE is x^(33/25)");
-
-/// x ↦ x^N1, for h1 = (t/(k1·t_peak))^N1 below the table.
-static RISE: std::sync::LazyLock<FixedPower> = std::sync::LazyLock::new(|| FixedPower::new(33, 25));
 /// Relaxation steepness n2.
 pub const N2: f64 = 21.9;
+
+const _: () = assert!(N1 == 33.0 / 25.0, "RISE is x^(33/25)");
+/// x ↦ x^N1, for h1 = (t/(k1·t_peak))^N1 below the table.
+static RISE: std::sync::LazyLock<FixedPower> = std::sync::LazyLock::new(|| FixedPower::new(33, 25));
 
 /// The activation curve of one ventricle. e depends on τ = t/t_peak alone, so it is read
 /// from one process-wide table of e(τ) ([`TABLE`]) where that covers τ, and from the
@@ -84,7 +84,8 @@ impl Activation {
 
     /// e and de/dt from the formula: below the table (where h2 does not count)
     /// h1 = (t/(k1·t_peak))^n1 from [`FixedPower`]'s tables; above it, with the
-    /// logarithms of k1·t_peak and k2·t_peak precomputed, h_i = exp(n_i·(ln t − ln(k_i·t_peak))).
+    /// logarithms of k1·t_peak and k2·t_peak precomputed,
+    /// h_i = exp(n_i·(ln t − ln(k_i·t_peak))).
     fn formula(&self, t: f64) -> (f64, f64) {
         if t <= 0.0 {
             return (0.0, 0.0);

@@ -226,8 +226,9 @@ impl Step {
 }
 
 /// The step-size factor 0.9·err^(−1/5) of a 5th-order step with error norm `err`, kept
-/// within [lo, hi]; the power from [`FixedPower`]'s tables, a fifth of the time of
-/// `exp(−ln(err)/5)` and within a few ulps of it.
+/// within [lo, hi]; the power from [`FixedPower`]'s tables, within a few ulps of
+/// `exp(−ln(err)/5)` (2.5 % fewer instructions per simulation; no change in its time
+/// could be measured).
 ///
 /// The factor must be a smooth function of `err`: the step sizes, and through them the
 /// discrete solution and a fit's cost, follow the parameters through it. A faster

@@ -260,7 +260,7 @@ pub(super) fn ejection_extremes(
     sim: &Simulation,
 ) -> Extremes {
     let period = system.period();
-    let wrap = |t: f64| if t >= period { t - period } else { t };
+    let wrap = |t: f64| wrap_time(t, period);
     let duration = if t_close > t_open {
         t_close - t_open
     } else {
@@ -275,10 +275,7 @@ pub(super) fn ejection_extremes(
     let mut grid: Vec<f64> = sim
         .t
         .iter()
-        .map(|&t| {
-            let s = t + sim.t_offset - t_open;
-            wrap_time(s, period)
-        })
+        .map(|&t| wrap(t + sim.t_offset - t_open))
         .filter(|&s| s > 0.0 && s < duration)
         .collect();
     grid.sort_by(f64::total_cmp);
