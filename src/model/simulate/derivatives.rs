@@ -46,8 +46,13 @@ pub(super) fn differentiate(
     points.add(extremes.t_p_sys, false, 1.0, &mut raw[sys..sys + nd]);
     points.add(extremes.t_q_max, false, 1.0, &mut raw[qmax..qmax + nd]);
     points.add(extremes.t_opening, true, 1.0, &mut raw[dia..dia + nd]);
-    let total = |d: usize, c: &[f64; 2], value: &dyn Fn(usize) -> f64| {
-        value(d) + c[0] * value(0) + c[1] * value(1)
+    // A parameter direction's total derivative: its own plus c times the two start
+    // directions' (the first two rows of each group of `nd`).
+    let total = |row: &[[f64; 5]], d: usize, c: &[f64; 2], q: usize| {
+        row[d][q] + c[0] * row[0][q] + c[1] * row[1][q]
+    };
+    let total_dq = |d: usize, c: &[f64; 2], q: usize| {
+        dirs[d].dq[q] + c[0] * dirs[0].dq[q] + c[1] * dirs[1].dq[q]
     };
     let rows = coefficients.len();
     let mut s = Sensitivities {
@@ -68,21 +73,23 @@ pub(super) fn differentiate(
     for (j, c) in coefficients.iter().enumerate() {
         let d = j + 2;
         let series = |q: usize| -> Vec<f64> {
-            (0..n)
-                .map(|k| total(d, c, &|e| raw[k * nd + e][q]))
+            raw[..n * nd]
+                .chunks_exact(nd)
+                .map(|row| total(row, d, c, q))
                 .collect()
         };
         s.p_ao.push(series(0));
         s.q_ao.push(series(1));
         s.p_sv.push(series(2));
         s.v_lv.push(series(3));
-        s.sv.push(total(d, c, &|e| dirs[e].dq[0]));
-        s.p_sys.push(total(d, c, &|e| raw[sys + e][0]));
-        s.q_max.push(total(d, c, &|e| raw[qmax + e][1]));
-        s.p_dia.push(total(d, c, &|e| raw[dia + e][4]));
-        s.map.push(total(d, c, &|e| dirs[e].dq[1]) / period);
-        s.mvp.push(total(d, c, &|e| dirs[e].dq[2]) / period);
-        s.t_offset.push(total(d, c, &|e| opening[e]));
+        s.sv.push(total_dq(d, c, 0));
+        s.p_sys.push(total(&raw[sys..], d, c, 0));
+        s.q_max.push(total(&raw[qmax..], d, c, 1));
+        s.p_dia.push(total(&raw[dia..], d, c, 4));
+        s.map.push(total_dq(d, c, 1) / period);
+        s.mvp.push(total_dq(d, c, 2) / period);
+        s.t_offset
+            .push(opening[d] + c[0] * opening[0] + c[1] * opening[1]);
     }
     s.start = coefficients;
     s
