@@ -179,3 +179,121 @@ fn the_periodic_start_state_moves_as_its_derivative_says() {
         }
     }
 }
+
+/// A differentiated Newton cycle that ends the iteration on its linearised step (as
+/// fits allow) reports the cycle the converged iteration reports: every waveform, index,
+/// the sample origin and the start state agree to far below the integrated cycle's own
+/// periodicity residual, and the derivatives to the order of that residual.
+#[test]
+fn a_linearised_newton_finish_reports_the_converged_cycle() {
+    for circulation in [Circulation::Closed, Circulation::Open] {
+        let names: Vec<ParamName> = circulation
+            .parameters()
+            .iter()
+            .copied()
+            .filter(|&n| n != ParamName::Period)
+            .collect();
+        let exact = SimulationOptions {
+            sample_window: hemotwin::model::FIT_SAMPLE_WINDOW,
+            ..options(Alignment::ValveOpening, names.clone())
+        };
+        let p = Params::PAPER1_TRUE;
+        let converged = simulate(circulation, &p, &exact).unwrap();
+        assert!(!converged.convergence.linearised);
+        // A start 0.1 % off the periodic state: one Newton cycle leaves ~1e-6, where the
+        // differentiated cycle's Newton step is applied to first order.
+        let x = converged.initial_state;
+        let off = [x[0] * 1.001, x[1], x[2] * 0.999];
+        let linearised_opts = SimulationOptions {
+            warm_start: Some(off),
+            linearise_below: hemotwin::model::FIT_LINEARISE_BELOW,
+            ..exact.clone()
+        };
+        let sim = simulate(circulation, &p, &linearised_opts).unwrap();
+        let c = sim.convergence;
+        assert!(
+            c.linearised && c.residual > 1e-9 && c.residual <= 1e-5,
+            "{circulation}: the finish was not linearised as meant: {c:?}"
+        );
+        let r = c.residual;
+        // Without the step every value would be off by 0.05–1.6·r of its scale; with it
+        // by ≲ 2e-5·r, but for the one sample whose window holds the cycle's start: its
+        // two-point Gauss nodes are cut at the mitral closure, and the cut moving with
+        // the step changes the quadrature (of E ∝ t^1.32 there) by ~2e-2·r, a term the
+        // exact derivatives do not carry either.
+        let close = |what: &str, a: &[f64], b: &[f64]| {
+            let scale = b.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+            let errors: Vec<f64> = a
+                .iter()
+                .zip(b)
+                .map(|(a, b)| (a - b).abs() / scale)
+                .collect();
+            let loose = errors.iter().filter(|e| **e > 1e-3 * r + 1e-11).count();
+            let worst = errors.iter().fold(0.0f64, |m, e| m.max(*e));
+            assert!(
+                loose <= 1 && worst <= 3e-2 * r + 1e-11,
+                "{circulation} {what}: linearised {a:?} vs converged {b:?}: worst error \
+                 {worst:.2e} of the scale, {loose} above 1e-3·r (r = {r:.1e})"
+            );
+        };
+        close("P_ao", &sim.p_ao, &converged.p_ao);
+        close("Q_ao", &sim.q_ao, &converged.q_ao);
+        close("P_lv", &sim.p_lv, &converged.p_lv);
+        close("V_lv", &sim.v_lv, &converged.v_lv);
+        close("P_sa", &sim.p_sa, &converged.p_sa);
+        close("P_sv", &sim.p_sv, &converged.p_sv);
+        for (k, (a, b)) in sim
+            .initial_state
+            .iter()
+            .zip(converged.initial_state)
+            .enumerate()
+        {
+            assert!(
+                (a - b).abs() <= 1e-3 * r * b.abs().max(1.0),
+                "{circulation} start state {k}: linearised {a:.12e} vs converged {b:.12e}"
+            );
+        }
+        let dt = (sim.t_offset - converged.t_offset).abs() / p.period;
+        assert!(
+            dt <= 1e-3 * r,
+            "{circulation} t_offset moved by {dt:e} of T"
+        );
+        let indices = |s: &hemotwin::model::Simulation| {
+            let i = s.indices;
+            [
+                i.p_sys,
+                i.p_dia,
+                i.pp,
+                i.map,
+                i.sv,
+                i.sv_volume,
+                i.q_max,
+                i.co,
+                i.mvp,
+                i.stroke_work,
+                i.edv,
+                i.esv,
+            ]
+        };
+        for (k, (a, b)) in indices(&sim).iter().zip(indices(&converged)).enumerate() {
+            let scale = b.abs().max(1.0);
+            assert!(
+                (a - b).abs() <= 1e-3 * r * scale,
+                "{circulation} index {k}: linearised {a:.12e} vs converged {b:.12e}"
+            );
+        }
+        let (ds, dc) = (
+            sim.sensitivities.as_ref().unwrap(),
+            converged.sensitivities.as_ref().unwrap(),
+        );
+        for ((name, linearised), converged) in names.iter().zip(&ds.p_ao).zip(&dc.p_ao) {
+            let scale = converged.iter().fold(1e-8f64, |m, v| m.max(v.abs()));
+            for (a, b) in linearised.iter().zip(converged) {
+                assert!(
+                    (a - b).abs() <= 100.0 * r * scale,
+                    "{circulation} dP_ao/d{name}: {a:e} vs {b:e}"
+                );
+            }
+        }
+    }
+}

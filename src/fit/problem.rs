@@ -5,8 +5,8 @@
 use super::cost::{CostFunction, Scales, Target, TargetError, residual_jacobian, residuals};
 use super::trf::{FiniteDifference, LeastSquaresProblem, two_point_jacobian};
 use crate::model::{
-    Alignment, Circulation, FIT_SAMPLE_WINDOW, ParamError, ParamName, Params, Sampling, Simulation,
-    SimulationOptions, State, simulate,
+    Alignment, Circulation, FIT_LINEARISE_BELOW, FIT_SAMPLE_WINDOW, ParamError, ParamName, Params,
+    Sampling, Simulation, SimulationOptions, State, simulate,
 };
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
@@ -125,12 +125,15 @@ impl FitSpec {
 
     /// Simulation settings that sample like the target: N uniform samples from
     /// aortic-valve opening, each the mean over a quarter of the sample spacing
-    /// ([`FIT_SAMPLE_WINDOW`]) so that the cost is smooth in the parameters.
+    /// ([`FIT_SAMPLE_WINDOW`]) so that the cost is smooth in the parameters; a
+    /// differentiated simulation may end on a linearised Newton step
+    /// ([`FIT_LINEARISE_BELOW`]).
     pub fn simulation_options(&self, samples: usize) -> SimulationOptions {
         SimulationOptions {
             sampling: Sampling::Uniform(samples.max(2)),
             alignment: Alignment::ValveOpening,
             sample_window: FIT_SAMPLE_WINDOW,
+            linearise_below: FIT_LINEARISE_BELOW,
             ..Default::default()
         }
     }

@@ -16,8 +16,8 @@ pub use cycle::{State, Tolerances};
 pub use elastance::Activation;
 pub use params::{Circulation, P_SV_OPEN, P_TH, ParamError, ParamName, Params};
 pub use simulate::{
-    Alignment, Convergence, FIT_SAMPLE_WINDOW, Indices, Sampling, Simulation, SimulationOptions,
-    SteadyMethod, SteadyState, initial_state, simulate,
+    Alignment, Convergence, FIT_LINEARISE_BELOW, FIT_SAMPLE_WINDOW, Indices, Sampling, Simulation,
+    SimulationOptions, SteadyMethod, SteadyState, initial_state, simulate,
 };
 
 /// Why a simulation could not be completed.

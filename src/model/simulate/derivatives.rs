@@ -6,76 +6,154 @@ use super::{Alignment, Sensitivities, Simulation, SimulationOptions};
 use crate::model::cycle::{CycleRecord, Direction, Linearisation, System};
 use crate::model::lanes::{F64x4, Lane, WIDTH, avx2_dispatch, gather};
 
-/// Combine the directions of the sensitivity cycle into total derivatives.
+/// What the differentiated cycle left for its derivatives: the record with the
+/// directions' continuous extensions, the directions at the cycle's end, and where the
+/// samples and extremes were read.
+pub(super) struct DifferentiatedCycle<'a> {
+    pub(super) record: &'a CycleRecord,
+    pub(super) dirs: &'a [Direction],
+    pub(super) extremes: &'a Extremes,
+    pub(super) nodes: &'a SampleNodes,
+}
+
+/// Columns of a point's derivatives: P_ao, Q_ao, P_sv, V_lv, P_sa, P_lv.
+const COLUMNS: usize = 6;
+
+/// The derivatives at one point, [`WIDTH`] directions side by side: per chunk of
+/// directions, one lane value per column.
+type PointChunks = [[F64x4; COLUMNS]];
+
+/// Column `q` of direction `d` at a point.
+#[inline(always)]
+fn at(point: &PointChunks, d: usize, q: usize) -> f64 {
+    point[d / WIDTH][q].0[d % WIDTH]
+}
+
+/// The derivatives of the samples and of the extremes along every direction, grouped
+/// by point: the n samples, then P_sys's and Q_max's times and the valve opening.
+struct PointRows {
+    /// Chunks of directions per point.
+    chunks: usize,
+    /// Samples.
+    n: usize,
+    rows: Vec<[F64x4; COLUMNS]>,
+}
+
+impl PointRows {
+    /// The derivatives at sample `k`.
+    fn sample(&self, k: usize) -> &PointChunks {
+        &self.rows[k * self.chunks..(k + 1) * self.chunks]
+    }
+
+    /// The derivatives at the time of P_sys, of Q_max and at the valve opening.
+    fn extremes(&self) -> [&PointChunks; 3] {
+        std::array::from_fn(|i| self.sample(self.n + i))
+    }
+}
+
+/// Combine the directions of the sensitivity cycle into total derivatives, and with a
+/// linearised Newton step Δu (see [`super::SimulationOptions::linearise_below`]) move
+/// the simulation by it.
 ///
 /// The periodic unknowns u* = (V_sa, V_lv) satisfy F(u*, θ) = P·x(T; u*, θ) − u* = 0, so
 /// du*/dθ = −(P·∂x(T)/∂u − I)⁻¹·P·∂x(T)/∂θ; every derivative along a parameter
 /// direction then gets du*/dθ times the derivatives along the two u directions.
 pub(super) fn differentiate(
     system: &System,
-    record: &CycleRecord,
-    dirs: &[Direction],
-    sim: &Simulation,
-    extremes: &Extremes,
-    nodes: &SampleNodes,
+    cycle: &DifferentiatedCycle,
+    sim: &mut Simulation,
+    step: Option<[f64; 2]>,
     opts: &SimulationOptions,
-) -> Sensitivities {
-    let period = system.period();
-    let coefficients = periodic_coefficients(dirs);
-    let opening: Vec<f64> = (0..dirs.len())
+) {
+    let opening: Vec<f64> = (0..cycle.dirs.len())
         .map(|d| match opts.alignment {
-            Alignment::ValveOpening => record.opening_dt.get(d).copied().unwrap_or(0.0),
+            Alignment::ValveOpening => cycle.record.opening_dt.get(d).copied().unwrap_or(0.0),
             Alignment::CycleStart => 0.0,
         })
         .collect();
-    let points = Points::new(system, record, dirs, &opening);
-    let nd = dirs.len();
-    let n = sim.t.len();
-    let mut raw = vec![[0.0; 5]; (n + 3) * nd];
-    for k in 0..n {
-        for node in nodes.start[k]..nodes.start[k + 1] {
-            let at = &nodes.points[node];
-            let (tc, weight) = (nodes.tc[node], nodes.weight[node]);
-            let out = &mut raw[k * nd..(k + 1) * nd];
-            points.add_linearised(at.segment, tc, &at.lin, true, weight, out);
+    let rows = point_rows(system, cycle, &opening, sim.t.len());
+    let mut s = sensitivities(system.period(), cycle.dirs, &rows, &opening);
+    s.params = opts.sensitivities.clone();
+    if let Some(du) = step {
+        let starts = system.start_directions();
+        move_by(sim, du, system.period(), &cycle.dirs[..2], &rows, &opening);
+        for (x, (a, b)) in sim
+            .initial_state
+            .iter_mut()
+            .zip(starts[0].dx.iter().zip(&starts[1].dx))
+        {
+            *x += du[0] * a + du[1] * b;
         }
     }
-    // The extremes, after the samples: P_sys, Q_max (fixed times, by the envelope
-    // theorem), and P_dia = P_sa at the moving valve opening.
-    let (sys, qmax, dia) = (n * nd, (n + 1) * nd, (n + 2) * nd);
-    points.add(extremes.t_p_sys, false, 1.0, &mut raw[sys..sys + nd]);
-    points.add(extremes.t_q_max, false, 1.0, &mut raw[qmax..qmax + nd]);
-    points.add(extremes.t_opening, true, 1.0, &mut raw[dia..dia + nd]);
+    sim.sensitivities = Some(s);
+}
+
+/// The derivatives of every sample (its window's nodes, moving with the sample origin)
+/// and at the extremes: P_sys and Q_max at their fixed times (by the envelope theorem),
+/// P_dia = P_sa and EDV = V_lv at the moving valve opening.
+fn point_rows(
+    system: &System,
+    cycle: &DifferentiatedCycle,
+    opening: &[f64],
+    n: usize,
+) -> PointRows {
+    let (dirs, nodes, extremes) = (cycle.dirs, cycle.nodes, cycle.extremes);
+    let points = Points::new(system, cycle.record, dirs, opening);
+    let chunks = dirs.len().div_ceil(WIDTH);
+    let mut rows = vec![[F64x4::splat(0.0); COLUMNS]; (n + 3) * chunks];
+    for k in 0..n {
+        for node in nodes.start[k]..nodes.start[k + 1] {
+            let point = &nodes.points[node];
+            let (tc, weight) = (nodes.tc[node], nodes.weight[node]);
+            let out = &mut rows[k * chunks..(k + 1) * chunks];
+            points.add_linearised(point.segment, tc, &point.lin, true, weight, out);
+        }
+    }
+    let [sys, qmax, dia] = [n, n + 1, n + 2].map(|i| i * chunks..(i + 1) * chunks);
+    points.add(extremes.t_p_sys, false, 1.0, &mut rows[sys]);
+    points.add(extremes.t_q_max, false, 1.0, &mut rows[qmax]);
+    points.add(extremes.t_opening, true, 1.0, &mut rows[dia]);
+    PointRows { chunks, n, rows }
+}
+
+/// The total derivatives along each parameter direction (`params` left empty).
+fn sensitivities(
+    period: f64,
+    dirs: &[Direction],
+    rows: &PointRows,
+    opening: &[f64],
+) -> Sensitivities {
+    let coefficients = periodic_coefficients(dirs);
     // A parameter direction's total derivative: its own plus c times the two start
-    // directions' (the first two rows of each group of `nd`).
-    let total = |row: &[[f64; 5]], d: usize, c: &[f64; 2], q: usize| {
-        row[d][q] + c[0] * row[0][q] + c[1] * row[1][q]
+    // directions' (directions 0 and 1).
+    let total = |point: &PointChunks, d: usize, c: &[f64; 2], q: usize| {
+        at(point, d, q) + c[0] * at(point, 0, q) + c[1] * at(point, 1, q)
     };
     let total_dq = |d: usize, c: &[f64; 2], q: usize| {
         dirs[d].dq[q] + c[0] * dirs[0].dq[q] + c[1] * dirs[1].dq[q]
     };
-    let rows = coefficients.len();
+    let count = coefficients.len();
     let mut s = Sensitivities {
-        params: opts.sensitivities.clone(),
-        p_ao: Vec::with_capacity(rows),
-        q_ao: Vec::with_capacity(rows),
-        p_sv: Vec::with_capacity(rows),
-        v_lv: Vec::with_capacity(rows),
-        sv: Vec::with_capacity(rows),
-        p_sys: Vec::with_capacity(rows),
-        p_dia: Vec::with_capacity(rows),
-        q_max: Vec::with_capacity(rows),
-        map: Vec::with_capacity(rows),
-        mvp: Vec::with_capacity(rows),
-        t_offset: Vec::with_capacity(rows),
+        params: Vec::new(),
+        p_ao: Vec::with_capacity(count),
+        q_ao: Vec::with_capacity(count),
+        p_sv: Vec::with_capacity(count),
+        v_lv: Vec::with_capacity(count),
+        sv: Vec::with_capacity(count),
+        p_sys: Vec::with_capacity(count),
+        p_dia: Vec::with_capacity(count),
+        q_max: Vec::with_capacity(count),
+        map: Vec::with_capacity(count),
+        mvp: Vec::with_capacity(count),
+        t_offset: Vec::with_capacity(count),
         start: Vec::new(),
     };
+    let [sys, qmax, dia] = rows.extremes();
     for (j, c) in coefficients.iter().enumerate() {
         let d = j + 2;
         let series = |q: usize| -> Vec<f64> {
-            raw[..n * nd]
-                .chunks_exact(nd)
-                .map(|row| total(row, d, c, q))
+            (0..rows.n)
+                .map(|k| total(rows.sample(k), d, c, q))
                 .collect()
         };
         s.p_ao.push(series(0));
@@ -83,9 +161,9 @@ pub(super) fn differentiate(
         s.p_sv.push(series(2));
         s.v_lv.push(series(3));
         s.sv.push(total_dq(d, c, 0));
-        s.p_sys.push(total(&raw[sys..], d, c, 0));
-        s.q_max.push(total(&raw[qmax..], d, c, 1));
-        s.p_dia.push(total(&raw[dia..], d, c, 4));
+        s.p_sys.push(total(sys, d, c, 0));
+        s.q_max.push(total(qmax, d, c, 1));
+        s.p_dia.push(total(dia, d, c, 4));
         s.map.push(total_dq(d, c, 1) / period);
         s.mvp.push(total_dq(d, c, 2) / period);
         s.t_offset
@@ -93,6 +171,57 @@ pub(super) fn differentiate(
     }
     s.start = coefficients;
     s
+}
+
+/// Move every output of `sim` by the Newton step Δu to first order: each value gets
+/// Δu₀ and Δu₁ times its derivatives along the two start directions `starts`.
+///
+/// ```text
+/// samples   P_ao, Q_ao, P_lv, V_lv, P_sa, P_sv     (the window means, moving origin)
+/// P_sys, Q_max at their times; P_dia = P_sa, EDV = V_lv at the moving opening
+/// SV, MAP·T, MVP·T, −stroke work                   (the cycle integrals)
+/// ESV = EDV − SV_volume with dSV_volume = dSV      (the same quantity of the cycle)
+/// ```
+fn move_by(
+    sim: &mut Simulation,
+    du: [f64; 2],
+    period: f64,
+    starts: &[Direction],
+    rows: &PointRows,
+    opening: &[f64],
+) {
+    let along = |point: &PointChunks, q: usize| du[0] * at(point, 0, q) + du[1] * at(point, 1, q);
+    let along_dq = |q: usize| du[0] * starts[0].dq[q] + du[1] * starts[1].dq[q];
+    for k in 0..rows.n {
+        let point = rows.sample(k);
+        for (series, q) in [
+            (&mut sim.p_ao, 0),
+            (&mut sim.q_ao, 1),
+            (&mut sim.p_sv, 2),
+            (&mut sim.v_lv, 3),
+            (&mut sim.p_sa, 4),
+            (&mut sim.p_lv, 5),
+        ] {
+            series[k] += along(point, q);
+        }
+    }
+    let [sys, qmax, dia] = rows.extremes();
+    let ix = &mut sim.indices;
+    let d_sv = along_dq(0);
+    let d_edv = along(dia, 3);
+    ix.p_sys += along(sys, 0);
+    ix.q_max += along(qmax, 1);
+    ix.p_dia += along(dia, 4);
+    ix.pp = ix.p_sys - ix.p_dia;
+    ix.sv += d_sv;
+    ix.co = ix.sv / period;
+    ix.map += along_dq(1) / period;
+    ix.mvp += along_dq(2) / period;
+    ix.stroke_work -= along_dq(3);
+    ix.edv += d_edv;
+    ix.esv += d_edv - d_sv;
+    ix.sv_volume = ix.edv - ix.esv;
+    sim.t_offset += du[0] * opening[0] + du[1] * opening[1];
 }
 
 /// du*/dθ of every parameter direction (after the two start directions): the solution
@@ -118,8 +247,6 @@ fn periodic_coefficients(dirs: &[Direction]) -> Vec<[f64; 2]> {
 struct Points<'a> {
     system: &'a System,
     record: &'a CycleRecord,
-    /// Number of directions.
-    directions: usize,
     /// Per chunk of directions, δθ.
     dtheta: Vec<[F64x4; 10]>,
     /// Per chunk of directions, the derivative of the sample origin (the valve opening
@@ -142,16 +269,15 @@ impl<'a> Points<'a> {
         Points {
             system,
             record,
-            directions: dirs.len(),
             dtheta,
             opening,
         }
     }
 
-    /// Per direction: the (P_ao, Q_ao, P_sv, V_lv, P_sa) derivatives at cycle time `tc`,
+    /// Per direction: the (P_ao, Q_ao, P_sv, V_lv, P_sa, P_lv) derivatives at cycle time `tc`,
     /// the point moving with the sample origin when `shifted`, times `weight`, added to
     /// `out[direction]`.
-    fn add(&self, tc: f64, shifted: bool, weight: f64, out: &mut [[f64; 5]]) {
+    fn add(&self, tc: f64, shifted: bool, weight: f64, out: &mut PointChunks) {
         let segment = self.record.segment_index(tc);
         let seg = &self.record.segments[segment];
         let lin = self.system.linearise(tc, &seg.state_at(tc), seg.valves);
@@ -167,7 +293,7 @@ impl<'a> Points<'a> {
             lin: &Linearisation,
             shifted: bool,
             weight: f64,
-            out: &mut [[f64; 5]],
+            out: &mut PointChunks,
         );
     }
 
@@ -179,7 +305,7 @@ impl<'a> Points<'a> {
         lin: &Linearisation,
         shifted: bool,
         weight: f64,
-        out: &mut [[f64; 5]],
+        out: &mut PointChunks,
     ) {
         let seg = &self.record.segments[segment];
         let point = seg.point(tc);
@@ -198,13 +324,9 @@ impl<'a> Points<'a> {
             let ht = self.system.tangent_of(lin, &dx, &self.dtheta[c], dt);
             let p_ao = if seg.valves.aortic { ht.p_lv } else { ht.p_sa };
             let q_ao = if lin.hemo.q_ao > 0.0 { ht.q_ao } else { zero };
-            let values = [p_ao, q_ao, ht.p_sv, dx[2], ht.p_sa];
-            let first = c * WIDTH;
-            let last = self.directions.min(first + WIDTH);
-            for (l, o) in out[first..last].iter_mut().enumerate() {
-                for (o, v) in o.iter_mut().zip(&values) {
-                    *o += weight * v.0[l];
-                }
+            let values = [p_ao, q_ao, ht.p_sv, dx[2], ht.p_sa, ht.p_lv];
+            for (o, v) in out[c].iter_mut().zip(values) {
+                *o = *o + F64x4::splat(weight) * v;
             }
         }
     }
@@ -214,6 +336,7 @@ impl<'a> Points<'a> {
 mod tests {
     use super::Points;
     use crate::model::cycle::{CycleRecord, System, Tolerances};
+    use crate::model::lanes::{F64x4, Lane, WIDTH};
     use crate::model::{Circulation, ParamName, Params, initial_state};
 
     /// Where the processor has AVX2, the AVX2 instance of the derivatives at a point
@@ -251,15 +374,25 @@ mod tests {
             let seg = &record.segments[segment];
             let lin = system.linearise(tc, &seg.state_at(tc), seg.valves);
             for shifted in [false, true] {
-                let mut baseline = vec![[0.0; 5]; dirs.len()];
+                let mut baseline =
+                    vec![[F64x4::splat(0.0); super::COLUMNS]; dirs.len().div_ceil(WIDTH)];
                 let mut avx2 = baseline.clone();
                 points.add_linearised_with(segment, tc, &lin, shifted, 0.3, &mut baseline);
                 // SAFETY: AVX2 was checked above.
                 unsafe { points.add_linearised_avx2(segment, tc, &lin, shifted, 0.3, &mut avx2) };
-                let bits = |v: &[[f64; 5]]| -> Vec<u64> {
-                    v.iter().flatten().map(|x| x.to_bits()).collect()
+                let bits = |v: &[[F64x4; super::COLUMNS]]| -> Vec<u64> {
+                    v.iter()
+                        .flatten()
+                        .flat_map(|x| x.0)
+                        .map(|x| x.to_bits())
+                        .collect()
                 };
-                assert!(baseline.iter().flatten().any(|v| *v != 0.0));
+                assert!(
+                    baseline
+                        .iter()
+                        .flatten()
+                        .any(|v| v.0.iter().any(|x| *x != 0.0))
+                );
                 assert_eq!(bits(&baseline), bits(&avx2), "t = {tc}, shifted {shifted}");
             }
         }

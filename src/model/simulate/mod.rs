@@ -10,7 +10,9 @@
 //! initial state (with the veins given a fifth of V_tot where it leaves them less,
 //! `steady::cold_start`), two Newton cycles at loose tolerances come first (`steady::presolve`),
 //! then usually two at the working tolerances; a warm start from a nearby solution (as
-//! in finite-difference Jacobians) usually takes two tight ones. When a Newton step fails to
+//! in finite-difference Jacobians) usually takes two tight ones. With derivatives, a fit
+//! may end the iteration on the differentiated cycle's Newton step applied to first
+//! order (`SimulationOptions::linearise_below`). When a Newton step fails to
 //! reduce the periodicity residual, the iteration falls back to one plain cycle
 //! (u ← Φ(u)), which always makes progress towards the attracting cycle.
 //! `SteadyState::Cycles(n)` reproduces the thesis exactly: n cycles, report the last.
@@ -25,9 +27,9 @@ mod steady;
 
 pub use steady::initial_state;
 
-use derivatives::differentiate;
+use derivatives::{DifferentiatedCycle, differentiate};
 use outputs::sample;
-use steady::{periodic, residual};
+use steady::{ReportedCycle, periodic, residual};
 
 use super::SolveError;
 use super::cycle::{CycleRecord, State, System, Tolerances};
@@ -113,7 +115,33 @@ pub struct SimulationOptions {
     /// the mean sample spacing T/N, centred on the sample time; 0 (the default) samples
     /// the cycle at the points themselves. See [`FIT_SAMPLE_WINDOW`].
     pub sample_window: f64,
+    /// With sensitivities: a differentiated Newton cycle whose periodicity residual r is
+    /// above the steady state's `tol` but at most this ends the iteration without a
+    /// further cycle. Its Newton step Δu is applied to first order instead: every
+    /// output moves by Δu times its derivatives along the two start directions, which
+    /// the differentiated cycle carries anyway. Against the converged cycle the values
+    /// are then off by ≲ 2e-5·r of their scale, but for the sample whose window holds
+    /// the cycle start (~2e-2·r: its quadrature nodes are cut at the mitral closure,
+    /// and that cut moves with Δu, a term the exact derivatives do not carry either),
+    /// and the derivatives by O(r), being those of the integrated cycle
+    /// (tests/model_sensitivities.rs). 0 (the default) never; fits use
+    /// [`FIT_LINEARISE_BELOW`].
+    pub linearise_below: f64,
 }
+
+/// The linearised finish fits allow ([`SimulationOptions::linearise_below`]).
+///
+/// The periodicity condition is solved to 1e-9 by default. A fit's trial point starts
+/// from the last point's periodic state moved to first order, typically 1e-4…1e-2 away;
+/// one Newton cycle takes that to 1e-9…1e-5, where a further cycle would mostly confirm
+/// what its Newton step predicts. Below 1e-5 the values are off by at most ~2e-7 of
+/// their scale (one sample) and ≲ 2e-10 elsewhere, and the Jacobian by ≲ 1e-5 relative,
+/// at trial points far from the optimum; near it the steps, and with them the
+/// residuals, are small and the cycles converge outright. In four closed-loop fits of
+/// the bench's measurement (7 free parameters, uniform starts) it took the tight
+/// two-direction cycles from 343 to 239, moved the fitted parameters by ~1e-9 relative
+/// (their spread between the starts is ~1e-7) and the evaluations by at most 2 of ~50.
+pub const FIT_LINEARISE_BELOW: f64 = 1e-5;
 
 /// The sample window fits use: a quarter of the sample spacing.
 ///
@@ -185,6 +213,12 @@ pub struct Convergence {
     pub residual: f64,
     /// Accepted integrator steps in the reported cycle.
     pub steps: usize,
+    /// The reported cycle is the last integrated one (whose periodicity residual is
+    /// `residual`) moved by its Newton step to first order: every output, the start
+    /// state and the indices along the two start directions
+    /// ([`SimulationOptions::linearise_below`]).
+    #[serde(default)]
+    pub linearised: bool,
 }
 
 /// Clinical indices of the reported cycle (MODEL.md, "Outputs and clinical indices").
@@ -283,7 +317,7 @@ fn simulate_with(
     // Only the buffers carry over from the last simulation.
     record.keep_directions = false;
     let mut directions = Vec::new();
-    let (x0, end, convergence) = match opts.steady_state {
+    let reported = match opts.steady_state {
         SteadyState::Cycles(n) => {
             if !opts.sensitivities.is_empty() {
                 return Err(SolveError::Unsupported(
@@ -304,24 +338,34 @@ fn simulate_with(
                 cycles: n,
                 residual: residual(circulation, &x0, &end.x),
                 steps: end.steps,
+                linearised: false,
             };
-            (x0, end, convergence)
+            ReportedCycle {
+                x0,
+                end,
+                convergence,
+                step: None,
+            }
         }
         SteadyState::Periodic { tol, max_cycles } => {
             periodic(system, p, tol, max_cycles, opts, &mut directions, record)?
         }
     };
+    let ReportedCycle {
+        x0,
+        end,
+        convergence,
+        step,
+    } = reported;
     let (mut sim, extremes, nodes) = sample(system, record, x0, &end, convergence, opts)?;
     if !directions.is_empty() {
-        sim.sensitivities = Some(differentiate(
-            system,
+        let cycle = DifferentiatedCycle {
             record,
-            &directions,
-            &sim,
-            &extremes,
-            &nodes,
-            opts,
-        ));
+            dirs: &directions,
+            extremes: &extremes,
+            nodes: &nodes,
+        };
+        differentiate(system, &cycle, &mut sim, step, opts);
     }
     Ok(sim)
 }

@@ -47,6 +47,16 @@ fn cold_start(circulation: Circulation, p: &Params) -> State {
     x
 }
 
+/// The reported cycle: its start state, its end, how it was reached, and the Newton step
+/// Δu still to be applied to first order when the iteration ended on one
+/// ([`SimulationOptions::linearise_below`]).
+pub(super) struct ReportedCycle {
+    pub(super) x0: State,
+    pub(super) end: CycleEnd,
+    pub(super) convergence: Convergence,
+    pub(super) step: Option<[f64; 2]>,
+}
+
 /// The periodic cycle, and with sensitivities requested, the cycle differentiated along
 /// the start directions and every requested parameter.
 pub(super) fn periodic(
@@ -57,7 +67,7 @@ pub(super) fn periodic(
     opts: &SimulationOptions,
     directions: &mut Vec<Direction>,
     record: &mut CycleRecord,
-) -> Result<(State, CycleEnd, Convergence), SolveError> {
+) -> Result<ReportedCycle, SolveError> {
     let circulation = system.circulation();
     check_sensitivities(circulation, &opts.sensitivities)?;
     let start = match opts.warm_start {
@@ -86,8 +96,14 @@ pub(super) fn periodic(
                 cycles: 1,
                 residual: r,
                 steps: end.steps,
+                linearised: false,
             };
-            return Ok((start, end, convergence));
+            return Ok(ReportedCycle {
+                x0: start,
+                end,
+                convergence,
+                step: None,
+            });
         }
         record.keep_directions = false;
     }
@@ -105,16 +121,17 @@ pub(super) fn periodic(
     } else {
         None
     };
-    let (x0, mut end, convergence, differentiated) = newton(
-        system,
-        p,
-        start,
+    let finish = NewtonFinish {
         tol,
         max_cycles,
-        opts.tolerances,
-        record,
-        speculate,
-    )?;
+        linearise_below: if differentiate {
+            opts.linearise_below
+        } else {
+            0.0
+        },
+    };
+    let (x0, mut end, convergence, differentiated, step) =
+        newton(system, p, start, finish, opts.tolerances, record, speculate)?;
     if differentiate {
         match differentiated {
             Some(d) => *directions = d,
@@ -125,7 +142,12 @@ pub(super) fn periodic(
             }
         }
     }
-    Ok((x0, end, convergence))
+    Ok(ReportedCycle {
+        x0,
+        end,
+        convergence,
+        step,
+    })
 }
 
 /// The parameters a periodic cycle can be differentiated by: every one the loop uses but
@@ -147,6 +169,24 @@ fn check_sensitivities(circulation: Circulation, names: &[ParamName]) -> Result<
 /// integrated with every direction: the cycle that confirms the periodic state is then
 /// also the differentiated one, instead of a further cycle after it.
 const SPECULATE_BELOW: f64 = 1e-4;
+
+/// The largest ratio r_next / r² of successive Newton residuals expected (measured
+/// 0.01–0.15 over the cycles of fits from uniform starts): with a linearised finish
+/// allowed below ρ, a cycle is differentiated when the last residual r has
+/// `NEWTON_CONTRACTION`·r² ≤ ρ.
+const NEWTON_CONTRACTION: f64 = 0.1;
+
+/// When the Newton iteration stops.
+#[derive(Clone, Copy, Debug)]
+struct NewtonFinish {
+    /// Periodicity residual of a converged cycle.
+    tol: f64,
+    /// Most cycles.
+    max_cycles: usize,
+    /// A differentiated cycle with residual at most this (and below the cycle before)
+    /// ends the iteration on its Newton step, applied to first order; 0 never.
+    linearise_below: f64,
+}
 
 /// A warm start `w` moved onto this parameter set: its (V_sa, V_lv), with the closed
 /// loop's V_sv from this V_tot.
@@ -192,26 +232,43 @@ fn newton_step(x0: &State, end: &CycleEnd, m: &[Direction; 2]) -> Option<[f64; 2
     Some([x0[0] + du0, x0[2] + du1])
 }
 
-/// The periodic start state, its cycle, how it was found, and the directions of the
-/// cycle when it was differentiated.
-type NewtonEnd = (State, CycleEnd, Convergence, Option<Vec<Direction>>);
+/// The periodic start state (or the start of the last cycle, when the iteration ended
+/// on a linearised step), its cycle, how it was found, the directions of the cycle when
+/// it was differentiated, and the linearised Newton step Δu.
+type NewtonEnd = (
+    State,
+    CycleEnd,
+    Convergence,
+    Option<Vec<Direction>>,
+    Option<[f64; 2]>,
+);
 
 /// Newton's iteration on the cycle map from `start`, to a periodicity residual ≤ `tol`.
 /// With `speculate` (the directions a differentiated cycle carries, the two start
 /// directions first), a cycle expected to converge ([`SPECULATE_BELOW`]) carries them
 /// all, and when it converges they are returned with the cycle (its record keeps their
 /// continuous extensions); without `speculate`, such a cycle carries no directions.
-#[allow(clippy::too_many_arguments)]
+///
+/// With `finish.linearise_below` = ρ > 0, a cycle is expected to converge already when
+/// [`NEWTON_CONTRACTION`]·r² ≤ ρ for the last residual r, and a differentiated cycle
+/// with tol < r ≤ ρ (and r below the cycle before, so the iteration is contracting) ends
+/// it: the caller applies the Newton step of that cycle to its outputs to first order
+/// instead of integrating another cycle. The values are then off by ~0.01–0.15·r² (a
+/// Newton step's own error), the derivatives by O(r).
 fn newton(
     system: &System,
     p: &Params,
     start: State,
-    tol: f64,
-    max_cycles: usize,
+    finish: NewtonFinish,
     tolerances: Tolerances,
     record: &mut CycleRecord,
     speculate: Option<&dyn Fn() -> Vec<Direction>>,
 ) -> Result<NewtonEnd, SolveError> {
+    let NewtonFinish {
+        tol,
+        max_cycles,
+        linearise_below,
+    } = finish;
     let circulation = system.circulation();
     let mut x = start;
     let mut best: Option<(State, CycleEnd, [Direction; 2])> = None;
@@ -219,19 +276,26 @@ fn newton(
     let mut best_ever = f64::INFINITY;
     let mut last_residual = f64::INFINITY;
     for cycle in 1..=max_cycles {
-        let expect_converged = last_residual < SPECULATE_BELOW;
+        let expect_converged = last_residual < SPECULATE_BELOW
+            || NEWTON_CONTRACTION * last_residual * last_residual <= linearise_below;
         let (end, dirs, all) =
             newton_cycle(system, x, tolerances, record, speculate, expect_converged)?;
         let r = residual(circulation, &x, &end.x);
-        if r <= tol {
+        let linearised_step = all
+            .as_ref()
+            .filter(|_| r > tol && r <= linearise_below && r < last_residual)
+            .and_then(|all| newton_step(&x, &end, &[all[0], all[1]]))
+            .map(|u| [u[0] - x[0], u[1] - x[2]]);
+        if r <= tol || linearised_step.is_some() {
             let convergence = Convergence {
                 method: SteadyMethod::Newton,
                 cycles: cycle,
                 residual: r,
                 steps: end.steps,
+                linearised: linearised_step.is_some(),
             };
             record.keep_directions = all.is_some();
-            return Ok((x, end, convergence, all));
+            return Ok((x, end, convergence, all, linearised_step));
         }
         // A cycle run without directions that did not converge after all: the same
         // cycle again with them, for the Newton step (not counted as a cycle of its
