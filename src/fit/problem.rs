@@ -167,9 +167,6 @@ pub struct FitProblem<'a> {
     warm_slope: std::cell::RefCell<Vec<[f64; 2]>>,
     /// With exact Jacobians: the last simulation, differentiated, at `warm_at`.
     differentiated: std::cell::RefCell<Option<Simulation>>,
-    /// κ of the last warm-started simulation: its first cycle's periodicity residual
-    /// over the square of its relative step from the warm start ([`relative_step`]).
-    curvature: Cell<Option<f64>>,
     evaluations: Cell<usize>,
 }
 
@@ -191,7 +188,6 @@ impl<'a> FitProblem<'a> {
             warm_at: std::cell::RefCell::new(Vec::new()),
             warm_slope: std::cell::RefCell::new(Vec::new()),
             differentiated: std::cell::RefCell::new(None),
-            curvature: Cell::new(None),
             evaluations: Cell::new(0),
         }
     }
@@ -236,19 +232,10 @@ impl FitProblem<'_> {
     }
 
     /// Simulate at `x`, warm-started from the last successful simulation.
-    ///
-    /// The first-order warm start leaves a periodicity residual r₁ ≈ κ·s² for a relative
-    /// step s: over the simulations of a fit κ drifts slowly (within a factor ~2 from one
-    /// to the next), so the last κ predicts r₁, and a start predicted close enough is
-    /// differentiated from its first cycle. In the scratch fits of the bench's closed
-    /// and open measurements that prediction was right for 52 of the 53 simulations it
-    /// chose, a fifth of all.
     fn simulate_at(&self, x: &DVector<f64>, sensitivities: bool) -> Option<Simulation> {
         let params = self.spec.params_at(x.as_slice());
-        let step = relative_step(x.as_slice(), self.warm_at.borrow().as_slice());
         let options = SimulationOptions {
             warm_start: self.warm_start_for(x),
-            warm_start_residual: self.curvature.get().zip(step).map(|(k, s)| k * s * s),
             start_is_periodic: self.warm_at.borrow().as_slice() == x.as_slice(),
             sensitivities: if sensitivities {
                 self.spec.free.iter().map(|b| b.name).collect()
@@ -259,11 +246,6 @@ impl FitProblem<'_> {
         };
         self.evaluations.set(self.evaluations.get() + 1);
         let sim = simulate(self.spec.circulation, &params, &options).ok()?;
-        // Residuals near the integration's noise say nothing of κ.
-        let first = sim.convergence.first_residual;
-        if let Some(s) = step.filter(|s| *s > 0.0 && first > 1e-12) {
-            self.curvature.set(Some(first / (s * s)));
-        }
         self.warm.set(Some(sim.initial_state));
         *self.warm_at.borrow_mut() = x.as_slice().to_vec();
         *self.warm_slope.borrow_mut() = sim
@@ -273,16 +255,6 @@ impl FitProblem<'_> {
             .unwrap_or_default();
         Some(sim)
     }
-}
-
-/// max_j |x_j − a_j| / |x_j|, the relative step from `a` to `x`; none without `a`.
-fn relative_step(x: &[f64], a: &[f64]) -> Option<f64> {
-    (a.len() == x.len()).then(|| {
-        x.iter()
-            .zip(a)
-            .map(|(x, a)| ((x - a) / x).abs())
-            .fold(0.0, f64::max)
-    })
 }
 
 impl LeastSquaresProblem for FitProblem<'_> {

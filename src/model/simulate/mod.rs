@@ -111,12 +111,6 @@ pub struct SimulationOptions {
     /// earlier simulation): with sensitivities, the differentiated cycle then also
     /// serves as the periodicity check, saving a cycle. Checked, not trusted.
     pub start_is_periodic: bool,
-    /// An estimate of the warm start's periodicity residual (see
-    /// [`Convergence::residual`]), when the caller has one. With sensitivities, a start
-    /// expected within the steady state's `tol` (or within `linearise_below`) is
-    /// differentiated from its first cycle, instead of after a Newton cycle carrying
-    /// only the two start directions. Wrong estimates cost time, never accuracy.
-    pub warm_start_residual: Option<f64>,
     /// Each sample is the mean of the continuous cycle over a window of this fraction of
     /// the mean sample spacing T/N, centred on the sample time; 0 (the default) samples
     /// the cycle at the points themselves. See [`FIT_SAMPLE_WINDOW`].
@@ -217,10 +211,6 @@ pub struct Convergence {
     /// Largest relative change of a state over the reported cycle,
     /// max_i |x_i(T) − x_i(0)| / max(|x_i(0)|, 1 mL).
     pub residual: f64,
-    /// The same residual of the first cycle of the tight iteration: how far its start
-    /// (a warm start, or the presolved cold start) was from periodic.
-    #[serde(default)]
-    pub first_residual: f64,
     /// Accepted integrator steps in the reported cycle.
     pub steps: usize,
     /// The reported cycle is the last integrated one (whose periodicity residual is
@@ -337,12 +327,8 @@ fn simulate_with(
             let n = n.max(1);
             let mut x = initial_state(circulation, p);
             let mut last = None;
-            let mut first_residual = f64::NAN;
             for _ in 0..n {
                 let end = system.integrate_cycle(x, opts.tolerances, &mut [], record)?;
-                if last.is_none() {
-                    first_residual = residual(circulation, &x, &end.x);
-                }
                 last = Some((x, end));
                 x = end.x;
             }
@@ -351,7 +337,6 @@ fn simulate_with(
                 method: SteadyMethod::Cycles,
                 cycles: n,
                 residual: residual(circulation, &x0, &end.x),
-                first_residual,
                 steps: end.steps,
                 linearised: false,
             };

@@ -84,6 +84,29 @@ pub(super) fn periodic(
         );
         d
     };
+    if differentiate && opts.start_is_periodic {
+        // The differentiated cycle doubles as the check that the start is periodic.
+        *directions = all_directions();
+        record.keep_directions = true;
+        let end = system.integrate_cycle(start, opts.tolerances, directions, record)?;
+        let r = residual(circulation, &start, &end.x);
+        if r <= tol {
+            let convergence = Convergence {
+                method: SteadyMethod::Newton,
+                cycles: 1,
+                residual: r,
+                steps: end.steps,
+                linearised: false,
+            };
+            return Ok(ReportedCycle {
+                x0: start,
+                end,
+                convergence,
+                step: None,
+            });
+        }
+        record.keep_directions = false;
+    }
     // A cold start is far from the periodic state (residual ~1): two loose Newton
     // cycles bring it within ~1e-4. A warm start is left to the tight iteration: from a
     // fit's finite-difference neighbour (~1e-8 away) or its own periodic state a loose
@@ -98,17 +121,9 @@ pub(super) fn periodic(
     } else {
         None
     };
-    // A start known to be periodic is expected to leave residual 0: its differentiated
-    // cycle doubles as the check.
-    let first_expected = match opts.warm_start {
-        Some(_) if opts.start_is_periodic => Some(0.0),
-        Some(_) => opts.warm_start_residual,
-        None => None,
-    };
     let finish = NewtonFinish {
         tol,
         max_cycles,
-        first_expected,
         linearise_below: if differentiate {
             opts.linearise_below
         } else {
@@ -168,8 +183,6 @@ struct NewtonFinish {
     tol: f64,
     /// Most cycles.
     max_cycles: usize,
-    /// The residual the first cycle is expected to have, when the caller knows one.
-    first_expected: Option<f64>,
     /// A differentiated cycle with residual at most this (and below the cycle before)
     /// ends the iteration on its Newton step, applied to first order; 0 never.
     linearise_below: f64,
@@ -236,9 +249,6 @@ type NewtonEnd = (
 /// all, and when it converges they are returned with the cycle (its record keeps their
 /// continuous extensions); without `speculate`, such a cycle carries no directions.
 ///
-/// The first cycle is expected to converge when `finish.first_expected` is at most tol
-/// (or ρ, below).
-///
 /// With `finish.linearise_below` = ρ > 0, a cycle is expected to converge already when
 /// [`NEWTON_CONTRACTION`]·r² ≤ ρ for the last residual r, and a differentiated cycle
 /// with tol < r ≤ ρ (and r below the cycle before, so the iteration is contracting) ends
@@ -257,7 +267,6 @@ fn newton(
     let NewtonFinish {
         tol,
         max_cycles,
-        first_expected,
         linearise_below,
     } = finish;
     let circulation = system.circulation();
@@ -266,20 +275,12 @@ fn newton(
     let mut best_residual = f64::INFINITY;
     let mut best_ever = f64::INFINITY;
     let mut last_residual = f64::INFINITY;
-    let mut first_residual = f64::NAN;
     for cycle in 1..=max_cycles {
-        let expect_converged = if cycle == 1 {
-            first_expected.is_some_and(|e| e <= tol.max(linearise_below))
-        } else {
-            last_residual < SPECULATE_BELOW
-                || NEWTON_CONTRACTION * last_residual * last_residual <= linearise_below
-        };
+        let expect_converged = last_residual < SPECULATE_BELOW
+            || NEWTON_CONTRACTION * last_residual * last_residual <= linearise_below;
         let (end, dirs, all) =
             newton_cycle(system, x, tolerances, record, speculate, expect_converged)?;
         let r = residual(circulation, &x, &end.x);
-        if cycle == 1 {
-            first_residual = r;
-        }
         let linearised_step = all
             .as_ref()
             .filter(|_| r > tol && r <= linearise_below && r < last_residual)
@@ -290,7 +291,6 @@ fn newton(
                 method: SteadyMethod::Newton,
                 cycles: cycle,
                 residual: r,
-                first_residual,
                 steps: end.steps,
                 linearised: linearised_step.is_some(),
             };
@@ -507,52 +507,6 @@ mod tests {
                 simulate(circulation, &p, &warm).unwrap().convergence.cycles,
                 1
             );
-        }
-    }
-
-    /// With derivatives, a warm start expected near periodic is differentiated from its
-    /// first cycle (one cycle instead of two), and a wrong expectation costs a cycle,
-    /// not accuracy: all three reach the same start state.
-    #[test]
-    fn an_expected_warm_start_residual_chooses_the_first_cycle() {
-        use crate::model::{FIT_LINEARISE_BELOW, ParamName};
-        let p = Params::PAPER1_TRUE;
-        for circulation in [Circulation::Closed, Circulation::Open] {
-            let periodic = simulate(circulation, &p, &SimulationOptions::default()).unwrap();
-            let names = vec![ParamName::RSys, ParamName::CAo, ParamName::EMax];
-            let run = |off: f64, expected: Option<f64>| {
-                let x = periodic.initial_state;
-                let opts = SimulationOptions {
-                    warm_start: Some([x[0] * (1.0 + off), x[1], x[2]]),
-                    warm_start_residual: expected,
-                    sensitivities: names.clone(),
-                    linearise_below: FIT_LINEARISE_BELOW,
-                    ..Default::default()
-                };
-                simulate(circulation, &p, &opts).unwrap()
-            };
-            let near = [run(1e-7, None), run(1e-7, Some(1e-7))];
-            assert_eq!(
-                near[0].convergence.cycles, 2,
-                "{circulation}: {:?}",
-                near[0]
-            );
-            assert_eq!(
-                near[1].convergence.cycles, 1,
-                "{circulation}: {:?}",
-                near[1]
-            );
-            let wrong = run(1e-2, Some(1e-7));
-            assert!(wrong.convergence.first_residual > FIT_LINEARISE_BELOW);
-            for sim in near.iter().chain([&wrong]) {
-                for (a, b) in sim.initial_state.iter().zip(periodic.initial_state) {
-                    assert!(
-                        (a - b).abs() <= 1e-8 * b.abs().max(1.0),
-                        "{circulation}: {a} vs {b} ({:?})",
-                        sim.convergence
-                    );
-                }
-            }
         }
     }
 }
