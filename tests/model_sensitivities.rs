@@ -21,6 +21,17 @@ fn options(alignment: Alignment, sensitivities: Vec<ParamName>) -> SimulationOpt
     }
 }
 
+/// Every parameter of the loop that the periodic cycle can be differentiated by (all
+/// but the period).
+fn differentiable(circulation: Circulation) -> Vec<ParamName> {
+    circulation
+        .parameters()
+        .iter()
+        .copied()
+        .filter(|&n| n != ParamName::Period)
+        .collect()
+}
+
 fn assert_close(what: &str, analytic: &[f64], numeric: &[f64]) {
     let scale = numeric.iter().fold(0.0f64, |m, v| m.max(v.abs())).max(1e-8);
     for (k, (a, n)) in analytic.iter().zip(numeric).enumerate() {
@@ -49,12 +60,7 @@ fn exact_sensitivities_match_central_differences() {
         },
     ];
     for circulation in [Circulation::Closed, Circulation::Open] {
-        let names: Vec<ParamName> = circulation
-            .parameters()
-            .iter()
-            .copied()
-            .filter(|n| *n != ParamName::Period)
-            .collect();
+        let names = differentiable(circulation);
         for (case, p) in sets.iter().enumerate() {
             for alignment in [Alignment::CycleStart, Alignment::ValveOpening] {
                 let sim = simulate(circulation, p, &options(alignment, names.clone())).unwrap();
@@ -144,12 +150,7 @@ fn the_periodic_start_state_moves_as_its_derivative_says() {
         ..Params::PAPER1_TRUE
     };
     for circulation in [Circulation::Closed, Circulation::Open] {
-        let names: Vec<ParamName> = circulation
-            .parameters()
-            .iter()
-            .copied()
-            .filter(|&n| n != ParamName::Period)
-            .collect();
+        let names = differentiable(circulation);
         let sim = simulate(
             circulation,
             &p,
@@ -187,12 +188,7 @@ fn the_periodic_start_state_moves_as_its_derivative_says() {
 #[test]
 fn a_linearised_newton_finish_reports_the_converged_cycle() {
     for circulation in [Circulation::Closed, Circulation::Open] {
-        let names: Vec<ParamName> = circulation
-            .parameters()
-            .iter()
-            .copied()
-            .filter(|&n| n != ParamName::Period)
-            .collect();
+        let names = differentiable(circulation);
         let exact = SimulationOptions {
             sample_window: hemotwin::model::FIT_SAMPLE_WINDOW,
             ..options(Alignment::ValveOpening, names.clone())
