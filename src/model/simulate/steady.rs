@@ -253,8 +253,8 @@ type NewtonEnd = (
 /// [`NEWTON_CONTRACTION`]·r² ≤ ρ for the last residual r, and a differentiated cycle
 /// with tol < r ≤ ρ (and r below the cycle before, so the iteration is contracting) ends
 /// it: the caller applies the Newton step of that cycle to its outputs to first order
-/// instead of integrating another cycle. The values are then off by ~0.01–0.15·r² (a
-/// Newton step's own error), the derivatives by O(r).
+/// instead of integrating another cycle (how far that leaves them from the converged
+/// cycle: [`SimulationOptions::linearise_below`]).
 fn newton(
     system: &System,
     p: &Params,
