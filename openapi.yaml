@@ -706,7 +706,11 @@ components:
               change_pct: {type: number}
     Simulation:
       type: object
-      description: One periodic cycle at the sample times with clinical indices.
+      description: |
+        One periodic cycle at the sample times with clinical indices. `convergence` says
+        how the periodic state was reached: method, integrated cycles, the periodicity
+        residual of the reported cycle, its integrator steps, and `linearised` (always
+        false here: only fits may end on a Newton step applied to first order).
 security:
   - apiKey: []
 paths:
