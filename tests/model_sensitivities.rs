@@ -140,6 +140,87 @@ fn derivatives_are_refused_for_the_period_and_fixed_cycle_counts() {
     assert!(simulate(Circulation::Closed, &p, &cycles).is_err());
 }
 
+/// The closed loop's V_tot derivatives, which are read off the periodic cycle (it scales
+/// with V_tot − P_th·(C_ao + C_sv) on the pressures measured from P_th) rather than
+/// integrated, against central differences of every output. The cycle is affine in V_tot,
+/// so the differences are exact up to the integration error: the bound, 1e-8 of each
+/// output's scale, is 20 000 times tighter than for the integrated directions, and
+/// leaving out P_th (an error of ~4 % in the pressures) fails it.
+#[test]
+fn the_volume_derivatives_read_off_the_cycle_match_central_differences() {
+    let sets = [
+        Params::PAPER1_TRUE,
+        Params {
+            c_ao: 0.6,
+            c_sv: Some(25.0),
+            v_tot: Some(700.0),
+            ..Params::PAPER1_TRUE
+        },
+    ];
+    let close = |what: &str, analytic: f64, numeric: f64, scale: f64| {
+        assert!(
+            (analytic - numeric).abs() <= 1e-8 * scale,
+            "{what}: read off {analytic:.10e} vs finite difference {numeric:.10e}"
+        );
+    };
+    for (case, p) in sets.iter().enumerate() {
+        for alignment in [Alignment::CycleStart, Alignment::ValveOpening] {
+            let opts = |names: Vec<ParamName>| options(alignment, names);
+            let sim = simulate(Circulation::Closed, p, &opts(vec![ParamName::VTot])).unwrap();
+            let s = sim.sensitivities.as_ref().unwrap();
+            assert_eq!(s.params, vec![ParamName::VTot]);
+            let v_tot = p.v_tot.unwrap();
+            let h = 1e-3 * v_tot;
+            let at = |v: f64| {
+                simulate(
+                    Circulation::Closed,
+                    &p.with(ParamName::VTot, v),
+                    &opts(vec![]),
+                )
+                .unwrap()
+            };
+            let (up, down) = (at(v_tot + h), at(v_tot - h));
+            let d = |a: f64, b: f64| (a - b) / (2.0 * h);
+            let label = |q: &str| format!("case {case} {alignment:?} d{q}/dV_tot");
+            for (name, analytic, plus, minus) in [
+                ("p_ao", &s.p_ao[0], &up.p_ao, &down.p_ao),
+                ("q_ao", &s.q_ao[0], &up.q_ao, &down.q_ao),
+                ("p_sv", &s.p_sv[0], &up.p_sv, &down.p_sv),
+                ("v_lv", &s.v_lv[0], &up.v_lv, &down.v_lv),
+            ] {
+                let numeric: Vec<f64> = plus.iter().zip(minus).map(|(a, b)| d(*a, *b)).collect();
+                let scale = numeric.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+                for (k, (a, n)) in analytic.iter().zip(&numeric).enumerate() {
+                    close(&label(&format!("{name}[{k}]")), *a, *n, scale);
+                }
+            }
+            let (iu, id) = (&up.indices, &down.indices);
+            for (name, analytic, numeric) in [
+                ("sv", s.sv[0], d(iu.sv, id.sv)),
+                ("p_sys", s.p_sys[0], d(iu.p_sys, id.p_sys)),
+                ("p_dia", s.p_dia[0], d(iu.p_dia, id.p_dia)),
+                ("q_max", s.q_max[0], d(iu.q_max, id.q_max)),
+                ("map", s.map[0], d(iu.map, id.map)),
+                ("mvp", s.mvp[0], d(iu.mvp, id.mvp)),
+                (
+                    "V_sa(0)",
+                    s.start[0][0],
+                    d(up.initial_state[0], down.initial_state[0]),
+                ),
+                (
+                    "V_lv(0)",
+                    s.start[0][1],
+                    d(up.initial_state[2], down.initial_state[2]),
+                ),
+            ] {
+                close(&label(name), analytic, numeric, numeric.abs());
+            }
+            assert_eq!(s.t_offset[0], 0.0);
+            close(&label("t_offset"), 0.0, d(up.t_offset, down.t_offset), 1e-5);
+        }
+    }
+}
+
 /// d(V_sa(0), V_lv(0))/dθ of the periodic start state against central differences of the
 /// periodic states themselves (what a fit's warm start at a trial point is moved by).
 #[test]

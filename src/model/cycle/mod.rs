@@ -252,6 +252,9 @@ pub struct System {
     inv_z_ao: f64,
     e_min: f64,
     t_peak: f64,
+    /// Closed loop: V_tot − P_th·(C_ao + C_sv), mL (NaN in the open loop); see
+    /// [`System::scales_with_volume`].
+    shifted_volume: f64,
 }
 
 /// Largest number of accepted plus rejected steps in one cycle before giving up.

@@ -25,9 +25,13 @@ impl System {
     /// Build the right-hand side, validating the parameters first.
     pub fn new(circulation: Circulation, p: &Params) -> Result<Self, SolveError> {
         p.validate(circulation)?;
-        let inv_c_sv = match circulation {
-            Circulation::Closed => 1.0 / p.c_sv.unwrap_or(f64::NAN),
-            Circulation::Open => 0.0,
+        let (inv_c_sv, shifted_volume) = match circulation {
+            Circulation::Closed => {
+                let c_sv = p.c_sv.unwrap_or(f64::NAN);
+                let v_tot = p.v_tot.unwrap_or(f64::NAN);
+                (1.0 / c_sv, v_tot - P_TH * (p.c_ao + c_sv))
+            }
+            Circulation::Open => (0.0, f64::NAN),
         };
         Ok(System {
             circulation,
@@ -40,6 +44,7 @@ impl System {
             inv_z_ao: 1.0 / p.z_ao,
             e_min: p.e_min,
             t_peak: p.t_peak,
+            shifted_volume,
         })
     }
 

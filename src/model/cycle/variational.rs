@@ -6,7 +6,7 @@
 use super::dopri::{A, B, C, Step, dense_coeffs};
 use super::{CycleRecord, Direction, HemoTangent, Linearisation, State, System, Valves};
 use crate::model::lanes::{F64x4, Lane, WIDTH, avx2_dispatch, gather, weighted_sum};
-use crate::model::params::{Circulation, ParamName};
+use crate::model::params::{Circulation, P_TH, ParamName};
 
 impl System {
     /// Derivatives of the pressures and flows at `lin` along (δx, δθ, δt): δt moves the
@@ -156,6 +156,40 @@ impl System {
             d.dx[1] = 1.0;
         }
         d
+    }
+
+    /// Whether the derivatives of the periodic cycle along parameter `name` follow from
+    /// the cycle itself, with no direction to integrate: V_tot in the closed loop.
+    ///
+    /// On the volumes measured from the intrathoracic pressure,
+    /// x' = x − P_th·(C_ao, C_sv, 0), the closed loop is linear and homogeneous:
+    ///
+    /// ```text
+    /// P_sa − P_th = x'_sa/C_ao    P_sv − P_th = x'_sv/C_sv    P_lv − P_th = E(t)·x'_lv
+    /// ```
+    ///
+    /// every flow is a difference of two of these over a resistance, and each valve
+    /// opens on the sign of one such difference. So with x'(t) every λ·x'(t), λ > 0, is a
+    /// solution too, with the same valve events; the periodic cycle of the total
+    /// V' = Σx' = V_tot − P_th·(C_ao + C_sv) is V'/V'₀ times that of V'₀, and
+    /// ∂x/∂V_tot = x'/V' at every time (the other parameters held).
+    pub fn scales_with_volume(&self, name: ParamName) -> bool {
+        name == ParamName::VTot && self.circulation == Circulation::Closed
+    }
+
+    /// x' = x − P_th·(C_ao, C_sv, 0) of [`Self::scales_with_volume`], mL.
+    pub(crate) fn shifted_state(&self, x: &State) -> State {
+        [
+            x[0] - P_TH / self.inv_c_ao,
+            x[1] - P_TH / self.inv_c_sv,
+            x[2],
+        ]
+    }
+
+    /// V' = V_tot − P_th·(C_ao + C_sv) of [`Self::scales_with_volume`], mL (NaN in the
+    /// open loop).
+    pub(crate) fn shifted_volume(&self) -> f64 {
+        self.shifted_volume
     }
 
     /// Carry every direction over an accepted step with the step's own stages.

@@ -5,6 +5,7 @@ use super::outputs::{Extremes, SampleNodes};
 use super::{Alignment, Sensitivities, Simulation, SimulationOptions};
 use crate::model::cycle::{CycleRecord, Direction, Linearisation, System};
 use crate::model::lanes::{F64x4, Lane, WIDTH, avx2_dispatch, gather};
+use crate::model::params::{P_TH, ParamName};
 
 /// What the differentiated cycle left for its derivatives: the record with the
 /// directions' continuous extensions, the directions at the cycle's end, and where the
@@ -57,7 +58,9 @@ impl PointRows {
 ///
 /// The periodic unknowns u* = (V_sa, V_lv) satisfy F(u*, θ) = P·x(T; u*, θ) − u* = 0, so
 /// du*/dθ = −(P·∂x(T)/∂u − I)⁻¹·P·∂x(T)/∂θ; every derivative along a parameter
-/// direction then gets du*/dθ times the derivatives along the two u directions.
+/// direction then gets du*/dθ times the derivatives along the two u directions. The
+/// parameters the cycle scales with ([`System::scales_with_volume`]) have no direction:
+/// their derivatives are read off the (moved) simulation ([`volume_column`]).
 pub(super) fn differentiate(
     system: &System,
     cycle: &DifferentiatedCycle,
@@ -72,8 +75,6 @@ pub(super) fn differentiate(
         })
         .collect();
     let rows = point_rows(system, cycle, &opening, sim.t.len());
-    let mut s = sensitivities(system.period(), cycle.dirs, &rows, &opening);
-    s.params = opts.sensitivities.clone();
     if let Some(du) = step {
         let starts = system.start_directions();
         move_by(sim, du, system.period(), &cycle.dirs[..2], &rows, &opening);
@@ -84,6 +85,20 @@ pub(super) fn differentiate(
         {
             *x += du[0] * a + du[1] * b;
         }
+    }
+    let coefficients = periodic_coefficients(cycle.dirs);
+    let mut propagated = coefficients.iter().enumerate();
+    let mut s = Sensitivities::with_capacity(opts.sensitivities.len());
+    for &name in &opts.sensitivities {
+        let column = if system.scales_with_volume(name) {
+            volume_column(system, sim)
+        } else {
+            let (j, c) = propagated
+                .next()
+                .expect("one direction per parameter that does not scale");
+            direction_column(system.period(), cycle.dirs, j + 2, c, &rows, &opening)
+        };
+        s.push(name, column);
     }
     sim.sensitivities = Some(s);
 }
@@ -116,61 +131,125 @@ fn point_rows(
     PointRows { chunks, n, rows }
 }
 
-/// The total derivatives along each parameter direction (`params` left empty).
-fn sensitivities(
+/// The derivatives of every output along one parameter: a column of [`Sensitivities`].
+struct Column {
+    p_ao: Vec<f64>,
+    q_ao: Vec<f64>,
+    p_sv: Vec<f64>,
+    v_lv: Vec<f64>,
+    sv: f64,
+    p_sys: f64,
+    p_dia: f64,
+    q_max: f64,
+    map: f64,
+    mvp: f64,
+    t_offset: f64,
+    start: [f64; 2],
+}
+
+impl Sensitivities {
+    fn with_capacity(count: usize) -> Sensitivities {
+        Sensitivities {
+            params: Vec::with_capacity(count),
+            p_ao: Vec::with_capacity(count),
+            q_ao: Vec::with_capacity(count),
+            p_sv: Vec::with_capacity(count),
+            v_lv: Vec::with_capacity(count),
+            sv: Vec::with_capacity(count),
+            p_sys: Vec::with_capacity(count),
+            p_dia: Vec::with_capacity(count),
+            q_max: Vec::with_capacity(count),
+            map: Vec::with_capacity(count),
+            mvp: Vec::with_capacity(count),
+            t_offset: Vec::with_capacity(count),
+            start: Vec::with_capacity(count),
+        }
+    }
+
+    fn push(&mut self, name: ParamName, c: Column) {
+        self.params.push(name);
+        self.p_ao.push(c.p_ao);
+        self.q_ao.push(c.q_ao);
+        self.p_sv.push(c.p_sv);
+        self.v_lv.push(c.v_lv);
+        self.sv.push(c.sv);
+        self.p_sys.push(c.p_sys);
+        self.p_dia.push(c.p_dia);
+        self.q_max.push(c.q_max);
+        self.map.push(c.map);
+        self.mvp.push(c.mvp);
+        self.t_offset.push(c.t_offset);
+        self.start.push(c.start);
+    }
+}
+
+/// The total derivatives along direction `d`: its own plus c times the two start
+/// directions' (directions 0 and 1), c = du*/dθ.
+fn direction_column(
     period: f64,
     dirs: &[Direction],
+    d: usize,
+    c: &[f64; 2],
     rows: &PointRows,
     opening: &[f64],
-) -> Sensitivities {
-    let coefficients = periodic_coefficients(dirs);
-    // A parameter direction's total derivative: its own plus c times the two start
-    // directions' (directions 0 and 1).
-    let total = |point: &PointChunks, d: usize, c: &[f64; 2], q: usize| {
+) -> Column {
+    let total = |point: &PointChunks, q: usize| {
         at(point, d, q) + c[0] * at(point, 0, q) + c[1] * at(point, 1, q)
     };
-    let total_dq = |d: usize, c: &[f64; 2], q: usize| {
-        dirs[d].dq[q] + c[0] * dirs[0].dq[q] + c[1] * dirs[1].dq[q]
-    };
-    let count = coefficients.len();
-    let mut s = Sensitivities {
-        params: Vec::new(),
-        p_ao: Vec::with_capacity(count),
-        q_ao: Vec::with_capacity(count),
-        p_sv: Vec::with_capacity(count),
-        v_lv: Vec::with_capacity(count),
-        sv: Vec::with_capacity(count),
-        p_sys: Vec::with_capacity(count),
-        p_dia: Vec::with_capacity(count),
-        q_max: Vec::with_capacity(count),
-        map: Vec::with_capacity(count),
-        mvp: Vec::with_capacity(count),
-        t_offset: Vec::with_capacity(count),
-        start: Vec::new(),
-    };
+    let total_dq = |q: usize| dirs[d].dq[q] + c[0] * dirs[0].dq[q] + c[1] * dirs[1].dq[q];
+    let series = |q: usize| -> Vec<f64> { (0..rows.n).map(|k| total(rows.sample(k), q)).collect() };
     let [sys, qmax, dia] = rows.extremes();
-    for (j, c) in coefficients.iter().enumerate() {
-        let d = j + 2;
-        let series = |q: usize| -> Vec<f64> {
-            (0..rows.n)
-                .map(|k| total(rows.sample(k), d, c, q))
-                .collect()
-        };
-        s.p_ao.push(series(0));
-        s.q_ao.push(series(1));
-        s.p_sv.push(series(2));
-        s.v_lv.push(series(3));
-        s.sv.push(total_dq(d, c, 0));
-        s.p_sys.push(total(sys, d, c, 0));
-        s.q_max.push(total(qmax, d, c, 1));
-        s.p_dia.push(total(dia, d, c, 4));
-        s.map.push(total_dq(d, c, 1) / period);
-        s.mvp.push(total_dq(d, c, 2) / period);
-        s.t_offset
-            .push(opening[d] + c[0] * opening[0] + c[1] * opening[1]);
+    Column {
+        p_ao: series(0),
+        q_ao: series(1),
+        p_sv: series(2),
+        v_lv: series(3),
+        sv: total_dq(0),
+        p_sys: total(sys, 0),
+        q_max: total(qmax, 1),
+        p_dia: total(dia, 4),
+        map: total_dq(1) / period,
+        mvp: total_dq(2) / period,
+        t_offset: opening[d] + c[0] * opening[0] + c[1] * opening[1],
+        start: *c,
     }
-    s.start = coefficients;
-    s
+}
+
+/// The derivatives along V_tot in the closed loop, from the periodic cycle `sim` itself
+/// ([`System::scales_with_volume`]): the cycle is V' times a cycle of unit volume on the
+/// pressures measured from P_th, so with V' = V_tot − P_th·(C_ao + C_sv)
+///
+/// ```text
+/// ∂P/∂V_tot = (P − P_th)/V'     for P_ao, P_sv, P_sys, P_dia, MAP and MVP
+/// ∂y/∂V_tot = y/V'              for Q_ao, Q_max, V_lv and SV
+/// ∂t_offset/∂V_tot = 0          (the valve events keep their times)
+/// ∂u*/∂V_tot = (V_sa(0) − P_th·C_ao, V_lv(0))/V'
+/// ```
+///
+/// The samples are window means with weights summing to one, so they scale as the
+/// waveform does. These are the derivatives of the exact periodic cycle; the directions'
+/// are those of the integrated one, and the two differ by about the integration and
+/// periodicity tolerances (tests/model_sensitivities.rs compares them).
+fn volume_column(system: &System, sim: &Simulation) -> Column {
+    let scale = 1.0 / system.shifted_volume();
+    let pressure = |p: f64| (p - P_TH) * scale;
+    let linear = |y: f64| y * scale;
+    let ix = &sim.indices;
+    let x0 = system.shifted_state(&sim.initial_state);
+    Column {
+        p_ao: sim.p_ao.iter().map(|&p| pressure(p)).collect(),
+        q_ao: sim.q_ao.iter().map(|&q| linear(q)).collect(),
+        p_sv: sim.p_sv.iter().map(|&p| pressure(p)).collect(),
+        v_lv: sim.v_lv.iter().map(|&v| linear(v)).collect(),
+        sv: linear(ix.sv),
+        p_sys: pressure(ix.p_sys),
+        p_dia: pressure(ix.p_dia),
+        q_max: linear(ix.q_max),
+        map: pressure(ix.map),
+        mvp: pressure(ix.mvp),
+        t_offset: 0.0,
+        start: [x0[0] * scale, x0[2] * scale],
+    }
 }
 
 /// Move every output of `sim` by the Newton step Δu to first order: each value gets

@@ -58,7 +58,8 @@ pub(super) struct ReportedCycle {
 }
 
 /// The periodic cycle, and with sensitivities requested, the cycle differentiated along
-/// the start directions and every requested parameter.
+/// the start directions and every requested parameter whose derivatives do not follow
+/// from the cycle itself ([`System::scales_with_volume`]).
 pub(super) fn periodic(
     system: &System,
     p: &Params,
@@ -80,6 +81,7 @@ pub(super) fn periodic(
         d.extend(
             opts.sensitivities
                 .iter()
+                .filter(|&&n| !system.scales_with_volume(n))
                 .map(|&n| system.parameter_direction(n)),
         );
         d
