@@ -87,16 +87,16 @@ pub(super) fn differentiate(
         }
     }
     let coefficients = periodic_coefficients(cycle.dirs);
-    let mut propagated = coefficients.iter().enumerate();
+    let mut propagated =
+        direction_columns(system.period(), cycle.dirs, &coefficients, &rows, &opening).into_iter();
     let mut s = Sensitivities::with_capacity(opts.sensitivities.len());
     for &name in &opts.sensitivities {
         let column = if system.scales_with_volume(name) {
             volume_column(system, sim)
         } else {
-            let (j, c) = propagated
+            propagated
                 .next()
-                .expect("one direction per parameter that does not scale");
-            direction_column(system.period(), cycle.dirs, j + 2, c, &rows, &opening)
+                .expect("one direction per parameter that does not scale")
         };
         s.push(name, column);
     }
@@ -183,36 +183,86 @@ impl Sensitivities {
     }
 }
 
-/// The total derivatives along direction `d`: its own plus c times the two start
-/// directions' (directions 0 and 1), c = du*/dθ.
-fn direction_column(
+/// The total derivatives along every parameter direction (directions 2, 3, …): its
+/// own plus c times the two start directions' (directions 0 and 1), c = du*/dθ.
+///
+/// The samples are combined a chunk of directions at a time, each lane computing the
+/// same `own + c₀·start₀ + c₁·start₁` as a single direction would (the same bits).
+fn direction_columns(
     period: f64,
     dirs: &[Direction],
-    d: usize,
-    c: &[f64; 2],
+    coefficients: &[[f64; 2]],
     rows: &PointRows,
     opening: &[f64],
-) -> Column {
-    let total = |point: &PointChunks, q: usize| {
-        at(point, d, q) + c[0] * at(point, 0, q) + c[1] * at(point, 1, q)
-    };
-    let total_dq = |q: usize| dirs[d].dq[q] + c[0] * dirs[0].dq[q] + c[1] * dirs[1].dq[q];
-    let series = |q: usize| -> Vec<f64> { (0..rows.n).map(|k| total(rows.sample(k), q)).collect() };
-    let [sys, qmax, dia] = rows.extremes();
-    Column {
-        p_ao: series(0),
-        q_ao: series(1),
-        p_sv: series(2),
-        v_lv: series(3),
-        sv: total_dq(0),
-        p_sys: total(sys, 0),
-        q_max: total(qmax, 1),
-        p_dia: total(dia, 4),
-        map: total_dq(1) / period,
-        mvp: total_dq(2) / period,
-        t_offset: opening[d] + c[0] * opening[0] + c[1] * opening[1],
-        start: *c,
+) -> Vec<Column> {
+    let coefficient_lanes: Vec<[F64x4; 2]> = (0..rows.chunks)
+        .map(|chunk| {
+            std::array::from_fn(|i| {
+                F64x4(std::array::from_fn(|l| {
+                    let d = chunk * WIDTH + l;
+                    if d >= 2 && d < dirs.len() {
+                        coefficients[d - 2][i]
+                    } else {
+                        0.0
+                    }
+                }))
+            })
+        })
+        .collect();
+    let mut columns: Vec<Column> = coefficients
+        .iter()
+        .enumerate()
+        .map(|(j, c)| {
+            let d = j + 2;
+            let total = |point: &PointChunks, q: usize| {
+                at(point, d, q) + c[0] * at(point, 0, q) + c[1] * at(point, 1, q)
+            };
+            let total_dq = |q: usize| dirs[d].dq[q] + c[0] * dirs[0].dq[q] + c[1] * dirs[1].dq[q];
+            let [sys, qmax, dia] = rows.extremes();
+            Column {
+                p_ao: Vec::new(),
+                q_ao: Vec::new(),
+                p_sv: Vec::new(),
+                v_lv: Vec::new(),
+                sv: total_dq(0),
+                p_sys: total(sys, 0),
+                q_max: total(qmax, 1),
+                p_dia: total(dia, 4),
+                map: total_dq(1) / period,
+                mvp: total_dq(2) / period,
+                t_offset: opening[d] + c[0] * opening[0] + c[1] * opening[1],
+                start: *c,
+            }
+        })
+        .collect();
+    // Per column q and chunk of directions, the totals over the samples side by side,
+    // then each lane's series.
+    let mut lanes: Vec<F64x4> = Vec::with_capacity(rows.n);
+    for q in 0..4 {
+        for (chunk, c) in coefficient_lanes.iter().enumerate() {
+            lanes.clear();
+            lanes.extend((0..rows.n).map(|k| {
+                let point = rows.sample(k);
+                let starts = point[0][q].0;
+                point[chunk][q] + c[0] * F64x4::splat(starts[0]) + c[1] * F64x4::splat(starts[1])
+            }));
+            for l in 0..WIDTH {
+                let d = chunk * WIDTH + l;
+                if d < 2 || d >= dirs.len() {
+                    continue;
+                }
+                let series: Vec<f64> = lanes.iter().map(|v| v.0[l]).collect();
+                let column = &mut columns[d - 2];
+                match q {
+                    0 => column.p_ao = series,
+                    1 => column.q_ao = series,
+                    2 => column.p_sv = series,
+                    _ => column.v_lv = series,
+                }
+            }
+        }
     }
+    columns
 }
 
 /// The derivatives along V_tot in the closed loop, from the periodic cycle `sim` itself
