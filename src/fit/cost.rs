@@ -297,53 +297,54 @@ pub fn residual_jacobian(
     let argmax = |v: &[f64]| (0..v.len()).fold(0, |b, i| if v[i] > v[b] { i } else { b });
     let argmin = |v: &[f64]| (0..v.len()).fold(0, |b, i| if v[i] < v[b] { i } else { b });
     let (k_svmax, k_svmin) = (argmax(&sim.p_sv), argmin(&sim.p_sv));
-    let columns: Vec<Vec<f64>> = (0..s.params.len())
-        .map(|j| {
-            let mut c = Vec::new();
-            let waves = |c: &mut Vec<f64>| {
-                c.extend(s.p_ao[j].iter().map(|d| d / scales.k_p));
-                c.extend(s.q_ao[j].iter().map(|d| d / scales.k_q));
-            };
-            let (d_sys, d_dia) = (s.p_sys[j], s.p_dia[j]);
-            match cost {
-                CostFunction::ClinicalIndices | CostFunction::ClinicalIndicesVenous => {
-                    c.push(d_sys / scales.k_psys);
-                    c.push(d_dia / scales.k_pdia);
-                    c.push((d_sys - d_dia) / scales.k_pp);
-                    c.push(s.sv[j] / scales.k_sv);
-                    c.push(s.q_max[j] / scales.k_qmax);
-                    if *cost == CostFunction::ClinicalIndicesVenous {
-                        c.push(s.p_sv[j][k_svmax] / scales.k_psv_sys);
-                        c.push(s.p_sv[j][k_svmin] / scales.k_psv_dia);
-                    }
-                }
-                CostFunction::Waveforms => waves(&mut c),
-                CostFunction::WaveformsVenous => {
-                    waves(&mut c);
-                    c.extend(s.p_sv[j].iter().map(|d| d / scales.k_psv));
-                }
-                CostFunction::Measurement {
-                    index_weight,
-                    mvp_weight,
-                    ..
-                } => {
-                    waves(&mut c);
-                    let sqrt_w = index_weight * sim.t.len() as f64 / 40.0;
-                    c.push(sqrt_w * d_sys / scales.k_psys);
-                    c.push(sqrt_w * d_dia / scales.k_pdia);
-                    c.push(sqrt_w * s.sv[j] / scales.k_sv);
-                    if sim.circulation == Circulation::Closed {
-                        c.push(sqrt_w * mvp_weight * s.mvp[j] / scales.k_mvp);
-                    }
+    // Column-major: each parameter's column appended in turn, its length fixed by the
+    // cost (the same for every column).
+    let mut c = Vec::new();
+    let mut rows = 0;
+    for j in 0..s.params.len() {
+        let waves = |c: &mut Vec<f64>| {
+            c.extend(s.p_ao[j].iter().map(|d| d / scales.k_p));
+            c.extend(s.q_ao[j].iter().map(|d| d / scales.k_q));
+        };
+        let (d_sys, d_dia) = (s.p_sys[j], s.p_dia[j]);
+        match cost {
+            CostFunction::ClinicalIndices | CostFunction::ClinicalIndicesVenous => {
+                c.push(d_sys / scales.k_psys);
+                c.push(d_dia / scales.k_pdia);
+                c.push((d_sys - d_dia) / scales.k_pp);
+                c.push(s.sv[j] / scales.k_sv);
+                c.push(s.q_max[j] / scales.k_qmax);
+                if *cost == CostFunction::ClinicalIndicesVenous {
+                    c.push(s.p_sv[j][k_svmax] / scales.k_psv_sys);
+                    c.push(s.p_sv[j][k_svmin] / scales.k_psv_dia);
                 }
             }
-            c
-        })
-        .collect();
-    let rows = columns.first().map_or(0, Vec::len);
-    Some(nalgebra::DMatrix::from_fn(rows, columns.len(), |r, c| {
-        columns[c][r]
-    }))
+            CostFunction::Waveforms => waves(&mut c),
+            CostFunction::WaveformsVenous => {
+                waves(&mut c);
+                c.extend(s.p_sv[j].iter().map(|d| d / scales.k_psv));
+            }
+            CostFunction::Measurement {
+                index_weight,
+                mvp_weight,
+                ..
+            } => {
+                waves(&mut c);
+                let sqrt_w = index_weight * sim.t.len() as f64 / 40.0;
+                c.push(sqrt_w * d_sys / scales.k_psys);
+                c.push(sqrt_w * d_dia / scales.k_pdia);
+                c.push(sqrt_w * s.sv[j] / scales.k_sv);
+                if sim.circulation == Circulation::Closed {
+                    c.push(sqrt_w * mvp_weight * s.mvp[j] / scales.k_mvp);
+                }
+            }
+        }
+        if j == 0 {
+            rows = c.len();
+            c.reserve(rows * (s.params.len() - 1));
+        }
+    }
+    Some(nalgebra::DMatrix::from_vec(rows, s.params.len(), c))
 }
 
 /// The target a simulation would produce as noiseless data (all fields filled).
