@@ -177,20 +177,36 @@ impl System {
         let mut dq: [Quadratures; 7] = [[0.0; 4]; 7];
         k[0] = k1.dx;
         dq[0] = k1.dq;
-        let mut last = None;
-        for s in 1..7 {
-            let xs: State =
-                std::array::from_fn(|i| x[i] + h * (0..s).map(|j| A[s][j] * k[j][i]).sum::<f64>());
-            let st = self.stage_with(acts[s], &xs, valves);
-            k[s] = st.dx;
-            dq[s] = st.dq;
-            if s == 6 {
-                last = Some((xs, st));
-            }
+        // Stage s at x + h·Σ_{j<s} a_sj·k_j, written out per stage so that every sum has
+        // a fixed length: with `array::from_fn` and iterator sums, whether their
+        // closures were inlined into the AVX2 driver changed with unrelated edits
+        // elsewhere in the crate (by up to 15 % of a simulation's instructions).
+        macro_rules! stage {
+            ($s:literal) => {{
+                let mut xs = *x;
+                for (i, v) in xs.iter_mut().enumerate() {
+                    *v = x[i] + h * weighted_sum(&A[$s][..$s], |j| k[j][i]);
+                }
+                let st = self.stage_with(acts[$s], &xs, valves);
+                k[$s] = st.dx;
+                dq[$s] = st.dq;
+                (xs, st)
+            }};
         }
-        let (x1, k7) = last.expect("seven stages");
-        let err = std::array::from_fn(|i| h * (0..7).map(|j| E[j] * k[j][i]).sum::<f64>());
-        let dq_sum = std::array::from_fn(|i| h * (0..7).map(|j| B[j] * dq[j][i]).sum::<f64>());
+        stage!(1);
+        stage!(2);
+        stage!(3);
+        stage!(4);
+        stage!(5);
+        let (x1, k7) = stage!(6);
+        let mut err = [0.0; 3];
+        for (i, v) in err.iter_mut().enumerate() {
+            *v = h * weighted_sum(&E, |j| k[j][i]);
+        }
+        let mut dq_sum = [0.0; 4];
+        for (i, v) in dq_sum.iter_mut().enumerate() {
+            *v = h * weighted_sum(&B, |j| dq[j][i]);
+        }
         Step {
             h,
             x1,
