@@ -206,17 +206,28 @@ impl System {
         if !record.keep_directions && directions.iter().all(|d| d.dtheta == [0.0; 10]) {
             // Newton directions: only δx(T) is needed, and ∂f/∂x depends on E alone;
             // six stages, since the seventh has weight 0 in δx(t + h).
+            // Each stage's sum written out with its fixed length (as in the state's own
+            // step), so that no closure is left for the inliner to decide on.
             for dir in directions.iter_mut() {
-                let mut k = [[0.0; 3]; 6];
-                for s in 0..6 {
-                    let dxs: State = std::array::from_fn(|i| {
-                        dir.dx[i] + h * (0..s).map(|j| A[s][j] * k[j][i]).sum::<f64>()
-                    });
-                    k[s] = self.state_tangent(step.acts[s].elastance, valves, &dxs);
+                let dx = dir.dx;
+                let mut k = [self.state_tangent(step.acts[0].elastance, valves, &dx); 6];
+                macro_rules! stage {
+                    ($s:literal) => {{
+                        let mut dxs = dx;
+                        for (i, v) in dxs.iter_mut().enumerate() {
+                            *v = dx[i] + h * weighted_sum(&A[$s][..$s], |j| k[j][i]);
+                        }
+                        k[$s] = self.state_tangent(step.acts[$s].elastance, valves, &dxs);
+                    }};
                 }
-                dir.dx = std::array::from_fn(|i| {
-                    dir.dx[i] + h * (0..6).map(|j| B[j] * k[j][i]).sum::<f64>()
-                });
+                stage!(1);
+                stage!(2);
+                stage!(3);
+                stage!(4);
+                stage!(5);
+                for (i, v) in dir.dx.iter_mut().enumerate() {
+                    *v = dx[i] + h * weighted_sum(&B[..6], |j| k[j][i]);
+                }
             }
             return;
         }
