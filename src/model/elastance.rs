@@ -27,8 +27,8 @@ const _: () = assert!(N1 == 33.0 / 25.0, "RISE is x^(33/25)");
 static RISE: std::sync::LazyLock<FixedPower> = std::sync::LazyLock::new(|| FixedPower::new(33, 25));
 
 /// The activation curve of one ventricle. e depends on τ = t/t_peak alone, so it is read
-/// from one process-wide table of e(τ) ([`TABLE`]) where that covers τ, and from the
-/// formula (one `ln`, two `exp`) outside it.
+/// from one process-wide table of e(τ) (built on first use) where that covers τ, and from
+/// the formula (one `ln`, two `exp`) outside it.
 #[derive(Clone, Copy, Debug)]
 pub struct Activation {
     /// The table, fetched once here rather than through [`TABLE`]'s initialisation
