@@ -86,9 +86,8 @@ pub(super) fn differentiate(
             *x += du[0] * a + du[1] * b;
         }
     }
-    let coefficients = periodic_coefficients(cycle.dirs);
     let mut propagated =
-        direction_columns(system.period(), cycle.dirs, &coefficients, &rows, &opening).into_iter();
+        direction_columns(system.period(), cycle.dirs, &rows, &opening).into_iter();
     let mut s = Sensitivities::with_capacity(opts.sensitivities.len());
     for &name in &opts.sensitivities {
         let column = if system.scales_with_volume(name) {
@@ -191,10 +190,10 @@ impl Sensitivities {
 fn direction_columns(
     period: f64,
     dirs: &[Direction],
-    coefficients: &[[f64; 2]],
     rows: &PointRows,
     opening: &[f64],
 ) -> Vec<Column> {
+    let coefficients = periodic_coefficients(dirs);
     let coefficient_lanes: Vec<[F64x4; 2]> = (0..rows.chunks)
         .map(|chunk| {
             std::array::from_fn(|i| {
