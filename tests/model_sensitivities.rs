@@ -277,8 +277,9 @@ fn a_linearised_newton_finish_reports_the_converged_cycle() {
         let p = Params::PAPER1_TRUE;
         let converged = simulate(circulation, &p, &exact).unwrap();
         assert!(!converged.convergence.linearised);
-        // A start 0.1 % off the periodic state: one Newton cycle leaves ~1e-6, where the
-        // differentiated cycle's Newton step is applied to first order.
+        // A start 0.1 % off the periodic state: one Newton cycle at the approach
+        // tolerances leaves ~1e-7…1e-6, where the differentiated cycle's Newton step is
+        // applied to first order.
         let x = converged.initial_state;
         let off = [x[0] * 1.001, x[1], x[2] * 0.999];
         let linearised_opts = SimulationOptions {
@@ -289,7 +290,7 @@ fn a_linearised_newton_finish_reports_the_converged_cycle() {
         let sim = simulate(circulation, &p, &linearised_opts).unwrap();
         let c = sim.convergence;
         assert!(
-            c.linearised && c.residual > 1e-9 && c.residual <= 1e-5,
+            c.linearised && c.residual > 1e-9 && c.residual <= 1e-5 && c.cycles == 2,
             "{circulation}: the finish was not linearised as meant: {c:?}"
         );
         let r = c.residual;

@@ -124,8 +124,9 @@ pub struct SimulationOptions {
     /// the cycle start (~2e-2·r: its quadrature nodes are cut at the mitral closure,
     /// and that cut moves with Δu, a term the exact derivatives do not carry either),
     /// and the derivatives by O(r), being those of the integrated cycle
-    /// (tests/model_sensitivities.rs). 0 (the default) never; fits use
-    /// [`FIT_LINEARISE_BELOW`].
+    /// (tests/model_sensitivities.rs). With it, the Newton cycles not expected to
+    /// converge are integrated at looser tolerances, for their Newton step only (see
+    /// [`FIT_LINEARISE_BELOW`]). 0 (the default) never; fits use [`FIT_LINEARISE_BELOW`].
     pub linearise_below: f64,
 }
 
@@ -135,12 +136,17 @@ pub struct SimulationOptions {
 /// from the last point's periodic state moved to first order, typically 1e-4…1e-2 away;
 /// one Newton cycle takes that to 1e-9…1e-5, where a further cycle would mostly confirm
 /// what its Newton step predicts. Below 1e-5 the values are off by at most ~2e-7 of
-/// their scale (one sample) and ≲ 2e-10 elsewhere, and the Jacobian by ≲ 1e-5 relative,
-/// at trial points far from the optimum; near it the steps, and with them the
-/// residuals, are small and the cycles converge outright. In four closed-loop fits of
-/// the bench's measurement (7 free parameters, uniform starts) it took the tight
-/// two-direction cycles from 343 to 239, moved the fitted parameters by ~1e-9 relative
-/// (their spread between the starts is ~1e-7) and the evaluations by at most 2 of ~50.
+/// their scale (one sample) and ≲ 2e-10 elsewhere, and the Jacobian by ≲ 1e-5 relative.
+/// In four closed-loop fits of the bench's measurement (7 free parameters, uniform
+/// starts) it took the tight two-direction cycles from 343 to 239, moved the fitted
+/// parameters by ~1e-9 relative (their spread between the starts is ~1e-7) and the
+/// evaluations by at most 2 of ~50.
+///
+/// With a linearised finish allowed, the Newton cycles before the differentiated one
+/// run at looser tolerances (`steady::APPROACH_TOLERANCES`, 1e-6): their steps land
+/// within ~3e-7, so the differentiated cycle nearly always ends the iteration on its
+/// linearised step, its values then off by ~6e-9 of their scale at the one sample and
+/// ≲ 1e-11 elsewhere.
 pub const FIT_LINEARISE_BELOW: f64 = 1e-5;
 
 /// The sample window fits use: a quarter of the sample spacing.

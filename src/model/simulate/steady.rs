@@ -1,6 +1,8 @@
 //! The periodic steady state: Newton's method on the cycle map u ↦ P·x(T; u) for the
 //! two unknowns u = (V_sa(0), V_lv(0)), its Jacobian from the two start directions
-//! integrated with the cycle, and a plain cycle when a Newton step does not help.
+//! integrated with the cycle, and a plain cycle when a Newton step does not help. Where
+//! the iteration may end on a linearised step (fits), the cycles run only for their
+//! Newton step are integrated at looser tolerances ([`APPROACH_TOLERANCES`]).
 
 use super::{Convergence, SimulationOptions, SteadyMethod};
 use crate::model::SolveError;
@@ -131,6 +133,10 @@ pub(super) fn periodic(
         } else {
             0.0
         },
+        approach: (differentiate && opts.linearise_below > 0.0).then_some(Tolerances {
+            rtol: opts.tolerances.rtol.max(APPROACH_TOLERANCES.rtol),
+            atol: opts.tolerances.atol.max(APPROACH_TOLERANCES.atol),
+        }),
     };
     let (x0, mut end, convergence, differentiated, step) =
         newton(system, p, start, finish, opts.tolerances, record, speculate)?;
@@ -188,7 +194,29 @@ struct NewtonFinish {
     /// A differentiated cycle with residual at most this (and below the cycle before)
     /// ends the iteration on its Newton step, applied to first order; 0 never.
     linearise_below: f64,
+    /// Tolerances of the cycles not expected to converge ([`APPROACH_TOLERANCES`]), when
+    /// the iteration may end on a linearised step; `None`: every cycle at the tight ones.
+    approach: Option<Tolerances>,
 }
+
+/// Tolerances of an approach cycle: a Newton cycle not expected to converge, run only
+/// for its Newton step, when the iteration may end on a linearised step (fits).
+///
+/// Such a cycle's end state is not reported; its Newton step need only land the next
+/// start well within the linearised finish's ρ = [`super::FIT_LINEARISE_BELOW`], where
+/// the differentiated cycle (at the tight tolerances) ends the iteration. The landing
+/// error is the Newton error, ~0.01–0.15·r², plus the approach cycle's integration
+/// error carried through the step. At 1e-6 a cycle takes ~0.7 of the tight cycle's
+/// steps (45 against 64 at the bench's parameters) and lands within ~3e-7 (ρ/30): in
+/// 8 fits of the bench's measurement (260 simulations) every differentiated cycle after
+/// an approach cycle ended the iteration, and the fits' instructions fell by 3 %, the
+/// evaluations unchanged but one of ~30 (+1), the costs within 1e-10 relative. At 3e-6
+/// the landings come within ~1e-6 for 0.5 % fewer instructions; at 1e-5 they miss ρ
+/// often enough that the count rises by 2 %.
+const APPROACH_TOLERANCES: Tolerances = Tolerances {
+    rtol: 1e-6,
+    atol: 1e-6,
+};
 
 /// A warm start `w` moved onto this parameter set: its (V_sa, V_lv), with the closed
 /// loop's V_sv from this V_tot.
@@ -253,10 +281,13 @@ type NewtonEnd = (
 ///
 /// With `finish.linearise_below` = ρ > 0, a cycle is expected to converge already when
 /// [`NEWTON_CONTRACTION`]·r² ≤ ρ for the last residual r, and a differentiated cycle
-/// with tol < r ≤ ρ (and r below the cycle before, so the iteration is contracting) ends
-/// it: the caller applies the Newton step of that cycle to its outputs to first order
-/// instead of integrating another cycle (how far that leaves them from the converged
-/// cycle: [`SimulationOptions::linearise_below`]).
+/// with tol < r ≤ ρ (and r below the tight cycle before, if any, so the iteration is
+/// contracting) ends it: the caller applies the Newton step of that cycle to its outputs
+/// to first order instead of integrating another cycle (how far that leaves them from
+/// the converged cycle: [`SimulationOptions::linearise_below`]). With
+/// `finish.approach`, the cycles not expected to converge are integrated at those
+/// tolerances and only their Newton step is used: whatever their residual, they never
+/// end the iteration.
 fn newton(
     system: &System,
     p: &Params,
@@ -270,6 +301,7 @@ fn newton(
         tol,
         max_cycles,
         linearise_below,
+        approach,
     } = finish;
     let circulation = system.circulation();
     let mut x = start;
@@ -277,18 +309,29 @@ fn newton(
     let mut best_residual = f64::INFINITY;
     let mut best_ever = f64::INFINITY;
     let mut last_residual = f64::INFINITY;
+    let mut last_tight = f64::INFINITY;
     for cycle in 1..=max_cycles {
         let expect_converged = last_residual < SPECULATE_BELOW
             || NEWTON_CONTRACTION * last_residual * last_residual <= linearise_below;
-        let (end, dirs, all) =
-            newton_cycle(system, x, tolerances, record, speculate, expect_converged)?;
+        let approaching = approach.filter(|_| !expect_converged);
+        let (end, dirs, all) = newton_cycle(
+            system,
+            x,
+            approaching.unwrap_or(tolerances),
+            record,
+            speculate,
+            expect_converged,
+        )?;
         let r = residual(circulation, &x, &end.x);
         let linearised_step = all
             .as_ref()
-            .filter(|_| r > tol && r <= linearise_below && r < last_residual)
+            .filter(|_| r > tol && r <= linearise_below && r < last_tight)
             .and_then(|all| newton_step(&x, &end, &[all[0], all[1]]))
             .map(|u| [u[0] - x[0], u[1] - x[2]]);
-        if r <= tol || linearised_step.is_some() {
+        if approaching.is_none() {
+            last_tight = r;
+        }
+        if approaching.is_none() && (r <= tol || linearised_step.is_some()) {
             let convergence = Convergence {
                 method: SteadyMethod::Newton,
                 cycles: cycle,
