@@ -175,6 +175,7 @@ impl System {
         acts[6] = acts[5];
         let mut k: [State; 7] = [[0.0; 3]; 7];
         let mut dq: [Quadratures; 7] = [[0.0; 4]; 7];
+        let mut xs: [State; 7] = [*x; 7];
         k[0] = k1.dx;
         dq[0] = k1.dq;
         // Stage s at x + h·Σ_{j<s} a_sj·k_j, written out per stage so that every sum has
@@ -183,14 +184,13 @@ impl System {
         // elsewhere in the crate (by up to 15 % of a simulation's instructions).
         macro_rules! stage {
             ($s:literal) => {{
-                let mut xs = *x;
-                for (i, v) in xs.iter_mut().enumerate() {
-                    *v = x[i] + h * weighted_sum(&A[$s][..$s], |j| k[j][i]);
+                for i in 0..3 {
+                    xs[$s][i] = x[i] + h * weighted_sum(&A[$s][..$s], |j| k[j][i]);
                 }
-                let st = self.stage_with(acts[$s], &xs, valves);
+                let st = self.stage_with(acts[$s], &xs[$s], valves);
                 k[$s] = st.dx;
                 dq[$s] = st.dq;
-                (xs, st)
+                st
             }};
         }
         stage!(1);
@@ -198,7 +198,7 @@ impl System {
         stage!(3);
         stage!(4);
         stage!(5);
-        let (x1, k7) = stage!(6);
+        let k7 = stage!(6);
         let mut err = [0.0; 3];
         for (i, v) in err.iter_mut().enumerate() {
             *v = h * weighted_sum(&E, |j| k[j][i]);
@@ -209,7 +209,8 @@ impl System {
         }
         Step {
             h,
-            x1,
+            x1: xs[6],
+            xs,
             err,
             k,
             acts,
@@ -223,6 +224,8 @@ impl System {
 pub(super) struct Step {
     pub(super) h: f64,
     pub(super) x1: State,
+    /// The stage states x + h·Σ_j a_sj·k_j (the first x itself, the seventh x1).
+    pub(super) xs: [State; 7],
     pub(super) err: State,
     pub(super) k: [State; 7],
     pub(super) acts: [Act; 7],

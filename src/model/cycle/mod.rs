@@ -374,7 +374,7 @@ impl System {
         record: &mut CycleRecord,
     ) {
         if !directions.is_empty() {
-            self.propagate_directions(directions, at.t, &at.x, step, at.valves, record);
+            self.propagate_directions(directions, at.t, step, at.valves, record);
         }
         record.segments.push(step.segment(at.t, &at.x, at.valves));
         for (qi, dq) in at.q.iter_mut().zip(step.dq) {

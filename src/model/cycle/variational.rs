@@ -192,12 +192,11 @@ impl System {
         self.shifted_volume
     }
 
-    /// Carry every direction over an accepted step with the step's own stages.
+    /// Carry every direction over an accepted step from `t` with the step's own stages.
     pub(super) fn propagate_directions(
         &self,
         directions: &mut [Direction],
         t: f64,
-        x0: &State,
         step: &Step,
         valves: Valves,
         record: &mut CycleRecord,
@@ -231,27 +230,18 @@ impl System {
             }
             return;
         }
-        let lins = self.stage_linearisations(t, x0, step, valves);
+        let lins = self.stage_linearisations(t, step, valves);
         for chunk in directions.chunks_mut(WIDTH) {
             self.propagate_chunk(chunk, &lins, h, record);
         }
     }
 
-    /// The solution at each stage of `step` (from `x0` at `t`), linearised.
-    fn stage_linearisations(
-        &self,
-        t: f64,
-        x0: &State,
-        step: &Step,
-        valves: Valves,
-    ) -> [Linearisation; 7] {
+    /// The solution at each stage of `step` (from `t`), linearised.
+    #[inline(always)]
+    fn stage_linearisations(&self, t: f64, step: &Step, valves: Valves) -> [Linearisation; 7] {
         let h = step.h;
-        std::array::from_fn(|s| {
-            let xs: State = std::array::from_fn(|i| {
-                x0[i] + h * (0..s).map(|j| A[s][j] * step.k[j][i]).sum::<f64>()
-            });
-            self.linearise_with(t + C[s] * h, step.acts[s], &xs, valves)
-        })
+        let lin = |s: usize| self.linearise_with(t + C[s] * h, step.acts[s], &step.xs[s], valves);
+        [lin(0), lin(1), lin(2), lin(3), lin(4), lin(5), lin(6)]
     }
 
     avx2_dispatch! {
@@ -449,7 +439,7 @@ mod tests {
             let valves = system.valves_for(0.0, &x0);
             let k1 = system.stage(0.0, &x0, valves);
             let step = system.try_step(0.0, &x0, &k1, 1e-3, valves, true);
-            let lins = system.stage_linearisations(0.0, &x0, &step, valves);
+            let lins = system.stage_linearisations(0.0, &step, valves);
             for n in [4, 3] {
                 let chunk: Vec<Direction> = (0..n)
                     .map(|d| {
