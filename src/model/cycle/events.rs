@@ -3,48 +3,47 @@
 //! step's continuous extension.
 
 use super::dopri::Step;
-use super::{State, System, Valves};
+use super::rhs::Stage;
+use super::{Hemodynamics, State, System, Valves};
+
+/// The valves' pressure differences [P_lv − P_sa, P_sv − P_lv], mmHg: each valve opens
+/// where its difference turns positive and closes where it turns negative.
+pub(super) type Gaps = [f64; 2];
+
+fn gaps(h: &Hemodynamics) -> Gaps {
+    [h.p_lv - h.p_sa, h.p_sv - h.p_lv]
+}
 
 impl System {
-    /// Which valves' pressure differences have the wrong sign at the end of `step`.
-    pub(super) fn crossed(&self, step: &Step, valves: Valves) -> Valves {
-        let h = self.hemodynamics_with(step.k7.act.elastance, &step.x1, valves);
-        let g_ao = h.p_lv - h.p_sa;
-        let g_mv = h.p_sv - h.p_lv;
-        Valves {
-            aortic: if valves.aortic {
-                g_ao < 0.0
-            } else {
-                g_ao > 0.0
-            },
-            mitral: if valves.mitral {
-                g_mv < 0.0
-            } else {
-                g_mv > 0.0
-            },
-        }
+    /// Which valves' pressure differences have the wrong sign at the end of `step`, and
+    /// the differences there.
+    pub(super) fn crossed(&self, step: &Step, valves: Valves) -> (Valves, Gaps) {
+        let g = gaps(&self.hemodynamics_with(step.k7.act.elastance, &step.x1, valves));
+        let wrong = |open: bool, g: f64| if open { g < 0.0 } else { g > 0.0 };
+        let flagged = Valves {
+            aortic: wrong(valves.aortic, g[0]),
+            mitral: wrong(valves.mitral, g[1]),
+        };
+        (flagged, g)
     }
 
     /// Fraction θ ∈ [0, 1] of the step at which the earliest flagged valve event happens,
     /// found by the Anderson–Björck method on the continuous extension; and which valve(s)
-    /// switch.
+    /// switch. `k1` is the step's first stage (at `x0`), `end` the differences at its end
+    /// ([`Self::crossed`]): the bracket's values, so the search spends no evaluation on
+    /// them.
     pub(super) fn locate_event(
         &self,
         step: &Step,
-        t0: f64,
-        x0: &State,
+        (t0, x0, k1): (f64, &State, &Stage),
         valves: Valves,
-        flagged: Valves,
+        (flagged, end): (Valves, Gaps),
     ) -> (f64, Valves) {
         let seg = step.segment(t0, x0, valves);
-        let g = |theta: f64, aortic: bool| -> f64 {
+        let start = gaps(&self.hemodynamics_with(k1.act.elastance, x0, valves));
+        let g = |theta: f64, valve: usize| -> f64 {
             let t = t0 + theta * step.h;
-            let h = self.hemodynamics(t, &seg.state_at(t), valves);
-            if aortic {
-                h.p_lv - h.p_sa
-            } else {
-                h.p_sv - h.p_lv
-            }
+            gaps(&self.hemodynamics(t, &seg.state_at(t), valves))[valve]
         };
         let mut best = (
             f64::INFINITY,
@@ -53,16 +52,12 @@ impl System {
                 mitral: false,
             },
         );
-        for aortic in [true, false] {
-            let is_flagged = if aortic {
-                flagged.aortic
-            } else {
-                flagged.mitral
-            };
+        for (valve, is_flagged) in [flagged.aortic, flagged.mitral].into_iter().enumerate() {
             if !is_flagged {
                 continue;
             }
-            let theta = regula_falsi(|th| g(th, aortic), 0.0, 1.0);
+            let aortic = valve == 0;
+            let theta = regula_falsi(|th| g(th, valve), (0.0, start[valve]), (1.0, end[valve]));
             if theta < best.0 - 1e-12 {
                 best = (
                     theta,
@@ -80,22 +75,30 @@ impl System {
     }
 }
 
-/// Root of `g` on [a, b] where g(a) and g(b) differ in sign (regula falsi with
+/// Root of `g` on [a, b] from its values there, of different signs (regula falsi with
 /// Anderson and Björck's scaling of the retained end, which on these valve events takes
 /// ~7 evaluations where Illinois' halving took ~9); returns the end of the bracket on
-/// the far side of the root.
-fn regula_falsi(g: impl Fn(f64) -> f64, mut a: f64, mut b: f64) -> f64 {
-    let mut ga = g(a);
-    let mut gb = g(b);
+/// the far side of the root, or the iterate where the search stopped.
+///
+/// It stops where |g| ≤ 1e-12·(|g(a)| + |g(b)|), a root to ~1e-12 of the bracket where g
+/// is near linear over it (as the bracket-width test below has it); further iterations
+/// only move through the rounding noise of the pressure differences (~1e-14 mmHg), and
+/// took 3 of the ~10 evaluations an event cost.
+fn regula_falsi(
+    g: impl Fn(f64) -> f64,
+    (mut a, mut ga): (f64, f64),
+    (mut b, mut gb): (f64, f64),
+) -> f64 {
     if ga == 0.0 || ga.signum() == gb.signum() {
         // Already on the switching surface at the step start.
         return a;
     }
+    let small = 1e-12 * (ga.abs() + gb.abs());
     let mut side = 0;
     for _ in 0..100 {
         let c = (a * gb - b * ga) / (gb - ga);
         let gc = g(c);
-        if gc == 0.0 || (b - a).abs() < 1e-12 {
+        if gc.abs() <= small || (b - a).abs() < 1e-12 {
             return c;
         }
         // When the same end moves twice running, the other end's value is scaled down

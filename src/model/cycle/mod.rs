@@ -330,10 +330,12 @@ impl System {
             }
             // A valve whose pressure difference changed sign during the step closes the
             // step at the crossing.
-            let mut toggle = self.crossed(&step, at.valves);
+            let crossing = self.crossed(&step, at.valves);
+            let mut toggle = crossing.0;
             let event = toggle.aortic || toggle.mitral;
             if event {
-                let (theta, which) = self.locate_event(&step, at.t, &at.x, at.valves, toggle);
+                let from = (at.t, &at.x, &k1);
+                let (theta, which) = self.locate_event(&step, from, at.valves, crossing);
                 toggle = which;
                 if theta * step.h > h_min {
                     step = self.try_step(at.t, &at.x, &k1, theta * step.h, at.valves, keep);
