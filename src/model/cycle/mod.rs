@@ -328,21 +328,8 @@ impl System {
                 }
                 continue;
             }
-            // A valve whose pressure difference changed sign during the step closes the
-            // step at the crossing.
-            let crossing = self.crossed(&step, at.valves);
-            let mut toggle = crossing.0;
+            let toggle = self.cut_at_event(&mut step, &at, &k1, keep, h_min);
             let event = toggle.aortic || toggle.mitral;
-            if event {
-                let from = (at.t, &at.x, &k1);
-                let (theta, which) = self.locate_event(&step, from, at.valves, crossing);
-                toggle = which;
-                if theta * step.h > h_min {
-                    step = self.try_step(at.t, &at.x, &k1, theta * step.h, at.valves, keep);
-                } else {
-                    step.h = 0.0;
-                }
-            }
             if step.h > 0.0 {
                 self.take_step(&mut at, &step, directions, record);
             }
@@ -363,6 +350,32 @@ impl System {
             h = (step.h.max(h) * factor).min(h_max);
         }
         Err(SolveError::TooManySteps { t: at.t })
+    }
+
+    /// Cut an accepted `step` from `at` (first stage `k1`) where a valve whose pressure
+    /// difference changed sign during it crosses: the step is retried to the crossing (of
+    /// length 0 when that is within `h_min` of its start). The valves that switch there;
+    /// none, and the step as it was, without a crossing.
+    #[inline(always)]
+    fn cut_at_event(
+        &self,
+        step: &mut dopri::Step,
+        at: &Position,
+        k1: &rhs::Stage,
+        keep: bool,
+        h_min: f64,
+    ) -> Valves {
+        let crossing = self.crossed(step, at.valves);
+        if !(crossing.0.aortic || crossing.0.mitral) {
+            return crossing.0;
+        }
+        let (theta, which) = self.locate_event(step, (at.t, &at.x, k1), at.valves, crossing);
+        if theta * step.h > h_min {
+            *step = self.try_step(at.t, &at.x, k1, theta * step.h, at.valves, keep);
+        } else {
+            step.h = 0.0;
+        }
+        which
     }
 
     /// Advance `at` over an accepted step: carry the directions, record the step's

@@ -110,20 +110,7 @@ pub(super) fn sample(
         v_lv: Vec::with_capacity(n),
         p_sa: Vec::with_capacity(n),
         p_sv: Vec::with_capacity(n),
-        indices: Indices {
-            p_sys: 0.0,
-            p_dia: 0.0,
-            pp: 0.0,
-            map: end.quadratures[1] / period,
-            sv: end.quadratures[0],
-            sv_volume: 0.0,
-            q_max: 0.0,
-            co: end.quadratures[0] / period,
-            mvp: end.quadratures[2] / period,
-            stroke_work: -end.quadratures[3],
-            edv,
-            esv,
-        },
+        indices: cycle_indices(end, period, (edv, esv)),
         convergence,
         initial_state: x0,
         sensitivities: None,
@@ -162,6 +149,26 @@ pub(super) fn sample(
     ix.q_max = extremes.q_max;
     ix.sv_volume = edv - esv;
     Ok((sim, extremes, nodes))
+}
+
+/// The indices that the cycle's integrals and its valve events give (SV, CO, MAP, MVP,
+/// stroke work; EDV and ESV); the ones read off the waveform are left 0 for the
+/// sampling to fill.
+fn cycle_indices(end: &CycleEnd, period: f64, (edv, esv): (f64, f64)) -> Indices {
+    Indices {
+        p_sys: 0.0,
+        p_dia: 0.0,
+        pp: 0.0,
+        map: end.quadratures[1] / period,
+        sv: end.quadratures[0],
+        sv_volume: 0.0,
+        q_max: 0.0,
+        co: end.quadratures[0] / period,
+        mvp: end.quadratures[2] / period,
+        stroke_work: -end.quadratures[3],
+        edv,
+        esv,
+    }
 }
 
 /// The sample times of `sampling` over one period, s (from the cycle origin).

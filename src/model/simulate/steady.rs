@@ -91,25 +91,9 @@ pub(super) fn periodic(
     if differentiate && opts.start_is_periodic {
         // The differentiated cycle doubles as the check that the start is periodic.
         *directions = all_directions();
-        record.keep_directions = true;
-        let end = system.integrate_cycle(start, opts.tolerances, directions, record)?;
-        let r = residual(circulation, &start, &end.x);
-        if r <= tol {
-            let convergence = Convergence {
-                method: SteadyMethod::Newton,
-                cycles: 1,
-                residual: r,
-                steps: end.steps,
-                linearised: false,
-            };
-            return Ok(ReportedCycle {
-                x0: start,
-                end,
-                convergence,
-                step: None,
-            });
+        if let Some(reported) = confirm_periodic(system, start, tol, opts, directions, record)? {
+            return Ok(reported);
         }
-        record.keep_directions = false;
     }
     // A cold start is far from the periodic state (residual ~1): two loose Newton
     // cycles bring it within ~1e-4. A warm start is left to the tight iteration: from a
@@ -125,19 +109,7 @@ pub(super) fn periodic(
     } else {
         None
     };
-    let finish = NewtonFinish {
-        tol,
-        max_cycles,
-        linearise_below: if differentiate {
-            opts.linearise_below
-        } else {
-            0.0
-        },
-        approach: (differentiate && opts.linearise_below > 0.0).then_some(Tolerances {
-            rtol: opts.tolerances.rtol.max(APPROACH_TOLERANCES.rtol),
-            atol: opts.tolerances.atol.max(APPROACH_TOLERANCES.atol),
-        }),
-    };
+    let finish = NewtonFinish::of(tol, max_cycles, opts);
     let (x0, mut end, convergence, differentiated, step) =
         newton(system, p, start, finish, opts.tolerances, record, speculate)?;
     if differentiate {
@@ -156,6 +128,39 @@ pub(super) fn periodic(
         convergence,
         step,
     })
+}
+
+/// The cycle from a start said to be periodic, differentiated along `directions`, when
+/// its periodicity residual confirms it (else `None`, and the record keeps no
+/// directions).
+fn confirm_periodic(
+    system: &System,
+    start: State,
+    tol: f64,
+    opts: &SimulationOptions,
+    directions: &mut [Direction],
+    record: &mut CycleRecord,
+) -> Result<Option<ReportedCycle>, SolveError> {
+    record.keep_directions = true;
+    let end = system.integrate_cycle(start, opts.tolerances, directions, record)?;
+    let r = residual(system.circulation(), &start, &end.x);
+    if r > tol {
+        record.keep_directions = false;
+        return Ok(None);
+    }
+    let convergence = Convergence {
+        method: SteadyMethod::Newton,
+        cycles: 1,
+        residual: r,
+        steps: end.steps,
+        linearised: false,
+    };
+    Ok(Some(ReportedCycle {
+        x0: start,
+        end,
+        convergence,
+        step: None,
+    }))
 }
 
 /// The parameters a periodic cycle can be differentiated by: every one the loop uses but
@@ -197,6 +202,28 @@ struct NewtonFinish {
     /// Tolerances of the cycles not expected to converge ([`APPROACH_TOLERANCES`]), when
     /// the iteration may end on a linearised step; `None`: every cycle at the tight ones.
     approach: Option<Tolerances>,
+}
+
+impl NewtonFinish {
+    /// The finish of a periodic solve to residual `tol` in at most `max_cycles` cycles:
+    /// with sensitivities, the linearised finish `opts` allows, and with it approach
+    /// cycles (never tighter than `opts`' own tolerances).
+    fn of(tol: f64, max_cycles: usize, opts: &SimulationOptions) -> Self {
+        let linearise_below = if opts.sensitivities.is_empty() {
+            0.0
+        } else {
+            opts.linearise_below
+        };
+        NewtonFinish {
+            tol,
+            max_cycles,
+            linearise_below,
+            approach: (linearise_below > 0.0).then_some(Tolerances {
+                rtol: opts.tolerances.rtol.max(APPROACH_TOLERANCES.rtol),
+                atol: opts.tolerances.atol.max(APPROACH_TOLERANCES.atol),
+            }),
+        }
+    }
 }
 
 /// Tolerances of an approach cycle: a Newton cycle not expected to converge, run only
@@ -305,8 +332,10 @@ fn newton(
     } = finish;
     let circulation = system.circulation();
     let mut x = start;
-    let mut best: Option<(State, CycleEnd, [Direction; 2])> = None;
-    let mut best_residual = f64::INFINITY;
+    let mut best = BestIterate {
+        cycle: None,
+        residual: f64::INFINITY,
+    };
     let mut best_ever = f64::INFINITY;
     let mut last_residual = f64::INFINITY;
     let mut last_tight = f64::INFINITY;
@@ -350,30 +379,51 @@ fn newton(
             None => start_direction_cycle(system, x, tolerances, record)?,
         };
         last_residual = r;
-        let improved = r < best_residual;
         best_ever = best_ever.min(r);
-        if improved {
-            best_residual = r;
-            best = Some((x, end, dirs));
-        }
-        // Newton from the best iterate so far; a Newton step that did not help is
-        // followed by one plain cycle from the best iterate's end state.
-        let (bx, bend, m) = best.as_ref().expect("set on the first cycle");
-        let next = if improved {
-            newton_step(bx, bend, m).map(|u| state_from(circulation, p, u))
-        } else {
-            None
-        };
-        x = next.unwrap_or(bend.x);
-        if !improved {
-            // Make the fallback the new reference so a further failure keeps cycling.
-            best_residual = f64::INFINITY;
-        }
+        x = best.next_start(circulation, p, (x, end, dirs), r);
     }
     Err(SolveError::NotPeriodic {
         residual: best_ever,
         cycles: max_cycles,
     })
+}
+
+/// The Newton iteration's reference iterate: the start, cycle end and start directions
+/// of the best cycle so far, and its residual.
+struct BestIterate {
+    cycle: Option<(State, CycleEnd, [Direction; 2])>,
+    residual: f64,
+}
+
+impl BestIterate {
+    /// Where the cycle after `cycle` (its start, end and start directions; residual `r`)
+    /// starts: Newton from it when it improved on the best so far; when it did not (or
+    /// its Newton step is singular), the best iterate's end state, one plain cycle on.
+    /// A failed step also makes that fallback the new reference, so that a further
+    /// failure keeps cycling.
+    fn next_start(
+        &mut self,
+        circulation: Circulation,
+        p: &Params,
+        cycle: (State, CycleEnd, [Direction; 2]),
+        r: f64,
+    ) -> State {
+        let improved = r < self.residual;
+        if improved {
+            self.residual = r;
+            self.cycle = Some(cycle);
+        }
+        let (bx, bend, m) = self.cycle.as_ref().expect("set on the first cycle");
+        let next = if improved {
+            newton_step(bx, bend, m).map(|u| state_from(circulation, p, u))
+        } else {
+            None
+        };
+        if !improved {
+            self.residual = f64::INFINITY;
+        }
+        next.unwrap_or(bend.x)
+    }
 }
 
 /// A Newton cycle's end, its start directions (when carried) and all its directions
