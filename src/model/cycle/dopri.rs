@@ -209,7 +209,6 @@ impl System {
         }
         Step {
             h,
-            x1: xs[6],
             xs,
             err,
             k,
@@ -223,8 +222,8 @@ impl System {
 /// One trial step.
 pub(super) struct Step {
     pub(super) h: f64,
-    pub(super) x1: State,
-    /// The stage states x + h·Σ_j a_sj·k_j (the first x itself, the seventh x1).
+    /// The stage states x + h·Σ_j a_sj·k_j: the first x itself, the seventh the step's
+    /// end ([`Self::x1`]).
     pub(super) xs: [State; 7],
     pub(super) err: State,
     pub(super) k: [State; 7],
@@ -234,12 +233,18 @@ pub(super) struct Step {
 }
 
 impl Step {
+    /// The state at the step's end (its seventh stage, first same as last).
+    #[inline(always)]
+    pub(super) fn x1(&self) -> &State {
+        &self.xs[6]
+    }
+
     pub(super) fn segment(&self, t0: f64, x0: &State, valves: Valves) -> Segment {
         Segment {
             t0,
             h: self.h,
             valves,
-            coeffs: dense_coeffs(x0, &self.x1, &self.k, self.h),
+            coeffs: dense_coeffs(x0, self.x1(), &self.k, self.h),
         }
     }
 }

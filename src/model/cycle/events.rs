@@ -18,7 +18,7 @@ impl System {
     /// Which valves' pressure differences have the wrong sign at the end of `step`, and
     /// the differences there.
     pub(super) fn crossed(&self, step: &Step, valves: Valves) -> (Valves, Gaps) {
-        let g = gaps(&self.hemodynamics_with(step.k7.act.elastance, &step.x1, valves));
+        let g = gaps(&self.hemodynamics_with(step.k7.act.elastance, step.x1(), valves));
         let wrong = |open: bool, g: f64| if open { g < 0.0 } else { g > 0.0 };
         let flagged = Valves {
             aortic: wrong(valves.aortic, g[0]),

@@ -317,7 +317,7 @@ impl System {
             }
             let keep = record.keep_directions;
             let mut step = self.try_step(at.t, &at.x, &k1, h, at.valves, keep);
-            let err = error_norm(&step.err, &at.x, &step.x1, tol);
+            let err = error_norm(&step.err, &at.x, step.x1(), tol);
             if !err.is_finite() {
                 return Err(SolveError::NonFinite { t: at.t });
             }
@@ -396,7 +396,7 @@ impl System {
             *qi += dq;
         }
         at.t += step.h;
-        at.x = step.x1;
+        at.x = *step.x1();
     }
 
     /// Open or close the valves `toggle` names at `at`, recording each event (and, at
