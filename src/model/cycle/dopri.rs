@@ -147,9 +147,10 @@ pub(super) fn dense_coeffs<L: Lane>(
 
 impl System {
     /// One Dormand–Prince step; with `rates`, the stages also keep de/dt for the
-    /// directions' linearisation.
+    /// directions' linearisation; with `QUADRATURES`, the step's quadratures too (else
+    /// they are 0).
     #[inline(always)]
-    pub(super) fn try_step(
+    pub(super) fn try_step<const QUADRATURES: bool>(
         &self,
         t: f64,
         x: &State,
@@ -189,7 +190,9 @@ impl System {
                 }
                 let st = self.stage_with(acts[$s], &xs[$s], valves);
                 k[$s] = st.dx;
-                dq[$s] = st.dq;
+                if QUADRATURES {
+                    dq[$s] = st.dq;
+                }
                 st
             }};
         }
@@ -204,8 +207,10 @@ impl System {
             *v = h * weighted_sum(&E, |j| k[j][i]);
         }
         let mut dq_sum = [0.0; 4];
-        for (i, v) in dq_sum.iter_mut().enumerate() {
-            *v = h * weighted_sum(&B, |j| dq[j][i]);
+        if QUADRATURES {
+            for (i, v) in dq_sum.iter_mut().enumerate() {
+                *v = h * weighted_sum(&B, |j| dq[j][i]);
+            }
         }
         Step {
             h,

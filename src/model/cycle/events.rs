@@ -4,7 +4,7 @@
 
 use super::dopri::Step;
 use super::rhs::Stage;
-use super::{Hemodynamics, State, System, Valves};
+use super::{Hemodynamics, State, System, Tolerances, Valves};
 
 /// The valves' pressure differences [P_lv − P_sa, P_sv − P_lv], mmHg: each valve opens
 /// where its difference turns positive and closes where it turns negative.
@@ -31,13 +31,14 @@ impl System {
     /// found by the Anderson–Björck method on the continuous extension; and which valve(s)
     /// switch. `k1` is the step's first stage (at `x0`), `end` the differences at its end
     /// ([`Self::crossed`]): the bracket's values, so the search spends no evaluation on
-    /// them.
+    /// them. θ is found to `resolution` ([`event_resolution`]).
     pub(super) fn locate_event(
         &self,
         step: &Step,
         (t0, x0, k1): (f64, &State, &Stage),
         valves: Valves,
         (flagged, end): (Valves, Gaps),
+        resolution: f64,
     ) -> (f64, Valves) {
         let seg = step.segment(t0, x0, valves);
         let start = gaps(&self.hemodynamics_with(k1.act.elastance, x0, valves));
@@ -57,7 +58,12 @@ impl System {
                 continue;
             }
             let aortic = valve == 0;
-            let theta = regula_falsi(|th| g(th, valve), (0.0, start[valve]), (1.0, end[valve]));
+            let theta = regula_falsi(
+                |th| g(th, valve),
+                (0.0, start[valve]),
+                (1.0, end[valve]),
+                resolution,
+            );
             if theta < best.0 - 1e-12 {
                 best = (
                     theta,
@@ -75,25 +81,38 @@ impl System {
     }
 }
 
+/// The fraction of a step to which a valve event is located at tolerances `tol`:
+/// 1e-5·rtol, and never coarser than 1e-12 at the default rtol = 1e-7 or tighter.
+///
+/// A crossing placed δθ off moves the state by about δθ·h·|Δf|, the jump of the rate
+/// at the switch over the step h, which is 1e-5 of the tolerance or less at this
+/// resolution. The loose cycles (rtol 1e-4, 1e-6) thus stop their search after one or
+/// two evaluations fewer; their end states, and the Newton steps from them, move
+/// within their own integration error only.
+pub(super) fn event_resolution(tol: Tolerances) -> f64 {
+    (1e-5 * tol.rtol).max(1e-12)
+}
+
 /// Root of `g` on [a, b] from its values there, of different signs (regula falsi with
 /// Anderson and Björck's scaling of the retained end, which on these valve events takes
 /// ~7 evaluations where Illinois' halving took ~9); returns the end of the bracket on
 /// the far side of the root, or the iterate where the search stopped.
 ///
-/// It stops where |g| ≤ 1e-12·(|g(a)| + |g(b)|), a root to ~1e-12 of the bracket where g
-/// is near linear over it (as the bracket-width test below has it); further iterations
-/// only move through the rounding noise of the pressure differences (~1e-14 mmHg), and
-/// took 3 of the ~10 evaluations an event cost.
+/// It stops where |g| ≤ resolution·(|g(a)| + |g(b)|), a root to ~`resolution` of the
+/// bracket where g is near linear over it (as the bracket-width test below has it); at
+/// 1e-12 further iterations would only move through the rounding noise of the pressure
+/// differences (~1e-14 mmHg): they took 3 of the ~10 evaluations an event cost.
 fn regula_falsi(
     g: impl Fn(f64) -> f64,
     (mut a, mut ga): (f64, f64),
     (mut b, mut gb): (f64, f64),
+    resolution: f64,
 ) -> f64 {
     if ga == 0.0 || ga.signum() == gb.signum() {
         // Already on the switching surface at the step start.
         return a;
     }
-    let small = 1e-12 * (ga.abs() + gb.abs());
+    let small = resolution * (ga.abs() + gb.abs());
     let mut side = 0;
     for _ in 0..100 {
         let c = (a * gb - b * ga) / (gb - ga);

@@ -273,7 +273,22 @@ impl System {
         /// falls inside is cut at the event ([`System::locate_event`]) and retried to it;
         /// then the step is taken ([`Self::take_step`]), the valves switch
         /// ([`Self::switch_valves`]), and the next size follows from the error norm.
-        pub fn integrate_cycle, integrate_cycle_avx2 => integrate_cycle_with(
+        pub fn integrate_cycle, integrate_cycle_avx2 => integrate_whole_cycle(
+            &self,
+            x0: State,
+            tol: Tolerances,
+            directions: &mut [Direction],
+            record: &mut CycleRecord,
+        ) -> Result<CycleEnd, SolveError>;
+    }
+
+    avx2_dispatch! {
+        /// [`Self::integrate_cycle`] for the cycle's end and the directions' δx(T) only,
+        /// as a Newton step needs them from a cycle that is never reported: no
+        /// continuous extension (`record.segments` stays empty), no quadratures (the
+        /// end's are 0). The steps, and so the end, are those of the whole cycle to the
+        /// bit; a loose cycle spends ~10 % fewer instructions.
+        pub fn integrate_cycle_end, integrate_cycle_end_avx2 => integrate_end_of_cycle(
             &self,
             x0: State,
             tol: Tolerances,
@@ -283,7 +298,31 @@ impl System {
     }
 
     #[inline(always)]
-    fn integrate_cycle_with(
+    fn integrate_whole_cycle(
+        &self,
+        x0: State,
+        tol: Tolerances,
+        directions: &mut [Direction],
+        record: &mut CycleRecord,
+    ) -> Result<CycleEnd, SolveError> {
+        self.integrate_cycle_with::<true>(x0, tol, directions, record)
+    }
+
+    #[inline(always)]
+    fn integrate_end_of_cycle(
+        &self,
+        x0: State,
+        tol: Tolerances,
+        directions: &mut [Direction],
+        record: &mut CycleRecord,
+    ) -> Result<CycleEnd, SolveError> {
+        self.integrate_cycle_with::<false>(x0, tol, directions, record)
+    }
+
+    /// The cycle's integration; with `WHOLE`, its continuous extension and quadratures
+    /// too.
+    #[inline(always)]
+    fn integrate_cycle_with<const WHOLE: bool>(
         &self,
         x0: State,
         tol: Tolerances,
@@ -294,6 +333,7 @@ impl System {
         record.directions = directions.len();
         let period = self.period;
         let (h_max, h_min) = (period / 10.0, period * 1e-14);
+        let resolution = events::event_resolution(tol);
         let mut at = Position {
             t: 0.0,
             x: x0,
@@ -302,21 +342,22 @@ impl System {
         };
         let mut k1 = self.stage(0.0, &x0, at.valves);
         let mut h = period * 1e-3;
-        let end = |at: &Position, record: &CycleRecord| CycleEnd {
+        let mut steps = 0;
+        let end = |at: &Position, steps: usize| CycleEnd {
             x: at.x,
             quadratures: at.q,
-            steps: record.segments.len(),
+            steps,
         };
         for _ in 0..MAX_STEPS_PER_CYCLE {
             if at.t >= period {
-                return Ok(end(&at, record));
+                return Ok(end(&at, steps));
             }
             let last = at.t + h >= period * (1.0 - 1e-12);
             if last {
                 h = period - at.t;
             }
             let keep = record.keep_directions;
-            let mut step = self.try_step(at.t, &at.x, &k1, h, at.valves, keep);
+            let mut step = self.try_step::<WHOLE>(at.t, &at.x, &k1, h, at.valves, keep);
             let err = error_norm(&step.err, &at.x, step.x1(), tol);
             if !err.is_finite() {
                 return Err(SolveError::NonFinite { t: at.t });
@@ -328,10 +369,11 @@ impl System {
                 }
                 continue;
             }
-            let toggle = self.cut_at_event(&mut step, &at, &k1, keep, h_min);
+            let toggle = self.cut_at_event::<WHOLE>(&mut step, &at, &k1, keep, (h_min, resolution));
             let event = toggle.aortic || toggle.mitral;
             if step.h > 0.0 {
-                self.take_step(&mut at, &step, directions, record);
+                self.take_step::<WHOLE>(&mut at, &step, directions, record);
+                steps += 1;
             }
             k1 = if event {
                 self.switch_valves(&mut at, toggle, directions, record)?;
@@ -340,7 +382,7 @@ impl System {
                 step.k7
             };
             if last && !event {
-                return Ok(end(&at, record));
+                return Ok(end(&at, steps));
             }
             let factor = if err == 0.0 {
                 5.0
@@ -357,21 +399,22 @@ impl System {
     /// length 0 when that is within `h_min` of its start). The valves that switch there;
     /// none, and the step as it was, without a crossing.
     #[inline(always)]
-    fn cut_at_event(
+    fn cut_at_event<const WHOLE: bool>(
         &self,
         step: &mut dopri::Step,
         at: &Position,
         k1: &rhs::Stage,
         keep: bool,
-        h_min: f64,
+        (h_min, resolution): (f64, f64),
     ) -> Valves {
         let crossing = self.crossed(step, at.valves);
         if !(crossing.0.aortic || crossing.0.mitral) {
             return crossing.0;
         }
-        let (theta, which) = self.locate_event(step, (at.t, &at.x, k1), at.valves, crossing);
+        let (theta, which) =
+            self.locate_event(step, (at.t, &at.x, k1), at.valves, crossing, resolution);
         if theta * step.h > h_min {
-            *step = self.try_step(at.t, &at.x, k1, theta * step.h, at.valves, keep);
+            *step = self.try_step::<WHOLE>(at.t, &at.x, k1, theta * step.h, at.valves, keep);
         } else {
             step.h = 0.0;
         }
@@ -381,7 +424,7 @@ impl System {
     /// Advance `at` over an accepted step: carry the directions, record the step's
     /// continuous extension, add its quadratures.
     #[inline(always)]
-    fn take_step(
+    fn take_step<const WHOLE: bool>(
         &self,
         at: &mut Position,
         step: &dopri::Step,
@@ -391,9 +434,11 @@ impl System {
         if !directions.is_empty() {
             self.propagate_directions(directions, at.t, step, at.valves, record);
         }
-        record.segments.push(step.segment(at.t, &at.x, at.valves));
-        for (qi, dq) in at.q.iter_mut().zip(step.dq) {
-            *qi += dq;
+        if WHOLE {
+            record.segments.push(step.segment(at.t, &at.x, at.valves));
+            for (qi, dq) in at.q.iter_mut().zip(step.dq) {
+                *qi += dq;
+            }
         }
         at.t += step.h;
         at.x = *step.x1();
@@ -454,6 +499,46 @@ struct Position {
 mod tests {
     use super::{CycleRecord, System, Tolerances};
     use crate::model::{Circulation, Params, initial_state};
+
+    /// A cycle integrated for its end only takes the whole cycle's steps: the same end
+    /// state, start directions and events to the bit, with no continuous extension and
+    /// no quadratures; at loose and at default tolerances, in both loops.
+    #[test]
+    fn the_end_of_a_cycle_is_the_whole_cycles_end() {
+        let p = Params::PAPER1_TRUE;
+        for circulation in [Circulation::Closed, Circulation::Open] {
+            let system = System::new(circulation, &p).unwrap();
+            let x0 = initial_state(circulation, &p);
+            for tol in [1e-4, 1e-7] {
+                let tol = Tolerances {
+                    rtol: tol,
+                    atol: tol,
+                };
+                let (mut whole, mut end_only) = (CycleRecord::default(), CycleRecord::default());
+                let (mut dw, mut de) = (system.start_directions(), system.start_directions());
+                let w = system
+                    .integrate_cycle(x0, tol, &mut dw, &mut whole)
+                    .unwrap();
+                let e = system
+                    .integrate_cycle_end(x0, tol, &mut de, &mut end_only)
+                    .unwrap();
+                let bits = |x: &[f64]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&w.x), bits(&e.x), "{circulation} {tol:?}");
+                assert_eq!(w.steps, e.steps);
+                assert_eq!(w.steps, whole.segments.len());
+                for (a, b) in dw.iter().zip(&de) {
+                    assert_eq!(bits(&a.dx), bits(&b.dx));
+                }
+                let times =
+                    |r: &CycleRecord| r.events.iter().map(|e| e.t.to_bits()).collect::<Vec<_>>();
+                assert_eq!(times(&whole), times(&end_only));
+                assert_eq!(whole.events.len(), 4);
+                assert!(end_only.segments.is_empty());
+                assert_eq!(e.quadratures, [0.0; 4]);
+                assert!(w.quadratures[0] > 0.0, "the stroke volume");
+            }
+        }
+    }
 
     /// The search from a nearby index finds the binary search's segment for every
     /// time and every starting index, including the times of the segment starts.

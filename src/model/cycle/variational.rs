@@ -414,7 +414,7 @@ mod tests {
                     // SAFETY: AVX2 was checked above.
                     unsafe { system.integrate_cycle_avx2(x0, tol, &mut dirs, &mut record) }
                 } else {
-                    system.integrate_cycle_with(x0, tol, &mut dirs, &mut record)
+                    system.integrate_whole_cycle(x0, tol, &mut dirs, &mut record)
                 }
                 .unwrap();
                 let mut bits: Vec<u64> = end
@@ -438,7 +438,7 @@ mod tests {
             // of directions with every part non-zero.
             let valves = system.valves_for(0.0, &x0);
             let k1 = system.stage(0.0, &x0, valves);
-            let step = system.try_step(0.0, &x0, &k1, 1e-3, valves, true);
+            let step = system.try_step::<true>(0.0, &x0, &k1, 1e-3, valves, true);
             let lins = system.stage_linearisations(0.0, &step, valves);
             for n in [4, 3] {
                 let chunk: Vec<Direction> = (0..n)

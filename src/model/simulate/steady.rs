@@ -343,14 +343,13 @@ fn newton(
         let expect_converged = last_residual < SPECULATE_BELOW
             || NEWTON_CONTRACTION * last_residual * last_residual <= linearise_below;
         let approaching = approach.filter(|_| !expect_converged);
-        let (end, dirs, all) = newton_cycle(
-            system,
-            x,
-            approaching.unwrap_or(tolerances),
-            record,
-            speculate,
-            expect_converged,
-        )?;
+        let (end, dirs, all) = match approaching {
+            Some(loose) => {
+                let (end, dirs) = start_direction_cycle(system, x, loose, Report::Never, record)?;
+                (end, Some(dirs), None)
+            }
+            None => newton_cycle(system, x, tolerances, record, speculate, expect_converged)?,
+        };
         let r = residual(circulation, &x, &end.x);
         let linearised_step = all
             .as_ref()
@@ -376,7 +375,7 @@ fn newton(
         // own; rare).
         let (end, dirs) = match dirs {
             Some(dirs) => (end, dirs),
-            None => start_direction_cycle(system, x, tolerances, record)?,
+            None => start_direction_cycle(system, x, tolerances, Report::Never, record)?,
         };
         last_residual = r;
         best_ever = best_ever.min(r);
@@ -459,23 +458,36 @@ fn newton_cycle(
             None,
         ),
         None => {
-            let (end, dirs) = start_direction_cycle(system, x, tolerances, record)?;
+            let (end, dirs) = start_direction_cycle(system, x, tolerances, Report::May, record)?;
             (end, Some(dirs))
         }
     };
     Ok((end, dirs, all))
 }
 
+/// Whether a cycle may become the reported one (and so needs its continuous extension
+/// and quadratures), or serves a Newton step only.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Report {
+    May,
+    Never,
+}
+
 /// One cycle from `x` carrying the two start directions: the cycle's end and δx(T)
-/// along each, for a Newton step.
+/// along each, for a Newton step; a cycle that is `Report::Never` reported is
+/// integrated for its end only ([`System::integrate_cycle_end`]).
 fn start_direction_cycle(
     system: &System,
     x: State,
     tolerances: Tolerances,
+    report: Report,
     record: &mut CycleRecord,
 ) -> Result<(CycleEnd, [Direction; 2]), SolveError> {
     let mut dirs = system.start_directions();
-    let end = system.integrate_cycle(x, tolerances, &mut dirs, record)?;
+    let end = match report {
+        Report::May => system.integrate_cycle(x, tolerances, &mut dirs, record)?,
+        Report::Never => system.integrate_cycle_end(x, tolerances, &mut dirs, record)?,
+    };
     Ok((end, dirs))
 }
 
@@ -509,7 +521,7 @@ fn presolve(
     let circulation = system.circulation();
     let mut x = start;
     for _ in 0..cycles {
-        let Ok((end, dirs)) = start_direction_cycle(system, x, loose, record) else {
+        let Ok((end, dirs)) = start_direction_cycle(system, x, loose, Report::Never, record) else {
             return x;
         };
         // Periodic already, as far as the loose map can tell (a warm start from the
