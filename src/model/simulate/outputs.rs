@@ -139,7 +139,7 @@ pub(super) fn sample(
         }
     }
     let (opening, closing) = (opening.expect("checked"), closing.expect("checked"));
-    let extremes = ejection_extremes(system, record, opening.t, closing.t, &sim);
+    let extremes = ejection_extremes(system, record, (opening.t, closing.t), &sim, width <= 0.0);
     let ix = &mut sim.indices;
     ix.p_sys = extremes.p_sys;
     ix.p_dia = system
@@ -259,12 +259,13 @@ pub(super) struct Extremes {
 /// The maxima of P_ao and Q_lvao over the ejection from `t_open` to `t_close` (cycle
 /// times): the best sample inside the ejection is refined by Brent's method
 /// between its neighbouring samples (or the ejection's ends) on the continuous extension.
+/// With `point_samples`, `sim`'s samples are point values, and serve as the grid's.
 pub(super) fn ejection_extremes(
     system: &System,
     record: &CycleRecord,
-    t_open: f64,
-    t_close: f64,
+    (t_open, t_close): (f64, f64),
     sim: &Simulation,
+    point_samples: bool,
 ) -> Extremes {
     let period = system.period();
     let wrap = |t: f64| wrap_time(t, period);
@@ -278,24 +279,39 @@ pub(super) fn ejection_extremes(
         let seg = record.segment_at(tc);
         system.hemodynamics(tc, &seg.state_at(tc), seg.valves)
     };
-    // Sample times as offsets into the ejection, with its two ends.
-    let mut grid: Vec<f64> = sim
-        .t
-        .iter()
-        .map(|&t| wrap(t + sim.t_offset - t_open))
-        .filter(|&s| s > 0.0 && s < duration)
-        .collect();
-    grid.sort_by(f64::total_cmp);
-    grid.insert(0, 0.0);
-    grid.push(duration);
-    // One pass over the grid serves both maxima.
-    let (p_grid, q_grid): (Vec<f64>, Vec<f64>) = grid
-        .iter()
-        .map(|&s| {
-            let h = at(s);
-            (h.p_ao(), h.q_ao)
-        })
-        .unzip();
+    // Sample times as offsets into the ejection, with P_ao and Q_lvao there: the samples
+    // themselves when they are point values (inside the ejection Q_lvao ≥ 0, so the
+    // sample's clipping at 0 changes nothing), else the continuous cycle's values.
+    let mut points: Vec<[f64; 3]> = Vec::with_capacity(sim.t.len() + 2);
+    for (k, &t) in sim.t.iter().enumerate() {
+        let s = wrap(t + sim.t_offset - t_open);
+        if s > 0.0 && s < duration {
+            let (p, q) = if point_samples {
+                (sim.p_ao[k], sim.q_ao[k])
+            } else {
+                let h = at(s);
+                (h.p_ao(), h.q_ao)
+            };
+            points.push([s, p, q]);
+        }
+    }
+    points.sort_by(|a, b| a[0].total_cmp(&b[0]));
+    // With the ejection's two ends.
+    let [first, last] = [0.0, duration].map(|s| {
+        let h = at(s);
+        [s, h.p_ao(), h.q_ao]
+    });
+    let n = points.len() + 2;
+    let (mut grid, mut p_grid, mut q_grid) = (
+        Vec::with_capacity(n),
+        Vec::with_capacity(n),
+        Vec::with_capacity(n),
+    );
+    for [s, p, q] in std::iter::once(first).chain(points).chain([last]) {
+        grid.push(s);
+        p_grid.push(p);
+        q_grid.push(q);
+    }
     let p = refine_max(&|s| at(s).p_ao(), &grid, &p_grid);
     let q = refine_max(&|s| at(s).q_ao, &grid, &q_grid);
     Extremes {
