@@ -43,6 +43,7 @@ use super::elastance::Activation;
 use super::lanes::{F64x4, WIDTH, avx2_dispatch};
 use super::params::Circulation;
 use dopri::{error_norm, step_factor};
+use variational::Carry;
 
 /// Stressed volumes [V_sa, V_sv, V_lv], mL. The open loop keeps V_sv at 0 (unused).
 pub type State = [f64; 3];
@@ -334,6 +335,7 @@ impl System {
         let period = self.period;
         let (h_max, h_min) = (period / 10.0, period * 1e-14);
         let resolution = events::event_resolution(tol);
+        let carry = Self::carry(directions, record);
         let mut at = Position {
             t: 0.0,
             x: x0,
@@ -372,7 +374,7 @@ impl System {
             let toggle = self.cut_at_event::<WHOLE>(&mut step, &at, &k1, keep, (h_min, resolution));
             let event = toggle.aortic || toggle.mitral;
             if step.h > 0.0 {
-                self.take_step::<WHOLE>(&mut at, &step, directions, record);
+                self.take_step::<WHOLE>(&mut at, &step, (directions, carry), record);
                 steps += 1;
             }
             k1 = if event {
@@ -428,12 +430,10 @@ impl System {
         &self,
         at: &mut Position,
         step: &dopri::Step,
-        directions: &mut [Direction],
+        directions: (&mut [Direction], Carry),
         record: &mut CycleRecord,
     ) {
-        if !directions.is_empty() {
-            self.propagate_directions(directions, at.t, step, at.valves, record);
-        }
+        self.propagate_directions(directions, at.t, step, at.valves, record);
         if WHOLE {
             record.segments.push(step.segment(at.t, &at.x, at.valves));
             for (qi, dq) in at.q.iter_mut().zip(step.dq) {

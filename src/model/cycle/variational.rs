@@ -8,6 +8,19 @@ use super::{CycleRecord, Direction, HemoTangent, Linearisation, State, System, V
 use crate::model::lanes::{F64x4, Lane, WIDTH, avx2_dispatch, gather, weighted_sum};
 use crate::model::params::{Circulation, P_TH, ParamName};
 
+/// How a cycle carries its directions over each step.
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+pub(super) enum Carry {
+    /// No directions.
+    Nothing,
+    /// Newton directions: no parameter part and no continuous extension kept, only
+    /// δx(T) (for a Newton step).
+    Newton,
+    /// Every part: δx, the quadratures' derivatives and, when the record keeps them,
+    /// the continuous extensions.
+    Full,
+}
+
 impl System {
     /// Derivatives of the pressures and flows at `lin` along (δx, δθ, δt): δt moves the
     /// time at which the activation is read (for the derivative of a sample time).
@@ -192,21 +205,52 @@ impl System {
         self.shifted_volume
     }
 
-    /// Carry every direction over an accepted step from `t` with the step's own stages.
+    /// How a cycle carries `directions`, decided once per cycle ([`Carry`]).
+    pub(super) fn carry(directions: &[Direction], record: &CycleRecord) -> Carry {
+        if directions.is_empty() {
+            Carry::Nothing
+        } else if !record.keep_directions && directions.iter().all(|d| d.dtheta == [0.0; 10]) {
+            Carry::Newton
+        } else {
+            Carry::Full
+        }
+    }
+
+    /// Carry every direction over an accepted step from `t` with the step's own stages,
+    /// as `carry` ([`Self::carry`]) says.
+    #[inline(always)]
     pub(super) fn propagate_directions(
         &self,
-        directions: &mut [Direction],
+        (directions, carry): (&mut [Direction], Carry),
         t: f64,
         step: &Step,
         valves: Valves,
         record: &mut CycleRecord,
     ) {
+        match carry {
+            Carry::Nothing => {}
+            Carry::Newton => self.propagate_newton_directions(directions, step, valves),
+            Carry::Full => {
+                let lins = self.stage_linearisations(t, step, valves);
+                for chunk in directions.chunks_mut(WIDTH) {
+                    self.propagate_chunk(chunk, &lins, step.h, record);
+                }
+            }
+        }
+    }
+
+    /// [`Self::propagate_directions`] for Newton directions: only δx(T) is needed, and
+    /// ∂f/∂x depends on E alone; six stages, since the seventh has weight 0 in δx(t + h).
+    /// Each stage's sum written out with its fixed length (as in the state's own step),
+    /// so that no closure is left for the inliner to decide on.
+    fn propagate_newton_directions(
+        &self,
+        directions: &mut [Direction],
+        step: &Step,
+        valves: Valves,
+    ) {
         let h = step.h;
-        if !record.keep_directions && directions.iter().all(|d| d.dtheta == [0.0; 10]) {
-            // Newton directions: only δx(T) is needed, and ∂f/∂x depends on E alone;
-            // six stages, since the seventh has weight 0 in δx(t + h).
-            // Each stage's sum written out with its fixed length (as in the state's own
-            // step), so that no closure is left for the inliner to decide on.
+        {
             for dir in directions.iter_mut() {
                 let dx = dir.dx;
                 let mut k = [self.state_tangent(step.acts[0].elastance, valves, &dx); 6];
@@ -228,11 +272,6 @@ impl System {
                     *v = dx[i] + h * weighted_sum(&B[..6], |j| k[j][i]);
                 }
             }
-            return;
-        }
-        let lins = self.stage_linearisations(t, step, valves);
-        for chunk in directions.chunks_mut(WIDTH) {
-            self.propagate_chunk(chunk, &lins, h, record);
         }
     }
 
@@ -278,18 +317,22 @@ impl System {
             *v = gather(chunk, |d| d.dq[i]);
         }
         let hl = F64x4::splat(h);
-        // Σ_j b_j·δkq_j summed as the stages come, in the same order as a sum after them.
+        // Σ_j b_j·δkq_j summed as the stages come, in the same order as a sum after them
+        // (a loop written out at each stage: as a closure, whether it was inlined into the
+        // AVX2 instance changed with edits elsewhere, by 3 % of a fit's instructions).
         let mut kq_sum = [F64x4::splat(-0.0); 4];
-        let mut add_quadratures = |s: usize, kq: [F64x4; 4]| {
-            for (sum, v) in kq_sum.iter_mut().zip(kq) {
-                *sum = *sum + F64x4::splat(B[s]) * v;
-            }
-        };
+        macro_rules! add_quadratures {
+            ($s:expr, $kq:expr) => {
+                for (sum, v) in kq_sum.iter_mut().zip($kq) {
+                    *sum = *sum + F64x4::splat(B[$s]) * v;
+                }
+            };
+        }
         // The first stage is at δx itself (δx + h·(−0.0)); filling the stage array with
         // it rather than zeros keeps a `memset` call out of the AVX2 instance.
         let first = dx.map(|v| v + hl * F64x4::splat(-0.0));
         let (k0, kq0) = self.tangent_rhs(&lins[0], &first, &dtheta);
-        add_quadratures(0, kq0);
+        add_quadratures!(0, kq0);
         let mut k = [k0; 7];
         // The seventh stage is the step's end point, so its δx_s is δx(t + h).
         let mut dx1 = dx;
@@ -302,7 +345,7 @@ impl System {
             }
             let kq;
             (k[s], kq) = self.tangent_rhs(&lins[s], &dxs, &dtheta);
-            add_quadratures(s, kq);
+            add_quadratures!(s, kq);
             dx1 = dxs;
         }
         if record.keep_directions {
