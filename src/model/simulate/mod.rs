@@ -333,8 +333,13 @@ fn simulate_with(
             let n = n.max(1);
             let mut x = initial_state(circulation, p);
             let mut last = None;
-            for _ in 0..n {
-                let end = system.integrate_cycle(x, opts.tolerances, &mut [], record)?;
+            for cycle in 1..=n {
+                // Only the last cycle is reported.
+                let end = if cycle < n {
+                    system.integrate_cycle_end(x, opts.tolerances, &mut [], record)?
+                } else {
+                    system.integrate_cycle(x, opts.tolerances, &mut [], record)?
+                };
                 last = Some((x, end));
                 x = end.x;
             }
