@@ -5,6 +5,7 @@
 use super::dopri::Step;
 use super::rhs::Stage;
 use super::{Hemodynamics, State, System, Tolerances, Valves};
+use crate::model::params::P_TH;
 
 /// The valves' pressure differences [P_lv − P_sa, P_sv − P_lv], mmHg: each valve opens
 /// where its difference turns positive and closes where it turns negative.
@@ -12,6 +13,21 @@ pub(super) type Gaps = [f64; 2];
 
 fn gaps(h: &Hemodynamics) -> Gaps {
     [h.p_lv - h.p_sa, h.p_sv - h.p_lv]
+}
+
+impl System {
+    /// One valve's pressure difference ([`Gaps`]: 0 aortic, 1 mitral) at time `t` for
+    /// state `x`: the same numbers as [`gaps`] of [`System::hemodynamics`] there, without
+    /// the flows.
+    #[inline(always)]
+    fn gap(&self, valve: usize, t: f64, x: &State) -> f64 {
+        let p_lv = self.activation.elastance(t) * x[2] + P_TH;
+        if valve == 0 {
+            p_lv - x[0] * self.inv_c_ao
+        } else {
+            self.p_sv(x) - p_lv
+        }
+    }
 }
 
 impl System {
@@ -44,7 +60,7 @@ impl System {
         let start = gaps(&self.hemodynamics_with(k1.act.elastance, x0, valves));
         let g = |theta: f64, valve: usize| -> f64 {
             let t = t0 + theta * step.h;
-            gaps(&self.hemodynamics(t, &seg.state_at(t), valves))[valve]
+            self.gap(valve, t, &seg.state_at(t))
         };
         let mut best = (
             f64::INFINITY,
