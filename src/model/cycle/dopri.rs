@@ -254,10 +254,12 @@ impl Step {
     }
 }
 
-/// The step-size factor 0.9·err^(−1/5) of a 5th-order step with error norm `err`, kept
-/// within [lo, hi]; the power from [`FixedPower`]'s tables, within a few ulps of
-/// `exp(−ln(err)/5)` (2.5 % fewer instructions per simulation; no change in its time
-/// could be measured).
+/// The step-size factor 0.9·err^(−1/5) of a 5th-order step, kept within [lo, hi], from
+/// the square of the error norm `err2` = err² ([`error_norm_squared`]) as
+/// 0.9·(err²)^(−1/10): no square root waits between a step's error estimate and the
+/// next step's size (paired runs: ~1.5 % less time per simulation, both loops). The
+/// power from [`FixedPower`]'s tables, within a few ulps of `exp(−ln(err²)/10)` (2.5 %
+/// fewer instructions per simulation than `exp` and `ln`).
 ///
 /// The factor must be a smooth function of `err`: the step sizes, and through them the
 /// discrete solution and a fit's cost, follow the parameters through it. A faster
@@ -266,20 +268,23 @@ impl Step {
 /// integration tolerance: the kept fits of an estimate at a bound (tests/trust.rs,
 /// R_sys outside, closed loop) then spread over 5e-7 of the cost instead of 4e-9. The
 /// table power has steps of a few ulps only, as `exp` and `ln` have.
-pub(super) fn step_factor(err: f64, lo: f64, hi: f64) -> f64 {
-    (0.9 * STEP_POWER.pow(err)).clamp(lo, hi)
+pub(super) fn step_factor(err2: f64, lo: f64, hi: f64) -> f64 {
+    (0.9 * STEP_POWER.pow(err2)).clamp(lo, hi)
 }
 
-/// x^(−1/5), for [`step_factor`].
+/// x^(−1/10), for [`step_factor`].
 static STEP_POWER: std::sync::LazyLock<FixedPower> =
-    std::sync::LazyLock::new(|| FixedPower::new(-1, 5));
+    std::sync::LazyLock::new(|| FixedPower::new(-1, 10));
 
-pub(super) fn error_norm(err: &State, x0: &State, x1: &State, tol: Tolerances) -> f64 {
+/// The square of the weighted RMS error norm of a step from x0 to x1 with error
+/// estimate `err`: (1/3)·Σ_i (err_i / (atol + rtol·max(|x0_i|, |x1_i|)))². The step is
+/// accepted where it is at most 1, as the norm is.
+pub(super) fn error_norm_squared(err: &State, x0: &State, x1: &State, tol: Tolerances) -> f64 {
     let sum: f64 = (0..3)
         .map(|i| {
             let scale = tol.atol + tol.rtol * x0[i].abs().max(x1[i].abs());
             (err[i] / scale).powi(2)
         })
         .sum();
-    (sum / 3.0).sqrt()
+    sum / 3.0
 }

@@ -42,7 +42,7 @@ use super::SolveError;
 use super::elastance::Activation;
 use super::lanes::{F64x4, WIDTH, avx2_dispatch};
 use super::params::Circulation;
-use dopri::{error_norm, step_factor};
+use dopri::{error_norm_squared, step_factor};
 use variational::Carry;
 
 /// Stressed volumes [V_sa, V_sv, V_lv], mL. The open loop keeps V_sv at 0 (unused).
@@ -360,12 +360,12 @@ impl System {
             }
             let keep = record.keep_directions;
             let mut step = self.try_step::<WHOLE>(at.t, &at.x, &k1, h, at.valves, keep);
-            let err = error_norm(&step.err, &at.x, step.x1(), tol);
-            if !err.is_finite() {
+            let err2 = error_norm_squared(&step.err, &at.x, step.x1(), tol);
+            if !err2.is_finite() {
                 return Err(SolveError::NonFinite { t: at.t });
             }
-            if err > 1.0 {
-                h *= step_factor(err, 0.2, 1.0);
+            if err2 > 1.0 {
+                h *= step_factor(err2, 0.2, 1.0);
                 if h < h_min {
                     return Err(SolveError::StepSizeTooSmall { t: at.t });
                 }
@@ -386,10 +386,10 @@ impl System {
             if last && !event {
                 return Ok(end(&at, steps));
             }
-            let factor = if err == 0.0 {
+            let factor = if err2 == 0.0 {
                 5.0
             } else {
-                step_factor(err, 0.2, 5.0)
+                step_factor(err2, 0.2, 5.0)
             };
             h = (step.h.max(h) * factor).min(h_max);
         }
