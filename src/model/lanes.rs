@@ -90,7 +90,8 @@ pub(crate) fn gather<T>(items: &[T], f: impl Fn(&T) -> f64) -> F64x4 {
 macro_rules! avx2_dispatch {
     (
         $(#[$attr:meta])*
-        $vis:vis fn $name:ident, $avx2:ident => $body:ident(&self $(, $arg:ident: $ty:ty)* $(,)?)
+        $vis:vis fn $name:ident, $avx2:ident => $body:ident $(::<$generic:literal>)?
+        (&self $(, $arg:ident: $ty:ty)* $(,)?)
         $(-> $ret:ty)?;
     ) => {
         $(#[$attr])*
@@ -100,14 +101,14 @@ macro_rules! avx2_dispatch {
                 // SAFETY: the processor has AVX2, checked just above.
                 return unsafe { self.$avx2($($arg),*) };
             }
-            self.$body($($arg),*)
+            self.$body $(::<$generic>)? ($($arg),*)
         }
 
         #[doc = concat!("[`Self::", stringify!($body), "`] compiled for AVX2.")]
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = "avx2")]
         fn $avx2(&self $(, $arg: $ty)*) $(-> $ret)? {
-            self.$body($($arg),*)
+            self.$body $(::<$generic>)? ($($arg),*)
         }
     };
 }

@@ -274,7 +274,7 @@ impl System {
         /// falls inside is cut at the event ([`System::locate_event`]) and retried to it;
         /// then the step is taken ([`Self::take_step`]), the valves switch
         /// ([`Self::switch_valves`]), and the next size follows from the error norm.
-        pub fn integrate_cycle, integrate_cycle_avx2 => integrate_whole_cycle(
+        pub fn integrate_cycle, integrate_cycle_avx2 => integrate_cycle_with::<true>(
             &self,
             x0: State,
             tol: Tolerances,
@@ -289,35 +289,13 @@ impl System {
         /// continuous extension (`record.segments` stays empty), no quadratures (the
         /// end's are 0). The steps, and so the end, are those of the whole cycle to the
         /// bit; a loose cycle spends ~10 % fewer instructions.
-        pub fn integrate_cycle_end, integrate_cycle_end_avx2 => integrate_end_of_cycle(
+        pub fn integrate_cycle_end, integrate_cycle_end_avx2 => integrate_cycle_with::<false>(
             &self,
             x0: State,
             tol: Tolerances,
             directions: &mut [Direction],
             record: &mut CycleRecord,
         ) -> Result<CycleEnd, SolveError>;
-    }
-
-    #[inline(always)]
-    fn integrate_whole_cycle(
-        &self,
-        x0: State,
-        tol: Tolerances,
-        directions: &mut [Direction],
-        record: &mut CycleRecord,
-    ) -> Result<CycleEnd, SolveError> {
-        self.integrate_cycle_with::<true>(x0, tol, directions, record)
-    }
-
-    #[inline(always)]
-    fn integrate_end_of_cycle(
-        &self,
-        x0: State,
-        tol: Tolerances,
-        directions: &mut [Direction],
-        record: &mut CycleRecord,
-    ) -> Result<CycleEnd, SolveError> {
-        self.integrate_cycle_with::<false>(x0, tol, directions, record)
     }
 
     /// The cycle's integration; with `WHOLE`, its continuous extension and quadratures

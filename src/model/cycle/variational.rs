@@ -457,7 +457,7 @@ mod tests {
                     // SAFETY: AVX2 was checked above.
                     unsafe { system.integrate_cycle_avx2(x0, tol, &mut dirs, &mut record) }
                 } else {
-                    system.integrate_whole_cycle(x0, tol, &mut dirs, &mut record)
+                    system.integrate_cycle_with::<true>(x0, tol, &mut dirs, &mut record)
                 }
                 .unwrap();
                 let mut bits: Vec<u64> = end
