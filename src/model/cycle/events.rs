@@ -28,9 +28,7 @@ impl System {
             self.p_sv(x) - p_lv
         }
     }
-}
 
-impl System {
     /// Which valves' pressure differences have the wrong sign at the end of `step`, and
     /// the differences there.
     pub(super) fn crossed(&self, step: &Step, valves: Valves) -> (Valves, Gaps) {

@@ -250,27 +250,25 @@ impl System {
         valves: Valves,
     ) {
         let h = step.h;
-        {
-            for dir in directions.iter_mut() {
-                let dx = dir.dx;
-                let mut k = [self.state_tangent(step.acts[0].elastance, valves, &dx); 6];
-                macro_rules! stage {
-                    ($s:literal) => {{
-                        let mut dxs = dx;
-                        for (i, v) in dxs.iter_mut().enumerate() {
-                            *v = dx[i] + h * weighted_sum(&A[$s][..$s], |j| k[j][i]);
-                        }
-                        k[$s] = self.state_tangent(step.acts[$s].elastance, valves, &dxs);
-                    }};
-                }
-                stage!(1);
-                stage!(2);
-                stage!(3);
-                stage!(4);
-                stage!(5);
-                for (i, v) in dir.dx.iter_mut().enumerate() {
-                    *v = dx[i] + h * weighted_sum(&B[..6], |j| k[j][i]);
-                }
+        for dir in directions.iter_mut() {
+            let dx = dir.dx;
+            let mut k = [self.state_tangent(step.acts[0].elastance, valves, &dx); 6];
+            macro_rules! stage {
+                ($s:literal) => {{
+                    let mut dxs = dx;
+                    for (i, v) in dxs.iter_mut().enumerate() {
+                        *v = dx[i] + h * weighted_sum(&A[$s][..$s], |j| k[j][i]);
+                    }
+                    k[$s] = self.state_tangent(step.acts[$s].elastance, valves, &dxs);
+                }};
+            }
+            stage!(1);
+            stage!(2);
+            stage!(3);
+            stage!(4);
+            stage!(5);
+            for (i, v) in dir.dx.iter_mut().enumerate() {
+                *v = dx[i] + h * weighted_sum(&B[..6], |j| k[j][i]);
             }
         }
     }
