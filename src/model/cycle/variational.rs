@@ -428,15 +428,23 @@ mod tests {
         dirs
     }
 
-    /// Where the processor has AVX2, its instances of the cycle driver and of the
-    /// direction kernel give the baseline build's bits: the end state, every direction
-    /// and quadrature derivative, every recorded step, event and continuous extension,
-    /// for both loops (the baseline instances are the `#[inline(always)]` bodies
-    /// called from here, compiled without AVX2).
-    #[test]
-    fn the_avx2_instances_give_the_baseline_bits() {
-        if !std::arch::is_x86_feature_detected!("avx2") {
+    /// Whether the processor has AVX2 (else the AVX2 instances cannot be compared).
+    fn avx2() -> bool {
+        let present = std::arch::is_x86_feature_detected!("avx2");
+        if !present {
             eprintln!("no AVX2 on this processor: only the baseline build runs here");
+        }
+        present
+    }
+
+    /// Where the processor has AVX2, its instance of the cycle driver gives the baseline
+    /// build's bits: the end state, every direction and quadrature derivative, every
+    /// recorded step, event and continuous extension, for both loops (the baseline
+    /// instance is the `#[inline(always)]` body called from here, compiled without
+    /// AVX2).
+    #[test]
+    fn the_avx2_cycle_driver_gives_the_baseline_bits() {
+        if !avx2() {
             return;
         }
         let p = Params::PAPER1_TRUE;
@@ -474,9 +482,21 @@ mod tests {
                 runs[0].len()
             );
             assert_eq!(runs[0], runs[1], "{circulation}: the cycle driver");
+        }
+    }
 
-            // The direction kernel alone, on one step, for a full and a partial chunk
-            // of directions with every part non-zero.
+    /// Where the processor has AVX2, its instance of the direction kernel gives the
+    /// baseline build's bits on one step, for a full and a partial chunk of directions
+    /// with every part non-zero, in both loops.
+    #[test]
+    fn the_avx2_direction_kernel_gives_the_baseline_bits() {
+        if !avx2() {
+            return;
+        }
+        let p = Params::PAPER1_TRUE;
+        for circulation in [Circulation::Closed, Circulation::Open] {
+            let system = System::new(circulation, &p).unwrap();
+            let x0 = initial_state(circulation, &p);
             let valves = system.valves_for(0.0, &x0);
             let k1 = system.stage(0.0, &x0, valves);
             let step = system.try_step::<true>(0.0, &x0, &k1, 1e-3, valves, true);
