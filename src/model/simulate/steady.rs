@@ -230,6 +230,17 @@ impl NewtonFinish {
             first_may_converge: !presolved || tol >= PRESOLVE_LANDING,
         }
     }
+
+    /// Whether the `cycle`th cycle (from 1) may be the reported one: after a presolve
+    /// the first tight cycle lands a Newton step but never converges at tolerances below
+    /// [`PRESOLVE_LANDING`], so it needs no continuous extension.
+    fn report(&self, cycle: usize) -> Report {
+        if cycle == 1 && !self.first_may_converge {
+            Report::Never
+        } else {
+            Report::May
+        }
+    }
 }
 
 /// Tolerances of an approach cycle: a Newton cycle not expected to converge, run only
@@ -335,7 +346,7 @@ fn newton(
         max_cycles,
         linearise_below,
         approach,
-        first_may_converge,
+        ..
     } = finish;
     let circulation = system.circulation();
     let mut x = start;
@@ -350,13 +361,7 @@ fn newton(
         let expect_converged = last_residual < SPECULATE_BELOW
             || NEWTON_CONTRACTION * last_residual * last_residual <= linearise_below;
         let approaching = approach.filter(|_| !expect_converged);
-        // After a presolve the first tight cycle lands a Newton step but never converges
-        // at tolerances below PRESOLVE_LANDING: it needs no continuous extension.
-        let report = if cycle == 1 && !first_may_converge {
-            Report::Never
-        } else {
-            Report::May
-        };
+        let report = finish.report(cycle);
         let (mut end, dirs, all) = match approaching {
             Some(loose) => {
                 let (end, dirs) = start_direction_cycle(system, x, loose, Report::Never, record)?;
