@@ -171,3 +171,155 @@ fn a_study_reports_its_progress_and_stops_when_asked() {
     // The simulations already started when stop was asked finish; the rest are skipped.
     assert!(*calls.lock().unwrap() < 40, "{}", calls.lock().unwrap());
 }
+
+/// The cases of `fixtures/sobol_salib.json` (made by `fixtures/make_sobol_fixtures.py`
+/// with SALib 1.6.0): hemotwin's design, the outputs on it, and SALib's indices.
+fn salib_cases() -> Vec<serde_json::Value> {
+    let json: serde_json::Value =
+        serde_json::from_str(include_str!("fixtures/sobol_salib.json")).unwrap();
+    json["cases"].as_array().unwrap().clone()
+}
+
+fn numbers(v: &serde_json::Value) -> Vec<f64> {
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect()
+}
+
+const FIXTURE_NAMES: [ParamName; 5] = [
+    ParamName::CAo,
+    ParamName::RSys,
+    ParamName::EMax,
+    ParamName::TPeak,
+    ParamName::CSv,
+];
+
+/// The design of a fixture case, checked to be the one SALib evaluated, and hemotwin's
+/// indices of its outputs (shifted by `offset`) with `bootstrap` draws, in parameter order.
+fn fixture_indices(
+    case: &serde_json::Value,
+    offset: f64,
+    bootstrap: usize,
+) -> Vec<hemotwin::analysis::sensitivity::ParameterIndices> {
+    let (d, n) = (
+        case["dims"].as_u64().unwrap() as usize,
+        case["rows"].as_u64().unwrap() as usize,
+    );
+    let design = SaltelliDesign::new(n, d);
+    let matrix = |key: &str| -> Vec<Vec<f64>> {
+        case[key].as_array().unwrap().iter().map(numbers).collect()
+    };
+    assert_eq!(design.a, matrix("a"), "{}: A is SALib's", case["name"]);
+    assert_eq!(design.b, matrix("b"), "{}: B is SALib's", case["name"]);
+    let values: Vec<Vec<f64>> = numbers(&case["y"])
+        .iter()
+        .map(|&y| vec![y + offset])
+        .collect();
+    let groups = [OutputGroup {
+        name: "f".into(),
+        kind: OutputKind::Index,
+        columns: 0..1,
+    }];
+    let names = &FIXTURE_NAMES[..d];
+    let result = analyse(&design, names, &groups, &values, bootstrap, 5);
+    names
+        .iter()
+        .map(|n| {
+            result[0]
+                .parameters
+                .iter()
+                .find(|p| p.name == *n)
+                .unwrap()
+                .clone()
+        })
+        .collect()
+}
+
+/// On the same design and outputs, the main and total indices are SALib's S1 and ST (the
+/// same estimators, the main one on outputs centred at their mean), and the bootstrap
+/// intervals' half-widths are within a factor 1.5 of SALib's S1_conf and ST_conf (1.96
+/// standard deviations of its resampled indices; ours are percentile intervals of other
+/// draws).
+#[test]
+fn main_and_total_indices_and_their_intervals_agree_with_salib() {
+    for case in salib_cases() {
+        let ours = fixture_indices(&case, 0.0, 1000);
+        let (s1, s1_conf, st, st_conf) = (
+            numbers(&case["S1"]),
+            numbers(&case["S1_conf"]),
+            numbers(&case["ST"]),
+            numbers(&case["ST_conf"]),
+        );
+        println!("{}:", case["name"]);
+        println!(
+            "   i  S_M ours     SALib S1   half-width ours  S1_conf  ratio | S_T ours     SALib ST   half-width ours  ST_conf  ratio"
+        );
+        for (i, p) in ours.iter().enumerate() {
+            let half =
+                |e: &hemotwin::analysis::sensitivity::Estimate| 0.5 * (e.ci95[1] - e.ci95[0]);
+            let (hm, ht) = (half(&p.main), half(&p.total));
+            println!(
+                "   {i}  {:<11.6} {:<10.6} {hm:<16.5} {:<8.5} {:<5.3} | {:<11.6} {:<10.6} {ht:<16.5} {:<8.5} {:.3}",
+                p.main.value,
+                s1[i],
+                s1_conf[i],
+                hm / s1_conf[i],
+                p.total.value,
+                st[i],
+                st_conf[i],
+                ht / st_conf[i]
+            );
+            assert!(
+                (p.main.value - s1[i]).abs() < 1e-9,
+                "{} S1[{i}]: {} vs SALib {}",
+                case["name"],
+                p.main.value,
+                s1[i]
+            );
+            assert!(
+                (p.total.value - st[i]).abs() < 1e-9,
+                "{} ST[{i}]: {} vs SALib {}",
+                case["name"],
+                p.total.value,
+                st[i]
+            );
+            for (what, ours, salib) in [("S1", hm, s1_conf[i]), ("ST", ht, st_conf[i])] {
+                assert!(
+                    ours / salib < 1.5 && salib / ours < 1.5,
+                    "{} {what}_conf[{i}]: half-width {ours} vs SALib {salib}",
+                    case["name"]
+                );
+            }
+        }
+    }
+}
+
+/// Adding a constant to the output changes neither the main indices nor the width of
+/// their intervals: the main estimator works on centred outputs (an uncentred f(B) would
+/// widen the intervals in proportion to the output's mean).
+#[test]
+fn a_constant_added_to_the_output_changes_no_index_nor_interval() {
+    for case in salib_cases() {
+        let base = fixture_indices(&case, 0.0, 200);
+        let shifted = fixture_indices(&case, 1000.0, 200);
+        for (i, (p, q)) in base.iter().zip(&shifted).enumerate() {
+            for (e, f) in [(p.main, q.main), (p.total, q.total)] {
+                assert!(
+                    (e.value - f.value).abs() < 1e-9,
+                    "{} [{i}]: {e:?} vs {f:?} after +1000",
+                    case["name"]
+                );
+                let (w, v) = (e.ci95[1] - e.ci95[0], f.ci95[1] - f.ci95[0]);
+                assert!(
+                    v <= 1.02 * w + 1e-12 && w <= 1.02 * v + 1e-12,
+                    "{} [{i}]: interval {:?} became {:?} after +1000",
+                    case["name"],
+                    e.ci95,
+                    f.ci95
+                );
+            }
+        }
+    }
+}

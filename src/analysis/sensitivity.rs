@@ -10,8 +10,14 @@
 //! origin — skipped), and for each i the matrix AB_i, A with its column i from B: N(d+2)
 //! model runs. With f the output at each point and V the variance of f over A and B,
 //!
-//! * S_M,i = (1/N) Σ_j f(B)_j (f(AB_i)_j − f(A)_j) / V   (Saltelli et al. 2010, eq. b),
-//! * S_T,i = (1/2N) Σ_j (f(A)_j − f(AB_i)_j)² / V        (Jansen 1999).
+//! * S_M,i = (1/N) Σ_j (f(B)_j − f̄) (f(AB_i)_j − f(A)_j) / V   (Saltelli et al. 2010, eq. b),
+//! * S_T,i = (1/2N) Σ_j (f(A)_j − f(AB_i)_j)² / V               (Jansen 1999),
+//!
+//! with f̄ the mean of f over every point of the design (A, B and each AB_i), as SALib's
+//! `sobol.analyze` centres its outputs. Without it the main estimator's sampling error
+//! grows with the output's mean: for P_sys ≈ 120 ± 10 mmHg the intervals were 14–18
+//! times SALib's. The centre is taken once, from all base rows, and kept for the
+//! bootstrap draws (as SALib does), so adding a constant to f changes no index.
 //!
 //! For a waveform y(t_k) sampled at K points the indices are computed per point and
 //! averaged with the point's variance as weight:
@@ -88,6 +94,8 @@ pub struct Evaluations<'a> {
     pub fb: &'a [f64],
     /// f(AB_i) for each i, N values each.
     pub fab: Vec<&'a [f64]>,
+    /// The mean of f over every point, f̄.
+    pub centre: f64,
 }
 
 impl<'a> Evaluations<'a> {
@@ -96,6 +104,7 @@ impl<'a> Evaluations<'a> {
     pub fn split(values: &'a [f64], n: usize, dims: usize) -> Evaluations<'a> {
         assert_eq!(values.len(), n * (dims + 2), "one value per design point");
         Evaluations {
+            centre: values.iter().sum::<f64>() / values.len() as f64,
             fa: &values[..n],
             fb: &values[n..2 * n],
             fab: (0..dims)
@@ -121,7 +130,7 @@ impl<'a> Evaluations<'a> {
                 let (mut m, mut t) = (0.0, 0.0);
                 for &j in rows {
                     let d = fab[j] - self.fa[j];
-                    m += self.fb[j] * d;
+                    m += (self.fb[j] - self.centre) * d;
                     t += d * d;
                 }
                 if variance > 0.0 {
