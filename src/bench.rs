@@ -165,9 +165,9 @@ pub struct Memory {
     pub peak_rss_bytes: Option<u64>,
 }
 
-/// Peak memory of a 50-start closed-loop visit as the worker fits it, and of 10 000
-/// closed-loop simulations on the pool keeping their sampled waveforms (as a Sobol study
-/// does).
+/// Peak memory of a 50-start closed-loop visit as the worker fits it, of 10 000
+/// closed-loop simulations on the pool keeping their sampled waveforms, and of a Sobol
+/// study of 5000 base samples (55 000 simulations, which it streams).
 pub fn memory() -> Vec<Memory> {
     let visit = example_visit();
     let fit = peak_rss_during(|| {
@@ -189,6 +189,20 @@ pub fn memory() -> Vec<Memory> {
             .collect();
         std::hint::black_box(kept);
     });
+    let study = crate::analysis::sensitivity::SensitivitySetup {
+        bootstrap: 100,
+        ..crate::analysis::sensitivity::SensitivitySetup::relative(
+            Circulation::Closed,
+            Params::PAPER1_TRUE,
+            0.1,
+            5000,
+        )
+    };
+    let sobol = peak_rss_during(|| {
+        std::hint::black_box(
+            crate::analysis::sensitivity::model_sensitivity(&study).expect("study"),
+        );
+    });
     vec![
         Memory {
             name: "example visit, closed loop: heuristic + uncertainty + alignment".into(),
@@ -197,6 +211,10 @@ pub fn memory() -> Vec<Memory> {
         Memory {
             name: "10 000 closed-loop simulations on the pool, waveforms kept".into(),
             peak_rss_bytes: simulations,
+        },
+        Memory {
+            name: "Sobol study, closed loop, 5000 base samples x 9 parameters (55 000 simulations) + 100 bootstrap draws".into(),
+            peak_rss_bytes: sobol,
         },
     ]
 }

@@ -2,7 +2,8 @@
 //! and the model study against paper 1's Table 4.
 
 use hemotwin::analysis::sensitivity::{
-    OutputGroup, OutputKind, SaltelliDesign, SensitivitySetup, analyse, model_sensitivity,
+    OutputGroup, OutputKind, OutputSensitivity, SaltelliDesign, SaltelliSums, SensitivitySetup,
+    analyse, model_sensitivity,
 };
 use hemotwin::model::{Circulation, ParamName, Params};
 use std::f64::consts::PI;
@@ -322,4 +323,138 @@ fn a_constant_added_to_the_output_changes_no_index_nor_interval() {
             }
         }
     }
+}
+
+/// A design of 300 rows in 3 dimensions with three outputs per point: the Ishigami
+/// function plus 120 (an index) and a two-sample "waveform"; the groups, and the outputs
+/// laid out as `SaltelliDesign::points`.
+fn three_outputs() -> (SaltelliDesign, [OutputGroup; 2], Vec<Vec<f64>>) {
+    let design = SaltelliDesign::new(300, 3);
+    let values = design
+        .points()
+        .iter()
+        .map(|u| {
+            let x: Vec<f64> = u.iter().map(|&u| -PI + 2.0 * PI * u).collect();
+            let f = x[0].sin() + 7.0 * x[1].sin().powi(2) + 0.1 * x[2].powi(4) * x[0].sin();
+            vec![120.0 + f, 3.0 * x[0] + x[1] * x[2], (x[2] - x[0]).cos()]
+        })
+        .collect();
+    let groups = [
+        OutputGroup {
+            name: "f".into(),
+            kind: OutputKind::Index,
+            columns: 0..1,
+        },
+        OutputGroup {
+            name: "w".into(),
+            kind: OutputKind::Waveform,
+            columns: 1..3,
+        },
+    ];
+    (design, groups, values)
+}
+
+const THREE: [ParamName; 3] = [ParamName::CAo, ParamName::RSys, ParamName::EMax];
+
+/// The outputs of base rows `rows`, laid out as `SaltelliSums::add` takes them.
+fn rows_of(values: &[Vec<f64>], n: usize, d: usize, rows: &[usize]) -> Vec<f64> {
+    rows.iter()
+        .flat_map(|&j| (0..d + 2).flat_map(move |block| values[block * n + j].clone()))
+        .collect()
+}
+
+fn assert_close(a: &[OutputSensitivity], b: &[OutputSensitivity], tol: f64) {
+    for (a, b) in a.iter().zip(b) {
+        assert_eq!(a.ranking, b.ranking);
+        for (p, q) in a.parameters.iter().zip(&b.parameters) {
+            for (e, f) in [(p.main, q.main), (p.total, q.total)] {
+                let close = |x: f64, y: f64| (x - y).abs() <= tol;
+                assert!(
+                    close(e.value, f.value)
+                        && close(e.ci95[0], f.ci95[0])
+                        && close(e.ci95[1], f.ci95[1]),
+                    "{} {}: {e:?} vs {f:?}",
+                    a.output,
+                    p.name
+                );
+            }
+        }
+    }
+}
+
+/// The sums do not depend on how the rows arrive: in one batch, in uneven batches, in
+/// reverse order, they give the indices and intervals of `analyse`.
+#[test]
+fn sums_give_the_same_indices_whatever_batches_the_rows_come_in() {
+    let (design, groups, values) = three_outputs();
+    let (n, d) = (design.rows(), design.dims);
+    let reference = analyse(&design, &THREE, &groups, &values, 100, 7);
+    let all: Vec<usize> = (0..n).collect();
+    let reversed: Vec<usize> = (0..n).rev().collect();
+    for batches in [
+        vec![all.clone()],
+        vec![all[..1].to_vec(), all[1..97].to_vec(), all[97..].to_vec()],
+        reversed.chunks(64).map(<[usize]>::to_vec).collect(),
+    ] {
+        let mut sums = SaltelliSums::new(n, d, &groups, 100, 7);
+        for rows in &batches {
+            sums.add(rows, &rows_of(&values, n, d, rows));
+        }
+        assert_close(&sums.finish(&THREE), &reference, 1e-12);
+    }
+}
+
+/// A base row never added (its simulations failed) weighs nothing: the estimates are
+/// those of the design without it, centre included.
+#[test]
+fn a_row_left_out_weighs_nothing() {
+    let (design, groups, values) = three_outputs();
+    let (n, d) = (design.rows(), design.dims);
+    let kept: Vec<usize> = (0..n).filter(|&j| j != 5 && j != 150).collect();
+    let mut sums = SaltelliSums::new(n, d, &groups, 50, 1);
+    sums.add(&kept, &rows_of(&values, n, d, &kept));
+    let ours = sums.finish(&THREE);
+    let smaller = SaltelliDesign {
+        dims: d,
+        a: kept.iter().map(|&j| design.a[j].clone()).collect(),
+        b: kept.iter().map(|&j| design.b[j].clone()).collect(),
+    };
+    let smaller_values: Vec<Vec<f64>> = (0..d + 2)
+        .flat_map(|block| kept.iter().map(move |&j| block * n + j))
+        .map(|i| values[i].clone())
+        .collect();
+    let theirs = analyse(&smaller, &THREE, &groups, &smaller_values, 0, 0);
+    for (a, b) in ours.iter().zip(&theirs) {
+        for (p, q) in a.parameters.iter().zip(&b.parameters) {
+            assert!(
+                (p.main.value - q.main.value).abs() < 1e-12,
+                "{p:?} vs {q:?}"
+            );
+            assert!(
+                (p.total.value - q.total.value).abs() < 1e-12,
+                "{p:?} vs {q:?}"
+            );
+            assert!(p.main.ci95[0] < p.main.value && p.main.value < p.main.ci95[1]);
+        }
+    }
+}
+
+/// The bootstrap is seeded: the same seed gives the same intervals, another seed others
+/// (draw k is seeded with seed + k, so seeds closer than the number of draws share most
+/// of their draws).
+#[test]
+fn the_bootstrap_is_reproducible_from_its_seed() {
+    let (design, groups, values) = three_outputs();
+    let once = analyse(&design, &THREE, &groups, &values, 50, 3);
+    let again = analyse(&design, &THREE, &groups, &values, 50, 3);
+    assert_eq!(once, again);
+    let other = analyse(&design, &THREE, &groups, &values, 50, 1000);
+    assert_ne!(
+        once[0].parameters[0].main.ci95,
+        other[0].parameters[0].main.ci95
+    );
+    assert_eq!(
+        once[0].parameters[0].main.value,
+        other[0].parameters[0].main.value
+    );
 }

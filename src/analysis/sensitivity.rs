@@ -22,11 +22,17 @@
 //! For a waveform y(t_k) sampled at K points the indices are computed per point and
 //! averaged with the point's variance as weight:
 //! TAS_i = Σ_k S_i(y(t_k))·Var(y(t_k)) / Σ_k Var(y(t_k)), so that the flat parts of the
-//! cycle, where nothing varies, do not dilute the ranking.
+//! cycle, where nothing varies, do not dilute the ranking. As S_i·V is the estimator's
+//! numerator, TAS_i is the sum of the points' numerators over the sum of their
+//! variances.
 //!
 //! Confidence intervals come from a bootstrap over the N base rows (each draw resamples
 //! rows of A, B and every AB_i together): the 2.5 and 97.5 percentiles of the indices
 //! over the draws.
+//!
+//! A study streams: it simulates a batch of base rows at a time and adds their outputs
+//! to [`SaltelliSums`], the sums the estimators need for the estimates and for every
+//! bootstrap draw, so its memory does not grow with N beyond each draw's row counts.
 
 use crate::fit::uncertainty::ParameterUncertainty;
 use crate::model::{Circulation, ParamName, Params, Sampling, SimulationOptions, simulate};
@@ -67,80 +73,301 @@ impl SaltelliDesign {
         self.a.len()
     }
 
-    /// Every point to evaluate, in the order [`Evaluations`] expects: the rows of A, of
-    /// B, then of AB_0 … AB_{d−1}.
+    /// Coordinate `i` of point `block` of base row `row`: block 0 is the row of A, 1 of
+    /// B, 2 + m of AB_m (A's row with its coordinate m from B).
+    pub fn coordinate(&self, row: usize, block: usize, i: usize) -> f64 {
+        if block == 1 || block == i + 2 {
+            self.b[row][i]
+        } else {
+            self.a[row][i]
+        }
+    }
+
+    /// Point `block` of base row `row` (see [`SaltelliDesign::coordinate`]).
+    pub fn point(&self, row: usize, block: usize) -> Vec<f64> {
+        (0..self.dims)
+            .map(|i| self.coordinate(row, block, i))
+            .collect()
+    }
+
+    /// Every point, the rows of A, of B, then of AB_0 … AB_{d−1}: the layout
+    /// [`analyse`] takes. For small designs; a study makes its points row by row.
     pub fn points(&self) -> Vec<Vec<f64>> {
-        let mut out = Vec::with_capacity(self.rows() * (self.dims + 2));
-        out.extend(self.a.iter().cloned());
-        out.extend(self.b.iter().cloned());
-        for i in 0..self.dims {
-            out.extend(self.a.iter().zip(&self.b).map(|(a, b)| {
-                let mut p = a.clone();
-                p[i] = b[i];
-                p
-            }));
-        }
-        out
+        (0..self.dims + 2)
+            .flat_map(|block| (0..self.rows()).map(move |row| self.point(row, block)))
+            .collect()
     }
 }
 
-/// One scalar output evaluated at every point of a design, split as Saltelli's scheme
-/// uses it.
+/// Outputs: groups of consecutive scalar outputs, a waveform's samples or one index.
 #[derive(Clone, Debug, PartialEq)]
-pub struct Evaluations<'a> {
-    /// f(A), N values.
-    pub fa: &'a [f64],
-    /// f(B), N values.
-    pub fb: &'a [f64],
-    /// f(AB_i) for each i, N values each.
-    pub fab: Vec<&'a [f64]>,
-    /// The mean of f over every point, f̄.
-    pub centre: f64,
+pub struct OutputGroup {
+    /// Name.
+    pub name: String,
+    /// Kind.
+    pub kind: OutputKind,
+    /// Range of the scalar outputs it covers.
+    pub columns: std::ops::Range<usize>,
 }
 
-impl<'a> Evaluations<'a> {
-    /// Split `values`, laid out as [`SaltelliDesign::points`], of a design of `n` rows
-    /// and `dims` dimensions.
-    pub fn split(values: &'a [f64], n: usize, dims: usize) -> Evaluations<'a> {
-        assert_eq!(values.len(), n * (dims + 2), "one value per design point");
-        Evaluations {
-            centre: values.iter().sum::<f64>() / values.len() as f64,
-            fa: &values[..n],
-            fb: &values[n..2 * n],
-            fab: (0..dims)
-                .map(|i| &values[(2 + i) * n..(3 + i) * n])
-                .collect(),
+/// Saltelli's sums over the base rows of a design, taken as the rows' outputs arrive,
+/// for the estimates and every bootstrap draw at once: a study never holds more than a
+/// batch of outputs.
+///
+/// A bootstrap draw picks N base rows with replacement (seeded, `seed + k` for draw k);
+/// draw k's sums weigh each row by the number of times it was picked, the estimates'
+/// sums weigh each row once. A row whose outputs never arrive (a failed simulation)
+/// weighs nothing: a draw is then a resample of the kept rows, of Binomial(N, kept/N)
+/// size, N_kept on average.
+///
+/// Per output column c, with outputs shifted by K_c (the first row's f(A)) so that the
+/// sums of squares do not cancel, and D_i = f(AB_i) − f(A), the sums over rows are of
+/// f(A) + f(B) and of each D_i; per group, summed over its columns, of
+/// (f(A) − K)² + (f(B) − K)², (f(B) − K)·D_i and D_i². These give every group's
+/// variance and estimators exactly, the centring at f̄ included (f̄ is known only at the
+/// end: the main estimator's sum is corrected by (f̄ − K_c)·Σ D_i per column).
+pub struct SaltelliSums {
+    dims: usize,
+    columns: usize,
+    groups: Vec<OutputGroup>,
+    rows: usize,
+    /// Bootstrap draws.
+    bootstrap: usize,
+    /// `picks[k * rows + j]`: how often draw k picked row j.
+    picks: Vec<u32>,
+    /// K_c, from the first row added.
+    shift: Vec<f64>,
+    /// Σ over every point of the rows added of f − K_c, per column.
+    point_sums: Vec<f64>,
+    /// Points added per column.
+    points: usize,
+    /// The sums, [`SaltelliSums::terms`] per draw, the estimates' first.
+    sums: Vec<f64>,
+}
+
+impl SaltelliSums {
+    /// Sums for a design of `rows` base rows and `dims` dimensions whose outputs are
+    /// laid out in `groups`, with `bootstrap` draws seeded from `seed`.
+    pub fn new(
+        rows: usize,
+        dims: usize,
+        groups: &[OutputGroup],
+        bootstrap: usize,
+        seed: u64,
+    ) -> SaltelliSums {
+        let columns = groups.iter().map(|g| g.columns.end).max().unwrap_or(0);
+        let mut picks = vec![0u32; bootstrap * rows];
+        if rows > 0 {
+            picks.par_chunks_mut(rows).enumerate().for_each(|(k, p)| {
+                let mut rng = ChaCha8Rng::seed_from_u64(seed.wrapping_add(k as u64));
+                for _ in 0..rows {
+                    p[rng.random_range(0..rows)] += 1;
+                }
+            });
+        }
+        let mut sums = SaltelliSums {
+            dims,
+            columns,
+            groups: groups.to_vec(),
+            rows,
+            bootstrap,
+            picks,
+            shift: Vec::new(),
+            point_sums: vec![0.0; columns],
+            points: 0,
+            sums: Vec::new(),
+        };
+        sums.sums = vec![0.0; sums.terms() * (bootstrap + 1)];
+        sums
+    }
+
+    /// Scalar outputs per point.
+    pub fn columns(&self) -> usize {
+        self.columns
+    }
+
+    /// Sums per draw: the weight, per column f(A) + f(B) and the d D_i, per group the
+    /// squares, and the d main and d total products.
+    fn terms(&self) -> usize {
+        1 + self.columns * (1 + self.dims) + self.groups.len() * (1 + 2 * self.dims)
+    }
+
+    /// Add the base rows `rows` (each row at most once over all calls), whose outputs
+    /// `values` are laid out row by row, each row's points A, B, AB_0 … AB_{d−1} one
+    /// after the other, each point's [`SaltelliSums::columns`] outputs.
+    pub fn add(&mut self, rows: &[usize], values: &[f64]) {
+        let (c, blocks) = (self.columns, self.dims + 2);
+        let per_row = blocks * c;
+        assert_eq!(values.len(), rows.len() * per_row, "one value per point");
+        if rows.is_empty() {
+            return;
+        }
+        if self.shift.is_empty() {
+            self.shift = values[..c].to_vec();
+        }
+        for row in values.chunks(per_row) {
+            for point in row.chunks(c) {
+                for ((s, &f), &k) in self.point_sums.iter_mut().zip(point).zip(&self.shift) {
+                    *s += f - k;
+                }
+            }
+        }
+        self.points += rows.len() * blocks;
+        let t = self.terms();
+        let mut terms = vec![0.0; rows.len() * t];
+        terms
+            .par_chunks_mut(t)
+            .zip(values.par_chunks(per_row))
+            .for_each(|(out, v)| self.row_terms(v, out));
+        // The draws' weights of these rows, one column per draw, the estimates' first.
+        let r = rows.len();
+        let mut weights = vec![1.0; r * (self.bootstrap + 1)];
+        for (k, w) in weights[r..].chunks_mut(r).enumerate() {
+            let picks = &self.picks[k * self.rows..(k + 1) * self.rows];
+            for (w, &j) in w.iter_mut().zip(rows) {
+                *w = f64::from(picks[j]);
+            }
+        }
+        // sums (terms × draws) += terms (terms × rows) · weights (rows × draws), the
+        // draws split among the threads.
+        let terms = nalgebra::DMatrixView::from_slice(&terms, t, r);
+        let draws = (self.bootstrap + 1).div_ceil(rayon::current_num_threads().max(1));
+        self.sums
+            .par_chunks_mut(t * draws)
+            .zip(weights.par_chunks(r * draws))
+            .for_each(|(sums, weights)| {
+                let k = weights.len() / r;
+                let mut sums = nalgebra::DMatrixViewMut::from_slice(sums, t, k);
+                let weights = nalgebra::DMatrixView::from_slice(weights, r, k);
+                sums.gemm(1.0, &terms, &weights, 1.0);
+            });
+    }
+
+    /// One row's terms (see [`SaltelliSums::terms`]) from its outputs `v`.
+    fn row_terms(&self, v: &[f64], out: &mut [f64]) {
+        let (c, d, g) = (self.columns, self.dims, self.groups.len());
+        let (fa, fb) = (&v[..c], &v[c..2 * c]);
+        out[0] = 1.0;
+        let (ab, rest) = out[1..].split_at_mut(c);
+        let (diff, rest) = rest.split_at_mut(d * c);
+        let (squares, rest) = rest.split_at_mut(g);
+        let (main, total) = rest.split_at_mut(d * g);
+        for (col, s) in ab.iter_mut().enumerate() {
+            *s = (fa[col] - self.shift[col]) + (fb[col] - self.shift[col]);
+        }
+        for (i, diff) in diff.chunks_mut(c).enumerate() {
+            let fab = &v[(2 + i) * c..(3 + i) * c];
+            for ((x, &fab), &fa) in diff.iter_mut().zip(fab).zip(fa) {
+                *x = fab - fa;
+            }
+        }
+        let diff = &*diff;
+        for (gi, group) in self.groups.iter().enumerate() {
+            let cols = group.columns.clone();
+            squares[gi] = cols
+                .clone()
+                .map(|col| {
+                    let (a, b) = (fa[col] - self.shift[col], fb[col] - self.shift[col]);
+                    a * a + b * b
+                })
+                .sum();
+            for i in 0..d {
+                let diff = &diff[i * c..(i + 1) * c];
+                let (mut m, mut t) = (0.0, 0.0);
+                for col in cols.clone() {
+                    m += (fb[col] - self.shift[col]) * diff[col];
+                    t += diff[col] * diff[col];
+                }
+                main[i * g + gi] = m;
+                total[i * g + gi] = t;
+            }
         }
     }
 
-    /// Main and total indices of each parameter and the output's variance, over the
-    /// base rows `rows` (all rows, or a bootstrap draw).
-    pub fn indices(&self, rows: &[usize]) -> (Vec<f64>, Vec<f64>, f64) {
-        let n = rows.len() as f64;
-        let mean = rows.iter().map(|&j| self.fa[j] + self.fb[j]).sum::<f64>() / (2.0 * n);
-        let variance = rows
+    /// Main and total indices of every group for draw `k` (0: the estimates).
+    fn summaries(&self, k: usize) -> Vec<Summary> {
+        let (c, d, g) = (self.columns, self.dims, self.groups.len());
+        let s = &self.sums[k * self.terms()..(k + 1) * self.terms()];
+        let w = s[0];
+        let (ab, rest) = s[1..].split_at(c);
+        let (diff, rest) = rest.split_at(d * c);
+        let (squares, rest) = rest.split_at(g);
+        let (main, total) = rest.split_at(d * g);
+        // f̄ − K_c: the centre, from every point of the estimates' rows.
+        let centre: Vec<f64> = self
+            .point_sums
             .iter()
-            .map(|&j| (self.fa[j] - mean).powi(2) + (self.fb[j] - mean).powi(2))
-            .sum::<f64>()
-            / (2.0 * n);
-        let (main, total) = self
-            .fab
+            .map(|s| s / self.points.max(1) as f64)
+            .collect();
+        self.groups
             .iter()
-            .map(|fab| {
-                let (mut m, mut t) = (0.0, 0.0);
-                for &j in rows {
-                    let d = fab[j] - self.fa[j];
-                    m += (self.fb[j] - self.centre) * d;
-                    t += d * d;
-                }
-                if variance > 0.0 {
-                    (m / n / variance, t / (2.0 * n) / variance)
-                } else {
-                    (0.0, 0.0)
+            .enumerate()
+            .map(|(gi, group)| {
+                let cols = group.columns.clone();
+                // Σ_c Var(f_c) over A and B of this draw, about its own mean.
+                let variance = squares[gi] / (2.0 * w)
+                    - cols
+                        .clone()
+                        .map(|col| (ab[col] / (2.0 * w)).powi(2))
+                        .sum::<f64>();
+                let (main, total) = (0..d)
+                    .map(|i| {
+                        let diff = &diff[i * c..(i + 1) * c];
+                        let correction: f64 = cols.clone().map(|col| centre[col] * diff[col]).sum();
+                        let m = (main[i * g + gi] - correction) / w;
+                        let t = total[i * g + gi] / (2.0 * w);
+                        if w > 0.0 && variance > 0.0 {
+                            (m / variance, t / variance)
+                        } else {
+                            (0.0, 0.0)
+                        }
+                    })
+                    .unzip();
+                Summary { main, total }
+            })
+            .collect()
+    }
+
+    /// Main and total indices (TAS for waveform groups) with their bootstrap intervals,
+    /// the parameters of each output ordered by decreasing total index.
+    pub fn finish(&self, names: &[ParamName]) -> Vec<OutputSensitivity> {
+        let point = self.summaries(0);
+        let draws: Vec<Vec<Summary>> = (1..=self.bootstrap)
+            .into_par_iter()
+            .map(|k| self.summaries(k))
+            .collect();
+        self.groups
+            .iter()
+            .enumerate()
+            .map(|(g, group)| {
+                let interval = |pick: &dyn Fn(&Summary) -> f64| -> [f64; 2] {
+                    let mut v: Vec<f64> = draws.iter().map(|draw| pick(&draw[g])).collect();
+                    percentiles(&mut v)
+                };
+                let mut parameters: Vec<ParameterIndices> = names
+                    .iter()
+                    .enumerate()
+                    .map(|(i, &name)| ParameterIndices {
+                        name,
+                        main: Estimate {
+                            value: point[g].main[i],
+                            ci95: interval(&|s| s.main[i]),
+                        },
+                        total: Estimate {
+                            value: point[g].total[i],
+                            ci95: interval(&|s| s.total[i]),
+                        },
+                    })
+                    .collect();
+                parameters.sort_by(|a, b| b.total.value.total_cmp(&a.total.value));
+                OutputSensitivity {
+                    output: group.name.clone(),
+                    kind: group.kind,
+                    ranking: parameters.iter().map(|p| p.name).collect(),
+                    parameters,
                 }
             })
-            .unzip();
-        (main, total, variance)
+            .collect()
     }
 }
 
@@ -187,19 +414,12 @@ pub enum OutputKind {
     Index,
 }
 
-/// Outputs: groups of consecutive scalar outputs, a waveform's samples or one index.
-#[derive(Clone, Debug, PartialEq)]
-pub struct OutputGroup {
-    /// Name.
-    pub name: String,
-    /// Kind.
-    pub kind: OutputKind,
-    /// Range of the scalar outputs it covers.
-    pub columns: std::ops::Range<usize>,
-}
+/// Base rows whose outputs a study holds at once.
+const BATCH_ROWS: usize = 256;
 
 /// Main and total indices (TAS for waveform groups) with bootstrap intervals, from the
-/// model outputs `values[point][column]` at the points of `design`.
+/// model outputs `values[point][column]` at the points of `design`, laid out as
+/// [`SaltelliDesign::points`].
 pub fn analyse(
     design: &SaltelliDesign,
     names: &[ParamName],
@@ -209,89 +429,27 @@ pub fn analyse(
     seed: u64,
 ) -> Vec<OutputSensitivity> {
     let (n, d) = (design.rows(), design.dims);
-    let columns = groups.iter().map(|g| g.columns.end).max().unwrap_or(0);
-    // Column-major copies: one contiguous slice per scalar output.
-    let by_column: Vec<Vec<f64>> = (0..columns)
-        .map(|c| values.iter().map(|v| v[c]).collect())
-        .collect();
-    let evaluations: Vec<Evaluations> = by_column
-        .iter()
-        .map(|v| Evaluations::split(v, n, d))
-        .collect();
-    let all: Vec<usize> = (0..n).collect();
-    let summarise = |rows: &[usize]| -> Vec<Summary> {
-        groups
-            .iter()
-            .map(|g| weighted(&evaluations[g.columns.clone()], rows, d))
-            .collect()
-    };
-    let point = summarise(&all);
-    let draws: Vec<Vec<Summary>> = (0..bootstrap)
-        .into_par_iter()
-        .map(|k| {
-            let mut rng = ChaCha8Rng::seed_from_u64(seed.wrapping_add(k as u64));
-            let rows: Vec<usize> = (0..n).map(|_| rng.random_range(0..n)).collect();
-            summarise(&rows)
-        })
-        .collect();
-    groups
-        .iter()
-        .enumerate()
-        .map(|(g, group)| {
-            let interval = |pick: &dyn Fn(&Summary) -> f64| -> [f64; 2] {
-                let mut v: Vec<f64> = draws.iter().map(|draw| pick(&draw[g])).collect();
-                percentiles(&mut v)
-            };
-            let mut parameters: Vec<ParameterIndices> = names
-                .iter()
-                .enumerate()
-                .map(|(i, &name)| ParameterIndices {
-                    name,
-                    main: Estimate {
-                        value: point[g].main[i],
-                        ci95: interval(&|s| s.main[i]),
-                    },
-                    total: Estimate {
-                        value: point[g].total[i],
-                        ci95: interval(&|s| s.total[i]),
-                    },
-                })
-                .collect();
-            parameters.sort_by(|a, b| b.total.value.total_cmp(&a.total.value));
-            OutputSensitivity {
-                output: group.name.clone(),
-                kind: group.kind,
-                ranking: parameters.iter().map(|p| p.name).collect(),
-                parameters,
+    assert_eq!(values.len(), n * (d + 2), "one value per design point");
+    let mut sums = SaltelliSums::new(n, d, groups, bootstrap, seed);
+    let c = sums.columns();
+    let mut batch = Vec::with_capacity(BATCH_ROWS.min(n) * (d + 2) * c);
+    for start in (0..n).step_by(BATCH_ROWS) {
+        let rows: Vec<usize> = (start..(start + BATCH_ROWS).min(n)).collect();
+        batch.clear();
+        for &j in &rows {
+            for block in 0..d + 2 {
+                batch.extend_from_slice(&values[block * n + j][..c]);
             }
-        })
-        .collect()
+        }
+        sums.add(&rows, &batch);
+    }
+    sums.finish(names)
 }
 
 /// Main and total indices of every parameter for one output group.
 struct Summary {
     main: Vec<f64>,
     total: Vec<f64>,
-}
-
-/// The variance-weighted means of the main and total indices over `outputs` (eqs.
-/// 5a–5b); for one output, its indices.
-fn weighted(outputs: &[Evaluations], rows: &[usize], d: usize) -> Summary {
-    let (mut main, mut total, mut weight) = (vec![0.0; d], vec![0.0; d], 0.0);
-    for e in outputs {
-        let (m, t, v) = e.indices(rows);
-        for i in 0..d {
-            main[i] += m[i] * v;
-            total[i] += t[i] * v;
-        }
-        weight += v;
-    }
-    if weight > 0.0 {
-        main.iter_mut()
-            .chain(total.iter_mut())
-            .for_each(|x| *x /= weight);
-    }
-    Summary { main, total }
 }
 
 /// The 2.5 and 97.5 percentiles (linear interpolation), NaN without draws.
@@ -619,61 +777,85 @@ pub fn model_sensitivity_with_progress(
     };
     let k = setup.points;
     let width = 3 * k + INDEX_OUTPUTS.len();
+    let groups = study_groups(k);
+    let n = design.rows();
+    let blocks = d + 2;
+    let mut sums = SaltelliSums::new(n, d, &groups, setup.bootstrap, setup.seed);
     let total = setup.simulations();
     let every = (total / 100).max(1);
     let finished = AtomicUsize::new(0);
     let stop = AtomicBool::new(false);
-    let mut values: Vec<Option<Vec<f64>>> = design
-        .points()
-        .par_iter()
-        .map(|u| {
-            if stop.load(Ordering::Relaxed) {
-                return None;
+    // The outputs of one batch of base rows, row by row, each row's points A, B, AB_0 …
+    // in turn: a study holds these and the sums, never all its outputs.
+    let per_row = blocks * width;
+    let mut batch = vec![0.0; BATCH_ROWS.min(n) * per_row];
+    let mut dropped = 0;
+    for start in (0..n).step_by(BATCH_ROWS) {
+        let rows = (start + BATCH_ROWS).min(n) - start;
+        let batch = &mut batch[..rows * per_row];
+        let succeeded: Vec<bool> = batch
+            .par_chunks_mut(width)
+            .enumerate()
+            .map(|(slot, out)| {
+                if stop.load(Ordering::Relaxed) {
+                    return false;
+                }
+                let done = finished.fetch_add(1, Ordering::Relaxed) + 1;
+                if (done.is_multiple_of(every) || done == total) && !progress(done) {
+                    stop.store(true, Ordering::Relaxed);
+                }
+                let (row, block) = (start + slot / blocks, slot % blocks);
+                let mut p = setup.nominal;
+                for (i, r) in setup.ranges.iter().enumerate() {
+                    let x = design.coordinate(row, block, i);
+                    p.set(r.name, r.lower + x * (r.upper - r.lower));
+                }
+                let Ok(sim) = simulate(setup.model, &p, &opts) else {
+                    return false;
+                };
+                let ix = &sim.indices;
+                out[..k].copy_from_slice(&sim.p_ao);
+                out[k..2 * k].copy_from_slice(&sim.v_lv);
+                out[2 * k..3 * k].copy_from_slice(&sim.q_ao);
+                out[3 * k..].copy_from_slice(&[
+                    ix.p_sys, ix.p_dia, ix.pp, ix.map, ix.sv, ix.q_max, ix.edv, ix.esv,
+                ]);
+                true
+            })
+            .collect();
+        if stop.load(Ordering::Relaxed) {
+            return Err(SensitivityError::Stopped);
+        }
+        // The rows whose simulations all succeeded, moved to the front.
+        let mut kept = Vec::with_capacity(rows);
+        for r in 0..rows {
+            if succeeded[r * blocks..(r + 1) * blocks].iter().all(|&ok| ok) {
+                batch.copy_within(r * per_row..(r + 1) * per_row, kept.len() * per_row);
+                kept.push(start + r);
+            } else {
+                dropped += 1;
             }
-            let done = finished.fetch_add(1, Ordering::Relaxed) + 1;
-            if (done.is_multiple_of(every) || done == total) && !progress(done) {
-                stop.store(true, Ordering::Relaxed);
-            }
-            let mut p = setup.nominal;
-            for (r, &x) in setup.ranges.iter().zip(u) {
-                p.set(r.name, r.lower + x * (r.upper - r.lower));
-            }
-            let sim = simulate(setup.model, &p, &opts).ok()?;
-            let ix = &sim.indices;
-            let mut out = Vec::with_capacity(width);
-            out.extend_from_slice(&sim.p_ao);
-            out.extend_from_slice(&sim.v_lv);
-            out.extend_from_slice(&sim.q_ao);
-            out.extend([
-                ix.p_sys, ix.p_dia, ix.pp, ix.map, ix.sv, ix.q_max, ix.edv, ix.esv,
-            ]);
-            Some(out)
-        })
-        .collect();
-    if stop.load(Ordering::Relaxed) {
-        return Err(SensitivityError::Stopped);
+        }
+        sums.add(&kept, &batch[..kept.len() * per_row]);
     }
-    let n = design.rows();
-    let failed_row = |j: usize| (0..d + 2).any(|block| values[block * n + j].is_none());
-    let keep: Vec<usize> = (0..n).filter(|&j| !failed_row(j)).collect();
-    let dropped = n - keep.len();
     if dropped * 100 > n {
         return Err(SensitivityError::Failures {
             failed: dropped,
             rows: n,
         });
     }
-    // The design and values of the kept rows only.
-    let kept = SaltelliDesign {
-        dims: d,
-        a: keep.iter().map(|&j| design.a[j].clone()).collect(),
-        b: keep.iter().map(|&j| design.b[j].clone()).collect(),
-    };
-    // Moved out, not copied: the outputs of a full study are ~70 MB.
-    let kept_values: Vec<Vec<f64>> = (0..d + 2)
-        .flat_map(|block| keep.iter().map(move |&j| block * n + j))
-        .map(|i| values[i].take().expect("kept rows succeeded"))
-        .collect();
+    let names: Vec<ParamName> = setup.ranges.iter().map(|r| r.name).collect();
+    Ok(SensitivityReport {
+        setup: setup.clone(),
+        simulations: total,
+        rows_dropped: dropped,
+        outputs: sums.finish(&names),
+    })
+}
+
+/// The study's outputs: the waveforms P_ao, V_lv and Q_lvao of `k` samples each, then
+/// the indices.
+fn study_groups(k: usize) -> Vec<OutputGroup> {
     let mut groups = vec![
         OutputGroup {
             name: "p_ao".into(),
@@ -701,20 +883,7 @@ pub fn model_sensitivity_with_progress(
                 columns: 3 * k + i..3 * k + i + 1,
             }),
     );
-    let names: Vec<ParamName> = setup.ranges.iter().map(|r| r.name).collect();
-    Ok(SensitivityReport {
-        setup: setup.clone(),
-        simulations: n * (d + 2),
-        rows_dropped: dropped,
-        outputs: analyse(
-            &kept,
-            &names,
-            &groups,
-            &kept_values,
-            setup.bootstrap,
-            setup.seed,
-        ),
-    })
+    groups
 }
 
 #[cfg(test)]
@@ -774,6 +943,7 @@ mod tests {
         assert_eq!(ab1[0], design.a[5][0]);
         assert_eq!(ab1[1], design.b[5][1]);
         assert_eq!(ab1[2], design.a[5][2]);
+        assert_eq!(design.point(5, 3), *ab1);
     }
 
     #[test]
