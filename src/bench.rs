@@ -99,6 +99,7 @@ pub fn example_visit() -> Measurement {
         height_cm: 165.0,
         weight_kg: number("weight_kg"),
         cuff_sd: None,
+        mvp: None,
     }
 }
 

@@ -54,7 +54,18 @@ fn check(spec: &FitSpec, unit: &[f64]) -> Result<(), TestCaseError> {
         let mut xm = x.clone();
         xp[j] += h;
         xm[j] -= h;
-        let (Some(fp), Some(fm)) = (problem.residuals(&xp), problem.residuals(&xm)) else {
+        // Each from a cold start, as `f` was: a warm-started periodic state differs from
+        // a cold one by the steady state's tolerance (~1e-9 of the residuals), which a
+        // one-sided difference over h = 1e-5 would read as a kink.
+        let cold = |x: &DVector<f64>| {
+            FitProblem::new(spec, samples, JacobianMethod::Exact)
+                .with_tolerances(Tolerances {
+                    rtol: 1e-11,
+                    atol: 1e-11,
+                })
+                .residuals(x)
+        };
+        let (Some(fp), Some(fm)) = (cold(&xp), cold(&xm)) else {
             return Ok(());
         };
         let numeric = (&fp - &fm) / (2.0 * h);

@@ -898,10 +898,12 @@ mod tests {
             estimate: 1.0,
             bounds: [0.5, 3.0],
             at_bound,
-            identifiable: ci95.is_some(),
+            locally_identifiable: ci95.is_some(),
             se: None,
             relative_se: None,
             ci95,
+            box_share: None,
+            determination: crate::fit::determination::Determination::Determined,
         };
         let free = [
             u(ParamName::RSys, Some([1.0, 1.2]), None),

@@ -149,17 +149,24 @@ pub struct SimulationOptions {
 /// ≲ 1e-11 elsewhere.
 pub const FIT_LINEARISE_BELOW: f64 = 1e-5;
 
-/// The sample window fits use: a quarter of the sample spacing.
+/// The sample window fits use: the whole sample spacing (each model sample is the mean
+/// of the cycle over the bin around its time).
 ///
-/// P_ao = max(P_sa, P_lv) and the diode flow Q_lvao ≥ 0 have a corner in time at
-/// aortic-valve closure. A point sample that the closure crosses as the parameters move
-/// is therefore a kinked function of the parameters, and so is any cost that compares
-/// it with data: least-squares fits on measured beats stalled on that kink (xtol with
-/// first-order optimality ~0.1, or max_nfev zig-zagging across it). The mean over a
-/// window is a C¹ function of the parameters (the corner is integrated), so the cost is
-/// smooth. A quarter of the spacing changes a sample by at most (w²/24)·|f''|, some
-/// 0.06 mmHg at the sharpest corner (the upstroke), far inside any measurement's error.
-pub const FIT_SAMPLE_WINDOW: f64 = 0.25;
+/// P_ao = max(P_sa, P_lv) and the diode flow Q_lvao ≥ 0 have corners in time at the
+/// valve events. A point sample that an event crosses as the parameters move is a
+/// kinked function of the parameters, and so is any cost that compares it with data; the
+/// mean over a window is C¹ (the corner is integrated), but its curvature still changes
+/// as the event crosses the window's ends. With a quarter of the spacing (2 ms at 100
+/// samples of a 0.85 s cycle) that happened within the 95 % interval of t_peak
+/// (±3 ms at 1 mmHg of pressure noise): the likelihood was not quadratic there and t_peak's
+/// intervals covered the truth of independently simulated visits in 87 % of noise draws
+/// instead of 95 % (`docs/likelihood.md`, "Coverage"). Over the whole spacing the
+/// curvature changes slowly on that scale and every parameter covers 93–95 %. The mean
+/// over a bin differs from a point sample by about (w²/24)·|f''|, some 1 mmHg at the
+/// sharpest corner (the upstroke) for one or two samples; on noiseless, independently
+/// simulated data that moves the estimates by under 0.2 % (0.1 of their standard error
+/// at 1 mmHg of noise).
+pub const FIT_SAMPLE_WINDOW: f64 = 1.0;
 
 /// Derivatives of a sampled periodic cycle with respect to parameters, including how the
 /// periodic state and the aortic-valve opening move with them. Rows follow `params`.

@@ -1,5 +1,5 @@
 //! The sampled cycle and its clinical indices: samples (point values, or window means
-//! by two-point Gauss–Legendre on the pieces between valve events), EDV and ESV at the
+//! by three-point Gauss–Legendre on the pieces between valve events), EDV and ESV at the
 //! aortic valve's opening and closing, and P_sys and Q_max by Brent's method on
 //! the continuous solution.
 
@@ -26,7 +26,7 @@ pub(super) struct NodePoint {
 }
 
 impl SampleNodes {
-    /// Two-point Gauss–Legendre nodes on each piece of every sample's window, the window
+    /// Three-point Gauss–Legendre nodes on each piece of every sample's window, the window
     /// cut at the valve events inside it (so every piece is smooth); one node of weight
     /// one per sample when `width` is 0.
     pub(super) fn new(
@@ -38,12 +38,18 @@ impl SampleNodes {
     ) -> Self {
         let wrap = |t: f64| wrap_time(t, period);
         let mut nodes = SampleNodes {
-            tc: Vec::with_capacity(2 * times.len()),
-            weight: Vec::with_capacity(2 * times.len()),
+            tc: Vec::with_capacity(3 * times.len()),
+            weight: Vec::with_capacity(3 * times.len()),
             start: Vec::with_capacity(times.len() + 1),
             points: Vec::new(),
         };
-        let g = 0.5 / 3f64.sqrt();
+        // Three-point Gauss–Legendre on [0, 1]: exact for quintics.
+        let g = 0.5 * 0.6f64.sqrt();
+        let rule = [
+            (0.5 - g, 5.0 / 18.0),
+            (0.5, 8.0 / 18.0),
+            (0.5 + g, 5.0 / 18.0),
+        ];
         let mut cuts = Vec::new();
         for &t in times {
             nodes.start.push(nodes.tc.len());
@@ -68,9 +74,9 @@ impl SampleNodes {
             cuts.sort_by(f64::total_cmp);
             for piece in cuts.windows(2) {
                 let len = piece[1] - piece[0];
-                for node in [0.5 - g, 0.5 + g] {
+                for (node, w) in rule {
                     nodes.tc.push(wrap(piece[0] + node * len));
-                    nodes.weight.push(0.5 * len / width);
+                    nodes.weight.push(w * len / width);
                 }
             }
         }
