@@ -487,32 +487,20 @@ fn read_fit(path: &Path) -> Result<(Circulation, Params), String> {
     Ok((model, params))
 }
 
-/// The convergence, bound hits and unidentified parameters of a fit's JSON (either
-/// form [`read_fit`] reads), if it carries them.
+/// The convergence and the undetermined parameters of a fit's JSON (either form
+/// [`read_fit`] reads), if it carries them.
 fn read_fit_trust(path: &Path) -> Result<Option<hemotwin::analysis::whatif::TwinTrust>, String> {
     let v: serde_json::Value = read_json(path)?;
     let Some(converged) = v["convergence"]["converged"].as_bool() else {
         return Ok(None);
     };
-    let names = |list: &serde_json::Value| -> Vec<ParamName> {
-        list.as_array()
-            .into_iter()
-            .flatten()
-            .filter_map(|n| n.as_str()?.parse().ok())
-            .collect()
-    };
-    let at_bound = v["uncertainty"]["parameters"]
-        .as_array()
-        .into_iter()
-        .flatten()
-        .filter(|p| !p["at_bound"].is_null())
-        .filter_map(|p| p["name"].as_str()?.parse().ok())
-        .collect();
-    Ok(Some(hemotwin::analysis::whatif::TwinTrust {
+    let uncertainty: hemotwin::fit::uncertainty::LocalUncertainty =
+        serde_json::from_value(v["uncertainty"].clone())
+            .map_err(|e| format!("{}: unreadable uncertainty: {e}", path.display()))?;
+    Ok(Some(hemotwin::analysis::whatif::TwinTrust::of(
         converged,
-        at_bound,
-        not_identifiable: names(&v["uncertainty"]["not_identifiable"]),
-    }))
+        &uncertainty,
+    )))
 }
 
 /// `name=lower:upper`.
@@ -777,8 +765,15 @@ fn run(cli: Cli) -> Result<String, String> {
                 ..Default::default()
             };
             let fit = fit_visit(&m, circulation, &opts).map_err(|e| e.to_string())?;
-            let spec = m.paper2_spec(circulation).map_err(|e| e.to_string())?;
-            let x = spec.vector_of(&fit.estimate.params);
+            let centre = fit.uncertainty.centre(&fit.estimate.params);
+            let (spec, x) = hemotwin::fit::visit::fitted_likelihood(
+                &m,
+                circulation,
+                Some(fit.likelihood.noise),
+                &centre,
+                &opts,
+            )
+            .map_err(|e| e.to_string())?;
             let profiles =
                 hemotwin::fit::profile::profiles(&spec, m.pressure.len(), &x, &opts.trf, &|_| true)
                     .map_err(|e| e.to_string())?;

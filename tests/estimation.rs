@@ -53,6 +53,7 @@ fn fit_recovers_all_nine_closed_loop_parameters_from_noiseless_waveforms() {
             seed: 112233,
             trf,
             jacobian,
+            ..Default::default()
         };
         let est = estimate(&spec, &opts).unwrap();
         for name in NINE {
@@ -75,6 +76,7 @@ fn fit_recovers_the_five_open_loop_parameters_from_noiseless_waveforms() {
         seed: 112233,
         trf: thesis_fit_options(),
         jacobian: JacobianMethod::FiniteDifference,
+        ..Default::default()
     };
     let est = estimate(&spec, &opts).unwrap();
     for name in free {

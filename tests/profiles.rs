@@ -1,10 +1,12 @@
 //! Profile likelihoods: a parameter the data determine, and an exactly flat direction.
 
+use hemotwin::fit::determination::Determination;
 use hemotwin::fit::estimate::{EstimationOptions, default_fit_options, fit_from};
 use hemotwin::fit::problem::{FitSpec, JacobianMethod};
 use hemotwin::fit::profile::{Identifiability, profiles};
 use hemotwin::fit::setup::paper2_bound;
-use hemotwin::fit::uncertainty::{NoiseModel, local_uncertainty};
+use hemotwin::fit::uncertainty::local_uncertainty;
+use hemotwin::fit::visit::fitted_likelihood;
 use hemotwin::fit::{CostFunction, Noise, fit_visit, synthetic_measurement};
 use hemotwin::model::{Circulation, ParamName, Params};
 
@@ -29,14 +31,26 @@ fn a_noisy_open_loop_visit_has_identifiable_profiles_that_agree_with_the_local_i
         80.0,
     )
     .unwrap();
-    let fit = fit_visit(&m, Circulation::Open, &EstimationOptions::default()).unwrap();
-    let spec = m.paper2_spec(Circulation::Open).unwrap();
-    let x = spec.vector_of(&fit.estimate.params);
+    let opts = EstimationOptions::default();
+    let fit = fit_visit(&m, Circulation::Open, &opts).unwrap();
+    let (spec, x) = fitted_likelihood(
+        &m,
+        Circulation::Open,
+        Some(fit.likelihood.noise),
+        &fit.estimate.params,
+        &opts,
+    )
+    .unwrap();
     let p = profiles(&spec, 100, &x, &default_fit_options(), &|_| true).unwrap();
     assert!((p.chi2_quantile - 3.841_458_820_694_124).abs() < 1e-9);
     assert_eq!(p.parameters.len(), 5);
-    // The noise model under which the profile reads the cost as a likelihood.
-    let local = local_uncertainty(&spec, 100, &x, &NoiseModel::Common).unwrap();
+    // One likelihood: its curvature gives the local intervals, its rise the profiles.
+    assert_eq!(p.sigma2, 1.0);
+    let local = local_uncertainty(&spec, 100, &x).unwrap();
+    assert_eq!(local.singular_values, fit.uncertainty.singular_values);
+    for (a, b) in local.parameters.iter().zip(&fit.uncertainty.parameters) {
+        assert_eq!(a.local_ci95, b.local_ci95, "{}", a.name);
+    }
     for name in [ParamName::RSys, ParamName::CAo, ParamName::EMax] {
         let q = p.parameters.iter().find(|q| q.name == name).unwrap();
         assert_eq!(
@@ -62,21 +76,27 @@ fn a_noisy_open_loop_visit_has_identifiable_profiles_that_agree_with_the_local_i
             "{name}: {lowest} < {}",
             p.cost
         );
-        let wald = local
-            .parameters
-            .iter()
-            .find(|u| u.name == name)
-            .unwrap()
-            .ci95
-            .unwrap();
+        let wald = local.parameter(name).unwrap().local_ci95.unwrap();
+        // The fit's own likelihood-ratio interval and the profile's agree to the
+        // profile grid's resolution.
+        let reported = fit.uncertainty.parameter(name).unwrap().ci95.unwrap();
+        for (a, b) in reported.iter().zip(&q.ci95) {
+            assert!(
+                (a - b).abs() < 0.05 * (q.ci95[1] - q.ci95[0]),
+                "{name}: {reported:?} vs {:?}",
+                q.ci95
+            );
+        }
         let (lr, w) = (q.ci95[1] - q.ci95[0], wald[1] - wald[0]);
         eprintln!(
             "{name}: profile interval {:?} (width {lr:.4}), local {wald:?} (width {w:.4})",
             q.ci95
         );
-        // These data are nearly linear over the interval: the two agree within 10 %
-        // (6 % measured for E_max, 1 % for R_sys and C_ao).
+        // These data are nearly linear over the interval: the two agree within 10 %.
         assert!((lr / w - 1.0).abs() < 0.10, "{name}: {lr} vs {w}");
+        let local_label = local.parameter(name).unwrap().determination;
+        assert_eq!(q.determination, local_label, "{name}");
+        assert_eq!(q.determination, Determination::Determined, "{name}");
     }
 }
 

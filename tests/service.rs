@@ -1865,10 +1865,14 @@ async fn a_fits_twin_answers_what_if_questions() {
         .map(|p| p["name"].clone())
         .collect();
     assert_eq!(w["fit"]["at_bound"], json!(at_bound));
-    assert_eq!(
-        w["fit"]["not_identifiable"],
-        fit["uncertainty"]["not_identifiable"]
-    );
+    let not_determined: Vec<Value> = fit["uncertainty"]["parameters"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|p| p["determination"] == "not_determined")
+        .map(|p| p["name"].clone())
+        .collect();
+    assert_eq!(w["fit"]["not_determined"], json!(not_determined));
     assert_eq!(
         w["modified"]["simulation"]["p_ao"]
             .as_array()
@@ -2143,11 +2147,12 @@ async fn cohort_variability_and_change_correlations_follow_the_participants_hist
 }
 
 /// A cohort statistic reads as measurements only estimates that are: by default it leaves
-/// out estimates at a bound of their box, unidentifiable ones and unconverged fits,
+/// out estimates the data do not determine (those at a bound of their box among them)
+/// and unconverged fits,
 /// counts them in `quality`, and uses every estimate with `estimates=all`. One visit is
 /// made with C_ao = 4, above the box's 3, which drives the closed-loop fit onto a bound.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn cohort_statistics_leave_out_estimates_at_a_bound_unless_asked() {
+async fn cohort_statistics_leave_out_undetermined_estimates_unless_asked() {
     let app = TestApp::spawn().await;
     let mut people = Vec::new();
     for (k, c_ao) in [(0, [1.0, 1.1]), (1, [1.2, 4.0])] {
@@ -2184,7 +2189,8 @@ async fn cohort_statistics_leave_out_estimates_at_a_bound_unless_asked() {
             for (name, u) in visit["uncertainty"].as_object().unwrap() {
                 let bound = !u["at_bound"].is_null();
                 at_bound += bound as usize;
-                let trusted = converged && !bound && u["identifiable"].as_bool().unwrap();
+                let trusted = converged && u["determination"] != "not_determined";
+                assert!(!bound || u["determination"] == "not_determined", "{u}");
                 let per = counts.entry(name.clone()).or_insert(vec![(0, 0); 2]);
                 let k = people.iter().position(|p| p == id).unwrap();
                 per[k].0 += 1;

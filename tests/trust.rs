@@ -1,18 +1,15 @@
 //! What a user can trust in an estimate: fits that converge on measured and synthetic
 //! data (the pig recording is read from `../shared/data/real` by path, as in
-//! `ingest_real.rs`), bound hits, intervals whose coverage is measured over seeded noise
-//! draws, rank deficiency, and the sensitivity to the pressure–flow alignment.
+//! `ingest_real.rs`), bound hits, rank deficiency, and the sensitivity to the
+//! pressure–flow alignment. The intervals' coverage is measured in `coverage.rs`.
 
-use hemotwin::fit::estimate::{EstimationOptions, default_fit_options, fit_from};
-use hemotwin::fit::problem::JacobianMethod;
-use hemotwin::fit::uncertainty::{
-    BoundSide, NoiseModel, RowNoise, from_jacobian, local_uncertainty,
-};
+use hemotwin::fit::determination::Determination;
+use hemotwin::fit::estimate::EstimationOptions;
+use hemotwin::fit::uncertainty::{BoundSide, from_jacobian, local_uncertainty};
 use hemotwin::fit::visit::VisitFit;
-use hemotwin::fit::{CuffErrors, Measurement, Noise, fit_visit, synthetic_measurement};
+use hemotwin::fit::{Measurement, Noise, fit_visit, synthetic_measurement};
 use hemotwin::model::{Circulation, ParamName, Params, simulate};
 use nalgebra::DVector;
-use rayon::prelude::*;
 use std::path::PathBuf;
 
 fn shared(path: &str) -> Option<PathBuf> {
@@ -82,12 +79,29 @@ fn fits_converge_on_the_pig_recording_and_the_example_visit() {
             let fit = fit_visit(&m, circulation, &EstimationOptions::default()).unwrap();
             assert_converged(&format!("{name}, {circulation}"), &fit);
             if circulation == Circulation::Closed {
-                // Both visits drive C_sv to its upper bound: it must say so.
-                assert_eq!(
-                    bound_of(&fit, ParamName::CSv),
-                    Some(BoundSide::Upper),
-                    "{name}"
-                );
+                // Neither visit determines the venous side: C_sv and V_tot rest on the
+                // MVP assumption and must say so.
+                for p in [ParamName::CSv, ParamName::VTot] {
+                    let u = fit.uncertainty.parameter(p).unwrap();
+                    assert_eq!(
+                        u.determination,
+                        Determination::NotDetermined,
+                        "{name}: {u:?}"
+                    );
+                }
+            }
+            // The arterial parameters off their bounds and E_max are determined, at least
+            // weakly.
+            for u in &fit.uncertainty.parameters {
+                if matches!(u.name, ParamName::RSys | ParamName::CAo | ParamName::EMax)
+                    && u.at_bound.is_none()
+                {
+                    assert_ne!(
+                        u.determination,
+                        Determination::NotDetermined,
+                        "{name}: {u:?}"
+                    );
+                }
             }
         }
     }
@@ -161,76 +175,6 @@ fn a_fit_that_did_not_converge_says_so() {
     assert!(c.reasons[0].contains("evaluation budget"), "{c:?}");
 }
 
-/// Coverage of the 95 % intervals, measured: an open-loop visit with Gaussian noise of 2 %
-/// of each residual's scale (pressure samples 2 mmHg, flow samples 10 mL/s; SBP, DBP and
-/// SV 2 % of K/√w, stated as their cuff errors), independent residuals as the intervals
-/// assume; 240 seeded draws, each fitted from the truth.
-#[test]
-fn the_95_percent_intervals_cover_the_truth_in_90_to_99_percent_of_noise_draws() {
-    use rand::SeedableRng;
-    use rand_distr::{Distribution, Normal};
-    let p = Params {
-        v_tot: None,
-        c_sv: None,
-        ..truth()
-    };
-    let exact =
-        synthetic_measurement(Circulation::Open, &p, 100, Noise::NONE, 178.0, 80.0).unwrap();
-    let spec0 = exact.paper2_spec(Circulation::Open).unwrap();
-    let k = spec0.scales;
-    let sqrt_w = 7.5 * 100.0 / 40.0;
-    let sigma = 0.02;
-    let names = [ParamName::RSys, ParamName::CAo, ParamName::EMax];
-    let draws = 240u64;
-    let covered: Vec<[bool; 3]> = (0..draws)
-        .into_par_iter()
-        .map(|seed| {
-            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1000 + seed);
-            let normal = Normal::new(0.0, sigma).unwrap();
-            let mut noise = |scale: f64| scale * normal.sample(&mut rng);
-            let m = Measurement {
-                pressure: exact.pressure.iter().map(|v| v + noise(k.k_p)).collect(),
-                flow: exact.flow.iter().map(|v| v + noise(k.k_q)).collect(),
-                sbp: exact.sbp + noise(k.k_psys / sqrt_w),
-                dbp: exact.dbp + noise(k.k_pdia / sqrt_w),
-                sv: exact.sv + noise(k.k_sv / sqrt_w),
-                cuff_sd: Some(CuffErrors {
-                    sbp: sigma * k.k_psys / sqrt_w,
-                    dbp: sigma * k.k_pdia / sqrt_w,
-                    sv: sigma * k.k_sv / sqrt_w,
-                }),
-                ..exact.clone()
-            };
-            let spec = m.paper2_spec(Circulation::Open).unwrap();
-            let start = spec.vector_of(&p);
-            let (fit, _) = fit_from(
-                &spec,
-                100,
-                &start,
-                &default_fit_options(),
-                JacobianMethod::Exact,
-                1,
-            );
-            assert!(fit.termination.is_some_and(|t| t.converged()), "{fit:?}");
-            let u = local_uncertainty(&spec, 100, &fit.x, &NoiseModel::Cuff(m.cuff_sd.unwrap()))
-                .unwrap();
-            names.map(|name| {
-                let q = u.parameters.iter().find(|q| q.name == name).unwrap();
-                let ci = q.ci95.expect("identifiable");
-                (ci[0]..=ci[1]).contains(&p.get(name))
-            })
-        })
-        .collect();
-    for (k, name) in names.iter().enumerate() {
-        let rate = covered.iter().filter(|c| c[k]).count() as f64 / draws as f64;
-        eprintln!(
-            "coverage of the 95 % interval of {name}: {:.1} %",
-            100.0 * rate
-        );
-        assert!((0.90..=0.99).contains(&rate), "{name}: coverage {rate}");
-    }
-}
-
 #[test]
 fn a_cost_of_only_the_cuff_pressures_and_stroke_volume_is_rank_deficient() {
     let p = Params {
@@ -248,21 +192,23 @@ fn a_cost_of_only_the_cuff_pressures_and_stroke_volume_is_rank_deficient() {
     // The paper-2 residuals end with SBP, DBP and SV (no MVP in the open loop).
     let rows = jac.nrows();
     let cuff = jac.rows(rows - 3, 3).into_owned();
-    let rows = [RowNoise::Estimated("cuff"); 3];
-    let u = from_jacobian(&spec.free, &x, &DVector::zeros(3), &cuff, &rows);
+    let u = from_jacobian(&spec.free, &x, &DVector::zeros(3), &cuff, None);
     assert_eq!(spec.free.len(), 5);
     assert!(u.rank_deficient, "{u:?}");
     assert!(u.rank <= 3);
-    assert_eq!(u.not_identifiable.len(), 5 - u.rank);
+    assert_eq!(u.not_locally_identifiable.len(), 5 - u.rank);
     assert!(u.condition_number.is_none());
     assert!(
         u.parameters.iter().all(|q| q.se.is_none()),
         "no variance without residual degrees of freedom"
     );
     // The full cost identifies all five.
-    let full = local_uncertainty(&spec, 100, &x, &NoiseModel::Cuff(CuffErrors::DEFAULT)).unwrap();
+    let likelihood = m
+        .likelihood_spec(Circulation::Open, m.initial_noise())
+        .unwrap();
+    let full = local_uncertainty(&likelihood, 100, &x).unwrap();
     assert!(!full.rank_deficient, "{full:?}");
-    assert_eq!(full.identifiable.len(), 5);
+    assert_eq!(full.locally_identifiable.len(), 5);
 }
 
 #[test]

@@ -4,6 +4,7 @@
 
 use super::stats::{Correlation, Quartiles, pearson, quartiles};
 use super::tracking::Visit;
+use crate::fit::determination::Determination;
 use crate::fit::uncertainty::ParameterUncertainty;
 use crate::model::ParamName;
 use serde::{Deserialize, Serialize};
@@ -42,7 +43,9 @@ pub struct VisitCovariates {
 #[serde(rename_all = "lowercase")]
 pub enum EstimateSelection {
     /// Only what can be read as a measurement: fits that converged, and of those the
-    /// parameters neither at a bound of their box nor locally unidentifiable.
+    /// parameters the data determine at least weakly
+    /// ([`crate::fit::determination`]; not at a bound, locally identifiable, an
+    /// interval under half the box).
     #[default]
     Trusted,
     /// Every stored estimate (as the thesis' cohort analyses did).
@@ -67,12 +70,14 @@ pub struct ParameterQuality {
     pub name: ParamName,
     /// Fits that estimated it.
     pub estimates: usize,
-    /// Of those, estimates on a bound of the fit's box.
+    /// Of those, estimates the data do not determine (the value is an assumption).
+    pub not_determined: usize,
+    /// Of those, estimates the data determine only weakly.
+    pub weakly_determined: usize,
+    /// Of the not determined, estimates on a bound of the fit's box.
     pub at_bound: usize,
-    /// Of those, estimates outside the locally identifiable subset.
-    pub not_identifiable: usize,
-    /// Estimates a `trusted` selection leaves out (from unconverged fits, at a bound,
-    /// or not identifiable).
+    /// Estimates a `trusted` selection leaves out (from unconverged fits, or not
+    /// determined).
     pub untrusted: usize,
 }
 
@@ -82,10 +87,10 @@ pub fn trusted(fit: &super::tracking::TrackedFit, name: ParamName) -> bool {
         && fit
             .uncertainty
             .get(&name)
-            .is_some_and(|u| u.at_bound.is_none() && u.identifiable)
+            .is_some_and(|u| u.determination != Determination::NotDetermined)
 }
 
-/// Counts of unconverged fits, bound hits and unidentifiable estimates in `cohort`.
+/// Counts of unconverged fits and of undetermined estimates in `cohort`.
 pub fn quality(cohort: &[ParticipantVisits]) -> CohortQuality {
     let visits: Vec<&Visit> = cohort.iter().flat_map(|p| &p.visits).collect();
     CohortQuality {
@@ -110,8 +115,11 @@ pub fn quality(cohort: &[ParticipantVisits]) -> CohortQuality {
                 ParameterQuality {
                     name,
                     estimates: with.len(),
+                    not_determined: count(&|u| u.determination == Determination::NotDetermined),
+                    weakly_determined: count(&|u| {
+                        u.determination == Determination::WeaklyDetermined
+                    }),
                     at_bound: count(&|u| u.at_bound.is_some()),
-                    not_identifiable: count(&|u| !u.identifiable),
                     untrusted: with.iter().filter(|v| !trusted(&v.fit, name)).count(),
                 }
             })
@@ -121,7 +129,7 @@ pub fn quality(cohort: &[ParticipantVisits]) -> CohortQuality {
 
 /// `cohort` with only the estimates `selection` keeps: for `Trusted`, visits whose fit
 /// did not converge are left out (with their covariates), and of the others each
-/// parameter at a bound or not identifiable is left out of that visit's estimates;
+/// parameter the data do not determine is left out of that visit's estimates;
 /// participants left without visits go.
 pub fn select(
     cohort: Vec<ParticipantVisits>,

@@ -133,11 +133,14 @@ pub fn what_if_plot(w: &super::whatif::WhatIf) -> Result<String, PlotError> {
                 }
                 let list =
                     |v: &[ParamName]| v.iter().map(|n| n.as_str()).collect::<Vec<_>>().join(", ");
+                if !t.not_determined.is_empty() {
+                    doubts.push(format!(
+                        "not determined by the data (assumed): {}",
+                        list(&t.not_determined)
+                    ));
+                }
                 if !t.at_bound.is_empty() {
                     doubts.push(format!("at a bound: {}", list(&t.at_bound)));
-                }
-                if !t.not_identifiable.is_empty() {
-                    doubts.push(format!("not identifiable: {}", list(&t.not_identifiable)));
                 }
                 let note = format!("caution — {}", doubts.join("; "));
                 root.titled(&note, ("sans-serif", 14).into_font().color(&FITTED))
@@ -571,16 +574,26 @@ mod tests {
         let mut w = what_if(Circulation::Open, &Params::PAPER1_TRUE, &changes, 50).unwrap();
         w.fit = Some(TwinTrust {
             converged: true,
+            not_determined: vec![],
             at_bound: vec![],
-            not_identifiable: vec![],
         });
         assert!(!what_if_plot(&w).unwrap().contains("caution"));
         w.fit = Some(TwinTrust {
             converged: false,
+            not_determined: vec![ParamName::CAo],
             at_bound: vec![ParamName::CAo],
-            not_identifiable: vec![],
         });
         let svg = what_if_plot(&w).unwrap();
         assert!(svg.contains("the fit did not converge") && svg.contains("at a bound: c_ao"));
+        assert!(
+            svg.contains("not determined by the data (assumed): c_ao"),
+            "{svg}"
+        );
+        w.fit = Some(TwinTrust {
+            converged: true,
+            not_determined: vec![ParamName::VTot],
+            at_bound: vec![],
+        });
+        assert!(what_if_plot(&w).unwrap().contains("caution"));
     }
 }

@@ -5,11 +5,15 @@
 
 use crate::fit::estimate::{Spread, StartFit};
 use crate::fit::uncertainty::LocalUncertainty;
-use crate::fit::visit::{AlignmentSensitivity, FitConvergence};
+use crate::fit::visit::{AlignmentSensitivity, FitConvergence, LikelihoodReport, Objective};
 use crate::fit::{Measurement, VisitFit};
 use crate::model::{Circulation, ParamName, Params};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
+
+fn paper2() -> Objective {
+    Objective::Paper2
+}
 
 /// Estimates without a model.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -77,7 +81,8 @@ pub struct FitQuality {
     pub p_dia_error_pct: f64,
     /// (model SV − measured SV)/measured SV, %.
     pub sv_error_pct: f64,
-    /// (model MVP − 6)/6, % (closed loop only).
+    /// (model MVP − assumed MVP)/assumed MVP, % (closed loop only; the assumption is
+    /// 6 mmHg unless the upload states another).
     pub mvp_error_pct: Option<f64>,
     /// Quartiles over the samples of |model − measured| pressure, mmHg.
     pub pressure_abs_error: Quartiles,
@@ -105,6 +110,14 @@ pub struct Waveforms {
 pub struct FitReport {
     /// Model.
     pub model: Circulation,
+    /// What the estimate maximises (fits stored before the likelihood existed: paper 2's
+    /// cost).
+    #[serde(default = "paper2")]
+    pub objective: Objective,
+    /// The likelihood behind `uncertainty` and the profiles: its noise SDs as settled at
+    /// its optimum. Absent from fits stored before it existed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub likelihood: Option<LikelihoodReport>,
     /// Estimated parameters.
     pub estimate: Params,
     /// Estimated parameters divided by BSA (all but the timings).
@@ -113,8 +126,9 @@ pub struct FitReport {
     pub bsa: f64,
     /// Whether the optimiser converged to one reproducible minimum.
     pub convergence: FitConvergence,
-    /// Local standard errors, 95 % intervals, bound hits, conditioning and the locally
-    /// identifiable subset, from the exact Jacobian at the estimate.
+    /// Under the likelihood, at its optimum: local standard errors, 95 % intervals inside
+    /// the box, bound hits, conditioning, the locally identifiable subset and how well
+    /// the data determine each parameter.
     pub uncertainty: LocalUncertainty,
     /// How the estimate moves when the flow is shifted against the pressure.
     pub alignment: AlignmentSensitivity,
@@ -139,6 +153,12 @@ pub struct FitReport {
 }
 
 impl FitReport {
+    /// The point the uncertainty is centred on: the likelihood's optimum (the estimate
+    /// itself unless the objective was paper 2's cost).
+    pub fn uncertainty_centre(&self) -> Params {
+        self.uncertainty.centre(&self.estimate)
+    }
+
     /// Assemble the report of a fit of `m`.
     pub fn new(m: &Measurement, fit: VisitFit, esv: Option<f64>) -> FitReport {
         let sim = &fit.fitted;
@@ -150,8 +170,14 @@ impl FitReport {
                 .map(|(x, y)| (x - y).abs())
                 .collect::<Vec<_>>()
         };
+        let mvp = m
+            .mvp
+            .unwrap_or(crate::fit::likelihood::MvpAssumption::DEFAULT)
+            .mean;
         FitReport {
             model: fit.circulation,
+            objective: fit.objective,
+            likelihood: Some(fit.likelihood),
             estimate: fit.estimate.params,
             estimate_bsa_indexed: fit.bsa_indexed,
             bsa: fit.bsa,
@@ -166,7 +192,7 @@ impl FitReport {
                 p_sys_error_pct: pct(ix.p_sys, m.sbp),
                 p_dia_error_pct: pct(ix.p_dia, m.dbp),
                 sv_error_pct: pct(ix.sv_volume, m.sv),
-                mvp_error_pct: (fit.circulation == Circulation::Closed).then(|| pct(ix.mvp, 6.0)),
+                mvp_error_pct: (fit.circulation == Circulation::Closed).then(|| pct(ix.mvp, mvp)),
                 pressure_abs_error: Quartiles::of(abs(&sim.p_ao, &m.pressure)),
                 flow_abs_error: Quartiles::of(abs(&sim.q_ao, &m.flow)),
             },

@@ -902,6 +902,9 @@ mod tests {
             se: None,
             relative_se: None,
             ci95,
+            ci95_at_bound: [false; 2],
+            interval: crate::fit::uncertainty::IntervalMethod::Local,
+            local_ci95: ci95,
             box_share: None,
             determination: crate::fit::determination::Determination::Determined,
         };

@@ -4,8 +4,9 @@
 //! A change Δ = θ_b − θ_a of one parameter is *resolvable* only when
 //!
 //! * both fits converged (the optimiser found one reproducible minimum),
-//! * neither estimate sits on a bound of its box (a bound is not a measurement),
-//! * the parameter is locally identifiable in both fits (it has a standard error), and
+//! * the data determine the parameter, at least weakly, in both fits
+//!   ([`crate::fit::determination`]: not on a bound, locally identifiable, an interval
+//!   under half the box), and
 //! * |Δ| > 1.96·se(Δ) with se(Δ)² = se_a² + se_b² + 2·s_rep²,
 //!
 //! where se_a, se_b are the local standard errors of the two estimates
@@ -17,15 +18,13 @@
 //! well the optimiser agrees with itself and plays no part in the rule.
 
 use super::report::FitReport;
+use crate::fit::determination::Determination;
 use crate::fit::estimate::Spread;
-use crate::fit::uncertainty::ParameterUncertainty;
+use crate::fit::uncertainty::{ParameterUncertainty, Z_95};
 use crate::ingest::PressureKind;
 use crate::model::{Circulation, ParamName};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
-
-/// The two-sided 95 % normal quantile used for changes.
-pub const Z_95: f64 = 1.959_963_984_540_054;
 
 /// What tracking needs of one fit: computed from its report once, when the fit is
 /// stored (the `fits.tracking` column), so the tracking views never re-read whole reports.
@@ -121,10 +120,9 @@ pub struct Series {
 pub enum NotResolvable {
     /// One of the fits did not converge to a reproducible minimum.
     NotConverged,
-    /// One of the estimates sits on a bound of its box.
-    AtBound,
-    /// The parameter is not locally identifiable in one of the fits (no standard error).
-    NotIdentifiable,
+    /// The data do not determine the parameter in one of the fits (on a bound, not
+    /// locally identifiable, or an interval over half the box).
+    NotDetermined,
     /// |Δ| ≤ 1.96·se(Δ).
     WithinUncertainty,
 }
@@ -259,15 +257,13 @@ pub fn change(a: &Visit, b: &Visit, repeatability: &BTreeMap<ParamName, Repeatab
             if !(a.fit.converged && b.fit.converged) {
                 reasons.push(NotResolvable::NotConverged);
             }
-            if ua.at_bound.is_some() || ub.at_bound.is_some() {
-                reasons.push(NotResolvable::AtBound);
+            let undetermined =
+                |u: &ParameterUncertainty| u.determination == Determination::NotDetermined;
+            if undetermined(ua) || undetermined(ub) || z.is_none() {
+                reasons.push(NotResolvable::NotDetermined);
             }
-            match z {
-                None => reasons.push(NotResolvable::NotIdentifiable),
-                Some(z) if z.abs() <= Z_95 || z.is_nan() => {
-                    reasons.push(NotResolvable::WithinUncertainty)
-                }
-                Some(_) => {}
+            if z.is_some_and(|z| z.abs() <= Z_95 || z.is_nan()) {
+                reasons.push(NotResolvable::WithinUncertainty);
             }
             let relative = |x: &BTreeMap<ParamName, f64>, y: &BTreeMap<ParamName, f64>| {
                 Some(pct(*x.get(name)?, *y.get(name)?))
@@ -317,15 +313,32 @@ mod tests {
     use crate::fit::uncertainty::BoundSide;
 
     fn visit(id: i64, day: &str, r_sys: f64, se: Option<f64>) -> Visit {
+        let ci95 = se.map(|s| [r_sys - 1.96 * s, r_sys + 1.96 * s]);
+        let bound = crate::fit::Bound {
+            name: ParamName::RSys,
+            lower: 0.45,
+            upper: 3.0,
+        };
         let u = ParameterUncertainty {
             name: ParamName::RSys,
             estimate: r_sys,
-            bounds: [0.5, 3.0],
+            bounds: [bound.lower, bound.upper],
             at_bound: None,
-            identifiable: se.is_some(),
+            locally_identifiable: se.is_some(),
             se,
             relative_se: se.map(|s| s / r_sys),
-            ci95: se.map(|s| [r_sys - 1.96 * s, r_sys + 1.96 * s]),
+            box_share: ci95.map(|ci| crate::fit::determination::box_share(&bound, ci)),
+            determination: crate::fit::determination::determination(
+                &bound,
+                None,
+                se.is_some(),
+                ci95,
+                [false; 2],
+            ),
+            ci95,
+            ci95_at_bound: [false; 2],
+            interval: crate::fit::uncertainty::IntervalMethod::Local,
+            local_ci95: ci95,
         };
         Visit {
             measurement_id: id,
@@ -374,26 +387,32 @@ mod tests {
     }
 
     #[test]
-    fn bounds_convergence_and_missing_errors_each_block_a_change() {
+    fn convergence_and_an_undetermined_parameter_each_block_a_change() {
         let none = BTreeMap::new();
         let a = visit(1, "2026-01-01", 1.0, Some(0.001));
         let mut b = visit(2, "2026-02-01", 0.5, Some(0.001));
-        b.fit
-            .uncertainty
-            .get_mut(&ParamName::RSys)
-            .unwrap()
-            .at_bound = Some(BoundSide::Lower);
+        let u = b.fit.uncertainty.get_mut(&ParamName::RSys).unwrap();
+        u.at_bound = Some(BoundSide::Lower);
+        u.determination = Determination::NotDetermined;
         b.fit.converged = false;
         let ab = change(&a, &b, &none);
         assert!(!rsys(&ab).resolvable);
         assert_eq!(
             rsys(&ab).reasons,
-            vec![NotResolvable::NotConverged, NotResolvable::AtBound]
+            vec![NotResolvable::NotConverged, NotResolvable::NotDetermined]
         );
         let c = visit(3, "2026-03-01", 0.5, None);
         let ac = change(&a, &c, &none);
-        assert_eq!(rsys(&ac).reasons, vec![NotResolvable::NotIdentifiable]);
+        assert_eq!(rsys(&ac).reasons, vec![NotResolvable::NotDetermined]);
         assert!(rsys(&ac).se.is_none());
+        // A weakly determined parameter may still change resolvably.
+        let mut d = visit(4, "2026-04-01", 2.0, Some(0.001));
+        d.fit
+            .uncertainty
+            .get_mut(&ParamName::RSys)
+            .unwrap()
+            .determination = Determination::WeaklyDetermined;
+        assert!(rsys(&change(&a, &d, &none)).resolvable);
     }
 
     #[test]

@@ -98,16 +98,36 @@ pub struct IndexChange {
 pub struct TwinTrust {
     /// Whether the fit converged to one reproducible minimum.
     pub converged: bool,
-    /// Fitted parameters at a bound of their box (the edge, not a measurement).
+    /// Fitted parameters the data do not determine
+    /// ([`crate::fit::determination`]): their values are assumptions, and so is any
+    /// what-if that leans on them.
+    pub not_determined: Vec<ParamName>,
+    /// Of those, the parameters at a bound of their box (the edge, not a measurement).
     pub at_bound: Vec<ParamName>,
-    /// Fitted parameters the data do not locally identify.
-    pub not_identifiable: Vec<ParamName>,
 }
 
 impl TwinTrust {
+    /// The trust of a fit that `converged` with the uncertainty `u`.
+    pub fn of(converged: bool, u: &crate::fit::uncertainty::LocalUncertainty) -> TwinTrust {
+        let names = |keep: &dyn Fn(&crate::fit::uncertainty::ParameterUncertainty) -> bool| {
+            u.parameters
+                .iter()
+                .filter(|p| keep(p))
+                .map(|p| p.name)
+                .collect()
+        };
+        TwinTrust {
+            converged,
+            not_determined: names(&|p| {
+                p.determination == crate::fit::determination::Determination::NotDetermined
+            }),
+            at_bound: names(&|p| p.at_bound.is_some()),
+        }
+    }
+
     /// Whether anything about the fit should make a reader wary.
     pub fn doubtful(&self) -> bool {
-        !self.converged || !self.at_bound.is_empty() || !self.not_identifiable.is_empty()
+        !self.converged || !self.not_determined.is_empty()
     }
 }
 

@@ -75,17 +75,7 @@ async fn twin(
     let report: FitReport = serde_json::from_str(&row.result).map_err(anyhow::Error::from)?;
     let model = row.model;
     let prefix = prefix.to_string();
-    let trust = TwinTrust {
-        converged: report.convergence.converged,
-        at_bound: report
-            .uncertainty
-            .parameters
-            .iter()
-            .filter(|p| p.at_bound.is_some())
-            .map(|p| p.name)
-            .collect(),
-        not_identifiable: report.uncertainty.not_identifiable.clone(),
-    };
+    let trust = TwinTrust::of(report.convergence.converged, &report.uncertainty);
     let mut w =
         tokio::task::spawn_blocking(move || what_if(model, &report.estimate, &changes, points))
             .await

@@ -99,6 +99,12 @@ struct MeasurementInput {
     /// Of `sv`, mL; by `sv_source` if absent.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     sv_sd: Option<f64>,
+    /// The closed loop's assumed mean venous pressure, mmHg (6 if absent).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    mvp: Option<f64>,
+    /// Its standard deviation, mmHg (2 if absent).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    mvp_sd: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     heart_rate: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -174,15 +180,27 @@ fn prepare(input: &MeasurementInput, participant_height: f64) -> Result<Prepared
     if let Some(v) = input.esv {
         range("esv", v, 1.0, 500.0, "mL");
     }
-    for (field, v, hi, unit) in [
+    if let Some(v) = input.mvp {
+        range("mvp", v, 0.0, 30.0, "mmHg");
+    }
+    // Standard deviations divide the likelihood's residuals: they must be positive.
+    let sd_errors: Vec<FieldError> = [
         ("sbp_sd", input.sbp_sd, 50.0, "mmHg"),
         ("dbp_sd", input.dbp_sd, 50.0, "mmHg"),
         ("sv_sd", input.sv_sd, 100.0, "mL"),
-    ] {
-        if let Some(v) = v {
-            range(field, v, 0.0, hi, unit);
-        }
-    }
+        ("mvp_sd", input.mvp_sd, 20.0, "mmHg"),
+    ]
+    .into_iter()
+    .filter_map(|(field, v, hi, unit)| {
+        let v = v?;
+        (!(v.is_finite() && v > 0.0 && v <= hi)).then(|| {
+            FieldError::new(
+                field,
+                format!("{v} {unit} is outside (0, {hi}] {unit}: a standard deviation is positive"),
+            )
+        })
+    })
+    .collect();
     if !(input.sv.is_finite() && input.sv > 0.0) {
         errors.push(FieldError::new(
             "sv",
@@ -200,6 +218,7 @@ fn prepare(input: &MeasurementInput, participant_height: f64) -> Result<Prepared
             ),
         ));
     }
+    errors.extend(sd_errors);
     if input.measured_on.is_none() && input.day_label.is_none() {
         errors.push(FieldError::new(
             "measured_on",
@@ -265,6 +284,7 @@ fn prepare(input: &MeasurementInput, participant_height: f64) -> Result<Prepared
                 height_cm,
                 weight_kg: input.weight_kg,
                 cuff_sd: None,
+                mvp: None,
             },
             None,
         ),
@@ -306,6 +326,13 @@ fn prepare(input: &MeasurementInput, participant_height: f64) -> Result<Prepared
             .sv_sd
             .unwrap_or(input.sv_source.default_relative_sd() * measurement.sv),
     });
+    if input.mvp.is_some() || input.mvp_sd.is_some() {
+        let default = crate::fit::likelihood::MvpAssumption::DEFAULT;
+        measurement.mvp = Some(crate::fit::likelihood::MvpAssumption {
+            mean: input.mvp.unwrap_or(default.mean),
+            sd: input.mvp_sd.unwrap_or(default.sd),
+        });
+    }
     measurement
         .validate()
         .map_err(|e| ApiError::Validation(vec![FieldError::new(e.field, e.reason)]))?;

@@ -5,6 +5,7 @@
 //! aortic-valve opening ([`Alignment::ValveOpening`](crate::model::Alignment)), as the
 //! measured waveforms start at the systolic upstroke.
 
+use super::likelihood::NoiseLevels;
 use crate::model::{Circulation, Simulation};
 use serde::{Deserialize, Serialize};
 
@@ -78,6 +79,11 @@ pub enum CostFunction {
         /// Mean venous pressure the closed loop is pulled towards, mmHg (paper 2: 6).
         mvp_target: f64,
     },
+    /// The visit's likelihood ([`super::likelihood`], `docs/likelihood.md`): the
+    /// waveform samples, SBP, DBP and SV (the LV volume swing) and, in the closed loop,
+    /// the MVP pseudo-measurement, each as (model − data)/SD, so that ½‖r‖² is the
+    /// negative log-likelihood up to a constant.
+    Likelihood(NoiseLevels),
 }
 
 impl CostFunction {
@@ -215,7 +221,7 @@ impl Target {
                     });
                 }
             }
-            CostFunction::Measurement { .. } => {
+            CostFunction::Measurement { .. } | CostFunction::Likelihood(_) => {
                 need("p_sys", self.p_sys)?;
                 need("p_dia", self.p_dia)?;
                 need("sv", self.sv)?;
@@ -277,6 +283,18 @@ pub fn residuals(
                 r.push(sqrt_w * mvp_weight * (ix.mvp - mvp_target) / scales.k_mvp);
             }
         }
+        CostFunction::Likelihood(s) => {
+            let p = target.p_ao.as_ref().expect("checked target");
+            let q = target.q_ao.as_ref().expect("checked target");
+            r.extend(sim.p_ao.iter().zip(p).map(|(m, d)| (m - d) / s.pressure));
+            r.extend(sim.q_ao.iter().zip(q).map(|(m, d)| (m - d) / s.flow));
+            r.push((ix.p_sys - value(target.p_sys)) / s.sbp);
+            r.push((ix.p_dia - value(target.p_dia)) / s.dbp);
+            r.push((ix.sv_volume - value(target.sv)) / s.sv);
+            if sim.circulation == Circulation::Closed {
+                r.push((ix.mvp - s.mvp.mean) / s.mvp.sd);
+            }
+        }
     }
     r
 }
@@ -336,6 +354,16 @@ pub fn residual_jacobian(
                 c.push(sqrt_w * s.sv[j] / scales.k_sv);
                 if sim.circulation == Circulation::Closed {
                     c.push(sqrt_w * mvp_weight * s.mvp[j] / scales.k_mvp);
+                }
+            }
+            CostFunction::Likelihood(sd) => {
+                c.extend(s.p_ao[j].iter().map(|d| d / sd.pressure));
+                c.extend(s.q_ao[j].iter().map(|d| d / sd.flow));
+                c.push(d_sys / sd.sbp);
+                c.push(d_dia / sd.dbp);
+                c.push(s.sv[j] / sd.sv);
+                if sim.circulation == Circulation::Closed {
+                    c.push(s.mvp[j] / sd.mvp.sd);
                 }
             }
         }

@@ -14,6 +14,7 @@
 
 use super::problem::{FitProblem, FitSpec, JacobianMethod, SpecError};
 use super::trf::{FiniteDifference, StepRule, Termination, TrfOptions, XScale, least_squares};
+use super::visit::Objective;
 use crate::model::{ParamName, Params};
 use nalgebra::DVector;
 use rand::{RngExt, SeedableRng};
@@ -87,6 +88,9 @@ pub struct EstimationOptions {
     pub trf: TrfOptions,
     /// Exact or finite-difference Jacobians.
     pub jacobian: JacobianMethod,
+    /// What a visit's fit maximises ([`super::visit::fit_visit`]).
+    #[serde(default)]
+    pub objective: Objective,
 }
 
 impl Default for EstimationOptions {
@@ -96,6 +100,7 @@ impl Default for EstimationOptions {
             seed: 112233,
             trf: default_fit_options(),
             jacobian: JacobianMethod::Exact,
+            objective: Objective::default(),
         }
     }
 }
@@ -209,8 +214,12 @@ pub struct Spread {
 /// Outcome of a multi-start estimation.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Estimate {
-    /// The estimate: the fixed values with the free ones replaced by the kept mean.
+    /// The estimate: the fixed values with the free ones replaced by the kept mean or
+    /// the best kept fit (`point`).
     pub params: Params,
+    /// Which point `params` is.
+    #[serde(default)]
+    pub point: EstimatePoint,
     /// Free parameters, in vector order.
     pub free: Vec<ParamName>,
     /// Every start and its fit.
@@ -221,6 +230,17 @@ pub struct Estimate {
     pub spread: Vec<Spread>,
     /// Simulations run, finite-difference ones included.
     pub simulations: usize,
+}
+
+impl Estimate {
+    /// The kept fit of lowest cost.
+    pub fn best_kept(&self) -> Option<usize> {
+        self.kept
+            .iter()
+            .copied()
+            .filter(|&i| self.fits[i].cost.is_finite())
+            .min_by(|&a, &b| self.fits[a].cost.total_cmp(&self.fits[b].cost))
+    }
 }
 
 /// Why an estimation produced nothing.
@@ -279,6 +299,22 @@ pub fn fit_from(
     (fit, problem.evaluations())
 }
 
+/// Which point of a multi-start estimation is reported.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EstimatePoint {
+    /// The mean of the kept fits (paper 2, section 2.4): reproduces the thesis.
+    #[default]
+    Mean,
+    /// The kept fit of lowest cost: the optimum itself, where the cost is a likelihood.
+    Best,
+}
+
+/// A step between the stages of paper 2's heuristic: from the first stage's best fit,
+/// the specification the second stage (and the kept fits) use. The visit's likelihood
+/// settles its waveform SDs here ([`super::likelihood::refine_noise`]).
+pub type Refine<'a> = &'a (dyn Fn(&FitSpec, &StartFit) -> FitSpec + Sync);
+
 /// Run the multi-start estimation of `spec`.
 pub fn estimate(spec: &FitSpec, opts: &EstimationOptions) -> Result<Estimate, EstimateError> {
     estimate_with_progress(spec, opts, &|_| true)
@@ -292,33 +328,79 @@ pub fn estimate_with_progress(
     opts: &EstimationOptions,
     progress: &(dyn Fn(usize) -> bool + Sync),
 ) -> Result<Estimate, EstimateError> {
-    let samples = spec.check()?;
-    let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
-    let bounds: Vec<(f64, f64)> = spec.free.iter().map(|b| (b.lower, b.upper)).collect();
-    let finished = AtomicUsize::new(0);
-    let stop = AtomicBool::new(false);
-    let run = |starts: Vec<Vec<f64>>, stage: u8| -> Result<Vec<(StartFit, usize)>, EstimateError> {
+    estimate_staged(spec, opts, progress, EstimatePoint::Mean, None).map(|(e, _)| e)
+}
+
+/// The fits of one stage, run in parallel, counting into a shared progress.
+struct Runner<'a> {
+    samples: usize,
+    opts: &'a EstimationOptions,
+    progress: &'a (dyn Fn(usize) -> bool + Sync),
+    finished: AtomicUsize,
+    stop: AtomicBool,
+}
+
+impl Runner<'_> {
+    /// Fit `spec` from each of `starts` (fits of `stage`); the simulations they ran.
+    fn run(
+        &self,
+        spec: &FitSpec,
+        starts: &[Vec<f64>],
+        stage: u8,
+    ) -> Result<(Vec<StartFit>, usize), EstimateError> {
         let out: Vec<Option<(StartFit, usize)>> = starts
             .par_iter()
             .map(|s| {
-                if stop.load(Ordering::Relaxed) {
+                if self.stop.load(Ordering::Relaxed) {
                     return None;
                 }
-                let fit = fit_from(spec, samples, s, &opts.trf, opts.jacobian, stage);
-                if !progress(finished.fetch_add(1, Ordering::Relaxed) + 1) {
-                    stop.store(true, Ordering::Relaxed);
+                let fit = fit_from(
+                    spec,
+                    self.samples,
+                    s,
+                    &self.opts.trf,
+                    self.opts.jacobian,
+                    stage,
+                );
+                if !(self.progress)(self.finished.fetch_add(1, Ordering::Relaxed) + 1) {
+                    self.stop.store(true, Ordering::Relaxed);
                 }
                 Some(fit)
             })
             .collect();
-        if stop.load(Ordering::Relaxed) {
+        if self.stop.load(Ordering::Relaxed) {
             return Err(EstimateError::Cancelled);
         }
-        Ok(out.into_iter().flatten().collect())
+        let simulations = out.iter().flatten().map(|(_, n)| n).sum();
+        Ok((
+            out.into_iter().flatten().map(|(f, _)| f).collect(),
+            simulations,
+        ))
+    }
+}
+
+/// The multi-start estimation of `spec` reporting `point`, with `refine` (if any)
+/// applied to the first stage's best fit: paper 2's second stage then runs on the
+/// refined specification, and paper 1's kept fits are refitted on it from where they
+/// ended. Returns the estimate and the specification its kept fits minimised.
+pub fn estimate_staged(
+    spec: &FitSpec,
+    opts: &EstimationOptions,
+    progress: &(dyn Fn(usize) -> bool + Sync),
+    point: EstimatePoint,
+    refine: Option<Refine>,
+) -> Result<(Estimate, FitSpec), EstimateError> {
+    let samples = spec.check()?;
+    let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
+    let bounds: Vec<(f64, f64)> = spec.free.iter().map(|b| (b.lower, b.upper)).collect();
+    let runner = Runner {
+        samples,
+        opts,
+        progress,
+        finished: AtomicUsize::new(0),
+        stop: AtomicBool::new(false),
     };
-    let mut fits = Vec::new();
-    let mut simulations = 0;
-    let kept: Vec<usize> = match &opts.scheme {
+    let (fits, kept, simulations, last) = match &opts.scheme {
         StartScheme::Paper2 {
             first,
             second,
@@ -328,34 +410,22 @@ pub fn estimate_with_progress(
                 return Err(EstimateError::NoStarts);
             }
             let starts: Vec<Vec<f64>> = (0..*first).map(|_| uniform(&mut rng, &bounds)).collect();
-            for (f, n) in run(starts, 1)? {
-                fits.push(f);
-                simulations += n;
-            }
-            let best = best_index(&fits)?;
-            let centre = fits[best].start.clone();
-            let boxed: Vec<(f64, f64)> = centre
+            let (mut fits, mut simulations) = runner.run(spec, &starts, 1)?;
+            let best = &fits[best_index(&fits)?];
+            let refined = refine.map_or_else(|| spec.clone(), |f| f(spec, best));
+            let boxed: Vec<(f64, f64)> = best
+                .start
                 .iter()
                 .zip(&bounds)
                 .map(|(c, (lo, hi))| ((c * (1.0 - spread)).max(*lo), (c * (1.0 + spread)).min(*hi)))
                 .collect();
             let starts: Vec<Vec<f64>> = (0..*second).map(|_| uniform(&mut rng, &boxed)).collect();
+            let (second_fits, n) = runner.run(&refined, &starts, 2)?;
+            simulations += n;
             let offset = fits.len();
-            for (f, n) in run(starts, 2)? {
-                fits.push(f);
-                simulations += n;
-            }
-            let stage2: Vec<usize> = (offset..fits.len())
-                .filter(|&i| fits[i].cost.is_finite())
-                .collect();
-            if stage2.is_empty() {
-                return Err(all_failed(&fits[offset..]));
-            }
-            let mean_cost = stage2.iter().map(|&i| fits[i].cost).sum::<f64>() / stage2.len() as f64;
-            stage2
-                .into_iter()
-                .filter(|&i| fits[i].cost <= mean_cost)
-                .collect()
+            fits.extend(second_fits);
+            let kept = kept_below_mean_cost(&fits, offset)?;
+            (fits, kept, simulations, refined)
         }
         StartScheme::Paper1 {
             starts,
@@ -377,19 +447,72 @@ pub fn estimate_with_progress(
                         .collect()
                 })
                 .collect();
-            for (f, n) in run(starts, 1)? {
-                fits.push(f);
-                simulations += n;
-            }
+            let (mut fits, mut simulations) = runner.run(spec, &starts, 1)?;
             let best = fits[best_index(&fits)?].cost;
             let kept: Vec<usize> = (0..fits.len())
                 .filter(|&i| fits[i].cost < keep_ratio * best || fits[i].cost == best)
                 .collect();
-            kept
+            let refined = match refine {
+                Some(f) => {
+                    let refined = f(spec, &fits[best_index(&fits)?]);
+                    let from: Vec<Vec<f64>> = kept.iter().map(|&i| fits[i].x.clone()).collect();
+                    let (refits, n) = runner.run(&refined, &from, 1)?;
+                    simulations += n;
+                    for (&i, refit) in kept.iter().zip(refits) {
+                        fits[i] = StartFit {
+                            start: fits[i].start.clone(),
+                            ..refit
+                        };
+                    }
+                    refined
+                }
+                None => spec.clone(),
+            };
+            (fits, kept, simulations, refined)
         }
     };
-    let spread: Vec<Spread> = spec
-        .free
+    let spread = spreads(spec, &fits, &kept);
+    let x: Vec<f64> = match point {
+        EstimatePoint::Mean => spread.iter().map(|s| s.mean).collect(),
+        EstimatePoint::Best => Vec::new(),
+    };
+    let mut estimate = Estimate {
+        params: spec.params_at(&x),
+        point,
+        free: spec.free.iter().map(|b| b.name).collect(),
+        fits,
+        kept,
+        spread,
+        simulations,
+    };
+    if point == EstimatePoint::Best {
+        let best = estimate
+            .best_kept()
+            .ok_or_else(|| all_failed(&estimate.fits))?;
+        estimate.params = spec.params_at(&estimate.fits[best].x);
+    }
+    Ok((estimate, last))
+}
+
+/// Paper 2's rule: of the fits from `offset` on (the second stage), those whose cost is
+/// at most their mean.
+fn kept_below_mean_cost(fits: &[StartFit], offset: usize) -> Result<Vec<usize>, EstimateError> {
+    let stage: Vec<usize> = (offset..fits.len())
+        .filter(|&i| fits[i].cost.is_finite())
+        .collect();
+    if stage.is_empty() {
+        return Err(all_failed(&fits[offset..]));
+    }
+    let mean_cost = stage.iter().map(|&i| fits[i].cost).sum::<f64>() / stage.len() as f64;
+    Ok(stage
+        .into_iter()
+        .filter(|&i| fits[i].cost <= mean_cost)
+        .collect())
+}
+
+/// Per free parameter, the spread of the kept fits.
+pub(super) fn spreads(spec: &FitSpec, fits: &[StartFit], kept: &[usize]) -> Vec<Spread> {
+    spec.free
         .iter()
         .enumerate()
         .map(|(j, b)| {
@@ -407,16 +530,7 @@ pub fn estimate_with_progress(
                 iqr_over_median: (q75 - q25) / median,
             }
         })
-        .collect();
-    let means: Vec<f64> = spread.iter().map(|s| s.mean).collect();
-    Ok(Estimate {
-        params: spec.params_at(&means),
-        free: spec.free.iter().map(|b| b.name).collect(),
-        fits,
-        kept,
-        spread,
-        simulations,
-    })
+        .collect()
 }
 
 fn uniform(rng: &mut ChaCha8Rng, bounds: &[(f64, f64)]) -> Vec<f64> {

@@ -1,11 +1,15 @@
-//! Fitting the model to measurements: residual vectors ([`cost`]), the bounded
-//! trust-region-reflective solver ([`trf`]), the thesis' set-ups ([`setup`]), one fitting
-//! problem ([`problem`]), multi-start estimation ([`estimate`](mod@estimate)), how sure an estimate is
-//! ([`uncertainty`], [`profile`]), one visit end to end ([`visit`]) and synthetic data
+//! Fitting the model to measurements: residual vectors ([`cost`]), the visit's
+//! likelihood ([`likelihood`]), the bounded trust-region-reflective solver ([`trf`]), the
+//! thesis' set-ups ([`setup`]), one fitting problem ([`problem`]), multi-start
+//! estimation ([`estimate`](mod@estimate)), how sure an estimate is ([`uncertainty`],
+//! [`profile`], [`determination`]), one visit end to end ([`visit`]) and synthetic data
 //! ([`synth`]).
 
 pub mod cost;
+pub mod determination;
 pub mod estimate;
+pub mod interval;
+pub mod likelihood;
 pub mod problem;
 pub mod profile;
 pub mod setup;
@@ -19,4 +23,4 @@ pub use estimate::{Estimate, EstimationOptions, StartScheme, estimate, fit_from}
 pub use problem::{Bound, FitSpec};
 pub use setup::{CuffErrors, Measurement};
 pub use synth::{Noise, synthetic_measurement, synthetic_target};
-pub use visit::{VisitFit, fit_visit, fit_visit_with_progress};
+pub use visit::{Objective, VisitFit, fit_visit, fit_visit_with_progress};

@@ -4,16 +4,17 @@
 //! observed dynamical models by exploiting the profile likelihood", Bioinformatics 25,
 //! 2009; as Data2Dynamics and pyPESTO compute it, pointwise).
 //!
-//! The fit's cost ½‖r‖² is read as a Gaussian log-likelihood with one noise level
-//! σ̂² = 2ĉ/(m − n) at the estimate (ĉ its cost, m residuals, n free parameters), so
-//! −2·Δlog L = 2·Δcost/σ̂² and the 95 % region of one parameter is
-//! Δcost ≤ ½·χ²₁(0.95)·σ̂². Unlike the local intervals ([`super::uncertainty`]) this does
-//! not add the stated errors of the cuff values: it says what the fit's own objective
-//! determines.
+//! For a visit the cost is its likelihood ([`super::likelihood`], `docs/likelihood.md`):
+//! ½‖r‖² = −ln L + const with every residual divided by its noise SD (the waveform SDs
+//! as settled at the optimum, the stated ones as given), so the 95 % region of one
+//! parameter is Δcost ≤ ½·χ²₁(0.95) = 1.92, the same likelihood the local intervals
+//! ([`super::uncertainty`]) read to second order. A cost that is no likelihood (the
+//! thesis' costs) is read with one noise level σ̂² = 2ĉ/(m − n) at the estimate (ĉ its
+//! cost, m residuals, n free parameters): Δcost ≤ ½·χ²₁(0.95)·σ̂².
 //!
 //! Each side of the estimate is walked outward from it, every refit starting from its
 //! neighbour's solution, on a grid refined near the estimate: eight even steps out to
-//! three local 95 % half-widths (1.96·se from the Jacobian, one common noise level), then
+//! three local 95 % half-widths (1.96·se from the Jacobian), then
 //! five steps growing quadratically to the bound; where the local half-width is unknown
 //! or that far reaches the bound, thirteen quadratic steps θ̂ + (bound − θ̂)·(i/13)². A
 //! crossing of the threshold is interpolated linearly in √(cost − reference), which is
@@ -25,10 +26,12 @@
 //!   1/1000 of the threshold at every point where the other parameters are free to
 //!   compensate (none of them on a bound of its box).
 
+use super::cost::CostFunction;
+use super::determination::{Determination, determination};
 use super::estimate::fit_from;
 use super::problem::{FitSpec, JacobianMethod};
 use super::trf::TrfOptions;
-use super::uncertainty::{NoiseModel, at_bound, local_uncertainty};
+use super::uncertainty::{at_bound, local_uncertainty};
 use crate::model::ParamName;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -114,6 +117,15 @@ pub struct ParameterProfile {
     pub ci95_at_bound: [bool; 2],
     /// The verdict.
     pub identifiability: Identifiability,
+    /// How well the data determine the parameter, by the rule of
+    /// [`super::determination`] read on `ci95`: not determined when the profile is flat
+    /// or its interval reaches both bounds.
+    #[serde(default = "not_determined")]
+    pub determination: Determination,
+}
+
+fn not_determined() -> Determination {
+    Determination::NotDetermined
 }
 
 /// The profiles of every free parameter of one fit.
@@ -124,7 +136,8 @@ pub struct Profiles {
     /// The lowest cost seen, estimate and profiles: the reference of the threshold. Lower
     /// than `cost` when a profile found a better point than the estimate.
     pub reference_cost: f64,
-    /// σ̂² = 2ĉ/(m − n).
+    /// The noise variance the cost is read with: 1 for a likelihood (its residuals are
+    /// divided by their SDs), σ̂² = 2ĉ/(m − n) otherwise.
     pub sigma2: f64,
     /// χ²₁(0.95) = 3.841.
     pub chi2_quantile: f64,
@@ -185,20 +198,22 @@ pub fn profiles(
         });
     }
     let cost = 0.5 * residuals.norm_squared();
-    let sigma2 = 2.0 * cost / (m - n) as f64;
+    let sigma2 = match spec.cost {
+        CostFunction::Likelihood(_) => 1.0,
+        _ => 2.0 * cost / (m - n) as f64,
+    };
     let chi2_quantile = ChiSquared::new(1.0)
         .expect("one degree of freedom")
         .inverse_cdf(0.95);
     // Local half-widths place the inner grid; without them the grid is quadratic.
-    let half_widths: Vec<Option<f64>> =
-        match local_uncertainty(spec, samples, x, &NoiseModel::Common) {
-            Ok(u) => u
-                .parameters
-                .iter()
-                .map(|p| p.se.map(|se| 1.96 * se).filter(|w| w.is_finite()))
-                .collect(),
-            Err(_) => vec![None; n],
-        };
+    let half_widths: Vec<Option<f64>> = match local_uncertainty(spec, samples, x) {
+        Ok(u) => u
+            .parameters
+            .iter()
+            .map(|p| p.se.map(|se| 1.96 * se).filter(|w| w.is_finite()))
+            .collect(),
+        Err(_) => vec![None; n],
+    };
     let done = AtomicUsize::new(0);
     let stop = AtomicBool::new(false);
     // Every (parameter, side) walk is independent: run them on the rayon pool.
@@ -255,15 +270,28 @@ pub fn profiles(
             let mut points: Vec<ProfilePoint> = lower.iter().rev().cloned().collect();
             points.push(centre);
             points.extend(upper.iter().cloned());
+            let ci95 = [lo.unwrap_or(b.lower), hi.unwrap_or(b.upper)];
+            let determination = match identifiability {
+                Identifiability::StructurallyNonIdentifiable => Determination::NotDetermined,
+                _ if lo.is_none() && hi.is_none() => Determination::NotDetermined,
+                _ => determination(
+                    b,
+                    at_bound(b, x[j]),
+                    true,
+                    Some(ci95),
+                    [lo.is_none(), hi.is_none()],
+                ),
+            };
             ParameterProfile {
                 name: b.name,
                 estimate: x[j],
                 bounds: [b.lower, b.upper],
                 others: others.iter().map(|&k| spec.free[k].name).collect(),
                 points,
-                ci95: [lo.unwrap_or(b.lower), hi.unwrap_or(b.upper)],
+                ci95,
                 ci95_at_bound: [lo.is_none(), hi.is_none()],
                 identifiability,
+                determination,
             }
         })
         .collect();
@@ -293,52 +321,64 @@ fn walk(
 ) -> Vec<ProfilePoint> {
     let b = &spec.free[j];
     let bound = if upper { b.upper } else { b.lower };
-    let mut reduced = spec.clone();
-    reduced.free.remove(j);
     let mut start: Vec<f64> = (0..x.len()).filter(|&k| k != j).map(|k| x[k]).collect();
     let mut out = Vec::with_capacity(POINTS_PER_SIDE);
     for value in side_grid(x[j], bound, half_width) {
-        let mut full = x.to_vec();
-        full[j] = value;
-        reduced.base = spec.params_at(&full);
-        let point = if reduced.free.is_empty() {
-            let problem = super::problem::FitProblem::new(&reduced, samples, JacobianMethod::Exact);
-            use super::trf::LeastSquaresProblem;
-            let cost = problem
-                .residuals(&nalgebra::DVector::zeros(0))
-                .map(|r| 0.5 * r.norm_squared());
-            ProfilePoint {
-                value,
-                cost,
-                converged: cost.is_some(),
-                others: Vec::new(),
-                others_at_bound: false,
-            }
-        } else {
-            let (fit, _) = fit_from(&reduced, samples, &start, trf, JacobianMethod::Exact, 0);
-            let converged = fit.termination.is_some_and(|t| t.converged());
-            if fit.cost.is_finite() {
-                start = fit.x.clone();
-            }
-            let others_at_bound = reduced
-                .free
-                .iter()
-                .zip(&fit.x)
-                .any(|(b, v)| at_bound(b, *v).is_some());
-            ProfilePoint {
-                value,
-                cost: fit.cost.is_finite().then_some(fit.cost),
-                converged,
-                others: fit.x,
-                others_at_bound,
-            }
-        };
+        let point = fixed_point(spec, samples, x, j, value, &start, trf);
+        if point.cost.is_some() && !point.others.is_empty() {
+            start = point.others.clone();
+        }
         out.push(point);
         if !tick() {
             break;
         }
     }
     out
+}
+
+/// The profile at one point: parameter `j` of the optimum `x` fixed at `value`, the
+/// other free parameters refitted from `start` (in `spec.free` order without `j`).
+pub fn fixed_point(
+    spec: &FitSpec,
+    samples: usize,
+    x: &[f64],
+    j: usize,
+    value: f64,
+    start: &[f64],
+    trf: &TrfOptions,
+) -> ProfilePoint {
+    let mut reduced = spec.clone();
+    reduced.free.remove(j);
+    let mut full = x.to_vec();
+    full[j] = value;
+    reduced.base = spec.params_at(&full);
+    if reduced.free.is_empty() {
+        let problem = super::problem::FitProblem::new(&reduced, samples, JacobianMethod::Exact);
+        use super::trf::LeastSquaresProblem;
+        let cost = problem
+            .residuals(&nalgebra::DVector::zeros(0))
+            .map(|r| 0.5 * r.norm_squared());
+        return ProfilePoint {
+            value,
+            cost,
+            converged: cost.is_some(),
+            others: Vec::new(),
+            others_at_bound: false,
+        };
+    }
+    let (fit, _) = fit_from(&reduced, samples, start, trf, JacobianMethod::Exact, 0);
+    let others_at_bound = reduced
+        .free
+        .iter()
+        .zip(&fit.x)
+        .any(|(b, v)| at_bound(b, *v).is_some());
+    ProfilePoint {
+        value,
+        cost: fit.cost.is_finite().then_some(fit.cost),
+        converged: fit.termination.is_some_and(|t| t.converged()),
+        others: fit.x,
+        others_at_bound,
+    }
 }
 
 /// Where the profile, walked outward from (value, cost) through `side`, first rises

@@ -2,6 +2,7 @@
 //! values (paper 1 Table B.6; paper 2 Table 6 and section 2.4).
 
 use super::cost::{CostFunction, Scales, Target};
+use super::likelihood::{MvpAssumption, NoiseLevels, initial_waveform_sd};
 use super::problem::{Bound, FitSpec};
 use crate::model::{Circulation, ParamName, Params};
 use serde::{Deserialize, Serialize};
@@ -120,6 +121,10 @@ pub struct Measurement {
     /// when absent.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub cuff_sd: Option<CuffErrors>,
+    /// The closed loop's mean venous pressure pseudo-measurement;
+    /// [`MvpAssumption::DEFAULT`] when absent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mvp: Option<MvpAssumption>,
 }
 
 /// Standard deviations of the measurement errors of the cuff pressures and the stroke
@@ -176,16 +181,21 @@ impl Measurement {
                 return err(field, format!("{v} is outside [{lo}, {hi}]"));
             }
         }
-        if let Some(e) = self.cuff_sd {
-            for (field, v, hi) in [
-                ("cuff_sd.sbp", e.sbp, 50.0),
-                ("cuff_sd.dbp", e.dbp, 50.0),
-                ("cuff_sd.sv", e.sv, 100.0),
-            ] {
-                if !(v.is_finite() && (0.0..=hi).contains(&v)) {
-                    return err(field, format!("{v} is outside [0, {hi}]"));
-                }
+        let cuff = self.cuff_sd.unwrap_or(CuffErrors::DEFAULT);
+        let mvp = self.mvp.unwrap_or(MvpAssumption::DEFAULT);
+        // The stated SDs divide residuals of the likelihood: they must be positive.
+        for (field, v, hi) in [
+            ("cuff_sd.sbp", cuff.sbp, 50.0),
+            ("cuff_sd.dbp", cuff.dbp, 50.0),
+            ("cuff_sd.sv", cuff.sv, 100.0),
+            ("mvp.sd", mvp.sd, 20.0),
+        ] {
+            if !(v.is_finite() && v > 0.0 && v <= hi) {
+                return err(field, format!("{v} is outside (0, {hi}]"));
             }
+        }
+        if !(mvp.mean.is_finite() && (0.0..=30.0).contains(&mvp.mean)) {
+            return err("mvp.mean", format!("{} is outside [0, 30]", mvp.mean));
         }
         if self.sbp <= self.dbp {
             return err("sbp", format!("{} must exceed dbp {}", self.sbp, self.dbp));
@@ -233,6 +243,29 @@ impl Measurement {
             sv: Some(self.sv),
             ..Target::default()
         }
+    }
+
+    /// The noise model before the fit: the waveform SDs guessed from the data alone
+    /// ([`initial_waveform_sd`]), the stated cuff and SV errors and the MVP assumption.
+    pub fn initial_noise(&self) -> NoiseLevels {
+        NoiseLevels::new(
+            initial_waveform_sd(&self.pressure),
+            initial_waveform_sd(&self.flow),
+            self.cuff_sd.unwrap_or(CuffErrors::DEFAULT),
+            self.mvp.unwrap_or(MvpAssumption::DEFAULT),
+        )
+    }
+
+    /// Paper 2's set-up (free parameters, box, fixed values) with the visit's likelihood
+    /// at the noise levels `noise` as the cost (`docs/likelihood.md`).
+    pub fn likelihood_spec(
+        &self,
+        circulation: Circulation,
+        noise: NoiseLevels,
+    ) -> Result<FitSpec, MeasurementError> {
+        let mut spec = self.paper2_spec(circulation)?;
+        spec.cost = CostFunction::Likelihood(noise);
+        Ok(spec)
     }
 
     /// Paper 2's fit of this measurement: free parameters, Table 6 bounds, T from the

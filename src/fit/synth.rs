@@ -99,11 +99,13 @@ pub fn synthetic_measurement(
         sv,
         height_cm,
         weight_kg,
-        // The noise this function added, stated as the cuff values' errors.
-        cuff_sd: Some(CuffErrors {
+        // The noise this function added, stated as the cuff values' errors (the
+        // defaults for noiseless data, whose errors are not zero but unknown).
+        cuff_sd: (noise.sd > 0.0).then_some(CuffErrors {
             sbp: noise.sd * sbp,
             dbp: noise.sd * dbp,
             sv: noise.sd * sv,
         }),
+        mvp: None,
     })
 }

@@ -1,27 +1,70 @@
 //! Fitting one visit's measurement end to end with paper 2's set-up, and what a user
-//! reads from it: the estimate raw and BSA-indexed, the fitted cycle and its cost.
+//! reads from it: the estimate raw and BSA-indexed, the fitted cycle and its cost, the
+//! likelihood it maximises and how sure it is.
+//!
+//! By default the fit maximises the visit's likelihood ([`super::likelihood`],
+//! `docs/likelihood.md`) with paper 2's many-start heuristic: the first stage's 30
+//! uniform starts run with waveform SDs guessed from the data; at its best fit the SDs
+//! are settled from the residuals (each refit starting at the last optimum); the second
+//! stage's 20 starts run on that likelihood, and the estimate is the best kept fit, the
+//! optimum itself, where the SDs are checked once more. [`Objective::Paper2`] instead
+//! reports the mean of the kept fits of paper 2's cost, as the thesis did; its
+//! uncertainty is still the likelihood's, centred on the likelihood's own optimum
+//! (reached from paper 2's estimate).
 
 use super::cost::residuals;
 use super::estimate::{
-    Estimate, EstimateError, EstimationOptions, StartFit, estimate_with_progress, fit_from,
+    Estimate, EstimateError, EstimatePoint, EstimationOptions, StartFit, estimate_staged,
+    estimate_with_progress, fit_from, spreads,
 };
+use super::interval::with_likelihood_intervals;
+use super::likelihood::{NoiseLevels, Refined, refine_noise};
 use super::problem::FitSpec;
-use super::setup::{CuffErrors, Measurement, MeasurementError};
-use super::uncertainty::{LocalUncertainty, NoiseModel, UncertaintyError, local_uncertainty};
+use super::setup::{Measurement, MeasurementError};
+use super::uncertainty::{LocalUncertainty, UncertaintyError, local_uncertainty};
 use crate::model::{Circulation, ParamName, Simulation, simulate};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
+
+/// What a visit's fit maximises.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Objective {
+    /// The visit's likelihood; the estimate is its optimum.
+    #[default]
+    Likelihood,
+    /// Paper 2's cost (MVP as a heavily weighted term); the estimate is the mean of the
+    /// kept fits, as in the thesis.
+    Paper2,
+}
+
+/// The likelihood a visit's uncertainty comes from, as settled at its optimum.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LikelihoodReport {
+    /// The noise SD of every residual group.
+    pub noise: NoiseLevels,
+    /// Refits run while the waveform SDs settled.
+    pub noise_iterations: usize,
+    /// Whether they settled (changed by less than 0.1 % at the end).
+    pub noise_settled: bool,
+    /// −ln L + const = ½‖r‖² of the likelihood at its optimum.
+    pub cost: f64,
+}
 
 /// The result of fitting one measurement.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct VisitFit {
     /// Model fitted.
     pub circulation: Circulation,
+    /// What the estimate maximises.
+    pub objective: Objective,
+    /// The likelihood behind `uncertainty`.
+    pub likelihood: LikelihoodReport,
     /// Body surface area used for the bounds and the indexing, m².
     pub bsa: f64,
     /// Estimated parameters divided by BSA (all but t_peak and the period).
     pub bsa_indexed: BTreeMap<ParamName, f64>,
-    /// Cost ½‖r‖² of the estimate itself (the mean of the kept fits).
+    /// Cost ½‖r‖² of the objective at the estimate.
     pub cost: f64,
     /// The model cycle at the estimate, sampled like the measurement.
     pub fitted: Simulation,
@@ -75,9 +118,13 @@ impl FitConvergence {
     pub fn of(estimate: &Estimate, cost: f64) -> FitConvergence {
         let stopped = |f: &StartFit| f.termination.is_some_and(|t| t.converged());
         let kept: Vec<&StartFit> = estimate.kept.iter().map(|&i| &estimate.fits[i]).collect();
+        // The kept fits' stage ran on the specification they were kept by (an earlier
+        // stage may have had other noise SDs, so other costs).
+        let stage = kept.first().map_or(0, |f| f.stage);
         let best_cost = estimate
             .fits
             .iter()
+            .filter(|f| f.stage == stage)
             .map(|f| f.cost)
             .fold(f64::INFINITY, f64::min);
         let (lo, hi) = kept.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), f| {
@@ -185,9 +232,55 @@ pub fn fit_visit_with_progress(
     opts: &EstimationOptions,
     progress: &(dyn Fn(usize) -> bool + Sync),
 ) -> Result<VisitFit, VisitError> {
-    let spec = measurement.paper2_spec(circulation)?;
-    let samples = spec.check().map_err(EstimateError::from)?;
-    let estimate = estimate_with_progress(&spec, opts, progress)?;
+    let first_guess = measurement.likelihood_spec(circulation, measurement.initial_noise())?;
+    let samples = first_guess.check().map_err(EstimateError::from)?;
+    let settle = |spec: &FitSpec, fit: &StartFit| {
+        refine_noise(spec, samples, fit.clone(), &opts.trf, opts.jacobian)
+    };
+    let (estimate, spec, likelihood, settled) = match opts.objective {
+        Objective::Likelihood => {
+            let iterations = std::sync::atomic::AtomicUsize::new(0);
+            let refine = |spec: &FitSpec, best: &StartFit| {
+                let refined = settle(spec, best);
+                iterations.fetch_add(refined.iterations, std::sync::atomic::Ordering::Relaxed);
+                refined.spec
+            };
+            let (mut estimate, spec) = estimate_staged(
+                &first_guess,
+                opts,
+                progress,
+                EstimatePoint::Best,
+                Some(&refine),
+            )?;
+            let best = estimate.best_kept().expect("a best kept fit");
+            let refined = settle(&spec, &estimate.fits[best]);
+            if refined.iterations > 0 {
+                refit_kept(&mut estimate, &refined.spec, samples, opts);
+            }
+            // The optimum is the best kept fit (the refits may have found a better one
+            // than the fit the SDs settled at).
+            let best = estimate.best_kept().expect("a best kept fit");
+            let settled = Refined {
+                iterations: iterations.into_inner() + refined.iterations,
+                fit: estimate.fits[best].clone(),
+                ..refined
+            };
+            (
+                estimate,
+                settled.spec.clone(),
+                settled.spec.clone(),
+                settled,
+            )
+        }
+        Objective::Paper2 => {
+            let spec = measurement.paper2_spec(circulation)?;
+            let estimate = estimate_with_progress(&spec, opts, progress)?;
+            let start = spec.vector_of(&estimate.params);
+            let (fit, _) = fit_from(&first_guess, samples, &start, &opts.trf, opts.jacobian, 0);
+            let settled = settle(&first_guess, &fit);
+            (estimate, spec, settled.spec.clone(), settled)
+        }
+    };
     let fitted = simulate(
         circulation,
         &estimate.params,
@@ -195,9 +288,16 @@ pub fn fit_visit_with_progress(
     )?;
     let r = residuals(&spec.cost, &spec.scales, &spec.target, &fitted);
     let cost = 0.5 * r.iter().map(|v| v * v).sum::<f64>();
+    let centre = &settled.fit.x;
+    let uncertainty = with_likelihood_intervals(
+        &likelihood,
+        samples,
+        centre,
+        settled.fit.cost,
+        local_uncertainty(&likelihood, samples, centre)?,
+        &opts.trf,
+    );
     let x = spec.vector_of(&estimate.params);
-    let cuff = measurement.cuff_sd.unwrap_or(CuffErrors::DEFAULT);
-    let uncertainty = local_uncertainty(&spec, samples, &x, &NoiseModel::Cuff(cuff))?;
     let alignment = alignment_sensitivity(measurement, &spec, &x, opts);
     let convergence = FitConvergence::of(&estimate, cost);
     let bsa = measurement.bsa();
@@ -207,8 +307,18 @@ pub fn fit_visit_with_progress(
         .filter(|p| p.is_bsa_indexed())
         .map(|&p| (p, estimate.params.get(p) / bsa))
         .collect();
+    let super::cost::CostFunction::Likelihood(noise) = likelihood.cost else {
+        unreachable!("the likelihood's specification")
+    };
     Ok(VisitFit {
         circulation,
+        objective: opts.objective,
+        likelihood: LikelihoodReport {
+            noise,
+            noise_iterations: settled.iterations,
+            noise_settled: settled.settled,
+            cost: settled.fit.cost,
+        },
         bsa,
         bsa_indexed,
         cost,
@@ -218,6 +328,75 @@ pub fn fit_visit_with_progress(
         uncertainty,
         alignment,
     })
+}
+
+/// The likelihood of a fitted visit and its optimum (in the order of the specification's
+/// free parameters), for profiles: with the noise SDs the fit settled, at `centre` (the
+/// optimum the fit's uncertainty reports). A fit stored without its SDs has them
+/// settled again from `centre`.
+pub fn fitted_likelihood(
+    measurement: &Measurement,
+    circulation: Circulation,
+    noise: Option<NoiseLevels>,
+    centre: &crate::model::Params,
+    opts: &EstimationOptions,
+) -> Result<(FitSpec, Vec<f64>), VisitError> {
+    let spec = measurement.likelihood_spec(
+        circulation,
+        noise.unwrap_or_else(|| measurement.initial_noise()),
+    )?;
+    let samples = spec.check().map_err(EstimateError::from)?;
+    let x = spec.vector_of(centre);
+    if noise.is_some() {
+        return Ok((spec, x));
+    }
+    let (fit, _) = fit_from(&spec, samples, &x, &opts.trf, opts.jacobian, 0);
+    let refined = refine_noise(&spec, samples, fit, &opts.trf, opts.jacobian);
+    Ok((refined.spec, refined.fit.x))
+}
+
+/// Refit the fits of the kept fits' stage on `spec` from where they ended (the noise SDs
+/// moved at the optimum), keep again those at most at their mean cost, and take the best
+/// of them as the estimate.
+fn refit_kept(estimate: &mut Estimate, spec: &FitSpec, samples: usize, opts: &EstimationOptions) {
+    use rayon::prelude::*;
+    let stage = estimate.fits[estimate.kept[0]].stage;
+    let of_stage: Vec<usize> = (0..estimate.fits.len())
+        .filter(|&i| estimate.fits[i].stage == stage && estimate.fits[i].cost.is_finite())
+        .collect();
+    let refits: Vec<(StartFit, usize)> = of_stage
+        .par_iter()
+        .map(|&i| {
+            let old = &estimate.fits[i];
+            let (fit, n) = fit_from(spec, samples, &old.x, &opts.trf, opts.jacobian, old.stage);
+            (
+                StartFit {
+                    start: old.start.clone(),
+                    ..fit
+                },
+                n,
+            )
+        })
+        .collect();
+    for (&i, (fit, n)) in of_stage.iter().zip(refits) {
+        estimate.fits[i] = fit;
+        estimate.simulations += n;
+    }
+    let finite: Vec<usize> = of_stage
+        .into_iter()
+        .filter(|&i| estimate.fits[i].cost.is_finite())
+        .collect();
+    if !finite.is_empty() {
+        let mean = finite.iter().map(|&i| estimate.fits[i].cost).sum::<f64>() / finite.len() as f64;
+        estimate.kept = finite
+            .into_iter()
+            .filter(|&i| estimate.fits[i].cost <= mean)
+            .collect();
+    }
+    estimate.spread = spreads(spec, &estimate.fits, &estimate.kept);
+    if let Some(best) = estimate.best_kept() {
+        estimate.params = spec.params_at(&estimate.fits[best].x);
+    }
 }
 
 /// Refit `spec` (the fit of `measurement`) from `x` with the flow shifted by ± the

@@ -115,6 +115,7 @@ impl Prepared {
             height_cm,
             weight_kg,
             cuff_sd: None,
+            mvp: None,
         }
     }
 }

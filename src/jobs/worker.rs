@@ -22,6 +22,7 @@ use crate::analysis::tracking::TrackedFit;
 use crate::fit::estimate::EstimationOptions;
 use crate::fit::fit_visit_with_progress;
 use crate::fit::profile::profiles;
+use crate::fit::visit::fitted_likelihood;
 use crate::ingest::PreparedVisit;
 use crate::metrics::Metrics;
 use crate::store;
@@ -230,11 +231,15 @@ impl Worker {
         let report: FitReport =
             serde_json::from_str(&fit.result).map_err(|e| format!("stored fit unreadable: {e}"))?;
         Ok(Box::new(move |progress| {
-            let spec = visit
-                .measurement
-                .paper2_spec(circulation)
-                .map_err(|e| e.to_string())?;
-            let x = spec.vector_of(&report.estimate);
+            let centre = report.uncertainty_centre();
+            let (spec, x) = fitted_likelihood(
+                &visit.measurement,
+                circulation,
+                report.likelihood.as_ref().map(|l| l.noise),
+                &centre,
+                &options,
+            )
+            .map_err(|e| e.to_string())?;
             let samples = visit.measurement.pressure.len();
             profiles(&spec, samples, &x, &options.trf, progress)
                 .map_err(|e| e.to_string())

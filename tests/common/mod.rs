@@ -307,16 +307,22 @@ pub fn open_loop_visit(measured_on: &str) -> Value {
 pub fn noisy_visit(params: &Params, measured_on: &str, noise: Noise) -> Value {
     let m = synthetic_measurement(Circulation::Closed, params, 100, noise, 178.0, 80.0).unwrap();
     let fs = m.pressure.len() as f64 / m.period;
-    json!({
+    let mut body = json!({
         "measured_on": measured_on,
         "weight_kg": 80.0,
         "sbp": m.sbp, "dbp": m.dbp, "bp_source": "abpm_awake",
         "sv": m.sv, "sv_source": "4d",
-        // Synthetic cuff values are exact up to the noise added: say so.
-        "sbp_sd": noise.sd * m.sbp, "dbp_sd": noise.sd * m.dbp, "sv_sd": noise.sd * m.sv,
         "pressure": {"kind": "finger", "samples": m.pressure, "sampling_rate_hz": fs},
         "flow": {"samples": m.flow, "sampling_rate_hz": fs},
-    })
+    });
+    // Synthetic cuff values are exact up to the noise added: say so (noiseless ones keep
+    // the defaults of their source; an error of zero is refused).
+    if noise.sd > 0.0 {
+        body["sbp_sd"] = json!(noise.sd * m.sbp);
+        body["dbp_sd"] = json!(noise.sd * m.dbp);
+        body["sv_sd"] = json!(noise.sd * m.sv);
+    }
+    body
 }
 
 pub fn job_ids(measurement: &Value) -> Vec<i64> {
