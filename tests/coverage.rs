@@ -1,0 +1,161 @@
+//! Coverage of the 95 % intervals, measured on visits that hemotwin's own simulator did
+//! not make: `tests/fixtures/independent_visits.json` holds cycles simulated by an
+//! independent SciPy implementation of the model (`make_independent_visits.py`: RK45 at
+//! rtol 1e-10, point samples from aortic-valve opening). Each draw adds seeded noise as
+//! a clinic's data carry it — pressure samples σ = 1 mmHg, flow samples σ = 2 % of peak
+//! flow, cuff SBP/DBP σ = 3/2 mmHg and SV σ = 5 %, the last three stated with the upload
+//! — and is fitted exactly as the service fits a visit (`docs/likelihood.md`).
+//!
+//! The claim checked: every free parameter's 95 % interval covers the truth in 90–99 % of
+//! draws, or the parameter is labelled `not_determined` in at least 90 % of them.
+
+use hemotwin::fit::determination::Determination;
+use hemotwin::fit::estimate::EstimationOptions;
+use hemotwin::fit::{CuffErrors, Measurement, fit_visit};
+use hemotwin::model::{Circulation, ParamName, Params};
+use rand::SeedableRng;
+use rand_distr::{Distribution, Normal};
+use rayon::prelude::*;
+use serde::Deserialize;
+
+#[derive(Deserialize)]
+struct Fixture {
+    cases: Vec<Case>,
+}
+
+#[derive(Deserialize)]
+struct Case {
+    name: String,
+    model: Circulation,
+    params: Params,
+    p_ao: Vec<f64>,
+    q_ao: Vec<f64>,
+    indices: Indices,
+}
+
+#[derive(Deserialize)]
+struct Indices {
+    p_sys: f64,
+    p_dia: f64,
+    sv: f64,
+}
+
+fn case(name: &str) -> Case {
+    let text = include_str!("fixtures/independent_visits.json");
+    let fixture: Fixture = serde_json::from_str(text).expect("the fixture parses");
+    fixture
+        .cases
+        .into_iter()
+        .find(|c| c.name == name)
+        .expect("the case is in the fixture")
+}
+
+/// One noisy visit of `case`, seeded.
+fn draw(case: &Case, seed: u64) -> Measurement {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let mut normal = |sd: f64| Normal::new(0.0, sd).unwrap().sample(&mut rng);
+    let peak = case.q_ao.iter().copied().fold(0.0, f64::max);
+    let pressure = case.p_ao.iter().map(|v| v + normal(1.0)).collect();
+    let flow = case.q_ao.iter().map(|v| v + normal(0.02 * peak)).collect();
+    let sv = case.indices.sv * (1.0 + normal(0.05));
+    Measurement {
+        period: case.params.period,
+        pressure,
+        flow,
+        sbp: case.indices.p_sys + normal(3.0),
+        dbp: case.indices.p_dia + normal(2.0),
+        sv,
+        height_cm: 175.0,
+        weight_kg: 75.0,
+        cuff_sd: Some(CuffErrors {
+            sbp: 3.0,
+            dbp: 2.0,
+            sv: 0.05 * sv,
+        }),
+        mvp: None,
+    }
+}
+
+/// Per free parameter: draws, intervals covering the truth, labels.
+#[derive(Default)]
+struct Tally {
+    draws: usize,
+    covered: usize,
+    labels: [usize; 3],
+}
+
+fn label_index(d: Determination) -> usize {
+    match d {
+        Determination::NotDetermined => 0,
+        Determination::WeaklyDetermined => 1,
+        Determination::Determined => 2,
+    }
+}
+
+/// Fit `draws` noisy visits of `name` and tally every free parameter.
+fn coverage(name: &str, draws: u64) -> Vec<(ParamName, Tally)> {
+    let case = case(name);
+    let results: Vec<Vec<(ParamName, bool, Determination)>> = (0..draws)
+        .into_par_iter()
+        .map(|seed| {
+            let m = draw(&case, 7_000 + seed);
+            let fit = fit_visit(&m, case.model, &EstimationOptions::default()).unwrap();
+            fit.uncertainty
+                .parameters
+                .iter()
+                .map(|u| {
+                    let truth = case.params.get(u.name);
+                    let [lo, hi] = u.ci95.unwrap_or(u.bounds);
+                    (u.name, (lo..=hi).contains(&truth), u.determination)
+                })
+                .collect()
+        })
+        .collect();
+    let mut tallies: Vec<(ParamName, Tally)> = results[0]
+        .iter()
+        .map(|(n, _, _)| (*n, Tally::default()))
+        .collect();
+    for draw in &results {
+        for ((name, covered, label), (n, t)) in draw.iter().zip(&mut tallies) {
+            assert_eq!(name, n);
+            t.draws += 1;
+            t.covered += *covered as usize;
+            t.labels[label_index(*label)] += 1;
+        }
+    }
+    eprintln!("{name}: parameter, coverage of the 95 % interval, labels not/weakly/determined");
+    for (n, t) in &tallies {
+        eprintln!(
+            "  {n:7} {:5.1} %   {:3} / {:3} / {:3}",
+            100.0 * t.covered as f64 / t.draws as f64,
+            t.labels[0],
+            t.labels[1],
+            t.labels[2]
+        );
+    }
+    tallies
+}
+
+fn assert_honest(name: &str, tallies: &[(ParamName, Tally)]) {
+    for (n, t) in tallies {
+        let rate = t.covered as f64 / t.draws as f64;
+        let undetermined = t.labels[0] as f64 / t.draws as f64;
+        assert!(
+            (0.90..=0.99).contains(&rate) || undetermined >= 0.90,
+            "{name}, {n}: coverage {rate:.3}, not determined in {undetermined:.3} of draws"
+        );
+    }
+}
+
+#[test]
+fn open_loop_intervals_cover_the_truth_of_independently_simulated_visits() {
+    let t = coverage("open_reference", 200);
+    assert_honest("open_reference", &t);
+}
+
+#[test]
+fn closed_loop_intervals_cover_the_truth_of_independently_simulated_visits() {
+    let t = coverage("closed_reference", 200);
+    assert_honest("closed_reference", &t);
+}
+
