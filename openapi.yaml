@@ -72,12 +72,12 @@ components:
       in: query
       description: |
         Which estimates the statistic uses. `trusted` (default): only what can be read
-        as a measurement — fits that converged, and of those the parameters neither at
-        a bound of their box nor outside the locally identifiable subset (a participant
+        as a measurement — fits that converged, and of those the parameters the data
+        determine at least weakly (`determination` not `not_determined`; a participant
         left without visits drops out). `all`: every stored estimate, as the thesis'
         cohort analyses did. Either way `quality` counts, over every fit, the
-        unconverged fits and per parameter the estimates at a bound, not identifiable,
-        and left out by `trusted`. A cohort without one converged fit is a 422 naming
+        unconverged fits and per parameter the estimates not determined, weakly
+        determined, at a bound, and left out by `trusted`. A cohort without one converged fit is a 422 naming
         `estimates` under `trusted`.
       schema: {type: string, enum: [trusted, all], default: trusted}
     PressureKind:
@@ -250,15 +250,24 @@ components:
         sv_source: {type: string, enum: ['4d', lvot]}
         sbp_sd:
           type: number
-          minimum: 0
+          exclusiveMinimum: 0
           maximum: 50
           description: |
-            Measurement error (standard deviation) of sbp, mmHg. Defaults by bp_source:
-            3 (abpm_awake, the mean of many readings) or 6 (office). The fit pulls the
-            model hard to sbp, dbp and sv, so these errors often dominate the intervals
-            of R_sys and C_ao.
-        dbp_sd: {type: number, minimum: 0, maximum: 50, description: 'Of dbp, mmHg. Defaults: 2 (abpm_awake) or 4 (office).'}
-        sv_sd: {type: number, minimum: 0, maximum: 100, description: 'Of sv, mL. Defaults: 5 % of sv (4d) or 10 % (lvot).'}
+            Measurement error (standard deviation) of sbp, mmHg, in the visit's
+            likelihood. Defaults by bp_source: 3 (abpm_awake, the mean of many readings)
+            or 6 (office). These errors often dominate the intervals of R_sys and C_ao.
+        dbp_sd: {type: number, exclusiveMinimum: 0, maximum: 50, description: 'Of dbp, mmHg. Defaults: 2 (abpm_awake) or 4 (office).'}
+        sv_sd: {type: number, exclusiveMinimum: 0, maximum: 100, description: 'Of sv, mL. Defaults: 5 % of sv (4d) or 10 % (lvot).'}
+        mvp:
+          type: number
+          minimum: 0
+          maximum: 30
+          description: |
+            The closed loop's assumed mean venous pressure, mmHg (default 6, paper 2's
+            value, within the normal central venous pressure). The model cannot measure
+            it: it enters the likelihood as a pseudo-measurement with `mvp_sd`, and C_sv
+            and V_tot rest mostly on it.
+        mvp_sd: {type: number, exclusiveMinimum: 0, maximum: 20, description: 'Standard deviation of the MVP assumption, mmHg (default 2).'}
         heart_rate: {type: number, minimum: 20, maximum: 250}
         vo2max: {type: number, minimum: 5, maximum: 100}
         esv: {type: number, minimum: 1, maximum: 500, description: 'End-systolic volume, mL (for the conventional E_max).'}
@@ -460,10 +469,14 @@ components:
     Fit:
       type: object
       description: |
-        The estimate (mean of the kept fits of paper 2's heuristic), raw and
-        BSA-indexed, and how sure it is: `convergence` (did the optimiser reach one
-        reproducible minimum), `uncertainty` (local standard errors and 95 % intervals,
-        bound hits, conditioning, the locally identifiable subset), `alignment` (how
+        The estimate, raw and BSA-indexed: the maximum of the visit's likelihood
+        (`objective: likelihood`; paper 2's many-start heuristic applied to it, the best
+        kept fit) or, for `objective: paper2`, the mean of the kept fits of paper 2's
+        cost. `likelihood` states the model of the data (every residual group's noise SD,
+        estimated or stated, and the MVP assumption). How sure it is: `convergence` (did
+        the optimiser reach one reproducible minimum), `uncertainty` (standard errors,
+        95 % intervals inside the box, bound hits, conditioning, the local rank, and per
+        parameter `determination`: how well the data determine it), `alignment` (how
         the estimate moves when the flow is shifted against the pressure); the kept
         fits' spread as `optimiser_agreement` (q25, median, q75, IQR/median: how well the
         optimiser agrees with itself, not an uncertainty); every start and fit; cost;
@@ -475,6 +488,28 @@ components:
         job_id: {type: integer}
         measurement_id: {type: integer}
         model: {type: string}
+        objective: {type: string, enum: [likelihood, paper2]}
+        likelihood:
+          type: object
+          description: The likelihood behind `uncertainty`, as settled at its optimum. Absent from fits stored before it existed.
+          properties:
+            noise:
+              type: object
+              description: 'Noise SDs: pressure (mmHg) and flow (mL/s) estimated from the residuals; sbp, dbp (mmHg) and sv (mL) stated; mvp the closed loop''s assumption (mean, sd, mmHg).'
+              properties:
+                pressure: {type: number}
+                flow: {type: number}
+                sbp: {type: number}
+                dbp: {type: number}
+                sv: {type: number}
+                mvp:
+                  type: object
+                  properties:
+                    mean: {type: number}
+                    sd: {type: number}
+            noise_iterations: {type: integer, description: Refits while the waveform SDs settled.}
+            noise_settled: {type: boolean}
+            cost: {type: number, description: −ln L + const at the optimum.}
         estimate: {$ref: '#/components/schemas/Params'}
         estimate_bsa_indexed: {type: object, additionalProperties: {type: number}}
         bsa: {type: number}
@@ -510,14 +545,21 @@ components:
     Uncertainty:
       type: object
       description: |
-        Local uncertainty from the exact Jacobian at the estimate. Noise variances:
-        estimated per group from the residuals (pressure samples, flow samples; the
-        closed loop's MVP penalty takes the pressure level) or stated (sbp, dbp, sv from
-        sbp_sd, dbp_sd, sv_sd), in the cost's scaled units. Covariance by the sandwich
-        A·JᵀΣJ·A, A = (JᵀJ)⁻¹ by SVD of the scaled Jacobian J·diag(|θ|), singular values
-        below 1e-6 of the largest dropped; intervals θ ± t(0.975, m_e − n)·se.
-        Assumptions: the model is right at the estimate, residuals are independent with
-        those variances, the cost is near quadratic over the interval. A parameter
+        How sure the estimate is, under the visit's likelihood (docs/likelihood.md), at
+        its optimum. Every residual is divided by its noise SD (`noise`, in the data's
+        units: pressure and flow estimated, sbp, dbp, sv and mvp stated), so the local
+        covariance is (JᵀJ)⁻¹ by SVD of the scaled Jacobian J·diag(|θ|), singular values
+        below 1e-6 of the largest dropped. Per parameter: `se` (delta method),
+        `local_ci95` (θ̂ ± 1.96·se on the logit of the box, mapped back, so inside it) and
+        `ci95`, the interval to read: where the profile of the likelihood rises
+        ½·χ²₁(0.95) = 1.92 above the optimum (`interval: likelihood_ratio`), an end that
+        does not rise that far before the box being the bound (`ci95_at_bound`).
+        `determination` says how well the data determine the parameter: `not_determined`
+        (on a bound, outside the local rank, or `ci95` over half the box — the value is
+        an assumption), `determined` (`ci95` within a quarter of the box and a factor two,
+        no end at a bound) or `weakly_determined`; `box_share` is the share of the box
+        `ci95` covers (log scale for boxes spanning a decade). Assumptions: the model is
+        right at the estimate, the residuals are independent with those SDs. A parameter
         `at_bound` is the edge of the box, not a measurement. Parameters after the rank
         in `pivot_order` (column-pivoted QR) are not locally identifiable and get no se.
       properties:
@@ -528,18 +570,18 @@ components:
           items:
             type: object
             properties:
-              group: {type: string}
+              group: {type: string, description: 'pressure, flow, sbp, dbp, sv, mvp (or residuals, for a cost that is no likelihood).'}
               residuals: {type: integer}
               sd: {type: number}
               stated: {type: boolean}
-        t_quantile: {type: [number, 'null']}
+        quantile: {type: number, description: 'z(0.975) = 1.96.'}
         singular_values: {type: array, items: {type: number}}
         condition_number: {type: [number, 'null'], description: Null (infinite) when rank-deficient.}
         rank: {type: integer}
         rank_deficient: {type: boolean}
         pivot_order: {type: array, items: {type: string}}
-        identifiable: {type: array, items: {type: string}}
-        not_identifiable: {type: array, items: {type: string}}
+        locally_identifiable: {type: array, items: {type: string}}
+        not_locally_identifiable: {type: array, items: {type: string}}
         correlation: {type: array, items: {type: array, items: {type: [number, 'null']}}}
         parameters:
           type: array
@@ -550,10 +592,22 @@ components:
               estimate: {type: number}
               bounds: {type: array, items: {type: number}}
               at_bound: {type: [string, 'null'], enum: [lower, upper, null], description: Within 0.5 % of the range from a bound.}
-              identifiable: {type: boolean}
+              locally_identifiable: {type: boolean, description: In the locally identifiable subset (the local rank).}
               se: {type: [number, 'null']}
               relative_se: {type: [number, 'null']}
               ci95: {type: [array, 'null'], items: {type: number}}
+              ci95_at_bound: {type: array, items: {type: boolean}}
+              interval: {type: string, enum: [local, likelihood_ratio]}
+              local_ci95: {type: [array, 'null'], items: {type: number}}
+              box_share: {type: [number, 'null']}
+              determination: {$ref: '#/components/schemas/Determination'}
+    Determination:
+      type: string
+      enum: [determined, weakly_determined, not_determined]
+      description: |
+        How well the data determine a parameter, the one label every route, picture and
+        statistic reads (docs/likelihood.md). not_determined: the value is an assumption
+        (on a bound, outside the local rank, or a 95 % interval over half the box).
     AlignmentSensitivity:
       type: object
       description: |
@@ -585,7 +639,7 @@ components:
         resolvable: {type: boolean}
         reasons:
           type: array
-          items: {type: string, enum: [not_converged, at_bound, not_identifiable, within_uncertainty]}
+          items: {type: string, enum: [not_converged, not_determined, within_uncertainty]}
         conventional_change_pct: {type: [number, 'null']}
     Profiles:
       type: object
@@ -593,11 +647,12 @@ components:
         Profile likelihood of every free parameter of one fit: the parameter fixed on a
         grid from its estimate to each bound (8 even steps out to three local 95 %
         half-widths, then 5 growing steps; 13 quadratic steps where the local width is
-        unknown), the others refitted from the neighbouring point. The cost is read as a
-        Gaussian likelihood with one noise level sigma2 = 2·cost/(m − n), so the
-        pointwise 95 % interval is where the profile stays below threshold =
-        reference_cost + ½·χ²₁(0.95)·sigma2 (the cuff values' stated errors are not
-        added, unlike the local intervals). identifiable: the profile crosses the
+        unknown), the others refitted from the neighbouring point. The cost is the
+        visit's likelihood, the same as the fit's (sigma2 = 1: every residual divided by
+        its noise SD), so the pointwise 95 % interval is where the profile stays below
+        threshold = reference_cost + ½·χ²₁(0.95) and agrees with the fit's ci95 to the
+        grid's resolution. determination reads the profile's interval by the fit's
+        rule (not_determined when flat or open to both bounds). identifiable: the profile crosses the
         threshold on both sides; practically_non_identifiable: the interval reaches a
         bound (ci95_at_bound); structurally_non_identifiable: the profile rises by less
         than 1/1000 of the threshold wherever the other parameters are off their bounds.
@@ -622,6 +677,7 @@ components:
               ci95: {type: array, items: {type: number}}
               ci95_at_bound: {type: array, items: {type: boolean}}
               identifiability: {type: string, enum: [identifiable, practically_non_identifiable, structurally_non_identifiable]}
+              determination: {$ref: '#/components/schemas/Determination'}
               points:
                 type: array
                 items:
@@ -693,8 +749,8 @@ components:
           description: How far the fitted twin can be trusted; a what-if inherits its fit's doubts (the picture says so too).
           properties:
             converged: {type: boolean}
-            at_bound: {type: array, items: {type: string}}
-            not_identifiable: {type: array, items: {type: string}}
+            not_determined: {type: array, items: {type: string}, description: Fitted parameters the data do not determine (their values are assumptions).}
+            at_bound: {type: array, items: {type: string}, description: Of those, the ones on a bound of their box.}
         indices:
           type: object
           description: 'Per clinical index (p_sys, p_dia, pp, map, sv, q_max, co, mvp, stroke_work, edv, esv, ef, sv_flow): fitted, modified, change_pct.'
@@ -919,7 +975,7 @@ paths:
         - $ref: '#/components/parameters/PressureKind'
         - $ref: '#/components/parameters/IfNoneMatch'
       responses:
-        '200': {description: 'Series of visits with estimates, BSA-indexed estimates, per parameter the uncertainty (se, 95 % interval, bound hit, identifiability), whether the fit converged, the optimiser agreement and conventional estimates.'}
+        '200': {description: 'Series of visits with estimates, BSA-indexed estimates, per parameter the uncertainty (se, 95 % interval, bound hit, local rank, determination), whether the fit converged, the optimiser agreement and conventional estimates.'}
         '304': {$ref: '#/components/responses/NotModified'}
         '401': {$ref: '#/components/responses/Unauthorized'}
         '403': {$ref: '#/components/responses/Forbidden'}
@@ -933,8 +989,9 @@ paths:
       description: |
         Per parameter (schema ParameterChange): Δ, relative change (%), raw and
         BSA-indexed, its standard error se(Δ) = √(se_a² + se_b² + 2·s_rep²) and z = Δ/se.
-        `resolvable` only when both fits converged, neither estimate is at a bound, the
-        parameter has a standard error in both, and |Δ| > 1.96·se(Δ); otherwise
+        `resolvable` only when both fits converged, the data determine the parameter
+        (at least weakly) in both (`determination` not `not_determined`), and
+        |Δ| > 1.96·se(Δ); otherwise
         `reasons` lists what failed. s_rep is the pooled within-day standard deviation
         of the participant's repeated visits (same measured_on, or day_label without a
         date), reported per parameter in `repeatability`. Also the change of the
@@ -1349,7 +1406,7 @@ paths:
     parameters:
       - $ref: '#/components/parameters/Id'
     get:
-      summary: Each estimated parameter over the visits with its 95 % interval, bound hits and unconverged fits marked, and the conventional estimate (SVG).
+      summary: Each estimated parameter over the visits with its 95 % interval, unconverged fits marked, a parameter the data do not determine drawn hollow without bars (its value is an assumption), and the conventional estimate (SVG).
       parameters:
         - $ref: '#/components/parameters/Model'
         - $ref: '#/components/parameters/PressureKind'

@@ -26,6 +26,24 @@ enum Model {
     Open,
 }
 
+/// What a visit's fit maximises.
+#[derive(Clone, Copy, ValueEnum)]
+enum ObjectiveArg {
+    /// The visit's likelihood (docs/likelihood.md); the estimate is its optimum.
+    Likelihood,
+    /// Paper 2's cost, the mean of the kept fits, as the thesis did.
+    Paper2,
+}
+
+impl From<ObjectiveArg> for hemotwin::fit::Objective {
+    fn from(o: ObjectiveArg) -> Self {
+        match o {
+            ObjectiveArg::Likelihood => hemotwin::fit::Objective::Likelihood,
+            ObjectiveArg::Paper2 => hemotwin::fit::Objective::Paper2,
+        }
+    }
+}
+
 impl From<Model> for Circulation {
     fn from(m: Model) -> Self {
         match m {
@@ -110,7 +128,8 @@ enum Command {
         #[arg(long)]
         output: Option<PathBuf>,
     },
-    /// Fit a measurement by paper 2's multi-start heuristic and print the result as JSON.
+    /// Fit a measurement by paper 2's multi-start heuristic applied to its likelihood and
+    /// print the result as JSON.
     Fit {
         /// Model.
         #[arg(long, value_enum)]
@@ -140,6 +159,10 @@ enum Command {
         /// Starts of the second stage (±10 % around the best first start).
         #[arg(long, default_value_t = 20)]
         second: usize,
+        /// What the estimate maximises: the likelihood, or paper 2's cost (to reproduce
+        /// the thesis; the uncertainty is the likelihood's either way).
+        #[arg(long, value_enum, default_value = "likelihood")]
+        objective: ObjectiveArg,
     },
     /// Fit a measurement, then profile the likelihood of every free parameter and print
     /// the estimate, its convergence and the profiles as JSON.
@@ -732,6 +755,7 @@ fn run(cli: Cli) -> Result<String, String> {
             seed,
             first,
             second,
+            objective,
         } => {
             let m: Measurement = match (input, raw.pressure, raw.flow) {
                 (Some(path), _, _) => read_json(&path)?,
@@ -747,6 +771,7 @@ fn run(cli: Cli) -> Result<String, String> {
                     spread: 0.1,
                 },
                 seed,
+                objective: objective.into(),
                 ..Default::default()
             };
             let fit = fit_visit(&m, model.into(), &opts).map_err(|e| e.to_string())?;

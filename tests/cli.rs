@@ -69,6 +69,45 @@ fn synth_then_fit_recovers_the_open_loop_resistance() {
     assert!((r_sys - 1.11).abs() / 1.11 < 0.02, "r_sys {r_sys}");
     assert_eq!(fit["estimate"]["fits"].as_array().unwrap().len(), 14);
     assert!(fit["bsa_indexed"]["r_sys"].as_f64().unwrap() > 0.0);
+    // The likelihood's estimate is its optimum, where the uncertainty is centred.
+    assert_eq!(fit["objective"], "likelihood");
+    assert_eq!(fit["estimate"]["point"], "best");
+    let centre = |f: &serde_json::Value| f["uncertainty"]["parameters"][1]["estimate"].clone();
+    assert_eq!(fit["uncertainty"]["parameters"][1]["name"], "r_sys");
+    assert_eq!(centre(&fit), fit["estimate"]["params"]["r_sys"]);
+    // Paper 2's objective reports the kept fits' mean; the uncertainty stays the
+    // likelihood's, centred on its own optimum.
+    let out = hemotwin(&[
+        "fit",
+        "--model",
+        "open",
+        "--input",
+        measurement.to_str().unwrap(),
+        "--first",
+        "8",
+        "--second",
+        "6",
+        "--objective",
+        "paper2",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let paper2: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(paper2["objective"], "paper2");
+    assert_eq!(paper2["estimate"]["point"], "mean");
+    let likelihood_r = centre(&fit).as_f64().unwrap();
+    let r = centre(&paper2).as_f64().unwrap();
+    assert!(
+        (r - likelihood_r).abs() < 1e-6 * likelihood_r,
+        "{r} vs {likelihood_r}"
+    );
+    assert_ne!(
+        paper2["estimate"]["params"]["r_sys"],
+        fit["estimate"]["params"]["r_sys"]
+    );
 }
 
 #[test]

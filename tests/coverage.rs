@@ -158,4 +158,3 @@ fn closed_loop_intervals_cover_the_truth_of_independently_simulated_visits() {
     let t = coverage("closed_reference", 200);
     assert_honest("closed_reference", &t);
 }
-

@@ -5,6 +5,7 @@
 
 use super::report::FitReport;
 use super::tracking::Series;
+use crate::fit::determination::Determination;
 use crate::fit::profile::Profiles;
 use crate::model::ParamName;
 use plotters::prelude::*;
@@ -216,9 +217,15 @@ fn side_legend(
     Ok(())
 }
 
-/// Each estimated parameter of a series over its visits: the estimate with its 95 %
-/// interval as error bars (open squares on estimates at a bound, crosses on fits that
-/// did not converge), and the conventional estimate beside it where there is one.
+/// Visit labels at most this many to a panel's axis: with more visits only every k-th
+/// is written, so that dates do not print over each other.
+pub const MAX_VISIT_LABELS: usize = 10;
+
+/// Each estimated parameter of `series` over its visits, one panel each: the estimate
+/// with its 95 % interval as a bar where the data determine it, a hollow circle without
+/// a bar where they do not (the value is an assumption, and its interval — up to the
+/// whole box — would only squash the axis), a cross for a fit that did not converge, and
+/// the conventional estimate where there is one.
 pub fn trend_plot(series: &Series) -> Result<String, PlotError> {
     let names: Vec<ParamName> = series
         .visits
@@ -228,148 +235,170 @@ pub fn trend_plot(series: &Series) -> Result<String, PlotError> {
     if names.is_empty() {
         return Err(PlotError("the series has no fitted visit".into()));
     }
-    let n = series.visits.len();
     let mut svg = String::new();
     {
         let height = 70 + 190 * names.len() as u32;
         let root = SVGBackend::with_string(&mut svg, (900, height)).into_drawing_area();
         root.fill(&WHITE).map_err(err)?;
         let title = format!(
-            "{} loop, {} pressure: {} visit(s) (bars: 95 % interval; open square: at a bound; x: not converged; blue: conventional)",
+            "{} loop, {} pressure: {} visit(s) (bars: 95 % interval; hollow: not determined by the data, an assumption; x: not converged; blue: conventional)",
             series.model,
             series.pressure_kind.as_str(),
-            n
+            series.visits.len()
         );
-        let root = root.titled(&title, ("sans-serif", 18)).map_err(err)?;
+        let root = root.titled(&title, ("sans-serif", 16)).map_err(err)?;
+        let stride = series.visits.len().div_ceil(MAX_VISIT_LABELS).max(1);
         let labels: Vec<String> = series
             .visits
             .iter()
             .enumerate()
             .map(|(k, v)| {
-                v.measured_on
+                let label = v
+                    .measured_on
                     .clone()
                     .or_else(|| v.day_label.clone())
-                    .unwrap_or_else(|| format!("visit {}", k + 1))
+                    .unwrap_or_else(|| format!("visit {}", k + 1));
+                if k % stride == 0 {
+                    label
+                } else {
+                    String::new()
+                }
             })
             .collect();
         for (row, name) in root.split_evenly((names.len(), 1)).iter().zip(&names) {
-            let (panel, legend_area) = row.split_horizontally(700);
-            // (estimate, interval low, interval high) per visit; the interval collapses to
-            // the estimate where the parameter has no standard error.
-            let spread: Vec<(f64, f64, f64)> = series
-                .visits
-                .iter()
-                .map(|v| {
-                    let est = v.fit.params.get(name).copied().unwrap_or(f64::NAN);
-                    let ci = v.fit.uncertainty.get(name).and_then(|u| u.ci95);
-                    (est, ci.map_or(est, |c| c[0]), ci.map_or(est, |c| c[1]))
-                })
-                .collect();
-            let at_bound: Vec<bool> = series
-                .visits
-                .iter()
-                .map(|v| {
-                    v.fit
-                        .uncertainty
-                        .get(name)
-                        .is_some_and(|u| u.at_bound.is_some())
-                })
-                .collect();
-            let unconverged: Vec<bool> = series.visits.iter().map(|v| !v.fit.converged).collect();
-            let conventional: Vec<Option<f64>> = series
-                .visits
-                .iter()
-                .map(|v| v.fit.conventional.get(name).copied())
-                .collect();
-            let (lo, hi) = bounds(
-                spread
-                    .iter()
-                    .flat_map(|(e, a, b)| [*e, *a, *b])
-                    .chain(conventional.iter().flatten().copied())
-                    .filter(|v| v.is_finite()),
-            );
-            let mut chart = ChartBuilder::on(&panel)
-                .margin(10)
-                .x_label_area_size(30)
-                .y_label_area_size(64)
-                .build_cartesian_2d(-0.5..(n as f64 - 0.5), lo..hi)
-                .map_err(err)?;
-            chart
-                .configure_mesh()
-                .x_labels(n)
-                .x_label_formatter(&|x| {
-                    let k = x.round();
-                    if (x - k).abs() < 1e-6 && k >= 0.0 && (k as usize) < labels.len() {
-                        labels[k as usize].clone()
-                    } else {
-                        String::new()
-                    }
-                })
-                .y_desc(format!("{} ({})", name, name.unit()))
-                .draw()
-                .map_err(err)?;
-            chart
-                .draw_series(spread.iter().enumerate().map(|(k, (e, a, b))| {
-                    ErrorBar::new_vertical(k as f64, *a, *e, *b, FITTED.filled(), 10)
-                }))
-                .map_err(err)?;
-            chart
-                .draw_series(LineSeries::new(
-                    spread
-                        .iter()
-                        .enumerate()
-                        .map(|(k, (e, _, _))| (k as f64, *e)),
-                    FITTED.stroke_width(1),
-                ))
-                .map_err(err)?;
-            chart
-                .draw_series(
-                    spread
-                        .iter()
-                        .enumerate()
-                        .map(|(k, (e, _, _))| Circle::new((k as f64, *e), 4, FITTED.filled())),
-                )
-                .map_err(err)?;
-            let flagged = |flags: &[bool]| -> Vec<(f64, f64)> {
-                spread
-                    .iter()
-                    .zip(flags)
-                    .enumerate()
-                    .filter(|(_, (_, flag))| **flag)
-                    .map(|(k, ((e, _, _), _))| (k as f64, *e))
-                    .collect()
-            };
-            chart
-                .draw_series(flagged(&at_bound).into_iter().map(|point| {
-                    EmptyElement::at(point)
-                        + Rectangle::new([(-9, -9), (9, 9)], FITTED.stroke_width(2))
-                }))
-                .map_err(err)?;
-            chart
-                .draw_series(
-                    flagged(&unconverged)
-                        .into_iter()
-                        .map(|(k, e)| Cross::new((k - 0.15, e), 7, MEASURED.stroke_width(2))),
-                )
-                .map_err(err)?;
-            if conventional.iter().any(Option::is_some) {
-                chart
-                    .draw_series(conventional.iter().enumerate().filter_map(|(k, c)| {
-                        c.map(|c| {
-                            TriangleMarker::new((k as f64 + 0.12, c), 6, CONVENTIONAL.filled())
-                        })
-                    }))
-                    .map_err(err)?;
-            }
-            let mut entries = vec![(format!("{name} estimate"), FITTED, false)];
-            if conventional.iter().any(Option::is_some) {
-                entries.push((format!("{name} conventional"), CONVENTIONAL, true));
-            }
-            side_legend(&legend_area, &entries)?;
+            trend_panel(row, series, *name, &labels)?;
         }
         root.present().map_err(err)?;
     }
     Ok(svg)
+}
+
+/// One visit of a trend panel.
+struct TrendPoint {
+    estimate: f64,
+    /// The 95 % interval, where the data determine the parameter (at least weakly).
+    interval: Option<[f64; 2]>,
+    converged: bool,
+    conventional: Option<f64>,
+}
+
+/// The panel of parameter `name` in `row`, with `labels` under the visits.
+fn trend_panel(
+    row: &DrawingArea<SVGBackend, plotters::coord::Shift>,
+    series: &Series,
+    name: ParamName,
+    labels: &[String],
+) -> Result<(), PlotError> {
+    let points: Vec<TrendPoint> = series
+        .visits
+        .iter()
+        .map(|v| {
+            let u = v.fit.uncertainty.get(&name);
+            TrendPoint {
+                estimate: v.fit.params.get(&name).copied().unwrap_or(f64::NAN),
+                interval: u
+                    .filter(|u| u.determination != Determination::NotDetermined)
+                    .and_then(|u| u.ci95),
+                converged: v.fit.converged,
+                conventional: v.fit.conventional.get(&name).copied(),
+            }
+        })
+        .collect();
+    let n = points.len();
+    let (lo, hi) = bounds(
+        points
+            .iter()
+            .flat_map(|p| {
+                let [a, b] = p.interval.unwrap_or([p.estimate; 2]);
+                [p.estimate, a, b]
+            })
+            .chain(points.iter().filter_map(|p| p.conventional))
+            .filter(|v| v.is_finite()),
+    );
+    let (panel, legend_area) = row.split_horizontally(700);
+    let mut chart = ChartBuilder::on(&panel)
+        .margin(10)
+        .x_label_area_size(30)
+        .y_label_area_size(64)
+        .build_cartesian_2d(-0.5..(n as f64 - 0.5), lo..hi)
+        .map_err(err)?;
+    chart
+        .configure_mesh()
+        .x_labels(n)
+        .x_label_formatter(&|x| {
+            let k = x.round();
+            if (x - k).abs() < 1e-6 && k >= 0.0 && (k as usize) < labels.len() {
+                labels[k as usize].clone()
+            } else {
+                String::new()
+            }
+        })
+        .y_desc(format!("{} ({})", name, name.unit()))
+        .draw()
+        .map_err(err)?;
+    let at = |k: usize, p: &TrendPoint| (k as f64, p.estimate);
+    chart
+        .draw_series(points.iter().enumerate().filter_map(|(k, p)| {
+            let [a, b] = p.interval?;
+            Some(ErrorBar::new_vertical(
+                k as f64,
+                a,
+                p.estimate,
+                b,
+                FITTED.filled(),
+                10,
+            ))
+        }))
+        .map_err(err)?;
+    chart
+        .draw_series(LineSeries::new(
+            points.iter().enumerate().map(|(k, p)| at(k, p)),
+            FITTED.stroke_width(1),
+        ))
+        .map_err(err)?;
+    chart
+        .draw_series(points.iter().enumerate().map(|(k, p)| {
+            let style = if p.interval.is_some() {
+                FITTED.filled()
+            } else {
+                FITTED.stroke_width(2)
+            };
+            Circle::new(at(k, p), 4, style)
+        }))
+        .map_err(err)?;
+    chart
+        .draw_series(
+            points
+                .iter()
+                .enumerate()
+                .filter(|(_, p)| !p.converged)
+                .map(|(k, p)| {
+                    Cross::new((k as f64 - 0.15, p.estimate), 7, MEASURED.stroke_width(2))
+                }),
+        )
+        .map_err(err)?;
+    let any_conventional = points.iter().any(|p| p.conventional.is_some());
+    if any_conventional {
+        chart
+            .draw_series(points.iter().enumerate().filter_map(|(k, p)| {
+                p.conventional
+                    .map(|c| TriangleMarker::new((k as f64 + 0.12, c), 6, CONVENTIONAL.filled()))
+            }))
+            .map_err(err)?;
+    }
+    let undetermined = points.iter().filter(|p| p.interval.is_none()).count();
+    let mut entries = vec![(format!("{name} estimate"), FITTED, false)];
+    if undetermined > 0 {
+        entries.push((
+            format!("{undetermined} of {n} not determined (assumed)"),
+            FITTED,
+            false,
+        ));
+    }
+    if any_conventional {
+        entries.push((format!("{name} conventional"), CONVENTIONAL, true));
+    }
+    side_legend(&legend_area, &entries)
 }
 
 /// One panel per profiled parameter: the cost above its minimum along the profile, the
@@ -567,6 +596,62 @@ mod tests {
     use crate::analysis::whatif::{ParamChange, TwinTrust, what_if};
     use crate::model::{Circulation, Params};
     use std::collections::BTreeMap;
+
+    /// Thirty visits of a fit whose C_sv the data do not determine (an interval over the
+    /// whole box) and whose R_sys they do.
+    fn thirty_visits() -> crate::analysis::tracking::Series {
+        let visits: Vec<serde_json::Value> = (0..30)
+            .map(|k| {
+                let r = 1.0 + 0.01 * k as f64;
+                serde_json::json!({
+                    "measurement_id": k, "fit_id": k,
+                    "measured_on": format!("2026-{:02}-{:02}", 1 + k / 28, 1 + k % 28),
+                    "day_label": null, "converged": true,
+                    "params": {"r_sys": r, "c_sv": 20.0},
+                    "params_bsa_indexed": {},
+                    "uncertainty": {
+                        "r_sys": {"name": "r_sys", "estimate": r, "bounds": [0.45, 2.963],
+                            "at_bound": null, "identifiable": true, "se": 0.01,
+                            "relative_se": 0.01, "ci95": [r - 0.02, r + 0.02]},
+                        "c_sv": {"name": "c_sv", "estimate": 20.0, "bounds": [1.48, 90.0],
+                            "at_bound": null, "identifiable": true, "se": 900.0,
+                            "relative_se": 45.0, "ci95": [1.48, 90.0]}
+                    },
+                    "optimiser_agreement": {}, "conventional": {}
+                })
+            })
+            .collect();
+        serde_json::from_value(serde_json::json!({
+            "model": "closed", "pressure_kind": "carotid", "visits": visits
+        }))
+        .unwrap()
+    }
+
+    #[test]
+    fn a_trend_draws_an_undetermined_parameter_without_bars_and_dates_apart() {
+        let series = thirty_visits();
+        let c_sv = &series.visits[0].fit.uncertainty[&ParamName::CSv];
+        assert_eq!(c_sv.determination, Determination::NotDetermined);
+        let svg = trend_plot(&series).unwrap();
+        let doc = roxmltree::Document::parse(&svg).unwrap();
+        let texts: Vec<&str> = doc
+            .descendants()
+            .filter(|n| n.has_tag_name("text"))
+            .filter_map(|n| n.text())
+            .map(str::trim)
+            .collect();
+        // Two panels, each with at most MAX_VISIT_LABELS dates.
+        let dates = texts.iter().filter(|t| t.starts_with("2026-")).count();
+        assert!(dates <= 2 * MAX_VISIT_LABELS, "{dates} dates");
+        assert!(dates >= 2 * 5, "{dates} dates");
+        assert!(
+            texts.contains(&"30 of 30 not determined (assumed)"),
+            "{texts:?}"
+        );
+        // C_sv's axis spans its estimates, not the box: no tick reaches 80.
+        let ticks: Vec<f64> = texts.iter().filter_map(|t| t.parse().ok()).collect();
+        assert!(ticks.iter().all(|&v| v < 80.0), "{ticks:?}");
+    }
 
     #[test]
     fn a_what_if_on_a_doubtful_fit_says_so_in_the_picture() {
