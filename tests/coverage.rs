@@ -76,12 +76,25 @@ fn draw(case: &Case, seed: u64) -> Measurement {
     }
 }
 
-/// Per free parameter: draws, intervals covering the truth, labels.
+/// Per free parameter: draws, intervals covering the truth (the reported likelihood-ratio
+/// `ci95` and the local one), labels, and the largest ratio of the two intervals' widths
+/// over the draws where the parameter is determined.
 #[derive(Default)]
 struct Tally {
     draws: usize,
     covered: usize,
+    covered_local: usize,
     labels: [usize; 3],
+    width_ratio: f64,
+}
+
+/// One parameter of one draw.
+struct Outcome {
+    name: ParamName,
+    covered: bool,
+    covered_local: bool,
+    label: Determination,
+    width_ratio: f64,
 }
 
 fn label_index(d: Determination) -> usize {
@@ -95,7 +108,7 @@ fn label_index(d: Determination) -> usize {
 /// Fit `draws` noisy visits of `name` and tally every free parameter.
 fn coverage(name: &str, draws: u64) -> Vec<(ParamName, Tally)> {
     let case = case(name);
-    let results: Vec<Vec<(ParamName, bool, Determination)>> = (0..draws)
+    let results: Vec<Vec<Outcome>> = (0..draws)
         .into_par_iter()
         .map(|seed| {
             let m = draw(&case, 7_000 + seed);
@@ -106,31 +119,47 @@ fn coverage(name: &str, draws: u64) -> Vec<(ParamName, Tally)> {
                 .map(|u| {
                     let truth = case.params.get(u.name);
                     let [lo, hi] = u.ci95.unwrap_or(u.bounds);
-                    (u.name, (lo..=hi).contains(&truth), u.determination)
+                    let [llo, lhi] = u.local_ci95.unwrap_or(u.bounds);
+                    let ratio = (hi - lo) / (lhi - llo);
+                    Outcome {
+                        name: u.name,
+                        covered: (lo..=hi).contains(&truth),
+                        covered_local: (llo..=lhi).contains(&truth),
+                        label: u.determination,
+                        width_ratio: ratio.max(1.0 / ratio),
+                    }
                 })
                 .collect()
         })
         .collect();
     let mut tallies: Vec<(ParamName, Tally)> = results[0]
         .iter()
-        .map(|(n, _, _)| (*n, Tally::default()))
+        .map(|o| (o.name, Tally::default()))
         .collect();
     for draw in &results {
-        for ((name, covered, label), (n, t)) in draw.iter().zip(&mut tallies) {
-            assert_eq!(name, n);
+        for (o, (n, t)) in draw.iter().zip(&mut tallies) {
+            assert_eq!(o.name, *n);
             t.draws += 1;
-            t.covered += *covered as usize;
-            t.labels[label_index(*label)] += 1;
+            t.covered += o.covered as usize;
+            t.covered_local += o.covered_local as usize;
+            t.labels[label_index(o.label)] += 1;
+            if o.label == Determination::Determined {
+                t.width_ratio = t.width_ratio.max(o.width_ratio);
+            }
         }
     }
-    eprintln!("{name}: parameter, coverage of the 95 % interval, labels not/weakly/determined");
+    eprintln!(
+        "{name}: parameter, coverage of ci95 (local_ci95), labels not/weakly/determined, widest ci95/local ratio where determined"
+    );
     for (n, t) in &tallies {
         eprintln!(
-            "  {n:7} {:5.1} %   {:3} / {:3} / {:3}",
+            "  {n:7} {:5.1} % ({:5.1} %)   {:3} / {:3} / {:3}   {:.3}",
             100.0 * t.covered as f64 / t.draws as f64,
+            100.0 * t.covered_local as f64 / t.draws as f64,
             t.labels[0],
             t.labels[1],
-            t.labels[2]
+            t.labels[2],
+            t.width_ratio
         );
     }
     tallies
@@ -144,6 +173,21 @@ fn assert_honest(name: &str, tallies: &[(ParamName, Tally)]) {
             (0.90..=0.99).contains(&rate) || undetermined >= 0.90,
             "{name}, {n}: coverage {rate:.3}, not determined in {undetermined:.3} of draws"
         );
+        // The label calls a parameter determined only where the local and the
+        // likelihood-ratio intervals agree within a factor 1.3 in width: the arterial
+        // parameters must be, in nearly every draw.
+        let determined = t.labels[2] as f64 / t.draws as f64;
+        if !matches!(n, ParamName::CSv | ParamName::VTot) {
+            assert!(
+                determined >= 0.9,
+                "{name}, {n}: determined in {determined:.3} of draws"
+            );
+        }
+        assert!(
+            t.width_ratio <= 1.3,
+            "{name}, {n}: widths differ by {}",
+            t.width_ratio
+        );
     }
 }
 
@@ -151,6 +195,12 @@ fn assert_honest(name: &str, tallies: &[(ParamName, Tally)]) {
 fn open_loop_intervals_cover_the_truth_of_independently_simulated_visits() {
     let t = coverage("open_reference", 200);
     assert_honest("open_reference", &t);
+}
+
+#[test]
+fn open_loop_intervals_cover_the_truth_of_a_stiff_hypertensive_circulation() {
+    let t = coverage("open_stiff", 200);
+    assert_honest("open_stiff", &t);
 }
 
 #[test]

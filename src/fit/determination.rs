@@ -15,7 +15,9 @@
 //!   ends are within a factor [`DETERMINED_RATIO`] of each other, and neither end is a
 //!   bound (where the likelihood stays within 1.92 of its optimum up to the box, that
 //!   side is the box's assumption, not the data's);
-//! * `weakly_determined`: in between.
+//! * `weakly_determined`: in between, or where the likelihood is far from quadratic over
+//!   the interval (its likelihood-ratio and local intervals differ in width by more than
+//!   [`QUADRATIC_RATIO`]): a curved valley, whose extent one interval does not capture.
 //!
 //! A profile likelihood, where one was computed, gives a second interval; the label of
 //! a parameter is then the more cautious of the two ([`Determination::min`]).
@@ -53,6 +55,29 @@ pub const DETERMINED_SHARE: f64 = 0.25;
 
 /// …and its ends must lie within this factor of each other.
 pub const DETERMINED_RATIO: f64 = 2.0;
+
+/// A determined parameter's likelihood-ratio and local intervals are within this factor
+/// in width (the likelihood is close to quadratic over the interval).
+pub const QUADRATIC_RATIO: f64 = 1.3;
+
+/// `label` for an interval `ci` whose local, quadratic counterpart is `local`: a
+/// `determined` label falls to `weakly_determined` where the two differ in width by
+/// more than [`QUADRATIC_RATIO`].
+pub fn with_curvature(
+    label: Determination,
+    ci: [f64; 2],
+    local: Option<[f64; 2]>,
+) -> Determination {
+    let quadratic = local.is_some_and(|l| {
+        let ratio = (ci[1] - ci[0]) / (l[1] - l[0]);
+        ratio <= QUADRATIC_RATIO && ratio * QUADRATIC_RATIO >= 1.0
+    });
+    if label == Determination::Determined && !quadratic {
+        Determination::WeaklyDetermined
+    } else {
+        label
+    }
+}
 
 /// Boxes whose upper bound is at least this multiple of the lower are read on a log
 /// scale.
@@ -172,6 +197,18 @@ mod tests {
             NotDetermined
         );
         assert_eq!(determination(&wide, None, true, None, open), NotDetermined);
+        assert_eq!(
+            with_curvature(Determined, [10.0, 12.0], Some([10.1, 11.9])),
+            Determined
+        );
+        assert_eq!(
+            with_curvature(Determined, [10.0, 12.0], Some([10.8, 11.2])),
+            WeaklyDetermined
+        );
+        assert_eq!(
+            with_curvature(NotDetermined, [10.0, 12.0], Some([10.8, 11.2])),
+            NotDetermined
+        );
         assert_eq!(Determined.min(WeaklyDetermined), WeaklyDetermined);
         assert_eq!(NotDetermined.min(Determined), NotDetermined);
     }

@@ -94,11 +94,13 @@ impl NoiseLevels {
 /// no recording resolves its signal more finely than that.
 pub const WAVEFORM_SD_FLOOR: f64 = 1e-3;
 
-/// The waveform SDs are iterated until they change by less than this (relative).
-pub const NOISE_TOLERANCE: f64 = 1e-3;
+/// The waveform SDs are iterated until they change by less than this (relative). Estimated
+/// from some 100 residuals each, they are themselves uncertain by about 1/√200 ≈ 7 %;
+/// settled to 1 %, they move the intervals by under 1 %.
+pub const NOISE_TOLERANCE: f64 = 1e-2;
 
 /// At most this many refits while the waveform SDs settle.
-pub const MAX_NOISE_ITERATIONS: usize = 8;
+pub const MAX_NOISE_ITERATIONS: usize = 12;
 
 fn range(samples: &[f64]) -> f64 {
     let (lo, hi) = samples
@@ -117,7 +119,8 @@ pub fn waveform_sd_floor(samples: &[f64]) -> f64 {
 /// A first guess of a waveform's noise SD from the data alone: the second-difference
 /// estimator of Gasser, Sroka & Jennen-Steinmetz (Biometrika 1986), σ̃² = mean of
 /// (y_{i−1} − 2y_i + y_{i+1})²/6 over the interior samples, which removes a smooth signal
-/// to second order. It only starts the fit; the estimate's own residuals decide.
+/// to second order, and at least [`INITIAL_SD_FRACTION`] of the waveform's range. It only
+/// starts the fit; the estimate's own residuals decide.
 pub fn initial_waveform_sd(samples: &[f64]) -> f64 {
     let n = samples.len();
     let ss: f64 = samples
@@ -125,8 +128,16 @@ pub fn initial_waveform_sd(samples: &[f64]) -> f64 {
         .map(|w| (w[0] - 2.0 * w[1] + w[2]).powi(2) / 6.0)
         .sum();
     let sd = (ss / (n.saturating_sub(2)).max(1) as f64).sqrt();
-    sd.max(waveform_sd_floor(samples))
+    sd.max(INITIAL_SD_FRACTION * range(samples))
+        .max(waveform_sd_floor(samples))
 }
+
+/// The first guess of a waveform SD is at least this fraction of its range. On measured
+/// beats the residuals are mostly the model's shape error, not the sensor's noise that
+/// the second-difference estimator sees (on the pig recording it gave 0.05 mmHg where
+/// the fit settles at 2 mmHg), and a first stage weighted as if the waveforms were
+/// 40 times more precise than they fit spends twice the evaluations.
+pub const INITIAL_SD_FRACTION: f64 = 0.02;
 
 /// The waveform SDs at `x`, from the residuals of the pressure and the flow samples:
 /// s_g² = SS_g / (m_g·(m − n)/m), m = 2N waveform rows, n free parameters (each group
@@ -187,6 +198,10 @@ pub fn refine_noise(
         iterations: 0,
         settled: false,
     };
+    // ln s of the iterates x₀, x₁ = G(x₀), x₂ = G(x₁) of the map G: "SDs → fit → SDs
+    // from its residuals", which converges linearly (about ×0.6 a step on measured
+    // beats); Aitken's Δ² extrapolates every third (Steffensen's method).
+    let mut history: Vec<[f64; 2]> = Vec::with_capacity(3);
     while refined.iterations < MAX_NOISE_ITERATIONS {
         let CostFunction::Likelihood(current) = refined.spec.cost else {
             break;
@@ -198,8 +213,24 @@ pub fn refine_noise(
             refined.settled = true;
             break;
         }
+        if history.is_empty() {
+            history.push(log_sds(&current));
+        }
+        history.push(log_sds(&next));
+        let proposal = if history.len() == 3 {
+            let x = aitken(&history);
+            history.clear();
+            history.push(x);
+            NoiseLevels {
+                pressure: x[0].exp(),
+                flow: x[1].exp(),
+                ..next
+            }
+        } else {
+            next
+        };
         let mut candidate = refined.spec.clone();
-        candidate.cost = CostFunction::Likelihood(next);
+        candidate.cost = CostFunction::Likelihood(proposal);
         let (refit, _) = fit_from(&candidate, samples, &refined.fit.x, trf, jacobian, 0);
         refined.iterations += 1;
         if !refit.cost.is_finite() {
@@ -213,6 +244,24 @@ pub fn refine_noise(
         };
     }
     refined
+}
+
+fn log_sds(levels: &NoiseLevels) -> [f64; 2] {
+    [levels.pressure.ln(), levels.flow.ln()]
+}
+
+/// Aitken's Δ² limit of x₀, x₁, x₂ per component, where the steps shrink by a steady
+/// ratio below 0.95; else x₂.
+fn aitken(x: &[[f64; 2]]) -> [f64; 2] {
+    std::array::from_fn(|i| {
+        let (d1, d2) = (x[1][i] - x[0][i], x[2][i] - x[1][i]);
+        let ratio = d2 / d1;
+        if d1 != 0.0 && ratio > 0.0 && ratio < 0.95 {
+            x[2][i] + d2 * ratio / (1.0 - ratio)
+        } else {
+            x[2][i]
+        }
+    })
 }
 
 /// The residual groups of a likelihood for `circulation`, with their SDs: what a report
@@ -243,12 +292,12 @@ mod tests {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
         let normal = Normal::new(0.0, 0.5).unwrap();
         let y: Vec<f64> = (0..4000)
-            .map(|i| 80.0 + 0.01 * i as f64 + normal.sample(&mut rng))
+            .map(|i| 80.0 + 0.001 * i as f64 + normal.sample(&mut rng))
             .collect();
         let sd = initial_waveform_sd(&y);
         assert!((sd - 0.5).abs() < 0.02, "{sd}");
-        // Noiseless data fall back on the floor, a thousandth of the range.
+        // Noiseless data start at 2 % of their range.
         let flat: Vec<f64> = (0..100).map(|i| i as f64).collect();
-        approx::assert_relative_eq!(initial_waveform_sd(&flat), 0.099, max_relative = 1e-12);
+        approx::assert_relative_eq!(initial_waveform_sd(&flat), 1.98, max_relative = 1e-12);
     }
 }

@@ -37,7 +37,7 @@
 //! determined.
 
 use super::cost::{CostFunction, residual_jacobian};
-use super::determination::{Determination, box_share, determination};
+use super::determination::{Determination, box_share, determination, with_curvature};
 use super::likelihood;
 use super::problem::{Bound, FitSpec};
 use crate::model::{ParamName, SolveError, simulate};
@@ -151,12 +151,16 @@ impl ParameterUncertainty {
         self.ci95_at_bound = at_bound;
         self.interval = IntervalMethod::LikelihoodRatio;
         self.box_share = Some(box_share(&b, ci));
-        self.determination = determination(
-            &b,
-            self.at_bound,
-            self.locally_identifiable,
-            Some(ci),
-            at_bound,
+        self.determination = with_curvature(
+            determination(
+                &b,
+                self.at_bound,
+                self.locally_identifiable,
+                Some(ci),
+                at_bound,
+            ),
+            ci,
+            self.local_ci95,
         );
     }
 
