@@ -575,6 +575,7 @@ components:
               sd: {type: number}
               stated: {type: boolean}
         quantile: {type: number, description: 'z(0.975) = 1.96.'}
+        interval_scale: {type: string, enum: [linear, logit_of_box], description: 'The scale local_ci95 is computed on: the logit of the box, ln((θ − lo)/(hi − θ)), so it stays inside (linear: fits stored before).'}
         singular_values: {type: array, items: {type: number}}
         condition_number: {type: [number, 'null'], description: Null (infinite) when rank-deficient.}
         rank: {type: integer}

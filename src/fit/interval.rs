@@ -193,6 +193,7 @@ pub fn with_likelihood_intervals(
     trf: &TrfOptions,
 ) -> LocalUncertainty {
     let n = x.len();
+    let coarse = super::likelihood::coarse(trf);
     let sides: Vec<(usize, bool)> = (0..n).flat_map(|j| [(j, false), (j, true)]).collect();
     let ends: Vec<IntervalEnd> = sides
         .par_iter()
@@ -203,7 +204,7 @@ pub fn with_likelihood_intervals(
                 .filter(|&k| k != j)
                 .map(|k| local.regression_slope(k, j).unwrap_or(0.0))
                 .collect();
-            interval_end(spec, samples, x, cost, j, upper, guess, &slopes, trf)
+            interval_end(spec, samples, x, cost, j, upper, guess, &slopes, &coarse)
         })
         .collect();
     for (j, p) in local.parameters.iter_mut().enumerate() {

@@ -99,6 +99,22 @@ pub const WAVEFORM_SD_FLOOR: f64 = 1e-3;
 /// settled to 1 %, they move the intervals by under 1 %.
 pub const NOISE_TOLERANCE: f64 = 1e-2;
 
+/// Tolerances (ftol, xtol, gtol) of the refits that only settle the SDs or locate an
+/// interval's end: they need the cost (~100 at an optimum) to a few hundredths, a
+/// twentieth of the tolerance on an end's rise of 1.92, and 1e-6 of it is 1e-4. The
+/// estimate's own fits keep the tight tolerances.
+pub const COARSE_TOLERANCE: f64 = 1e-6;
+
+/// `trf` with its tolerances loosened to [`COARSE_TOLERANCE`].
+pub fn coarse(trf: &TrfOptions) -> TrfOptions {
+    TrfOptions {
+        ftol: trf.ftol.max(COARSE_TOLERANCE),
+        xtol: trf.xtol.max(COARSE_TOLERANCE),
+        gtol: trf.gtol.max(COARSE_TOLERANCE),
+        ..trf.clone()
+    }
+}
+
 /// At most this many refits while the waveform SDs settle.
 pub const MAX_NOISE_ITERATIONS: usize = 12;
 
@@ -184,7 +200,8 @@ pub struct Refined {
 
 /// Iterate "SDs from the residuals at the optimum → refit with them" from `fit` (an
 /// optimum of the likelihood `spec`) until the waveform SDs settle; each refit starts
-/// at the previous optimum. A failed refit keeps the last good optimum.
+/// at the previous optimum and stops at [`COARSE_TOLERANCE`]. A failed refit keeps the
+/// last good optimum.
 pub fn refine_noise(
     spec: &FitSpec,
     samples: usize,
@@ -202,6 +219,7 @@ pub fn refine_noise(
     // from its residuals", which converges linearly (about ×0.6 a step on measured
     // beats); Aitken's Δ² extrapolates every third (Steffensen's method).
     let mut history: Vec<[f64; 2]> = Vec::with_capacity(3);
+    let trf = &coarse(trf);
     while refined.iterations < MAX_NOISE_ITERATIONS {
         let CostFunction::Likelihood(current) = refined.spec.cost else {
             break;

@@ -131,6 +131,17 @@ pub struct ParameterUncertainty {
     pub determination: Determination,
 }
 
+/// The scale local intervals are computed on before they are mapped back.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum IntervalScale {
+    /// The parameter itself (reports stored before the logit existed).
+    #[default]
+    Linear,
+    /// The logit of the box, ln((θ − lo)/(hi − θ)): the interval stays inside the box.
+    LogitOfBox,
+}
+
 /// How a parameter's 95 % interval was found.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -247,6 +258,9 @@ pub struct LocalUncertainty {
     /// z₀.₉₇₅ = 1.96, the quantile of the intervals (on the logit scale).
     #[serde(default = "z_95")]
     pub quantile: f64,
+    /// The scale the local intervals are computed on.
+    #[serde(default)]
+    pub interval_scale: IntervalScale,
     /// Singular values of the scaled Jacobian J·diag(|θ̂|), largest first.
     pub singular_values: Vec<f64>,
     /// s_max/s_min; `None` (infinite) when the scaled Jacobian is rank-deficient.
@@ -438,6 +452,7 @@ pub fn from_jacobian(
         free: n,
         noise,
         quantile: Z_95,
+        interval_scale: IntervalScale::LogitOfBox,
         condition_number: (rank == n && s_min > 0.0).then(|| s_max / s_min),
         singular_values,
         rank,
