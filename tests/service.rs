@@ -118,6 +118,27 @@ async fn three_visits_show_the_resistance_fall_and_compliance_rise_as_resolvable
     }
     assert!(plot.paths >= 2, "{} lines", plot.paths);
     assert!(plot.circles >= 200, "{} measured points", plot.circles);
+    // The parameters the data do not determine are named under the title.
+    let (_, report) = app.get(&format!("/v1/fits/{fit}")).await;
+    let undetermined: Vec<&str> = report["uncertainty"]["parameters"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|p| p["determination"] == "not_determined")
+        .map(|p| p["name"].as_str().unwrap())
+        .collect();
+    let note = plot
+        .texts
+        .iter()
+        .find(|t| t.starts_with("not determined by the data"));
+    assert_eq!(
+        note.is_some(),
+        !undetermined.is_empty(),
+        "{note:?} vs {undetermined:?}"
+    );
+    for name in &undetermined {
+        assert!(note.unwrap().contains(name), "{note:?}");
+    }
     let trend = app.svg(&format!("/v1/participants/{id}/trend.svg")).await;
     for label in [
         "r_sys estimate",
@@ -933,7 +954,7 @@ async fn profiles_are_queued_for_a_fit_stored_and_drawn() {
         picture
             .texts
             .iter()
-            .any(|t| t.starts_with("r_sys (mmHg·s/mL): identifiable")),
+            .any(|t| t.starts_with("r_sys (mmHg·s/mL): identifiable, determined, 95 %")),
         "{:?}",
         picture.texts
     );

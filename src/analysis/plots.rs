@@ -32,7 +32,8 @@ const FITTED: RGBColor = RGBColor(200, 40, 40);
 const CONVENTIONAL: RGBColor = RGBColor(30, 90, 200);
 
 /// Measured and fitted pressure (top) and flow (bottom) over the cycle, with the
-/// clinical indices of the fit in the title.
+/// clinical indices of the fit in the title and the parameters the data do not
+/// determine named under it.
 pub fn fit_plot(report: &FitReport) -> Result<String, PlotError> {
     let w = &report.waveforms;
     let ix = &report.indices;
@@ -45,6 +46,23 @@ pub fn fit_plot(report: &FitReport) -> Result<String, PlotError> {
             report.model, ix.p_sys, ix.p_dia, ix.sv_volume, ix.map, report.cost
         );
         let root = root.titled(&title, ("sans-serif", 18)).map_err(err)?;
+        let undetermined: Vec<&str> = report
+            .uncertainty
+            .parameters
+            .iter()
+            .filter(|p| p.determination == Determination::NotDetermined)
+            .map(|p| p.name.as_str())
+            .collect();
+        let root = if undetermined.is_empty() {
+            root
+        } else {
+            let note = format!(
+                "not determined by the data (their values are assumptions): {}",
+                undetermined.join(", ")
+            );
+            root.titled(&note, ("sans-serif", 14).into_font().color(&FITTED))
+                .map_err(err)?
+        };
         let panels = root.split_evenly((2, 1));
         let t_max = w.t.last().copied().unwrap_or(1.0) * (1.0 + 1.0 / w.t.len().max(1) as f64);
         for (panel, (label, measured, fitted)) in panels.iter().zip([
@@ -447,8 +465,12 @@ pub fn profiles_plot(profiles: &Profiles) -> Result<String, PlotError> {
                 .ok()
                 .and_then(|v| v.as_str().map(str::to_string))
                 .unwrap_or_default();
+            let label = serde_json::to_value(p.determination)
+                .ok()
+                .and_then(|v| v.as_str().map(|s| s.replace('_', " ")))
+                .unwrap_or_default();
             let caption = format!(
-                "{} ({}): {verdict}, 95 % [{:.4}, {:.4}]",
+                "{} ({}): {verdict}, {label}, 95 % [{:.4}, {:.4}]",
                 p.name,
                 p.name.unit(),
                 p.ci95[0],
