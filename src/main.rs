@@ -72,7 +72,7 @@ enum Command {
         /// Model (taken from the fit with `--from-fit`).
         #[arg(long, value_enum, required_unless_present = "from_fit")]
         model: Option<Model>,
-        /// Parameter set as JSON (field names as in MODEL.md, e.g. `c_ao`).
+        /// Parameter set as JSON (field names as in docs/model.md, e.g. `c_ao`).
         #[arg(
             long,
             required_unless_present = "from_fit",

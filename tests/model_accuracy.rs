@@ -6,7 +6,7 @@ use hemotwin::model::{
 };
 use proptest::prelude::*;
 
-/// MODEL.md's equations transcribed directly, with the valves as `max(0, ·)` diodes and
+/// docs/model.md's equations transcribed directly, with the valves as `max(0, ·)` diodes and
 /// the activation in its `powf` form: no events, no dense output, no Newton.
 struct Reference {
     p: Params,
@@ -83,7 +83,7 @@ impl Reference {
     }
 }
 
-/// Parameter sets spread over the paper-2 bounds (MODEL.md, "Estimation", BSA 1.9 m²).
+/// Parameter sets spread over the paper-2 bounds (docs/model.md, "Estimation", BSA 1.9 m²).
 fn spread() -> Vec<Params> {
     let base = Params {
         r_mv: 0.02,

@@ -18,7 +18,7 @@ pub fn router() -> Router<AppState> {
 pub const MAX_POINTS: usize = 10_000;
 
 /// The parameter box `POST /v1/simulate` accepts, (lower, upper), mL, mmHg, s: paper 2's
-/// Table 6 box (MODEL.md, "Bounds") for an adult, widened to round numbers, with R_mv
+/// Table 6 box (docs/model.md, "Estimation") for an adult, widened to round numbers, with R_mv
 /// and Z_ao from 1e-3 (below it the valves are stiffer than a synchronous request should
 /// integrate) and R_sys down to 0.3 for what-if questions; openapi.yaml states the same
 /// ranges. Inside it a few corners have no periodic steady state or no ejection (a weak

@@ -1,4 +1,4 @@
-//! The cost functions of MODEL.md as residual vectors r, so that cost = ½‖r‖²
+//! The cost functions of docs/model.md as residual vectors r, so that cost = ½‖r‖²
 //! (SciPy's convention; the thesis' sums of squares are ‖r‖²).
 //!
 //! Model waveforms are sampled at N uniform points over one period starting at
@@ -55,7 +55,7 @@ impl Default for Scales {
     }
 }
 
-/// Which cost function to minimise (MODEL.md, "Cost functions").
+/// Which cost function to minimise (docs/model.md, "Costs").
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case", tag = "kind")]
 pub enum CostFunction {

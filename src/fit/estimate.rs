@@ -1,10 +1,13 @@
 //! Multi-start estimation: many bounded TRF fits from seeded starting points, a rule for
-//! which fits to keep, and their average as the estimate (MODEL.md, "Estimation").
+//! which fits to keep, and as the estimate their average (the thesis) or the best of
+//! them (a likelihood's optimum; [`EstimatePoint`]) (docs/model.md, "Estimation").
 //!
 //! * Paper 2 (the default for measurements; paper 2, section 2.4): 30 starts uniform in
 //!   the bounds → the start whose fit had the lowest cost → 20 starts uniform within
 //!   ±10 % of that start (clipped to the bounds) → keep those of the 20 whose cost is at
-//!   most their mean → the estimate is the mean of the kept fits.
+//!   most their mean → the estimate is the mean of the kept fits. Between the stages a
+//!   [`Refine`] step may change the specification the second stage runs on (the visit's
+//!   likelihood settles its noise SDs there).
 //! * Paper 1 (paper 1, section 2.4, eq. 13): starts θ_ref·(1 + δ), δ ~ N(0, 0.3²),
 //!   clipped into the bounds → keep fits with cost < 1.25 × the best → mean.
 //!

@@ -8,7 +8,7 @@ use crate::model::{Circulation, ParamName, Params};
 use serde::{Deserialize, Serialize};
 
 /// Body surface area, m², by Mosteller's formula √(height_cm·weight_kg/3600)
-/// (MODEL.md, "Estimation").
+/// (docs/model.md, "Estimation").
 pub fn body_surface_area(height_cm: f64, weight_kg: f64) -> f64 {
     (height_cm * weight_kg / 3600.0).sqrt()
 }

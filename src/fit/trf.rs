@@ -5,7 +5,7 @@
 //! problems", SIAM J. Sci. Comput. 21, 1999), behaving as SciPy's
 //! `least_squares(method='trf', tr_solver='exact')`, which the thesis used (paper 1,
 //! appendix B; paper 2, section 2.4). The behaviour reproduced is written down in
-//! TRF.md; in short:
+//! docs/trf.md; in short:
 //!
 //! * Coleman–Li scaling v(x, g) turns the bounds into a scaled trust region; the
 //!   first-order optimality is ‖g ⊙ v‖∞.
@@ -570,7 +570,7 @@ pub fn finite_difference_step(x0: f64, lb: f64, ub: f64, fd: FiniteDifference) -
     }
 }
 
-/// Coleman–Li scaling vector v and its derivative dv (TRF.md).
+/// Coleman–Li scaling vector v and its derivative dv (docs/trf.md).
 fn cl_scaling(
     x: &DVector<f64>,
     g: &DVector<f64>,
@@ -774,7 +774,7 @@ fn intersect_trust_region(x: &DVector<f64>, s: &DVector<f64>, delta: f64) -> (f6
 /// there (negative: a predicted reduction).
 type Candidate = (DVector<f64>, DVector<f64>, f64);
 
-/// The reflective step selection of TRF.md (SciPy's `select_step`): the trust-region
+/// The reflective step selection of docs/trf.md (SciPy's `select_step`): the trust-region
 /// step p when x + p stays in the box; otherwise the best by the quadratic model of
 /// three candidates: p cut at the first bound it hits and stepped back by θ, its
 /// reflection off that bound ([`reflected_step`]), and the scaled Cauchy step

@@ -1,6 +1,6 @@
 //! Normalised double-Hill activation of the left ventricle.
 //!
-//! MODEL.md, "Elastance activation e(t)"; thesis paper 1, appendix A (after
+//! docs/model.md, "The ventricle's activation"; thesis paper 1, appendix A (after
 //! Stergiopoulos et al. 1996):
 //!
 //! ```text

@@ -1,6 +1,6 @@
 //! The lumped-parameter model: a left ventricle with time-varying elastance ejecting into
 //! three-element Windkessel arteries, closed through a venous compartment or open onto a
-//! fixed filling pressure (MODEL.md; thesis chapters 6–7, appendix A of paper 1).
+//! fixed filling pressure (docs/model.md; thesis chapters 6–7, appendix A of paper 1).
 //!
 //! Pure and synchronous: [`simulate`] takes a [`Params`] set and returns one periodic
 //! cycle as sampled waveforms plus clinical [`Indices`].

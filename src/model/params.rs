@@ -1,7 +1,7 @@
 //! Model parameters, their names and units, and validation.
 //!
 //! Units follow the thesis throughout: volumes in mL, pressures in mmHg, time in s
-//! (MODEL.md, "Parameters"; thesis paper 1, Table 1).
+//! (docs/model.md, "Parameters"; thesis paper 1, Table 1).
 
 use serde::{Deserialize, Serialize};
 use std::fmt;
@@ -62,10 +62,10 @@ impl fmt::Display for Circulation {
 
 /// Intrathoracic pressure P_th acting on the ventricle, mmHg (thesis paper 1, appendix A).
 pub const P_TH: f64 = -4.0;
-/// Venous (filling) pressure of the open-loop model, mmHg (MODEL.md, "Open loop").
+/// Venous (filling) pressure of the open-loop model, mmHg (docs/model.md, "Parameters").
 pub const P_SV_OPEN: f64 = 6.0;
 
-/// One parameter of the model, named as in the API (snake_case of MODEL.md's table).
+/// One parameter of the model, named as in the API (snake_case of docs/model.md's table).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 #[repr(u8)]
@@ -93,7 +93,7 @@ pub enum ParamName {
 }
 
 impl ParamName {
-    /// Every parameter, in the order of MODEL.md's table.
+    /// Every parameter, in the order of docs/model.md's table.
     pub const ALL: [ParamName; 10] = [
         ParamName::CAo,
         ParamName::CSv,
@@ -152,7 +152,7 @@ impl ParamName {
     }
 
     /// Whether the BSA-indexed value is reported (every parameter but the timings;
-    /// MODEL.md, "Estimation").
+    /// docs/model.md, "Estimation").
     pub fn is_bsa_indexed(self) -> bool {
         !matches!(self, ParamName::TPeak | ParamName::Period)
     }

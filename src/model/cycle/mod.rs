@@ -1,6 +1,6 @@
 //! One heart cycle of the ventricle–arterial(–venous) system.
 //!
-//! The right-hand side is MODEL.md's "Closed loop" / "Open loop", written on the stressed
+//! The right-hand side is the "Equations" of docs/model.md, written on the stressed
 //! volumes x = [V_sa, V_sv, V_lv] (mL):
 //!
 //! ```text

@@ -1,4 +1,4 @@
-//! The right-hand side of MODEL.md's closed and open loops on the stressed volumes, the
+//! The right-hand side of docs/model.md's closed and open loops on the stressed volumes, the
 //! pressures and flows it is made of, and the activation read at a stage's time.
 
 use super::{Hemodynamics, Linearisation, Quadratures, State, System, Valves};

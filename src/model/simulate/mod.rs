@@ -70,7 +70,7 @@ pub enum Alignment {
     #[default]
     CycleStart,
     /// At aortic-valve opening, as measured waveforms aligned to the systolic upstroke
-    /// (MODEL.md, "Outputs and clinical indices").
+    /// (docs/model.md, "What is compared with data").
     ValveOpening,
 }
 
@@ -234,7 +234,7 @@ pub struct Convergence {
     pub linearised: bool,
 }
 
-/// Clinical indices of the reported cycle (MODEL.md, "Outputs and clinical indices").
+/// Clinical indices of the reported cycle (docs/model.md, "What is compared with data").
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Indices {
     /// Systolic pressure, the maximum of the continuous P_ao over the ejection, mmHg.
