@@ -190,15 +190,7 @@ pub fn memory() -> Vec<Memory> {
             .collect();
         std::hint::black_box(kept);
     });
-    let study = crate::analysis::sensitivity::SensitivitySetup {
-        bootstrap: 100,
-        ..crate::analysis::sensitivity::SensitivitySetup::relative(
-            Circulation::Closed,
-            Params::PAPER1_TRUE,
-            0.1,
-            5000,
-        )
-    };
+    let study = sobol_study(5000);
     let sobol = peak_rss_during(|| {
         std::hint::black_box(
             crate::analysis::sensitivity::model_sensitivity(&study).expect("study"),
@@ -218,6 +210,20 @@ pub fn memory() -> Vec<Memory> {
             peak_rss_bytes: sobol,
         },
     ]
+}
+
+/// The benchmark's Sobol study: paper 1's closed loop, ±10 % around its true values,
+/// `samples` base samples, 100 bootstrap draws.
+fn sobol_study(samples: usize) -> crate::analysis::sensitivity::SensitivitySetup {
+    crate::analysis::sensitivity::SensitivitySetup {
+        bootstrap: 100,
+        ..crate::analysis::sensitivity::SensitivitySetup::relative(
+            Circulation::Closed,
+            Params::PAPER1_TRUE,
+            0.1,
+            samples,
+        )
+    }
 }
 
 /// Run the benchmark; `quick` cuts repetitions for a smoke run.
@@ -337,15 +343,7 @@ pub fn run(quick: bool) -> Vec<Timing> {
     }
     let threads = rayon::current_num_threads();
     let samples = if quick { 250 } else { 2500 };
-    let study = crate::analysis::sensitivity::SensitivitySetup {
-        bootstrap: 100,
-        ..crate::analysis::sensitivity::SensitivitySetup::relative(
-            Circulation::Closed,
-            Params::PAPER1_TRUE,
-            0.1,
-            samples,
-        )
-    };
+    let study = sobol_study(samples);
     out.push(time_runs(
         format!(
             "Sobol study, closed loop, {samples} base samples x 9 parameters ({} simulations) + 100 bootstrap draws, {threads} threads",
