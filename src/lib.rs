@@ -19,5 +19,6 @@ pub mod ingest;
 pub mod jobs;
 pub mod metrics;
 pub mod model;
+pub mod posterior;
 pub mod server;
 pub mod store;

@@ -1,0 +1,3 @@
+//! The posterior of a visit (`docs/posterior.md`).
+
+pub mod diagnostics;
