@@ -339,6 +339,47 @@ pub fn run(quick: bool) -> Vec<Timing> {
                         .expect("profiles");
                 },
             ));
+            // The posterior around the likelihood's optimum, with its default chains;
+            // its smallest ESS (of one run) is quoted beside the time.
+            let centre = fit.uncertainty.centre(&fit.estimate.params);
+            let posterior_options = crate::posterior::PosteriorOptions::for_model(circulation);
+            let run = |seed: u64| {
+                let visit = crate::posterior::FittedVisit {
+                    measurement: m,
+                    circulation,
+                    noise: Some(fit.likelihood.noise),
+                    centre: &centre,
+                    local: Some(&fit.uncertainty),
+                };
+                crate::posterior::visit_posterior(
+                    &visit,
+                    &options,
+                    &crate::posterior::PosteriorOptions {
+                        seed,
+                        ..posterior_options.clone()
+                    },
+                    &|_| true,
+                )
+                .expect("samples")
+            };
+            let first = run(0).sampler;
+            let mut timing = time_runs(String::new(), reps(5).max(3), |i| {
+                run(i as u64);
+            });
+            let ess = first.min_ess_bulk.min(first.min_ess_tail);
+            timing.name = format!(
+                "{name}, {circulation} loop: posterior, {} chains x ({} + {}) NUTS, smallest ESS {ess:.0} ({:.0}/s), {}, {threads} threads",
+                first.chains,
+                first.warmup,
+                first.draws,
+                ess / timing.median_s,
+                if first.reliable {
+                    "reliable"
+                } else {
+                    "unreliable"
+                },
+            );
+            out.push(timing);
         }
     }
     let threads = rayon::current_num_threads();

@@ -180,6 +180,36 @@ enum Command {
         #[arg(long)]
         svg: Option<PathBuf>,
     },
+    /// Fit a measurement, then sample the posterior of its free parameters (NUTS on the
+    /// fit's likelihood, uniform or stated priors on the box) and print the estimate,
+    /// its convergence and the posterior as JSON.
+    Posterior {
+        /// Model.
+        #[arg(long, value_enum)]
+        model: Model,
+        /// Measurement JSON, as for `fit`.
+        #[arg(long)]
+        input: PathBuf,
+        /// Seed of the fit's start generator.
+        #[arg(long, default_value_t = 112233)]
+        seed: u64,
+        /// Seed of the sampler: the same seed gives the same draws.
+        #[arg(long, default_value_t = 0)]
+        sampler_seed: u64,
+        /// Chains.
+        #[arg(long, default_value_t = 4)]
+        chains: usize,
+        /// Warm-up iterations per chain.
+        #[arg(long)]
+        warmup: Option<usize>,
+        /// Draws per chain after warm-up.
+        #[arg(long)]
+        draws: Option<usize>,
+        /// A normal prior, `NAME=MEAN,SD` (e.g. `c_sv=20,5`), truncated to the box;
+        /// repeatable. The others are uniform on their box.
+        #[arg(long = "prior", value_name = "NAME=MEAN,SD")]
+        priors: Vec<String>,
+    },
     /// Turn raw pressure and flow recordings (CSV) into the calibrated cycle a fit uses,
     /// and print it with the preprocessing report as JSON.
     Preprocess {
@@ -607,6 +637,32 @@ fn problem_text(problem: &serde_json::Value) -> String {
     text
 }
 
+/// `NAME=MEAN,SD` as a normal prior of the parameter NAME.
+fn parse_prior(
+    text: &str,
+) -> Result<
+    (
+        hemotwin::model::ParamName,
+        hemotwin::posterior::prior::Prior,
+    ),
+    String,
+> {
+    let bad = || format!("--prior {text}: expected NAME=MEAN,SD, e.g. c_sv=20,5");
+    let (name, rest) = text.split_once('=').ok_or_else(bad)?;
+    let (mean, sd) = rest.split_once(',').ok_or_else(bad)?;
+    let name: hemotwin::model::ParamName =
+        serde_json::from_value(serde_json::Value::String(name.trim().to_string()))
+            .map_err(|_| format!("--prior {text}: no parameter `{name}`"))?;
+    let number = |v: &str| v.trim().parse::<f64>().map_err(|_| bad());
+    Ok((
+        name,
+        hemotwin::posterior::prior::Prior::Normal {
+            mean: number(mean)?,
+            sd: number(sd)?,
+        },
+    ))
+}
+
 fn to_json<T: serde::Serialize>(value: &T) -> Result<String, String> {
     serde_json::to_string_pretty(value).map_err(|e| e.to_string())
 }
@@ -812,6 +868,52 @@ fn run(cli: Cli) -> Result<String, String> {
                 "estimate": fit.estimate.params,
                 "convergence": fit.convergence,
                 "profiles": profiles,
+            }))
+        }
+        Command::Posterior {
+            model,
+            input,
+            seed,
+            sampler_seed,
+            chains,
+            warmup,
+            draws,
+            priors,
+        } => {
+            let m: Measurement = read_json(&input)?;
+            let circulation: Circulation = model.into();
+            let opts = EstimationOptions {
+                seed,
+                ..Default::default()
+            };
+            let defaults = hemotwin::posterior::PosteriorOptions::for_model(circulation);
+            let options = hemotwin::posterior::PosteriorOptions {
+                chains,
+                warmup: warmup.unwrap_or(defaults.warmup),
+                draws: draws.unwrap_or(defaults.draws),
+                seed: sampler_seed,
+                priors: priors
+                    .iter()
+                    .map(|p| parse_prior(p))
+                    .collect::<Result<_, _>>()?,
+                ..defaults
+            };
+            let fit = fit_visit(&m, circulation, &opts).map_err(|e| e.to_string())?;
+            let centre = fit.uncertainty.centre(&fit.estimate.params);
+            let visit = hemotwin::posterior::FittedVisit {
+                measurement: &m,
+                circulation,
+                noise: Some(fit.likelihood.noise),
+                centre: &centre,
+                local: Some(&fit.uncertainty),
+            };
+            let posterior =
+                hemotwin::posterior::visit_posterior(&visit, &opts, &options, &|_| true)
+                    .map_err(|e| e.to_string())?;
+            to_json(&serde_json::json!({
+                "estimate": fit.estimate.params,
+                "convergence": fit.convergence,
+                "posterior": posterior,
             }))
         }
         Command::Sensitivity {

@@ -366,3 +366,50 @@ fn ssrm_prints_the_mape_table_and_draws_the_bars() {
     let out = hemotwin(&["ssrm", "--scenario", "XI"]);
     assert!(!out.status.success());
 }
+
+#[test]
+fn posterior_prints_reproducible_draws_and_refuses_a_malformed_prior() {
+    let measurement = synth_open("posterior", "0.02");
+    let run = |extra: &[&str]| {
+        let mut args = vec![
+            "posterior",
+            "--model",
+            "open",
+            "--input",
+            measurement.to_str().unwrap(),
+            "--sampler-seed",
+            "3",
+        ];
+        args.extend_from_slice(extra);
+        hemotwin(&args)
+    };
+    let out = run(&["--prior", "z_ao=0.05,0.02"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let posterior = &report["posterior"];
+    assert_eq!(posterior["sampler"]["chains"], 4);
+    assert_eq!(posterior["draws"]["seed"], 3);
+    let z_ao = posterior["parameters"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["name"] == "z_ao")
+        .unwrap();
+    assert_eq!(z_ao["prior"]["kind"], "normal");
+    let ci = z_ao["ci95"].as_array().unwrap();
+    assert!(ci[0].as_f64().unwrap() < ci[1].as_f64().unwrap());
+    // The same seed prints the same draws.
+    let again = run(&["--prior", "z_ao=0.05,0.02"]);
+    let repeat: serde_json::Value = serde_json::from_slice(&again.stdout).unwrap();
+    assert_eq!(repeat["posterior"]["draws"], posterior["draws"]);
+    let bad = run(&["--prior", "z_ao=0.05"]);
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("NAME=MEAN,SD"));
+    let unknown = run(&["--prior", "c_sv=20,5"]);
+    assert!(!unknown.status.success());
+    assert!(String::from_utf8_lossy(&unknown.stderr).contains("not a free parameter"));
+}

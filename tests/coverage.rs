@@ -208,3 +208,95 @@ fn closed_loop_intervals_cover_the_truth_of_independently_simulated_visits() {
     let t = coverage("closed_reference", 200);
     assert_honest("closed_reference", &t);
 }
+
+/// Credible-interval coverage of `draws` noisy visits of `name`: per free parameter,
+/// (draws, covered, not determined by the posterior, unreliable runs).
+fn credible_coverage(name: &str, draws: u64) -> Vec<(ParamName, [usize; 4])> {
+    use hemotwin::posterior::{FittedVisit, PosteriorOptions, visit_posterior};
+    let case = case(name);
+    let fit_options = EstimationOptions::default();
+    let results: Vec<Vec<(ParamName, bool, bool, bool)>> = (0..draws)
+        .map(|seed| {
+            let m = draw(&case, 7_000 + seed);
+            let fit = fit_visit(&m, case.model, &fit_options).unwrap();
+            let centre = fit.uncertainty.centre(&fit.estimate.params);
+            let visit = FittedVisit {
+                measurement: &m,
+                circulation: case.model,
+                noise: Some(fit.likelihood.noise),
+                centre: &centre,
+                local: Some(&fit.uncertainty),
+            };
+            let posterior = visit_posterior(
+                &visit,
+                &fit_options,
+                &PosteriorOptions {
+                    seed,
+                    ..PosteriorOptions::for_model(case.model)
+                },
+                &|_| true,
+            )
+            .unwrap();
+            posterior
+                .parameters
+                .iter()
+                .map(|q| {
+                    let truth = case.params.get(q.name);
+                    (
+                        q.name,
+                        (q.ci95[0]..=q.ci95[1]).contains(&truth),
+                        q.determination == Determination::NotDetermined,
+                        !posterior.sampler.reliable,
+                    )
+                })
+                .collect()
+        })
+        .collect();
+    let mut tallies: Vec<(ParamName, [usize; 4])> =
+        results[0].iter().map(|o| (o.0, [0; 4])).collect();
+    for draw in &results {
+        for (o, (n, t)) in draw.iter().zip(&mut tallies) {
+            assert_eq!(o.0, *n);
+            t[0] += 1;
+            t[1] += o.1 as usize;
+            t[2] += o.2 as usize;
+            t[3] += o.3 as usize;
+        }
+    }
+    eprintln!(
+        "{name}: parameter, coverage of the 95 % credible interval, not determined, unreliable runs"
+    );
+    for (n, t) in &tallies {
+        eprintln!(
+            "  {n:7} {:5.1} %   {:3}   {:3}",
+            100.0 * t[1] as f64 / t[0] as f64,
+            t[2],
+            t[3]
+        );
+    }
+    tallies
+}
+
+#[test]
+fn open_loop_credible_intervals_cover_the_truth_of_independently_simulated_visits() {
+    for (n, t) in credible_coverage("open_reference", 100) {
+        let rate = t[1] as f64 / t[0] as f64;
+        assert!(
+            (0.90..=0.99).contains(&rate) || t[2] as f64 >= 0.9 * t[0] as f64,
+            "{n}: credible coverage {rate:.2}"
+        );
+        assert!(t[3] <= 5, "{n}: {} unreliable runs of {}", t[3], t[0]);
+    }
+}
+
+#[test]
+#[ignore = "closed-loop posteriors take seconds each; run with --ignored"]
+fn closed_loop_credible_intervals_cover_the_truth_of_independently_simulated_visits() {
+    for (n, t) in credible_coverage("closed_reference", 40) {
+        let rate = t[1] as f64 / t[0] as f64;
+        assert!(
+            (0.90..=0.99).contains(&rate) || t[2] as f64 >= 0.9 * t[0] as f64,
+            "{n}: credible coverage {rate:.2}"
+        );
+    }
+}

@@ -1,0 +1,218 @@
+//! Sampling a visit's posterior with the No-U-Turn Sampler (Hoffman & Gelman 2014, as
+//! Stan runs it: multinomial trajectories, step size by dual averaging, a diagonal mass
+//! matrix adapted in warm-up), from the `nuts-rs` crate (pymc-devs, the sampler behind
+//! nutpie); `docs/posterior.md`, "Sampler".
+//!
+//! Each chain runs on its own rayon task with its own warm-started simulation, seeded
+//! from the run's seed and the chain's index, so one seed gives the same draws on one
+//! machine whatever the number of threads.
+
+use super::density::{LogPosterior, Unconstrained};
+use crate::fit::problem::FitSpec;
+use nuts_rs::{
+    Chain, CpuLogpFunc, CpuMath, CpuMathError, HasDims, LogpError, LowRankNutsSettings, Settings,
+};
+use rand::SeedableRng;
+use rand_distr::{Distribution, StandardNormal};
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+
+/// The model cannot be simulated at a proposed point; NUTS treats the trajectory as
+/// divergent and goes on.
+#[derive(Debug, thiserror::Error)]
+#[error("the model cannot be simulated or differentiated at this point")]
+pub struct NotSimulated;
+
+impl LogpError for NotSimulated {
+    fn is_recoverable(&self) -> bool {
+        true
+    }
+}
+
+/// [`LogPosterior`] in the form `nuts-rs` samples.
+struct Density<'a>(LogPosterior<'a>);
+
+impl HasDims for Density<'_> {
+    fn dim_sizes(&self) -> HashMap<String, u64> {
+        HashMap::from([(
+            "unconstrained_parameter".to_string(),
+            self.0.map().coordinates().len() as u64,
+        )])
+    }
+}
+
+impl CpuLogpFunc for Density<'_> {
+    type LogpError = NotSimulated;
+    type FlowParameters = ();
+    type ExpandedVector = Vec<f64>;
+
+    fn dim(&self) -> usize {
+        self.0.map().coordinates().len()
+    }
+
+    fn logp(&mut self, z: &[f64], gradient: &mut [f64]) -> Result<f64, NotSimulated> {
+        self.0.log_density(z, gradient).ok_or(NotSimulated)
+    }
+
+    fn expand_vector<R: rand::Rng + ?Sized>(
+        &mut self,
+        _rng: &mut R,
+        z: &[f64],
+    ) -> Result<Vec<f64>, CpuMathError> {
+        Ok(z.to_vec())
+    }
+}
+
+/// How one run of chains is set up.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ChainSettings {
+    /// Chains.
+    pub chains: usize,
+    /// Warm-up iterations per chain (step size and mass matrix adaptation; discarded).
+    pub warmup: usize,
+    /// Draws per chain after warm-up.
+    pub draws: usize,
+    /// Seed of the whole run.
+    pub seed: u64,
+    /// Largest tree depth: at most 2^depth − 1 leapfrog steps per draw.
+    pub max_depth: u64,
+}
+
+/// One chain's draws and what the sampler reported along the way.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ChainRun {
+    /// The draws after warm-up, θ in the order of the free parameters.
+    pub draws: Vec<Vec<f64>>,
+    /// Divergent transitions after warm-up.
+    pub divergences: usize,
+    /// The adapted step size (in z).
+    pub step_size: f64,
+    /// Mean tree depth of the draws.
+    pub mean_tree_depth: f64,
+    /// Draws whose trajectory reached the largest tree depth.
+    pub max_depth_hits: usize,
+    /// Density evaluations, warm-up included.
+    pub gradients: u64,
+}
+
+/// Why a run stopped.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum ChainError {
+    /// Cancelled through the progress callback.
+    #[error("cancelled")]
+    Cancelled,
+    /// The sampler failed (e.g. no simulable starting point).
+    #[error("the sampler failed: {0}")]
+    Sampler(String),
+}
+
+/// Tree depth of a trajectory of `steps` leapfrog steps: steps = 2^depth − 1.
+fn tree_depth(steps: u64) -> u64 {
+    u64::from(64 - steps.leading_zeros())
+}
+
+/// Run `settings.chains` chains on the posterior of `spec` through `map`, each started
+/// at `start` (θ) moved in u by N(0, spread_j²); `progress(n)` is told the iterations
+/// done by all chains, and a `false` from it stops them.
+pub fn run_chains(
+    spec: &FitSpec,
+    samples: usize,
+    map: &Unconstrained,
+    start: &[f64],
+    spread: &[f64],
+    settings: ChainSettings,
+    progress: &(dyn Fn(usize) -> bool + Sync),
+) -> Result<Vec<ChainRun>, ChainError> {
+    use rayon::prelude::*;
+    let done = AtomicUsize::new(0);
+    let stop = AtomicBool::new(false);
+    (0..settings.chains)
+        .into_par_iter()
+        .map(|chain| {
+            run_chain(
+                spec, samples, map, start, spread, settings, chain, &done, &stop, progress,
+            )
+        })
+        .collect()
+}
+
+#[allow(clippy::too_many_arguments)]
+fn run_chain(
+    spec: &FitSpec,
+    samples: usize,
+    map: &Unconstrained,
+    start: &[f64],
+    spread: &[f64],
+    settings: ChainSettings,
+    chain: usize,
+    done: &AtomicUsize,
+    stop: &AtomicBool,
+    progress: &(dyn Fn(usize) -> bool + Sync),
+) -> Result<ChainRun, ChainError> {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(settings.seed);
+    rng.set_stream(chain as u64);
+    let posterior = LogPosterior::new(spec, samples, map.clone());
+    let centre = map.u(start);
+    let nuts = LowRankNutsSettings {
+        num_tune: settings.warmup as u64,
+        num_draws: settings.draws as u64,
+        maxdepth: settings.max_depth,
+        num_chains: settings.chains,
+        seed: settings.seed,
+        ..Default::default()
+    };
+    let mut sampler = nuts
+        .new_chain(chain as u64, CpuMath::new(Density(posterior)), &mut rng)
+        .map_err(|e| ChainError::Sampler(e.to_string()))?;
+    // Up to 20 jittered starts: a start where the model cannot be simulated is redrawn.
+    let mut started = Err(ChainError::Sampler("no start".into()));
+    for attempt in 0..20 {
+        let z0: Vec<f64> = centre
+            .iter()
+            .zip(spread)
+            .map(|(c, s)| {
+                let e: f64 = StandardNormal.sample(&mut rng);
+                c + if attempt < 19 { s * e } else { 0.0 }
+            })
+            .collect();
+        started = sampler
+            .set_position(&z0)
+            .map_err(|e| ChainError::Sampler(e.to_string()));
+        if started.is_ok() {
+            break;
+        }
+    }
+    started?;
+    let mut run = ChainRun {
+        draws: Vec::with_capacity(settings.draws),
+        divergences: 0,
+        step_size: f64::NAN,
+        mean_tree_depth: 0.0,
+        max_depth_hits: 0,
+        gradients: 0,
+    };
+    let mut depth_sum = 0u64;
+    for _ in 0..settings.warmup + settings.draws {
+        if stop.load(Ordering::Relaxed) {
+            return Err(ChainError::Cancelled);
+        }
+        let (z, info) = sampler
+            .draw()
+            .map_err(|e| ChainError::Sampler(e.to_string()))?;
+        run.gradients += info.num_gradients.max(info.num_steps);
+        if !info.tuning {
+            let depth = tree_depth(info.num_steps);
+            depth_sum += depth;
+            run.max_depth_hits += usize::from(depth >= settings.max_depth);
+            run.divergences += usize::from(info.diverging);
+            run.step_size = info.step_size;
+            run.draws.push(map.theta(&z));
+        }
+        let n = done.fetch_add(1, Ordering::Relaxed) + 1;
+        if n.is_multiple_of(50) && !progress(n) {
+            stop.store(true, Ordering::Relaxed);
+        }
+    }
+    run.mean_tree_depth = depth_sum as f64 / settings.draws.max(1) as f64;
+    Ok(run)
+}
