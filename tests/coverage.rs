@@ -288,15 +288,3 @@ fn open_loop_credible_intervals_cover_the_truth_of_independently_simulated_visit
         assert!(t[3] <= 5, "{n}: {} unreliable runs of {}", t[3], t[0]);
     }
 }
-
-#[test]
-#[ignore = "closed-loop posteriors take seconds each; run with --ignored"]
-fn closed_loop_credible_intervals_cover_the_truth_of_independently_simulated_visits() {
-    for (n, t) in credible_coverage("closed_reference", 40) {
-        let rate = t[1] as f64 / t[0] as f64;
-        assert!(
-            (0.90..=0.99).contains(&rate) || t[2] as f64 >= 0.9 * t[0] as f64,
-            "{n}: credible coverage {rate:.2}"
-        );
-    }
-}

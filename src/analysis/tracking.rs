@@ -7,9 +7,15 @@
 //! * the data determine the parameter, at least weakly, in both fits
 //!   ([`crate::fit::determination`]: not on a bound, locally identifiable, an interval
 //!   under half the box), and
-//! * |Δ| > 1.96·se(Δ) with se(Δ)² = se_a² + se_b² + 2·s_rep²,
+//! * the change is beyond its uncertainty: P(increase) > 0.975 or < 0.025.
 //!
-//! where se_a, se_b are the local standard errors of the two estimates
+//! The change is read in the box's own coordinate c (ln θ where the box spans a decade or
+//! more, θ otherwise; [`crate::fit::determination::box_coordinate`]), where each
+//! estimate is taken as normal with its local standard error (the *transformed-normal*
+//! approximation, `docs/posterior.md`): Δc = c(θ_b) − c(θ_a) ~ N(Δĉ, sd²) with
+//! sd² = se_a² + se_b² + 2·s_rep² in that coordinate, P(increase) = Φ(Δĉ/sd), and the
+//! change's 95 % interval is Δĉ ± 1.96·sd, reported as a relative change. Here se_a,
+//! se_b are the local standard errors of the two estimates
 //! ([`crate::fit::uncertainty`]) and s_rep is the repeatability of the parameter: the
 //! pooled within-day standard deviation over the participant's repeated visits of one day
 //! (same `measured_on`, or same `day_label` where there is no date), when there are any.
@@ -123,8 +129,16 @@ pub enum NotResolvable {
     /// The data do not determine the parameter in one of the fits (on a bound, not
     /// locally identifiable, or an interval over half the box).
     NotDetermined,
-    /// |Δ| ≤ 1.96·se(Δ).
+    /// 0.025 ≤ P(increase) ≤ 0.975: |Δc| ≤ 1.96·sd(Δc).
     WithinUncertainty,
+}
+
+/// How a change's probability and interval were computed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ChangeMethod {
+    /// Each estimate normal in the box's coordinate with its local standard error.
+    TransformedNormal,
 }
 
 /// The change of one parameter between two visits.
@@ -138,8 +152,18 @@ pub struct ParameterChange {
     pub change_bsa_indexed_pct: Option<f64>,
     /// Standard error of Δ, √(se_a² + se_b² + 2·s_rep²); `None` without standard errors.
     pub se: Option<f64>,
-    /// z = Δ/se(Δ).
+    /// z = Δc/sd(Δc), the change over its SD in the box's coordinate (ln θ on a log
+    /// box): P(increase) = Φ(z).
     pub z: Option<f64>,
+    /// Probability that the parameter increased from the earlier to the later visit.
+    pub probability_increase: Option<f64>,
+    /// 95 % interval of the relative change, %.
+    pub change_ci95_pct: Option<[f64; 2]>,
+    /// How `probability_increase` and `change_ci95_pct` were computed.
+    pub change_method: Option<ChangeMethod>,
+    /// The smallest change that repeat visits resolve, 1.96·√2·s_rep, in the parameter's
+    /// unit, where the participant has repeated visits.
+    pub minimal_detectable_change: Option<f64>,
     /// The repeatability term s_rep used in `se` (pooled within-day standard deviation of
     /// the participant's repeated visits), when there are repeated visits.
     pub repeatability_sd: Option<f64>,
@@ -235,6 +259,57 @@ pub fn repeatability(visits: &[Visit]) -> BTreeMap<ParamName, Repeatability> {
         .collect()
 }
 
+/// A change read in the box's coordinate (see the module documentation).
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct TransformedChange {
+    z: f64,
+    probability_increase: f64,
+    ci95_pct: [f64; 2],
+}
+
+/// The transformed-normal change from `va` (uncertainty `ua`) to `vb` (`ub`), with
+/// the repeatability `rep` in the parameter's unit; `None` without standard errors.
+fn transformed_normal(
+    ua: &ParameterUncertainty,
+    va: f64,
+    ub: &ParameterUncertainty,
+    vb: f64,
+    rep: Option<f64>,
+) -> Option<TransformedChange> {
+    let bound = ua.bound();
+    let log = crate::fit::determination::log_scale(&bound) && va > 0.0 && vb > 0.0;
+    // In ln θ a standard error s of θ is s/θ (the delta method); the repeatability, at
+    // the two visits' mean.
+    let (dc, sa, sb, sr) = if log {
+        let mean = 0.5 * (va + vb);
+        (
+            (vb / va).ln(),
+            ua.se? / va,
+            ub.se? / vb,
+            rep.unwrap_or(0.0) / mean,
+        )
+    } else {
+        (vb - va, ua.se?, ub.se?, rep.unwrap_or(0.0))
+    };
+    let sd = (sa * sa + sb * sb + 2.0 * sr * sr).sqrt();
+    let z = dc / sd;
+    let normal = statrs::distribution::Normal::standard();
+    use statrs::distribution::ContinuousCDF;
+    let ends = [dc - Z_95 * sd, dc + Z_95 * sd];
+    let pct = |c: f64| {
+        if log {
+            100.0 * c.exp_m1()
+        } else {
+            100.0 * c / va
+        }
+    };
+    z.is_finite().then(|| TransformedChange {
+        z,
+        probability_increase: normal.cdf(z),
+        ci95_pct: [pct(ends[0]), pct(ends[1])],
+    })
+}
+
 /// The change from visit `a` to visit `b`, with the repeatability of the series.
 pub fn change(a: &Visit, b: &Visit, repeatability: &BTreeMap<ParamName, Repeatability>) -> Change {
     let parameters = a
@@ -252,7 +327,8 @@ pub fn change(a: &Visit, b: &Visit, repeatability: &BTreeMap<ParamName, Repeatab
                 }
                 _ => None,
             };
-            let z = se.map(|s| delta / s);
+            let transformed = transformed_normal(ua, *va, ub, vb, rep);
+            let z = transformed.map(|t| t.z);
             let mut reasons = Vec::new();
             if !(a.fit.converged && b.fit.converged) {
                 reasons.push(NotResolvable::NotConverged);
@@ -279,6 +355,10 @@ pub fn change(a: &Visit, b: &Visit, repeatability: &BTreeMap<ParamName, Repeatab
                     ),
                     se,
                     z,
+                    probability_increase: transformed.map(|t| t.probability_increase),
+                    change_ci95_pct: transformed.map(|t| t.ci95_pct),
+                    change_method: transformed.map(|_| ChangeMethod::TransformedNormal),
+                    minimal_detectable_change: rep.map(|r| Z_95 * 2f64.sqrt() * r),
                     repeatability_sd: rep,
                     resolvable: reasons.is_empty(),
                     reasons,
@@ -358,6 +438,64 @@ mod tests {
 
     fn rsys(c: &Change) -> &ParameterChange {
         &c.parameters[&ParamName::RSys]
+    }
+
+    #[test]
+    fn the_change_probability_and_interval_are_the_transformed_normal_ones() {
+        let none = BTreeMap::new();
+        // R_sys' box (0.45–3) is read linearly. Expected values by SciPy:
+        // norm.cdf(-0.1 / (0.02 * sqrt(2))) and 100 * (-0.1 ± norm.ppf(0.975) * 0.02 * sqrt(2)).
+        let a = visit(1, "2026-01-01", 1.0, Some(0.02));
+        let b = visit(2, "2026-02-01", 0.9, Some(0.02));
+        let ab = change(&a, &b, &none);
+        let ab = rsys(&ab);
+        approx::assert_relative_eq!(
+            ab.probability_increase.unwrap(),
+            0.000_203_476_008_722_479_43,
+            max_relative = 1e-9
+        );
+        let ci = ab.change_ci95_pct.unwrap();
+        approx::assert_relative_eq!(ci[0], -15.543_615_297_398_713, max_relative = 1e-9);
+        approx::assert_relative_eq!(ci[1], -4.456_384_702_601_288, max_relative = 1e-9);
+        assert_eq!(ab.change_method, Some(ChangeMethod::TransformedNormal));
+        assert!(ab.resolvable);
+        // On a box of a decade or more (as C_ao's 0.148–3) the change is read in ln θ:
+        // sd = √((0.05/1)² + (0.05/1.2)²); SciPy: norm.cdf(log(1.2) / sd) and
+        // 100 * (exp(log(1.2) ± norm.ppf(0.975) * sd) - 1).
+        let on_log_box = |mut v: Visit| {
+            v.fit.uncertainty.get_mut(&ParamName::RSys).unwrap().bounds = [0.148, 3.0];
+            v
+        };
+        let a = on_log_box(visit(1, "2026-01-01", 1.0, Some(0.05)));
+        let b = on_log_box(visit(2, "2026-02-01", 1.2, Some(0.05)));
+        let ab = change(&a, &b, &none);
+        let ab = rsys(&ab);
+        approx::assert_relative_eq!(
+            ab.probability_increase.unwrap(),
+            0.997_454_872_834_540_8,
+            max_relative = 1e-9
+        );
+        let ci = ab.change_ci95_pct.unwrap();
+        approx::assert_relative_eq!(ci[0], 5.628_336_726_667_937, max_relative = 1e-9);
+        approx::assert_relative_eq!(ci[1], 36.327_054_332_612_99, max_relative = 1e-9);
+        // Resolvable exactly where the probability is beyond 2.5 % either way.
+        assert_eq!(ab.resolvable, ab.probability_increase.unwrap() > 0.975);
+        // Repeat visits give the minimal detectable change 1.96·√2·s_rep.
+        let rep = BTreeMap::from([(
+            ParamName::RSys,
+            Repeatability {
+                sd: 0.1,
+                degrees_of_freedom: 3,
+            },
+        )]);
+        let with_rep = change(&a, &b, &rep);
+        approx::assert_relative_eq!(
+            rsys(&with_rep).minimal_detectable_change.unwrap(),
+            Z_95 * 2f64.sqrt() * 0.1,
+            max_relative = 1e-12
+        );
+        assert!(rsys(&with_rep).probability_increase.unwrap() < 0.975);
+        assert!(!rsys(&with_rep).resolvable);
     }
 
     #[test]
