@@ -259,7 +259,7 @@ pub fn trend_plot(series: &Series) -> Result<String, PlotError> {
         let root = SVGBackend::with_string(&mut svg, (900, height)).into_drawing_area();
         root.fill(&WHITE).map_err(err)?;
         let title = format!(
-            "{} loop, {} pressure: {} visit(s) (bars: 95 % interval; hollow: not determined by the data, an assumption; x: not converged; blue: conventional)",
+            "{} loop, {} pressure: {} visit(s) (bars: 95 % interval; hollow: not determined by the data, an assumption; x: not converged; ▲/▼: resolvable change from the visit before, P(increase) > 0.975 / < 0.025; blue: conventional)",
             series.model,
             series.pressure_kind.as_str(),
             series.visits.len()
@@ -298,6 +298,8 @@ struct TrendPoint {
     interval: Option<[f64; 2]>,
     converged: bool,
     conventional: Option<f64>,
+    /// A resolvable change from the visit before: up (P(increase) > 0.975) or down.
+    change_up: Option<bool>,
 }
 
 /// The panel of parameter `name` in `row`, with `labels` under the visits.
@@ -307,10 +309,18 @@ fn trend_panel(
     name: ParamName,
     labels: &[String],
 ) -> Result<(), PlotError> {
+    let consecutive = crate::analysis::tracking::changes(series).consecutive;
+    let change_up = |k: usize| -> Option<bool> {
+        let c = consecutive.get(k.checked_sub(1)?)?.parameters.get(&name)?;
+        c.resolvable
+            .then_some(c.probability_increase?)
+            .map(|p| p > 0.5)
+    };
     let points: Vec<TrendPoint> = series
         .visits
         .iter()
-        .map(|v| {
+        .enumerate()
+        .map(|(k, v)| {
             let u = v.fit.uncertainty.get(&name);
             TrendPoint {
                 estimate: v.fit.params.get(&name).copied().unwrap_or(f64::NAN),
@@ -319,6 +329,7 @@ fn trend_panel(
                     .and_then(|u| u.ci95),
                 converged: v.fit.converged,
                 conventional: v.fit.conventional.get(&name).copied(),
+                change_up: change_up(k),
             }
         })
         .collect();
@@ -394,6 +405,16 @@ fn trend_panel(
                     Cross::new((k as f64 - 0.15, p.estimate), 7, MEASURED.stroke_width(2))
                 }),
         )
+        .map_err(err)?;
+    chart
+        .draw_series(points.iter().enumerate().filter_map(|(k, p)| {
+            let mark = if p.change_up? { "▲" } else { "▼" };
+            Some(Text::new(
+                mark,
+                (k as f64 + 0.08, p.estimate),
+                ("sans-serif", 14).into_font().color(&FITTED),
+            ))
+        }))
         .map_err(err)?;
     let any_conventional = points.iter().any(|p| p.conventional.is_some());
     if any_conventional {
@@ -673,6 +694,37 @@ mod tests {
         // C_sv's axis spans its estimates, not the box: no tick reaches 80.
         let ticks: Vec<f64> = texts.iter().filter_map(|t| t.parse().ok()).collect();
         assert!(ticks.iter().all(|&v| v < 80.0), "{ticks:?}");
+    }
+
+    #[test]
+    fn a_trend_marks_the_resolvable_changes_and_only_them() {
+        let mut series = thirty_visits();
+        // R_sys steps up by 0.2 (z ≈ 14) at visit 10 and down by 0.3 at visit 20; the
+        // 0.01 steps between (z ≈ 0.7) and C_sv's (not determined) are not marked.
+        for (k, v) in series.visits.iter_mut().enumerate() {
+            let shift = if k >= 20 {
+                -0.1
+            } else if k >= 10 {
+                0.2
+            } else {
+                0.0
+            };
+            let r = v.fit.params[&ParamName::RSys] + shift;
+            v.fit.params.insert(ParamName::RSys, r);
+            let u = v.fit.uncertainty.get_mut(&ParamName::RSys).unwrap();
+            u.estimate = r;
+            u.ci95 = Some([r - 0.02, r + 0.02]);
+        }
+        let svg = trend_plot(&series).unwrap();
+        let doc = roxmltree::Document::parse(&svg).unwrap();
+        let marks: Vec<&str> = doc
+            .descendants()
+            .filter(|n| n.has_tag_name("text"))
+            .filter_map(|n| n.text())
+            .map(str::trim)
+            .filter(|t| *t == "▲" || *t == "▼")
+            .collect();
+        assert_eq!(marks, ["▲", "▼"]);
     }
 
     #[test]
