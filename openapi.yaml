@@ -345,12 +345,19 @@ components:
         id: {type: integer}
         measurement_id: {type: integer, description: 'The measurement a fit job fits (or whose fit a profile job or twin study works on); absent for an analysis of a model.'}
         model: {type: string, enum: [open, closed]}
-        kind: {type: string, enum: [fit, profile, sensitivity, ssrm], description: 'fit: fit the measurement; profile: profile the parameters of a stored fit; sensitivity, ssrm: an analysis (see /v1/analyses).'}
+        kind: {type: string, enum: [fit, profile, posterior, sensitivity, ssrm], description: 'fit: fit the measurement; profile: profile the parameters of a stored fit; posterior: sample the posterior of a stored fit; sensitivity, ssrm: an analysis (see /v1/analyses).'}
         profiles_fit: {type: string, description: URL of the fit a profile job profiles.}
+        posterior_fit: {type: string, description: URL of the fit a posterior job samples.}
         state: {type: string, enum: [queued, running, succeeded, failed, cancelled]}
         progress:
-          description: Fits (or profile refits, or SSRM fits) done and planned; for a sensitivity study, simulations.
+          description: Fits (or profile refits, or SSRM fits) done and planned; for a sensitivity study, simulations; for a posterior, the sampler's iterations (all chains, warm-up included).
           oneOf:
+            - type: object
+              required: [iterations_done, iterations_planned]
+              additionalProperties: false
+              properties:
+                iterations_done: {type: integer}
+                iterations_planned: {type: integer}
             - type: object
               required: [fits_done, fits_planned]
               additionalProperties: false
@@ -367,6 +374,7 @@ components:
         error: {type: string}
         fit: {type: string, description: URL of the fit once a fit job succeeded.}
         profiles: {type: string, description: URL of the profiles once a profile job succeeded.}
+        posterior: {type: string, description: URL of the posterior once a posterior job succeeded.}
         analysis: {type: string, description: URL of an analysis job's state and report.}
         created_at: {type: string}
         started_at: {type: [string, 'null']}
@@ -718,6 +726,110 @@ components:
         t_peak: {type: number, minimum: 0.1, maximum: 0.5, description: s}
         v_tot: {type: number, minimum: 150, maximum: 1500, description: mL}
         z_ao: {type: number, minimum: 0.001, maximum: 0.2, description: mmHg·s/mL}
+    Prior:
+      description: A parameter's prior, truncated to its box. uniform is uniform on the box in its own coordinate (θ, or ln θ where the box spans a decade or more); normal is N(mean, sd²) on θ.
+      oneOf:
+        - type: object
+          additionalProperties: false
+          required: [kind]
+          properties:
+            kind: {type: string, enum: [uniform]}
+        - type: object
+          additionalProperties: false
+          required: [kind, mean, sd]
+          properties:
+            kind: {type: string, enum: [normal]}
+            mean: {type: number}
+            sd: {type: number, exclusiveMinimum: 0}
+    PosteriorRequest:
+      type: object
+      additionalProperties: false
+      description: The sampler's settings; each one left out takes the model's default (4 chains; open loop 200 warm-up iterations and 500 draws per chain, closed loop 600 and 1000; seed 0; every prior uniform).
+      properties:
+        chains: {type: integer, minimum: 2, maximum: 8}
+        warmup: {type: integer, minimum: 10, maximum: 5000}
+        draws: {type: integer, minimum: 4, maximum: 5000}
+        seed: {type: integer, minimum: 0, maximum: 9223372036854775807}
+        priors:
+          type: object
+          description: A prior per free parameter of the fit (a parameter the fit does not free is 422); the others uniform.
+          propertyNames: {$ref: '#/components/schemas/ParamNameEnum'}
+          additionalProperties: {$ref: '#/components/schemas/Prior'}
+    Diagnostics:
+      type: [object, 'null']
+      description: Rank-normalised split-R̂ and bulk and tail ESS (Vehtari et al. 2021, as ArviZ computes them); null where the chains cannot be judged (every draw one value, or chains stuck apart).
+      additionalProperties: false
+      required: [r_hat, ess_bulk, ess_tail]
+      properties:
+        r_hat: {type: number}
+        ess_bulk: {type: number}
+        ess_tail: {type: number}
+    Posterior:
+      type: object
+      additionalProperties: false
+      description: |
+        The posterior of a fit (docs/posterior.md): the fit's likelihood times the priors,
+        sampled by NUTS in unconstrained coordinates, so every draw and credible interval
+        lies inside the box. sampler.reliable is false (with problems in words) when a
+        transition diverged, an R̂ exceeds 1.01 or an ESS is under 400; such a run is
+        not used by the label or by changes. determination is the fit's rule applied to
+        the credible interval, capped by the contraction (below 0.8 not_determined,
+        below 0.95 at most weakly_determined). The same seed gives the same draws.
+      required: [fit_id, job_id, created_at, parameters, sampler, draws]
+      properties:
+        fit_id: {type: integer}
+        job_id: {type: integer}
+        created_at: {type: string}
+        parameters:
+          type: array
+          items:
+            type: object
+            additionalProperties: false
+            required: [name, prior, bounds, log_scale, median, mean, sd, ci95, contraction, diagnostics, determination]
+            properties:
+              name: {$ref: '#/components/schemas/ParamNameEnum'}
+              prior: {$ref: '#/components/schemas/Prior'}
+              bounds: {type: array, items: {type: number}, minItems: 2, maxItems: 2}
+              log_scale: {type: boolean}
+              median: {type: number}
+              mean: {type: number}
+              sd: {type: number}
+              ci95: {type: array, items: {type: number}, minItems: 2, maxItems: 2, description: 2.5 % and 97.5 % quantiles of the draws.}
+              contraction: {type: number, description: '1 − var_post/var_prior in the box''s coordinate.'}
+              diagnostics: {$ref: '#/components/schemas/Diagnostics'}
+              determination: {type: string, enum: [not_determined, weakly_determined, determined]}
+        sampler:
+          type: object
+          additionalProperties: false
+          required: [method, chains, warmup, draws, seed, divergences, step_size, mean_tree_depth, max_tree_depth, max_depth_hits, gradients, max_r_hat, min_ess_bulk, min_ess_tail, reliable, problems]
+          properties:
+            method: {type: string}
+            chains: {type: integer}
+            warmup: {type: integer}
+            draws: {type: integer}
+            seed: {type: integer}
+            divergences: {type: integer}
+            step_size: {type: array, items: {type: number}}
+            mean_tree_depth: {type: number}
+            max_tree_depth: {type: integer}
+            max_depth_hits: {type: integer}
+            gradients: {type: integer}
+            max_r_hat: {type: number}
+            min_ess_bulk: {type: number}
+            min_ess_tail: {type: number}
+            reliable: {type: boolean}
+            problems: {type: array, items: {type: string}}
+        draws:
+          type: object
+          additionalProperties: false
+          required: [seed, thin, names, chain, values]
+          description: The draws, thinned evenly to at most 1000, for a platform to propagate.
+          properties:
+            seed: {type: integer}
+            thin: {type: integer}
+            names: {type: array, items: {$ref: '#/components/schemas/ParamNameEnum'}}
+            chain: {type: array, items: {type: integer}}
+            values: {type: array, items: {type: array, items: {type: number}}}
     ParamNameEnum: {type: string, enum: [c_ao, c_sv, e_max, e_min, r_mv, r_sys, period, t_peak, v_tot, z_ao]}
     ParamChange:
       description: A value (number, the parameter's unit) or a relative change (string, e.g. "-10%").
@@ -1147,6 +1259,63 @@ paths:
       - $ref: '#/components/parameters/Id'
     get:
       summary: One panel per parameter, the profile with its 95 % threshold (SVG).
+      responses:
+        '200':
+          description: The picture.
+          content:
+            image/svg+xml: {}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '403': {$ref: '#/components/responses/Forbidden'}
+        '404': {$ref: '#/components/responses/NotFound'}
+  /v1/fits/{id}/posterior:
+    parameters:
+      - $ref: '#/components/parameters/Id'
+    post:
+      summary: Queue the posterior of a fit (NUTS on its likelihood).
+      description: |
+        One job (kind posterior) that samples the posterior of the fit's free parameters;
+        progress counts the sampler's iterations. A posterior job already queued or
+        running for this fit is returned instead of a second one. About 0.5 s for an
+        open-loop visit on 2 cores; the closed loop's chains do not yet mix reliably
+        (its report says so). Send {} for the defaults.
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema: {$ref: '#/components/schemas/PosteriorRequest'}
+      responses:
+        '202':
+          description: The job (Location points to it).
+          content:
+            application/json:
+              schema: {$ref: '#/components/schemas/Job'}
+        '400': {$ref: '#/components/responses/BadRequest'}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '403': {$ref: '#/components/responses/Forbidden'}
+        '404': {$ref: '#/components/responses/NotFound'}
+        '413': {$ref: '#/components/responses/PayloadTooLarge'}
+        '422': {$ref: '#/components/responses/Unprocessable'}
+        '429': {$ref: '#/components/responses/TooManyRequests'}
+        '503': {$ref: '#/components/responses/QueueFull'}
+    get:
+      summary: The newest posterior of a fit.
+      parameters:
+        - $ref: '#/components/parameters/IfNoneMatch'
+      responses:
+        '200':
+          description: The posterior (with ETag).
+          content:
+            application/json:
+              schema: {$ref: '#/components/schemas/Posterior'}
+        '304': {$ref: '#/components/responses/NotModified'}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '403': {$ref: '#/components/responses/Forbidden'}
+        '404': {$ref: '#/components/responses/NotFound'}
+  /v1/fits/{id}/posterior.svg:
+    parameters:
+      - $ref: '#/components/parameters/Id'
+    get:
+      summary: One panel per parameter, its marginal posterior with median and 95 % credible interval (SVG).
       responses:
         '200':
           description: The picture.

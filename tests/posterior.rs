@@ -51,7 +51,7 @@ fn fitted(circulation: Circulation, sd: f64) -> (Measurement, VisitFit, FitSpec,
 fn the_density_gradient_matches_central_differences_of_the_density() {
     for circulation in [Circulation::Open, Circulation::Closed] {
         let (_, _, spec, x) = fitted(circulation, 0.02);
-        let mut priors = vec![Prior::Uniform; spec.free.len()];
+        let mut priors = vec![Prior::Uniform {}; spec.free.len()];
         // One stated prior, on a linear box (E_max) and on a log box (C_ao).
         priors[0] = Prior::Normal { mean: 1.4, sd: 0.3 };
         priors[2] = Prior::Normal { mean: 1.0, sd: 0.4 };
@@ -182,7 +182,7 @@ fn unusable_options_are_refused_with_the_reason() {
     let refuse = |options: PosteriorOptions| options.priors_for(&spec).unwrap_err().to_string();
     assert!(
         refuse(PosteriorOptions {
-            priors: [(ParamName::CSv, Prior::Uniform)].into(),
+            priors: [(ParamName::CSv, Prior::Uniform {})].into(),
             ..Default::default()
         })
         .contains("not a free parameter")
@@ -213,6 +213,6 @@ fn unusable_options_are_refused_with_the_reason() {
             chains: 1,
             ..Default::default()
         })
-        .contains("at least 2 chains")
+        .contains("chains: must be 2 to 8")
     );
 }

@@ -963,6 +963,104 @@ async fn profiles_are_queued_for_a_fit_stored_and_drawn() {
     app.stop().await;
 }
 
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_posterior_is_queued_for_a_fit_stored_drawn_and_refused_when_asked_wrongly() {
+    let app = TestApp::spawn().await;
+    let id = app.participant("P-posterior").await;
+    let mut body = noisy_visit(&truth(), "2026-01-05", Noise { sd: 0.01, seed: 8 });
+    body["models"] = json!(["open"]);
+    let (status, m) = app
+        .post(&format!("/v1/participants/{id}/measurements"), &body)
+        .await;
+    assert_eq!(status, StatusCode::CREATED, "{m}");
+    let job = &app.wait_for_jobs(&job_ids(&m)).await[0];
+    let fit_url = job["fit"].as_str().unwrap().to_string();
+    let (status, missing) = app.get(&format!("{fit_url}/posterior")).await;
+    assert_eq!(status, StatusCode::NOT_FOUND, "{missing}");
+    assert!(missing["detail"].as_str().unwrap().contains("POST"));
+    // Settings the sampler cannot use are refused, naming the field.
+    for (bad, field) in [
+        (json!({"chains": 1}), "chains"),
+        (json!({"draws": 100000}), "draws"),
+        (
+            json!({"priors": {"c_sv": {"kind": "normal", "mean": 20, "sd": 5}}}),
+            "priors.c_sv",
+        ),
+        (
+            json!({"priors": {"r_sys": {"kind": "normal", "mean": 1, "sd": 0}}}),
+            "priors.r_sys",
+        ),
+        (json!({"thin": 3}), "thin"),
+    ] {
+        let (status, problem) = app.post(&format!("{fit_url}/posterior"), &bad).await;
+        assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{bad}: {problem}");
+        assert!(problem.to_string().contains(field), "{bad}: {problem}");
+    }
+    let settings =
+        json!({"seed": 4, "priors": {"z_ao": {"kind": "normal", "mean": 0.05, "sd": 0.02}}});
+    let (status, queued) = app.post(&format!("{fit_url}/posterior"), &settings).await;
+    assert_eq!(status, StatusCode::ACCEPTED, "{queued}");
+    assert_eq!(queued["kind"], "posterior");
+    assert_eq!(queued["posterior_fit"], fit_url.as_str());
+    assert_eq!(queued["progress"]["iterations_planned"], 4 * (200 + 500));
+    let done = &app.wait_for_jobs(&[queued["id"].as_i64().unwrap()]).await[0];
+    assert_eq!(done["state"], "succeeded", "{done}");
+    assert_eq!(done["posterior"], format!("{fit_url}/posterior").as_str());
+    let (status, posterior) = app.get(&format!("{fit_url}/posterior")).await;
+    assert_eq!(status, StatusCode::OK, "{posterior}");
+    assert_eq!(posterior["draws"]["seed"], 4);
+    assert_eq!(posterior["sampler"]["chains"], 4);
+    let parameters = posterior["parameters"].as_array().unwrap();
+    assert_eq!(parameters.len(), 5);
+    let (status, fit) = app.get(&fit_url).await;
+    assert_eq!(status, StatusCode::OK);
+    for p in parameters {
+        let ci = p["ci95"].as_array().unwrap();
+        let bounds = p["bounds"].as_array().unwrap();
+        assert!(bounds[0].as_f64() < ci[0].as_f64() && ci[1].as_f64() < bounds[1].as_f64());
+        let estimate = fit["estimate"][p["name"].as_str().unwrap()]
+            .as_f64()
+            .unwrap();
+        assert!(
+            ci[0].as_f64().unwrap() < estimate && estimate < ci[1].as_f64().unwrap(),
+            "{}: {estimate} outside {ci:?}",
+            p["name"]
+        );
+    }
+    let z_ao = parameters.iter().find(|p| p["name"] == "z_ao").unwrap();
+    assert_eq!(z_ao["prior"]["kind"], "normal");
+    let picture = app.svg(&format!("{fit_url}/posterior.svg")).await;
+    assert!(
+        picture
+            .texts
+            .iter()
+            .any(|t| t.starts_with("r_sys (mmHg·s/mL): ")),
+        "{:?}",
+        picture.texts
+    );
+    // The same seed again gives the same draws.
+    let (status, again) = app.post(&format!("{fit_url}/posterior"), &settings).await;
+    assert_eq!(status, StatusCode::ACCEPTED, "{again}");
+    app.wait_for_jobs(&[again["id"].as_i64().unwrap()]).await;
+    let (_, repeat) = app.get(&format!("{fit_url}/posterior")).await;
+    assert_eq!(repeat["job_id"], again["id"]);
+    assert_eq!(repeat["draws"], posterior["draws"]);
+    let (status, _) = app.post("/v1/fits/999/posterior", &json!({})).await;
+    assert_eq!(status, StatusCode::NOT_FOUND);
+    // Deleting the participant deletes the posterior with the fit.
+    let r = app
+        .client
+        .delete(format!("{}/v1/participants/{id}", app.base))
+        .bearer_auth(&app.admin)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::NO_CONTENT);
+    let (status, _) = app.get(&format!("{fit_url}/posterior")).await;
+    assert_eq!(status, StatusCode::NOT_FOUND);
+    app.stop().await;
+}
+
 /// A raw recording of `samples` samples per signal at 1 kHz: the closed-loop model's
 /// pressure and flow cycle repeated.
 fn long_recording(samples: usize) -> Value {

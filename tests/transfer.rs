@@ -75,6 +75,13 @@ async fn a_store_moved_by_export_and_import_answers_as_before() {
     let fit = done[0]["fit"].as_str().unwrap().to_string();
     let (status, profile) = app.post(&format!("{fit}/profiles"), &json!({})).await;
     assert_eq!(status, StatusCode::ACCEPTED, "{profile}");
+    let (status, posterior) = app
+        .post(
+            &format!("{fit}/posterior"),
+            &json!({"chains": 2, "warmup": 20, "draws": 20}),
+        )
+        .await;
+    assert_eq!(status, StatusCode::ACCEPTED, "{posterior}");
     let (status, analysis) = app
         .post(
             "/v1/analyses/sensitivity",
@@ -85,6 +92,7 @@ async fn a_store_moved_by_export_and_import_answers_as_before() {
     assert_eq!(status, StatusCode::ACCEPTED, "{analysis}");
     app.wait_for_jobs(&[
         profile["id"].as_i64().unwrap(),
+        posterior["id"].as_i64().unwrap(),
         analysis["id"].as_i64().unwrap(),
     ])
     .await;
@@ -92,6 +100,7 @@ async fn a_store_moved_by_export_and_import_answers_as_before() {
         format!("/v1/participants/{id}/history"),
         format!("/v1/participants/{id}/changes"),
         format!("{fit}/profiles"),
+        format!("{fit}/posterior"),
         format!("/v1/analyses/{}", analysis["id"]),
         "/v1/jobs?limit=100".to_string(),
         format!("/v1/participants/{id}/measurements"),
@@ -108,13 +117,14 @@ async fn a_store_moved_by_export_and_import_answers_as_before() {
     // Move it.
     let exported = export(&source_url, &dir.join("source.jsonl"));
     let lines: Vec<&str> = exported.lines().collect();
-    assert_eq!(lines[0], r#"{"hemotwin_export":1,"schema":10}"#);
+    assert_eq!(lines[0], r#"{"hemotwin_export":1,"schema":11}"#);
     for table in [
         "participants",
         "measurements",
         "jobs",
         "fits",
         "profiles",
+        "posteriors",
         "analyses",
         "api_keys",
         "idempotency_keys",
@@ -138,7 +148,7 @@ async fn a_store_moved_by_export_and_import_answers_as_before() {
     ]);
     assert!(ok, "import failed: {err}");
     assert!(
-        out.contains("1 participants, 2 measurements, 4 jobs, 2 fits"),
+        out.contains("1 participants, 2 measurements, 5 jobs, 2 fits, 1 profiles, 1 posteriors"),
         "{out}"
     );
     assert_eq!(

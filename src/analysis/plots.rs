@@ -633,6 +633,108 @@ pub fn ssrm_plot(report: &super::ssrm::SsrmReport) -> Result<String, PlotError> 
     Ok(svg)
 }
 
+/// Marginal posteriors: per free parameter a histogram of its draws over the box (in
+/// the box's coordinate), the median and the 95 % credible interval, the label and R̂;
+/// the title says whether the run is reliable and, if not, why.
+pub fn posterior_plot(posterior: &crate::posterior::Posterior) -> Result<String, PlotError> {
+    let n = posterior.parameters.len();
+    if n == 0 {
+        return Err(PlotError("no sampled parameter".into()));
+    }
+    let rows = n.div_ceil(2);
+    let sampler = &posterior.sampler;
+    let mut svg = String::new();
+    {
+        let root =
+            SVGBackend::with_string(&mut svg, (900, 80 + 240 * rows as u32)).into_drawing_area();
+        root.fill(&WHITE).map_err(err)?;
+        let verdict = if sampler.reliable {
+            "reliable".to_string()
+        } else {
+            format!("NOT RELIABLE: {}", sampler.problems.join("; "))
+        };
+        let title = format!(
+            "posterior: {} chains x {} draws, seed {}, {verdict} (bars: draws; red: median and 95 % credible interval; log axis where the box spans a decade)",
+            sampler.chains, sampler.draws, posterior.draws.seed
+        );
+        let root = root.titled(&title, ("sans-serif", 13)).map_err(err)?;
+        for (j, (panel, p)) in root
+            .split_evenly((rows, 2))
+            .iter()
+            .zip(&posterior.parameters)
+            .enumerate()
+        {
+            // In the box's coordinate (ln θ on a log box), so the uniform prior is flat.
+            let c = |v: f64| if p.log_scale { v.ln() } else { v };
+            let (lo, hi) = (c(p.bounds[0]), c(p.bounds[1]));
+            let bins = 40;
+            let width = (hi - lo) / bins as f64;
+            let mut counts = vec![0usize; bins];
+            for d in &posterior.draws.values {
+                let k = ((c(d[j]) - lo) / width)
+                    .floor()
+                    .clamp(0.0, (bins - 1) as f64);
+                counts[k as usize] += 1;
+            }
+            let top = counts.iter().copied().max().unwrap_or(1).max(1) as f64 * 1.1;
+            let label = serde_json::to_value(p.determination)
+                .ok()
+                .and_then(|v| v.as_str().map(|s| s.replace('_', " ")))
+                .unwrap_or_default();
+            let r_hat = p
+                .diagnostics
+                .map(|d| format!("R̂ {:.3}", d.r_hat))
+                .unwrap_or_else(|| "R̂ not judged".into());
+            let caption = format!(
+                "{} ({}): {label}, median {:.4}, 95 % [{:.4}, {:.4}], contraction {:.2}, {r_hat}",
+                p.name,
+                p.name.unit(),
+                p.median,
+                p.ci95[0],
+                p.ci95[1],
+                p.contraction
+            );
+            let mut chart = ChartBuilder::on(panel)
+                .caption(caption, ("sans-serif", 11))
+                .margin(10)
+                .x_label_area_size(28)
+                .y_label_area_size(40)
+                .build_cartesian_2d(lo..hi, 0.0..top)
+                .map_err(err)?;
+            let log = p.log_scale;
+            chart
+                .configure_mesh()
+                .x_desc(format!("{}", p.name))
+                .x_label_formatter(&|x| {
+                    let v = if log { x.exp() } else { *x };
+                    format!("{v:.3}")
+                })
+                .y_labels(3)
+                .draw()
+                .map_err(err)?;
+            chart
+                .draw_series(counts.iter().enumerate().map(|(k, &count)| {
+                    let x0 = lo + k as f64 * width;
+                    Rectangle::new(
+                        [(x0, 0.0), (x0 + width, count as f64)],
+                        MEASURED.mix(0.35).filled(),
+                    )
+                }))
+                .map_err(err)?;
+            for (v, stroke) in [(p.ci95[0], 1), (p.median, 2), (p.ci95[1], 1)] {
+                chart
+                    .draw_series(LineSeries::new(
+                        [(c(v), 0.0), (c(v), top)],
+                        FITTED.stroke_width(stroke),
+                    ))
+                    .map_err(err)?;
+            }
+        }
+        root.present().map_err(err)?;
+    }
+    Ok(svg)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -166,9 +166,10 @@ where
 }
 
 /// [`whole_number`] for an optional field that may be left out but not sent as `null`.
-pub fn optional_whole_number<'de, D>(d: D) -> Result<Option<i64>, D::Error>
+pub fn optional_whole_number<'de, D, T>(d: D) -> Result<Option<T>, D::Error>
 where
     D: serde::Deserializer<'de>,
+    T: TryFrom<i64>,
 {
     whole_number(d).map(Some)
 }

@@ -1,5 +1,5 @@
-//! `/v1/fits/{id}`, its profile likelihoods, and the participant's `history` and
-//! `changes`.
+//! `/v1/fits/{id}`, its profile likelihoods and posterior, and the participant's
+//! `history` and `changes`.
 
 use super::FieldError;
 use super::extract::{Body, Id, QueryParams};
@@ -29,6 +29,11 @@ pub fn router() -> Router<AppState> {
             get(show_profiles).post(queue_profiles),
         )
         .route("/v1/fits/{id}/profiles.svg", get(profiles_plot))
+        .route(
+            "/v1/fits/{id}/posterior",
+            get(show_posterior).post(queue_posterior),
+        )
+        .route("/v1/fits/{id}/posterior.svg", get(posterior_plot))
         .route("/v1/participants/{id}/trend.svg", get(trend_plot))
         .route("/v1/fits/{id}/simulate", axum::routing::post(simulate_twin))
         .route("/v1/fits/{id}/simulate.svg", get(simulate_twin_plot))
@@ -189,27 +194,143 @@ async fn queue_profiles(State(state): State<AppState>, Id(id): Id) -> Result<Res
         .ok_or(ApiError::NotFound("fit"))?;
     let report: FitReport = serde_json::from_str(&row.result).map_err(anyhow::Error::from)?;
     let points = crate::fit::profile::planned_points(report.uncertainty.free) as i64;
-    let (job, created) = crate::jobs::queue::enqueue_profile(
-        &state.pool,
-        id,
-        row.measurement_id,
-        row.model,
-        points,
-        state.config.queue_limit,
-    )
-    .await?
-    .ok_or(ApiError::QueueFull)?;
+    let job = crate::jobs::queue::FitJob {
+        kind: crate::jobs::JobKind::Profile,
+        fit_id: id,
+        measurement_id: row.measurement_id,
+        model: row.model,
+        planned: points,
+        request: None,
+    };
+    accepted_job(&state, &job).await
+}
+
+/// Queue `job` on the fit and answer 202 with it (or with the job of its kind already
+/// queued or running for the fit).
+async fn accepted_job(
+    state: &AppState,
+    job: &crate::jobs::queue::FitJob<'_>,
+) -> Result<Response, ApiError> {
+    let (job, created) =
+        crate::jobs::queue::enqueue_on_fit(&state.pool, job, state.config.queue_limit)
+            .await?
+            .ok_or(ApiError::QueueFull)?;
     if created {
         state.wake.notify_one();
     }
     let location = format!("/v1/jobs/{}", job.id);
-    let view = super::jobs::view(&state, job).await?;
+    let view = super::jobs::view(state, job).await?;
     Ok((
         axum::http::StatusCode::ACCEPTED,
         [(header::LOCATION, location)],
         axum::Json(view),
     )
         .into_response())
+}
+
+/// `POST /v1/fits/{id}/posterior`: the sampler's settings; each omitted one takes the
+/// model's default (`docs/posterior.md`).
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PosteriorInput {
+    #[serde(default, deserialize_with = "super::extract::optional_whole_number")]
+    chains: Option<usize>,
+    #[serde(default, deserialize_with = "super::extract::optional_whole_number")]
+    warmup: Option<usize>,
+    #[serde(default, deserialize_with = "super::extract::optional_whole_number")]
+    draws: Option<usize>,
+    #[serde(default, deserialize_with = "super::extract::optional_whole_number")]
+    seed: Option<u64>,
+    #[serde(default)]
+    priors: BTreeMap<ParamName, crate::posterior::prior::Prior>,
+}
+
+/// Queue the posterior of a fit (one job) with the settings given; a posterior job
+/// already queued or running for the fit is returned instead of a second one.
+async fn queue_posterior(
+    State(state): State<AppState>,
+    Id(id): Id,
+    Body(input): Body<PosteriorInput>,
+) -> Result<Response, ApiError> {
+    let row = store::fits::get(&state.pool, id)
+        .await?
+        .ok_or(ApiError::NotFound("fit"))?;
+    let report: FitReport = serde_json::from_str(&row.result).map_err(anyhow::Error::from)?;
+    let defaults = crate::posterior::PosteriorOptions::for_model(row.model);
+    let options = crate::posterior::PosteriorOptions {
+        chains: input.chains.unwrap_or(defaults.chains),
+        warmup: input.warmup.unwrap_or(defaults.warmup),
+        draws: input.draws.unwrap_or(defaults.draws),
+        seed: input.seed.unwrap_or(defaults.seed),
+        priors: input.priors,
+        ..defaults
+    };
+    let free: Vec<crate::fit::Bound> = report
+        .uncertainty
+        .parameters
+        .iter()
+        .map(|p| p.bound())
+        .collect();
+    options.check(&free).map_err(|e| {
+        use crate::posterior::PosteriorError;
+        let (field, reason) = match e {
+            PosteriorError::Options { field, reason } => (field.to_string(), reason),
+            PosteriorError::Prior { name, reason } => (format!("priors.{name}"), reason),
+            other => (String::new(), other.to_string()),
+        };
+        ApiError::Validation(vec![FieldError::new(field, reason)])
+    })?;
+    let request = serde_json::to_string(&options).map_err(anyhow::Error::from)?;
+    let job = crate::jobs::queue::FitJob {
+        kind: crate::jobs::JobKind::Posterior,
+        fit_id: id,
+        measurement_id: row.measurement_id,
+        model: row.model,
+        planned: options.iterations() as i64,
+        request: Some(&request),
+    };
+    accepted_job(&state, &job).await
+}
+
+#[derive(Serialize)]
+struct PosteriorView {
+    fit_id: i64,
+    job_id: i64,
+    created_at: String,
+    #[serde(flatten)]
+    posterior: crate::posterior::Posterior,
+}
+
+async fn latest_posterior(state: &AppState, id: i64) -> Result<PosteriorView, ApiError> {
+    store::fits::get(&state.pool, id)
+        .await?
+        .ok_or(ApiError::NotFound("fit"))?;
+    let (job_id, result, created_at) =
+        store::posteriors::latest(&state.pool, id)
+            .await?
+            .ok_or(ApiError::NotFound(
+                "posterior of this fit (POST /v1/fits/{id}/posterior queues one)",
+            ))?;
+    Ok(PosteriorView {
+        fit_id: id,
+        job_id,
+        created_at,
+        posterior: serde_json::from_str(&result).map_err(anyhow::Error::from)?,
+    })
+}
+
+async fn show_posterior(
+    State(state): State<AppState>,
+    headers: HeaderMap,
+    Id(id): Id,
+) -> Result<Response, ApiError> {
+    let view = latest_posterior(&state, id).await?;
+    Ok(with_etag(&headers, &view))
+}
+
+async fn posterior_plot(State(state): State<AppState>, Id(id): Id) -> Result<Response, ApiError> {
+    let view = latest_posterior(&state, id).await?;
+    svg(move || crate::analysis::plots::posterior_plot(&view.posterior)).await
 }
 
 #[derive(Serialize)]

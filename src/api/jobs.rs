@@ -1,4 +1,5 @@
-//! `/v1/jobs`: state and progress of fit, profile and analysis jobs; cancellation.
+//! `/v1/jobs`: state and progress of fit, profile, posterior and analysis jobs;
+//! cancellation.
 
 use super::extract::{Id, QueryParams};
 use super::{ApiError, AppState, FieldError, Page, Paged, with_etag};
@@ -18,10 +19,15 @@ pub fn router() -> Router<AppState> {
         .route("/v1/jobs/{id}", get(show).delete(cancel))
 }
 
-/// Fits done of planned, or for a sensitivity study simulations.
+/// Fits done of planned; for a sensitivity study simulations, for a posterior the
+/// sampler's iterations (all chains, warm-up included).
 #[derive(Serialize)]
 #[serde(untagged)]
 enum Progress {
+    Iterations {
+        iterations_done: i64,
+        iterations_planned: i64,
+    },
     Fits {
         fits_done: i64,
         fits_planned: i64,
@@ -42,6 +48,9 @@ pub(super) struct JobView {
     /// The fit a profile job profiles.
     #[serde(skip_serializing_if = "Option::is_none")]
     profiles_fit: Option<String>,
+    /// The fit a posterior job samples.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    posterior_fit: Option<String>,
     state: JobState,
     progress: Progress,
     attempts: i64,
@@ -52,6 +61,8 @@ pub(super) struct JobView {
     fit: Option<String>,
     #[serde(skip_serializing_if = "Option::is_none")]
     profiles: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    posterior: Option<String>,
     /// An analysis job's state and, once it succeeded, its report.
     #[serde(skip_serializing_if = "Option::is_none")]
     analysis: Option<String>,
@@ -66,26 +77,32 @@ pub(super) struct JobView {
 
 pub(super) async fn view(state: &AppState, job: Job) -> Result<JobView, ApiError> {
     let succeeded = job.state == JobState::Succeeded;
-    let (fit, profiles, analysis) = match (job.kind, job.fit_id) {
-        (JobKind::Fit, _) => (
+    let on_fit = |kind: JobKind, what: &str| {
+        job.fit_id
+            .filter(|_| job.kind == kind && succeeded)
+            .map(|id| format!("/v1/fits/{id}/{what}"))
+    };
+    let (profiles, posterior) = (
+        on_fit(JobKind::Profile, "profiles"),
+        on_fit(JobKind::Posterior, "posterior"),
+    );
+    let (fit, analysis) = match job.kind {
+        JobKind::Fit => (
             store::fits::of_job(&state.pool, job.id)
                 .await?
                 .map(|id| format!("/v1/fits/{id}")),
             None,
-            None,
         ),
-        (JobKind::Profile, Some(fit_id)) => (
-            None,
-            succeeded.then(|| format!("/v1/fits/{fit_id}/profiles")),
-            None,
-        ),
-        (JobKind::Profile, None) => (None, None, None),
-        (JobKind::Sensitivity | JobKind::Ssrm, _) => {
-            (None, None, Some(format!("/v1/analyses/{}", job.id)))
-        }
+        JobKind::Profile | JobKind::Posterior => (None, None),
+        JobKind::Sensitivity | JobKind::Ssrm => (None, Some(format!("/v1/analyses/{}", job.id))),
     };
     let running = job.state == JobState::Running;
-    let progress = if job.kind.counts_fits() {
+    let progress = if job.kind == JobKind::Posterior {
+        Progress::Iterations {
+            iterations_done: job.fits_done,
+            iterations_planned: job.fits_planned,
+        }
+    } else if job.kind.counts_fits() {
         Progress::Fits {
             fits_done: job.fits_done,
             fits_planned: job.fits_planned,
@@ -105,12 +122,17 @@ pub(super) async fn view(state: &AppState, job: Job) -> Result<JobView, ApiError
             .fit_id
             .filter(|_| job.kind == JobKind::Profile)
             .map(|id| format!("/v1/fits/{id}")),
+        posterior_fit: job
+            .fit_id
+            .filter(|_| job.kind == JobKind::Posterior)
+            .map(|id| format!("/v1/fits/{id}")),
         state: job.state,
         progress,
         attempts: job.attempts,
         error: job.error,
         fit,
         profiles,
+        posterior,
         analysis,
         created_at: job.created_at,
         started_at: job.started_at,

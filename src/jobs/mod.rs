@@ -2,7 +2,7 @@
 //!
 //! - [`queue`]: the `jobs` table, owned here and nowhere else: [`enqueue_visit`] stores
 //!   an upload with its fit jobs in one transaction (the queue bound counted inside it),
-//!   [`queue::enqueue_profile`] queues the profiles of a stored fit, [`queue::cancel`]
+//!   [`queue::enqueue_on_fit`] queues the profiles or the posterior of a stored fit, [`queue::cancel`]
 //!   cancels; the worker's claim, lease renewal, progress and ending are there too.
 //! - `worker`: claim a queued job → run it on the rayon pool → store what it produced
 //!   with the job's success in one transaction.

@@ -63,6 +63,8 @@ pub enum JobKind {
     Fit,
     /// The profile likelihoods of a stored fit.
     Profile,
+    /// The posterior of a stored fit (`crate::posterior`).
+    Posterior,
     /// A Sobol sensitivity study (`analysis::sensitivity`), of a model or of a stored
     /// fit's twin.
     Sensitivity,
@@ -72,9 +74,10 @@ pub enum JobKind {
 
 impl JobKind {
     /// Every kind.
-    pub const ALL: [JobKind; 4] = [
+    pub const ALL: [JobKind; 5] = [
         JobKind::Fit,
         JobKind::Profile,
+        JobKind::Posterior,
         JobKind::Sensitivity,
         JobKind::Ssrm,
     ];
@@ -84,6 +87,7 @@ impl JobKind {
         match self {
             JobKind::Fit => "fit",
             JobKind::Profile => "profile",
+            JobKind::Posterior => "posterior",
             JobKind::Sensitivity => "sensitivity",
             JobKind::Ssrm => "ssrm",
         }
@@ -94,9 +98,10 @@ impl JobKind {
         matches!(self, JobKind::Sensitivity | JobKind::Ssrm)
     }
 
-    /// Whether its progress counts fits (a sensitivity study counts simulations).
+    /// Whether its progress counts fits (a sensitivity study counts simulations, a
+    /// posterior sampler iterations).
     pub fn counts_fits(self) -> bool {
-        self != JobKind::Sensitivity
+        !matches!(self, JobKind::Sensitivity | JobKind::Posterior)
     }
 }
 
@@ -326,48 +331,64 @@ pub async fn progress(pool: &AnyPool, id: i64, worker: &str, fits_done: i64) -> 
     Ok(())
 }
 
-/// Queue a profile job for fit `fit_id` (of `measurement_id`, fitted with `model`)
-/// planning `points` refits, unless one is already queued or running: returns that job
-/// then, with `false`. `None` when the queue holds `queue_limit` jobs; the count and the
-/// insert share one transaction.
-pub async fn enqueue_profile(
+/// A job on a stored fit: its profiles, or its posterior.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FitJob<'a> {
+    /// `Profile` or `Posterior`.
+    pub kind: JobKind,
+    /// The fit.
+    pub fit_id: i64,
+    /// Its measurement.
+    pub measurement_id: i64,
+    /// The model it was fitted with.
+    pub model: Circulation,
+    /// Work planned: refits of a profile, sampler iterations of a posterior.
+    pub planned: i64,
+    /// The job's resolved settings, JSON (a posterior's sampler settings).
+    pub request: Option<&'a str>,
+}
+
+/// Queue `job` unless one of its kind is already queued or running for its fit: returns
+/// that job then, with `false`. `None` when the queue holds `queue_limit` jobs; the count
+/// and the insert share one transaction.
+pub async fn enqueue_on_fit(
     pool: &AnyPool,
-    fit_id: i64,
-    measurement_id: i64,
-    model: Circulation,
-    points: i64,
+    job: &FitJob<'_>,
     queue_limit: i64,
 ) -> sqlx::Result<Option<(Job, bool)>> {
     let mut tx = begin_write(pool).await?;
     let existing: Option<Job> = sqlx::query_as(concat!(
         "SELECT ",
         columns!(),
-        " FROM jobs WHERE kind = 'profile' AND fit_id = $1 AND state IN ('queued', 'running')
+        " FROM jobs WHERE kind = $1 AND fit_id = $2 AND state IN ('queued', 'running')
          ORDER BY id LIMIT 1"
     ))
-    .bind(fit_id)
+    .bind(job.kind)
+    .bind(job.fit_id)
     .fetch_optional(&mut *tx)
     .await?;
-    if let Some(job) = existing {
-        return Ok(Some((job, false)));
+    if let Some(existing) = existing {
+        return Ok(Some((existing, false)));
     }
     if queued(&mut *tx).await? >= queue_limit {
         return Ok(None);
     }
-    let job: Job = sqlx::query_as(concat!(
-        "INSERT INTO jobs (measurement_id, model, kind, fit_id, fits_planned)
-         VALUES ($1, $2, 'profile', $3, $4) RETURNING ",
+    let created: Job = sqlx::query_as(concat!(
+        "INSERT INTO jobs (measurement_id, model, kind, fit_id, fits_planned, request)
+         VALUES ($1, $2, $3, $4, $5, $6) RETURNING ",
         columns!()
     ))
-    .bind(measurement_id)
-    .bind(model)
-    .bind(fit_id)
-    .bind(points)
+    .bind(job.measurement_id)
+    .bind(job.model)
+    .bind(job.kind)
+    .bind(job.fit_id)
+    .bind(job.planned)
+    .bind(job.request)
     .fetch_one(&mut *tx)
     .await?;
     announce(&mut tx).await?;
     tx.commit().await?;
-    Ok(Some((job, true)))
+    Ok(Some((created, true)))
 }
 
 /// An analysis to queue.
@@ -438,6 +459,8 @@ pub enum JobOutput {
     },
     /// A profile job's profiles, JSON.
     Profiles(String),
+    /// A posterior job's posterior, JSON.
+    Posterior(String),
     /// An analysis job's report, JSON.
     Analysis(String),
 }
@@ -475,6 +498,9 @@ pub async fn succeed(
             .execute(&mut *tx)
             .await?;
         }
+        (JobOutput::Posterior(posterior), Some(fit_id), _) => {
+            crate::store::posteriors::insert(&mut tx, job.id, fit_id, posterior).await?;
+        }
         (JobOutput::Fit { report, tracking }, _, Some(measurement_id)) => {
             crate::store::fits::insert(
                 &mut tx,
@@ -496,7 +522,8 @@ pub async fn succeed(
             .execute(&mut *tx)
             .await?;
         }
-        (JobOutput::Profiles(_), None, _) | (JobOutput::Fit { .. }, _, None) => {
+        (JobOutput::Profiles(_) | JobOutput::Posterior(_), None, _)
+        | (JobOutput::Fit { .. }, _, None) => {
             return Err(sqlx::Error::Protocol(format!(
                 "job {} produced a result it has no row to attach to",
                 job.id

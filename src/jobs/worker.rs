@@ -194,13 +194,13 @@ impl Worker {
 
     async fn execute(&self, job: &Job, shutdown: watch::Receiver<bool>) -> Result<JobEnd, String> {
         let work = match job.kind {
-            JobKind::Fit | JobKind::Profile => self.visit_work(job).await?,
+            JobKind::Fit | JobKind::Profile | JobKind::Posterior => self.visit_work(job).await?,
             JobKind::Sensitivity | JobKind::Ssrm => analysis_work(job)?,
         };
         self.run_on_pool(job, shutdown, work).await
     }
 
-    /// A fit of the job's measurement, or the profiles of its fit.
+    /// A fit of the job's measurement, or the profiles or the posterior of its fit.
     async fn visit_work(&self, job: &Job) -> Result<Work, String> {
         let measurement_id = job.measurement_id.ok_or("the job names no measurement")?;
         let row = store::measurements::get(&self.pool, measurement_id)
@@ -230,6 +230,25 @@ impl Worker {
             .ok_or("the fit to profile no longer exists")?;
         let report: FitReport =
             serde_json::from_str(&fit.result).map_err(|e| format!("stored fit unreadable: {e}"))?;
+        if job.kind == JobKind::Posterior {
+            let settings: crate::posterior::PosteriorOptions =
+                serde_json::from_str(job.request.as_deref().unwrap_or("{}"))
+                    .map_err(|e| format!("stored sampler settings unreadable: {e}"))?;
+            return Ok(Box::new(move |progress| {
+                let centre = report.uncertainty_centre();
+                let fitted = crate::posterior::FittedVisit {
+                    measurement: &visit.measurement,
+                    circulation,
+                    noise: report.likelihood.as_ref().map(|l| l.noise),
+                    centre: &centre,
+                    local: Some(&report.uncertainty),
+                };
+                crate::posterior::visit_posterior(&fitted, &options, &settings, progress)
+                    .map_err(|e| e.to_string())
+                    .and_then(|p| encode(&p))
+                    .map(JobOutput::Posterior)
+            }));
+        }
         Ok(Box::new(move |progress| {
             let centre = report.uncertainty_centre();
             let (spec, x) = fitted_likelihood(

@@ -193,8 +193,13 @@ pub enum PosteriorError {
         reason: String,
     },
     /// Settings that cannot sample.
-    #[error("{0}")]
-    Options(String),
+    #[error("{field}: {reason}")]
+    Options {
+        /// The setting.
+        field: &'static str,
+        /// What is wrong.
+        reason: String,
+    },
     /// The chains stopped.
     #[error(transparent)]
     Chains(#[from] ChainError),
@@ -203,20 +208,30 @@ pub enum PosteriorError {
     Visit(#[from] crate::fit::visit::VisitError),
 }
 
+/// The most chains, warm-up iterations and draws per chain one run may ask for.
+pub const MAX_CHAINS: usize = 8;
+/// See [`MAX_CHAINS`].
+pub const MAX_ITERATIONS: usize = 5000;
+
 impl PosteriorOptions {
-    /// Check the options against the free parameters of `spec`; the prior of each.
-    pub fn priors_for(&self, spec: &FitSpec) -> Result<Vec<Prior>, PosteriorError> {
-        if self.chains < 2 || self.draws < 4 || self.warmup < 10 {
-            return Err(PosteriorError::Options(
-                "a posterior needs at least 2 chains, 4 draws and 10 warm-up iterations each"
-                    .into(),
-            ));
-        }
-        if !(1..=15).contains(&self.max_depth) {
-            return Err(PosteriorError::Options("max_depth must be 1 to 15".into()));
-        }
+    /// Check the options against the free parameters `free` of the fit.
+    pub fn check(&self, free: &[crate::fit::Bound]) -> Result<(), PosteriorError> {
+        let range = |field: &'static str, value: usize, lo: usize, hi: usize| {
+            if (lo..=hi).contains(&value) {
+                Ok(())
+            } else {
+                Err(PosteriorError::Options {
+                    field,
+                    reason: format!("must be {lo} to {hi}"),
+                })
+            }
+        };
+        range("chains", self.chains, 2, MAX_CHAINS)?;
+        range("warmup", self.warmup, 10, MAX_ITERATIONS)?;
+        range("draws", self.draws, 4, MAX_ITERATIONS)?;
+        range("max_depth", self.max_depth as usize, 1, 15)?;
         for (name, prior) in &self.priors {
-            let Some(b) = spec.free.iter().find(|b| b.name == *name) else {
+            let Some(b) = free.iter().find(|b| b.name == *name) else {
                 return Err(PosteriorError::Prior {
                     name: *name,
                     reason: "not a free parameter of this fit".into(),
@@ -242,11 +257,22 @@ impl PosteriorOptions {
                 }
             }
         }
+        Ok(())
+    }
+
+    /// Check the options against the free parameters of `spec`; the prior of each.
+    pub fn priors_for(&self, spec: &FitSpec) -> Result<Vec<Prior>, PosteriorError> {
+        self.check(&spec.free)?;
         Ok(spec
             .free
             .iter()
             .map(|b| self.priors.get(&b.name).copied().unwrap_or_default())
             .collect())
+    }
+
+    /// Sampler iterations of a run, all chains, warm-up included.
+    pub fn iterations(&self) -> usize {
+        self.chains * (self.warmup + self.draws)
     }
 }
 

@@ -18,12 +18,12 @@ use crate::fit::problem::Bound;
 use serde::{Deserialize, Serialize};
 
 /// The prior of one free parameter, before truncation to its box.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case", tag = "kind", deny_unknown_fields)]
 pub enum Prior {
     /// Uniform in the box's coordinate: θ on a linear box, ln θ on a log-scale box.
-    #[default]
-    Uniform,
+    /// (A struct variant, so that an unknown field next to its tag is refused.)
+    Uniform {},
     /// Normal in θ, in the parameter's units, truncated to the box.
     Normal {
         /// Mean.
@@ -31,6 +31,12 @@ pub enum Prior {
         /// Standard deviation, > 0.
         sd: f64,
     },
+}
+
+impl Default for Prior {
+    fn default() -> Self {
+        Prior::Uniform {}
+    }
 }
 
 /// One free parameter's map from the sampler's z to θ, with its prior.
@@ -101,7 +107,7 @@ impl Coordinate {
         };
         let theta = theta.clamp(self.bound.lower, self.bound.upper);
         let (log_prior, dlog_prior) = match self.prior {
-            Prior::Uniform => (log_ds, 1.0 - 2.0 * s),
+            Prior::Uniform {} => (log_ds, 1.0 - 2.0 * s),
             Prior::Normal { mean, sd } => {
                 let u = (theta - mean) / sd;
                 let dlog_theta = -u / sd * dtheta_dz;
@@ -151,7 +157,7 @@ impl Coordinate {
                 (c, c)
             };
             let density = match self.prior {
-                Prior::Uniform => 1.0,
+                Prior::Uniform {} => 1.0,
                 // A density in θ read in c = ln θ carries dθ/dc = θ.
                 Prior::Normal { mean, sd } => {
                     let u = (theta - mean) / sd;
@@ -190,8 +196,8 @@ mod tests {
             sd: 5.0,
         };
         for c in [
-            coordinate(0.5, 2.0, Prior::Uniform),
-            coordinate(1.48, 90.0, Prior::Uniform),
+            coordinate(0.5, 2.0, Prior::Uniform {}),
+            coordinate(1.48, 90.0, Prior::Uniform {}),
             coordinate(0.5, 2.0, Prior::Normal { mean: 1.1, sd: 0.3 }),
             coordinate(1.48, 90.0, normal),
         ] {
@@ -220,10 +226,10 @@ mod tests {
     #[test]
     fn the_uniform_prior_is_uniform_in_the_box_coordinate() {
         // p(z) = s(1 − s) is the logistic density: its draws, mapped, fill the box evenly.
-        let c = coordinate(1.48, 90.0, Prior::Uniform);
+        let c = coordinate(1.48, 90.0, Prior::Uniform {});
         let span = (90.0f64 / 1.48).ln();
         approx::assert_relative_eq!(c.prior_variance(), span * span / 12.0, max_relative = 1e-6);
-        let lin = coordinate(0.15, 0.442, Prior::Uniform);
+        let lin = coordinate(0.15, 0.442, Prior::Uniform {});
         approx::assert_relative_eq!(
             lin.prior_variance(),
             0.292f64.powi(2) / 12.0,
@@ -234,6 +240,18 @@ mod tests {
             .map(|i| c.at(-40.0 + (i as f64 + 0.5) * 0.002).log_prior.exp() * 0.002)
             .sum();
         approx::assert_relative_eq!(total, 1.0, max_relative = 1e-6);
+    }
+
+    #[test]
+    fn a_prior_refuses_unknown_fields() {
+        let parse = |text: &str| serde_json::from_str::<Prior>(text);
+        assert_eq!(parse(r#"{"kind": "uniform"}"#).unwrap(), Prior::Uniform {});
+        assert!(parse(r#"{"kind": "uniform", "x": 1}"#).is_err());
+        assert!(parse(r#"{"kind": "normal", "mean": 1, "sd": 2, "x": 1}"#).is_err());
+        assert_eq!(
+            serde_json::to_string(&Prior::Uniform {}).unwrap(),
+            r#"{"kind":"uniform"}"#
+        );
     }
 
     #[test]

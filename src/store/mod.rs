@@ -15,6 +15,7 @@ pub mod idempotency;
 pub mod keys;
 pub mod measurements;
 pub mod participants;
+pub mod posteriors;
 pub mod transfer;
 
 use crate::ingest::PressureKind;

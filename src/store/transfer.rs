@@ -27,7 +27,7 @@ use std::io::{BufRead, Write};
 pub const FORMAT: i64 = 1;
 
 /// The schema an export holds: the last migration of both dialects' folders.
-pub const SCHEMA: i64 = 10;
+pub const SCHEMA: i64 = 11;
 
 /// How a column's values are stored.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -174,6 +174,18 @@ pub const TABLES: &[Table] = &[
         order: "id",
     },
     Table {
+        name: "posteriors",
+        columns: &[
+            ("id", Int),
+            ("job_id", Int),
+            ("fit_id", Int),
+            ("result", Text),
+            ("created_at", Text),
+        ],
+        filter: "",
+        order: "id",
+    },
+    Table {
         name: "analyses",
         columns: &[("job_id", Int), ("result", Text), ("created_at", Text)],
         filter: "",
@@ -190,6 +202,7 @@ const GENERATED_IDS: &[&str] = &[
     "jobs",
     "fits",
     "profiles",
+    "posteriors",
 ];
 
 /// The columns `table` has in the database at `pool`.

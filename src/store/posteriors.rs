@@ -1,0 +1,36 @@
+//! The `posteriors` table: the posterior of a stored fit, one per posterior job
+//! (`crate::posterior`, `docs/posterior.md`). Written by the queue when a posterior job
+//! succeeds, inside its transaction; read by the API.
+
+use sqlx::{AnyConnection, AnyPool};
+
+/// Store the posterior `result` (JSON) that job `job_id` computed for fit `fit_id`;
+/// a re-run of the job after a crash keeps the first.
+pub async fn insert(
+    tx: &mut AnyConnection,
+    job_id: i64,
+    fit_id: i64,
+    result: &str,
+) -> sqlx::Result<()> {
+    sqlx::query(
+        "INSERT INTO posteriors (job_id, fit_id, result) VALUES ($1, $2, $3)
+         ON CONFLICT (job_id) DO NOTHING",
+    )
+    .bind(job_id)
+    .bind(fit_id)
+    .bind(result)
+    .execute(tx)
+    .await?;
+    Ok(())
+}
+
+/// The newest posterior of a fit: (job id, result JSON, created at).
+pub async fn latest(pool: &AnyPool, fit_id: i64) -> sqlx::Result<Option<(i64, String, String)>> {
+    sqlx::query_as(
+        "SELECT job_id, result, created_at FROM posteriors WHERE fit_id = $1
+         ORDER BY id DESC LIMIT 1",
+    )
+    .bind(fit_id)
+    .fetch_optional(pool)
+    .await
+}
