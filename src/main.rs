@@ -637,6 +637,31 @@ fn problem_text(problem: &serde_json::Value) -> String {
     text
 }
 
+/// The measurement JSON at `input` fitted with `model` by the default heuristic seeded
+/// with `seed`, for the commands that analyse a fit (`profile`, `posterior`).
+fn fit_input(
+    input: &Path,
+    model: Model,
+    seed: u64,
+) -> Result<
+    (
+        Measurement,
+        Circulation,
+        EstimationOptions,
+        hemotwin::fit::VisitFit,
+    ),
+    String,
+> {
+    let m: Measurement = read_json(input)?;
+    let circulation: Circulation = model.into();
+    let opts = EstimationOptions {
+        seed,
+        ..Default::default()
+    };
+    let fit = fit_visit(&m, circulation, &opts).map_err(|e| e.to_string())?;
+    Ok((m, circulation, opts, fit))
+}
+
 /// `NAME=MEAN,SD` as a normal prior of the parameter NAME.
 fn parse_prior(
     text: &str,
@@ -839,13 +864,7 @@ fn run(cli: Cli) -> Result<String, String> {
             seed,
             svg,
         } => {
-            let m: Measurement = read_json(&input)?;
-            let circulation: Circulation = model.into();
-            let opts = EstimationOptions {
-                seed,
-                ..Default::default()
-            };
-            let fit = fit_visit(&m, circulation, &opts).map_err(|e| e.to_string())?;
+            let (m, circulation, opts, fit) = fit_input(&input, model, seed)?;
             let centre = fit.uncertainty.centre(&fit.estimate.params);
             let (spec, x) = hemotwin::fit::visit::fitted_likelihood(
                 &m,
@@ -880,12 +899,7 @@ fn run(cli: Cli) -> Result<String, String> {
             draws,
             priors,
         } => {
-            let m: Measurement = read_json(&input)?;
             let circulation: Circulation = model.into();
-            let opts = EstimationOptions {
-                seed,
-                ..Default::default()
-            };
             let defaults = hemotwin::posterior::PosteriorOptions::for_model(circulation);
             let options = hemotwin::posterior::PosteriorOptions {
                 chains,
@@ -898,7 +912,7 @@ fn run(cli: Cli) -> Result<String, String> {
                     .collect::<Result<_, _>>()?,
                 ..defaults
             };
-            let fit = fit_visit(&m, circulation, &opts).map_err(|e| e.to_string())?;
+            let (m, circulation, opts, fit) = fit_input(&input, model, seed)?;
             let centre = fit.uncertainty.centre(&fit.estimate.params);
             let visit = hemotwin::posterior::FittedVisit {
                 measurement: &m,

@@ -906,10 +906,10 @@ async fn csv_recordings_upload_as_multipart_and_errors_name_the_row() {
     app.stop().await;
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn profiles_are_queued_for_a_fit_stored_and_drawn() {
-    let app = TestApp::spawn().await;
-    let id = app.participant("P-profile").await;
+/// A new participant `external_id` with one noisy open-loop visit, fitted: the
+/// participant's id and the fit's URL.
+async fn open_loop_fit(app: &TestApp, external_id: &str) -> (i64, String) {
+    let id = app.participant(external_id).await;
     let mut body = noisy_visit(&truth(), "2026-01-05", Noise { sd: 0.01, seed: 8 });
     body["models"] = json!(["open"]);
     let (status, m) = app
@@ -918,7 +918,13 @@ async fn profiles_are_queued_for_a_fit_stored_and_drawn() {
     assert_eq!(status, StatusCode::CREATED, "{m}");
     let job = &app.wait_for_jobs(&job_ids(&m)).await[0];
     assert_eq!(job["kind"], "fit", "{job}");
-    let fit_url = job["fit"].as_str().unwrap().to_string();
+    (id, job["fit"].as_str().unwrap().to_string())
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn profiles_are_queued_for_a_fit_stored_and_drawn() {
+    let app = TestApp::spawn().await;
+    let (_, fit_url) = open_loop_fit(&app, "P-profile").await;
     let (status, missing) = app.get(&format!("{fit_url}/profiles")).await;
     assert_eq!(status, StatusCode::NOT_FOUND, "{missing}");
     assert!(
@@ -966,15 +972,7 @@ async fn profiles_are_queued_for_a_fit_stored_and_drawn() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_posterior_is_queued_for_a_fit_stored_drawn_and_refused_when_asked_wrongly() {
     let app = TestApp::spawn().await;
-    let id = app.participant("P-posterior").await;
-    let mut body = noisy_visit(&truth(), "2026-01-05", Noise { sd: 0.01, seed: 8 });
-    body["models"] = json!(["open"]);
-    let (status, m) = app
-        .post(&format!("/v1/participants/{id}/measurements"), &body)
-        .await;
-    assert_eq!(status, StatusCode::CREATED, "{m}");
-    let job = &app.wait_for_jobs(&job_ids(&m)).await[0];
-    let fit_url = job["fit"].as_str().unwrap().to_string();
+    let (id, fit_url) = open_loop_fit(&app, "P-posterior").await;
     let (status, missing) = app.get(&format!("{fit_url}/posterior")).await;
     assert_eq!(status, StatusCode::NOT_FOUND, "{missing}");
     assert!(missing["detail"].as_str().unwrap().contains("POST"));
