@@ -43,6 +43,15 @@ run() {
 # of a run alike. The full run leaves it out; a second stateful run over the resources
 # a DELETE removes (participants with their measurements, analyses) keeps it.
 run --exclude-path '/v1/keys/{id}' --exclude-checks use_after_free
+# The fuzzed posterior requests may leave long sampler runs queued (8 chains of 10 000
+# iterations on the closed loop); cancel what is left, so that the stateful run's
+# analyses are run, not left queued behind them.
+for state in queued running; do
+    for id in $(curl -fs -H "Authorization: Bearer $key" "$api/v1/jobs?state=$state&limit=100" \
+        | grep -o '"id":[0-9]*' | cut -d: -f2); do
+        curl -fs -X DELETE -H "Authorization: Bearer $key" "$api/v1/jobs/$id" >/dev/null || true
+    done
+done
 run --include-path-regex '^/v1/(participants|measurements|analyses)' --phases stateful
 run --include-name 'DELETE /v1/keys/{id}' --phases examples,coverage,fuzzing
 echo "contract: schemathesis found 0 failures"

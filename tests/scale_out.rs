@@ -342,7 +342,7 @@ async fn replicas_starting_together_create_one_admin_key() {
         .await
         .unwrap();
     assert_eq!(
-        migrations, 1,
-        "the PostgreSQL folder's one migration, applied once"
+        migrations, 2,
+        "the PostgreSQL folder's two migrations, each applied once"
     );
 }
