@@ -118,14 +118,10 @@ async fn a_twin_study_varies_the_fits_free_parameters_and_goes_with_its_particip
     assert_eq!(job["measurement_id"], m["id"]);
 
     // Deleting the participant deletes the fit and the study of its twin.
-    let r = app
-        .client
-        .delete(format!("{}/v1/participants/{participant}", app.base))
-        .bearer_auth(&app.admin)
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(r.status(), StatusCode::NO_CONTENT);
+    assert_eq!(
+        app.delete(&format!("/v1/participants/{participant}")).await,
+        StatusCode::NO_CONTENT
+    );
     let (status, _) = app.get(&format!("/v1/analyses/{id}")).await;
     assert_eq!(status, StatusCode::NOT_FOUND);
     app.stop().await;

@@ -658,14 +658,10 @@ async fn participants_are_updated_in_part_and_deleted_with_their_data() {
         .await;
     assert_eq!(status, StatusCode::CREATED);
     app.wait_for_jobs(&job_ids(&m)).await;
-    let r = app
-        .client
-        .delete(format!("{}/v1/participants/{id}", app.base))
-        .bearer_auth(&app.admin)
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(r.status(), StatusCode::NO_CONTENT);
+    assert_eq!(
+        app.delete(&format!("/v1/participants/{id}")).await,
+        StatusCode::NO_CONTENT
+    );
     let (status, _) = app.get(&format!("/v1/measurements/{}", m["id"])).await;
     assert_eq!(
         status,
@@ -1046,14 +1042,10 @@ async fn a_posterior_is_queued_for_a_fit_stored_drawn_and_refused_when_asked_wro
     let (status, _) = app.post("/v1/fits/999/posterior", &json!({})).await;
     assert_eq!(status, StatusCode::NOT_FOUND);
     // Deleting the participant deletes the posterior with the fit.
-    let r = app
-        .client
-        .delete(format!("{}/v1/participants/{id}", app.base))
-        .bearer_auth(&app.admin)
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(r.status(), StatusCode::NO_CONTENT);
+    assert_eq!(
+        app.delete(&format!("/v1/participants/{id}")).await,
+        StatusCode::NO_CONTENT
+    );
     let (status, _) = app.get(&format!("{fit_url}/posterior")).await;
     assert_eq!(status, StatusCode::NOT_FOUND);
     app.stop().await;
@@ -1639,14 +1631,10 @@ async fn a_retried_post_with_its_idempotency_key_returns_the_first_result_and_st
     assert_eq!(m1["jobs"], m2["jobs"]);
     assert_eq!(app.stored(id).await, (1, 2));
     // A retry of a create whose participant was deleted since: 404, nothing re-created.
-    let r = app
-        .client
-        .delete(format!("{}/v1/participants/{id}", app.base))
-        .bearer_auth(&app.admin)
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(r.status(), StatusCode::NO_CONTENT);
+    assert_eq!(
+        app.delete(&format!("/v1/participants/{id}")).await,
+        StatusCode::NO_CONTENT
+    );
     let (s7, _, problem) = post("/v1/participants".into(), "create-P-idem", person).await;
     assert_eq!(s7, StatusCode::NOT_FOUND, "{problem}");
     app.stop().await;

@@ -212,6 +212,17 @@ impl TestApp {
         (status, r.json().await.unwrap_or(Value::Null))
     }
 
+    /// DELETE `path` with the admin key; the status.
+    pub async fn delete(&self, path: &str) -> StatusCode {
+        self.client
+            .delete(format!("{}{path}", self.base))
+            .bearer_auth(&self.admin)
+            .send()
+            .await
+            .unwrap()
+            .status()
+    }
+
     pub async fn post(&self, path: &str, body: &Value) -> (StatusCode, Value) {
         let r = self
             .client
