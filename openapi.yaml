@@ -830,6 +830,32 @@ components:
             names: {type: array, items: {$ref: '#/components/schemas/ParamNameEnum'}}
             chain: {type: array, items: {type: integer}}
             values: {type: array, items: {type: array, items: {type: number}}}
+        predictive:
+          type: object
+          additionalProperties: false
+          required: [t, pressure, flow, draws]
+          description: |
+            Posterior predictive bands (docs/posterior.md): the model's pressure and flow
+            simulated at up to 200 of the draws, as pointwise 2.5, 25, 50, 75 and 97.5 %
+            quantiles beside the measured samples. They show the parameters' uncertainty,
+            not new noisy measurements. Absent from posteriors stored before they existed.
+          properties:
+            t: {type: array, items: {type: number}, description: Sample times since the aortic valve opens, s.}
+            pressure: {$ref: '#/components/schemas/PredictiveBand'}
+            flow: {$ref: '#/components/schemas/PredictiveBand'}
+            draws: {type: integer, description: Draws simulated.}
+    PredictiveBand:
+      type: object
+      additionalProperties: false
+      required: [measured, quantiles]
+      properties:
+        measured: {type: array, items: {type: number}}
+        quantiles:
+          type: array
+          minItems: 5
+          maxItems: 5
+          description: The 2.5, 25, 50, 75 and 97.5 % quantiles, each one value per sample.
+          items: {type: array, items: {type: number}}
     ParamNameEnum: {type: string, enum: [c_ao, c_sv, e_max, e_min, r_mv, r_sys, period, t_peak, v_tot, z_ao]}
     ParamChange:
       description: A value (number, the parameter's unit) or a relative change (string, e.g. "-10%").

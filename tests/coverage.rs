@@ -237,6 +237,12 @@ fn credible_coverage(name: &str, draws: u64) -> Vec<(ParamName, [usize; 4])> {
                 &|_| true,
             )
             .unwrap();
+            if !posterior.sampler.reliable {
+                eprintln!(
+                    "{name}, seed {seed}: {}",
+                    posterior.sampler.problems.join("; ")
+                );
+            }
             posterior
                 .parameters
                 .iter()
@@ -284,6 +290,24 @@ fn open_loop_credible_intervals_cover_the_truth_of_independently_simulated_visit
         assert!(
             (0.90..=0.99).contains(&rate) || t[2] as f64 >= 0.9 * t[0] as f64,
             "{n}: credible coverage {rate:.2}"
+        );
+        assert!(t[3] <= 5, "{n}: {} unreliable runs of {}", t[3], t[0]);
+    }
+}
+
+#[test]
+fn closed_loop_credible_intervals_cover_the_truth_of_independently_simulated_visits() {
+    for (n, t) in credible_coverage("closed_reference", 100) {
+        let rate = t[1] as f64 / t[0] as f64;
+        // Where the posterior calls the parameter not determined in most visits (V_tot,
+        // C_sv: the prior's box still shapes the interval), the interval may cover more
+        // than 95 % of the time, never less than 90 %.
+        let mostly_undetermined = t[2] as f64 >= 0.5 * t[0] as f64;
+        assert!(
+            (0.90..=0.99).contains(&rate) || (mostly_undetermined && rate >= 0.90),
+            "{n}: credible coverage {rate:.2}, not determined in {} of {}",
+            t[2],
+            t[0]
         );
         assert!(t[3] <= 5, "{n}: {} unreliable runs of {}", t[3], t[0]);
     }

@@ -57,9 +57,9 @@ fn the_density_gradient_matches_central_differences_of_the_density() {
         priors[2] = Prior::Normal { mean: 1.0, sd: 0.4 };
         let map = Unconstrained::new(&spec, 100, &priors, &x);
         assert_eq!(
-            map.non_centred().is_some(),
+            map.path_parameter().is_some(),
             circulation == Circulation::Closed,
-            "the closed loop's venous pair is sampled non-centred"
+            "the closed loop is sampled about the profile path of C_sv"
         );
         let density = LogPosterior::new(&spec, 100, map.clone());
         // A point away from the optimum, so that every gradient component is sizeable.

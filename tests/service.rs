@@ -1032,6 +1032,50 @@ async fn a_posterior_is_queued_for_a_fit_stored_drawn_and_refused_when_asked_wro
         "{:?}",
         picture.texts
     );
+    // The posterior predictive panels and the corner plot's diagonal, one per parameter.
+    for caption in ["pressure (mmHg): measured", "flow (mL/s): measured"] {
+        assert!(
+            picture.texts.iter().any(|t| t.starts_with(caption)),
+            "{caption}"
+        );
+    }
+    for p in parameters {
+        let name = p["name"].as_str().unwrap();
+        assert!(
+            picture.texts.iter().any(|t| t == name),
+            "corner plot of {name}"
+        );
+    }
+    // The bands: five ordered quantiles at every measured sample.
+    let bands = &posterior["predictive"];
+    let samples = bands["t"].as_array().unwrap().len();
+    for waveform in ["pressure", "flow"] {
+        assert_eq!(
+            bands[waveform]["measured"].as_array().unwrap().len(),
+            samples
+        );
+        let q: Vec<Vec<f64>> = bands[waveform]["quantiles"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|level| {
+                level
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|v| v.as_f64().unwrap())
+                    .collect()
+            })
+            .collect();
+        assert_eq!(q.len(), 5);
+        assert!(q.iter().all(|level| level.len() == samples));
+        for (k, _) in q[0].iter().enumerate() {
+            assert!(
+                (0..4).all(|l| q[l][k] <= q[l + 1][k]),
+                "{waveform} sample {k}: quantiles out of order"
+            );
+        }
+    }
     // The same seed again gives the same draws.
     let (status, again) = app.post(&format!("{fit_url}/posterior"), &settings).await;
     assert_eq!(status, StatusCode::ACCEPTED, "{again}");

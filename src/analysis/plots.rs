@@ -633,9 +633,38 @@ pub fn ssrm_plot(report: &super::ssrm::SsrmReport) -> Result<String, PlotError> 
     Ok(svg)
 }
 
-/// Marginal posteriors: per free parameter a histogram of its draws over the box (in
-/// the box's coordinate), the median and the 95 % credible interval, the label and R̂;
-/// the title says whether the run is reliable and, if not, why.
+/// A parameter's value in its box's coordinate (ln θ on a log box), where the uniform
+/// prior is flat.
+fn box_axis(p: &crate::posterior::ParameterPosterior, v: f64) -> f64 {
+    if p.log_scale { v.ln() } else { v }
+}
+
+/// Counts of the `j`-th values of `draws` in `bins` equal bins over `p`'s box (in its
+/// coordinate), with the bins' lower end and width.
+fn box_histogram(
+    p: &crate::posterior::ParameterPosterior,
+    j: usize,
+    draws: &[Vec<f64>],
+    bins: usize,
+) -> (Vec<usize>, f64, f64) {
+    let (lo, hi) = (box_axis(p, p.bounds[0]), box_axis(p, p.bounds[1]));
+    let width = (hi - lo) / bins as f64;
+    let mut counts = vec![0usize; bins];
+    for d in draws {
+        let k = ((box_axis(p, d[j]) - lo) / width)
+            .floor()
+            .clamp(0.0, (bins - 1) as f64);
+        counts[k as usize] += 1;
+    }
+    (counts, lo, width)
+}
+
+/// The posterior of a visit, in three parts: the posterior predictive waveforms (the
+/// measured pressure and flow over the 50 % and 95 % bands of the model's waveforms at
+/// the draws), the marginals (per free parameter a histogram of its draws over the box,
+/// its median and 95 % credible interval, its label and R̂), and a corner plot (every
+/// pair of parameters' draws, in the boxes' coordinates). The title says whether the
+/// run is reliable and, if not, why.
 pub fn posterior_plot(posterior: &crate::posterior::Posterior) -> Result<String, PlotError> {
     let n = posterior.parameters.len();
     if n == 0 {
@@ -643,10 +672,23 @@ pub fn posterior_plot(posterior: &crate::posterior::Posterior) -> Result<String,
     }
     let rows = n.div_ceil(2);
     let sampler = &posterior.sampler;
+    let predictive_height = if posterior.predictive.is_some() {
+        280
+    } else {
+        0
+    };
+    let marginal_height = 240 * rows as u32;
+    let corner_height = 900;
     let mut svg = String::new();
     {
-        let root =
-            SVGBackend::with_string(&mut svg, (900, 80 + 240 * rows as u32)).into_drawing_area();
+        let root = SVGBackend::with_string(
+            &mut svg,
+            (
+                900,
+                40 + predictive_height + marginal_height + corner_height,
+            ),
+        )
+        .into_drawing_area();
         root.fill(&WHITE).map_err(err)?;
         let verdict = if sampler.reliable {
             "reliable".to_string()
@@ -654,85 +696,269 @@ pub fn posterior_plot(posterior: &crate::posterior::Posterior) -> Result<String,
             format!("NOT RELIABLE: {}", sampler.problems.join("; "))
         };
         let title = format!(
-            "posterior: {} chains x {} draws, seed {}, {verdict} (bars: draws; red: median and 95 % credible interval; log axis where the box spans a decade)",
+            "posterior: {} chains x {} draws, seed {}, {verdict}",
             sampler.chains, sampler.draws, posterior.draws.seed
         );
         let root = root.titled(&title, ("sans-serif", 13)).map_err(err)?;
-        for (j, (panel, p)) in root
-            .split_evenly((rows, 2))
-            .iter()
-            .zip(&posterior.parameters)
-            .enumerate()
-        {
-            // In the box's coordinate (ln θ on a log box), so the uniform prior is flat.
-            let c = |v: f64| if p.log_scale { v.ln() } else { v };
-            let (lo, hi) = (c(p.bounds[0]), c(p.bounds[1]));
-            let bins = 40;
-            let width = (hi - lo) / bins as f64;
-            let mut counts = vec![0usize; bins];
-            for d in &posterior.draws.values {
-                let k = ((c(d[j]) - lo) / width)
-                    .floor()
-                    .clamp(0.0, (bins - 1) as f64);
-                counts[k as usize] += 1;
-            }
-            let top = counts.iter().copied().max().unwrap_or(1).max(1) as f64 * 1.1;
-            let label = serde_json::to_value(p.determination)
-                .ok()
-                .and_then(|v| v.as_str().map(|s| s.replace('_', " ")))
-                .unwrap_or_default();
-            let r_hat = p
-                .diagnostics
-                .map(|d| format!("R̂ {:.3}", d.r_hat))
-                .unwrap_or_else(|| "R̂ not judged".into());
-            let caption = format!(
-                "{} ({}): {label}, median {:.4}, 95 % [{:.4}, {:.4}], contraction {:.2}, {r_hat}",
-                p.name,
-                p.name.unit(),
-                p.median,
-                p.ci95[0],
-                p.ci95[1],
-                p.contraction
-            );
-            let mut chart = ChartBuilder::on(panel)
-                .caption(caption, ("sans-serif", 11))
-                .margin(10)
-                .x_label_area_size(28)
-                .y_label_area_size(40)
-                .build_cartesian_2d(lo..hi, 0.0..top)
-                .map_err(err)?;
-            let log = p.log_scale;
-            chart
-                .configure_mesh()
-                .x_desc(format!("{}", p.name))
-                .x_label_formatter(&|x| {
-                    let v = if log { x.exp() } else { *x };
-                    format!("{v:.3}")
-                })
-                .y_labels(3)
-                .draw()
-                .map_err(err)?;
-            chart
-                .draw_series(counts.iter().enumerate().map(|(k, &count)| {
-                    let x0 = lo + k as f64 * width;
-                    Rectangle::new(
-                        [(x0, 0.0), (x0 + width, count as f64)],
-                        MEASURED.mix(0.35).filled(),
-                    )
-                }))
-                .map_err(err)?;
-            for (v, stroke) in [(p.ci95[0], 1), (p.median, 2), (p.ci95[1], 1)] {
-                chart
-                    .draw_series(LineSeries::new(
-                        [(c(v), 0.0), (c(v), top)],
-                        FITTED.stroke_width(stroke),
-                    ))
-                    .map_err(err)?;
-            }
+        let (top, corner) = root.split_vertically(predictive_height + marginal_height);
+        let (predictive, marginals) = top.split_vertically(predictive_height);
+        if let Some(bands) = &posterior.predictive {
+            predictive_panels(&predictive, bands)?;
         }
+        marginal_panels(&marginals, posterior, rows)?;
+        corner_panels(&corner, posterior)?;
         root.present().map_err(err)?;
     }
     Ok(svg)
+}
+
+/// Pressure and flow: the measured samples over the model's 50 % and 95 % bands and
+/// median at the posterior draws.
+fn predictive_panels<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    bands: &crate::posterior::predictive::PredictiveBands,
+) -> Result<(), PlotError> {
+    let panels = area.split_evenly((1, 2));
+    for (panel, (band, name)) in panels.iter().zip([
+        (&bands.pressure, "pressure (mmHg)"),
+        (&bands.flow, "flow (mL/s)"),
+    ]) {
+        let t = &bands.t;
+        let (t0, t1) = bounds(t.iter().copied());
+        let (y0, y1) = bounds(
+            band.measured
+                .iter()
+                .chain(&band.quantiles[0])
+                .chain(&band.quantiles[4])
+                .copied(),
+        );
+        let caption = format!(
+            "{name}: measured (dots); model median, 50 % and 95 % bands ({} draws)",
+            bands.draws
+        );
+        let mut chart = ChartBuilder::on(panel)
+            .caption(caption, ("sans-serif", 11))
+            .margin(10)
+            .x_label_area_size(28)
+            .y_label_area_size(44)
+            .build_cartesian_2d(t0..t1, y0..y1)
+            .map_err(err)?;
+        chart
+            .configure_mesh()
+            .x_desc("t since valve opening (s)")
+            .y_labels(5)
+            .draw()
+            .map_err(err)?;
+        for (outer, inner, shade) in [(0, 4, 0.18), (1, 3, 0.35)] {
+            let polygon: Vec<(f64, f64)> = t
+                .iter()
+                .zip(&band.quantiles[inner])
+                .map(|(t, v)| (*t, *v))
+                .chain(
+                    t.iter()
+                        .zip(&band.quantiles[outer])
+                        .rev()
+                        .map(|(t, v)| (*t, *v)),
+                )
+                .collect();
+            chart
+                .draw_series(std::iter::once(Polygon::new(polygon, FITTED.mix(shade))))
+                .map_err(err)?;
+        }
+        chart
+            .draw_series(LineSeries::new(
+                t.iter().zip(&band.quantiles[2]).map(|(t, v)| (*t, *v)),
+                FITTED.stroke_width(1),
+            ))
+            .map_err(err)?;
+        chart
+            .draw_series(
+                t.iter()
+                    .zip(&band.measured)
+                    .map(|(t, v)| Circle::new((*t, *v), 2, MEASURED.filled())),
+            )
+            .map_err(err)?;
+    }
+    Ok(())
+}
+
+/// One histogram panel per free parameter over its box, with the median, the 95 %
+/// credible interval, the label and R̂ in the caption.
+fn marginal_panels<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    posterior: &crate::posterior::Posterior,
+    rows: usize,
+) -> Result<(), PlotError> {
+    for (j, (panel, p)) in area
+        .split_evenly((rows, 2))
+        .iter()
+        .zip(&posterior.parameters)
+        .enumerate()
+    {
+        let (counts, lo, width) = box_histogram(p, j, &posterior.draws.values, 40);
+        let hi = box_axis(p, p.bounds[1]);
+        let top = counts.iter().copied().max().unwrap_or(1).max(1) as f64 * 1.1;
+        let label = serde_json::to_value(p.determination)
+            .ok()
+            .and_then(|v| v.as_str().map(|s| s.replace('_', " ")))
+            .unwrap_or_default();
+        let r_hat = p
+            .diagnostics
+            .map(|d| format!("R̂ {:.3}", d.r_hat))
+            .unwrap_or_else(|| "R̂ not judged".into());
+        let caption = format!(
+            "{} ({}): {label}, median {:.4}, 95 % [{:.4}, {:.4}], contraction {:.2}, {r_hat}",
+            p.name,
+            p.name.unit(),
+            p.median,
+            p.ci95[0],
+            p.ci95[1],
+            p.contraction
+        );
+        let mut chart = ChartBuilder::on(panel)
+            .caption(caption, ("sans-serif", 11))
+            .margin(10)
+            .x_label_area_size(28)
+            .y_label_area_size(40)
+            .build_cartesian_2d(lo..hi, 0.0..top)
+            .map_err(err)?;
+        let log = p.log_scale;
+        chart
+            .configure_mesh()
+            .x_desc(format!(
+                "{} (draws over the box{}; red: median and 95 % credible interval)",
+                p.name,
+                if log { ", log axis" } else { "" }
+            ))
+            .x_labels(6)
+            .x_label_formatter(&|x| {
+                let v = if log { x.exp() } else { *x };
+                format!("{v:.3}")
+            })
+            .y_labels(3)
+            .draw()
+            .map_err(err)?;
+        chart
+            .draw_series(counts.iter().enumerate().map(|(k, &count)| {
+                let x0 = lo + k as f64 * width;
+                Rectangle::new(
+                    [(x0, 0.0), (x0 + width, count as f64)],
+                    MEASURED.mix(0.35).filled(),
+                )
+            }))
+            .map_err(err)?;
+        for (v, stroke) in [(p.ci95[0], 1), (p.median, 2), (p.ci95[1], 1)] {
+            let x = box_axis(p, v);
+            chart
+                .draw_series(LineSeries::new(
+                    [(x, 0.0), (x, top)],
+                    FITTED.stroke_width(stroke),
+                ))
+                .map_err(err)?;
+        }
+    }
+    Ok(())
+}
+
+/// Draws shown in each scatter panel of the corner plot, at most.
+const CORNER_POINTS: usize = 250;
+
+/// The corner plot: below the diagonal every pair's draws (at most [`CORNER_POINTS`],
+/// evenly thinned), each axis over the range of
+/// its draws (in the box's coordinate); on the diagonal each parameter's histogram.
+fn corner_panels<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    posterior: &crate::posterior::Posterior,
+) -> Result<(), PlotError> {
+    let parameters = &posterior.parameters;
+    let n = parameters.len();
+    let draws = &posterior.draws.values;
+    // At most CORNER_POINTS points per panel keeps the picture a few hundred kB.
+    let step = draws.len().div_ceil(CORNER_POINTS).max(1);
+    let ranges: Vec<(f64, f64)> = parameters
+        .iter()
+        .enumerate()
+        .map(|(j, p)| bounds(draws.iter().map(|d| box_axis(p, d[j]))))
+        .collect();
+    let cells = area.split_evenly((n, n));
+    for row in 0..n {
+        for column in 0..=row {
+            let cell = &cells[row * n + column];
+            let (x0, x1) = ranges[column];
+            let (px, py) = (&parameters[column], &parameters[row]);
+            let x_label = if row + 1 == n { 22 } else { 0 };
+            let y_label = if column == 0 { 46 } else { 0 };
+            if row == column {
+                let bins = 20;
+                let edges = (x0, (x1 - x0) / bins as f64);
+                let mut counts = vec![0usize; bins];
+                for d in draws {
+                    let k = ((box_axis(px, d[column]) - edges.0) / edges.1)
+                        .floor()
+                        .clamp(0.0, (bins - 1) as f64);
+                    counts[k as usize] += 1;
+                }
+                let top = counts.iter().copied().max().unwrap_or(1).max(1) as f64 * 1.15;
+                let mut chart = ChartBuilder::on(cell)
+                    .caption(px.name.as_str(), ("sans-serif", 11))
+                    .margin(3)
+                    .x_label_area_size(x_label)
+                    .y_label_area_size(y_label)
+                    .build_cartesian_2d(x0..x1, 0.0..top)
+                    .map_err(err)?;
+                chart
+                    .configure_mesh()
+                    .disable_mesh()
+                    .x_labels(2)
+                    .y_labels(0)
+                    .x_label_formatter(&|x| corner_label(px, *x))
+                    .draw()
+                    .map_err(err)?;
+                chart
+                    .draw_series(counts.iter().enumerate().map(|(k, &count)| {
+                        let a = edges.0 + k as f64 * edges.1;
+                        Rectangle::new(
+                            [(a, 0.0), (a + edges.1, count as f64)],
+                            MEASURED.mix(0.35).filled(),
+                        )
+                    }))
+                    .map_err(err)?;
+                continue;
+            }
+            let (y0, y1) = ranges[row];
+            let mut chart = ChartBuilder::on(cell)
+                .margin(3)
+                .x_label_area_size(x_label)
+                .y_label_area_size(y_label)
+                .build_cartesian_2d(x0..x1, y0..y1)
+                .map_err(err)?;
+            chart
+                .configure_mesh()
+                .disable_mesh()
+                .x_labels(2)
+                .y_labels(2)
+                .x_label_formatter(&|x| corner_label(px, *x))
+                .y_label_formatter(&|y| corner_label(py, *y))
+                .draw()
+                .map_err(err)?;
+            chart
+                .draw_series(draws.iter().step_by(step).map(|d| {
+                    Circle::new(
+                        (box_axis(px, d[column]), box_axis(py, d[row])),
+                        1,
+                        FITTED.mix(0.3).filled(),
+                    )
+                }))
+                .map_err(err)?;
+        }
+    }
+    Ok(())
+}
+
+/// A tick label of the corner plot: the value in the parameter's own unit.
+fn corner_label(p: &crate::posterior::ParameterPosterior, axis: f64) -> String {
+    let v = if p.log_scale { axis.exp() } else { axis };
+    format!("{v:.3}")
 }
 
 #[cfg(test)]

@@ -1,6 +1,6 @@
 //! Sampling a visit's posterior with the No-U-Turn Sampler (Hoffman & Gelman 2014, as
-//! Stan runs it: multinomial trajectories, step size by dual averaging, a diagonal mass
-//! matrix adapted in warm-up), from the `nuts-rs` crate (pymc-devs, the sampler behind
+//! Stan runs it: multinomial trajectories, step size by dual averaging, a mass matrix
+//! adapted in warm-up), from the `nuts-rs` crate (pymc-devs, the sampler behind
 //! nutpie); `docs/posterior.md`, "Sampler".
 //!
 //! Each chain runs on its own rayon task with its own warm-started simulation, seeded
@@ -76,6 +76,8 @@ pub struct ChainSettings {
     pub seed: u64,
     /// Largest tree depth: at most 2^depth − 1 leapfrog steps per draw.
     pub max_depth: u64,
+    /// The mean acceptance probability the step size is adapted to.
+    pub target_accept: f64,
 }
 
 /// One chain's draws and what the sampler reported along the way.
@@ -153,7 +155,7 @@ fn run_chain(
     rng.set_stream(chain as u64);
     let posterior = LogPosterior::new(spec, samples, map.clone());
     let centre = map.u(start);
-    let nuts = LowRankNutsSettings {
+    let mut nuts = LowRankNutsSettings {
         num_tune: settings.warmup as u64,
         num_draws: settings.draws as u64,
         maxdepth: settings.max_depth,
@@ -161,6 +163,7 @@ fn run_chain(
         seed: settings.seed,
         ..Default::default()
     };
+    nuts.adapt_options.step_size_settings.target_accept = settings.target_accept;
     let mut sampler = nuts
         .new_chain(chain as u64, CpuMath::new(Density(posterior)), &mut rng)
         .map_err(|e| ChainError::Sampler(e.to_string()))?;

@@ -8,6 +8,8 @@
 pub mod chains;
 pub mod density;
 pub mod diagnostics;
+pub mod path;
+pub mod predictive;
 pub mod prior;
 
 use crate::fit::determination::{Determination, box_coordinate, determination, log_scale};
@@ -66,14 +68,15 @@ impl Default for PosteriorOptions {
 }
 
 impl PosteriorOptions {
-    /// The defaults for `circulation`: the closed loop's venous pair mixes slowly, so
-    /// its chains are longer (600 warm-up iterations, 1 000 draws).
+    /// The defaults for `circulation`: the closed loop's chains are a little longer
+    /// (300 warm-up iterations, for the path's seven-dimensional mass matrix, and 500
+    /// draws).
     pub fn for_model(circulation: crate::model::Circulation) -> PosteriorOptions {
         match circulation {
             crate::model::Circulation::Open => PosteriorOptions::default(),
             crate::model::Circulation::Closed => PosteriorOptions {
-                warmup: 600,
-                draws: 1000,
+                warmup: 300,
+                draws: 500,
                 ..PosteriorOptions::default()
             },
         }
@@ -172,6 +175,10 @@ pub struct Posterior {
     pub sampler: SamplerReport,
     /// The draws, thinned to at most [`KEPT_DRAWS`].
     pub draws: PosteriorDraws,
+    /// The waveforms simulated at the draws, against the measured ones (absent from
+    /// posteriors stored before the bands were computed).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub predictive: Option<predictive::PredictiveBands>,
 }
 
 impl Posterior {
@@ -306,20 +313,21 @@ pub fn posterior_determination(c: &Coordinate, ci95: [f64; 2], contraction: f64)
 
 /// Where each chain starts, in u: the centre moved by N(0, spread²) with spread twice
 /// the local standard error in z (overdispersed), at most 1, 0.5 where the local
-/// analysis has none, and 1 for a non-centred coordinate.
+/// analysis has none, and 1 for the coordinates whitened about a profile path (all
+/// but `path`'s parameter, when there is one).
 fn start_spread(
     coordinates: &[Coordinate],
     centre: &[f64],
     local: Option<&LocalUncertainty>,
-    non_centred: Option<usize>,
+    path: Option<usize>,
 ) -> Vec<f64> {
     coordinates
         .iter()
         .zip(centre)
         .enumerate()
         .map(|(j, (c, theta))| {
-            if non_centred == Some(j) {
-                // In units of the MVP's SD: the prior scale itself.
+            if path.is_some_and(|p| p != j) {
+                // Whitened by the conditional covariance: N(0, 1) is its own scale.
                 return 1.0;
             }
             let se = local
@@ -333,6 +341,16 @@ fn start_spread(
             }
         })
         .collect()
+}
+
+/// The mean acceptance probability NUTS adapts its step size to: Stan's 0.8 for the
+/// open loop; 0.9 for the closed loop, whose path coordinates still bend a little
+/// between grid nodes (at 0.8 about one trajectory in 4 000 diverged).
+fn target_accept(circulation: crate::model::Circulation) -> f64 {
+    match circulation {
+        crate::model::Circulation::Open => 0.8,
+        crate::model::Circulation::Closed => 0.9,
+    }
 }
 
 /// Sample the posterior of the likelihood `spec` (`samples` waveform samples) from
@@ -354,16 +372,19 @@ pub fn sample_posterior(
         .map(|(b, p)| Coordinate::new(*b, *p))
         .collect();
     let map = Unconstrained::new(spec, samples, &priors, centre);
-    let spread = start_spread(&coordinates, centre, local, map.non_centred());
+    let spread = start_spread(&coordinates, centre, local, map.path_parameter());
     let settings = ChainSettings {
         chains: options.chains,
         warmup: options.warmup,
         draws: options.draws,
         seed: options.seed,
         max_depth: options.max_depth,
+        target_accept: target_accept(spec.circulation),
     };
     let runs = run_chains(spec, samples, &map, centre, &spread, settings, progress)?;
-    Ok(summarise(&coordinates, &runs, options))
+    let mut posterior = summarise(&coordinates, &runs, options);
+    posterior.predictive = predictive::predictive_bands(spec, samples, &posterior.draws.values);
+    Ok(posterior)
 }
 
 /// A fitted visit, as much of it as its posterior needs.
@@ -473,7 +494,7 @@ fn summarise(
     Posterior {
         parameters,
         sampler: SamplerReport {
-            method: "NUTS (nuts-rs), diagonal mass matrix".into(),
+            method: "NUTS (nuts-rs), low-rank-plus-diagonal mass matrix".into(),
             chains: runs.len(),
             warmup: options.warmup,
             draws: options.draws,
@@ -501,6 +522,7 @@ fn summarise(
             chain,
             values,
         },
+        predictive: None,
     }
 }
 
