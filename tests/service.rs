@@ -918,6 +918,60 @@ async fn open_loop_fit(app: &TestApp, external_id: &str) -> (i64, String) {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn changes_read_the_two_visits_posteriors_once_both_are_sampled() {
+    let app = TestApp::spawn().await;
+    let id = app.participant("P-posterior-change").await;
+    // The second visit's peripheral resistance is a fifth lower.
+    let lower = Params {
+        r_sys: 0.8 * truth().r_sys,
+        ..truth()
+    };
+    let mut fits = Vec::new();
+    for (params, day, seed) in [(truth(), "2026-01-05", 8), (lower, "2026-03-05", 9)] {
+        let mut body = noisy_visit(&params, day, Noise { sd: 0.01, seed });
+        body["models"] = json!(["open"]);
+        let (status, m) = app
+            .post(&format!("/v1/participants/{id}/measurements"), &body)
+            .await;
+        assert_eq!(status, StatusCode::CREATED, "{m}");
+        let job = &app.wait_for_jobs(&job_ids(&m)).await[0];
+        fits.push(job["fit"].as_str().unwrap().to_string());
+    }
+    let changes_url = format!("/v1/participants/{id}/changes");
+    let r_sys =
+        |changes: &Value| changes["series"][0]["consecutive"][0]["parameters"]["r_sys"].clone();
+    let (status, before) = app.get(&changes_url).await;
+    assert_eq!(status, StatusCode::OK, "{before}");
+    assert_eq!(r_sys(&before)["change_method"], "transformed_normal");
+    // One posterior is not enough: both visits are read alike.
+    let mut jobs = Vec::new();
+    for fit in &fits {
+        let (status, queued) = app.post(&format!("{fit}/posterior"), &json!({})).await;
+        assert_eq!(status, StatusCode::ACCEPTED, "{queued}");
+        jobs.push(queued["id"].as_i64().unwrap());
+        let done = &app.wait_for_jobs(&[queued["id"].as_i64().unwrap()]).await[0];
+        assert_eq!(done["state"], "succeeded", "{done}");
+        let (_, now) = app.get(&changes_url).await;
+        let expected = if jobs.len() == 1 {
+            "transformed_normal"
+        } else {
+            "posterior"
+        };
+        assert_eq!(r_sys(&now)["change_method"], expected, "{now}");
+    }
+    let (_, after) = app.get(&changes_url).await;
+    let change = r_sys(&after);
+    let p = change["probability_increase"].as_f64().unwrap();
+    assert!(p < 0.025, "{change}");
+    assert_eq!(change["resolvable"], true, "{change}");
+    let median = change["change_median_pct"].as_f64().unwrap();
+    let ci = change["change_ci95_pct"].as_array().unwrap();
+    assert!(ci[0].as_f64().unwrap() < median && median < ci[1].as_f64().unwrap());
+    assert!((median + 20.0).abs() < 5.0, "a fifth lower: {median} %");
+    app.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn profiles_are_queued_for_a_fit_stored_and_drawn() {
     let app = TestApp::spawn().await;
     let (_, fit_url) = open_loop_fit(&app, "P-profile").await;

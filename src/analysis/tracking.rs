@@ -20,7 +20,10 @@
 //! pooled within-day standard deviation over the participant's repeated visits of one day
 //! (same `measured_on`, or same `day_label` where there is no date), when there are any.
 //! The two estimates are taken as independent measurements, each with its own error and
-//! the day-to-day repeatability. The spread of the kept multi-start fits says only how
+//! the day-to-day repeatability. Where both fits have a reliable posterior
+//! ([`VisitPosterior`]), the change is read from the two posteriors' draws instead, and
+//! the posteriors' labels decide whether the parameter is determined (`docs/posterior.md`,
+//! "Changes between visits"). The spread of the kept multi-start fits says only how
 //! well the optimiser agrees with itself and plays no part in the rule.
 
 use super::report::FitReport;
@@ -100,6 +103,52 @@ pub struct Visit {
     /// The fit's estimates, uncertainty and convergence.
     #[serde(flatten)]
     pub fit: TrackedFit,
+    /// The fit's newest posterior, where one was sampled and is reliable: changes read
+    /// it instead of the transformed-normal approximation.
+    #[serde(skip)]
+    pub posterior: Option<VisitPosterior>,
+}
+
+/// What changes need of a visit's posterior: per parameter its thinned draws and the
+/// label the posterior gives it.
+#[derive(Clone, Debug, PartialEq, Default)]
+pub struct VisitPosterior {
+    /// Per sampled parameter.
+    pub parameters: BTreeMap<ParamName, MarginalDraws>,
+}
+
+/// One parameter's posterior draws.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MarginalDraws {
+    /// θ of the kept draws, in the parameter's unit.
+    pub draws: Vec<f64>,
+    /// How well the posterior determines it.
+    pub determination: Determination,
+}
+
+impl VisitPosterior {
+    /// The draws of `posterior`, or `None` where the run is not reliable (divergences,
+    /// R̂ or ESS out of bounds: `docs/posterior.md`), which changes must not use.
+    pub fn of(posterior: &crate::posterior::Posterior) -> Option<VisitPosterior> {
+        posterior.sampler.reliable.then(|| VisitPosterior {
+            parameters: posterior
+                .parameters
+                .iter()
+                .enumerate()
+                .filter_map(|(j, p)| {
+                    let column = posterior.draws.names.iter().position(|n| *n == p.name)?;
+                    debug_assert_eq!(column, j);
+                    Some((
+                        p.name,
+                        MarginalDraws {
+                            draws: posterior.draws.values.iter().map(|d| d[column]).collect(),
+                            determination: p.determination,
+                        },
+                    ))
+                })
+                .collect(),
+        })
+    }
 }
 
 impl Visit {
@@ -139,6 +188,8 @@ pub enum NotResolvable {
 pub enum ChangeMethod {
     /// Each estimate normal in the box's coordinate with its local standard error.
     TransformedNormal,
+    /// The two visits' posterior draws (both reliable), in the box's coordinate.
+    Posterior,
 }
 
 /// The change of one parameter between two visits.
@@ -157,6 +208,8 @@ pub struct ParameterChange {
     pub z: Option<f64>,
     /// Probability that the parameter increased from the earlier to the later visit.
     pub probability_increase: Option<f64>,
+    /// Median of the relative change, %.
+    pub change_median_pct: Option<f64>,
     /// 95 % interval of the relative change, %.
     pub change_ci95_pct: Option<[f64; 2]>,
     /// How `probability_increase` and `change_ci95_pct` were computed.
@@ -264,7 +317,110 @@ pub fn repeatability(visits: &[Visit]) -> BTreeMap<ParamName, Repeatability> {
 struct TransformedChange {
     z: f64,
     probability_increase: f64,
+    median_pct: f64,
     ci95_pct: [f64; 2],
+    method: ChangeMethod,
+}
+
+/// Pairs of draws a posterior change is read from: each of the earlier visit's draws
+/// with this many of the later visit's, at evenly spread offsets (at least n_b/11 draws
+/// apart from its own index).
+const PAIRINGS: usize = 10;
+
+/// The change of a parameter of box `bound` from the posterior draws `a` to `b` (each
+/// visit's draws independent of the other's, so any pairing of them is a draw of the
+/// change), with the repeatability `rep` in the parameter's unit and the earlier
+/// estimate `va` for relative changes. In the box's coordinate c: the differences
+/// d = c(θ_b) − c(θ_a) over [`PAIRINGS`]·n_a pairs, each convolved with the day-to-day
+/// term N(0, 2·s_rep²); P(increase) = mean Φ(d/(√2·s_rep)) (the share of d > 0 without
+/// repeat visits), and the median and 95 % interval are quantiles of d + √2·s_rep·e with
+/// e stratified standard normal quantiles in a scrambled order (deterministic).
+fn posterior_change(
+    bound: &crate::fit::Bound,
+    a: &MarginalDraws,
+    b: &MarginalDraws,
+    rep: Option<f64>,
+    va: f64,
+    vb: f64,
+) -> Option<TransformedChange> {
+    use crate::fit::determination::{box_coordinate, log_scale};
+    use statrs::distribution::{ContinuousCDF, Normal};
+    let (na, nb) = (a.draws.len(), b.draws.len());
+    if na == 0 || nb == 0 {
+        return None;
+    }
+    let log = log_scale(bound);
+    let c = |v: &f64| box_coordinate(bound, *v);
+    let (ca, cb): (Vec<f64>, Vec<f64>) = (
+        a.draws.iter().map(c).collect(),
+        b.draws.iter().map(c).collect(),
+    );
+    let sr = rep.unwrap_or(0.0) / if log { 0.5 * (va + vb) } else { 1.0 };
+    let sigma = 2f64.sqrt() * sr;
+    let d: Vec<f64> = (0..PAIRINGS)
+        .flat_map(|o| {
+            let (ca, cb) = (&ca, &cb);
+            // Never the same index: two posteriors sampled with the same seed made their
+            // k-th draws from the same random numbers.
+            let shift = (o + 1) * nb / (PAIRINGS + 1) + o;
+            (0..na).map(move |k| cb[(k + shift) % nb] - ca[k])
+        })
+        .collect();
+    let n = d.len();
+    let normal = Normal::standard();
+    let probability_increase = if sigma > 0.0 {
+        d.iter().map(|x| normal.cdf(x / sigma)).sum::<f64>() / n as f64
+    } else {
+        d.iter()
+            .map(|&x| {
+                if x > 0.0 {
+                    1.0
+                } else if x == 0.0 {
+                    0.5
+                } else {
+                    0.0
+                }
+            })
+            .sum::<f64>()
+            / n as f64
+    };
+    // A stride coprime with n scrambles the stratified quantiles over the pairs.
+    let stride = (n * 618 / 1000..n.max(2))
+        .find(|s| gcd(*s, n) == 1)
+        .unwrap_or(1);
+    let mut v: Vec<f64> = d
+        .iter()
+        .enumerate()
+        .map(|(i, x)| {
+            let e = if sigma > 0.0 {
+                normal.inverse_cdf(((i * stride) % n) as f64 / n as f64 + 0.5 / n as f64)
+            } else {
+                0.0
+            };
+            x + sigma * e
+        })
+        .collect();
+    v.sort_by(f64::total_cmp);
+    let q = |p: f64| crate::fit::estimate::quantile(&v, p);
+    let pct = |x: f64| {
+        if log {
+            100.0 * x.exp_m1()
+        } else {
+            100.0 * x / va
+        }
+    };
+    let tiny = 0.5 / n as f64;
+    Some(TransformedChange {
+        z: normal.inverse_cdf(probability_increase.clamp(tiny, 1.0 - tiny)),
+        probability_increase,
+        median_pct: pct(q(0.5)),
+        ci95_pct: [pct(q(0.025)), pct(q(0.975))],
+        method: ChangeMethod::Posterior,
+    })
+}
+
+fn gcd(a: usize, b: usize) -> usize {
+    if b == 0 { a } else { gcd(b, a % b) }
 }
 
 /// The transformed-normal change from `va` (uncertainty `ua`) to `vb` (`ub`), with
@@ -306,67 +462,86 @@ fn transformed_normal(
     z.is_finite().then(|| TransformedChange {
         z,
         probability_increase: normal.cdf(z),
+        median_pct: pct(dc),
         ci95_pct: [pct(ends[0]), pct(ends[1])],
+        method: ChangeMethod::TransformedNormal,
     })
+}
+
+/// The posterior draws of `name` at visit `v`, where it has a reliable posterior.
+fn marginal(v: &Visit, name: ParamName) -> Option<&MarginalDraws> {
+    v.posterior.as_ref()?.parameters.get(&name)
 }
 
 /// The change from visit `a` to visit `b`, with the repeatability of the series.
 pub fn change(a: &Visit, b: &Visit, repeatability: &BTreeMap<ParamName, Repeatability>) -> Change {
-    let parameters = a
-        .fit
-        .params
-        .iter()
-        .filter_map(|(name, va)| {
-            let vb = *b.fit.params.get(name)?;
-            let (ua, ub) = (a.fit.uncertainty.get(name)?, b.fit.uncertainty.get(name)?);
-            let delta = vb - va;
-            let rep = repeatability.get(name).map(|r| r.sd);
-            let se = match (ua.se, ub.se) {
-                (Some(sa), Some(sb)) => {
-                    Some((sa * sa + sb * sb + 2.0 * rep.unwrap_or(0.0).powi(2)).sqrt())
+    let parameters =
+        a.fit
+            .params
+            .iter()
+            .filter_map(|(name, va)| {
+                let vb = *b.fit.params.get(name)?;
+                let (ua, ub) = (a.fit.uncertainty.get(name)?, b.fit.uncertainty.get(name)?);
+                let delta = vb - va;
+                let rep = repeatability.get(name).map(|r| r.sd);
+                let se = match (ua.se, ub.se) {
+                    (Some(sa), Some(sb)) => {
+                        Some((sa * sa + sb * sb + 2.0 * rep.unwrap_or(0.0).powi(2)).sqrt())
+                    }
+                    _ => None,
+                };
+                let posteriors = marginal(a, *name).zip(marginal(b, *name));
+                let transformed = match posteriors {
+                    Some((pa, pb)) => posterior_change(&ua.bound(), pa, pb, rep, *va, vb),
+                    None => transformed_normal(ua, *va, ub, vb, rep),
+                };
+                let z = transformed.map(|t| t.z);
+                let mut reasons = Vec::new();
+                if !(a.fit.converged && b.fit.converged) {
+                    reasons.push(NotResolvable::NotConverged);
                 }
-                _ => None,
-            };
-            let transformed = transformed_normal(ua, *va, ub, vb, rep);
-            let z = transformed.map(|t| t.z);
-            let mut reasons = Vec::new();
-            if !(a.fit.converged && b.fit.converged) {
-                reasons.push(NotResolvable::NotConverged);
-            }
-            let undetermined =
-                |u: &ParameterUncertainty| u.determination == Determination::NotDetermined;
-            if undetermined(ua) || undetermined(ub) || z.is_none() {
-                reasons.push(NotResolvable::NotDetermined);
-            }
-            if z.is_some_and(|z| z.abs() <= Z_95 || z.is_nan()) {
-                reasons.push(NotResolvable::WithinUncertainty);
-            }
-            let relative = |x: &BTreeMap<ParamName, f64>, y: &BTreeMap<ParamName, f64>| {
-                Some(pct(*x.get(name)?, *y.get(name)?))
-            };
-            Some((
-                *name,
-                ParameterChange {
-                    delta,
-                    change_pct: pct(*va, vb),
-                    change_bsa_indexed_pct: relative(
-                        &a.fit.params_bsa_indexed,
-                        &b.fit.params_bsa_indexed,
-                    ),
-                    se,
-                    z,
-                    probability_increase: transformed.map(|t| t.probability_increase),
-                    change_ci95_pct: transformed.map(|t| t.ci95_pct),
-                    change_method: transformed.map(|_| ChangeMethod::TransformedNormal),
-                    minimal_detectable_change: rep.map(|r| Z_95 * 2f64.sqrt() * r),
-                    repeatability_sd: rep,
-                    resolvable: reasons.is_empty(),
-                    reasons,
-                    conventional_change_pct: relative(&a.fit.conventional, &b.fit.conventional),
-                },
-            ))
-        })
-        .collect();
+                // The label of the posterior where both visits have one, else the fit's.
+                let undetermined =
+                    match posteriors {
+                        Some((pa, pb)) => [pa.determination, pb.determination]
+                            .contains(&Determination::NotDetermined),
+                        None => [ua.determination, ub.determination]
+                            .contains(&Determination::NotDetermined),
+                    };
+                if undetermined || z.is_none() {
+                    reasons.push(NotResolvable::NotDetermined);
+                }
+                let p = transformed.map(|t| t.probability_increase);
+                if p.is_some_and(|p| (0.025..=0.975).contains(&p) || p.is_nan()) {
+                    reasons.push(NotResolvable::WithinUncertainty);
+                }
+                let relative = |x: &BTreeMap<ParamName, f64>, y: &BTreeMap<ParamName, f64>| {
+                    Some(pct(*x.get(name)?, *y.get(name)?))
+                };
+                Some((
+                    *name,
+                    ParameterChange {
+                        delta,
+                        change_pct: pct(*va, vb),
+                        change_bsa_indexed_pct: relative(
+                            &a.fit.params_bsa_indexed,
+                            &b.fit.params_bsa_indexed,
+                        ),
+                        se,
+                        z,
+                        probability_increase: p,
+                        change_median_pct: transformed.map(|t| t.median_pct),
+                        change_ci95_pct: transformed.map(|t| t.ci95_pct),
+                        change_method: transformed.map(|t| t.method),
+                        minimal_detectable_change: rep.map(|r| Z_95 * 2f64.sqrt() * r),
+                        repeatability_sd: rep,
+                        resolvable: reasons.is_empty(),
+                        reasons,
+                        conventional_change_pct: relative(&a.fit.conventional, &b.fit.conventional),
+                    },
+                ))
+            })
+            .collect();
     Change {
         from_measurement_id: a.measurement_id,
         to_measurement_id: b.measurement_id,
@@ -433,6 +608,7 @@ mod tests {
                 optimiser_agreement: BTreeMap::new(),
                 conventional: [(ParamName::RSys, 2.0 * r_sys)].into(),
             },
+            posterior: None,
         }
     }
 
@@ -496,6 +672,102 @@ mod tests {
         );
         assert!(rsys(&with_rep).probability_increase.unwrap() < 0.975);
         assert!(!rsys(&with_rep).resolvable);
+    }
+
+    /// `n` draws of N(mean, sd²), the normal's stratified quantiles in the order of
+    /// `stride` (coprime with n), as a chain's draws are in no sorted order; two
+    /// strides make two unrelated orders.
+    fn normal_draws(mean: f64, sd: f64, n: usize, stride: usize) -> Vec<f64> {
+        use statrs::distribution::{ContinuousCDF, Normal};
+        let normal = Normal::new(mean, sd).unwrap();
+        (0..n)
+            .map(|i| normal.inverse_cdf(((i * stride) % n) as f64 / n as f64 + 0.5 / n as f64))
+            .collect()
+    }
+
+    fn with_posterior(mut v: Visit, draws: Vec<f64>, determination: Determination) -> Visit {
+        v.posterior = Some(VisitPosterior {
+            parameters: [(
+                ParamName::RSys,
+                MarginalDraws {
+                    draws,
+                    determination,
+                },
+            )]
+            .into(),
+        });
+        v
+    }
+
+    #[test]
+    fn with_two_posteriors_the_change_is_read_from_their_draws() {
+        // Normal posteriors on R_sys' linear box, 1.0 ± 0.02 and 0.95 ± 0.02 mmHg·s/mL.
+        // SciPy: norm.cdf(-0.05 / (0.02 * sqrt(2))) = 0.0385499, and the interval
+        // 100 * (-0.05 ± norm.ppf(0.975) * 0.02 * sqrt(2)) = [-10.544, 0.544] %; with
+        // s_rep = 0.02 the SD is 0.04: norm.cdf(-1.25) = 0.1056498, [-12.840, 2.840] %.
+        let a = with_posterior(
+            visit(1, "2026-01-01", 1.0, Some(0.5)),
+            normal_draws(1.0, 0.02, 1000, 617),
+            Determination::Determined,
+        );
+        let b = with_posterior(
+            visit(2, "2026-02-01", 0.95, Some(0.5)),
+            normal_draws(0.95, 0.02, 1000, 331),
+            Determination::Determined,
+        );
+        let none = BTreeMap::new();
+        let ab = change(&a, &b, &none);
+        let ab = rsys(&ab);
+        assert_eq!(ab.change_method, Some(ChangeMethod::Posterior));
+        // The draws, not the fits' (deliberately wide) local SEs, set the numbers.
+        let p = ab.probability_increase.unwrap();
+        assert!((p - 0.038_549_9).abs() < 0.004, "{p}");
+        let ci = ab.change_ci95_pct.unwrap();
+        assert!(
+            (ci[0] + 10.544).abs() < 0.3 && (ci[1] - 0.544).abs() < 0.3,
+            "{ci:?}"
+        );
+        assert!((ab.change_median_pct.unwrap() + 5.0).abs() < 0.1);
+        assert!(!ab.resolvable);
+        assert_eq!(ab.reasons, vec![NotResolvable::WithinUncertainty]);
+        let rep = BTreeMap::from([(
+            ParamName::RSys,
+            Repeatability {
+                sd: 0.02,
+                degrees_of_freedom: 4,
+            },
+        )]);
+        let with_rep = change(&a, &b, &rep);
+        let with_rep = rsys(&with_rep);
+        let p = with_rep.probability_increase.unwrap();
+        assert!((p - 0.105_649_8).abs() < 0.004, "{p}");
+        let ci = with_rep.change_ci95_pct.unwrap();
+        assert!(
+            (ci[0] + 12.840).abs() < 0.3 && (ci[1] - 2.840).abs() < 0.3,
+            "{ci:?}"
+        );
+        // A clear fall is resolvable; unless a posterior leaves R_sys not determined.
+        let c = with_posterior(
+            visit(3, "2026-03-01", 0.8, Some(0.5)),
+            normal_draws(0.8, 0.02, 1000, 331),
+            Determination::Determined,
+        );
+        let ac = change(&a, &c, &none);
+        assert!(rsys(&ac).resolvable && rsys(&ac).probability_increase.unwrap() < 0.001);
+        let vague = with_posterior(
+            c.clone(),
+            normal_draws(0.8, 0.02, 1000, 331),
+            Determination::NotDetermined,
+        );
+        let av = change(&a, &vague, &none);
+        assert_eq!(rsys(&av).reasons, vec![NotResolvable::NotDetermined]);
+        // With one posterior only, both visits are read by the transformed normal.
+        let plain = visit(3, "2026-03-01", 0.8, Some(0.5));
+        let ap = change(&a, &plain, &none);
+        assert_eq!(
+            rsys(&ap).change_method,
+            Some(ChangeMethod::TransformedNormal)
+        );
     }
 
     #[test]

@@ -114,6 +114,7 @@ async fn load(
             measured_on: row.measured_on,
             day_label: row.day_label,
             fit,
+            posterior: None,
         };
         match out.last_mut() {
             Some(p) if p.participant_id == row.participant_id => {

@@ -5,7 +5,7 @@ use super::FieldError;
 use super::extract::{Body, Id, QueryParams};
 use super::{ApiError, AppState, with_etag};
 use crate::analysis::report::FitReport;
-use crate::analysis::tracking::{Series, TrackedFit, Visit, changes};
+use crate::analysis::tracking::{Series, TrackedFit, Visit, VisitPosterior, changes};
 use crate::analysis::whatif::{ParamChange, TwinTrust, WhatIf, what_if};
 use crate::ingest::PressureKind;
 use crate::model::{Circulation, ParamName};
@@ -171,7 +171,7 @@ async fn trend_plot(
             model: q.model.or(Some(Circulation::Closed)),
             pressure_kind: q.pressure_kind,
         };
-        let series = series(state, id, &q).await?;
+        let series = series(state, id, &q, true).await?;
         let Some(first) = series.into_iter().next() else {
             return Err(ApiError::NotFound(
                 "fitted visit of this participant, model and pressure kind",
@@ -418,11 +418,26 @@ async fn series(
     state: &AppState,
     participant_id: i64,
     q: &SeriesQuery,
+    with_posteriors: bool,
 ) -> Result<Vec<Series>, ApiError> {
     store::participants::get(&state.pool, participant_id)
         .await?
         .ok_or(ApiError::NotFound("participant"))?;
     let rows = store::fits::of_participant(&state.pool, participant_id).await?;
+    // The newest posterior of each fit, where it is reliable (changes read it).
+    let mut posteriors: std::collections::HashMap<i64, VisitPosterior> =
+        std::collections::HashMap::new();
+    if with_posteriors {
+        for (fit_id, result) in
+            store::posteriors::latest_of_participant(&state.pool, participant_id).await?
+        {
+            let posterior: crate::posterior::Posterior =
+                serde_json::from_str(&result).map_err(anyhow::Error::from)?;
+            if let Some(p) = VisitPosterior::of(&posterior) {
+                posteriors.insert(fit_id, p);
+            }
+        }
+    }
     let mut out: Vec<Series> = Vec::new();
     for row in rows {
         let model = row.model;
@@ -438,6 +453,7 @@ async fn series(
             measured_on: row.measured_on,
             day_label: row.day_label,
             fit,
+            posterior: posteriors.remove(&row.fit_id),
         };
         match out
             .iter_mut()
@@ -498,7 +514,7 @@ async fn history(
     tracking_view(&state, &headers, &uri, "history", id, async |state| {
         let view = HistoryView {
             participant_id: id,
-            series: series(state, id, &q).await?,
+            series: series(state, id, &q, false).await?,
         };
         Ok((json(&view)?, "application/json"))
     })
@@ -524,7 +540,7 @@ async fn participant_changes(
     QueryParams(q): QueryParams<SeriesQuery>,
 ) -> Result<Response, ApiError> {
     tracking_view(&state, &headers, &uri, "changes", id, async |state| {
-        let series = series(state, id, &q).await?;
+        let series = series(state, id, &q, true).await?;
         let view = ChangesView {
             participant_id: id,
             series: series.iter().map(changes).collect(),

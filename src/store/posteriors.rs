@@ -1,6 +1,7 @@
 //! The `posteriors` table: the posterior of a stored fit, one per posterior job
 //! (`crate::posterior`, `docs/posterior.md`). Written by the queue when a posterior job
-//! succeeds, inside its transaction; read by the API.
+//! succeeds, inside its transaction (raising the participant's version, as the triggers
+//! do for fits); read by the API.
 
 use sqlx::{AnyConnection, AnyPool};
 
@@ -19,9 +20,36 @@ pub async fn insert(
     .bind(job_id)
     .bind(fit_id)
     .bind(result)
+    .execute(&mut *tx)
+    .await?;
+    // The participant's changes read the posterior: their views' version moves on.
+    sqlx::query(
+        "UPDATE participants SET version = version + 1 WHERE id =
+         (SELECT m.participant_id FROM fits f JOIN measurements m ON m.id = f.measurement_id
+          WHERE f.id = $1)",
+    )
+    .bind(fit_id)
     .execute(tx)
     .await?;
     Ok(())
+}
+
+/// The newest posterior of each fit of participant `participant_id`: (fit id, result
+/// JSON).
+pub async fn latest_of_participant(
+    pool: &AnyPool,
+    participant_id: i64,
+) -> sqlx::Result<Vec<(i64, String)>> {
+    sqlx::query_as(
+        "SELECT p.fit_id, p.result FROM posteriors p
+         JOIN fits f ON f.id = p.fit_id
+         JOIN measurements m ON m.id = f.measurement_id
+         WHERE m.participant_id = $1
+           AND p.id = (SELECT MAX(q.id) FROM posteriors q WHERE q.fit_id = p.fit_id)",
+    )
+    .bind(participant_id)
+    .fetch_all(pool)
+    .await
 }
 
 /// The newest posterior of a fit: (job id, result JSON, created at).
