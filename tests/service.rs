@@ -2243,6 +2243,48 @@ async fn cohort_variability_and_change_correlations_follow_the_participants_hist
         "{c_ao}"
     );
     assert_eq!(c_ao["by_visit_pair"].as_array().unwrap().len(), 2);
+    // The tally of resolvable changes is what each participant's /changes says.
+    let (mut increases, mut decreases, mut within, mut other) = (0, 0, 0, 0);
+    for id in &people {
+        let (_, changes) = app
+            .get(&format!("/v1/participants/{id}/changes?model=open"))
+            .await;
+        for pair in changes["series"][0]["consecutive"].as_array().unwrap() {
+            let c = &pair["parameters"]["c_ao"];
+            let p = c["probability_increase"].as_f64().unwrap();
+            match (
+                c["resolvable"].as_bool().unwrap(),
+                c["reasons"].as_array().unwrap().as_slice(),
+            ) {
+                (true, _) if p > 0.975 => increases += 1,
+                (true, _) => decreases += 1,
+                (false, [only]) if only == "within_uncertainty" => within += 1,
+                _ => other += 1,
+            }
+        }
+    }
+    let tally = &c_ao["change_probability"];
+    assert_eq!(tally["pairs"], 8, "{tally}");
+    assert_eq!(
+        [
+            &tally["increases"],
+            &tally["decreases"],
+            &tally["within_uncertainty"],
+            &tally["not_determined_or_converged"]
+        ],
+        [
+            &json!(increases),
+            &json!(decreases),
+            &json!(within),
+            &json!(other)
+        ],
+        "{tally}"
+    );
+    assert!(
+        increases + decreases > 0,
+        "the cohort's C_ao moves by 3-9 % per visit: {tally}"
+    );
+    assert_eq!(tally["from_posteriors"], 0);
     // Regression to the mean: the z-scored change of R_sys on its baseline, and a
     // random-intercept model over every visit, both as computed from the histories.
     use hemotwin::analysis::stats::{ols, random_intercept_reml, z_scored};

@@ -263,6 +263,31 @@ pub struct ChangeCorrelation {
     pub by_visit_pair: Vec<PairCorrelation>,
     /// The pooled changes themselves, %: (model, conventional).
     pub changes_pct: Vec<[f64; 2]>,
+    /// The model's changes between consecutive visits judged as `/changes` judges them
+    /// ([`crate::analysis::tracking::change`]).
+    pub change_probability: ChangeTally,
+}
+
+/// The changes of one parameter over every consecutive visit pair of a cohort, as
+/// `/changes` judges each (P(increase) from the two posteriors where both are reliable,
+/// else the transformed normal).
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct ChangeTally {
+    /// Pairs judged.
+    pub pairs: usize,
+    /// Resolvable increases: P(increase) > 0.975.
+    pub increases: usize,
+    /// Resolvable decreases: P(increase) < 0.025.
+    pub decreases: usize,
+    /// Determined in both visits, but 0.025 ≤ P(increase) ≤ 0.975.
+    pub within_uncertainty: usize,
+    /// Not resolvable for another reason (a fit not converged, the parameter not
+    /// determined).
+    pub not_determined_or_converged: usize,
+    /// Pairs read from two posteriors.
+    pub from_posteriors: usize,
+    /// Mean P(increase) over the pairs that have one.
+    pub mean_probability_increase: Option<f64>,
 }
 
 /// The correlation of one visit pair.
@@ -303,6 +328,7 @@ pub fn change_correlations(cohort: &[ParticipantVisits]) -> Vec<ChangeCorrelatio
             if pooled.is_empty() {
                 return None;
             }
+            let change_probability = change_tally(cohort, name);
             let correlate = |pairs: &[[f64; 2]]| {
                 let (x, y): (Vec<f64>, Vec<f64>) = pairs.iter().map(|p| (p[0], p[1])).unzip();
                 pearson(&x, &y).ok()
@@ -317,9 +343,40 @@ pub fn change_correlations(cohort: &[ParticipantVisits]) -> Vec<ChangeCorrelatio
                     })
                     .collect(),
                 changes_pct: pooled,
+                change_probability,
             })
         })
         .collect()
+}
+
+/// [`ChangeTally`] of `name` over the consecutive visits of every participant.
+fn change_tally(cohort: &[ParticipantVisits], name: ParamName) -> ChangeTally {
+    use crate::analysis::tracking::{ChangeMethod, NotResolvable, change, repeatability};
+    let mut tally = ChangeTally::default();
+    let mut probabilities = Vec::new();
+    for p in cohort {
+        let rep = repeatability(&p.visits);
+        for w in p.visits.windows(2) {
+            let c = change(&w[0], &w[1], &rep);
+            let Some(pc) = c.parameters.get(&name) else {
+                continue;
+            };
+            tally.pairs += 1;
+            tally.from_posteriors += usize::from(pc.change_method == Some(ChangeMethod::Posterior));
+            probabilities.extend(pc.probability_increase);
+            match (pc.resolvable, pc.probability_increase) {
+                (true, Some(p)) if p > 0.975 => tally.increases += 1,
+                (true, _) => tally.decreases += 1,
+                (false, _) if pc.reasons == [NotResolvable::WithinUncertainty] => {
+                    tally.within_uncertainty += 1
+                }
+                (false, _) => tally.not_determined_or_converged += 1,
+            }
+        }
+    }
+    tally.mean_probability_increase = (!probabilities.is_empty())
+        .then(|| probabilities.iter().sum::<f64>() / probabilities.len() as f64);
+    tally
 }
 
 /// A covariate of a cohort regression.

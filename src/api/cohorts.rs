@@ -180,13 +180,26 @@ async fn show_variability(
 }
 
 /// Pearson correlation of the model's and the conventional estimates' changes between
-/// consecutive visits, pooled and per visit pair.
+/// consecutive visits, pooled and per visit pair, and how many of the changes are
+/// resolvable increases or decreases.
 async fn show_changes(
     State(state): State<AppState>,
     Path(tag): Path<String>,
     QueryParams(q): QueryParams<CohortQuery>,
 ) -> Result<Response, ApiError> {
-    let cohort = cohort(&state, &tag, &q).await?;
+    let mut cohort = cohort(&state, &tag, &q).await?;
+    // The change probabilities read the visits' reliable posteriors, as /changes does.
+    let mut posteriors = std::collections::HashMap::new();
+    for (fit_id, result) in store::posteriors::latest_of_cohort(&state.pool, &tag).await? {
+        let posterior: crate::posterior::Posterior =
+            serde_json::from_str(&result).map_err(anyhow::Error::from)?;
+        if let Some(p) = crate::analysis::tracking::VisitPosterior::of(&posterior) {
+            posteriors.insert(fit_id, p);
+        }
+    }
+    for visit in cohort.participants.iter_mut().flat_map(|p| &mut p.visits) {
+        visit.posterior = posteriors.remove(&visit.fit_id);
+    }
     let result = change_correlations(&cohort.participants);
     Ok(view(tag, cohort, result))
 }

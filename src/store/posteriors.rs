@@ -62,3 +62,19 @@ pub async fn latest(pool: &AnyPool, fit_id: i64) -> sqlx::Result<Option<(i64, St
     .fetch_optional(pool)
     .await
 }
+
+/// The newest posterior of each fit of the participants of `cohort`: (fit id, result
+/// JSON).
+pub async fn latest_of_cohort(pool: &AnyPool, cohort: &str) -> sqlx::Result<Vec<(i64, String)>> {
+    sqlx::query_as(
+        "SELECT p.fit_id, p.result FROM posteriors p
+         JOIN fits f ON f.id = p.fit_id
+         JOIN measurements m ON m.id = f.measurement_id
+         JOIN participants r ON r.id = m.participant_id
+         WHERE r.cohort = $1
+           AND p.id = (SELECT MAX(q.id) FROM posteriors q WHERE q.fit_id = p.fit_id)",
+    )
+    .bind(cohort)
+    .fetch_all(pool)
+    .await
+}
