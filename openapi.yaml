@@ -495,6 +495,21 @@ components:
         id: {type: integer}
         job_id: {type: integer}
         measurement_id: {type: integer}
+        posterior:
+          type: object
+          additionalProperties: false
+          required: [url, job_id, reliable, determination]
+          description: |
+            The fit's newest posterior, where one was sampled (docs/posterior.md). Where
+            it is reliable, its labels, not uncertainty's, are the ones /changes and the
+            trend picture read.
+          properties:
+            url: {type: string}
+            job_id: {type: integer}
+            reliable: {type: boolean}
+            determination:
+              type: object
+              additionalProperties: {type: string, enum: [not_determined, weakly_determined, determined]}
         model: {type: string}
         objective: {type: string, enum: [likelihood, paper2]}
         likelihood:

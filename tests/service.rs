@@ -1075,6 +1075,22 @@ async fn a_posterior_is_queued_for_a_fit_stored_drawn_and_refused_when_asked_wro
             p["name"]
         );
     }
+    // The fit names its newest posterior and the labels it gives.
+    assert_eq!(
+        fit["posterior"]["job_id"], queued["id"],
+        "{}",
+        fit["posterior"]
+    );
+    assert_eq!(
+        fit["posterior"]["url"],
+        format!("{fit_url}/posterior").as_str()
+    );
+    for p in parameters {
+        assert_eq!(
+            fit["posterior"]["determination"][p["name"].as_str().unwrap()],
+            p["determination"]
+        );
+    }
     let z_ao = parameters.iter().find(|p| p["name"] == "z_ao").unwrap();
     assert_eq!(z_ao["prior"]["kind"], "normal");
     let picture = app.svg(&format!("{fit_url}/posterior.svg")).await;

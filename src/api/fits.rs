@@ -7,6 +7,7 @@ use super::{ApiError, AppState, with_etag};
 use crate::analysis::report::FitReport;
 use crate::analysis::tracking::{Series, TrackedFit, Visit, VisitPosterior, changes};
 use crate::analysis::whatif::{ParamChange, TwinTrust, WhatIf, what_if};
+use crate::fit::determination::Determination;
 use crate::ingest::PressureKind;
 use crate::model::{Circulation, ParamName};
 use crate::store;
@@ -381,6 +382,20 @@ struct FitView {
     #[serde(flatten)]
     report: FitReport,
     created_at: String,
+    /// The newest posterior of the fit, where one was sampled.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    posterior: Option<PosteriorLabels>,
+}
+
+/// What a fit's newest posterior says of how well the data determine each parameter:
+/// where it is reliable, these labels are the ones changes and the trend read
+/// (`docs/posterior.md`).
+#[derive(Serialize)]
+struct PosteriorLabels {
+    url: String,
+    job_id: i64,
+    reliable: bool,
+    determination: BTreeMap<ParamName, Determination>,
 }
 
 async fn show(
@@ -392,6 +407,23 @@ async fn show(
         .await?
         .ok_or(ApiError::NotFound("fit"))?;
     let report: FitReport = serde_json::from_str(&row.result).map_err(anyhow::Error::from)?;
+    let posterior = match store::posteriors::latest(&state.pool, id).await? {
+        Some((job_id, result, _)) => {
+            let p: crate::posterior::Posterior =
+                serde_json::from_str(&result).map_err(anyhow::Error::from)?;
+            Some(PosteriorLabels {
+                url: format!("/v1/fits/{id}/posterior"),
+                job_id,
+                reliable: p.sampler.reliable,
+                determination: p
+                    .parameters
+                    .iter()
+                    .map(|q| (q.name, q.determination))
+                    .collect(),
+            })
+        }
+        None => None,
+    };
     Ok(with_etag(
         &headers,
         &FitView {
@@ -400,6 +432,7 @@ async fn show(
             measurement_id: row.measurement_id,
             report,
             created_at: row.created_at,
+            posterior,
         },
     ))
 }
