@@ -53,8 +53,9 @@ pub struct PosteriorOptions {
 }
 
 impl Default for PosteriorOptions {
-    /// The open loop's: 4 chains of 200 warm-up iterations and 250 draws (an ESS of
-    /// about 500 per parameter on a noisy visit).
+    /// The open loop's: 4 chains of 200 warm-up iterations and 500 draws (a smallest ESS
+    /// of about 1 500 on the example visit; 300 draws gave 860 and saved a tenth of
+    /// the time, the warm-up being most of it).
     fn default() -> Self {
         PosteriorOptions {
             chains: 4,
