@@ -918,6 +918,24 @@ async fn open_loop_fit(app: &TestApp, external_id: &str) -> (i64, String) {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_deleted_participants_id_and_url_are_never_given_to_another() {
+    let app = TestApp::spawn().await;
+    let first = app.participant("P-id-1").await;
+    let newest = app.participant("P-id-2").await;
+    assert_eq!(
+        app.delete(&format!("/v1/participants/{newest}")).await,
+        StatusCode::NO_CONTENT
+    );
+    // The next participant gets a new id, so a client still holding the deleted one's URL
+    // reads 404, not someone else (SQLite would otherwise reuse the largest id).
+    let next = app.participant("P-id-3").await;
+    assert!(next > newest && newest > first, "{first} {newest} {next}");
+    let (status, _) = app.get(&format!("/v1/participants/{newest}")).await;
+    assert_eq!(status, StatusCode::NOT_FOUND);
+    app.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn changes_read_the_two_visits_posteriors_once_both_are_sampled() {
     let app = TestApp::spawn().await;
     let id = app.participant("P-posterior-change").await;

@@ -26,7 +26,9 @@ use std::io::{BufRead, Write};
 /// The export format's version.
 pub const FORMAT: i64 = 1;
 
-/// The schema an export holds: the last migration of both dialects' folders.
+/// The schema an export holds: the last migration that changed the tables' columns in
+/// both dialects' folders (SQLite's 0012 changes only how new ids are allotted, so an
+/// export's rows are the same before and after it).
 pub const SCHEMA: i64 = 11;
 
 /// How a column's values are stored.
