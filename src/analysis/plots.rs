@@ -639,16 +639,15 @@ fn box_axis(p: &crate::posterior::ParameterPosterior, v: f64) -> f64 {
     if p.log_scale { v.ln() } else { v }
 }
 
-/// Counts of the `j`-th values of `draws` in `bins` equal bins over `p`'s box (in its
-/// coordinate), with the bins' lower end and width.
+/// Counts of the `j`-th values of `draws`, in `p`'s box coordinate, in `bins` equal bins
+/// of `width` from `lo` (values outside go to the end bins).
 fn box_histogram(
     p: &crate::posterior::ParameterPosterior,
     j: usize,
     draws: &[Vec<f64>],
+    (lo, width): (f64, f64),
     bins: usize,
-) -> (Vec<usize>, f64, f64) {
-    let (lo, hi) = (box_axis(p, p.bounds[0]), box_axis(p, p.bounds[1]));
-    let width = (hi - lo) / bins as f64;
+) -> Vec<usize> {
     let mut counts = vec![0usize; bins];
     for d in draws {
         let k = ((box_axis(p, d[j]) - lo) / width)
@@ -656,7 +655,7 @@ fn box_histogram(
             .clamp(0.0, (bins - 1) as f64);
         counts[k as usize] += 1;
     }
-    (counts, lo, width)
+    counts
 }
 
 /// The posterior of a visit, in three parts: the posterior predictive waveforms (the
@@ -795,8 +794,10 @@ fn marginal_panels<DB: DrawingBackend>(
         .zip(&posterior.parameters)
         .enumerate()
     {
-        let (counts, lo, width) = box_histogram(p, j, &posterior.draws.values, 40);
-        let hi = box_axis(p, p.bounds[1]);
+        let bins = 40;
+        let (lo, hi) = (box_axis(p, p.bounds[0]), box_axis(p, p.bounds[1]));
+        let width = (hi - lo) / bins as f64;
+        let counts = box_histogram(p, j, &posterior.draws.values, (lo, width), bins);
         let top = counts.iter().copied().max().unwrap_or(1).max(1) as f64 * 1.1;
         let label = serde_json::to_value(p.determination)
             .ok()
@@ -891,13 +892,7 @@ fn corner_panels<DB: DrawingBackend>(
             if row == column {
                 let bins = 20;
                 let edges = (x0, (x1 - x0) / bins as f64);
-                let mut counts = vec![0usize; bins];
-                for d in draws {
-                    let k = ((box_axis(px, d[column]) - edges.0) / edges.1)
-                        .floor()
-                        .clamp(0.0, (bins - 1) as f64);
-                    counts[k as usize] += 1;
-                }
+                let counts = box_histogram(px, column, draws, edges, bins);
                 let top = counts.iter().copied().max().unwrap_or(1).max(1) as f64 * 1.15;
                 let mut chart = ChartBuilder::on(cell)
                     .caption(px.name.as_str(), ("sans-serif", 11))
