@@ -759,7 +759,7 @@ components:
     PosteriorRequest:
       type: object
       additionalProperties: false
-      description: The sampler's settings; each one left out takes the model's default (4 chains; open loop 200 warm-up iterations and 500 draws per chain, closed loop 300 and 500; seed 0; every prior uniform).
+      description: The sampler's settings; each one left out takes the model's default (4 chains; open loop 100 warm-up iterations and 400 draws per chain, closed loop 300 and 500; seed 0; every prior uniform).
       properties:
         chains: {type: integer, minimum: 2, maximum: 8}
         warmup: {type: integer, minimum: 10, maximum: 5000}

@@ -124,7 +124,8 @@ fn an_open_loop_posterior_agrees_with_the_local_intervals_and_repeats_with_its_s
         assert!(q.contraction > 0.99, "{}: {}", q.name, q.contraction);
         assert_eq!(q.determination, u.determination, "{}", q.name);
     }
-    assert_eq!(p.draws.values.len(), 1000);
+    // 4 chains × 400 draws, every second kept (at most 1 000 are).
+    assert_eq!(p.draws.values.len(), 800);
     assert_eq!(p.draws.names.len(), 5);
     // Same seed, same draws; another seed, other draws.
     let centre = fit.uncertainty.centre(&fit.estimate.params);

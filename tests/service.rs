@@ -1068,7 +1068,7 @@ async fn a_posterior_is_queued_for_a_fit_stored_drawn_and_refused_when_asked_wro
     assert_eq!(status, StatusCode::ACCEPTED, "{queued}");
     assert_eq!(queued["kind"], "posterior");
     assert_eq!(queued["posterior_fit"], fit_url.as_str());
-    assert_eq!(queued["progress"]["iterations_planned"], 4 * (200 + 500));
+    assert_eq!(queued["progress"]["iterations_planned"], 4 * (100 + 400));
     let done = &app.wait_for_jobs(&[queued["id"].as_i64().unwrap()]).await[0];
     assert_eq!(done["state"], "succeeded", "{done}");
     assert_eq!(done["posterior"], format!("{fit_url}/posterior").as_str());

@@ -53,14 +53,14 @@ pub struct PosteriorOptions {
 }
 
 impl Default for PosteriorOptions {
-    /// The open loop's: 4 chains of 200 warm-up iterations and 500 draws (a smallest ESS
-    /// of about 1 500 on the example visit; 300 draws gave 860 and saved a tenth of
-    /// the time, the warm-up being most of it).
+    /// The open loop's: 4 chains of 100 warm-up iterations and 400 draws (a smallest ESS
+    /// of about 1 000 on the example visit, R̂ ≤ 1.005 over three seeds; 150 + 350 gave
+    /// R̂ up to 1.0098, too near the limit of 1.01 for the same time).
     fn default() -> Self {
         PosteriorOptions {
             chains: 4,
-            warmup: 200,
-            draws: 500,
+            warmup: 100,
+            draws: 400,
             seed: 0,
             max_depth: 10,
             priors: BTreeMap::new(),
