@@ -77,59 +77,60 @@ pub fn measurement(circulation: Circulation, samples: usize) -> Measurement {
     .expect("the benchmark parameters simulate")
 }
 
-/// `docs/example-visit.json` as the service prepares it (single cycles resampled at 100
-/// points) for the quick start's participant of 165 cm.
+/// `docs/example-visit.json` as the service prepares it ([`crate::upload`]) for the
+/// quick start's participant of 165 cm.
 pub fn example_visit() -> Measurement {
-    let v: serde_json::Value = serde_json::from_str(include_str!("../docs/example-visit.json"))
-        .expect("the example visit is JSON");
-    let signal = |k: &str| crate::ingest::Signal {
-        samples: serde_json::from_value(v[k]["samples"].clone()).expect("samples"),
-        sampling_rate_hz: v[k]["sampling_rate_hz"].as_f64(),
-        times_s: None,
-    };
-    let (p, q) = (signal("pressure"), signal("flow"));
-    let number = |k: &str| v[k].as_f64().expect("a number");
-    Measurement {
-        period: p.duration(),
-        pressure: p.resample(100),
-        flow: q.resample(100),
-        sbp: number("sbp"),
-        dbp: number("dbp"),
-        sv: number("sv"),
-        height_cm: 165.0,
-        weight_kg: number("weight_kg"),
-        cuff_sd: None,
-        mvp: None,
-    }
+    crate::upload::parts::from_json(include_str!("../docs/example-visit.json"))
+        .expect("the example visit is an upload")
+        .prepare(165.0)
+        .expect("the example visit prepares")
+        .measurement
 }
 
 /// The pig's aortic pressure and flow recording (`../shared/data/real`, next to the
-/// repository), its first clean beat calibrated to office 133.6/96.7 mmHg and 30 mL, for
-/// a 150 cm, 70 kg participant; `None` where the folder is absent.
+/// repository) uploaded as raw recordings: its first clean beat calibrated to office
+/// 133.6/96.7 mmHg and 30 mL by LVOT, for a 150 cm, 70 kg participant; `None` where the
+/// folder is absent.
 pub fn pig_visit() -> Option<Measurement> {
-    use crate::ingest::{csv::read_recording, cycles::DetectionSettings, prepare};
+    use crate::upload::{BpSource, Preprocessing, PressureInput, SvSource, VisitUpload};
     let path = concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/../shared/data/real/pig_invivo_aortic_pq/aortic_pressure_flow_all.csv"
     );
     let text = std::fs::read_to_string(path).ok()?;
-    let (p, _) = read_recording(&text, Some("aortic_pressure_mmHg")).ok()?;
-    let (q, _) = read_recording(&text, Some("aortic_flow_mL_per_s")).ok()?;
-    let calibration = prepare::Calibration {
-        office: Some((133.6, 96.7)),
-        sv_lvot: Some(30.0),
-        ..Default::default()
+    let signal = |column| crate::upload::parts::csv_signal("recording", &text, Some(column));
+    let pressure = signal("aortic_pressure_mmHg").ok()?;
+    let upload = VisitUpload {
+        measured_on: None,
+        day_label: Some("pig".into()),
+        weight_kg: 70.0,
+        height_cm: Some(150.0),
+        sbp: 133.6,
+        dbp: 96.7,
+        bp_source: BpSource::Office,
+        sv: 30.0,
+        sv_source: SvSource::Lvot,
+        sbp_sd: None,
+        dbp_sd: None,
+        sv_sd: None,
+        mvp: None,
+        mvp_sd: None,
+        heart_rate: None,
+        vo2max: None,
+        esv: None,
+        pressure: PressureInput {
+            kind: crate::ingest::PressureKind::Aortic,
+            samples: pressure.samples,
+            sampling_rate_hz: None,
+            times_s: pressure.times_s,
+        },
+        flow: signal("aortic_flow_mL_per_s").ok()?,
+        models: None,
+        preprocessing: Some(Preprocessing {
+            mode: crate::ingest::prepare::CycleMode::FirstClean,
+        }),
     };
-    let prepared = prepare::prepare(
-        &p,
-        &q,
-        &calibration,
-        prepare::CycleMode::FirstClean,
-        100,
-        &DetectionSettings::default(),
-    )
-    .ok()?;
-    Some(prepared.measurement(150.0, 70.0))
+    Some(upload.prepare(150.0).ok()?.measurement)
 }
 
 /// `n` starts drawn uniformly in `spec`'s box, seeded.

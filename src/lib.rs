@@ -22,3 +22,4 @@ pub mod model;
 pub mod posterior;
 pub mod server;
 pub mod store;
+pub mod upload;

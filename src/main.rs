@@ -101,7 +101,8 @@ enum Command {
         #[arg(long)]
         from_valve_opening: bool,
     },
-    /// Write a synthetic measurement (model output with multiplicative noise) as JSON.
+    /// Write a synthetic visit (model output with multiplicative noise) as the API's
+    /// upload JSON, with its cuff errors stated (the fit resamples it to 100 points).
     Synth {
         /// Model.
         #[arg(long, value_enum)]
@@ -134,22 +135,26 @@ enum Command {
         /// Model.
         #[arg(long, value_enum)]
         model: Model,
-        /// Measurement JSON: period, pressure, flow, sbp, dbp, sv, height_cm, weight_kg.
+        /// The visit as the API takes it (`docs/example-visit.json`; the upload of
+        /// `POST /v1/participants/{id}/measurements`).
         #[arg(
             long,
             required_unless_present = "pressure",
             conflicts_with = "pressure"
         )]
         input: Option<PathBuf>,
-        /// Or raw recordings, as for `preprocess`.
+        /// Or raw recordings with their cuff values, uploaded as the API's multipart form.
         #[command(flatten)]
         raw: OptionalRawInput,
-        /// Height, cm (with raw recordings).
-        #[arg(long, default_value_t = 175.0)]
+        /// Height, cm, where the upload states none.
+        #[arg(long, default_value_t = DEFAULT_HEIGHT_CM)]
         height_cm: f64,
         /// Weight, kg (with raw recordings).
         #[arg(long, default_value_t = 75.0)]
         weight_kg: f64,
+        /// Kind of the pressure recording (with raw recordings).
+        #[arg(long, value_enum, default_value = "carotid")]
+        pressure_kind: PressureKindArg,
         /// Seed of the start generator.
         #[arg(long, default_value_t = 112233)]
         seed: u64,
@@ -170,7 +175,7 @@ enum Command {
         /// Model.
         #[arg(long, value_enum)]
         model: Model,
-        /// Measurement JSON, as for `fit`.
+        /// The visit's upload JSON, as for `fit` (height 175 cm where it states none).
         #[arg(long)]
         input: PathBuf,
         /// Seed of the start generator.
@@ -187,7 +192,7 @@ enum Command {
         /// Model.
         #[arg(long, value_enum)]
         model: Model,
-        /// Measurement JSON, as for `fit`.
+        /// The visit's upload JSON, as for `fit` (height 175 cm where it states none).
         #[arg(long)]
         input: PathBuf,
         /// Seed of the fit's start generator.
@@ -407,6 +412,26 @@ struct Cuff {
     /// `average` the clean cycles (carotid) or take the `first-clean` one (finger).
     #[arg(long, value_enum, default_value_t = ModeArg::Average)]
     mode: ModeArg,
+}
+
+/// Height assumed where an upload states none, cm.
+const DEFAULT_HEIGHT_CM: f64 = 175.0;
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum PressureKindArg {
+    Carotid,
+    Finger,
+    Aortic,
+}
+
+impl From<PressureKindArg> for hemotwin::ingest::PressureKind {
+    fn from(k: PressureKindArg) -> Self {
+        match k {
+            PressureKindArg::Carotid => hemotwin::ingest::PressureKind::Carotid,
+            PressureKindArg::Finger => hemotwin::ingest::PressureKind::Finger,
+            PressureKindArg::Aortic => hemotwin::ingest::PressureKind::Aortic,
+        }
+    }
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -637,7 +662,101 @@ fn problem_text(problem: &serde_json::Value) -> String {
     text
 }
 
-/// The measurement JSON at `input` fitted with `model` by the default heuristic seeded
+/// The visit upload at `path`, prepared as the API prepares it (a participant of
+/// `height_cm` where it states no height).
+fn read_upload(path: &Path, height_cm: f64) -> Result<Measurement, String> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+    let upload = hemotwin::upload::parts::from_json(&text).map_err(|p| {
+        format!(
+            "{}: {}",
+            path.display(),
+            hemotwin::upload::problems_text(&[p])
+        )
+    })?;
+    prepare_upload(&upload, height_cm, &path.display().to_string())
+}
+
+/// `upload` prepared, its problems in one line after `source`.
+fn prepare_upload(
+    upload: &hemotwin::upload::VisitUpload,
+    height_cm: f64,
+    source: &str,
+) -> Result<Measurement, String> {
+    upload
+        .prepare(height_cm)
+        .map(|v| v.measurement)
+        .map_err(|p| format!("{source}: {}", hemotwin::upload::problems_text(&p)))
+}
+
+/// The upload the API's multipart form would carry for the recordings `pressure` and
+/// `flow` and the cuff values of `cuff`.
+fn raw_upload(
+    pressure: &Path,
+    flow: &Path,
+    cuff: &Cuff,
+    kind: PressureKindArg,
+    weight_kg: f64,
+) -> Result<hemotwin::upload::VisitUpload, String> {
+    use hemotwin::upload::{BpSource, Preprocessing, PressureInput, SvSource, VisitUpload};
+    let read = |path: &Path, column: Option<&str>| -> Result<hemotwin::ingest::Signal, String> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+        hemotwin::upload::parts::csv_signal("recording", &text, column)
+            .map_err(|p| format!("{}: {}", path.display(), p.message))
+    };
+    let ((sbp, dbp), bp_source) =
+        match (cuff.sbp.zip(cuff.dbp), cuff.office_sbp.zip(cuff.office_dbp)) {
+            (Some(bp), _) => (bp, BpSource::AbpmAwake),
+            (None, Some(bp)) => (bp, BpSource::Office),
+            (None, None) => {
+                return Err(
+                    "give --sbp and --dbp (awake ABPM) or --office-sbp and --office-dbp".into(),
+                );
+            }
+        };
+    let (sv, sv_source) = match (cuff.sv, cuff.sv_lvot) {
+        (Some(sv), _) => (sv, SvSource::FourD),
+        (None, Some(sv)) => (sv, SvSource::Lvot),
+        (None, None) => return Err("give --sv (4D flow) or --sv-lvot (LVOT Doppler)".into()),
+    };
+    let p = read(pressure, cuff.pressure_column.as_deref())?;
+    Ok(VisitUpload {
+        measured_on: None,
+        day_label: Some("command line".into()),
+        weight_kg,
+        height_cm: None,
+        sbp,
+        dbp,
+        bp_source,
+        sv,
+        sv_source,
+        sbp_sd: None,
+        dbp_sd: None,
+        sv_sd: None,
+        mvp: None,
+        mvp_sd: None,
+        heart_rate: None,
+        vo2max: None,
+        esv: None,
+        pressure: PressureInput {
+            kind: kind.into(),
+            samples: p.samples,
+            sampling_rate_hz: None,
+            times_s: p.times_s,
+        },
+        flow: read(flow, cuff.flow_column.as_deref())?,
+        models: None,
+        preprocessing: Some(Preprocessing {
+            mode: match cuff.mode {
+                ModeArg::Average => hemotwin::ingest::prepare::CycleMode::Average,
+                ModeArg::FirstClean => hemotwin::ingest::prepare::CycleMode::FirstClean,
+            },
+        }),
+    })
+}
+
+/// The visit upload at `input` fitted with `model` by the default heuristic seeded
 /// with `seed`, for the commands that analyse a fit (`profile`, `posterior`).
 fn fit_input(
     input: &Path,
@@ -814,7 +933,12 @@ fn run(cli: Cli) -> Result<String, String> {
                 weight_kg,
             )
             .map_err(|e| e.to_string())?;
-            let json = to_json(&m)?;
+            let upload = hemotwin::upload::VisitUpload::of_cycle(
+                &m,
+                hemotwin::ingest::PressureKind::Aortic,
+                &format!("synthetic, seed {seed}"),
+            );
+            let json = to_json(&upload)?;
             match output {
                 Some(path) => {
                     std::fs::write(&path, json + "\n")
@@ -833,16 +957,19 @@ fn run(cli: Cli) -> Result<String, String> {
             raw,
             height_cm,
             weight_kg,
+            pressure_kind,
             seed,
             first,
             second,
             objective,
         } => {
-            let m: Measurement = match (input, raw.pressure, raw.flow) {
-                (Some(path), _, _) => read_json(&path)?,
-                (None, Some(p), Some(q)) => {
-                    preprocess_files(&p, &q, &raw.cuff)?.measurement(height_cm, weight_kg)
-                }
+            let m = match (input, raw.pressure, raw.flow) {
+                (Some(path), _, _) => read_upload(&path, height_cm)?,
+                (None, Some(p), Some(q)) => prepare_upload(
+                    &raw_upload(&p, &q, &raw.cuff, pressure_kind, weight_kg)?,
+                    height_cm,
+                    "the recordings",
+                )?,
                 _ => return Err("give --input, or --pressure and --flow".into()),
             };
             let opts = EstimationOptions {

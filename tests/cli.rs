@@ -413,3 +413,75 @@ fn posterior_prints_reproducible_draws_and_refuses_a_malformed_prior() {
     assert!(!unknown.status.success());
     assert!(String::from_utf8_lossy(&unknown.stderr).contains("not a free parameter"));
 }
+
+/// The README's example upload, fitted by `hemotwin fit --input` and by the service
+/// (`POST /v1/participants/{id}/measurements`), gives the same estimate, intervals and
+/// noise levels: one upload format, one preparation, the same defaults.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_example_visit_fits_the_same_on_the_command_line_and_through_the_api() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/example-visit.json");
+    let out = hemotwin(&[
+        "fit",
+        "--model",
+        "open",
+        "--input",
+        path.to_str().unwrap(),
+        "--height-cm",
+        "165",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let cli: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+
+    let app = common::TestApp::spawn().await;
+    let (status, participant) = app
+        .post(
+            "/v1/participants",
+            &serde_json::json!({"external_id": "P-example", "sex": "female", "birth_year": 1961, "height_cm": 165}),
+        )
+        .await;
+    assert_eq!(status, reqwest::StatusCode::CREATED, "{participant}");
+    let mut upload: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    upload["models"] = serde_json::json!(["open"]);
+    let (status, m) = app
+        .post(
+            &format!("/v1/participants/{}/measurements", participant["id"]),
+            &upload,
+        )
+        .await;
+    assert_eq!(status, reqwest::StatusCode::CREATED, "{m}");
+    let job = &app.wait_for_jobs(&common::job_ids(&m)).await[0];
+    assert_eq!(job["state"], "succeeded", "{job}");
+    let api = app.get(job["fit"].as_str().unwrap()).await.1;
+
+    for (name, value) in cli["estimate"]["params"].as_object().unwrap() {
+        common::assert_json_close(&api["estimate"][name], value, name);
+    }
+    let (a, c) = (&api["uncertainty"], &cli["uncertainty"]);
+    common::assert_json_close(&a["noise"], &c["noise"], "noise");
+    let stated: Vec<f64> = c["noise"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|g| g["stated"] == true)
+        .map(|g| g["sd"].as_f64().unwrap())
+        .collect();
+    // The example's cuff is awake ABPM (3 and 2 mmHg) and its SV 4D flow (5 %).
+    assert_eq!(&stated[..2], &[3.0, 2.0]);
+    assert_eq!(a["parameters"].as_array().unwrap().len(), 5);
+    for (p, q) in a["parameters"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip(c["parameters"].as_array().unwrap())
+    {
+        assert_eq!(p["name"], q["name"]);
+        common::assert_json_close(&p["ci95"], &q["ci95"], p["name"].as_str().unwrap());
+        assert_eq!(p["determination"], q["determination"], "{}", p["name"]);
+    }
+    app.stop().await;
+}

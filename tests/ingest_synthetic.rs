@@ -130,7 +130,7 @@ fn calibration(sim: &Simulation) -> Calibration {
 }
 
 fn estimate(p: &hemotwin::ingest::prepare::Prepared) -> Params {
-    let m = p.measurement(175.0, 75.0);
+    let m = hemotwin::upload::from_prepared(p, 175.0, 75.0);
     fit_visit(&m, Circulation::Open, &EstimationOptions::default())
         .unwrap()
         .estimate
@@ -177,7 +177,7 @@ fn a_synthetic_multi_cycle_recording_gives_the_period_drops_the_artefact_and_fit
     // The open loop fits the closed loop's waveforms well enough for R_sys and C_ao; the
     // truth's are those of the closed-loop data.
     let closed = fit_visit(
-        &prepared.measurement(175.0, 75.0),
+        &hemotwin::upload::from_prepared(&prepared, 175.0, 75.0),
         Circulation::Closed,
         &EstimationOptions::default(),
     )

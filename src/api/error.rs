@@ -23,6 +23,18 @@ impl FieldError {
     }
 }
 
+impl From<Vec<crate::upload::FieldProblem>> for ApiError {
+    /// An upload's problems, as the 422 that lists them.
+    fn from(problems: Vec<crate::upload::FieldProblem>) -> Self {
+        ApiError::Validation(
+            problems
+                .into_iter()
+                .map(|p| FieldError::new(p.field, p.message))
+                .collect(),
+        )
+    }
+}
+
 /// Everything a handler can fail with.
 #[derive(Debug)]
 pub enum ApiError {

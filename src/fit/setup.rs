@@ -165,37 +165,106 @@ pub struct MeasurementError {
     pub reason: String,
 }
 
+/// The range a measured value must lie in to be fitted, with its unit: the one
+/// statement of what hemotwin accepts, read by [`Measurement::validate`] and by the
+/// upload's checks ([`crate::upload`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Limit {
+    /// Smallest value accepted (excluded when `lower_open`).
+    pub lower: f64,
+    /// Largest value accepted.
+    pub upper: f64,
+    /// Whether `lower` itself is refused (a standard deviation must be positive).
+    pub lower_open: bool,
+    /// Unit of the value.
+    pub unit: &'static str,
+}
+
+impl Limit {
+    const fn closed(lower: f64, upper: f64, unit: &'static str) -> Limit {
+        Limit {
+            lower,
+            upper,
+            lower_open: false,
+            unit,
+        }
+    }
+
+    const fn positive(upper: f64, unit: &'static str) -> Limit {
+        Limit {
+            lower: 0.0,
+            upper,
+            lower_open: true,
+            unit,
+        }
+    }
+
+    /// Whether `v` is a finite number inside the range.
+    pub fn contains(&self, v: f64) -> bool {
+        v.is_finite()
+            && v <= self.upper
+            && (v > self.lower || (!self.lower_open && v == self.lower))
+    }
+
+    /// The range in words, e.g. `40–300 mmHg` or `(0, 50] mmHg`.
+    pub fn describe(&self) -> String {
+        if self.lower_open {
+            format!("({}, {}] {}", self.lower, self.upper, self.unit)
+        } else {
+            format!("{}–{} {}", self.lower, self.upper, self.unit)
+        }
+    }
+}
+
+/// What a visit's values must lie in.
+pub mod limits {
+    use super::Limit;
+    /// Heart period: one heart cycle.
+    pub const PERIOD: Limit = Limit::closed(0.25, 3.0, "s");
+    /// Brachial systolic pressure.
+    pub const SBP: Limit = Limit::closed(40.0, 300.0, "mmHg");
+    /// Brachial diastolic pressure.
+    pub const DBP: Limit = Limit::closed(20.0, 200.0, "mmHg");
+    /// Stroke volume.
+    pub const SV: Limit = Limit::closed(1.0, 300.0, "mL");
+    /// Height.
+    pub const HEIGHT: Limit = Limit::closed(50.0, 250.0, "cm");
+    /// Body weight.
+    pub const WEIGHT: Limit = Limit::closed(2.0, 400.0, "kg");
+    /// The closed loop's assumed mean venous pressure.
+    pub const MVP: Limit = Limit::closed(0.0, 30.0, "mmHg");
+    /// Measurement error (SD) of the systolic pressure.
+    pub const SBP_SD: Limit = Limit::positive(50.0, "mmHg");
+    /// Of the diastolic pressure.
+    pub const DBP_SD: Limit = Limit::positive(50.0, "mmHg");
+    /// Of the stroke volume.
+    pub const SV_SD: Limit = Limit::positive(100.0, "mL");
+    /// Of the mean venous pressure assumption.
+    pub const MVP_SD: Limit = Limit::positive(20.0, "mmHg");
+}
+
 impl Measurement {
-    /// Check values and lengths; the reasons name the field to fix.
+    /// Check values and lengths against [`limits`]; the reasons name the field to fix.
     pub fn validate(&self) -> Result<(), MeasurementError> {
         let err = |field, reason: String| Err(MeasurementError { field, reason });
-        for (field, v, lo, hi) in [
-            ("period", self.period, 0.25, 3.0),
-            ("sbp", self.sbp, 40.0, 300.0),
-            ("dbp", self.dbp, 20.0, 200.0),
-            ("sv", self.sv, 1.0, 300.0),
-            ("height_cm", self.height_cm, 50.0, 250.0),
-            ("weight_kg", self.weight_kg, 2.0, 400.0),
-        ] {
-            if !(v.is_finite() && (lo..=hi).contains(&v)) {
-                return err(field, format!("{v} is outside [{lo}, {hi}]"));
-            }
-        }
         let cuff = self.cuff_sd.unwrap_or(CuffErrors::DEFAULT);
         let mvp = self.mvp.unwrap_or(MvpAssumption::DEFAULT);
-        // The stated SDs divide residuals of the likelihood: they must be positive.
-        for (field, v, hi) in [
-            ("cuff_sd.sbp", cuff.sbp, 50.0),
-            ("cuff_sd.dbp", cuff.dbp, 50.0),
-            ("cuff_sd.sv", cuff.sv, 100.0),
-            ("mvp.sd", mvp.sd, 20.0),
+        for (field, v, limit) in [
+            ("period", self.period, limits::PERIOD),
+            ("sbp", self.sbp, limits::SBP),
+            ("dbp", self.dbp, limits::DBP),
+            ("sv", self.sv, limits::SV),
+            ("height_cm", self.height_cm, limits::HEIGHT),
+            ("weight_kg", self.weight_kg, limits::WEIGHT),
+            ("cuff_sd.sbp", cuff.sbp, limits::SBP_SD),
+            ("cuff_sd.dbp", cuff.dbp, limits::DBP_SD),
+            ("cuff_sd.sv", cuff.sv, limits::SV_SD),
+            ("mvp.sd", mvp.sd, limits::MVP_SD),
+            ("mvp.mean", mvp.mean, limits::MVP),
         ] {
-            if !(v.is_finite() && v > 0.0 && v <= hi) {
-                return err(field, format!("{v} is outside (0, {hi}]"));
+            if !limit.contains(v) {
+                return err(field, format!("{v} is outside {}", limit.describe()));
             }
-        }
-        if !(mvp.mean.is_finite() && (0.0..=30.0).contains(&mvp.mean)) {
-            return err("mvp.mean", format!("{} is outside [0, 30]", mvp.mean));
         }
         if self.sbp <= self.dbp {
             return err("sbp", format!("{} must exceed dbp {}", self.sbp, self.dbp));

@@ -220,6 +220,21 @@ impl Signal {
     }
 }
 
+impl Signal {
+    /// The signal as a recording with explicit times.
+    pub fn recording(&self) -> cycles::Recording {
+        let t = match (&self.times_s, self.sampling_rate_hz) {
+            (Some(t), _) => t.clone(),
+            (None, Some(fs)) => (0..self.samples.len()).map(|i| i as f64 / fs).collect(),
+            (None, None) => Vec::new(),
+        };
+        cycles::Recording {
+            t,
+            values: self.samples.clone(),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -263,33 +278,5 @@ mod tests {
             times_s: None,
         };
         assert!(s.issues()[0].message.contains("at least 20"));
-    }
-}
-
-/// What a job needs from a stored visit: the cycle and cuff data the fit uses, and the
-/// measured end-systolic volume (for the conventional E_max).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct PreparedVisit {
-    /// The fit's input.
-    pub measurement: crate::fit::Measurement,
-    /// End-systolic volume, mL, if measured.
-    pub esv: Option<f64>,
-    /// What preprocessing did, when raw recordings were uploaded.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub preprocessing: Option<prepare::PreprocessReport>,
-}
-
-impl Signal {
-    /// The signal as a recording with explicit times.
-    pub fn recording(&self) -> cycles::Recording {
-        let t = match (&self.times_s, self.sampling_rate_hz) {
-            (Some(t), _) => t.clone(),
-            (None, Some(fs)) => (0..self.samples.len()).map(|i| i as f64 / fs).collect(),
-            (None, None) => Vec::new(),
-        };
-        cycles::Recording {
-            t,
-            values: self.samples.clone(),
-        }
     }
 }

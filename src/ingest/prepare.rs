@@ -20,7 +20,6 @@
 use super::cycles::{
     Beat, CycleError, Cycles, DetectionSettings, Recording, detect_onsets, find_cycles,
 };
-use crate::fit::Measurement;
 use serde::{Deserialize, Serialize};
 
 /// How the pressure cycle is formed.
@@ -100,24 +99,6 @@ pub struct Prepared {
     pub sv: f64,
     /// What was done.
     pub report: PreprocessReport,
-}
-
-impl Prepared {
-    /// The fit's input for a participant of the given size.
-    pub fn measurement(&self, height_cm: f64, weight_kg: f64) -> Measurement {
-        Measurement {
-            period: self.period,
-            pressure: self.pressure.clone(),
-            flow: self.flow.clone(),
-            sbp: self.sbp,
-            dbp: self.dbp,
-            sv: self.sv,
-            height_cm,
-            weight_kg,
-            cuff_sd: None,
-            mvp: None,
-        }
-    }
 }
 
 /// Why recordings cannot be prepared.
