@@ -55,7 +55,9 @@ fn heuristic(c: &mut Criterion) {
             .expect("valid measurement");
         let opts = EstimationOptions::default();
         group.bench_function(BenchmarkId::from_parameter(circulation), |b| {
-            b.iter(|| estimate(&spec, &opts).expect("estimates"))
+            b.iter(|| {
+                estimate(&spec, &opts, &hemotwin::progress::Progress::none()).expect("estimates")
+            })
         });
     }
     group.finish();

@@ -173,7 +173,13 @@ pub struct Memory {
 pub fn memory() -> Vec<Memory> {
     let visit = example_visit();
     let fit = peak_rss_during(|| {
-        fit_visit(&visit, Circulation::Closed, &EstimationOptions::default()).expect("fits");
+        fit_visit(
+            &visit,
+            Circulation::Closed,
+            &EstimationOptions::default(),
+            &crate::progress::Progress::none(),
+        )
+        .expect("fits");
     });
     let simulations = peak_rss_during(|| {
         use rayon::prelude::*;
@@ -194,7 +200,11 @@ pub fn memory() -> Vec<Memory> {
     let study = sobol_study(5000);
     let sobol = peak_rss_during(|| {
         std::hint::black_box(
-            crate::analysis::sensitivity::model_sensitivity(&study).expect("study"),
+            crate::analysis::sensitivity::model_sensitivity(
+                &study,
+                &crate::progress::Progress::none(),
+            )
+            .expect("study"),
         );
     });
     vec![
@@ -304,7 +314,7 @@ pub fn run(quick: bool) -> Vec<Timing> {
                     seed: i as u64,
                     ..Default::default()
                 };
-                estimate(&spec, &opts).expect("estimates");
+                estimate(&spec, &opts, &crate::progress::Progress::none()).expect("estimates");
             },
         ));
     }
@@ -323,11 +333,12 @@ pub fn run(quick: bool) -> Vec<Timing> {
                 ),
                 reps(10).max(3),
                 |_| {
-                    fit_visit(m, circulation, &options).expect("fits");
+                    fit_visit(m, circulation, &options, &crate::progress::Progress::none()).expect("fits");
                 },
             ));
             let spec = m.paper2_spec(circulation).expect("valid");
-            let fit = fit_visit(m, circulation, &options).expect("fits");
+            let fit = fit_visit(m, circulation, &options, &crate::progress::Progress::none())
+                .expect("fits");
             let x = spec.vector_of(&fit.estimate.params);
             out.push(time_runs(
                 format!(
@@ -336,7 +347,7 @@ pub fn run(quick: bool) -> Vec<Timing> {
                 ),
                 reps(10).max(3),
                 |_| {
-                    profiles(&spec, m.pressure.len(), &x, &options.trf, &|_| true)
+                    profiles(&spec, m.pressure.len(), &x, &options.trf, &crate::progress::Progress::none())
                         .expect("profiles");
                 },
             ));
@@ -359,7 +370,7 @@ pub fn run(quick: bool) -> Vec<Timing> {
                         seed,
                         ..posterior_options.clone()
                     },
-                    &|_| true,
+                    &crate::progress::Progress::none(),
                 )
                 .expect("samples")
             };
@@ -393,7 +404,7 @@ pub fn run(quick: bool) -> Vec<Timing> {
         ),
         3,
         |_| {
-            crate::analysis::sensitivity::model_sensitivity(&study).expect("study");
+            crate::analysis::sensitivity::model_sensitivity(&study, &crate::progress::Progress::none()).expect("study");
         },
     ));
     out

@@ -20,6 +20,7 @@ pub mod jobs;
 pub mod metrics;
 pub mod model;
 pub mod posterior;
+pub mod progress;
 pub mod server;
 pub mod store;
 pub mod upload;

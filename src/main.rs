@@ -771,13 +771,19 @@ fn fit_input(
     ),
     String,
 > {
-    let m: Measurement = read_json(input)?;
+    let m = read_upload(input, DEFAULT_HEIGHT_CM)?;
     let circulation: Circulation = model.into();
     let opts = EstimationOptions {
         seed,
         ..Default::default()
     };
-    let fit = fit_visit(&m, circulation, &opts).map_err(|e| e.to_string())?;
+    let fit = fit_visit(
+        &m,
+        circulation,
+        &opts,
+        &hemotwin::progress::Progress::none(),
+    )
+    .map_err(|e| e.to_string())?;
     Ok((m, circulation, opts, fit))
 }
 
@@ -982,7 +988,13 @@ fn run(cli: Cli) -> Result<String, String> {
                 objective: objective.into(),
                 ..Default::default()
             };
-            let fit = fit_visit(&m, model.into(), &opts).map_err(|e| e.to_string())?;
+            let fit = fit_visit(
+                &m,
+                model.into(),
+                &opts,
+                &hemotwin::progress::Progress::none(),
+            )
+            .map_err(|e| e.to_string())?;
             to_json(&fit)
         }
         Command::Profile {
@@ -1001,9 +1013,14 @@ fn run(cli: Cli) -> Result<String, String> {
                 &opts,
             )
             .map_err(|e| e.to_string())?;
-            let profiles =
-                hemotwin::fit::profile::profiles(&spec, m.pressure.len(), &x, &opts.trf, &|_| true)
-                    .map_err(|e| e.to_string())?;
+            let profiles = hemotwin::fit::profile::profiles(
+                &spec,
+                m.pressure.len(),
+                &x,
+                &opts.trf,
+                &hemotwin::progress::Progress::none(),
+            )
+            .map_err(|e| e.to_string())?;
             if let Some(path) = svg {
                 let picture = hemotwin::analysis::plots::profiles_plot(&profiles)
                     .map_err(|e| e.to_string())?;
@@ -1048,9 +1065,13 @@ fn run(cli: Cli) -> Result<String, String> {
                 centre: &centre,
                 local: Some(&fit.uncertainty),
             };
-            let posterior =
-                hemotwin::posterior::visit_posterior(&visit, &opts, &options, &|_| true)
-                    .map_err(|e| e.to_string())?;
+            let posterior = hemotwin::posterior::visit_posterior(
+                &visit,
+                &opts,
+                &options,
+                &hemotwin::progress::Progress::none(),
+            )
+            .map_err(|e| e.to_string())?;
             to_json(&serde_json::json!({
                 "estimate": fit.estimate.params,
                 "convergence": fit.convergence,
@@ -1103,7 +1124,8 @@ fn run(cli: Cli) -> Result<String, String> {
                 (None, None) => return Err("give --model or --from-fit".into()),
             }
             .map_err(|e| e.to_string())?;
-            let report = model_sensitivity(&setup).map_err(|e| e.to_string())?;
+            let report = model_sensitivity(&setup, &hemotwin::progress::Progress::none())
+                .map_err(|e| e.to_string())?;
             to_json(&report)
         }
         Command::Ssrm {
@@ -1121,7 +1143,8 @@ fn run(cli: Cli) -> Result<String, String> {
                 seed,
                 ..SsrmSetup::paper1(scenario, starts)
             };
-            let report = ssrm(&setup).map_err(|e| e.to_string())?;
+            let report =
+                ssrm(&setup, &hemotwin::progress::Progress::none()).map_err(|e| e.to_string())?;
             if let Some(path) = svg {
                 let picture =
                     hemotwin::analysis::plots::ssrm_plot(&report).map_err(|e| e.to_string())?;

@@ -50,7 +50,10 @@ async fn a_sensitivity_job_reports_what_the_library_computes_for_its_resolved_se
     assert_eq!(status, StatusCode::OK, "{done}");
     assert_eq!(done["state"], "succeeded");
     let setup: SensitivitySetup = serde_json::from_value(done["setup"].clone()).unwrap();
-    let direct = serde_json::to_value(model_sensitivity(&setup).unwrap()).unwrap();
+    let direct = serde_json::to_value(
+        model_sensitivity(&setup, &hemotwin::progress::Progress::none()).unwrap(),
+    )
+    .unwrap();
     assert_json_close(&done["report"], &direct, "report");
     // The picture is SSRM's only.
     let (status, _) = app.get(&format!("/v1/analyses/{id}/plot.svg")).await;
@@ -142,7 +145,8 @@ async fn an_ssrm_job_reports_what_the_library_computes_and_draws_it() {
     assert_eq!(job["progress"]["fits_planned"], 18);
     let (_, done) = app.get(&format!("/v1/analyses/{id}")).await;
     let setup: SsrmSetup = serde_json::from_value(done["setup"].clone()).unwrap();
-    let direct = serde_json::to_value(ssrm(&setup).unwrap()).unwrap();
+    let direct =
+        serde_json::to_value(ssrm(&setup, &hemotwin::progress::Progress::none()).unwrap()).unwrap();
     assert_json_close(&done["report"], &direct, "report");
     assert_eq!(done["report"]["subsets"].as_array().unwrap().len(), 9);
 

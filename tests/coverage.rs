@@ -112,7 +112,13 @@ fn coverage(name: &str, draws: u64) -> Vec<(ParamName, Tally)> {
         .into_par_iter()
         .map(|seed| {
             let m = draw(&case, 7_000 + seed);
-            let fit = fit_visit(&m, case.model, &EstimationOptions::default()).unwrap();
+            let fit = fit_visit(
+                &m,
+                case.model,
+                &EstimationOptions::default(),
+                &hemotwin::progress::Progress::none(),
+            )
+            .unwrap();
             fit.uncertainty
                 .parameters
                 .iter()
@@ -218,7 +224,13 @@ fn credible_coverage(name: &str, draws: u64) -> Vec<(ParamName, [usize; 4])> {
     let results: Vec<Vec<(ParamName, bool, bool, bool)>> = (0..draws)
         .map(|seed| {
             let m = draw(&case, 7_000 + seed);
-            let fit = fit_visit(&m, case.model, &fit_options).unwrap();
+            let fit = fit_visit(
+                &m,
+                case.model,
+                &fit_options,
+                &hemotwin::progress::Progress::none(),
+            )
+            .unwrap();
             let centre = fit.uncertainty.centre(&fit.estimate.params);
             let visit = FittedVisit {
                 measurement: &m,
@@ -234,7 +246,7 @@ fn credible_coverage(name: &str, draws: u64) -> Vec<(ParamName, [usize; 4])> {
                     seed,
                     ..PosteriorOptions::for_model(case.model)
                 },
-                &|_| true,
+                &hemotwin::progress::Progress::none(),
             )
             .unwrap();
             if !posterior.sampler.reliable {

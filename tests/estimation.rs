@@ -55,7 +55,7 @@ fn fit_recovers_all_nine_closed_loop_parameters_from_noiseless_waveforms() {
             jacobian,
             ..Default::default()
         };
-        let est = estimate(&spec, &opts).unwrap();
+        let est = estimate(&spec, &opts, &hemotwin::progress::Progress::none()).unwrap();
         for name in NINE {
             let err = percent_error(est.params.get(name), Params::PAPER1_TRUE.get(name));
             assert!(
@@ -78,7 +78,7 @@ fn fit_recovers_the_five_open_loop_parameters_from_noiseless_waveforms() {
         jacobian: JacobianMethod::FiniteDifference,
         ..Default::default()
     };
-    let est = estimate(&spec, &opts).unwrap();
+    let est = estimate(&spec, &opts, &hemotwin::progress::Progress::none()).unwrap();
     for name in free {
         let err = percent_error(est.params.get(name), Params::PAPER1_TRUE.get(name));
         assert!(err < 1e-3, "{name}: error {err:.2e} %");
@@ -137,7 +137,12 @@ fn paper2_measurement_cost_round_trip_recovers_resistance_compliance_and_elastan
     for circulation in [Circulation::Closed, Circulation::Open] {
         let m = synthetic_measurement(circulation, &truth, 100, Noise::NONE, 175.0, 75.0).unwrap();
         let spec = m.paper2_spec(circulation).unwrap();
-        let est = estimate(&spec, &EstimationOptions::default()).unwrap();
+        let est = estimate(
+            &spec,
+            &EstimationOptions::default(),
+            &hemotwin::progress::Progress::none(),
+        )
+        .unwrap();
         assert_eq!(est.fits.len(), 50);
         assert!(!est.kept.is_empty() && est.kept.iter().all(|&i| i >= 30));
         for (name, limit) in [
@@ -180,9 +185,9 @@ fn estimation_is_reproducible_for_a_seed_and_differs_across_seeds() {
         seed,
         ..Default::default()
     };
-    let a = estimate(&spec, &opts(1)).unwrap();
-    let b = estimate(&spec, &opts(1)).unwrap();
-    let c = estimate(&spec, &opts(2)).unwrap();
+    let a = estimate(&spec, &opts(1), &hemotwin::progress::Progress::none()).unwrap();
+    let b = estimate(&spec, &opts(1), &hemotwin::progress::Progress::none()).unwrap();
+    let c = estimate(&spec, &opts(2), &hemotwin::progress::Progress::none()).unwrap();
     assert_eq!(a, b);
     assert_ne!(a.fits[0].start, c.fits[0].start);
 }

@@ -131,10 +131,15 @@ fn calibration(sim: &Simulation) -> Calibration {
 
 fn estimate(p: &hemotwin::ingest::prepare::Prepared) -> Params {
     let m = hemotwin::upload::from_prepared(p, 175.0, 75.0);
-    fit_visit(&m, Circulation::Open, &EstimationOptions::default())
-        .unwrap()
-        .estimate
-        .params
+    fit_visit(
+        &m,
+        Circulation::Open,
+        &EstimationOptions::default(),
+        &hemotwin::progress::Progress::none(),
+    )
+    .unwrap()
+    .estimate
+    .params
 }
 
 #[test]
@@ -180,6 +185,7 @@ fn a_synthetic_multi_cycle_recording_gives_the_period_drops_the_artefact_and_fit
         &hemotwin::upload::from_prepared(&prepared, 175.0, 75.0),
         Circulation::Closed,
         &EstimationOptions::default(),
+        &hemotwin::progress::Progress::none(),
     )
     .unwrap()
     .estimate

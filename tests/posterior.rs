@@ -40,7 +40,13 @@ fn fitted(circulation: Circulation, sd: f64) -> (Measurement, VisitFit, FitSpec,
     )
     .unwrap();
     let opts = EstimationOptions::default();
-    let fit = fit_visit(&m, circulation, &opts).unwrap();
+    let fit = fit_visit(
+        &m,
+        circulation,
+        &opts,
+        &hemotwin::progress::Progress::none(),
+    )
+    .unwrap();
     let centre = fit.uncertainty.centre(&fit.estimate.params);
     let (spec, x) =
         fitted_likelihood(&m, circulation, Some(fit.likelihood.noise), &centre, &opts).unwrap();
@@ -105,7 +111,15 @@ fn an_open_loop_posterior_agrees_with_the_local_intervals_and_repeats_with_its_s
         seed: 5,
         ..PosteriorOptions::default()
     };
-    let p = sample_posterior(&spec, 100, &x, Some(&fit.uncertainty), &options, &|_| true).unwrap();
+    let p = sample_posterior(
+        &spec,
+        100,
+        &x,
+        Some(&fit.uncertainty),
+        &options,
+        &hemotwin::progress::Progress::none(),
+    )
+    .unwrap();
     assert!(p.sampler.reliable, "{:?}", p.sampler);
     assert_eq!(p.sampler.divergences, 0);
     assert!(p.sampler.max_r_hat <= 1.01 && p.sampler.min_ess_bulk >= 400.0);
@@ -136,14 +150,27 @@ fn an_open_loop_posterior_agrees_with_the_local_intervals_and_repeats_with_its_s
         centre: &centre,
         local: Some(&fit.uncertainty),
     };
-    let again =
-        visit_posterior(&visit, &EstimationOptions::default(), &options, &|_| true).unwrap();
+    let again = visit_posterior(
+        &visit,
+        &EstimationOptions::default(),
+        &options,
+        &hemotwin::progress::Progress::none(),
+    )
+    .unwrap();
     assert_eq!(again, p);
     let other = PosteriorOptions {
         seed: 6,
         ..options.clone()
     };
-    let q = sample_posterior(&spec, 100, &x, Some(&fit.uncertainty), &other, &|_| true).unwrap();
+    let q = sample_posterior(
+        &spec,
+        100,
+        &x,
+        Some(&fit.uncertainty),
+        &other,
+        &hemotwin::progress::Progress::none(),
+    )
+    .unwrap();
     assert_ne!(q.draws.values, p.draws.values);
 }
 
@@ -160,7 +187,15 @@ fn a_stated_prior_pulls_the_posterior_and_a_cancelled_run_stops() {
         priors: [(ParamName::ZAo, Prior::Normal { mean, sd: half })].into(),
         ..PosteriorOptions::default()
     };
-    let p = sample_posterior(&spec, 100, &x, Some(&fit.uncertainty), &options, &|_| true).unwrap();
+    let p = sample_posterior(
+        &spec,
+        100,
+        &x,
+        Some(&fit.uncertainty),
+        &options,
+        &hemotwin::progress::Progress::none(),
+    )
+    .unwrap();
     let q = p.parameter(ParamName::ZAo).unwrap();
     let expected = 0.5 * (x[4] + mean);
     assert!(
@@ -170,7 +205,15 @@ fn a_stated_prior_pulls_the_posterior_and_a_cancelled_run_stops() {
     );
     assert_eq!(q.prior, Prior::Normal { mean, sd: half });
     // The progress callback stops the chains.
-    let stopped = sample_posterior(&spec, 100, &x, None, &options, &|n| n < 100);
+    let stop_at_100 = |n: usize| n < 100;
+    let stopped = sample_posterior(
+        &spec,
+        100,
+        &x,
+        None,
+        &options,
+        &hemotwin::progress::Progress::new(&stop_at_100),
+    );
     assert!(
         matches!(stopped, Err(PosteriorError::Chains(_))),
         "{stopped:?}"

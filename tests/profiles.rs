@@ -32,7 +32,13 @@ fn a_noisy_open_loop_visit_has_identifiable_profiles_that_agree_with_the_local_i
     )
     .unwrap();
     let opts = EstimationOptions::default();
-    let fit = fit_visit(&m, Circulation::Open, &opts).unwrap();
+    let fit = fit_visit(
+        &m,
+        Circulation::Open,
+        &opts,
+        &hemotwin::progress::Progress::none(),
+    )
+    .unwrap();
     let (spec, x) = fitted_likelihood(
         &m,
         Circulation::Open,
@@ -41,7 +47,14 @@ fn a_noisy_open_loop_visit_has_identifiable_profiles_that_agree_with_the_local_i
         &opts,
     )
     .unwrap();
-    let p = profiles(&spec, 100, &x, &default_fit_options(), &|_| true).unwrap();
+    let p = profiles(
+        &spec,
+        100,
+        &x,
+        &default_fit_options(),
+        &hemotwin::progress::Progress::none(),
+    )
+    .unwrap();
     assert!((p.chi2_quantile - 3.841_458_820_694_124).abs() < 1e-9);
     assert_eq!(p.parameters.len(), 5);
     // One likelihood: its curvature gives the local intervals, its rise the profiles.
@@ -156,7 +169,14 @@ fn an_exactly_flat_direction_is_structurally_non_identifiable() {
         JacobianMethod::Exact,
         1,
     );
-    let profile = profiles(&spec, 60, &fit.x, &default_fit_options(), &|_| true).unwrap();
+    let profile = profiles(
+        &spec,
+        60,
+        &fit.x,
+        &default_fit_options(),
+        &hemotwin::progress::Progress::none(),
+    )
+    .unwrap();
     let c_ao = &profile.parameters[0];
     assert_eq!(c_ao.name, ParamName::CAo);
     assert_eq!(

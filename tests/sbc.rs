@@ -200,7 +200,7 @@ fn ranks_are_uniform(circulation: Circulation) {
                 priors: priors.clone(),
                 ..PosteriorOptions::for_model(circulation)
             },
-            &|_| true,
+            &hemotwin::progress::Progress::none(),
         ) else {
             skipped += 1;
             continue;

@@ -111,7 +111,7 @@ fn the_aortic_pressure_ranking_reproduces_paper_1_table_4() {
         bootstrap: 50,
         ..SensitivitySetup::relative(Circulation::Closed, Params::PAPER1_TRUE, 0.1, 2500)
     };
-    let report = model_sensitivity(&setup).unwrap();
+    let report = model_sensitivity(&setup, &hemotwin::progress::Progress::none()).unwrap();
     assert_eq!(report.simulations, 2500 * 11);
     assert_eq!(report.rows_dropped, 0);
     let p_ao = report.outputs.iter().find(|o| o.output == "p_ao").unwrap();
@@ -139,24 +139,30 @@ fn the_aortic_pressure_ranking_reproduces_paper_1_table_4() {
     assert!(c_sv.total.value > 0.0 && c_sv.total.ci95[0] <= c_sv.total.value);
 }
 
-/// Progress counts simulations up to N·(d + 2); a callback that says stop ends the study
-/// early with `Stopped`, having run only part of it.
+/// Progress counts simulations up to N·(d + 2), about a hundred reports; a callback that
+/// says stop ends the study early with `Stopped`, having run only part of it.
 #[test]
 fn a_study_reports_its_progress_and_stops_when_asked() {
-    use hemotwin::analysis::sensitivity::{SensitivityError, model_sensitivity_with_progress};
+    use hemotwin::analysis::sensitivity::{SensitivityError, model_sensitivity};
+    use hemotwin::progress::Progress;
     use std::sync::Mutex;
     let mut setup = SensitivitySetup::relative(Circulation::Open, Params::PAPER1_TRUE, 0.1, 64);
     setup.bootstrap = 10;
     let total = setup.simulations();
     assert_eq!(total, 64 * 9);
     let seen = Mutex::new(Vec::new());
-    model_sensitivity_with_progress(&setup, &|n| {
+    let record = |n: usize| {
         seen.lock().unwrap().push(n);
         true
-    })
-    .unwrap();
+    };
+    model_sensitivity(&setup, &Progress::new(&record)).unwrap();
     let seen = seen.into_inner().unwrap();
-    assert_eq!(seen.iter().max(), Some(&total));
+    // Reported every total/100 simulations: the last report is within one step of the end.
+    let last = *seen.iter().max().unwrap();
+    assert!(
+        last <= total && last > total - total / 100,
+        "{last} of {total}"
+    );
     assert!(
         seen.len() >= 50,
         "about a hundred updates, got {}",
@@ -164,10 +170,11 @@ fn a_study_reports_its_progress_and_stops_when_asked() {
     );
 
     let calls = Mutex::new(0usize);
-    let stopped = model_sensitivity_with_progress(&setup, &|n| {
+    let stop_early = |n: usize| {
         *calls.lock().unwrap() += 1;
         n < total / 10
-    });
+    };
+    let stopped = model_sensitivity(&setup, &Progress::new(&stop_early));
     assert_eq!(stopped.unwrap_err(), SensitivityError::Stopped);
     // The simulations already started when stop was asked finish; the rest are skipped.
     assert!(*calls.lock().unwrap() < 40, "{}", calls.lock().unwrap());

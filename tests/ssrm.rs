@@ -7,7 +7,11 @@ use hemotwin::analysis::ssrm::{Scenario, SsrmReport, SsrmSetup, ssrm};
 use hemotwin::model::ParamName;
 
 fn run(scenario: Scenario) -> SsrmReport {
-    ssrm(&SsrmSetup::paper1(scenario, 8)).unwrap()
+    ssrm(
+        &SsrmSetup::paper1(scenario, 8),
+        &hemotwin::progress::Progress::none(),
+    )
+    .unwrap()
 }
 
 fn worst(report: &SsrmReport, n: usize) -> f64 {

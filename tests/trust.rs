@@ -76,7 +76,13 @@ fn fits_converge_on_the_pig_recording_and_the_example_visit() {
     }
     for (name, m) in cases {
         for circulation in [Circulation::Open, Circulation::Closed] {
-            let fit = fit_visit(&m, circulation, &EstimationOptions::default()).unwrap();
+            let fit = fit_visit(
+                &m,
+                circulation,
+                &EstimationOptions::default(),
+                &hemotwin::progress::Progress::none(),
+            )
+            .unwrap();
             assert_converged(&format!("{name}, {circulation}"), &fit);
             if circulation == Circulation::Closed {
                 // Neither visit determines the venous side: C_sv and V_tot rest on the
@@ -111,7 +117,13 @@ fn fits_converge_on_the_pig_recording_and_the_example_visit() {
 fn fit_synthetic(params: &Params, circulation: Circulation) -> VisitFit {
     let noise = Noise { sd: 0.02, seed: 5 };
     let m = synthetic_measurement(circulation, params, 100, noise, 178.0, 80.0).unwrap();
-    fit_visit(&m, circulation, &EstimationOptions::default()).unwrap()
+    fit_visit(
+        &m,
+        circulation,
+        &EstimationOptions::default(),
+        &hemotwin::progress::Progress::none(),
+    )
+    .unwrap()
 }
 
 #[test]
@@ -168,7 +180,13 @@ fn a_fit_that_did_not_converge_says_so() {
     .unwrap();
     let mut opts = EstimationOptions::default();
     opts.trf.max_nfev = Some(4);
-    let fit = fit_visit(&m, Circulation::Open, &opts).unwrap();
+    let fit = fit_visit(
+        &m,
+        Circulation::Open,
+        &opts,
+        &hemotwin::progress::Progress::none(),
+    )
+    .unwrap();
     let c = &fit.convergence;
     assert!(!c.converged, "{c:?}");
     assert_eq!(c.kept_converged, 0, "{c:?}");
@@ -216,7 +234,13 @@ fn the_alignment_check_shows_which_estimates_hinge_on_the_flow_timing() {
     let Some(m) = pig() else {
         return;
     };
-    let fit = fit_visit(&m, Circulation::Open, &EstimationOptions::default()).unwrap();
+    let fit = fit_visit(
+        &m,
+        Circulation::Open,
+        &EstimationOptions::default(),
+        &hemotwin::progress::Progress::none(),
+    )
+    .unwrap();
     let a = &fit.alignment;
     assert!(a.shift_s >= 0.005 && a.shift_samples >= 1, "{a:?}");
     assert!(a.converged, "{a:?}");

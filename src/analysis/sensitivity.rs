@@ -36,6 +36,7 @@
 
 use crate::fit::uncertainty::ParameterUncertainty;
 use crate::model::{Circulation, ParamName, Params, Sampling, SimulationOptions, simulate};
+use crate::progress::Progress;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -43,7 +44,6 @@ use serde::{Deserialize, Serialize};
 use sobol::Sobol;
 use sobol::params::JoeKuoD6;
 use std::collections::BTreeMap;
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 /// Saltelli's matrices: `a` and `b` are N points each in the unit cube [0, 1)^d.
 #[derive(Clone, Debug, PartialEq)]
@@ -757,16 +757,12 @@ const INDEX_OUTPUTS: [&str; 8] = ["p_sys", "p_dia", "pp", "map", "sv", "q_max", 
 
 /// Run a model sensitivity study: N·(d + 2) simulations on the rayon pool, then the
 /// indices. Rows with a failed simulation are dropped (reported); over 1 % fails it.
-pub fn model_sensitivity(setup: &SensitivitySetup) -> Result<SensitivityReport, SensitivityError> {
-    model_sensitivity_with_progress(setup, &|_| true)
-}
-
-/// [`model_sensitivity`], calling `progress(simulations finished)` about a hundred times
-/// over the study (from the worker threads); when it returns false the remaining
-/// simulations are skipped and the study ends with [`SensitivityError::Stopped`].
-pub fn model_sensitivity_with_progress(
+/// `progress` is told the simulations started about a hundred times over the study
+/// (from the worker threads); once it is cancelled the remaining simulations are
+/// skipped and the study ends with [`SensitivityError::Stopped`].
+pub fn model_sensitivity(
     setup: &SensitivitySetup,
-    progress: &(dyn Fn(usize) -> bool + Sync),
+    progress: &Progress,
 ) -> Result<SensitivityReport, SensitivityError> {
     setup.check()?;
     let d = setup.ranges.len();
@@ -781,10 +777,7 @@ pub fn model_sensitivity_with_progress(
     let n = design.rows();
     let blocks = d + 2;
     let mut sums = SaltelliSums::new(n, d, &groups, setup.bootstrap, setup.seed);
-    let total = setup.simulations();
-    let every = (total / 100).max(1);
-    let finished = AtomicUsize::new(0);
-    let stop = AtomicBool::new(false);
+    let every = (setup.simulations() / 100).max(1);
     // The outputs of one batch of base rows, row by row, each row's points A, B, AB_0 …
     // in turn: a study holds these and the sums, never all its outputs.
     let per_row = blocks * width;
@@ -797,12 +790,8 @@ pub fn model_sensitivity_with_progress(
             .par_chunks_mut(width)
             .enumerate()
             .map(|(slot, out)| {
-                if stop.load(Ordering::Relaxed) {
+                if !progress.tick_every(every) {
                     return false;
-                }
-                let done = finished.fetch_add(1, Ordering::Relaxed) + 1;
-                if (done.is_multiple_of(every) || done == total) && !progress(done) {
-                    stop.store(true, Ordering::Relaxed);
                 }
                 let (row, block) = (start + slot / blocks, slot % blocks);
                 let mut p = setup.nominal;
@@ -823,7 +812,7 @@ pub fn model_sensitivity_with_progress(
                 true
             })
             .collect();
-        if stop.load(Ordering::Relaxed) {
+        if progress.cancelled() {
             return Err(SensitivityError::Stopped);
         }
         // The rows whose simulations all succeeded, moved to the front.
@@ -847,7 +836,7 @@ pub fn model_sensitivity_with_progress(
     let names: Vec<ParamName> = setup.ranges.iter().map(|r| r.name).collect();
     Ok(SensitivityReport {
         setup: setup.clone(),
-        simulations: total,
+        simulations: setup.simulations(),
         rows_dropped: dropped,
         outputs: sums.finish(&names),
     })

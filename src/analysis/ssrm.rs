@@ -10,15 +10,13 @@
 //! modulus) and the standard deviation of the absolute percentage errors (eq. 15) are
 //! computed over them. The ten scenarios I–X of paper 1 are available by name.
 
-use crate::fit::estimate::{
-    EstimateError, EstimationOptions, StartScheme, estimate_with_progress, fit_from,
-};
+use crate::fit::estimate::{EstimateError, EstimationOptions, StartScheme, estimate, fit_from};
 use crate::fit::setup::{paper1_bounds, paper1_reference};
 use crate::fit::{CostFunction, FitSpec, Noise, Scales, synthetic_target};
 use crate::model::{Circulation, ParamName, Params};
+use crate::progress::Progress;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 /// Paper 1's ranking by TAS_T(P_ao) (Table 5), most sensitive first.
 pub const PAPER1_RANKING: [ParamName; 9] = [
@@ -217,23 +215,13 @@ pub struct SsrmReport {
     pub subsets: Vec<SubsetResult>,
 }
 
-/// Run the SSRM of `setup` on the closed loop with paper 1's true parameters.
-pub fn ssrm(setup: &SsrmSetup) -> Result<SsrmReport, EstimateError> {
-    ssrm_with_progress(setup, &|_| true)
-}
-
-/// [`ssrm`], calling `progress(fits finished)` after every fit; when it returns false
-/// the remaining fits are skipped and the study ends with [`EstimateError::Cancelled`].
-pub fn ssrm_with_progress(
-    setup: &SsrmSetup,
-    progress: &(dyn Fn(usize) -> bool + Sync),
-) -> Result<SsrmReport, EstimateError> {
+/// Run the SSRM of `setup` on the closed loop with paper 1's true parameters, one tick
+/// of `progress` per fit; once it is cancelled the remaining fits are skipped and the
+/// study ends with [`EstimateError::Cancelled`].
+pub fn ssrm(setup: &SsrmSetup, progress: &Progress) -> Result<SsrmReport, EstimateError> {
     let spec = setup.scenario.spec();
     let truth = Params::PAPER1_TRUE;
     let ranked = setup.ranked();
-    // Fits of the subsets already done; the current subset's are added to it.
-    let earlier = AtomicUsize::new(0);
-    let stop = AtomicBool::new(false);
     let opts = EstimationOptions {
         scheme: StartScheme::paper1(setup.starts, paper1_reference()),
         seed: setup.seed,
@@ -267,36 +255,28 @@ pub fn ssrm_with_progress(
                 target,
             };
             // (x, cost) of every fit.
-            let before = earlier.load(Ordering::Relaxed);
             let fits: Vec<(Vec<f64>, f64)> = if spec.noise_per_fit {
                 let start: Vec<f64> = free.iter().map(|&p| paper1_reference().get(p)).collect();
-                let finished = AtomicUsize::new(0);
                 let fits: Vec<(Vec<f64>, f64)> = (0..setup.starts)
                     .into_par_iter()
                     .filter_map(|j| {
-                        if stop.load(Ordering::Relaxed) {
+                        if progress.cancelled() {
                             return None;
                         }
                         let s = fit_spec(target(setup.noise_seed + j as u64));
                         let (fit, _) = fit_from(&s, 100, &start, &opts.trf, opts.jacobian, 1);
-                        let done = finished.fetch_add(1, Ordering::Relaxed) + 1;
-                        if !progress(before + done) {
-                            stop.store(true, Ordering::Relaxed);
-                        }
+                        progress.tick();
                         Some((fit.x, fit.cost))
                     })
                     .collect();
-                if stop.load(Ordering::Relaxed) {
+                if progress.cancelled() {
                     return Err(EstimateError::Cancelled);
                 }
                 fits
             } else {
-                let est = estimate_with_progress(&fit_spec(shared_target.clone()), &opts, &|n| {
-                    progress(before + n)
-                })?;
+                let est = estimate(&fit_spec(shared_target.clone()), &opts, progress)?;
                 est.fits.into_iter().map(|f| (f.x, f.cost)).collect()
             };
-            earlier.fetch_add(setup.starts, Ordering::Relaxed);
             let best = fits.iter().map(|f| f.1).fold(f64::INFINITY, f64::min);
             let kept: Vec<&Vec<f64>> = fits
                 .iter()

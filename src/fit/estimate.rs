@@ -19,13 +19,13 @@ use super::problem::{FitProblem, FitSpec, JacobianMethod, SpecError};
 use super::trf::{FiniteDifference, StepRule, Termination, TrfOptions, XScale, least_squares};
 use super::visit::Objective;
 use crate::model::{ParamName, Params};
+use crate::progress::Progress;
 use nalgebra::DVector;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 /// How starting points are drawn and fits kept.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -318,18 +318,13 @@ pub enum EstimatePoint {
 /// settles its waveform SDs here ([`super::likelihood::refine_noise`]).
 pub type Refine<'a> = &'a (dyn Fn(&FitSpec, &StartFit) -> FitSpec + Sync);
 
-/// Run the multi-start estimation of `spec`.
-pub fn estimate(spec: &FitSpec, opts: &EstimationOptions) -> Result<Estimate, EstimateError> {
-    estimate_with_progress(spec, opts, &|_| true)
-}
-
-/// [`estimate`], calling `progress(fits finished so far)` after every fit (from the
-/// worker threads). When `progress` returns false the remaining fits are skipped and
-/// the estimation ends with [`EstimateError::Cancelled`].
-pub fn estimate_with_progress(
+/// Run the multi-start estimation of `spec`, one tick of `progress` per fit (from the
+/// worker threads); once it is cancelled the remaining fits are skipped and the
+/// estimation ends with [`EstimateError::Cancelled`].
+pub fn estimate(
     spec: &FitSpec,
     opts: &EstimationOptions,
-    progress: &(dyn Fn(usize) -> bool + Sync),
+    progress: &Progress,
 ) -> Result<Estimate, EstimateError> {
     estimate_staged(spec, opts, progress, EstimatePoint::Mean, None).map(|(e, _)| e)
 }
@@ -338,9 +333,7 @@ pub fn estimate_with_progress(
 struct Runner<'a> {
     samples: usize,
     opts: &'a EstimationOptions,
-    progress: &'a (dyn Fn(usize) -> bool + Sync),
-    finished: AtomicUsize,
-    stop: AtomicBool,
+    progress: &'a Progress<'a>,
 }
 
 impl Runner<'_> {
@@ -354,7 +347,7 @@ impl Runner<'_> {
         let out: Vec<Option<(StartFit, usize)>> = starts
             .par_iter()
             .map(|s| {
-                if self.stop.load(Ordering::Relaxed) {
+                if self.progress.cancelled() {
                     return None;
                 }
                 let fit = fit_from(
@@ -365,13 +358,11 @@ impl Runner<'_> {
                     self.opts.jacobian,
                     stage,
                 );
-                if !(self.progress)(self.finished.fetch_add(1, Ordering::Relaxed) + 1) {
-                    self.stop.store(true, Ordering::Relaxed);
-                }
+                self.progress.tick();
                 Some(fit)
             })
             .collect();
-        if self.stop.load(Ordering::Relaxed) {
+        if self.progress.cancelled() {
             return Err(EstimateError::Cancelled);
         }
         let simulations = out.iter().flatten().map(|(_, n)| n).sum();
@@ -389,7 +380,7 @@ impl Runner<'_> {
 pub fn estimate_staged(
     spec: &FitSpec,
     opts: &EstimationOptions,
-    progress: &(dyn Fn(usize) -> bool + Sync),
+    progress: &Progress,
     point: EstimatePoint,
     refine: Option<Refine>,
 ) -> Result<(Estimate, FitSpec), EstimateError> {
@@ -400,8 +391,6 @@ pub fn estimate_staged(
         samples,
         opts,
         progress,
-        finished: AtomicUsize::new(0),
-        stop: AtomicBool::new(false),
     };
     let (fits, kept, simulations, last) = match &opts.scheme {
         StartScheme::Paper2 {

@@ -23,4 +23,4 @@ pub use estimate::{Estimate, EstimationOptions, StartScheme, estimate, fit_from}
 pub use problem::{Bound, FitSpec};
 pub use setup::{CuffErrors, Measurement};
 pub use synth::{Noise, synthetic_measurement, synthetic_target};
-pub use visit::{Objective, VisitFit, fit_visit, fit_visit_with_progress};
+pub use visit::{Objective, VisitFit, fit_visit};

@@ -33,10 +33,10 @@ use super::problem::{FitSpec, JacobianMethod};
 use super::trf::TrfOptions;
 use super::uncertainty::{at_bound, local_uncertainty};
 use crate::model::ParamName;
+use crate::progress::Progress;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use statrs::distribution::{ChiSquared, ContinuousCDF};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 /// Grid points on each side of the estimate.
 pub const POINTS_PER_SIDE: usize = 13;
@@ -173,14 +173,14 @@ pub fn planned_points(free: usize) -> usize {
 }
 
 /// Profiles of every free parameter of `spec` around the estimate `x` (in `spec.free`
-/// order), calling `progress(points done)` after each refit; when it returns false the
-/// computation stops with [`ProfileError::Cancelled`].
+/// order), one tick of `progress` per refit; once it is cancelled the computation stops
+/// with [`ProfileError::Cancelled`].
 pub fn profiles(
     spec: &FitSpec,
     samples: usize,
     x: &[f64],
     trf: &TrfOptions,
-    progress: &(dyn Fn(usize) -> bool + Sync),
+    progress: &Progress,
 ) -> Result<Profiles, ProfileError> {
     let n = spec.free.len();
     let residuals = {
@@ -214,23 +214,17 @@ pub fn profiles(
             .collect(),
         Err(_) => vec![None; n],
     };
-    let done = AtomicUsize::new(0);
-    let stop = AtomicBool::new(false);
     // Every (parameter, side) walk is independent: run them on the rayon pool.
     let walks: Vec<(usize, bool)> = (0..n).flat_map(|j| [(j, false), (j, true)]).collect();
     let sides: Vec<Vec<ProfilePoint>> = walks
         .par_iter()
         .map(|&(j, upper)| {
             walk(spec, samples, x, j, upper, half_widths[j], trf, &|| {
-                let count = done.fetch_add(1, Ordering::Relaxed) + 1;
-                if !progress(count) {
-                    stop.store(true, Ordering::Relaxed);
-                }
-                !stop.load(Ordering::Relaxed)
+                progress.tick()
             })
         })
         .collect();
-    if stop.load(Ordering::Relaxed) {
+    if progress.cancelled() {
         return Err(ProfileError::Cancelled);
     }
     let reference_cost = sides

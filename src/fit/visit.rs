@@ -14,8 +14,8 @@
 
 use super::cost::residuals;
 use super::estimate::{
-    Estimate, EstimateError, EstimatePoint, EstimationOptions, StartFit, estimate_staged,
-    estimate_with_progress, fit_from, spreads,
+    Estimate, EstimateError, EstimatePoint, EstimationOptions, StartFit, estimate, estimate_staged,
+    fit_from, spreads,
 };
 use super::interval::with_likelihood_intervals;
 use super::likelihood::{NoiseLevels, Refined, refine_noise};
@@ -23,6 +23,7 @@ use super::problem::FitSpec;
 use super::setup::{Measurement, MeasurementError};
 use super::uncertainty::{LocalUncertainty, UncertaintyError, local_uncertainty};
 use crate::model::{Circulation, ParamName, Simulation, simulate};
+use crate::progress::Progress;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -215,22 +216,13 @@ pub enum VisitError {
     Uncertainty(#[from] UncertaintyError),
 }
 
-/// Fit `measurement` with the `circulation` model by paper 2's set-up.
+/// Fit `measurement` with the `circulation` model by paper 2's set-up, one tick of
+/// `progress` per multi-start fit (see [`estimate`]).
 pub fn fit_visit(
     measurement: &Measurement,
     circulation: Circulation,
     opts: &EstimationOptions,
-) -> Result<VisitFit, VisitError> {
-    fit_visit_with_progress(measurement, circulation, opts, &|_| true)
-}
-
-/// [`fit_visit`] with a progress callback (see
-/// [`super::estimate::estimate_with_progress`]).
-pub fn fit_visit_with_progress(
-    measurement: &Measurement,
-    circulation: Circulation,
-    opts: &EstimationOptions,
-    progress: &(dyn Fn(usize) -> bool + Sync),
+    progress: &Progress,
 ) -> Result<VisitFit, VisitError> {
     let first_guess = measurement.likelihood_spec(circulation, measurement.initial_noise())?;
     let samples = first_guess.check().map_err(EstimateError::from)?;
@@ -274,7 +266,7 @@ pub fn fit_visit_with_progress(
         }
         Objective::Paper2 => {
             let spec = measurement.paper2_spec(circulation)?;
-            let estimate = estimate_with_progress(&spec, opts, progress)?;
+            let estimate = estimate(&spec, opts, progress)?;
             let start = spec.vector_of(&estimate.params);
             let (fit, _) = fit_from(&first_guess, samples, &start, &opts.trf, opts.jacobian, 0);
             let settled = settle(&first_guess, &fit);

@@ -16,14 +16,15 @@
 
 use super::queue::{self, Job, JobKind, JobOutput};
 use crate::analysis::report::FitReport;
-use crate::analysis::sensitivity::{SensitivitySetup, model_sensitivity_with_progress};
-use crate::analysis::ssrm::{SsrmSetup, ssrm_with_progress};
+use crate::analysis::sensitivity::{SensitivitySetup, model_sensitivity};
+use crate::analysis::ssrm::{SsrmSetup, ssrm};
 use crate::analysis::tracking::TrackedFit;
 use crate::fit::estimate::EstimationOptions;
-use crate::fit::fit_visit_with_progress;
+use crate::fit::fit_visit;
 use crate::fit::profile::profiles;
 use crate::fit::visit::fitted_likelihood;
 use crate::metrics::Metrics;
+use crate::progress::Progress;
 use crate::store;
 use crate::upload::PreparedVisit;
 use sqlx::AnyPool;
@@ -213,10 +214,9 @@ impl Worker {
         let options = self.options.clone();
         if job.kind == JobKind::Fit {
             return Ok(Box::new(move |progress| {
-                let report =
-                    fit_visit_with_progress(&visit.measurement, circulation, &options, progress)
-                        .map(|fit| FitReport::new(&visit.measurement, fit, visit.esv))
-                        .map_err(|e| e.to_string())?;
+                let report = fit_visit(&visit.measurement, circulation, &options, progress)
+                    .map(|fit| FitReport::new(&visit.measurement, fit, visit.esv))
+                    .map_err(|e| e.to_string())?;
                 Ok(JobOutput::Fit {
                     tracking: encode(&TrackedFit::new(&report))?,
                     report: encode(&report)?,
@@ -281,11 +281,11 @@ impl Worker {
         let stop_flag = stop.clone();
         self.threads.spawn(move || {
             let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                let progress = |n: usize| {
+                let report = |n: usize| {
                     let _ = progress_tx.send(n);
                     !stop_flag.load(Ordering::Relaxed)
                 };
-                work(&progress)
+                work(&Progress::new(&report))
             }));
             let _ = done_tx.send(result);
         });
@@ -362,7 +362,7 @@ fn analysis_work(job: &Job) -> Result<Work, String> {
         JobKind::Sensitivity => {
             let setup: SensitivitySetup = serde_json::from_str(request).map_err(unreadable)?;
             Box::new(move |progress| {
-                model_sensitivity_with_progress(&setup, progress)
+                model_sensitivity(&setup, progress)
                     .map_err(|e| e.to_string())
                     .and_then(|report| encode(&report))
                     .map(JobOutput::Analysis)
@@ -371,7 +371,7 @@ fn analysis_work(job: &Job) -> Result<Work, String> {
         _ => {
             let setup: SsrmSetup = serde_json::from_str(request).map_err(unreadable)?;
             Box::new(move |progress| {
-                ssrm_with_progress(&setup, progress)
+                ssrm(&setup, progress)
                     .map_err(|e| e.to_string())
                     .and_then(|report| encode(&report))
                     .map(JobOutput::Analysis)
@@ -382,7 +382,7 @@ fn analysis_work(job: &Job) -> Result<Work, String> {
 
 /// A job's computation: given a progress callback (false = stop), what it produced or
 /// why it failed.
-type Work = Box<dyn FnOnce(&(dyn Fn(usize) -> bool + Sync)) -> Result<JobOutput, String> + Send>;
+type Work = Box<dyn FnOnce(&Progress) -> Result<JobOutput, String> + Send>;
 
 fn encode(value: &impl serde::Serialize) -> Result<String, String> {
     serde_json::to_string(value).map_err(|e| format!("cannot encode the result: {e}"))

@@ -9,13 +9,13 @@
 
 use super::density::{LogPosterior, Unconstrained};
 use crate::fit::problem::FitSpec;
+use crate::progress::Progress;
 use nuts_rs::{
     Chain, CpuLogpFunc, CpuMath, CpuMathError, HasDims, LogpError, LowRankNutsSettings, Settings,
 };
 use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
 use std::collections::HashMap;
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 /// The model cannot be simulated at a proposed point; NUTS treats the trajectory as
 /// divergent and goes on.
@@ -100,7 +100,7 @@ pub struct ChainRun {
 /// Why a run stopped.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
 pub enum ChainError {
-    /// Cancelled through the progress callback.
+    /// Cancelled through its [`Progress`].
     #[error("cancelled")]
     Cancelled,
     /// The sampler failed (e.g. no simulable starting point).
@@ -113,44 +113,49 @@ fn tree_depth(steps: u64) -> u64 {
     u64::from(64 - steps.leading_zeros())
 }
 
-/// Run `settings.chains` chains on the posterior of `spec` through `map`, each started
-/// at `start` (θ) moved in u by N(0, spread_j²); `progress(n)` is told the iterations
-/// done by all chains, and a `false` from it stops them.
+/// What the chains sample and where they start.
+#[derive(Clone, Copy, Debug)]
+pub struct ChainStart<'a> {
+    /// The likelihood.
+    pub spec: &'a FitSpec,
+    /// Waveform samples of its data.
+    pub samples: usize,
+    /// The sampler's coordinates.
+    pub map: &'a Unconstrained,
+    /// θ every chain starts about.
+    pub start: &'a [f64],
+    /// SD of each chain's start about it, in u.
+    pub spread: &'a [f64],
+}
+
+/// Run `settings.chains` chains on the posterior of `from.spec` through `from.map`,
+/// each started at `from.start` moved in u by N(0, spread_j²); `progress` is told the
+/// iterations done by all chains every 50, and its cancellation stops them.
 pub fn run_chains(
-    spec: &FitSpec,
-    samples: usize,
-    map: &Unconstrained,
-    start: &[f64],
-    spread: &[f64],
+    from: &ChainStart,
     settings: ChainSettings,
-    progress: &(dyn Fn(usize) -> bool + Sync),
+    progress: &Progress,
 ) -> Result<Vec<ChainRun>, ChainError> {
     use rayon::prelude::*;
-    let done = AtomicUsize::new(0);
-    let stop = AtomicBool::new(false);
     (0..settings.chains)
         .into_par_iter()
-        .map(|chain| {
-            run_chain(
-                spec, samples, map, start, spread, settings, chain, &done, &stop, progress,
-            )
-        })
+        .map(|chain| run_chain(from, settings, chain, progress))
         .collect()
 }
 
-#[allow(clippy::too_many_arguments)]
 fn run_chain(
-    spec: &FitSpec,
-    samples: usize,
-    map: &Unconstrained,
-    start: &[f64],
-    spread: &[f64],
+    from: &ChainStart,
     settings: ChainSettings,
     chain: usize,
-    done: &AtomicUsize,
-    stop: &AtomicBool,
-    progress: &(dyn Fn(usize) -> bool + Sync),
+    progress: &Progress,
 ) -> Result<ChainRun, ChainError> {
+    let ChainStart {
+        spec,
+        samples,
+        map,
+        start,
+        spread,
+    } = *from;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(settings.seed);
     rng.set_stream(chain as u64);
     let posterior = LogPosterior::new(spec, samples, map.clone());
@@ -196,7 +201,7 @@ fn run_chain(
     };
     let mut depth_sum = 0u64;
     for _ in 0..settings.warmup + settings.draws {
-        if stop.load(Ordering::Relaxed) {
+        if progress.cancelled() {
             return Err(ChainError::Cancelled);
         }
         let (z, info) = sampler
@@ -211,10 +216,7 @@ fn run_chain(
             run.step_size = info.step_size;
             run.draws.push(map.theta(&z));
         }
-        let n = done.fetch_add(1, Ordering::Relaxed) + 1;
-        if n.is_multiple_of(50) && !progress(n) {
-            stop.store(true, Ordering::Relaxed);
-        }
+        progress.tick_every(50);
     }
     run.mean_tree_depth = depth_sum as f64 / settings.draws.max(1) as f64;
     Ok(run)

@@ -17,7 +17,8 @@ use crate::fit::estimate::quantile;
 use crate::fit::problem::FitSpec;
 use crate::fit::uncertainty::LocalUncertainty;
 use crate::model::ParamName;
-use chains::{ChainError, ChainRun, ChainSettings, run_chains};
+use crate::progress::Progress;
+use chains::{ChainError, ChainRun, ChainSettings, ChainStart, run_chains};
 use density::Unconstrained;
 use diagnostics::{Diagnostics, diagnose};
 use prior::{Coordinate, Prior};
@@ -356,14 +357,14 @@ fn target_accept(circulation: crate::model::Circulation) -> f64 {
 
 /// Sample the posterior of the likelihood `spec` (`samples` waveform samples) from
 /// `centre` (θ at its optimum), with the local analysis `local` to scale the starts;
-/// `progress(n)` is told the iterations done and stops the run with `false`.
+/// `progress` is told the iterations done, and its cancellation stops the run.
 pub fn sample_posterior(
     spec: &FitSpec,
     samples: usize,
     centre: &[f64],
     local: Option<&LocalUncertainty>,
     options: &PosteriorOptions,
-    progress: &(dyn Fn(usize) -> bool + Sync),
+    progress: &Progress,
 ) -> Result<Posterior, PosteriorError> {
     let priors = options.priors_for(spec)?;
     let coordinates: Vec<Coordinate> = spec
@@ -382,7 +383,14 @@ pub fn sample_posterior(
         max_depth: options.max_depth,
         target_accept: target_accept(spec.circulation),
     };
-    let runs = run_chains(spec, samples, &map, centre, &spread, settings, progress)?;
+    let from = ChainStart {
+        spec,
+        samples,
+        map: &map,
+        start: centre,
+        spread: &spread,
+    };
+    let runs = run_chains(&from, settings, progress)?;
     let mut posterior = summarise(&coordinates, &runs, options);
     posterior.predictive = predictive::predictive_bands(spec, samples, &posterior.draws.values);
     Ok(posterior)
@@ -408,7 +416,7 @@ pub fn visit_posterior(
     visit: &FittedVisit,
     fit_options: &crate::fit::estimate::EstimationOptions,
     options: &PosteriorOptions,
-    progress: &(dyn Fn(usize) -> bool + Sync),
+    progress: &Progress,
 ) -> Result<Posterior, PosteriorError> {
     let (spec, x) = crate::fit::visit::fitted_likelihood(
         visit.measurement,
