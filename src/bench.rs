@@ -438,8 +438,9 @@ pub fn format_report(timings: &[Timing], memory: &[Memory]) -> String {
 
 /// Claim latency of the job queue on the store at `pool` while it holds `queued` jobs:
 /// `claims` claims one after the other, then the same number by `claimers` workers at
-/// once (each claim must take a different job, checked). The store must hold no jobs;
-/// the benchmark's jobs are deleted afterwards.
+/// once (each claim must take a different job, checked). The store must hold no jobs,
+/// and keeps the benchmark's (queued through the queue as any analysis is): use a
+/// scratch store.
 pub async fn queue(
     pool: &sqlx::AnyPool,
     queued: usize,
@@ -454,16 +455,18 @@ pub async fn queue(
         existing == 0,
         "the store holds {existing} jobs: run the queue benchmark on a new database"
     );
-    let mut tx = pool.begin().await?;
+    let placeholder = queue::NewAnalysis {
+        kind: queue::JobKind::Sensitivity,
+        model: Circulation::Open,
+        fit: None,
+        request: "{}".into(),
+        planned: 1,
+    };
     for _ in 0..queued + 2 * claims {
-        sqlx::query(
-            "INSERT INTO jobs (model, kind, request, fits_planned)
-             VALUES ('open', 'sensitivity', '{}', 1)",
-        )
-        .execute(&mut *tx)
-        .await?;
+        queue::enqueue_analysis(pool, &placeholder, i64::MAX, None)
+            .await?
+            .ok_or_else(|| anyhow::anyhow!("the queue refused a job"))?;
     }
-    tx.commit().await?;
     let mut sequential = Vec::with_capacity(claims);
     for _ in 0..claims {
         let t0 = Instant::now();
@@ -495,7 +498,6 @@ pub async fn queue(
             concurrent.push(seconds);
         }
     }
-    sqlx::query("DELETE FROM jobs").execute(pool).await?;
     let runs = concurrent.len();
     Ok(vec![
         Timing {

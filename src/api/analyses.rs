@@ -358,7 +358,7 @@ async fn view(state: &AppState, job: Job) -> Result<AnalysisView, ApiError> {
         serde_json::from_str(text).map_err(|e| ApiError::Internal(e.into()))
     };
     let report = match job.state {
-        JobState::Succeeded => queue::analysis_result(&state.pool, job.id)
+        JobState::Succeeded => store::analyses::result(&state.pool, job.id)
             .await?
             .as_deref()
             .map(decode)
@@ -413,7 +413,7 @@ async fn plot(State(state): State<AppState>, Id(id): Id) -> Result<Response, Api
             "plot of this analysis (only SSRM analyses are drawn)",
         ));
     }
-    let result = queue::analysis_result(&state.pool, id)
+    let result = store::analyses::result(&state.pool, id)
         .await?
         .ok_or(ApiError::NotFound(
             "report of this analysis yet (it has not succeeded)",

@@ -347,11 +347,12 @@ async fn latest_profiles(state: &AppState, id: i64) -> Result<ProfilesView, ApiE
     store::fits::get(&state.pool, id)
         .await?
         .ok_or(ApiError::NotFound("fit"))?;
-    let (_, job_id, result, created_at) = store::fits::latest_profiles(&state.pool, id)
-        .await?
-        .ok_or(ApiError::NotFound(
-            "profile of this fit (POST /v1/fits/{id}/profiles queues one)",
-        ))?;
+    let (_, job_id, result, created_at) =
+        store::profiles::latest(&state.pool, id)
+            .await?
+            .ok_or(ApiError::NotFound(
+                "profile of this fit (POST /v1/fits/{id}/profiles queues one)",
+            ))?;
     Ok(ProfilesView {
         fit_id: id,
         job_id,

@@ -225,7 +225,7 @@ async fn existing(state: &AppState, resource: &str) -> Result<Response, ApiError
     let row = store::measurements::get(&state.pool, id)
         .await?
         .ok_or(ApiError::NotFound("measurement (it was deleted)"))?;
-    let jobs = store::measurements::job_ids(&state.pool, id).await?;
+    let jobs = crate::jobs::queue::fit_job_ids(&state.pool, id).await?;
     let mut response = (
         StatusCode::CREATED,
         [(header::LOCATION, resource.to_string())],
@@ -314,6 +314,6 @@ async fn show(
     let row = store::measurements::get(&state.pool, id)
         .await?
         .ok_or(ApiError::NotFound("measurement"))?;
-    let jobs = store::measurements::job_ids(&state.pool, id).await?;
+    let jobs = crate::jobs::queue::fit_job_ids(&state.pool, id).await?;
     Ok(with_etag(&headers, &view(row, jobs)?))
 }

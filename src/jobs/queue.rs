@@ -439,11 +439,12 @@ pub async fn enqueue_analysis(
     Ok(Some(job))
 }
 
-/// An analysis job's stored result, JSON, once it succeeded.
-pub async fn analysis_result(pool: &AnyPool, job_id: i64) -> sqlx::Result<Option<String>> {
-    sqlx::query_scalar("SELECT result FROM analyses WHERE job_id = $1")
-        .bind(job_id)
-        .fetch_optional(pool)
+/// Ids of the fit jobs of a measurement, oldest first.
+pub async fn fit_job_ids(pool: &AnyPool, measurement_id: i64) -> sqlx::Result<Vec<i64>> {
+    sqlx::query_scalar("SELECT id FROM jobs WHERE measurement_id = $1 AND kind = $2 ORDER BY id")
+        .bind(measurement_id)
+        .bind(JobKind::Fit)
+        .fetch_all(pool)
         .await
 }
 
@@ -488,15 +489,7 @@ pub async fn succeed(
     }
     match (output, job.fit_id, job.measurement_id) {
         (JobOutput::Profiles(profiles), Some(fit_id), _) => {
-            sqlx::query(
-                "INSERT INTO profiles (job_id, fit_id, result) VALUES ($1, $2, $3)
-                 ON CONFLICT (job_id) DO NOTHING",
-            )
-            .bind(job.id)
-            .bind(fit_id)
-            .bind(profiles)
-            .execute(&mut *tx)
-            .await?;
+            crate::store::profiles::insert(&mut tx, job.id, fit_id, profiles).await?;
         }
         (JobOutput::Posterior(posterior), Some(fit_id), _) => {
             crate::store::posteriors::insert(&mut tx, job.id, fit_id, posterior).await?;
@@ -513,14 +506,7 @@ pub async fn succeed(
             .await?;
         }
         (JobOutput::Analysis(result), _, _) => {
-            sqlx::query(
-                "INSERT INTO analyses (job_id, result) VALUES ($1, $2)
-                 ON CONFLICT (job_id) DO NOTHING",
-            )
-            .bind(job.id)
-            .bind(result)
-            .execute(&mut *tx)
-            .await?;
+            crate::store::analyses::insert(&mut tx, job.id, result).await?;
         }
         (JobOutput::Profiles(_) | JobOutput::Posterior(_), None, _)
         | (JobOutput::Fit { .. }, _, None) => {

@@ -123,20 +123,6 @@ pub async fn of_job(pool: &AnyPool, job_id: i64) -> sqlx::Result<Option<i64>> {
         .await
 }
 
-/// The newest profile of a fit: (profile id, job id, result JSON, created at).
-pub async fn latest_profiles(
-    pool: &AnyPool,
-    fit_id: i64,
-) -> sqlx::Result<Option<(i64, i64, String, String)>> {
-    sqlx::query_as(
-        "SELECT id, job_id, result, created_at FROM profiles WHERE fit_id = $1
-         ORDER BY id DESC LIMIT 1",
-    )
-    .bind(fit_id)
-    .fetch_optional(pool)
-    .await
-}
-
 /// A fit of a cohort's participant with its visit, for cohort statistics.
 #[derive(Clone, Debug, PartialEq, FromRow)]
 pub struct CohortFitRow {

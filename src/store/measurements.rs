@@ -129,11 +129,3 @@ pub async fn summaries_for_participant(
         .fetch_all(pool)
         .await
 }
-
-/// Ids of the fit jobs of a measurement.
-pub async fn job_ids(pool: &AnyPool, measurement_id: i64) -> sqlx::Result<Vec<i64>> {
-    sqlx::query_scalar("SELECT id FROM jobs WHERE measurement_id = $1 AND kind = 'fit' ORDER BY id")
-        .bind(measurement_id)
-        .fetch_all(pool)
-        .await
-}

@@ -10,12 +10,14 @@
 //! Each function is a small async query; multi-row changes take a transaction so that a
 //! failure leaves nothing half-stored.
 
+pub mod analyses;
 pub mod fits;
 pub mod idempotency;
 pub mod keys;
 pub mod measurements;
 pub mod participants;
 pub mod posteriors;
+pub mod profiles;
 pub mod transfer;
 
 use crate::ingest::PressureKind;
