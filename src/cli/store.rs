@@ -1,0 +1,329 @@
+//! `apikey`, `cohort`, `export` and `import`: a store, without a server.
+
+use super::{Model, runtime, sqlite_file};
+use anyhow::Context;
+use hemotwin::model::{Circulation, ParamName};
+use std::path::PathBuf;
+
+/// What `hemotwin apikey` does.
+#[derive(clap::Subcommand)]
+pub enum ApikeyAction {
+    /// Create a key and print it once (only its hash is stored).
+    Create {
+        /// `read` (dashboards), `write` (pipelines, the platform) or `admin`.
+        #[arg(long)]
+        role: hemotwin::store::keys::Role,
+        /// A note on who uses the key.
+        #[arg(long)]
+        label: Option<String>,
+        /// Database URL: `sqlite://FILE` or `postgres://USER@HOST/DB`.
+        #[arg(
+            long,
+            env = "HEMOTWIN_DATABASE_URL",
+            default_value = "sqlite://hemotwin.db"
+        )]
+        database_url: String,
+    },
+    /// List every key (id, role, label, created, last used, revoked), one per line.
+    List {
+        /// Database URL: `sqlite://FILE` or `postgres://USER@HOST/DB`.
+        #[arg(
+            long,
+            env = "HEMOTWIN_DATABASE_URL",
+            default_value = "sqlite://hemotwin.db"
+        )]
+        database_url: String,
+    },
+    /// Revoke a key at once (the last admin key that works cannot be revoked).
+    Revoke {
+        /// The key's id, as `list` shows it.
+        id: i64,
+        /// Database URL: `sqlite://FILE` or `postgres://USER@HOST/DB`.
+        #[arg(
+            long,
+            env = "HEMOTWIN_DATABASE_URL",
+            default_value = "sqlite://hemotwin.db"
+        )]
+        database_url: String,
+    },
+}
+
+/// The arguments of `hemotwin cohort`.
+#[derive(clap::Args)]
+pub struct CohortArgs {
+    /// Cohort tag.
+    pub tag: String,
+    /// Which statistic.
+    #[arg(value_enum)]
+    pub statistic: CohortStatistic,
+    /// Database URL: `sqlite://FILE` or `postgres://USER@HOST/DB`.
+    #[arg(
+        long,
+        env = "HEMOTWIN_DATABASE_URL",
+        default_value = "sqlite://hemotwin.db"
+    )]
+    pub database_url: String,
+    /// Model of the fits (default closed).
+    #[arg(long, value_enum)]
+    pub model: Option<Model>,
+    /// Pressure kind of the fits (needed when the cohort has several).
+    #[arg(long)]
+    pub pressure_kind: Option<String>,
+    /// Parameter (regression, paired).
+    #[arg(long)]
+    pub parameter: Option<ParamName>,
+    /// Comma-separated covariates (regression): baseline, age, sex, bmi, sv,
+    /// vo2max and their changes.
+    #[arg(long)]
+    pub covariates: Option<String>,
+    /// `ols` (the change from first to last visit) or `mixed` (random intercept
+    /// over all visits) (regression).
+    #[arg(long)]
+    pub method: Option<String>,
+    /// `models` or `pressure_kinds` (paired).
+    #[arg(long)]
+    pub compare: Option<String>,
+    /// `trusted` (default: converged fits, estimates off their bounds and
+    /// identifiable) or `all`.
+    #[arg(long)]
+    pub estimates: Option<String>,
+}
+
+/// The arguments of `hemotwin export`.
+#[derive(clap::Args)]
+pub struct ExportArgs {
+    /// Database URL: `sqlite://FILE` or `postgres://USER@HOST/DB`.
+    #[arg(
+        long,
+        env = "HEMOTWIN_DATABASE_URL",
+        default_value = "sqlite://hemotwin.db"
+    )]
+    pub database_url: String,
+    /// File to write (default: standard output).
+    #[arg(long)]
+    pub output: Option<PathBuf>,
+}
+
+/// The arguments of `hemotwin import`.
+#[derive(clap::Args)]
+pub struct ImportArgs {
+    /// Database URL of the new store.
+    #[arg(long, env = "HEMOTWIN_DATABASE_URL")]
+    pub database_url: String,
+    /// File to read (default: standard input).
+    #[arg(long)]
+    pub input: Option<PathBuf>,
+}
+
+/// The statistics of `hemotwin cohort`.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum CohortStatistic {
+    /// Single-visit, multiple-visit and population IQR/median per parameter.
+    Variability,
+    /// Correlation of the model's and the conventional estimates' changes.
+    Changes,
+    /// OLS of a parameter's z-scored change, or a random-intercept mixed model.
+    Regression,
+    /// Paired t-test: closed against open loop, or finger against carotid.
+    Paired,
+}
+
+impl CohortStatistic {
+    fn path(self) -> &'static str {
+        match self {
+            CohortStatistic::Variability => "variability",
+            CohortStatistic::Changes => "changes",
+            CohortStatistic::Regression => "regression",
+            CohortStatistic::Paired => "paired",
+        }
+    }
+}
+
+/// `s` percent-encoded for a URI path segment or query value (RFC 3986 unreserved
+/// characters stay).
+fn percent_encode(s: &str) -> String {
+    s.bytes()
+        .map(|b| match b {
+            b'A'..=b'Z' | b'a'..=b'z' | b'0'..=b'9' | b'-' | b'.' | b'_' | b'~' => {
+                (b as char).to_string()
+            }
+            _ => format!("%{b:02X}"),
+        })
+        .collect()
+}
+
+/// A problem+json answer as one line: its detail and each invalid field.
+fn problem_text(problem: &serde_json::Value) -> String {
+    let mut text = problem["detail"]
+        .as_str()
+        .or(problem["title"].as_str())
+        .unwrap_or("the request failed")
+        .to_string();
+    for error in problem["errors"].as_array().into_iter().flatten() {
+        text.push_str(&format!(
+            "; {}: {}",
+            error["field"].as_str().unwrap_or("?"),
+            error["message"].as_str().unwrap_or("?")
+        ));
+    }
+    text
+}
+
+/// `3 participants, 6 measurements, …`.
+fn counts_text(counts: &hemotwin::store::transfer::Counts) -> String {
+    let mut merged: Vec<(&str, u64)> = Vec::new();
+    for &(table, n) in counts {
+        match merged.iter_mut().find(|(t, _)| *t == table) {
+            Some((_, total)) => *total += n,
+            None => merged.push((table, n)),
+        }
+    }
+    merged
+        .iter()
+        .map(|(table, n)| format!("{n} {table}"))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// A `sqlite://` URL's file must exist (a store command does not create one).
+fn existing_database(url: &str) -> anyhow::Result<()> {
+    match sqlite_file(url) {
+        Some(path) if !path.exists() => anyhow::bail!("no database at {}", path.display()),
+        _ => Ok(()),
+    }
+}
+
+/// `hemotwin apikey`.
+pub fn apikey(action: ApikeyAction) -> anyhow::Result<String> {
+    runtime()?.block_on(async {
+        let url = match &action {
+            ApikeyAction::Create { database_url, .. }
+            | ApikeyAction::List { database_url }
+            | ApikeyAction::Revoke { database_url, .. } => database_url,
+        };
+        let pool = hemotwin::store::connect(url).await?;
+        use hemotwin::store::keys;
+        match action {
+            ApikeyAction::Create { role, label, .. } => {
+                Ok(keys::create(&pool, role, label.as_deref()).await?)
+            }
+            ApikeyAction::List { .. } => {
+                let list = keys::list(&pool).await?;
+                Ok(list
+                    .iter()
+                    .map(|k| {
+                        format!(
+                            "{}\t{}\t{}\tcreated {}\tlast used {}\t{}",
+                            k.id,
+                            k.role,
+                            k.label.as_deref().unwrap_or("-"),
+                            k.created_at,
+                            k.last_used_at.as_deref().unwrap_or("never"),
+                            k.revoked_at
+                                .as_deref()
+                                .map_or("active".to_string(), |t| format!("revoked {t}"))
+                        )
+                    })
+                    .collect::<Vec<_>>()
+                    .join("\n"))
+            }
+            ApikeyAction::Revoke { id, .. } => {
+                let k = keys::revoke(&pool, id).await?;
+                Ok(format!("key {} ({}) revoked", k.id, k.role))
+            }
+        }
+    })
+}
+
+/// `hemotwin cohort`.
+pub fn cohort(args: CohortArgs) -> anyhow::Result<String> {
+    let CohortArgs {
+        tag,
+        statistic,
+        database_url,
+        model,
+        pressure_kind,
+        parameter,
+        covariates,
+        method,
+        compare,
+        estimates,
+    } = args;
+    let query: Vec<(&str, String)> = [
+        ("model", model.map(|m| Circulation::from(m).to_string())),
+        ("pressure_kind", pressure_kind),
+        ("parameter", parameter.map(|p| p.as_str().to_string())),
+        ("covariates", covariates),
+        ("method", method),
+        ("compare", compare),
+        ("estimates", estimates),
+    ]
+    .into_iter()
+    .filter_map(|(name, value)| Some((name, value?)))
+    .collect();
+    let mut uri = format!("/v1/cohorts/{}/{}", percent_encode(&tag), statistic.path());
+    for (i, (name, value)) in query.iter().enumerate() {
+        uri.push(if i == 0 { '?' } else { '&' });
+        uri.push_str(&format!("{name}={}", percent_encode(value)));
+    }
+    existing_database(&database_url)?;
+    runtime()?.block_on(async {
+        let pool = hemotwin::store::connect(&database_url).await?;
+        let (status, body) = hemotwin::api::answer_cohort_query(pool, &uri).await?;
+        // The API's body as it is: parsing and printing it again could move a
+        // float by one unit in the last place.
+        let text = String::from_utf8(body)?;
+        if status.is_success() {
+            Ok(text)
+        } else {
+            let problem: serde_json::Value = serde_json::from_str(&text)?;
+            anyhow::bail!(problem_text(&problem))
+        }
+    })
+}
+
+/// `hemotwin export`.
+pub fn export(args: ExportArgs) -> anyhow::Result<String> {
+    let ExportArgs {
+        database_url,
+        output,
+    } = args;
+    existing_database(&database_url)?;
+    runtime()?.block_on(async {
+        let pool = hemotwin::store::connect(&database_url).await?;
+        let counts = match &output {
+            Some(path) => {
+                let file = std::fs::File::create(path)
+                    .with_context(|| format!("cannot write {}", path.display()))?;
+                let mut out = std::io::BufWriter::new(file);
+                hemotwin::store::transfer::export(&pool, &mut out).await
+            }
+            None => {
+                let mut out = std::io::BufWriter::new(std::io::stdout().lock());
+                hemotwin::store::transfer::export(&pool, &mut out).await
+            }
+        }?;
+        eprintln!("hemotwin: exported {}", counts_text(&counts));
+        Ok(String::new())
+    })
+}
+
+/// `hemotwin import`.
+pub fn import(args: ImportArgs) -> anyhow::Result<String> {
+    let ImportArgs {
+        database_url,
+        input,
+    } = args;
+    runtime()?.block_on(async {
+        let pool = hemotwin::store::connect(&database_url).await?;
+        let counts = match &input {
+            Some(path) => {
+                let file = std::fs::File::open(path)
+                    .with_context(|| format!("cannot read {}", path.display()))?;
+                hemotwin::store::transfer::import(&pool, std::io::BufReader::new(file)).await
+            }
+            None => hemotwin::store::transfer::import(&pool, std::io::stdin().lock()).await,
+        }?;
+        Ok(format!("hemotwin: imported {}", counts_text(&counts)))
+    })
+}

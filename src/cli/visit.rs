@@ -1,0 +1,517 @@
+//! `fit`, `profile`, `posterior` and `preprocess`: one visit on the command line, read as
+//! the API reads it ([`hemotwin::upload`]).
+
+use super::Model;
+use super::{to_json, write_file};
+use anyhow::Context;
+use hemotwin::fit::estimate::{EstimationOptions, StartScheme};
+use hemotwin::fit::{Measurement, fit_visit};
+use hemotwin::model::Circulation;
+use std::path::{Path, PathBuf};
+
+/// What a visit's fit maximises.
+#[derive(Clone, Copy, clap::ValueEnum)]
+pub enum ObjectiveArg {
+    /// The visit's likelihood (docs/likelihood.md); the estimate is its optimum.
+    Likelihood,
+    /// Paper 2's cost, the mean of the kept fits, as the thesis did.
+    Paper2,
+}
+
+impl From<ObjectiveArg> for hemotwin::fit::Objective {
+    fn from(o: ObjectiveArg) -> Self {
+        match o {
+            ObjectiveArg::Likelihood => hemotwin::fit::Objective::Likelihood,
+            ObjectiveArg::Paper2 => hemotwin::fit::Objective::Paper2,
+        }
+    }
+}
+
+/// The arguments of `hemotwin fit`.
+#[derive(clap::Args)]
+pub struct FitArgs {
+    /// Model.
+    #[arg(long, value_enum)]
+    pub model: Model,
+    /// The visit as the API takes it (`docs/example-visit.json`; the upload of
+    /// `POST /v1/participants/{id}/measurements`).
+    #[arg(
+        long,
+        required_unless_present = "pressure",
+        conflicts_with = "pressure"
+    )]
+    pub input: Option<PathBuf>,
+    /// Or raw recordings with their cuff values, uploaded as the API's multipart form.
+    #[command(flatten)]
+    pub raw: OptionalRawInput,
+    /// Height, cm, where the upload states none.
+    #[arg(long, default_value_t = DEFAULT_HEIGHT_CM)]
+    pub height_cm: f64,
+    /// Weight, kg (with raw recordings).
+    #[arg(long, default_value_t = 75.0)]
+    pub weight_kg: f64,
+    /// Kind of the pressure recording (with raw recordings).
+    #[arg(long, value_enum, default_value = "carotid")]
+    pub pressure_kind: PressureKindArg,
+    /// Seed of the start generator.
+    #[arg(long, default_value_t = 112233)]
+    pub seed: u64,
+    /// Starts of the first (uniform) stage.
+    #[arg(long, default_value_t = 30)]
+    pub first: usize,
+    /// Starts of the second stage (±10 % around the best first start).
+    #[arg(long, default_value_t = 20)]
+    pub second: usize,
+    /// What the estimate maximises: the likelihood, or paper 2's cost (to reproduce
+    /// the thesis; the uncertainty is the likelihood's either way).
+    #[arg(long, value_enum, default_value = "likelihood")]
+    pub objective: ObjectiveArg,
+}
+
+/// The arguments of `hemotwin profile`.
+#[derive(clap::Args)]
+pub struct ProfileArgs {
+    /// Model.
+    #[arg(long, value_enum)]
+    pub model: Model,
+    /// The visit's upload JSON, as for `fit` (height 175 cm where it states none).
+    #[arg(long)]
+    pub input: PathBuf,
+    /// Seed of the start generator.
+    #[arg(long, default_value_t = 112233)]
+    pub seed: u64,
+    /// Also draw the profiles into this SVG file.
+    #[arg(long)]
+    pub svg: Option<PathBuf>,
+}
+
+/// The arguments of `hemotwin posterior`.
+#[derive(clap::Args)]
+pub struct PosteriorArgs {
+    /// Model.
+    #[arg(long, value_enum)]
+    pub model: Model,
+    /// The visit's upload JSON, as for `fit` (height 175 cm where it states none).
+    #[arg(long)]
+    pub input: PathBuf,
+    /// Seed of the fit's start generator.
+    #[arg(long, default_value_t = 112233)]
+    pub seed: u64,
+    /// Seed of the sampler: the same seed gives the same draws.
+    #[arg(long, default_value_t = 0)]
+    pub sampler_seed: u64,
+    /// Chains.
+    #[arg(long, default_value_t = 4)]
+    pub chains: usize,
+    /// Warm-up iterations per chain.
+    #[arg(long)]
+    pub warmup: Option<usize>,
+    /// Draws per chain after warm-up.
+    #[arg(long)]
+    pub draws: Option<usize>,
+    /// A normal prior, `NAME=MEAN,SD` (e.g. `c_sv=20,5`), truncated to the box;
+    /// repeatable. The others are uniform on their box.
+    #[arg(long = "prior", value_name = "NAME=MEAN,SD")]
+    pub priors: Vec<String>,
+}
+
+/// The arguments of `hemotwin preprocess`.
+#[derive(clap::Args)]
+pub struct PreprocessArgs {
+    #[command(flatten)]
+    pub raw: RawInput,
+}
+
+/// Raw recordings and the cuff values that calibrate them.
+#[derive(clap::Args, Clone, Debug)]
+pub struct RawInput {
+    /// Pressure recording CSV (`time_s` and the pressure column).
+    #[arg(long)]
+    pressure: PathBuf,
+    /// Flow recording CSV (`time_s` and the flow column, mL/s).
+    #[arg(long)]
+    flow: PathBuf,
+    #[command(flatten)]
+    cuff: Cuff,
+}
+
+/// [`RawInput`] for `fit`, where `--input` may be given instead.
+#[derive(clap::Args, Clone, Debug)]
+pub struct OptionalRawInput {
+    /// Pressure recording CSV.
+    #[arg(long, requires = "flow")]
+    pressure: Option<PathBuf>,
+    /// Flow recording CSV.
+    #[arg(long, requires = "pressure")]
+    flow: Option<PathBuf>,
+    #[command(flatten)]
+    cuff: Cuff,
+}
+
+#[derive(clap::Args, Clone, Debug)]
+pub struct Cuff {
+    /// Pressure column (default: the only non-time column).
+    #[arg(long)]
+    pressure_column: Option<String>,
+    /// Flow column (default: the only non-time column).
+    #[arg(long)]
+    flow_column: Option<String>,
+    /// Awake ABPM systolic pressure, mmHg (preferred).
+    #[arg(long, requires = "dbp")]
+    sbp: Option<f64>,
+    /// Awake ABPM diastolic pressure, mmHg.
+    #[arg(long, requires = "sbp")]
+    dbp: Option<f64>,
+    /// Office systolic pressure, mmHg (used without ABPM).
+    #[arg(long, requires = "office_dbp")]
+    office_sbp: Option<f64>,
+    /// Office diastolic pressure, mmHg.
+    #[arg(long, requires = "office_sbp")]
+    office_dbp: Option<f64>,
+    /// Stroke volume by 4D flow, mL (preferred).
+    #[arg(long)]
+    sv: Option<f64>,
+    /// Stroke volume by LVOT Doppler, mL.
+    #[arg(long)]
+    sv_lvot: Option<f64>,
+    /// `average` the clean cycles (carotid) or take the `first-clean` one (finger).
+    #[arg(long, value_enum, default_value_t = ModeArg::Average)]
+    mode: ModeArg,
+}
+
+/// Height assumed where an upload states none, cm.
+const DEFAULT_HEIGHT_CM: f64 = 175.0;
+
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum PressureKindArg {
+    Carotid,
+    Finger,
+    Aortic,
+}
+
+impl From<PressureKindArg> for hemotwin::ingest::PressureKind {
+    fn from(k: PressureKindArg) -> Self {
+        match k {
+            PressureKindArg::Carotid => hemotwin::ingest::PressureKind::Carotid,
+            PressureKindArg::Finger => hemotwin::ingest::PressureKind::Finger,
+            PressureKindArg::Aortic => hemotwin::ingest::PressureKind::Aortic,
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum ModeArg {
+    Average,
+    FirstClean,
+}
+
+fn preprocess_files(
+    pressure: &Path,
+    flow: &Path,
+    cuff: &Cuff,
+) -> anyhow::Result<hemotwin::ingest::prepare::Prepared> {
+    use hemotwin::ingest::{csv::read_recording, cycles::DetectionSettings, prepare};
+    let read = |path: &Path, column: Option<&str>| -> anyhow::Result<_> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read {}", path.display()))?;
+        let (recording, _) =
+            read_recording(&text, column).with_context(|| path.display().to_string())?;
+        Ok(recording)
+    };
+    let p = read(pressure, cuff.pressure_column.as_deref())?;
+    let q = read(flow, cuff.flow_column.as_deref())?;
+    let calibration = prepare::Calibration {
+        abpm_awake: cuff.sbp.zip(cuff.dbp),
+        office: cuff.office_sbp.zip(cuff.office_dbp),
+        sv_4d: cuff.sv,
+        sv_lvot: cuff.sv_lvot,
+    };
+    let mode = match cuff.mode {
+        ModeArg::Average => prepare::CycleMode::Average,
+        ModeArg::FirstClean => prepare::CycleMode::FirstClean,
+    };
+    Ok(prepare::prepare(
+        &p,
+        &q,
+        &calibration,
+        mode,
+        100,
+        &DetectionSettings::default(),
+    )?)
+}
+
+/// The visit upload at `path`, prepared as the API prepares it (a participant of
+/// `height_cm` where it states no height).
+fn read_upload(path: &Path, height_cm: f64) -> anyhow::Result<Measurement> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let upload = hemotwin::upload::parts::from_json(&text).map_err(|p| {
+        anyhow::anyhow!(
+            "{}: {}",
+            path.display(),
+            hemotwin::upload::problems_text(&[p])
+        )
+    })?;
+    prepare_upload(&upload, height_cm, &path.display().to_string())
+}
+
+/// `upload` prepared, its problems in one line after `source`.
+fn prepare_upload(
+    upload: &hemotwin::upload::VisitUpload,
+    height_cm: f64,
+    source: &str,
+) -> anyhow::Result<Measurement> {
+    upload
+        .prepare(height_cm)
+        .map(|v| v.measurement)
+        .map_err(|p| anyhow::anyhow!("{source}: {}", hemotwin::upload::problems_text(&p)))
+}
+
+/// The upload the API's multipart form would carry for the recordings `pressure` and
+/// `flow` and the cuff values of `cuff`.
+fn raw_upload(
+    pressure: &Path,
+    flow: &Path,
+    cuff: &Cuff,
+    kind: PressureKindArg,
+    weight_kg: f64,
+) -> anyhow::Result<hemotwin::upload::VisitUpload> {
+    use hemotwin::upload::{BpSource, Preprocessing, PressureInput, SvSource, VisitUpload};
+    let read = |path: &Path, column: Option<&str>| -> anyhow::Result<hemotwin::ingest::Signal> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read {}", path.display()))?;
+        hemotwin::upload::parts::csv_signal("recording", &text, column)
+            .map_err(|p| anyhow::anyhow!("{}: {}", path.display(), p.message))
+    };
+    let ((sbp, dbp), bp_source) =
+        match (cuff.sbp.zip(cuff.dbp), cuff.office_sbp.zip(cuff.office_dbp)) {
+            (Some(bp), _) => (bp, BpSource::AbpmAwake),
+            (None, Some(bp)) => (bp, BpSource::Office),
+            (None, None) => {
+                anyhow::bail!("give --sbp and --dbp (awake ABPM) or --office-sbp and --office-dbp")
+            }
+        };
+    let (sv, sv_source) = match (cuff.sv, cuff.sv_lvot) {
+        (Some(sv), _) => (sv, SvSource::FourD),
+        (None, Some(sv)) => (sv, SvSource::Lvot),
+        (None, None) => anyhow::bail!("give --sv (4D flow) or --sv-lvot (LVOT Doppler)"),
+    };
+    let p = read(pressure, cuff.pressure_column.as_deref())?;
+    Ok(VisitUpload {
+        measured_on: None,
+        day_label: Some("command line".into()),
+        weight_kg,
+        height_cm: None,
+        sbp,
+        dbp,
+        bp_source,
+        sv,
+        sv_source,
+        sbp_sd: None,
+        dbp_sd: None,
+        sv_sd: None,
+        mvp: None,
+        mvp_sd: None,
+        heart_rate: None,
+        vo2max: None,
+        esv: None,
+        pressure: PressureInput {
+            kind: kind.into(),
+            samples: p.samples,
+            sampling_rate_hz: None,
+            times_s: p.times_s,
+        },
+        flow: read(flow, cuff.flow_column.as_deref())?,
+        models: None,
+        preprocessing: Some(Preprocessing {
+            mode: match cuff.mode {
+                ModeArg::Average => hemotwin::ingest::prepare::CycleMode::Average,
+                ModeArg::FirstClean => hemotwin::ingest::prepare::CycleMode::FirstClean,
+            },
+        }),
+    })
+}
+
+/// The visit upload at `input` fitted with `model` by the default heuristic seeded
+/// with `seed`, for the commands that analyse a fit (`profile`, `posterior`).
+fn fit_input(
+    input: &Path,
+    model: Model,
+    seed: u64,
+) -> anyhow::Result<(
+    Measurement,
+    Circulation,
+    EstimationOptions,
+    hemotwin::fit::VisitFit,
+)> {
+    let m = read_upload(input, DEFAULT_HEIGHT_CM)?;
+    let circulation: Circulation = model.into();
+    let opts = EstimationOptions {
+        seed,
+        ..Default::default()
+    };
+    let fit = fit_visit(
+        &m,
+        circulation,
+        &opts,
+        &hemotwin::progress::Progress::none(),
+    )?;
+    Ok((m, circulation, opts, fit))
+}
+
+/// `NAME=MEAN,SD` as a normal prior of the parameter NAME.
+fn parse_prior(
+    text: &str,
+) -> Result<
+    (
+        hemotwin::model::ParamName,
+        hemotwin::posterior::prior::Prior,
+    ),
+    String,
+> {
+    let bad = || format!("--prior {text}: expected NAME=MEAN,SD, e.g. c_sv=20,5");
+    let (name, rest) = text.split_once('=').ok_or_else(bad)?;
+    let (mean, sd) = rest.split_once(',').ok_or_else(bad)?;
+    let name: hemotwin::model::ParamName =
+        serde_json::from_value(serde_json::Value::String(name.trim().to_string()))
+            .map_err(|_| format!("--prior {text}: no parameter `{name}`"))?;
+    let number = |v: &str| v.trim().parse::<f64>().map_err(|_| bad());
+    Ok((
+        name,
+        hemotwin::posterior::prior::Prior::Normal {
+            mean: number(mean)?,
+            sd: number(sd)?,
+        },
+    ))
+}
+
+/// `hemotwin fit`.
+pub fn fit(args: FitArgs) -> anyhow::Result<String> {
+    let FitArgs {
+        model,
+        input,
+        raw,
+        height_cm,
+        weight_kg,
+        pressure_kind,
+        seed,
+        first,
+        second,
+        objective,
+    } = args;
+    let m = match (input, raw.pressure, raw.flow) {
+        (Some(path), _, _) => read_upload(&path, height_cm)?,
+        (None, Some(p), Some(q)) => prepare_upload(
+            &raw_upload(&p, &q, &raw.cuff, pressure_kind, weight_kg)?,
+            height_cm,
+            "the recordings",
+        )?,
+        _ => anyhow::bail!("give --input, or --pressure and --flow"),
+    };
+    let opts = EstimationOptions {
+        scheme: StartScheme::Paper2 {
+            first,
+            second,
+            spread: 0.1,
+        },
+        seed,
+        objective: objective.into(),
+        ..Default::default()
+    };
+    let fit = fit_visit(
+        &m,
+        model.into(),
+        &opts,
+        &hemotwin::progress::Progress::none(),
+    )?;
+    to_json(&fit)
+}
+
+/// `hemotwin profile`.
+pub fn profile(args: ProfileArgs) -> anyhow::Result<String> {
+    let ProfileArgs {
+        model,
+        input,
+        seed,
+        svg,
+    } = args;
+    let (m, circulation, opts, fit) = fit_input(&input, model, seed)?;
+    let centre = fit.uncertainty.centre(&fit.estimate.params);
+    let (spec, x) = hemotwin::fit::visit::fitted_likelihood(
+        &m,
+        circulation,
+        Some(fit.likelihood.noise),
+        &centre,
+        &opts,
+    )?;
+    let profiles = hemotwin::fit::profile::profiles(
+        &spec,
+        m.pressure.len(),
+        &x,
+        &opts.trf,
+        &hemotwin::progress::Progress::none(),
+    )?;
+    if let Some(path) = svg {
+        let picture = hemotwin::analysis::plots::profiles_plot(&profiles)?;
+        write_file(&path, picture)?;
+    }
+    to_json(&serde_json::json!({
+        "estimate": fit.estimate.params,
+        "convergence": fit.convergence,
+        "profiles": profiles,
+    }))
+}
+
+/// `hemotwin posterior`.
+pub fn posterior(args: PosteriorArgs) -> anyhow::Result<String> {
+    let PosteriorArgs {
+        model,
+        input,
+        seed,
+        sampler_seed,
+        chains,
+        warmup,
+        draws,
+        priors,
+    } = args;
+    let circulation: Circulation = model.into();
+    let defaults = hemotwin::posterior::PosteriorOptions::for_model(circulation);
+    let options = hemotwin::posterior::PosteriorOptions {
+        chains,
+        warmup: warmup.unwrap_or(defaults.warmup),
+        draws: draws.unwrap_or(defaults.draws),
+        seed: sampler_seed,
+        priors: priors
+            .iter()
+            .map(|p| parse_prior(p))
+            .collect::<Result<_, _>>()
+            .map_err(anyhow::Error::msg)?,
+        ..defaults
+    };
+    let (m, circulation, opts, fit) = fit_input(&input, model, seed)?;
+    let centre = fit.uncertainty.centre(&fit.estimate.params);
+    let visit = hemotwin::posterior::FittedVisit {
+        measurement: &m,
+        circulation,
+        noise: Some(fit.likelihood.noise),
+        centre: &centre,
+        local: Some(&fit.uncertainty),
+    };
+    let posterior = hemotwin::posterior::visit_posterior(
+        &visit,
+        &opts,
+        &options,
+        &hemotwin::progress::Progress::none(),
+    )?;
+    to_json(&serde_json::json!({
+        "estimate": fit.estimate.params,
+        "convergence": fit.convergence,
+        "posterior": posterior,
+    }))
+}
+
+/// `hemotwin preprocess`.
+pub fn preprocess(args: PreprocessArgs) -> anyhow::Result<String> {
+    let raw = args.raw;
+    to_json(&preprocess_files(&raw.pressure, &raw.flow, &raw.cuff)?)
+}
