@@ -2,6 +2,7 @@
 //! tracking across visits, and global sensitivity.
 
 pub mod cohort;
+pub mod cohort_views;
 pub mod plots;
 pub mod report;
 pub mod sensitivity;

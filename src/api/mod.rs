@@ -118,36 +118,6 @@ pub fn router(state: AppState) -> Router {
         .with_state(state)
 }
 
-/// Answer one cohort-statistics request (`/v1/cohorts/…`, a GET) in-process, with no
-/// listener and no key: `hemotwin cohort` prints what the API would answer, computed by
-/// the same handlers. Returns the status and the body.
-pub async fn answer_cohort_query(
-    pool: AnyPool,
-    uri: &str,
-) -> anyhow::Result<(StatusCode, Vec<u8>)> {
-    use tower::ServiceExt;
-    let state = AppState {
-        pool,
-        config: Arc::new(ApiConfig {
-            body_limit: 0,
-            queue_limit: 0,
-            fits_per_job: 0,
-            write_rate: 1.0,
-            write_burst: 1.0,
-        }),
-        wake: Arc::default(),
-        metrics: Arc::default(),
-        key_uses: Arc::default(),
-        write_buckets: Arc::default(),
-        views: Arc::new(view_cache::ViewCache::new(0)),
-    };
-    let request = Request::get(uri).body(axum::body::Body::empty())?;
-    let response = cohorts::router().with_state(state).oneshot(request).await?;
-    let status = response.status();
-    let body = axum::body::to_bytes(response.into_body(), usize::MAX).await?;
-    Ok((status, body.to_vec()))
-}
-
 /// Answer a handler that panics with a 500 problem+json (and log it), instead of a
 /// reset connection.
 pub fn catch_panics<S: Clone + Send + Sync + 'static>(router: Router<S>) -> Router<S> {

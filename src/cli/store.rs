@@ -128,47 +128,6 @@ pub enum CohortStatistic {
     Paired,
 }
 
-impl CohortStatistic {
-    fn path(self) -> &'static str {
-        match self {
-            CohortStatistic::Variability => "variability",
-            CohortStatistic::Changes => "changes",
-            CohortStatistic::Regression => "regression",
-            CohortStatistic::Paired => "paired",
-        }
-    }
-}
-
-/// `s` percent-encoded for a URI path segment or query value (RFC 3986 unreserved
-/// characters stay).
-fn percent_encode(s: &str) -> String {
-    s.bytes()
-        .map(|b| match b {
-            b'A'..=b'Z' | b'a'..=b'z' | b'0'..=b'9' | b'-' | b'.' | b'_' | b'~' => {
-                (b as char).to_string()
-            }
-            _ => format!("%{b:02X}"),
-        })
-        .collect()
-}
-
-/// A problem+json answer as one line: its detail and each invalid field.
-fn problem_text(problem: &serde_json::Value) -> String {
-    let mut text = problem["detail"]
-        .as_str()
-        .or(problem["title"].as_str())
-        .unwrap_or("the request failed")
-        .to_string();
-    for error in problem["errors"].as_array().into_iter().flatten() {
-        text.push_str(&format!(
-            "; {}: {}",
-            error["field"].as_str().unwrap_or("?"),
-            error["message"].as_str().unwrap_or("?")
-        ));
-    }
-    text
-}
-
 /// `3 participants, 6 measurements, …`.
 fn counts_text(counts: &hemotwin::store::transfer::Counts) -> String {
     let mut merged: Vec<(&str, u64)> = Vec::new();
@@ -249,7 +208,9 @@ pub fn cohort(args: CohortArgs) -> anyhow::Result<String> {
         compare,
         estimates,
     } = args;
-    let query: Vec<(&str, String)> = [
+    use hemotwin::analysis::cohort_views::{self, CohortRequest};
+    // The flags as the API's query: the same request type, parsed by the same rules.
+    let query: serde_json::Map<String, serde_json::Value> = [
         ("model", model.map(|m| Circulation::from(m).to_string())),
         ("pressure_kind", pressure_kind),
         ("parameter", parameter.map(|p| p.as_str().to_string())),
@@ -259,26 +220,22 @@ pub fn cohort(args: CohortArgs) -> anyhow::Result<String> {
         ("estimates", estimates),
     ]
     .into_iter()
-    .filter_map(|(name, value)| Some((name, value?)))
+    .filter_map(|(name, value)| Some((name.to_string(), serde_json::Value::String(value?))))
     .collect();
-    let mut uri = format!("/v1/cohorts/{}/{}", percent_encode(&tag), statistic.path());
-    for (i, (name, value)) in query.iter().enumerate() {
-        uri.push(if i == 0 { '?' } else { '&' });
-        uri.push_str(&format!("{name}={}", percent_encode(value)));
-    }
+    let query = serde_json::Value::Object(query);
+    let request = match statistic {
+        CohortStatistic::Variability => CohortRequest::Variability(serde_json::from_value(query)?),
+        CohortStatistic::Changes => CohortRequest::Changes(serde_json::from_value(query)?),
+        CohortStatistic::Regression => CohortRequest::Regression(serde_json::from_value(query)?),
+        CohortStatistic::Paired => CohortRequest::Paired(serde_json::from_value(query)?),
+    };
     existing_database(&database_url)?;
     runtime()?.block_on(async {
         let pool = hemotwin::store::connect(&database_url).await?;
-        let (status, body) = hemotwin::api::answer_cohort_query(pool, &uri).await?;
-        // The API's body as it is: parsing and printing it again could move a
-        // float by one unit in the last place.
-        let text = String::from_utf8(body)?;
-        if status.is_success() {
-            Ok(text)
-        } else {
-            let problem: serde_json::Value = serde_json::from_str(&text)?;
-            anyhow::bail!(problem_text(&problem))
-        }
+        let data = hemotwin::store::cohorts::load(&pool, &tag, &request).await?;
+        let answer = cohort_views::answer(&tag, &request, data)?;
+        // Compact, as the API's body.
+        Ok(serde_json::to_string(&answer)?)
     })
 }
 
