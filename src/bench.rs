@@ -92,44 +92,31 @@ pub fn example_visit() -> Measurement {
 /// 133.6/96.7 mmHg and 30 mL by LVOT, for a 150 cm, 70 kg participant; `None` where the
 /// folder is absent.
 pub fn pig_visit() -> Option<Measurement> {
-    use crate::upload::{BpSource, Preprocessing, PressureInput, SvSource, VisitUpload};
+    use crate::upload::{BpSource, CuffReadings, SvSource, VisitUpload};
     let path = concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/../shared/data/real/pig_invivo_aortic_pq/aortic_pressure_flow_all.csv"
     );
     let text = std::fs::read_to_string(path).ok()?;
     let signal = |column| crate::upload::parts::csv_signal("recording", &text, Some(column));
-    let pressure = signal("aortic_pressure_mmHg").ok()?;
-    let upload = VisitUpload {
-        measured_on: None,
-        day_label: Some("pig".into()),
-        weight_kg: 70.0,
-        height_cm: Some(150.0),
+    let cuff = CuffReadings {
         sbp: 133.6,
         dbp: 96.7,
         bp_source: BpSource::Office,
         sv: 30.0,
         sv_source: SvSource::Lvot,
-        sbp_sd: None,
-        dbp_sd: None,
-        sv_sd: None,
-        mvp: None,
-        mvp_sd: None,
-        heart_rate: None,
-        vo2max: None,
-        esv: None,
-        pressure: PressureInput {
-            kind: crate::ingest::PressureKind::Aortic,
-            samples: pressure.samples,
-            sampling_rate_hz: None,
-            times_s: pressure.times_s,
-        },
-        flow: signal("aortic_flow_mL_per_s").ok()?,
-        models: None,
-        preprocessing: Some(Preprocessing {
-            mode: crate::ingest::prepare::CycleMode::FirstClean,
-        }),
     };
+    let upload = VisitUpload::of_recordings(
+        "pig",
+        70.0,
+        cuff,
+        (
+            crate::ingest::PressureKind::Aortic,
+            signal("aortic_pressure_mmHg").ok()?,
+        ),
+        signal("aortic_flow_mL_per_s").ok()?,
+        crate::ingest::prepare::CycleMode::FirstClean,
+    );
     Some(upload.prepare(150.0).ok()?.measurement)
 }
 

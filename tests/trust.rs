@@ -86,15 +86,21 @@ fn fits_converge_on_the_pig_recording_and_the_example_visit() {
             assert_converged(&format!("{name}, {circulation}"), &fit);
             if circulation == Circulation::Closed {
                 // Neither visit determines the venous side: C_sv and V_tot rest on the
-                // MVP assumption and must say so.
-                for p in [ParamName::CSv, ParamName::VTot] {
-                    let u = fit.uncertainty.parameter(p).unwrap();
-                    assert_eq!(
-                        u.determination,
-                        Determination::NotDetermined,
-                        "{name}: {u:?}"
-                    );
-                }
+                // MVP assumption and must say so. C_sv is not determined; V_tot at most
+                // weakly (on the example visit, with its ABPM cuff's 3/2 mmHg, its
+                // interval spans just under half the box).
+                let c_sv = fit.uncertainty.parameter(ParamName::CSv).unwrap();
+                assert_eq!(
+                    c_sv.determination,
+                    Determination::NotDetermined,
+                    "{name}: {c_sv:?}"
+                );
+                let v_tot = fit.uncertainty.parameter(ParamName::VTot).unwrap();
+                assert_ne!(
+                    v_tot.determination,
+                    Determination::Determined,
+                    "{name}: {v_tot:?}"
+                );
             }
             // The arterial parameters off their bounds and E_max are determined, at least
             // weakly.

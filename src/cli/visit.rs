@@ -68,26 +68,9 @@ pub struct FitArgs {
     pub objective: ObjectiveArg,
 }
 
-/// The arguments of `hemotwin profile`.
+/// A fitted visit, for the commands that analyse a fit (`profile`, `posterior`).
 #[derive(clap::Args)]
-pub struct ProfileArgs {
-    /// Model.
-    #[arg(long, value_enum)]
-    pub model: Model,
-    /// The visit's upload JSON, as for `fit` (height 175 cm where it states none).
-    #[arg(long)]
-    pub input: PathBuf,
-    /// Seed of the start generator.
-    #[arg(long, default_value_t = 112233)]
-    pub seed: u64,
-    /// Also draw the profiles into this SVG file.
-    #[arg(long)]
-    pub svg: Option<PathBuf>,
-}
-
-/// The arguments of `hemotwin posterior`.
-#[derive(clap::Args)]
-pub struct PosteriorArgs {
+pub struct FittedInput {
     /// Model.
     #[arg(long, value_enum)]
     pub model: Model,
@@ -97,6 +80,23 @@ pub struct PosteriorArgs {
     /// Seed of the fit's start generator.
     #[arg(long, default_value_t = 112233)]
     pub seed: u64,
+}
+
+/// The arguments of `hemotwin profile`.
+#[derive(clap::Args)]
+pub struct ProfileArgs {
+    #[command(flatten)]
+    pub visit: FittedInput,
+    /// Also draw the profiles into this SVG file.
+    #[arg(long)]
+    pub svg: Option<PathBuf>,
+}
+
+/// The arguments of `hemotwin posterior`.
+#[derive(clap::Args)]
+pub struct PosteriorArgs {
+    #[command(flatten)]
+    pub visit: FittedInput,
     /// Seed of the sampler: the same seed gives the same draws.
     #[arg(long, default_value_t = 0)]
     pub sampler_seed: u64,
@@ -276,7 +276,7 @@ fn raw_upload(
     kind: PressureKindArg,
     weight_kg: f64,
 ) -> anyhow::Result<hemotwin::upload::VisitUpload> {
-    use hemotwin::upload::{BpSource, Preprocessing, PressureInput, SvSource, VisitUpload};
+    use hemotwin::upload::{BpSource, CuffReadings, SvSource, VisitUpload};
     let read = |path: &Path, column: Option<&str>| -> anyhow::Result<hemotwin::ingest::Signal> {
         let text = std::fs::read_to_string(path)
             .with_context(|| format!("cannot read {}", path.display()))?;
@@ -296,58 +296,43 @@ fn raw_upload(
         (None, Some(sv)) => (sv, SvSource::Lvot),
         (None, None) => anyhow::bail!("give --sv (4D flow) or --sv-lvot (LVOT Doppler)"),
     };
-    let p = read(pressure, cuff.pressure_column.as_deref())?;
-    Ok(VisitUpload {
-        measured_on: None,
-        day_label: Some("command line".into()),
+    let mode = match cuff.mode {
+        ModeArg::Average => hemotwin::ingest::prepare::CycleMode::Average,
+        ModeArg::FirstClean => hemotwin::ingest::prepare::CycleMode::FirstClean,
+    };
+    Ok(VisitUpload::of_recordings(
+        "command line",
         weight_kg,
-        height_cm: None,
-        sbp,
-        dbp,
-        bp_source,
-        sv,
-        sv_source,
-        sbp_sd: None,
-        dbp_sd: None,
-        sv_sd: None,
-        mvp: None,
-        mvp_sd: None,
-        heart_rate: None,
-        vo2max: None,
-        esv: None,
-        pressure: PressureInput {
-            kind: kind.into(),
-            samples: p.samples,
-            sampling_rate_hz: None,
-            times_s: p.times_s,
+        CuffReadings {
+            sbp,
+            dbp,
+            bp_source,
+            sv,
+            sv_source,
         },
-        flow: read(flow, cuff.flow_column.as_deref())?,
-        models: None,
-        preprocessing: Some(Preprocessing {
-            mode: match cuff.mode {
-                ModeArg::Average => hemotwin::ingest::prepare::CycleMode::Average,
-                ModeArg::FirstClean => hemotwin::ingest::prepare::CycleMode::FirstClean,
-            },
-        }),
-    })
+        (
+            kind.into(),
+            read(pressure, cuff.pressure_column.as_deref())?,
+        ),
+        read(flow, cuff.flow_column.as_deref())?,
+        mode,
+    ))
 }
 
-/// The visit upload at `input` fitted with `model` by the default heuristic seeded
-/// with `seed`, for the commands that analyse a fit (`profile`, `posterior`).
+/// The visit upload of `visit` fitted with its model by the default heuristic seeded
+/// with its seed, for the commands that analyse a fit (`profile`, `posterior`).
 fn fit_input(
-    input: &Path,
-    model: Model,
-    seed: u64,
+    visit: &FittedInput,
 ) -> anyhow::Result<(
     Measurement,
     Circulation,
     EstimationOptions,
     hemotwin::fit::VisitFit,
 )> {
-    let m = read_upload(input, DEFAULT_HEIGHT_CM)?;
-    let circulation: Circulation = model.into();
+    let m = read_upload(&visit.input, DEFAULT_HEIGHT_CM)?;
+    let circulation: Circulation = visit.model.into();
     let opts = EstimationOptions {
-        seed,
+        seed: visit.seed,
         ..Default::default()
     };
     let fit = fit_visit(
@@ -429,13 +414,8 @@ pub fn fit(args: FitArgs) -> anyhow::Result<String> {
 
 /// `hemotwin profile`.
 pub fn profile(args: ProfileArgs) -> anyhow::Result<String> {
-    let ProfileArgs {
-        model,
-        input,
-        seed,
-        svg,
-    } = args;
-    let (m, circulation, opts, fit) = fit_input(&input, model, seed)?;
+    let ProfileArgs { visit, svg } = args;
+    let (m, circulation, opts, fit) = fit_input(&visit)?;
     let centre = fit.uncertainty.centre(&fit.estimate.params);
     let (spec, x) = hemotwin::fit::visit::fitted_likelihood(
         &m,
@@ -465,17 +445,14 @@ pub fn profile(args: ProfileArgs) -> anyhow::Result<String> {
 /// `hemotwin posterior`.
 pub fn posterior(args: PosteriorArgs) -> anyhow::Result<String> {
     let PosteriorArgs {
-        model,
-        input,
-        seed,
+        visit: input,
         sampler_seed,
         chains,
         warmup,
         draws,
         priors,
     } = args;
-    let circulation: Circulation = model.into();
-    let defaults = hemotwin::posterior::PosteriorOptions::for_model(circulation);
+    let defaults = hemotwin::posterior::PosteriorOptions::for_model(input.model.into());
     let options = hemotwin::posterior::PosteriorOptions {
         chains,
         warmup: warmup.unwrap_or(defaults.warmup),
@@ -488,7 +465,7 @@ pub fn posterior(args: PosteriorArgs) -> anyhow::Result<String> {
             .map_err(anyhow::Error::msg)?,
         ..defaults
     };
-    let (m, circulation, opts, fit) = fit_input(&input, model, seed)?;
+    let (m, circulation, opts, fit) = fit_input(&input)?;
     let centre = fit.uncertainty.centre(&fit.estimate.params);
     let visit = hemotwin::posterior::FittedVisit {
         measurement: &m,

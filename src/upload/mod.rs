@@ -227,7 +227,64 @@ mod upload_limits {
     };
 }
 
+/// A visit's cuff pressures and stroke volume, with their sources.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CuffReadings {
+    /// Brachial systolic pressure, mmHg.
+    pub sbp: f64,
+    /// Brachial diastolic pressure, mmHg.
+    pub dbp: f64,
+    /// Where they come from.
+    pub bp_source: BpSource,
+    /// Stroke volume, mL.
+    pub sv: f64,
+    /// Where it comes from.
+    pub sv_source: SvSource,
+}
+
 impl VisitUpload {
+    /// The upload of raw recordings, as the multipart form carries them: `pressure` (of
+    /// `kind`) and `flow`, cut into one cycle by `mode` and calibrated to `cuff`, for a
+    /// participant of `weight_kg`, labelled `day_label`; errors by source, the
+    /// participant's height.
+    pub fn of_recordings(
+        day_label: &str,
+        weight_kg: f64,
+        cuff: CuffReadings,
+        (kind, pressure): (PressureKind, Signal),
+        flow: Signal,
+        mode: CycleMode,
+    ) -> VisitUpload {
+        VisitUpload {
+            measured_on: None,
+            day_label: Some(day_label.to_string()),
+            weight_kg,
+            height_cm: None,
+            sbp: cuff.sbp,
+            dbp: cuff.dbp,
+            bp_source: cuff.bp_source,
+            sv: cuff.sv,
+            sv_source: cuff.sv_source,
+            sbp_sd: None,
+            dbp_sd: None,
+            sv_sd: None,
+            mvp: None,
+            mvp_sd: None,
+            heart_rate: None,
+            vo2max: None,
+            esv: None,
+            pressure: PressureInput {
+                kind,
+                samples: pressure.samples,
+                sampling_rate_hz: pressure.sampling_rate_hz,
+                times_s: pressure.times_s,
+            },
+            flow,
+            models: None,
+            preprocessing: Some(Preprocessing { mode }),
+        }
+    }
+
     /// The upload of a ready cycle `m` (a synthetic visit, say) of pressure `kind`,
     /// labelled `day_label`, whose errors are stated as `m` has them
     /// ([`CuffErrors::DEFAULT`] when it has none): it prepares back to `m`'s values.
