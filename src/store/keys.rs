@@ -31,6 +31,14 @@ impl Role {
     }
 }
 
+crate::text_column!(Role);
+
+impl std::fmt::Display for Role {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
 impl FromStr for Role {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
@@ -52,10 +60,10 @@ fn hash(token: &str) -> String {
 /// A stored key, without its secret.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, FromRow)]
 pub struct Key {
-    /// Id.
+    /// The row's id (the resource's id in its URL).
     pub id: i64,
-    /// `read`, `write` or `admin`.
-    pub role: String,
+    /// What it may do.
+    pub role: Role,
     /// Who uses it.
     pub label: Option<String>,
     /// Creation time.
@@ -102,7 +110,7 @@ async fn insert_key(
         key_columns!()
     ))
     .bind(hash(&token))
-    .bind(role.as_str())
+    .bind(role)
     .bind(label)
     .fetch_one(conn)
     .await?;
@@ -127,12 +135,10 @@ pub async fn create_first_admin(pool: &AnyPool, label: &str) -> sqlx::Result<Opt
 
 /// The id and role of `token`, if it is a known key that was not revoked.
 pub async fn role_of(pool: &AnyPool, token: &str) -> sqlx::Result<Option<(i64, Role)>> {
-    let row: Option<(i64, String)> =
-        sqlx::query_as("SELECT id, role FROM api_keys WHERE hash = $1 AND revoked_at IS NULL")
-            .bind(hash(token))
-            .fetch_optional(pool)
-            .await?;
-    Ok(row.and_then(|(id, r)| r.parse().ok().map(|role| (id, role))))
+    sqlx::query_as("SELECT id, role FROM api_keys WHERE hash = $1 AND revoked_at IS NULL")
+        .bind(hash(token))
+        .fetch_optional(pool)
+        .await
 }
 
 /// Record that key `id` was used now.
@@ -182,10 +188,11 @@ pub async fn revoke(pool: &AnyPool, id: i64) -> Result<Key, RevokeError> {
     .fetch_optional(&mut *tx)
     .await?
     .ok_or(RevokeError::NotFound(id))?;
-    if key.revoked_at.is_none() && key.role == "admin" {
+    if key.revoked_at.is_none() && key.role == Role::Admin {
         let admins: i64 = sqlx::query_scalar(
-            "SELECT COUNT(*) FROM api_keys WHERE role = 'admin' AND revoked_at IS NULL",
+            "SELECT COUNT(*) FROM api_keys WHERE role = $1 AND revoked_at IS NULL",
         )
+        .bind(Role::Admin)
         .fetch_one(&mut *tx)
         .await?;
         if admins <= 1 {
