@@ -25,7 +25,7 @@ pub struct Timing {
     pub name: String,
     /// Median wall time, seconds.
     pub median_s: f64,
-    /// Repetitions.
+    /// How many times the case ran.
     pub runs: usize,
 }
 

@@ -13,7 +13,7 @@ use std::collections::BTreeMap;
 /// One participant's fitted visits, in visit order.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ParticipantVisits {
-    /// Participant.
+    /// Id of the participant.
     pub participant_id: i64,
     /// `female`, `male` or `other`.
     pub sex: String,
@@ -66,7 +66,7 @@ pub struct CohortQuality {
 /// How many of a parameter's estimates are not measurements.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct ParameterQuality {
-    /// Parameter.
+    /// Which parameter.
     pub name: ParamName,
     /// Fits that estimated it.
     pub estimates: usize,
@@ -168,7 +168,7 @@ pub fn select(
 /// The variability of one parameter across a cohort, each part as IQR/median.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct ParameterVariability {
-    /// Parameter.
+    /// Which parameter.
     pub name: ParamName,
     /// Quartiles over the fits of each fit's single-visit IQR/median (the spread of its
     /// kept multi-start fits: the optimiser's agreement with itself).
@@ -185,7 +185,7 @@ pub struct ParameterVariability {
 /// One participant's spread of a parameter over visits.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct ParticipantSpread {
-    /// Participant.
+    /// Id of the participant.
     pub participant_id: i64,
     /// Their visits' estimates summarised.
     pub spread: Quartiles,
@@ -435,9 +435,9 @@ impl Covariate {
 /// A participant left out of a regression, and why.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct LeftOut {
-    /// Participant.
+    /// Id of the participant.
     pub participant_id: i64,
-    /// Why.
+    /// Why, in words.
     pub reason: String,
 }
 

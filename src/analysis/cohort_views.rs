@@ -156,7 +156,7 @@ fn field(field: &'static str, message: impl Into<String>) -> CohortProblem {
 #[derive(Serialize)]
 #[serde(untagged)]
 pub enum CohortAnswer {
-    /// Variability.
+    /// The variability of every parameter.
     Variability(CohortView<Vec<super::cohort::ParameterVariability>>),
     /// Change correlations.
     Changes(CohortView<Vec<super::cohort::ChangeCorrelation>>),

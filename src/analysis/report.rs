@@ -54,7 +54,7 @@ impl Conventional {
 pub struct Quartiles {
     /// 25th percentile.
     pub q25: f64,
-    /// Median.
+    /// The median.
     pub median: f64,
     /// 75th percentile.
     pub q75: f64,
@@ -108,7 +108,7 @@ pub struct Waveforms {
 /// One visit's stored fit.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct FitReport {
-    /// Model.
+    /// Which model: the closed or the open loop.
     pub model: Circulation,
     /// What the estimate maximises (fits stored before the likelihood existed: paper 2's
     /// cost).

@@ -102,9 +102,9 @@ impl SaltelliDesign {
 /// Outputs: groups of consecutive scalar outputs, a waveform's samples or one index.
 #[derive(Clone, Debug, PartialEq)]
 pub struct OutputGroup {
-    /// Name.
+    /// The output's name.
     pub name: String,
-    /// Kind.
+    /// Whether the output is a waveform or an index.
     pub kind: OutputKind,
     /// Range of the scalar outputs it covers.
     pub columns: std::ops::Range<usize>,
@@ -383,7 +383,7 @@ pub struct Estimate {
 /// The indices of one parameter for one output.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ParameterIndices {
-    /// Parameter.
+    /// Which parameter.
     pub name: ParamName,
     /// Main index S_M (TAS_M for a waveform).
     pub main: Estimate,
@@ -469,7 +469,7 @@ fn percentiles(v: &mut [f64]) -> [f64; 2] {
 /// How a model sensitivity study is set up.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SensitivitySetup {
-    /// Model.
+    /// Which model: the closed or the open loop.
     pub model: Circulation,
     /// Nominal parameters.
     pub nominal: Params,
@@ -488,7 +488,7 @@ pub struct SensitivitySetup {
 /// One varied parameter and its range.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ParameterRange {
-    /// Parameter.
+    /// Which parameter.
     pub name: ParamName,
     /// Lower end.
     pub lower: f64,
@@ -747,7 +747,7 @@ pub enum SensitivityError {
     Failures {
         /// Rows with a failure.
         failed: usize,
-        /// Rows.
+        /// Rows in all.
         rows: usize,
     },
 }

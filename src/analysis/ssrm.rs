@@ -118,7 +118,7 @@ impl Scenario {
 /// An SSRM study.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SsrmSetup {
-    /// Scenario.
+    /// Which of paper 1's scenarios.
     pub scenario: Scenario,
     /// Fits per subset N_s (paper 1: 50).
     pub starts: usize,
@@ -181,7 +181,7 @@ impl SsrmSetup {
 /// The error of one parameter over a subset's kept fits, %.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ParameterError {
-    /// Parameter.
+    /// Which parameter.
     pub name: ParamName,
     /// Mean absolute percentage error (eq. 14).
     pub mape: f64,

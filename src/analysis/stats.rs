@@ -19,9 +19,9 @@ pub enum StatsError {
     /// Fewer observations than the statistic needs.
     #[error("{needed} observations are needed, got {got}")]
     TooFew {
-        /// Needed.
+        /// How many are needed.
         needed: usize,
-        /// Given.
+        /// How many were given.
         got: usize,
     },
     /// Inputs of different lengths.
@@ -74,11 +74,11 @@ fn sample_variance(v: &[f64]) -> f64 {
 /// Quartiles and the relative spread IQR/median.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Quartiles {
-    /// Values.
+    /// Number of values.
     pub n: usize,
     /// First quartile.
     pub q25: f64,
-    /// Median.
+    /// The median.
     pub median: f64,
     /// Third quartile.
     pub q75: f64,
@@ -119,7 +119,7 @@ pub fn z_scored(values: &[f64]) -> Result<Vec<f64>, StatsError> {
 /// A Pearson correlation.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Correlation {
-    /// Pairs.
+    /// Number of pairs.
     pub n: usize,
     /// Pearson's r.
     pub r: f64,
@@ -163,7 +163,7 @@ pub fn pearson(x: &[f64], y: &[f64]) -> Result<Correlation, StatsError> {
 /// A paired t-test of `b − a`.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PairedT {
-    /// Pairs.
+    /// Number of pairs.
     pub n: usize,
     /// Mean of b − a.
     pub mean_difference: f64,
@@ -204,7 +204,7 @@ pub fn paired_t(a: &[f64], b: &[f64]) -> Result<PairedT, StatsError> {
 pub struct Coefficient {
     /// Covariate (`const` for the intercept).
     pub name: String,
-    /// Estimate.
+    /// The estimate.
     pub estimate: f64,
     /// Standard error.
     pub se: f64,
@@ -217,7 +217,7 @@ pub struct Coefficient {
 /// An ordinary least-squares fit with an intercept.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Ols {
-    /// Observations.
+    /// Number of observations.
     pub n: usize,
     /// Intercept first, then the covariates in order.
     pub coefficients: Vec<Coefficient>,
@@ -313,7 +313,7 @@ pub fn ols(y: &[f64], columns: &[Vec<f64>], names: &[&str]) -> Result<Ols, Stats
 /// A linear mixed model with a random intercept per group, fitted by REML.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct MixedModel {
-    /// Observations.
+    /// Number of observations.
     pub n: usize,
     /// Groups (participants).
     pub groups: usize,

@@ -161,7 +161,7 @@ impl Visit {
 /// The visits of one participant for one model and pressure kind, in order.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Series {
-    /// Model.
+    /// Which model: the closed or the open loop.
     pub model: Circulation,
     /// Pressure waveform kind.
     pub pressure_kind: PressureKind,
@@ -242,7 +242,7 @@ pub struct Change {
 /// Changes of a series: consecutive visits and each visit against the first.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SeriesChanges {
-    /// Model.
+    /// Which model: the closed or the open loop.
     pub model: Circulation,
     /// Pressure waveform kind.
     pub pressure_kind: PressureKind,

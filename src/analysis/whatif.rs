@@ -69,14 +69,14 @@ impl ParamChange {
 pub struct WhatIfError {
     /// The parameter (or `changes` when the set as a whole fails).
     pub field: String,
-    /// Why.
+    /// Why, in words.
     pub reason: String,
 }
 
 /// One twin: its parameters and its simulated cycle.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Twin {
-    /// Parameters.
+    /// The parameter set.
     pub params: Params,
     /// The periodic cycle from the cycle start.
     pub simulation: Simulation,
@@ -134,7 +134,7 @@ impl TwinTrust {
 /// The fitted and the modified twin side by side.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct WhatIf {
-    /// Model.
+    /// Which model: the closed or the open loop.
     pub model: Circulation,
     /// The changes asked for.
     pub changes: BTreeMap<ParamName, ParamChange>,

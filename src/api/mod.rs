@@ -80,9 +80,9 @@ impl ApiConfig {
 /// Shared state of every handler.
 #[derive(Clone)]
 pub struct AppState {
-    /// Database.
+    /// The store's connection pool.
     pub pool: AnyPool,
-    /// Settings.
+    /// The API's limits and settings.
     pub config: Arc<ApiConfig>,
     /// Wakes the fit worker.
     pub wake: Arc<Notify>,

@@ -49,7 +49,7 @@ pub struct SimulateArgs {
 /// The arguments of `hemotwin synth`.
 #[derive(clap::Args)]
 pub struct SynthArgs {
-    /// Model.
+    /// Which model: the closed or the open loop.
     #[arg(long, value_enum)]
     pub model: Model,
     /// Parameter set as JSON.

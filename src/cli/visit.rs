@@ -30,7 +30,7 @@ impl From<ObjectiveArg> for hemotwin::fit::Objective {
 /// The arguments of `hemotwin fit`.
 #[derive(clap::Args)]
 pub struct FitArgs {
-    /// Model.
+    /// Which model: the closed or the open loop.
     #[arg(long, value_enum)]
     pub model: Model,
     /// The visit as the API takes it (`docs/example-visit.json`; the upload of
@@ -71,7 +71,7 @@ pub struct FitArgs {
 /// A fitted visit, for the commands that analyse a fit (`profile`, `posterior`).
 #[derive(clap::Args)]
 pub struct FittedInput {
-    /// Model.
+    /// Which model: the closed or the open loop.
     #[arg(long, value_enum)]
     pub model: Model,
     /// The visit's upload JSON, as for `fit` (height 175 cm where it states none).
@@ -100,7 +100,7 @@ pub struct PosteriorArgs {
     /// Seed of the sampler: the same seed gives the same draws.
     #[arg(long, default_value_t = 0)]
     pub sampler_seed: u64,
-    /// Chains.
+    /// Chains, run in parallel.
     #[arg(long, default_value_t = 4)]
     pub chains: usize,
     /// Warm-up iterations per chain.

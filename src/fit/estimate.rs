@@ -204,7 +204,7 @@ pub struct Spread {
     pub name: ParamName,
     /// Mean of the kept fits (the estimate).
     pub mean: f64,
-    /// Median.
+    /// The median.
     pub median: f64,
     /// 25th percentile.
     pub q25: f64,

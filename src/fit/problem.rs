@@ -26,7 +26,7 @@ pub struct Bound {
 /// Everything that defines a fit except its starting point.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct FitSpec {
-    /// Model.
+    /// Which model: the closed or the open loop.
     pub circulation: Circulation,
     /// Free parameters with their bounds, in the order of the optimisation vector.
     pub free: Vec<Bound>,
@@ -36,7 +36,7 @@ pub struct FitSpec {
     pub cost: CostFunction,
     /// Normalising constants.
     pub scales: Scales,
-    /// Data.
+    /// The data the cost compares the model with.
     pub target: Target,
 }
 

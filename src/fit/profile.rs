@@ -156,9 +156,9 @@ pub enum ProfileError {
     /// No degrees of freedom.
     #[error("{residuals} residuals for {free} free parameters leave no noise estimate")]
     NoDegreesOfFreedom {
-        /// m.
+        /// Residuals, m.
         residuals: usize,
-        /// n.
+        /// Free parameters, n.
         free: usize,
     },
     /// The caller stopped the computation.

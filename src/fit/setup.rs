@@ -227,7 +227,7 @@ pub mod limits {
     pub const DBP: Limit = Limit::closed(20.0, 200.0, "mmHg");
     /// Stroke volume.
     pub const SV: Limit = Limit::closed(1.0, 300.0, "mL");
-    /// Height.
+    /// Height of the participant.
     pub const HEIGHT: Limit = Limit::closed(50.0, 250.0, "cm");
     /// Body weight.
     pub const WEIGHT: Limit = Limit::closed(2.0, 400.0, "kg");

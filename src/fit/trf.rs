@@ -148,7 +148,7 @@ impl Termination {
 /// Outcome of one solve.
 #[derive(Clone, Debug, PartialEq)]
 pub struct TrfResult {
-    /// Solution.
+    /// The solution x.
     pub x: DVector<f64>,
     /// ½‖f(x)‖².
     pub cost: f64,

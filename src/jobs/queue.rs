@@ -147,7 +147,7 @@ crate::text_column!(JobKind);
 /// A stored job.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, FromRow)]
 pub struct Job {
-    /// Id.
+    /// The row's id (the resource's id in its URL).
     pub id: i64,
     /// The measurement it fits (or whose fit it profiles or studies); none for an
     /// analysis of a model.

@@ -36,7 +36,7 @@ use tokio::sync::{Notify, mpsc, oneshot, watch};
 /// The worker's shared handles.
 #[derive(Clone)]
 pub struct Worker {
-    /// Database.
+    /// The store's connection pool.
     pub pool: AnyPool,
     /// Pool the fits run on.
     pub threads: Arc<rayon::ThreadPool>,

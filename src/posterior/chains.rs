@@ -66,7 +66,7 @@ impl CpuLogpFunc for Density<'_> {
 /// How one run of chains is set up.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ChainSettings {
-    /// Chains.
+    /// Chains, run in parallel.
     pub chains: usize,
     /// Warm-up iterations per chain (step size and mass matrix adaptation; discarded).
     pub warmup: usize,

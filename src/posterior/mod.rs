@@ -120,13 +120,13 @@ pub struct ParameterPosterior {
 pub struct SamplerReport {
     /// Which sampler.
     pub method: String,
-    /// Chains.
+    /// Chains, run in parallel.
     pub chains: usize,
     /// Warm-up iterations per chain (discarded).
     pub warmup: usize,
     /// Draws per chain.
     pub draws: usize,
-    /// Seed.
+    /// Seed of the random streams: the same seed gives the same draws.
     pub seed: u64,
     /// Divergent transitions after warm-up, all chains.
     pub divergences: usize,

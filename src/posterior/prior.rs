@@ -26,7 +26,7 @@ pub enum Prior {
     Uniform {},
     /// Normal in θ, in the parameter's units, truncated to the box.
     Normal {
-        /// Mean.
+        /// Mean, in the parameter's unit.
         mean: f64,
         /// Standard deviation, > 0.
         sd: f64,

@@ -9,7 +9,7 @@ use sqlx::{AnyConnection, AnyPool, AssertSqlSafe, FromRow};
 /// A stored fit.
 #[derive(Clone, Debug, PartialEq, FromRow)]
 pub struct FitRow {
-    /// Id.
+    /// The row's id (the resource's id in its URL).
     pub id: i64,
     /// The job that made it.
     pub job_id: i64,
@@ -70,7 +70,7 @@ pub struct VisitFitRow {
     pub day_label: Option<String>,
     /// Pressure kind.
     pub pressure_kind: PressureKind,
-    /// Model.
+    /// Which model: the closed or the open loop.
     pub model: Circulation,
     /// The fit's tracking view, JSON (`analysis::tracking::TrackedFit`).
     pub tracking: String,
@@ -126,7 +126,7 @@ pub async fn of_job(pool: &AnyPool, job_id: i64) -> sqlx::Result<Option<i64>> {
 /// A fit of a cohort's participant with its visit, for cohort statistics.
 #[derive(Clone, Debug, PartialEq, FromRow)]
 pub struct CohortFitRow {
-    /// Participant.
+    /// Id of the participant.
     pub participant_id: i64,
     /// Fit id.
     pub fit_id: i64,

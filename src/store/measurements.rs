@@ -7,9 +7,9 @@ use sqlx::{AnyConnection, AnyPool, AssertSqlSafe, FromRow};
 /// A stored measurement.
 #[derive(Clone, Debug, PartialEq, FromRow)]
 pub struct MeasurementRow {
-    /// Id.
+    /// The row's id (the resource's id in its URL).
     pub id: i64,
-    /// Participant.
+    /// Id of the participant.
     pub participant_id: i64,
     /// Date of the visit (YYYY-MM-DD), if given.
     pub measured_on: Option<String>,
@@ -29,7 +29,7 @@ pub struct MeasurementRow {
 
 /// A new measurement with the models to fit.
 pub struct NewMeasurement<'a> {
-    /// Participant.
+    /// Id of the participant.
     pub participant_id: i64,
     /// Visit date.
     pub measured_on: Option<&'a str>,
@@ -74,9 +74,9 @@ pub async fn get(pool: &AnyPool, id: i64) -> sqlx::Result<Option<MeasurementRow>
 /// A measurement as lists show it: without the stored upload, the fields read in SQL.
 #[derive(Clone, Debug, PartialEq, FromRow)]
 pub struct MeasurementSummary {
-    /// Id.
+    /// The row's id (the resource's id in its URL).
     pub id: i64,
-    /// Participant.
+    /// Id of the participant.
     pub participant_id: i64,
     /// Visit date.
     pub measured_on: Option<String>,

@@ -30,13 +30,13 @@ pub struct Participant {
 pub struct NewParticipant {
     /// External id.
     pub external_id: String,
-    /// Sex.
+    /// `female`, `male` or `other`.
     pub sex: String,
     /// Year of birth.
     pub birth_year: i64,
     /// Height, cm.
     pub height_cm: f64,
-    /// Cohort.
+    /// The cohort tag, if any.
     pub cohort: Option<String>,
 }
 

@@ -36,9 +36,9 @@ pub const SCHEMA: i64 = 11;
 pub enum Kind {
     /// 64-bit integer.
     Int,
-    /// Double.
+    /// A double-precision number.
     Real,
-    /// Text.
+    /// A string.
     Text,
 }
 

@@ -180,9 +180,8 @@ impl System {
         k[0] = k1.dx;
         dq[0] = k1.dq;
         // Stage s at x + h·Σ_{j<s} a_sj·k_j, written out per stage so that every sum has
-        // a fixed length: with `array::from_fn` and iterator sums, whether their
-        // closures were inlined into the AVX2 driver changed with unrelated edits
-        // elsewhere in the crate (by up to 15 % of a simulation's instructions).
+        // a fixed length and inlines into the AVX2 driver whatever else changes
+        // (`docs/performance.md`, "Inlining").
         macro_rules! stage {
             ($s:literal) => {{
                 for i in 0..3 {
@@ -257,9 +256,8 @@ impl Step {
 /// The step-size factor 0.9·err^(−1/5) of a 5th-order step, kept within [lo, hi], from
 /// the square of the error norm `err2` = err² ([`error_norm_squared`]) as
 /// 0.9·(err²)^(−1/10): no square root waits between a step's error estimate and the
-/// next step's size (paired runs: ~1.5 % less time per simulation, both loops). The
-/// power from [`FixedPower`]'s tables, within a few ulps of `exp(−ln(err²)/10)` (2.5 %
-/// fewer instructions per simulation than `exp` and `ln`).
+/// next step's size. The power comes from [`FixedPower`]'s tables, within a few ulps of
+/// `exp(−ln(err²)/10)` and cheaper (`docs/performance.md`, "Why it is fast").
 ///
 /// The factor must be a smooth function of `err`: the step sizes, and through them the
 /// discrete solution and a fit's cost, follow the parameters through it. A faster

@@ -288,7 +288,7 @@ impl System {
         /// as a Newton step needs them from a cycle that is never reported: no
         /// continuous extension (`record.segments` stays empty), no quadratures (the
         /// end's are 0). The steps, and so the end, are those of the whole cycle to the
-        /// bit; a loose cycle spends ~10 % fewer instructions.
+        /// bit, for less work than the whole cycle.
         pub fn integrate_cycle_end, integrate_cycle_end_avx2 => integrate_cycle_with::<false>(
             &self,
             x0: State,
@@ -465,7 +465,7 @@ impl System {
 struct Position {
     /// Time since the cycle start, s.
     t: f64,
-    /// State.
+    /// The state there: the model's stressed volumes, mL.
     x: State,
     /// Quadratures so far.
     q: Quadratures,

@@ -316,8 +316,8 @@ impl System {
         }
         let hl = F64x4::splat(h);
         // Σ_j b_j·δkq_j summed as the stages come, in the same order as a sum after them
-        // (a loop written out at each stage: as a closure, whether it was inlined into the
-        // AVX2 instance changed with edits elsewhere, by 3 % of a fit's instructions).
+        // (a loop written out at each stage, so that it inlines into the AVX2 instance:
+        // `docs/performance.md`, "Inlining").
         let mut kq_sum = [F64x4::splat(-0.0); 4];
         macro_rules! add_quadratures {
             ($s:expr, $kq:expr) => {

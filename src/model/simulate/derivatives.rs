@@ -35,7 +35,7 @@ fn at(point: &PointChunks, d: usize, q: usize) -> f64 {
 struct PointRows {
     /// Chunks of directions per point.
     chunks: usize,
-    /// Samples.
+    /// Samples per waveform.
     n: usize,
     rows: Vec<[F64x4; COLUMNS]>,
 }

@@ -248,15 +248,8 @@ impl NewtonFinish {
 ///
 /// Such a cycle's end state is not reported; its Newton step need only land the next
 /// start well within the linearised finish's ρ = [`super::FIT_LINEARISE_BELOW`], where
-/// the differentiated cycle (at the tight tolerances) ends the iteration. The landing
-/// error is the Newton error, ~0.01–0.15·r², plus the approach cycle's integration
-/// error carried through the step. At 1e-6 a cycle takes ~0.7 of the tight cycle's
-/// steps (45 against 64 at the bench's parameters) and lands within ~3e-7 (ρ/30): in
-/// 8 fits of the bench's measurement (260 simulations) every differentiated cycle after
-/// an approach cycle ended the iteration, and the fits' instructions fell by 3 %, the
-/// evaluations unchanged but one of ~30 (+1), the costs within 1e-10 relative. At 3e-6
-/// the landings come within ~1e-6 for 0.5 % fewer instructions; at 1e-5 they miss ρ
-/// often enough that the count rises by 2 %.
+/// the differentiated cycle (at the tight tolerances) ends the iteration: 1e-6 is the
+/// loosest tolerance whose landings stay within ρ (`docs/performance.md`, "Tolerances").
 const APPROACH_TOLERANCES: Tolerances = Tolerances {
     rtol: 1e-6,
     atol: 1e-6,
