@@ -7,6 +7,7 @@ use super::tracking::Visit;
 use crate::fit::determination::Determination;
 use crate::fit::uncertainty::ParameterUncertainty;
 use crate::model::ParamName;
+use crate::store::participants::Sex;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -15,8 +16,8 @@ use std::collections::BTreeMap;
 pub struct ParticipantVisits {
     /// Id of the participant.
     pub participant_id: i64,
-    /// `female`, `male` or `other`.
-    pub sex: String,
+    /// Sex, as recorded.
+    pub sex: Sex,
     /// Year of birth.
     pub birth_year: i64,
     /// Visits in order.
@@ -480,10 +481,10 @@ fn participant_value(
             .year
             .map(|y| (y - p.birth_year) as f64)
             .ok_or_else(|| "no date on the first visit".into()),
-        Covariate::Sex => match p.sex.as_str() {
-            "male" => Ok(1.0),
-            "female" => Ok(0.0),
-            _ => Err("sex recorded as other".into()),
+        Covariate::Sex => match p.sex {
+            Sex::Male => Ok(1.0),
+            Sex::Female => Ok(0.0),
+            Sex::Other => Err("sex recorded as other".into()),
         },
         Covariate::Bmi => Ok(first.bmi),
         Covariate::Sv => Ok(first.sv),

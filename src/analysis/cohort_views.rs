@@ -295,7 +295,7 @@ fn participants(
             }
             _ => out.push(ParticipantVisits {
                 participant_id: row.participant_id,
-                sex: row.sex.clone(),
+                sex: row.sex,
                 birth_year: row.birth_year,
                 visits: vec![visit],
                 measured: vec![measured],

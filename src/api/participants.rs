@@ -54,7 +54,17 @@ fn present<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<Option<Strin
     Option::<String>::deserialize(d).map(Some)
 }
 
-fn validate(p: &NewParticipant) -> Result<(), ApiError> {
+/// A participant's fields as sent, before they are checked.
+struct Fields {
+    external_id: String,
+    sex: String,
+    birth_year: i64,
+    height_cm: f64,
+    cohort: Option<String>,
+}
+
+/// `p` checked, every problem at once, as the participant to store.
+fn validate(p: Fields) -> Result<NewParticipant, ApiError> {
     let mut errors = Vec::new();
     if p.external_id.trim().is_empty() || p.external_id.len() > 100 {
         errors.push(FieldError::new(
@@ -62,7 +72,8 @@ fn validate(p: &NewParticipant) -> Result<(), ApiError> {
             "must be 1 to 100 characters",
         ));
     }
-    if !matches!(p.sex.as_str(), "female" | "male" | "other") {
+    let sex = p.sex.parse::<store::participants::Sex>();
+    if sex.is_err() {
         errors.push(FieldError::new(
             "sex",
             "must be `female`, `male` or `other`",
@@ -83,10 +94,15 @@ fn validate(p: &NewParticipant) -> Result<(), ApiError> {
     if p.cohort.as_ref().is_some_and(|c| c.len() > 100) {
         errors.push(FieldError::new("cohort", "must be at most 100 characters"));
     }
-    if errors.is_empty() {
-        Ok(())
-    } else {
-        Err(ApiError::Validation(errors))
+    match sex {
+        Ok(sex) if errors.is_empty() => Ok(NewParticipant {
+            external_id: p.external_id,
+            sex,
+            birth_year: p.birth_year,
+            height_cm: p.height_cm,
+            cohort: p.cohort,
+        }),
+        _ => Err(ApiError::Validation(errors)),
     }
 }
 
@@ -117,14 +133,13 @@ async fn create(
             .ok_or(ApiError::NotFound("participant (it was deleted)"))?;
         return Ok(created(p, true));
     }
-    let new = NewParticipant {
+    let new = validate(Fields {
         external_id: input.external_id,
         sex: input.sex,
         birth_year: input.birth_year,
         height_cm: input.height_cm,
         cohort: input.cohort,
-    };
-    validate(&new)?;
+    })?;
     let p = store::participants::insert(&state.pool, &new, claim.as_ref())
         .await
         .map_err(|e| store_error(e, &new.external_id))?;
@@ -191,14 +206,15 @@ async fn update(
     let current = store::participants::get(&state.pool, id)
         .await?
         .ok_or(ApiError::NotFound("participant"))?;
-    let new = NewParticipant {
+    let new = validate(Fields {
         external_id: patch.external_id.unwrap_or(current.external_id),
-        sex: patch.sex.unwrap_or(current.sex),
+        sex: patch
+            .sex
+            .unwrap_or_else(|| current.sex.as_str().to_string()),
         birth_year: patch.birth_year.unwrap_or(current.birth_year),
         height_cm: patch.height_cm.unwrap_or(current.height_cm),
         cohort: patch.cohort.unwrap_or(current.cohort),
-    };
-    validate(&new)?;
+    })?;
     let p = store::participants::update(&state.pool, id, &new)
         .await
         .map_err(|e| store_error(e, &new.external_id))?

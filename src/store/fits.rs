@@ -141,7 +141,7 @@ pub struct CohortFitRow {
     /// The fit's tracking view, JSON.
     pub tracking: String,
     /// The participant's sex.
-    pub sex: String,
+    pub sex: super::participants::Sex,
     /// The participant's year of birth.
     pub birth_year: i64,
     /// Height at the visit, cm.

@@ -4,6 +4,45 @@ use super::Dialect;
 use serde::{Deserialize, Serialize};
 use sqlx::{AnyPool, FromRow};
 
+/// A participant's sex, as recorded.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Sex {
+    /// Female.
+    Female,
+    /// Male.
+    Male,
+    /// Other, or not said.
+    Other,
+}
+
+impl Sex {
+    /// The lowercase name used in JSON and in the database.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Sex::Female => "female",
+            Sex::Male => "male",
+            Sex::Other => "other",
+        }
+    }
+}
+
+impl std::str::FromStr for Sex {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "female" => Ok(Sex::Female),
+            "male" => Ok(Sex::Male),
+            "other" => Ok(Sex::Other),
+            other => Err(format!(
+                "unknown sex `{other}`: expected female, male or other"
+            )),
+        }
+    }
+}
+
+crate::text_column!(Sex);
+
 /// A stored participant.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, FromRow)]
 pub struct Participant {
@@ -11,8 +50,8 @@ pub struct Participant {
     pub id: i64,
     /// The caller's own identifier, unique.
     pub external_id: String,
-    /// `female`, `male` or `other`.
-    pub sex: String,
+    /// Sex, as recorded.
+    pub sex: Sex,
     /// Year of birth.
     pub birth_year: i64,
     /// Height, cm (a visit may override it).
@@ -30,8 +69,8 @@ pub struct Participant {
 pub struct NewParticipant {
     /// External id.
     pub external_id: String,
-    /// `female`, `male` or `other`.
-    pub sex: String,
+    /// Sex, as recorded.
+    pub sex: Sex,
     /// Year of birth.
     pub birth_year: i64,
     /// Height, cm.
@@ -52,7 +91,7 @@ pub async fn insert(
          VALUES ($1, $2, $3, $4, $5) RETURNING *",
     )
     .bind(&p.external_id)
-    .bind(&p.sex)
+    .bind(p.sex)
     .bind(p.birth_year)
     .bind(p.height_cm)
     .bind(&p.cohort)
@@ -117,7 +156,7 @@ pub async fn update(
          cohort = $5, updated_at = {now} WHERE id = $6 RETURNING *",
     ))
     .bind(&p.external_id)
-    .bind(&p.sex)
+    .bind(p.sex)
     .bind(p.birth_year)
     .bind(p.height_cm)
     .bind(&p.cohort)
