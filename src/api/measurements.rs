@@ -47,6 +47,18 @@ struct JobLink {
     href: String,
 }
 
+impl JobLink {
+    /// The links of jobs `ids`, in their order.
+    fn all(ids: Vec<i64>) -> Vec<JobLink> {
+        ids.into_iter()
+            .map(|id| JobLink {
+                id,
+                href: format!("/v1/jobs/{id}"),
+            })
+            .collect()
+    }
+}
+
 fn view(
     row: store::measurements::MeasurementRow,
     jobs: Vec<i64>,
@@ -63,13 +75,7 @@ fn view(
         period: prepared.measurement.period,
         bsa: prepared.measurement.bsa(),
         preprocessing: prepared.preprocessing,
-        jobs: jobs
-            .into_iter()
-            .map(|id| JobLink {
-                id,
-                href: format!("/v1/jobs/{id}"),
-            })
-            .collect(),
+        jobs: JobLink::all(jobs),
         created_at: row.created_at,
         updated_at: row.updated_at,
     })
@@ -253,7 +259,15 @@ async fn list(
         page.updated_since()?,
     )
     .await?;
-    let items: Vec<MeasurementSummaryView> = rows.into_iter().map(summary).collect();
+    let ids: Vec<i64> = rows.iter().map(|row| row.id).collect();
+    let mut jobs = crate::jobs::queue::fit_job_ids_of(&state.pool, &ids).await?;
+    let items: Vec<MeasurementSummaryView> = rows
+        .into_iter()
+        .map(|row| {
+            let row_jobs = jobs.remove(&row.id).unwrap_or_default();
+            summary(row, row_jobs)
+        })
+        .collect();
     Ok(Json(Paged::new(items, limit, |m| m.id)).into_response())
 }
 
@@ -274,23 +288,11 @@ struct MeasurementSummaryView {
     updated_at: String,
 }
 
-fn summary(row: store::measurements::MeasurementSummary) -> MeasurementSummaryView {
-    // group_concat keeps no order: jobs in id order, as on the measurement's route.
-    let mut ids: Vec<i64> = row
-        .job_ids
-        .as_deref()
-        .unwrap_or("")
-        .split(',')
-        .filter_map(|id| id.parse::<i64>().ok())
-        .collect();
-    ids.sort_unstable();
-    let jobs = ids
-        .into_iter()
-        .map(|id| JobLink {
-            id,
-            href: format!("/v1/jobs/{id}"),
-        })
-        .collect();
+fn summary(
+    row: store::measurements::MeasurementSummary,
+    job_ids: Vec<i64>,
+) -> MeasurementSummaryView {
+    let jobs = JobLink::all(job_ids);
     MeasurementSummaryView {
         id: row.id,
         href: format!("/v1/measurements/{}", row.id),

@@ -258,15 +258,17 @@ pub async fn claim(pool: &AnyPool, worker: &str, lease_s: f64) -> sqlx::Result<O
         Dialect::Postgres => " FOR UPDATE SKIP LOCKED",
     };
     let sql = format!(
-        "UPDATE jobs SET state = 'running', locked_by = $1, attempts = attempts + 1,
+        "UPDATE jobs SET state = $3, locked_by = $1, attempts = attempts + 1,
              fits_done = 0, lease_until = {lease_end}, started_at = {{now}}, updated_at = {{now}}
-         WHERE id = (SELECT id FROM jobs WHERE state = 'queued' ORDER BY id LIMIT 1{lock})
+         WHERE id = (SELECT id FROM jobs WHERE state = $4 ORDER BY id LIMIT 1{lock})
          RETURNING {}",
         columns!()
     );
     sqlx::query_as(dialect.sql(&sql))
         .bind(worker)
         .bind(lease_s)
+        .bind(JobState::Running)
+        .bind(JobState::Queued)
         .fetch_optional(pool)
         .await
 }
@@ -277,11 +279,12 @@ pub async fn renew(pool: &AnyPool, id: i64, worker: &str, lease_s: f64) -> sqlx:
     let lease_end = Dialect::of(pool).now_plus("$1");
     let done = sqlx::query(sqlx::AssertSqlSafe(format!(
         "UPDATE jobs SET lease_until = {lease_end}
-         WHERE id = $2 AND locked_by = $3 AND state = 'running'"
+         WHERE id = $2 AND locked_by = $3 AND state = $4"
     )))
     .bind(lease_s)
     .bind(id)
     .bind(worker)
+    .bind(JobState::Running)
     .execute(pool)
     .await?;
     Ok(done.rows_affected() > 0)
@@ -292,10 +295,12 @@ pub async fn renew(pool: &AnyPool, id: i64, worker: &str, lease_s: f64) -> sqlx:
 /// lease, not the process that took it, says whether a job is still being worked on.
 pub async fn requeue_expired(pool: &AnyPool) -> sqlx::Result<u64> {
     let done = sqlx::query(Dialect::of(pool).sql(
-        "UPDATE jobs SET state = 'queued', locked_by = NULL, fits_done = 0, lease_until = NULL,
+        "UPDATE jobs SET state = $1, locked_by = NULL, fits_done = 0, lease_until = NULL,
              updated_at = {now}
-         WHERE state = 'running' AND lease_until IS NOT NULL AND lease_until < {now}",
+         WHERE state = $2 AND lease_until IS NOT NULL AND lease_until < {now}",
     ))
+    .bind(JobState::Queued)
+    .bind(JobState::Running)
     .execute(pool)
     .await?;
     Ok(done.rows_affected())
@@ -306,12 +311,14 @@ pub async fn requeue_expired(pool: &AnyPool) -> sqlx::Result<u64> {
 /// attempt back); returns how many.
 pub async fn fail_exhausted(pool: &AnyPool, max_attempts: i64) -> sqlx::Result<u64> {
     let done = sqlx::query(Dialect::of(pool).sql(
-        "UPDATE jobs SET state = 'failed', error = 'gave up after ' || attempts ||
+        "UPDATE jobs SET state = $2, error = 'gave up after ' || attempts ||
              ' attempts: the process stopped while running this job each time',
              finished_at = {now}, updated_at = {now}
-         WHERE state = 'queued' AND attempts >= $1",
+         WHERE state = $3 AND attempts >= $1",
     ))
     .bind(max_attempts)
+    .bind(JobState::Failed)
+    .bind(JobState::Queued)
     .execute(pool)
     .await?;
     Ok(done.rows_affected())
@@ -321,11 +328,12 @@ pub async fn fail_exhausted(pool: &AnyPool, max_attempts: i64) -> sqlx::Result<u
 pub async fn progress(pool: &AnyPool, id: i64, worker: &str, fits_done: i64) -> sqlx::Result<()> {
     sqlx::query(Dialect::of(pool).sql(
         "UPDATE jobs SET fits_done = $1, updated_at = {now}
-         WHERE id = $2 AND locked_by = $3 AND state = 'running'",
+         WHERE id = $2 AND locked_by = $3 AND state = $4",
     ))
     .bind(fits_done)
     .bind(id)
     .bind(worker)
+    .bind(JobState::Running)
     .execute(pool)
     .await?;
     Ok(())
@@ -360,11 +368,13 @@ pub async fn enqueue_on_fit(
     let existing: Option<Job> = sqlx::query_as(concat!(
         "SELECT ",
         columns!(),
-        " FROM jobs WHERE kind = $1 AND fit_id = $2 AND state IN ('queued', 'running')
+        " FROM jobs WHERE kind = $1 AND fit_id = $2 AND state IN ($3, $4)
          ORDER BY id LIMIT 1"
     ))
     .bind(job.kind)
     .bind(job.fit_id)
+    .bind(JobState::Queued)
+    .bind(JobState::Running)
     .fetch_optional(&mut *tx)
     .await?;
     if let Some(existing) = existing {
@@ -448,6 +458,37 @@ pub async fn fit_job_ids(pool: &AnyPool, measurement_id: i64) -> sqlx::Result<Ve
         .await
 }
 
+/// Ids of the fit jobs of each of `measurement_ids`, oldest first (a measurement without
+/// fit jobs is absent from the map); one query for a page of measurements.
+pub async fn fit_job_ids_of(
+    pool: &AnyPool,
+    measurement_ids: &[i64],
+) -> sqlx::Result<std::collections::HashMap<i64, Vec<i64>>> {
+    let mut by_measurement = std::collections::HashMap::<i64, Vec<i64>>::new();
+    if measurement_ids.is_empty() {
+        return Ok(by_measurement);
+    }
+    let placeholders: Vec<String> = (2..measurement_ids.len() + 2)
+        .map(|i| format!("${i}"))
+        .collect();
+    let sql = format!(
+        "SELECT measurement_id, id FROM jobs WHERE kind = $1 AND measurement_id IN ({})
+         ORDER BY measurement_id, id",
+        placeholders.join(", ")
+    );
+    let mut query = sqlx::query_as::<_, (i64, i64)>(sqlx::AssertSqlSafe(sql)).bind(JobKind::Fit);
+    for id in measurement_ids {
+        query = query.bind(*id);
+    }
+    for (measurement_id, job_id) in query.fetch_all(pool).await? {
+        by_measurement
+            .entry(measurement_id)
+            .or_default()
+            .push(job_id);
+    }
+    Ok(by_measurement)
+}
+
 /// What a job produced, encoded for storage.
 #[derive(Clone, Debug, PartialEq)]
 pub enum JobOutput {
@@ -476,12 +517,14 @@ pub async fn succeed(
 ) -> sqlx::Result<bool> {
     let mut tx = pool.begin().await?;
     let done = sqlx::query(Dialect::of(pool).sql(
-        "UPDATE jobs SET state = 'succeeded', fits_done = fits_planned, finished_at = {now},
+        "UPDATE jobs SET state = $3, fits_done = fits_planned, finished_at = {now},
              updated_at = {now}, locked_by = NULL
-         WHERE id = $1 AND locked_by = $2 AND state = 'running'",
+         WHERE id = $1 AND locked_by = $2 AND state = $4",
     ))
     .bind(job.id)
     .bind(worker)
+    .bind(JobState::Succeeded)
+    .bind(JobState::Running)
     .execute(&mut *tx)
     .await?;
     if done.rows_affected() == 0 {
@@ -523,13 +566,15 @@ pub async fn succeed(
 /// Fail a job with a reason.
 pub async fn fail(pool: &AnyPool, id: i64, worker: &str, error: &str) -> sqlx::Result<()> {
     sqlx::query(Dialect::of(pool).sql(
-        "UPDATE jobs SET state = 'failed', error = $1, finished_at = {now}, updated_at = {now},
+        "UPDATE jobs SET state = $4, error = $1, finished_at = {now}, updated_at = {now},
              locked_by = NULL
-         WHERE id = $2 AND locked_by = $3 AND state = 'running'",
+         WHERE id = $2 AND locked_by = $3 AND state = $5",
     ))
     .bind(error)
     .bind(id)
     .bind(worker)
+    .bind(JobState::Failed)
+    .bind(JobState::Running)
     .execute(pool)
     .await?;
     Ok(())
@@ -538,11 +583,14 @@ pub async fn fail(pool: &AnyPool, id: i64, worker: &str, error: &str) -> sqlx::R
 /// Cancel a queued or running job; the job as it now is, or `None` if absent.
 pub async fn cancel(pool: &AnyPool, id: i64) -> sqlx::Result<Option<Job>> {
     sqlx::query(Dialect::of(pool).sql(
-        "UPDATE jobs SET state = 'cancelled', finished_at = {now}, updated_at = {now},
+        "UPDATE jobs SET state = $2, finished_at = {now}, updated_at = {now},
              locked_by = NULL
-         WHERE id = $1 AND state IN ('queued', 'running')",
+         WHERE id = $1 AND state IN ($3, $4)",
     ))
     .bind(id)
+    .bind(JobState::Cancelled)
+    .bind(JobState::Queued)
+    .bind(JobState::Running)
     .execute(pool)
     .await?;
     get(pool, id).await
@@ -550,12 +598,13 @@ pub async fn cancel(pool: &AnyPool, id: i64) -> sqlx::Result<Option<Job>> {
 
 /// Delete a finished job (an analysis with its report; fits and profiles cascade too).
 pub async fn delete(pool: &AnyPool, id: i64) -> sqlx::Result<bool> {
-    let done = sqlx::query(
-        "DELETE FROM jobs WHERE id = $1 AND state IN ('succeeded', 'failed', 'cancelled')",
-    )
-    .bind(id)
-    .execute(pool)
-    .await?;
+    let done = sqlx::query("DELETE FROM jobs WHERE id = $1 AND state IN ($2, $3, $4)")
+        .bind(id)
+        .bind(JobState::Succeeded)
+        .bind(JobState::Failed)
+        .bind(JobState::Cancelled)
+        .execute(pool)
+        .await?;
     Ok(done.rows_affected() > 0)
 }
 
@@ -564,9 +613,11 @@ pub async fn delete(pool: &AnyPool, id: i64) -> sqlx::Result<bool> {
 /// process's running jobs are its own, and their leases say when they are lost.
 pub async fn requeue_running(pool: &AnyPool) -> sqlx::Result<u64> {
     let done = sqlx::query(Dialect::of(pool).sql(
-        "UPDATE jobs SET state = 'queued', locked_by = NULL, fits_done = 0, updated_at = {now}
-         WHERE state = 'running'",
+        "UPDATE jobs SET state = $1, locked_by = NULL, fits_done = 0, updated_at = {now}
+         WHERE state = $2",
     ))
+    .bind(JobState::Queued)
+    .bind(JobState::Running)
     .execute(pool)
     .await?;
     Ok(done.rows_affected())
@@ -576,12 +627,14 @@ pub async fn requeue_running(pool: &AnyPool) -> sqlx::Result<u64> {
 pub async fn release(pool: &AnyPool, id: i64, worker: &str) -> sqlx::Result<()> {
     let mut tx = pool.begin().await?;
     sqlx::query(Dialect::of(pool).sql(
-        "UPDATE jobs SET state = 'queued', locked_by = NULL, fits_done = 0,
+        "UPDATE jobs SET state = $3, locked_by = NULL, fits_done = 0,
              attempts = CASE WHEN attempts > 0 THEN attempts - 1 ELSE 0 END, updated_at = {now}
-         WHERE id = $1 AND locked_by = $2 AND state = 'running'",
+         WHERE id = $1 AND locked_by = $2 AND state = $4",
     ))
     .bind(id)
     .bind(worker)
+    .bind(JobState::Queued)
+    .bind(JobState::Running)
     .execute(&mut *tx)
     .await?;
     announce(&mut tx).await?;
@@ -591,7 +644,8 @@ pub async fn release(pool: &AnyPool, id: i64, worker: &str) -> sqlx::Result<()> 
 /// Number of queued jobs, on the pool or inside a transaction (where enqueueing checks
 /// the queue bound).
 pub async fn queued<'e>(db: impl sqlx::AnyExecutor<'e>) -> sqlx::Result<i64> {
-    sqlx::query_scalar("SELECT COUNT(*) FROM jobs WHERE state = 'queued'")
+    sqlx::query_scalar("SELECT COUNT(*) FROM jobs WHERE state = $1")
+        .bind(JobState::Queued)
         .fetch_one(db)
         .await
 }
@@ -607,10 +661,11 @@ pub async fn get(pool: &AnyPool, id: i64) -> sqlx::Result<Option<Job>> {
 /// Whether a job is still the given worker's running job (not cancelled).
 pub async fn still_running(pool: &AnyPool, id: i64, worker: &str) -> sqlx::Result<bool> {
     let n: i64 = sqlx::query_scalar(
-        "SELECT COUNT(*) FROM jobs WHERE id = $1 AND locked_by = $2 AND state = 'running'",
+        "SELECT COUNT(*) FROM jobs WHERE id = $1 AND locked_by = $2 AND state = $3",
     )
     .bind(id)
     .bind(worker)
+    .bind(JobState::Running)
     .fetch_one(pool)
     .await?;
     Ok(n > 0)

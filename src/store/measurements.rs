@@ -90,8 +90,6 @@ pub struct MeasurementSummary {
     pub height_cm: f64,
     /// Weight used, kg.
     pub weight_kg: f64,
-    /// Ids of its fit jobs, comma-separated.
-    pub job_ids: Option<String>,
     /// Creation time.
     pub created_at: String,
     /// Last change.
@@ -110,16 +108,12 @@ pub async fn summaries_for_participant(
     let d = Dialect::of(pool);
     let sql = format!(
         "SELECT m.id, m.participant_id, m.measured_on, m.day_label, m.pressure_kind,
-                {} AS period, {} AS height_cm, {} AS weight_kg,
-                (SELECT {} FROM jobs j WHERE j.measurement_id = m.id AND j.kind = 'fit')
-                  AS job_ids,
-                m.created_at, m.updated_at
+                {} AS period, {} AS height_cm, {} AS weight_kg, m.created_at, m.updated_at
          FROM measurements m WHERE m.participant_id = $1 AND m.id > $2
          AND ($3 IS NULL OR m.updated_at >= $3) ORDER BY m.id LIMIT $4",
         d.json_number("m.prepared", "measurement.period"),
         d.json_number("m.prepared", "measurement.height_cm"),
         d.json_number("m.prepared", "measurement.weight_kg"),
-        d.join_ids("j.id"),
     );
     sqlx::query_as(AssertSqlSafe(sql))
         .bind(participant_id)

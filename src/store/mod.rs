@@ -105,14 +105,6 @@ impl Dialect {
             ),
         }
     }
-
-    /// The integers of `expression` over a group, as comma-separated text.
-    pub fn join_ids(self, expression: &str) -> String {
-        match self {
-            Dialect::Sqlite => format!("group_concat({expression})"),
-            Dialect::Postgres => format!("string_agg(CAST({expression} AS TEXT), ',')"),
-        }
-    }
 }
 
 /// Open and migrate the database at `url`: a SQLite file (created if missing, in WAL

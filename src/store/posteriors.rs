@@ -1,7 +1,7 @@
 //! The `posteriors` table: the posterior of a stored fit, one per posterior job
 //! (`crate::posterior`, `docs/posterior.md`). Written by the queue when a posterior job
-//! succeeds, inside its transaction (raising the participant's version, as the triggers
-//! do for fits); read by the API.
+//! succeeds, inside its transaction (a trigger raises the participant's version, as for
+//! fits); read by the API.
 
 use sqlx::{AnyConnection, AnyPool};
 
@@ -20,15 +20,6 @@ pub async fn insert(
     .bind(job_id)
     .bind(fit_id)
     .bind(result)
-    .execute(&mut *tx)
-    .await?;
-    // The participant's changes read the posterior: their views' version moves on.
-    sqlx::query(
-        "UPDATE participants SET version = version + 1 WHERE id =
-         (SELECT m.participant_id FROM fits f JOIN measurements m ON m.id = f.measurement_id
-          WHERE f.id = $1)",
-    )
-    .bind(fit_id)
     .execute(tx)
     .await?;
     Ok(())

@@ -193,6 +193,18 @@ async fn a_posterior_is_queued_for_a_fit_stored_drawn_and_refused_when_asked_wro
     }
     let settings =
         json!({"seed": 4, "priors": {"z_ao": {"kind": "normal", "mean": 0.05, "sd": 0.02}}});
+    let changes_tag = || async {
+        let url = format!("{}/v1/participants/{id}/changes", app.base);
+        let r = app
+            .client
+            .get(url)
+            .bearer_auth(&app.admin)
+            .send()
+            .await
+            .unwrap();
+        r.headers()["etag"].to_str().unwrap().to_string()
+    };
+    let tag_before = changes_tag().await;
     let (status, queued) = app.post(&format!("{fit_url}/posterior"), &settings).await;
     assert_eq!(status, StatusCode::ACCEPTED, "{queued}");
     assert_eq!(queued["kind"], "posterior");
@@ -201,6 +213,8 @@ async fn a_posterior_is_queued_for_a_fit_stored_drawn_and_refused_when_asked_wro
     let done = &app.wait_for_jobs(&[queued["id"].as_i64().unwrap()]).await[0];
     assert_eq!(done["state"], "succeeded", "{done}");
     assert_eq!(done["posterior"], format!("{fit_url}/posterior").as_str());
+    // The changes read the posterior: a stored one moves their ETag on.
+    assert_ne!(changes_tag().await, tag_before);
     let (status, posterior) = app.get(&format!("{fit_url}/posterior")).await;
     assert_eq!(status, StatusCode::OK, "{posterior}");
     assert_eq!(posterior["draws"]["seed"], 4);
