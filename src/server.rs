@@ -381,16 +381,16 @@ pub const VIEW_CACHE_BYTES: usize = 64 << 20;
 /// Give fits stored before migration 0008 their tracking view (once; later starts find
 /// none). A report that cannot be read is logged and left out of the tracking views.
 async fn track_older_fits(pool: &AnyPool) -> anyhow::Result<()> {
-    use crate::analysis::{report::FitReport, tracking::TrackedFit};
+    use crate::analysis::tracking::TrackedFit;
     let mut after = 0;
     loop {
         let batch = store::fits::untracked(pool, after, 200).await?;
         if batch.is_empty() {
             return Ok(());
         }
-        for (id, result) in batch {
+        for (id, report) in batch {
             after = id;
-            match serde_json::from_str::<FitReport>(&result) {
+            match report {
                 Ok(report) => {
                     let tracking = serde_json::to_string(&TrackedFit::new(&report))?;
                     store::fits::set_tracking(pool, id, &tracking).await?;

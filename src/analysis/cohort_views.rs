@@ -122,8 +122,8 @@ impl CohortRequest {
 pub struct CohortData {
     /// The cohort's fits by model, by participant, then in visit order.
     pub fits: HashMap<Circulation, Vec<CohortFitRow>>,
-    /// (fit id, posterior JSON): the newest posterior of each of the cohort's fits.
-    pub posteriors: Vec<(i64, String)>,
+    /// (fit id, posterior): the newest posterior of each of the cohort's fits.
+    pub posteriors: Vec<(i64, crate::posterior::Posterior)>,
 }
 
 /// Why a cohort question has no answer.
@@ -183,10 +183,8 @@ pub fn answer(
             // The change probabilities read the visits' reliable posteriors, as /changes
             // does.
             let mut posteriors = HashMap::new();
-            for (fit_id, result) in &data.posteriors {
-                let posterior: crate::posterior::Posterior = serde_json::from_str(result)
-                    .map_err(|e| CohortProblem::Unreadable(e.to_string()))?;
-                if let Some(p) = VisitPosterior::of(&posterior) {
+            for (fit_id, posterior) in &data.posteriors {
+                if let Some(p) = VisitPosterior::of(posterior) {
                     posteriors.insert(*fit_id, p);
                 }
             }
@@ -239,7 +237,8 @@ fn cohort(data: &CohortData, s: &Selection) -> Result<Cohort, CohortProblem> {
 
 /// The decoded tracking view of a stored fit.
 fn tracked(row: &CohortFitRow) -> Result<TrackedFit, CohortProblem> {
-    serde_json::from_str(&row.tracking).map_err(|e| CohortProblem::Unreadable(e.to_string()))
+    row.tracked()
+        .map_err(|e| CohortProblem::Unreadable(e.to_string()))
 }
 
 /// Every fitted visit of the cohort with `model` and one pressure kind (`kind`, or the

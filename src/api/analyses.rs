@@ -12,7 +12,6 @@
 use super::extract::{Body, Id, not_null, optional_whole_number};
 use super::simulate::envelope;
 use super::{ApiError, AppState, FieldError, with_etag};
-use crate::analysis::report::FitReport;
 use crate::analysis::sensitivity::{
     SensitivityError, SensitivitySetup, StudyCentre, StudyChoices, study_setup,
 };
@@ -157,8 +156,7 @@ async fn sensitivity_setup(
                     format!("fit {fit_id} is of the {} model", row.model),
                 ));
             }
-            let report: FitReport =
-                serde_json::from_str(&row.result).map_err(anyhow::Error::from)?;
+            let report = row.report()?;
             let centre =
                 StudyCentre::Twin(row.model, report.estimate, &report.uncertainty.parameters);
             let setup = study_setup(centre, &choices).map_err(|e| study_error(&e, &choices))?;
@@ -354,17 +352,11 @@ struct AnalysisView {
 }
 
 async fn view(state: &AppState, job: Job) -> Result<AnalysisView, ApiError> {
-    let decode = |text: &str| -> Result<serde_json::Value, ApiError> {
-        serde_json::from_str(text).map_err(|e| ApiError::Internal(e.into()))
-    };
     let report = match job.state {
-        JobState::Succeeded => store::analyses::result(&state.pool, job.id)
-            .await?
-            .as_deref()
-            .map(decode)
-            .transpose()?,
+        JobState::Succeeded => store::analyses::report(&state.pool, job.id).await?,
         _ => None,
     };
+    let setup = job.request()?.unwrap_or(serde_json::Value::Null);
     Ok(AnalysisView {
         id: job.id,
         kind: job.kind,
@@ -375,7 +367,7 @@ async fn view(state: &AppState, job: Job) -> Result<AnalysisView, ApiError> {
         error: job.error,
         created_at: job.created_at,
         finished_at: job.finished_at,
-        setup: decode(job.request.as_deref().unwrap_or("null"))?,
+        setup,
         report,
     })
 }
@@ -413,12 +405,10 @@ async fn plot(State(state): State<AppState>, Id(id): Id) -> Result<Response, Api
             "plot of this analysis (only SSRM analyses are drawn)",
         ));
     }
-    let result = store::analyses::result(&state.pool, id)
+    let report: crate::analysis::ssrm::SsrmReport = store::analyses::report(&state.pool, id)
         .await?
         .ok_or(ApiError::NotFound(
             "report of this analysis yet (it has not succeeded)",
         ))?;
-    let report: crate::analysis::ssrm::SsrmReport =
-        serde_json::from_str(&result).map_err(anyhow::Error::from)?;
     super::fits::svg(move || crate::analysis::plots::ssrm_plot(&report)).await
 }

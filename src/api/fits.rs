@@ -5,7 +5,7 @@ use super::FieldError;
 use super::extract::{Body, Id, QueryParams};
 use super::{ApiError, AppState, with_etag};
 use crate::analysis::report::FitReport;
-use crate::analysis::tracking::{Series, TrackedFit, Visit, VisitPosterior, changes};
+use crate::analysis::tracking::{Series, Visit, VisitPosterior, changes};
 use crate::analysis::whatif::{ParamChange, TwinTrust, WhatIf, what_if};
 use crate::fit::determination::Determination;
 use crate::ingest::PressureKind;
@@ -78,7 +78,7 @@ async fn twin(
     let row = store::fits::get(&state.pool, id)
         .await?
         .ok_or(ApiError::NotFound("fit"))?;
-    let report: FitReport = serde_json::from_str(&row.result).map_err(anyhow::Error::from)?;
+    let report = row.report()?;
     let model = row.model;
     let prefix = prefix.to_string();
     let trust = TwinTrust::of(report.convergence.converged, &report.uncertainty);
@@ -154,7 +154,7 @@ async fn fit_plot(State(state): State<AppState>, Id(id): Id) -> Result<Response,
     let row = store::fits::get(&state.pool, id)
         .await?
         .ok_or(ApiError::NotFound("fit"))?;
-    let report: FitReport = serde_json::from_str(&row.result).map_err(anyhow::Error::from)?;
+    let report = row.report()?;
     svg(move || crate::analysis::plots::fit_plot(&report)).await
 }
 
@@ -193,7 +193,7 @@ async fn queue_profiles(State(state): State<AppState>, Id(id): Id) -> Result<Res
     let row = store::fits::get(&state.pool, id)
         .await?
         .ok_or(ApiError::NotFound("fit"))?;
-    let report: FitReport = serde_json::from_str(&row.result).map_err(anyhow::Error::from)?;
+    let report = row.report()?;
     let points = crate::fit::profile::planned_points(report.uncertainty.free) as i64;
     let job = crate::jobs::queue::FitJob {
         kind: crate::jobs::JobKind::Profile,
@@ -256,7 +256,7 @@ async fn queue_posterior(
     let row = store::fits::get(&state.pool, id)
         .await?
         .ok_or(ApiError::NotFound("fit"))?;
-    let report: FitReport = serde_json::from_str(&row.result).map_err(anyhow::Error::from)?;
+    let report = row.report()?;
     let defaults = crate::posterior::PosteriorOptions::for_model(row.model);
     let options = crate::posterior::PosteriorOptions {
         chains: input.chains.unwrap_or(defaults.chains),
@@ -306,17 +306,16 @@ async fn latest_posterior(state: &AppState, id: i64) -> Result<PosteriorView, Ap
     store::fits::get(&state.pool, id)
         .await?
         .ok_or(ApiError::NotFound("fit"))?;
-    let (job_id, result, created_at) =
-        store::posteriors::latest(&state.pool, id)
-            .await?
-            .ok_or(ApiError::NotFound(
-                "posterior of this fit (POST /v1/fits/{id}/posterior queues one)",
-            ))?;
+    let stored = store::posteriors::latest(&state.pool, id)
+        .await?
+        .ok_or(ApiError::NotFound(
+            "posterior of this fit (POST /v1/fits/{id}/posterior queues one)",
+        ))?;
     Ok(PosteriorView {
         fit_id: id,
-        job_id,
-        created_at,
-        posterior: serde_json::from_str(&result).map_err(anyhow::Error::from)?,
+        job_id: stored.job_id,
+        created_at: stored.created_at,
+        posterior: stored.posterior,
     })
 }
 
@@ -347,17 +346,16 @@ async fn latest_profiles(state: &AppState, id: i64) -> Result<ProfilesView, ApiE
     store::fits::get(&state.pool, id)
         .await?
         .ok_or(ApiError::NotFound("fit"))?;
-    let (_, job_id, result, created_at) =
-        store::profiles::latest(&state.pool, id)
-            .await?
-            .ok_or(ApiError::NotFound(
-                "profile of this fit (POST /v1/fits/{id}/profiles queues one)",
-            ))?;
+    let stored = store::profiles::latest(&state.pool, id)
+        .await?
+        .ok_or(ApiError::NotFound(
+            "profile of this fit (POST /v1/fits/{id}/profiles queues one)",
+        ))?;
     Ok(ProfilesView {
         fit_id: id,
-        job_id,
-        created_at,
-        profiles: serde_json::from_str(&result).map_err(anyhow::Error::from)?,
+        job_id: stored.job_id,
+        created_at: stored.created_at,
+        profiles: stored.profiles,
     })
 }
 
@@ -407,24 +405,20 @@ async fn show(
     let row = store::fits::get(&state.pool, id)
         .await?
         .ok_or(ApiError::NotFound("fit"))?;
-    let report: FitReport = serde_json::from_str(&row.result).map_err(anyhow::Error::from)?;
-    let posterior = match store::posteriors::latest(&state.pool, id).await? {
-        Some((job_id, result, _)) => {
-            let p: crate::posterior::Posterior =
-                serde_json::from_str(&result).map_err(anyhow::Error::from)?;
-            Some(PosteriorLabels {
-                url: format!("/v1/fits/{id}/posterior"),
-                job_id,
-                reliable: p.sampler.reliable,
-                determination: p
-                    .parameters
-                    .iter()
-                    .map(|q| (q.name, q.determination))
-                    .collect(),
-            })
-        }
-        None => None,
-    };
+    let report = row.report()?;
+    let posterior = store::posteriors::latest(&state.pool, id)
+        .await?
+        .map(|stored| PosteriorLabels {
+            url: format!("/v1/fits/{id}/posterior"),
+            job_id: stored.job_id,
+            reliable: stored.posterior.sampler.reliable,
+            determination: stored
+                .posterior
+                .parameters
+                .iter()
+                .map(|q| (q.name, q.determination))
+                .collect(),
+        });
     Ok(with_etag(
         &headers,
         &FitView {
@@ -462,11 +456,9 @@ async fn series(
     let mut posteriors: std::collections::HashMap<i64, VisitPosterior> =
         std::collections::HashMap::new();
     if with_posteriors {
-        for (fit_id, result) in
+        for (fit_id, posterior) in
             store::posteriors::latest_of_participant(&state.pool, participant_id).await?
         {
-            let posterior: crate::posterior::Posterior =
-                serde_json::from_str(&result).map_err(anyhow::Error::from)?;
             if let Some(p) = VisitPosterior::of(&posterior) {
                 posteriors.insert(fit_id, p);
             }
@@ -480,7 +472,7 @@ async fn series(
         {
             continue;
         }
-        let fit: TrackedFit = serde_json::from_str(&row.tracking).map_err(anyhow::Error::from)?;
+        let fit = row.tracked()?;
         let visit = Visit {
             measurement_id: row.measurement_id,
             fit_id: row.fit_id,

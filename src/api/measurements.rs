@@ -5,7 +5,7 @@ use super::extract::{Body, Id, QueryParams};
 use super::{ApiError, AppState, FieldError, Page, Paged, with_etag};
 use crate::ingest::PressureKind;
 use crate::store::{self, measurements::NewMeasurement};
-use crate::upload::{PreparedVisit, VisitUpload, parts};
+use crate::upload::{VisitUpload, parts};
 use axum::extract::State;
 use axum::http::{HeaderMap, StatusCode, header};
 use axum::response::{IntoResponse, Response};
@@ -63,15 +63,15 @@ fn view(
     row: store::measurements::MeasurementRow,
     jobs: Vec<i64>,
 ) -> Result<MeasurementView, ApiError> {
-    let prepared: PreparedVisit =
-        serde_json::from_str(&row.prepared).map_err(anyhow::Error::from)?;
+    let prepared = row.prepared()?;
+    let input = row.upload()?;
     Ok(MeasurementView {
         id: row.id,
         participant_id: row.participant_id,
         measured_on: row.measured_on,
         day_label: row.day_label,
         pressure_kind: row.pressure_kind,
-        input: serde_json::from_str(&row.input).map_err(anyhow::Error::from)?,
+        input,
         period: prepared.measurement.period,
         bsa: prepared.measurement.bsa(),
         preprocessing: prepared.preprocessing,

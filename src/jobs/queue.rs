@@ -182,6 +182,17 @@ pub struct Job {
     pub updated_at: String,
 }
 
+impl Job {
+    /// The job's stored request as `T` (a posterior's sampler settings, an analysis'
+    /// set-up); `None` when it was queued without one.
+    pub fn request<T: serde::de::DeserializeOwned>(&self) -> sqlx::Result<Option<T>> {
+        self.request
+            .as_deref()
+            .map(|text| crate::store::decode("jobs.request", text))
+            .transpose()
+    }
+}
+
 /// The columns of [`Job`].
 macro_rules! columns {
     () => {

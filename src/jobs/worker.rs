@@ -208,8 +208,7 @@ impl Worker {
             .await
             .map_err(|e| format!("cannot load the measurement: {e}"))?
             .ok_or("the measurement no longer exists")?;
-        let visit: PreparedVisit = serde_json::from_str(&row.prepared)
-            .map_err(|e| format!("stored measurement unreadable: {e}"))?;
+        let visit: PreparedVisit = row.prepared().map_err(|e| e.to_string())?;
         let circulation = job.model;
         let options = self.options.clone();
         if job.kind == JobKind::Fit {
@@ -228,12 +227,12 @@ impl Worker {
             .await
             .map_err(|e| format!("cannot load fit {fit_id}: {e}"))?
             .ok_or("the fit to profile no longer exists")?;
-        let report: FitReport =
-            serde_json::from_str(&fit.result).map_err(|e| format!("stored fit unreadable: {e}"))?;
+        let report = fit.report().map_err(|e| e.to_string())?;
         if job.kind == JobKind::Posterior {
-            let settings: crate::posterior::PosteriorOptions =
-                serde_json::from_str(job.request.as_deref().unwrap_or("{}"))
-                    .map_err(|e| format!("stored sampler settings unreadable: {e}"))?;
+            let settings: crate::posterior::PosteriorOptions = job
+                .request()
+                .map_err(|e| e.to_string())?
+                .unwrap_or_default();
             return Ok(Box::new(move |progress| {
                 let centre = report.uncertainty_centre();
                 let fitted = crate::posterior::FittedVisit {
@@ -353,14 +352,14 @@ impl Worker {
 /// An analysis job's study, from the set-up stored with it: everything it needs was
 /// resolved when it was accepted (a twin's ranges included), so it reads nothing else.
 fn analysis_work(job: &Job) -> Result<Work, String> {
-    let request = job
-        .request
-        .as_deref()
-        .ok_or("the analysis job has no request")?;
-    let unreadable = |e: serde_json::Error| format!("stored analysis request unreadable: {e}");
+    fn setup<T: serde::de::DeserializeOwned>(job: &Job) -> Result<T, String> {
+        job.request()
+            .map_err(|e| e.to_string())?
+            .ok_or_else(|| "the analysis job has no request".to_string())
+    }
     Ok(match job.kind {
         JobKind::Sensitivity => {
-            let setup: SensitivitySetup = serde_json::from_str(request).map_err(unreadable)?;
+            let setup: SensitivitySetup = setup(job)?;
             Box::new(move |progress| {
                 model_sensitivity(&setup, progress)
                     .map_err(|e| e.to_string())
@@ -369,7 +368,7 @@ fn analysis_work(job: &Job) -> Result<Work, String> {
             })
         }
         _ => {
-            let setup: SsrmSetup = serde_json::from_str(request).map_err(unreadable)?;
+            let setup: SsrmSetup = setup(job)?;
             Box::new(move |progress| {
                 ssrm(&setup, progress)
                     .map_err(|e| e.to_string())

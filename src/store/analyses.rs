@@ -18,10 +18,16 @@ pub async fn insert(tx: &mut AnyConnection, job_id: i64, result: &str) -> sqlx::
     Ok(())
 }
 
-/// The report of analysis job `job_id`, JSON, once it succeeded.
-pub async fn result(pool: &AnyPool, job_id: i64) -> sqlx::Result<Option<String>> {
-    sqlx::query_scalar("SELECT result FROM analyses WHERE job_id = $1")
+/// The report of analysis job `job_id` once it succeeded, as `T`: the report type of
+/// the job's kind, or `serde_json::Value` to pass it on as it is.
+pub async fn report<T: serde::de::DeserializeOwned>(
+    pool: &AnyPool,
+    job_id: i64,
+) -> sqlx::Result<Option<T>> {
+    let text: Option<String> = sqlx::query_scalar("SELECT result FROM analyses WHERE job_id = $1")
         .bind(job_id)
         .fetch_optional(pool)
-        .await
+        .await?;
+    text.map(|text| super::decode("analyses.result", &text))
+        .transpose()
 }

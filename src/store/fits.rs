@@ -23,6 +23,23 @@ pub struct FitRow {
     pub created_at: String,
 }
 
+impl FitRow {
+    /// The fit's report.
+    pub fn report(&self) -> sqlx::Result<crate::analysis::report::FitReport> {
+        report(&self.result)
+    }
+}
+
+/// A stored report (`fits.result`).
+fn report(text: &str) -> sqlx::Result<crate::analysis::report::FitReport> {
+    super::decode("fits.result", text)
+}
+
+/// A stored tracking view (`fits.tracking`).
+fn tracked(text: &str) -> sqlx::Result<crate::analysis::tracking::TrackedFit> {
+    super::decode("fits.tracking", text)
+}
+
 /// One fit.
 pub async fn get(pool: &AnyPool, id: i64) -> sqlx::Result<Option<FitRow>> {
     sqlx::query_as(
@@ -76,6 +93,13 @@ pub struct VisitFitRow {
     pub tracking: String,
 }
 
+impl VisitFitRow {
+    /// The fit's tracking view.
+    pub fn tracked(&self) -> sqlx::Result<crate::analysis::tracking::TrackedFit> {
+        tracked(&self.tracking)
+    }
+}
+
 /// Every fit of a participant with its tracking view, ordered by visit date (undated
 /// last), then measurement id.
 pub async fn of_participant(pool: &AnyPool, participant_id: i64) -> sqlx::Result<Vec<VisitFitRow>> {
@@ -91,16 +115,24 @@ pub async fn of_participant(pool: &AnyPool, participant_id: i64) -> sqlx::Result
     .await
 }
 
-/// Fits stored before the tracking column existed, (id, report), with ids after `after`,
-/// at most `limit`.
-pub async fn untracked(pool: &AnyPool, after: i64, limit: i64) -> sqlx::Result<Vec<(i64, String)>> {
-    sqlx::query_as(
+/// Fits stored before the tracking column existed, (id, report or why it cannot be
+/// read), with ids after `after`, at most `limit`.
+pub async fn untracked(
+    pool: &AnyPool,
+    after: i64,
+    limit: i64,
+) -> sqlx::Result<Vec<(i64, sqlx::Result<crate::analysis::report::FitReport>)>> {
+    let rows: Vec<(i64, String)> = sqlx::query_as(
         "SELECT id, result FROM fits WHERE tracking IS NULL AND id > $1 ORDER BY id LIMIT $2",
     )
     .bind(after)
     .bind(limit)
     .fetch_all(pool)
-    .await
+    .await?;
+    Ok(rows
+        .into_iter()
+        .map(|(id, text)| (id, report(&text)))
+        .collect())
 }
 
 /// Write the tracking view of a fit stored without one.
@@ -152,6 +184,13 @@ pub struct CohortFitRow {
     pub sv: f64,
     /// VO2max at the visit, mL/kg/min, if measured.
     pub vo2max: Option<f64>,
+}
+
+impl CohortFitRow {
+    /// The fit's tracking view.
+    pub fn tracked(&self) -> sqlx::Result<crate::analysis::tracking::TrackedFit> {
+        tracked(&self.tracking)
+    }
 }
 
 /// Every fit with `model` of the participants tagged `cohort`, by participant, then in

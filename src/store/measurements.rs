@@ -27,6 +27,18 @@ pub struct MeasurementRow {
     pub updated_at: String,
 }
 
+impl MeasurementRow {
+    /// The prepared visit the fits use.
+    pub fn prepared(&self) -> sqlx::Result<crate::upload::PreparedVisit> {
+        super::decode("measurements.prepared", &self.prepared)
+    }
+
+    /// The accepted upload, as it was sent.
+    pub fn upload(&self) -> sqlx::Result<serde_json::Value> {
+        super::decode("measurements.input", &self.input)
+    }
+}
+
 /// A new measurement with the models to fit.
 pub struct NewMeasurement<'a> {
     /// Id of the participant.

@@ -188,6 +188,30 @@ pub async fn begin_write(pool: &AnyPool) -> sqlx::Result<Transaction<'static, sq
     }
 }
 
+/// A JSON column whose text does not decode as the type hemotwin stores in it (a
+/// damaged store, or one written by an incompatible version).
+#[derive(Debug, thiserror::Error)]
+#[error("stored {column} unreadable: {source}")]
+pub struct Unreadable {
+    /// `table.column`.
+    pub column: &'static str,
+    /// What the JSON decoder said.
+    #[source]
+    pub source: serde_json::Error,
+}
+
+/// Decode the JSON text of `column` (`table.column`) as `T`. Every stored JSON type is
+/// decoded by one accessor that calls this, next to the query that reads it; a failure
+/// is a [`sqlx::Error::Decode`] carrying [`Unreadable`], so it travels as any other
+/// storage error.
+pub(crate) fn decode<T: serde::de::DeserializeOwned>(
+    column: &'static str,
+    text: &str,
+) -> sqlx::Result<T> {
+    serde_json::from_str(text)
+        .map_err(|source| sqlx::Error::Decode(Box::new(Unreadable { column, source })))
+}
+
 /// Whether an error is a violation of a UNIQUE constraint.
 pub fn is_unique_violation(err: &sqlx::Error) -> bool {
     matches!(err, sqlx::Error::Database(e) if e.is_unique_violation())

@@ -3,6 +3,7 @@
 //! succeeds, inside its transaction (a trigger raises the participant's version, as for
 //! fits); read by the API.
 
+use crate::posterior::Posterior;
 use sqlx::{AnyConnection, AnyPool};
 
 /// Store the posterior `result` (JSON) that job `job_id` computed for fit `fit_id`;
@@ -25,13 +26,24 @@ pub async fn insert(
     Ok(())
 }
 
-/// The newest posterior of each fit of participant `participant_id`: (fit id, result
-/// JSON).
+/// A stored posterior (`posteriors.result`).
+fn posterior(text: &str) -> sqlx::Result<Posterior> {
+    super::decode("posteriors.result", text)
+}
+
+/// (fit id, result JSON) rows decoded.
+fn decoded(rows: Vec<(i64, String)>) -> sqlx::Result<Vec<(i64, Posterior)>> {
+    rows.into_iter()
+        .map(|(fit_id, text)| Ok((fit_id, posterior(&text)?)))
+        .collect()
+}
+
+/// The newest posterior of each fit of participant `participant_id`, by fit id.
 pub async fn latest_of_participant(
     pool: &AnyPool,
     participant_id: i64,
-) -> sqlx::Result<Vec<(i64, String)>> {
-    sqlx::query_as(
+) -> sqlx::Result<Vec<(i64, Posterior)>> {
+    let rows = sqlx::query_as(
         "SELECT p.fit_id, p.result FROM posteriors p
          JOIN fits f ON f.id = p.fit_id
          JOIN measurements m ON m.id = f.measurement_id
@@ -40,24 +52,43 @@ pub async fn latest_of_participant(
     )
     .bind(participant_id)
     .fetch_all(pool)
-    .await
+    .await?;
+    decoded(rows)
 }
 
-/// The newest posterior of a fit: (job id, result JSON, created at).
-pub async fn latest(pool: &AnyPool, fit_id: i64) -> sqlx::Result<Option<(i64, String, String)>> {
-    sqlx::query_as(
+/// A fit's stored posterior.
+#[derive(Clone, Debug)]
+pub struct StoredPosterior {
+    /// The job that sampled it.
+    pub job_id: i64,
+    /// The posterior.
+    pub posterior: Posterior,
+    /// When it was stored, UTC.
+    pub created_at: String,
+}
+
+/// The newest posterior of a fit.
+pub async fn latest(pool: &AnyPool, fit_id: i64) -> sqlx::Result<Option<StoredPosterior>> {
+    let row: Option<(i64, String, String)> = sqlx::query_as(
         "SELECT job_id, result, created_at FROM posteriors WHERE fit_id = $1
          ORDER BY id DESC LIMIT 1",
     )
     .bind(fit_id)
     .fetch_optional(pool)
-    .await
+    .await?;
+    row.map(|(job_id, result, created_at)| {
+        Ok(StoredPosterior {
+            job_id,
+            posterior: posterior(&result)?,
+            created_at,
+        })
+    })
+    .transpose()
 }
 
-/// The newest posterior of each fit of the participants of `cohort`: (fit id, result
-/// JSON).
-pub async fn latest_of_cohort(pool: &AnyPool, cohort: &str) -> sqlx::Result<Vec<(i64, String)>> {
-    sqlx::query_as(
+/// The newest posterior of each fit of the participants of `cohort`, by fit id.
+pub async fn latest_of_cohort(pool: &AnyPool, cohort: &str) -> sqlx::Result<Vec<(i64, Posterior)>> {
+    let rows = sqlx::query_as(
         "SELECT p.fit_id, p.result FROM posteriors p
          JOIN fits f ON f.id = p.fit_id
          JOIN measurements m ON m.id = f.measurement_id
@@ -67,5 +98,6 @@ pub async fn latest_of_cohort(pool: &AnyPool, cohort: &str) -> sqlx::Result<Vec<
     )
     .bind(cohort)
     .fetch_all(pool)
-    .await
+    .await?;
+    decoded(rows)
 }
