@@ -17,13 +17,38 @@ pub fn router() -> Router<AppState> {
         .route("/v1/keys/{id}", delete(revoke))
 }
 
+/// A key as the API shows it: what it may do and its lifecycle, never its hash.
+#[derive(Serialize)]
+struct KeyView {
+    id: i64,
+    role: Role,
+    label: Option<String>,
+    created_at: String,
+    last_used_at: Option<String>,
+    revoked_at: Option<String>,
+}
+
+impl From<Key> for KeyView {
+    fn from(key: Key) -> Self {
+        KeyView {
+            id: key.id,
+            role: key.role,
+            label: key.label,
+            created_at: key.created_at,
+            last_used_at: key.last_used_at,
+            revoked_at: key.revoked_at,
+        }
+    }
+}
+
 #[derive(Serialize)]
 struct KeyList {
-    items: Vec<Key>,
+    items: Vec<KeyView>,
 }
 
 async fn list(State(state): State<AppState>) -> Result<Response, ApiError> {
     let items = keys::list(&state.pool).await?;
+    let items = items.into_iter().map(KeyView::from).collect();
     Ok(Json(KeyList { items }).into_response())
 }
 
@@ -38,7 +63,7 @@ struct NewKey {
 #[derive(Serialize)]
 struct CreatedKey {
     #[serde(flatten)]
-    key: Key,
+    key: KeyView,
     /// The secret, shown in this response only; only its SHA-256 hash is stored.
     token: String,
 }
@@ -58,14 +83,17 @@ async fn create(
     Ok((
         StatusCode::CREATED,
         [(header::LOCATION, location)],
-        Json(CreatedKey { key, token }),
+        Json(CreatedKey {
+            key: key.into(),
+            token,
+        }),
     )
         .into_response())
 }
 
 async fn revoke(State(state): State<AppState>, Id(id): Id) -> Result<Response, ApiError> {
     match keys::revoke(&state.pool, id).await {
-        Ok(key) => Ok(Json(key).into_response()),
+        Ok(key) => Ok(Json(KeyView::from(key)).into_response()),
         Err(RevokeError::NotFound(_)) => Err(ApiError::NotFound("key")),
         Err(e @ RevokeError::LastAdmin(_)) => Err(ApiError::Conflict(e.to_string())),
         Err(RevokeError::Database(e)) => Err(e.into()),

@@ -2,13 +2,14 @@
 
 use super::extract::{Body, Id, QueryParams, not_null, optional_whole_number, whole_number};
 use super::{ApiError, AppState, FieldError, Page, Paged, with_etag};
-use crate::store::{self, participants::NewParticipant};
+use crate::store;
+use crate::store::participants::{NewParticipant, Participant, Sex};
 use axum::extract::State;
 use axum::http::{HeaderMap, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use axum::routing::get;
 use axum::{Json, Router};
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 pub fn router() -> Router<AppState> {
     Router::new()
@@ -146,11 +147,39 @@ async fn create(
     Ok(created(p, false))
 }
 
+/// A participant as the API shows them.
+#[derive(Serialize)]
+struct ParticipantView {
+    id: i64,
+    external_id: String,
+    sex: Sex,
+    birth_year: i64,
+    height_cm: f64,
+    cohort: Option<String>,
+    created_at: String,
+    updated_at: String,
+}
+
+impl From<Participant> for ParticipantView {
+    fn from(p: Participant) -> Self {
+        ParticipantView {
+            id: p.id,
+            external_id: p.external_id,
+            sex: p.sex,
+            birth_year: p.birth_year,
+            height_cm: p.height_cm,
+            cohort: p.cohort,
+            created_at: p.created_at,
+            updated_at: p.updated_at,
+        }
+    }
+}
+
 /// 201 with the participant; `replayed` marks the answer to a retried request.
-fn created(p: store::participants::Participant, replayed: bool) -> Response {
+fn created(p: Participant, replayed: bool) -> Response {
     let location = format!("/v1/participants/{}", p.id);
-    let mut response =
-        (StatusCode::CREATED, [(header::LOCATION, location)], Json(p)).into_response();
+    let body = Json(ParticipantView::from(p));
+    let mut response = (StatusCode::CREATED, [(header::LOCATION, location)], body).into_response();
     if replayed {
         super::idempotency::mark_replayed(&mut response);
     }
@@ -184,6 +213,7 @@ async fn list(
         q.cohort.as_deref(),
     )
     .await?;
+    let items: Vec<ParticipantView> = items.into_iter().map(ParticipantView::from).collect();
     Ok(Json(Paged::new(items, limit, |p| p.id)).into_response())
 }
 
@@ -195,7 +225,7 @@ async fn show(
     let p = store::participants::get(&state.pool, id)
         .await?
         .ok_or(ApiError::NotFound("participant"))?;
-    Ok(with_etag(&headers, &p))
+    Ok(with_etag(&headers, &ParticipantView::from(p)))
 }
 
 async fn update(
@@ -219,7 +249,7 @@ async fn update(
         .await
         .map_err(|e| store_error(e, &new.external_id))?
         .ok_or(ApiError::NotFound("participant"))?;
-    Ok(Json(p).into_response())
+    Ok(Json(ParticipantView::from(p)).into_response())
 }
 
 async fn remove(State(state): State<AppState>, Id(id): Id) -> Result<StatusCode, ApiError> {

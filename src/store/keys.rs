@@ -58,7 +58,7 @@ fn hash(token: &str) -> String {
 }
 
 /// A stored key, without its secret.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, FromRow)]
+#[derive(Clone, Debug, PartialEq, FromRow)]
 pub struct Key {
     /// The row's id (the resource's id in its URL).
     pub id: i64,

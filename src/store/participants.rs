@@ -44,7 +44,7 @@ impl std::str::FromStr for Sex {
 crate::text_column!(Sex);
 
 /// A stored participant.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, FromRow)]
+#[derive(Clone, Debug, PartialEq, FromRow)]
 pub struct Participant {
     /// hemotwin's id.
     pub id: i64,
