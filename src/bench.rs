@@ -11,8 +11,10 @@ use crate::fit::estimate::{EstimationOptions, default_fit_options, estimate, fit
 use crate::fit::problem::JacobianMethod;
 use crate::fit::profile::profiles;
 use crate::fit::setup::Measurement;
-use crate::fit::{Noise, fit_visit, synthetic_measurement};
+use crate::fit::{Noise, VisitFit, fit_visit, synthetic_measurement};
 use crate::model::{Circulation, Params, Sampling, SimulationOptions, simulate};
+use crate::posterior::{FittedVisit, PosteriorOptions, visit_posterior};
+use crate::progress::Progress;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
@@ -164,7 +166,7 @@ pub fn memory() -> Vec<Memory> {
             &visit,
             Circulation::Closed,
             &EstimationOptions::default(),
-            &crate::progress::Progress::none(),
+            &Progress::none(),
         )
         .expect("fits");
     });
@@ -187,11 +189,8 @@ pub fn memory() -> Vec<Memory> {
     let study = sobol_study(5000);
     let sobol = peak_rss_during(|| {
         std::hint::black_box(
-            crate::analysis::sensitivity::model_sensitivity(
-                &study,
-                &crate::progress::Progress::none(),
-            )
-            .expect("study"),
+            crate::analysis::sensitivity::model_sensitivity(&study, &Progress::none())
+                .expect("study"),
         );
     });
     vec![
@@ -228,6 +227,23 @@ fn sobol_study(samples: usize) -> crate::analysis::sensitivity::SensitivitySetup
 pub fn run(quick: bool) -> Vec<Timing> {
     let reps = |full: usize| if quick { (full / 10).max(1) } else { full };
     let mut out = Vec::new();
+    simulation_timings(&reps, &mut out);
+    single_fit_timings(&reps, &mut out);
+    heuristic_timings(&reps, &mut out);
+    let mut visits = vec![("example visit", example_visit())];
+    visits.extend(pig_visit().map(|m| ("pig aortic beat", m)));
+    for (name, m) in &visits {
+        for circulation in [Circulation::Closed, Circulation::Open] {
+            visit_timings(name, m, circulation, &reps, &mut out);
+        }
+    }
+    out.push(sobol_timing(quick));
+    out
+}
+
+/// Steady-state simulations of both loops by number of output samples, and a warm start
+/// from a neighbouring parameter vector.
+fn simulation_timings(reps: &dyn Fn(usize) -> usize, out: &mut Vec<Timing>) {
     for circulation in [Circulation::Closed, Circulation::Open] {
         for samples in [50, 100, 200, 400] {
             let opts = SimulationOptions {
@@ -257,8 +273,11 @@ pub fn run(quick: bool) -> Vec<Timing> {
             simulate(Circulation::Closed, &nudged, &warm_opts).expect("simulates");
         },
     ));
+}
 
-    // Single fits of the paper-2 cost from uniform starts, by number of free parameters.
+/// Single fits of the paper-2 cost from uniform starts, by number of free parameters,
+/// with the exact Jacobian and with finite differences.
+fn single_fit_timings(reps: &dyn Fn(usize) -> usize, out: &mut Vec<Timing>) {
     for (circulation, free_count) in [
         (Circulation::Closed, 7),
         (Circulation::Open, 5),
@@ -275,7 +294,9 @@ pub fn run(quick: bool) -> Vec<Timing> {
                 (JacobianMethod::FiniteDifference, "finite differences"),
             ] {
                 out.push(time_runs(
-                    format!("fit {circulation}, {free_count} free, {samples} samples, one uniform start, {label}"),
+                    format!(
+                        "fit {circulation}, {free_count} free, {samples} samples, one uniform start, {label}"
+                    ),
                     starts.len(),
                     |i| {
                         fit_from(&spec, samples, &starts[i], &trf, jacobian, 1);
@@ -284,8 +305,10 @@ pub fn run(quick: bool) -> Vec<Timing> {
             }
         }
     }
+}
 
-    // The whole paper-2 heuristic (30 + 20 starts) on the rayon pool.
+/// The whole paper-2 heuristic (30 + 20 starts) on the rayon pool.
+fn heuristic_timings(reps: &dyn Fn(usize) -> usize, out: &mut Vec<Timing>) {
     for circulation in [Circulation::Closed, Circulation::Open] {
         let spec = measurement(circulation, 100)
             .paper2_spec(circulation)
@@ -301,100 +324,112 @@ pub fn run(quick: bool) -> Vec<Timing> {
                     seed: i as u64,
                     ..Default::default()
                 };
-                estimate(&spec, &opts, &crate::progress::Progress::none()).expect("estimates");
+                estimate(&spec, &opts, &Progress::none()).expect("estimates");
             },
         ));
     }
+}
 
-    // Measured visits end to end, as the service's worker fits them, and the profile
-    // likelihoods of every free parameter around the estimate.
-    let mut visits = vec![("example visit", example_visit())];
-    visits.extend(pig_visit().map(|m| ("pig aortic beat", m)));
-    for (name, m) in &visits {
-        for circulation in [Circulation::Closed, Circulation::Open] {
-            let threads = rayon::current_num_threads();
-            let options = EstimationOptions::default();
-            out.push(time_runs(
-                format!(
-                    "{name}, {circulation} loop: heuristic + uncertainty + alignment, {threads} threads"
-                ),
-                reps(10).max(3),
-                |_| {
-                    fit_visit(m, circulation, &options, &crate::progress::Progress::none()).expect("fits");
-                },
-            ));
-            let spec = m.paper2_spec(circulation).expect("valid");
-            let fit = fit_visit(m, circulation, &options, &crate::progress::Progress::none())
-                .expect("fits");
-            let x = spec.vector_of(&fit.estimate.params);
-            out.push(time_runs(
-                format!(
-                    "{name}, {circulation} loop: profiles of all {} free parameters, {threads} threads",
-                    x.len()
-                ),
-                reps(10).max(3),
-                |_| {
-                    profiles(&spec, m.pressure.len(), &x, &options.trf, &crate::progress::Progress::none())
-                        .expect("profiles");
-                },
-            ));
-            // The posterior around the likelihood's optimum, with its default chains;
-            // its smallest ESS (of one run) is quoted beside the time.
-            let centre = fit.uncertainty.centre(&fit.estimate.params);
-            let posterior_options = crate::posterior::PosteriorOptions::for_model(circulation);
-            let run = |seed: u64| {
-                let visit = crate::posterior::FittedVisit {
-                    measurement: m,
-                    circulation,
-                    noise: Some(fit.likelihood.noise),
-                    centre: &centre,
-                    local: Some(&fit.uncertainty),
-                };
-                crate::posterior::visit_posterior(
-                    &visit,
-                    &options,
-                    &crate::posterior::PosteriorOptions {
-                        seed,
-                        ..posterior_options.clone()
-                    },
-                    &crate::progress::Progress::none(),
-                )
-                .expect("samples")
-            };
-            let first = run(0).sampler;
-            let mut timing = time_runs(String::new(), reps(5).max(3), |i| {
-                run(i as u64);
-            });
-            let ess = first.min_ess_bulk.min(first.min_ess_tail);
-            timing.name = format!(
-                "{name}, {circulation} loop: posterior, {} chains x ({} + {}) NUTS, smallest ESS {ess:.0} ({:.0}/s), {}, {threads} threads",
-                first.chains,
-                first.warmup,
-                first.draws,
-                ess / timing.median_s,
-                if first.reliable {
-                    "reliable"
-                } else {
-                    "unreliable"
-                },
-            );
-            out.push(timing);
-        }
-    }
+/// A measured visit end to end as the service's worker fits it, the profile likelihoods
+/// of every free parameter around the estimate, and the posterior around it.
+fn visit_timings(
+    name: &str,
+    m: &Measurement,
+    circulation: Circulation,
+    reps: &dyn Fn(usize) -> usize,
+    out: &mut Vec<Timing>,
+) {
+    let threads = rayon::current_num_threads();
+    let options = EstimationOptions::default();
+    out.push(time_runs(
+        format!(
+            "{name}, {circulation} loop: heuristic + uncertainty + alignment, {threads} threads"
+        ),
+        reps(10).max(3),
+        |_| {
+            fit_visit(m, circulation, &options, &Progress::none()).expect("fits");
+        },
+    ));
+    let spec = m.paper2_spec(circulation).expect("valid");
+    let fit = fit_visit(m, circulation, &options, &Progress::none()).expect("fits");
+    let x = spec.vector_of(&fit.estimate.params);
+    out.push(time_runs(
+        format!(
+            "{name}, {circulation} loop: profiles of all {} free parameters, {threads} threads",
+            x.len()
+        ),
+        reps(10).max(3),
+        |_| {
+            profiles(&spec, m.pressure.len(), &x, &options.trf, &Progress::none())
+                .expect("profiles");
+        },
+    ));
+    out.push(posterior_timing(name, m, circulation, &fit, reps));
+}
+
+/// The posterior of a fitted visit with its default chains; its smallest ESS (of one
+/// run) is quoted beside the time.
+fn posterior_timing(
+    name: &str,
+    m: &Measurement,
+    circulation: Circulation,
+    fit: &VisitFit,
+    reps: &dyn Fn(usize) -> usize,
+) -> Timing {
+    let threads = rayon::current_num_threads();
+    let options = EstimationOptions::default();
+    let centre = fit.uncertainty.centre(&fit.estimate.params);
+    let posterior_options = PosteriorOptions::for_model(circulation);
+    let run = |seed: u64| {
+        let visit = FittedVisit {
+            measurement: m,
+            circulation,
+            noise: Some(fit.likelihood.noise),
+            centre: &centre,
+            local: Some(&fit.uncertainty),
+        };
+        let settings = PosteriorOptions {
+            seed,
+            ..posterior_options.clone()
+        };
+        visit_posterior(&visit, &options, &settings, &Progress::none()).expect("samples")
+    };
+    let first = run(0).sampler;
+    let mut timing = time_runs(String::new(), reps(5).max(3), |i| {
+        run(i as u64);
+    });
+    let ess = first.min_ess_bulk.min(first.min_ess_tail);
+    let verdict = if first.reliable {
+        "reliable"
+    } else {
+        "unreliable"
+    };
+    timing.name = format!(
+        "{name}, {circulation} loop: posterior, {} chains x ({} + {}) NUTS, smallest ESS {ess:.0} ({:.0}/s), {verdict}, {threads} threads",
+        first.chains,
+        first.warmup,
+        first.draws,
+        ess / timing.median_s,
+    );
+    timing
+}
+
+/// The benchmark's Sobol study on the rayon pool (fewer base samples when `quick`).
+fn sobol_timing(quick: bool) -> Timing {
     let threads = rayon::current_num_threads();
     let samples = if quick { 250 } else { 2500 };
     let study = sobol_study(samples);
-    out.push(time_runs(
+    time_runs(
         format!(
             "Sobol study, closed loop, {samples} base samples x 9 parameters ({} simulations) + 100 bootstrap draws, {threads} threads",
             samples * 11
         ),
         3,
         |_| {
-            crate::analysis::sensitivity::model_sensitivity(&study, &crate::progress::Progress::none()).expect("study");
+            crate::analysis::sensitivity::model_sensitivity(&study, &Progress::none())
+                .expect("study");
         },
-    ));
-    out
+    )
 }
 
 /// Human-readable report.
