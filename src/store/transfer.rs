@@ -317,8 +317,42 @@ fn bind_value<'q>(
 /// raised them), so that the views' ETags move with the data.
 pub async fn import(pool: &AnyPool, input: impl BufRead) -> anyhow::Result<Counts> {
     check_schema(pool).await?;
-    let dialect = Dialect::of(pool);
     let mut tx = pool.begin().await?;
+    ensure_empty(&mut tx).await?;
+    let mut lines = input.lines();
+    check_header(&lines.next().context("empty input")??)?;
+    let mut counts: Counts = Vec::new();
+    let mut versions = Vec::new();
+    for (i, line) in lines.enumerate() {
+        let line = line?;
+        if line.trim().is_empty() {
+            continue;
+        }
+        let (table, id, version) = insert_line(&mut tx, i + 2, &line).await?;
+        if table == "participants" {
+            versions.push((id, version));
+        }
+        match counts.iter_mut().find(|(t, _)| *t == table) {
+            Some((_, n)) => *n += 1,
+            None => counts.push((table, 1)),
+        }
+    }
+    for (id, version) in versions {
+        sqlx::query("UPDATE participants SET version = $1 WHERE id = $2")
+            .bind(version)
+            .bind(id)
+            .execute(&mut *tx)
+            .await?;
+    }
+    if Dialect::of(pool) == Dialect::Postgres {
+        advance_sequences(&mut tx).await?;
+    }
+    tx.commit().await?;
+    Ok(counts)
+}
+
+/// Refuse to import into a store that holds any row.
+async fn ensure_empty(tx: &mut sqlx::AnyConnection) -> anyhow::Result<()> {
     for table in TABLES {
         let rows: i64 = sqlx::query_scalar(AssertSqlSafe(format!(
             "SELECT COUNT(*) FROM {}",
@@ -333,9 +367,13 @@ pub async fn import(pool: &AnyPool, input: impl BufRead) -> anyhow::Result<Count
             );
         }
     }
-    let mut lines = input.lines();
-    let header: Value = serde_json::from_str(&lines.next().context("empty input")??)
-        .context("line 1: not a hemotwin export header")?;
+    Ok(())
+}
+
+/// Check line 1: an export of the format and schema this hemotwin reads.
+fn check_header(line: &str) -> anyhow::Result<()> {
+    let header: Value =
+        serde_json::from_str(line).context("line 1: not a hemotwin export header")?;
     if header["hemotwin_export"] != json!(FORMAT) || header["schema"] != json!(SCHEMA) {
         bail!(
             "line 1: export format {} of schema {}; this hemotwin reads format {FORMAT} of schema {SCHEMA}",
@@ -343,72 +381,64 @@ pub async fn import(pool: &AnyPool, input: impl BufRead) -> anyhow::Result<Count
             header["schema"]
         );
     }
-    let mut counts: Counts = Vec::new();
-    let mut versions = Vec::new();
-    for (i, line) in lines.enumerate() {
-        let number = i + 2;
-        let line = line?;
-        if line.trim().is_empty() {
-            continue;
-        }
-        let entry: Value =
-            serde_json::from_str(&line).with_context(|| format!("line {number}: not JSON"))?;
-        let name = entry["table"].as_str().unwrap_or_default();
-        let table = TABLES
-            .iter()
-            .find(|t| t.name == name)
-            .with_context(|| format!("line {number}: unknown table {:?}", entry["table"]))?;
-        let row = entry["row"]
-            .as_object()
-            .with_context(|| format!("line {number}: no row object"))?;
-        if let Some(extra) = row
-            .keys()
-            .find(|k| !table.columns.iter().any(|(c, _)| c == k))
-        {
-            bail!("line {number}: {name} has no column {extra}");
-        }
-        let names: Vec<&str> = table.columns.iter().map(|(c, _)| *c).collect();
-        let placeholders: Vec<String> = (1..=names.len()).map(|k| format!("${k}")).collect();
-        let sql = format!(
-            "INSERT INTO {name} ({}) VALUES ({})",
-            names.join(", "),
-            placeholders.join(", ")
-        );
-        let mut query = sqlx::query(AssertSqlSafe(sql));
-        for (column, kind) in table.columns {
-            let value = row.get(*column).unwrap_or(&Value::Null);
-            query = bind_value(query, *kind, value)
-                .map_err(|e| anyhow::anyhow!("line {number}: {name}.{column}: {e}"))?;
-        }
-        query
-            .execute(&mut *tx)
-            .await
-            .with_context(|| format!("line {number}: cannot insert into {name}"))?;
-        if name == "participants" {
-            versions.push((row["id"].as_i64(), row["version"].as_i64()));
-        }
-        match counts.iter_mut().find(|(t, _)| *t == name) {
-            Some((_, n)) => *n += 1,
-            None => counts.push((table.name, 1)),
-        }
+    Ok(())
+}
+
+/// Insert the row on line `number` of an export into its table; returns the table's name
+/// and the row's `id` and `version` (where it has them). Errors name the line, and the
+/// column where a value has the wrong kind.
+async fn insert_line(
+    tx: &mut sqlx::AnyConnection,
+    number: usize,
+    line: &str,
+) -> anyhow::Result<(&'static str, Option<i64>, Option<i64>)> {
+    let entry: Value =
+        serde_json::from_str(line).with_context(|| format!("line {number}: not JSON"))?;
+    let table = TABLES
+        .iter()
+        .find(|t| entry["table"].as_str() == Some(t.name))
+        .with_context(|| format!("line {number}: unknown table {:?}", entry["table"]))?;
+    let name = table.name;
+    let row = entry["row"]
+        .as_object()
+        .with_context(|| format!("line {number}: no row object"))?;
+    if let Some(extra) = row
+        .keys()
+        .find(|k| !table.columns.iter().any(|(c, _)| c == k))
+    {
+        bail!("line {number}: {name} has no column {extra}");
     }
-    for (id, version) in versions {
-        sqlx::query("UPDATE participants SET version = $1 WHERE id = $2")
-            .bind(version)
-            .bind(id)
-            .execute(&mut *tx)
-            .await?;
+    let names: Vec<&str> = table.columns.iter().map(|(c, _)| *c).collect();
+    let placeholders: Vec<String> = (1..=names.len()).map(|k| format!("${k}")).collect();
+    let sql = format!(
+        "INSERT INTO {name} ({}) VALUES ({})",
+        names.join(", "),
+        placeholders.join(", ")
+    );
+    let mut query = sqlx::query(AssertSqlSafe(sql));
+    for (column, kind) in table.columns {
+        let value = row.get(*column).unwrap_or(&Value::Null);
+        query = bind_value(query, *kind, value)
+            .map_err(|e| anyhow::anyhow!("line {number}: {name}.{column}: {e}"))?;
     }
-    if dialect == Dialect::Postgres {
-        for table in GENERATED_IDS {
-            sqlx::query(AssertSqlSafe(format!(
-                "SELECT setval(pg_get_serial_sequence('{table}', 'id'),
-                               (SELECT COALESCE(MAX(id), 0) + 1 FROM {table}), false)"
-            )))
-            .execute(&mut *tx)
-            .await?;
-        }
+    query
+        .execute(&mut *tx)
+        .await
+        .with_context(|| format!("line {number}: cannot insert into {name}"))?;
+    let integer = |column: &str| row.get(column).and_then(Value::as_i64);
+    Ok((name, integer("id"), integer("version")))
+}
+
+/// On PostgreSQL, move each generated-id sequence past the imported ids, so that new
+/// rows never reuse one.
+async fn advance_sequences(tx: &mut sqlx::AnyConnection) -> anyhow::Result<()> {
+    for table in GENERATED_IDS {
+        sqlx::query(AssertSqlSafe(format!(
+            "SELECT setval(pg_get_serial_sequence('{table}', 'id'),
+                           (SELECT COALESCE(MAX(id), 0) + 1 FROM {table}), false)"
+        )))
+        .execute(&mut *tx)
+        .await?;
     }
-    tx.commit().await?;
-    Ok(counts)
+    Ok(())
 }
