@@ -82,13 +82,11 @@ struct Problem<'a> {
     errors: Vec<FieldError>,
 }
 
-impl IntoResponse for ApiError {
-    fn into_response(self) -> Response {
-        let retry_after = match &self {
-            ApiError::TooManyRequests(after) => Some(*after),
-            _ => None,
-        };
-        let (status, title, detail, errors) = match self {
+impl ApiError {
+    /// The status, title, detail and field errors of this error's problem document;
+    /// an internal error is logged here and its detail kept out of the response.
+    fn problem(self) -> (StatusCode, &'static str, String, Vec<FieldError>) {
+        match self {
             ApiError::BadRequest(d) => (StatusCode::BAD_REQUEST, "Malformed request", d, vec![]),
             ApiError::Validation(errors) => (
                 StatusCode::UNPROCESSABLE_ENTITY,
@@ -144,7 +142,17 @@ impl IntoResponse for ApiError {
                     vec![],
                 )
             }
+        }
+    }
+}
+
+impl IntoResponse for ApiError {
+    fn into_response(self) -> Response {
+        let retry_after = match &self {
+            ApiError::TooManyRequests(after) => Some(*after),
+            _ => None,
         };
+        let (status, title, detail, errors) = self.problem();
         let body = Problem {
             r#type: "about:blank",
             title,
