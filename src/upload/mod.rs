@@ -337,47 +337,74 @@ impl VisitUpload {
     /// source; a participant of `default_height_cm` when the upload states no height.
     /// Every problem found is returned at once.
     pub fn prepare(&self, default_height_cm: f64) -> Result<PreparedVisit, Vec<FieldProblem>> {
-        let problems = self.problems();
+        let pressure = self.pressure.signal();
+        let problems = self.problems(&pressure);
         if !problems.is_empty() {
             return Err(problems);
         }
         let height_cm = self.height_cm.unwrap_or(default_height_cm);
-        let pressure = self.pressure.signal();
         let (mut measurement, preprocessing) = match self.preprocessing {
-            None => (
-                cycle_measurement(
-                    pressure.duration(),
-                    pressure.resample(FIT_SAMPLES),
-                    self.flow.resample(FIT_SAMPLES),
-                    (self.sbp, self.dbp, self.sv),
-                    height_cm,
-                    self.weight_kg,
-                ),
-                None,
-            ),
+            None => (self.single_cycle(&pressure, height_cm), None),
             Some(p) => {
-                let prepared = crate::ingest::prepare::prepare(
-                    &pressure.recording(),
-                    &self.flow.recording(),
-                    &self.calibration(),
-                    p.mode,
-                    FIT_SAMPLES,
-                    &DetectionSettings::default(),
-                )
-                .map_err(|e| {
-                    let field = match e {
-                        PreprocessError::Pressure(_) => "pressure",
-                        PreprocessError::Flow(_) => "flow",
-                        PreprocessError::Calibration(_) => "sbp",
-                    };
-                    vec![FieldProblem::new(field, e.to_string())]
-                })?;
+                let prepared = self.preprocess(&pressure, p.mode)?;
                 (
                     from_prepared(&prepared, height_cm, self.weight_kg),
                     Some(prepared.report),
                 )
             }
         };
+        self.state_errors(&mut measurement);
+        measurement
+            .validate()
+            .map_err(|e| vec![FieldProblem::new(e.field, e.reason)])?;
+        Ok(PreparedVisit {
+            measurement,
+            esv: self.esv,
+            preprocessing,
+        })
+    }
+
+    /// The measurement of an upload that is one cycle already: both signals resampled to
+    /// the fit's grid over the pressure's duration.
+    fn single_cycle(&self, pressure: &Signal, height_cm: f64) -> Measurement {
+        cycle_measurement(
+            pressure.duration(),
+            pressure.resample(FIT_SAMPLES),
+            self.flow.resample(FIT_SAMPLES),
+            (self.sbp, self.dbp, self.sv),
+            height_cm,
+            self.weight_kg,
+        )
+    }
+
+    /// Raw recordings turned into one calibrated cycle (`crate::ingest::prepare`); a failure
+    /// names the signal, or `sbp` when the cuff values cannot calibrate it.
+    fn preprocess(
+        &self,
+        pressure: &Signal,
+        mode: CycleMode,
+    ) -> Result<crate::ingest::prepare::Prepared, Vec<FieldProblem>> {
+        crate::ingest::prepare::prepare(
+            &pressure.recording(),
+            &self.flow.recording(),
+            &self.calibration(),
+            mode,
+            FIT_SAMPLES,
+            &DetectionSettings::default(),
+        )
+        .map_err(|e| {
+            let field = match e {
+                PreprocessError::Pressure(_) => "pressure",
+                PreprocessError::Flow(_) => "flow",
+                PreprocessError::Calibration(_) => "sbp",
+            };
+            vec![FieldProblem::new(field, e.to_string())]
+        })
+    }
+
+    /// The stated measurement errors, or their defaults by source, and the MVP
+    /// pseudo-measurement where the upload states one (`docs/uncertainty.md`).
+    fn state_errors(&self, measurement: &mut Measurement) {
         let (sbp_sd, dbp_sd) = self.bp_source.default_sd();
         measurement.cuff_sd = Some(CuffErrors {
             sbp: self.sbp_sd.unwrap_or(sbp_sd),
@@ -393,14 +420,6 @@ impl VisitUpload {
                 sd: self.mvp_sd.unwrap_or(default.sd),
             });
         }
-        measurement
-            .validate()
-            .map_err(|e| vec![FieldProblem::new(e.field, e.reason)])?;
-        Ok(PreparedVisit {
-            measurement,
-            esv: self.esv,
-            preprocessing,
-        })
     }
 
     /// The cuff values as preprocessing calibrates to them.
@@ -414,8 +433,38 @@ impl VisitUpload {
         }
     }
 
-    /// Everything wrong with the upload's values, in the order of its fields.
-    fn problems(&self) -> Vec<FieldProblem> {
+    /// Everything wrong with the upload (its `pressure` as a signal), in the order of its
+    /// fields.
+    fn problems(&self, pressure: &Signal) -> Vec<FieldProblem> {
+        let mut problems = self.value_problems();
+        problems.extend(self.sd_problems());
+        problems.extend(self.label_problems());
+        for (prefix, signal) in [("pressure", pressure), ("flow", &self.flow)] {
+            for issue in signal.issues() {
+                problems.push(FieldProblem::new(
+                    format!("{prefix}.{}", issue.field),
+                    issue.message,
+                ));
+            }
+        }
+        if problems.is_empty() && self.preprocessing.is_none() {
+            let period = pressure.duration();
+            if !limits::PERIOD.contains(period) {
+                problems.push(FieldProblem::new(
+                    "pressure",
+                    format!(
+                        "the cycle lasts {period:.3} s; one heart cycle of {} is expected",
+                        limits::PERIOD.describe()
+                    ),
+                ));
+            }
+        }
+        problems
+    }
+
+    /// Problems of the visit's scalar values: each inside its range, a positive stroke
+    /// volume, systolic above diastolic.
+    fn value_problems(&self) -> Vec<FieldProblem> {
         let mut problems = Vec::new();
         let mut range = |field: &str, v: f64, limit: Limit| {
             if !limit.contains(v) {
@@ -456,7 +505,13 @@ impl VisitUpload {
                 ),
             ));
         }
-        // Standard deviations divide the likelihood's residuals: they must be positive.
+        problems
+    }
+
+    /// Problems of the stated standard deviations: they divide the likelihood's
+    /// residuals, so each must be positive and inside its range.
+    fn sd_problems(&self) -> Vec<FieldProblem> {
+        let mut problems = Vec::new();
         for (field, v, limit) in [
             ("sbp_sd", self.sbp_sd, limits::SBP_SD),
             ("dbp_sd", self.dbp_sd, limits::DBP_SD),
@@ -472,28 +527,6 @@ impl VisitUpload {
                         "{v} {} is outside {}: a standard deviation is positive",
                         limit.unit,
                         limit.describe()
-                    ),
-                ));
-            }
-        }
-        problems.extend(self.label_problems());
-        let pressure = self.pressure.signal();
-        for (prefix, signal) in [("pressure", &pressure), ("flow", &self.flow)] {
-            for issue in signal.issues() {
-                problems.push(FieldProblem::new(
-                    format!("{prefix}.{}", issue.field),
-                    issue.message,
-                ));
-            }
-        }
-        if problems.is_empty() && self.preprocessing.is_none() {
-            let period = pressure.duration();
-            if !limits::PERIOD.contains(period) {
-                problems.push(FieldProblem::new(
-                    "pressure",
-                    format!(
-                        "the cycle lasts {period:.3} s; one heart cycle of {} is expected",
-                        limits::PERIOD.describe()
                     ),
                 ));
             }
