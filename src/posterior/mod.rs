@@ -446,25 +446,39 @@ fn summarise(
             parameter_posterior(c, &chains)
         })
         .collect();
+    let sampler = sampler_report(&parameters, runs, options);
+    let draws = kept_draws(coordinates, runs, options.seed);
+    Posterior {
+        parameters,
+        sampler,
+        draws,
+        predictive: None,
+    }
+}
+
+/// The sampler's diagnostics over all parameters and chains, and the verdict: a run
+/// with an unjudgeable chain, a divergence, R̂ above [`R_HAT_LIMIT`] or an ESS below
+/// [`ESS_MIN`] says so and is not reliable.
+fn sampler_report(
+    parameters: &[ParameterPosterior],
+    runs: &[ChainRun],
+    options: &PosteriorOptions,
+) -> SamplerReport {
     let divergences = runs.iter().map(|r| r.divergences).sum();
     let judged: Vec<&Diagnostics> = parameters
         .iter()
         .filter_map(|p| p.diagnostics.as_ref())
         .collect();
     let max_r_hat = judged.iter().map(|d| d.r_hat).fold(1.0, f64::max);
-    let min_ess_bulk = judged
-        .iter()
-        .map(|d| d.ess_bulk)
-        .fold(f64::INFINITY, f64::min);
-    let min_ess_tail = judged
-        .iter()
-        .map(|d| d.ess_tail)
-        .fold(f64::INFINITY, f64::min);
-    let (min_ess_bulk, min_ess_tail) = if judged.is_empty() {
-        (0.0, 0.0)
-    } else {
-        (min_ess_bulk, min_ess_tail)
+    let smallest = |ess: fn(&Diagnostics) -> f64| {
+        if judged.is_empty() {
+            0.0
+        } else {
+            judged.iter().map(|d| ess(d)).fold(f64::INFINITY, f64::min)
+        }
     };
+    let min_ess_bulk = smallest(|d| d.ess_bulk);
+    let min_ess_tail = smallest(|d| d.ess_tail);
     let mut problems: Vec<String> = parameters
         .iter()
         .filter(|p| p.diagnostics.is_none())
@@ -486,6 +500,38 @@ fn summarise(
             "smallest ESS (bulk {min_ess_bulk:.0}, tail {min_ess_tail:.0}) is below {ESS_MIN}"
         ));
     }
+    let draws_total = runs
+        .iter()
+        .map(|r| r.draws.len() as f64)
+        .sum::<f64>()
+        .max(1.0);
+    SamplerReport {
+        method: "NUTS (nuts-rs), low-rank-plus-diagonal mass matrix".into(),
+        chains: runs.len(),
+        warmup: options.warmup,
+        draws: options.draws,
+        seed: options.seed,
+        divergences,
+        step_size: runs.iter().map(|r| r.step_size).collect(),
+        mean_tree_depth: runs
+            .iter()
+            .map(|r| r.mean_tree_depth * r.draws.len() as f64)
+            .sum::<f64>()
+            / draws_total,
+        max_tree_depth: options.max_depth,
+        max_depth_hits: runs.iter().map(|r| r.max_depth_hits).sum(),
+        gradients: runs.iter().map(|r| r.gradients).sum(),
+        max_r_hat,
+        min_ess_bulk,
+        min_ess_tail,
+        reliable: problems.is_empty(),
+        problems,
+    }
+}
+
+/// The draws a report keeps: every chain thinned evenly to about [`KEPT_DRAWS`] in all,
+/// with the chain of each and the run's seed.
+fn kept_draws(coordinates: &[Coordinate], runs: &[ChainRun], seed: u64) -> PosteriorDraws {
     let total_draws: usize = runs.iter().map(|r| r.draws.len()).sum();
     let thin = total_draws.div_ceil(KEPT_DRAWS).max(1);
     let (mut chain, mut values) = (Vec::new(), Vec::new());
@@ -495,43 +541,12 @@ fn summarise(
             values.push(d.clone());
         }
     }
-    let draws_total = runs
-        .iter()
-        .map(|r| r.draws.len() as f64)
-        .sum::<f64>()
-        .max(1.0);
-    Posterior {
-        parameters,
-        sampler: SamplerReport {
-            method: "NUTS (nuts-rs), low-rank-plus-diagonal mass matrix".into(),
-            chains: runs.len(),
-            warmup: options.warmup,
-            draws: options.draws,
-            seed: options.seed,
-            divergences,
-            step_size: runs.iter().map(|r| r.step_size).collect(),
-            mean_tree_depth: runs
-                .iter()
-                .map(|r| r.mean_tree_depth * r.draws.len() as f64)
-                .sum::<f64>()
-                / draws_total,
-            max_tree_depth: options.max_depth,
-            max_depth_hits: runs.iter().map(|r| r.max_depth_hits).sum(),
-            gradients: runs.iter().map(|r| r.gradients).sum(),
-            max_r_hat,
-            min_ess_bulk,
-            min_ess_tail,
-            reliable: problems.is_empty(),
-            problems,
-        },
-        draws: PosteriorDraws {
-            seed: options.seed,
-            thin,
-            names: coordinates.iter().map(|c| c.bound.name).collect(),
-            chain,
-            values,
-        },
-        predictive: None,
+    PosteriorDraws {
+        seed,
+        thin,
+        names: coordinates.iter().map(|c| c.bound.name).collect(),
+        chain,
+        values,
     }
 }
 
