@@ -221,7 +221,7 @@ pub struct Ols {
     pub n: usize,
     /// Intercept first, then the covariates in order.
     pub coefficients: Vec<Coefficient>,
-    /// R².
+    /// Coefficient of determination R².
     pub r2: f64,
     /// Adjusted R², 1 − (1 − R²)(n − 1)/(n − k).
     pub r2_adjusted: f64,
@@ -353,76 +353,113 @@ pub fn random_intercept_reml(
     at_least(p + 2, n)?;
     let x = design(n, columns)?;
     gram_inverse(&x)?;
-    let mut ids: Vec<i64> = groups.to_vec();
-    ids.sort_unstable();
-    ids.dedup();
-    at_least(2, ids.len())?;
-    let members: Vec<Vec<usize>> = ids
-        .iter()
-        .map(|g| (0..n).filter(|&i| groups[i] == *g).collect())
-        .collect();
+    let members = group_members(groups);
+    at_least(2, members.len())?;
     let yv = DVector::from_column_slice(y);
-    // V_λ⁻¹·M for a matrix M with n rows, group by group.
-    let v_inv_times = |lambda: f64, m: &DMatrix<f64>| -> DMatrix<f64> {
-        let mut out = m.clone();
-        for rows in &members {
-            let c = lambda / (1.0 + lambda * rows.len() as f64);
-            for col in 0..m.ncols() {
-                let sum: f64 = rows.iter().map(|&i| m[(i, col)]).sum();
-                for &i in rows {
-                    out[(i, col)] -= c * sum;
-                }
-            }
-        }
-        out
-    };
-    let at = |lambda: f64| -> Option<RemlAt> {
-        let vx = v_inv_times(lambda, &x);
-        let xtvx = x.transpose() * &vx;
-        let log_det_xtvx = xtvx.clone().cholesky()?.l().diagonal().map(f64::ln).sum() * 2.0;
-        let a = xtvx.try_inverse()?;
-        let beta = &a * (vx.transpose() * &yv);
-        let r = DMatrix::from_column_slice(n, 1, (&yv - &x * &beta).as_slice());
-        let quad = (r.transpose() * v_inv_times(lambda, &r))[(0, 0)];
-        let sigma2 = quad / (n - p) as f64;
-        let log_det_v: f64 = members
-            .iter()
-            .map(|rows| (1.0 + lambda * rows.len() as f64).ln())
-            .sum();
-        Some(RemlAt {
-            objective: (n - p) as f64 * sigma2.ln() + log_det_v + log_det_xtvx,
-            beta,
-            a,
-            sigma2,
-        })
-    };
+    let at = |lambda: f64| reml_at(&x, &yv, &members, lambda);
     let objective = |t: f64| at(t.exp()).map_or(f64::INFINITY, |r| r.objective);
     // Golden section over log λ ∈ [−20, 10]: the profiled objective is smooth and, for a
     // random intercept, unimodal in practice; λ = 0 (no group variance) is checked too.
-    let (mut lo, mut hi) = (-20.0_f64, 10.0_f64);
-    let g = (5f64.sqrt() - 1.0) / 2.0;
-    let (mut c, mut d) = (hi - g * (hi - lo), lo + g * (hi - lo));
-    let (mut fc, mut fd) = (objective(c), objective(d));
-    while hi - lo > 1e-10 {
-        if fc < fd {
-            (hi, d, fd) = (d, c, fc);
-            c = hi - g * (hi - lo);
-            fc = objective(c);
-        } else {
-            (lo, c, fc) = (c, d, fd);
-            d = lo + g * (hi - lo);
-            fd = objective(d);
-        }
-    }
-    let interior = 0.5 * (lo + hi);
+    let interior = golden_section_minimum(&objective, -20.0, 10.0);
     let lambda = if objective(interior) <= at(0.0).map_or(f64::INFINITY, |r| r.objective) {
         interior.exp()
     } else {
         0.0
     };
     let best = at(lambda).ok_or_else(|| StatsError::Degenerate("REML failed".into()))?;
+    Ok(MixedModel {
+        n,
+        groups: members.len(),
+        coefficients: normal_coefficients(&best, names),
+        group_variance: lambda * best.sigma2,
+        residual_variance: best.sigma2,
+    })
+}
+
+/// The observations of each group, as indices into `groups`, the groups in increasing
+/// order of their ids.
+fn group_members(groups: &[i64]) -> Vec<Vec<usize>> {
+    let mut ids: Vec<i64> = groups.to_vec();
+    ids.sort_unstable();
+    ids.dedup();
+    ids.iter()
+        .map(|g| (0..groups.len()).filter(|&i| groups[i] == *g).collect())
+        .collect()
+}
+
+/// V_λ⁻¹·M for a matrix `m` with one row per observation, group by group: each group's
+/// rows less λ/(1 + λm) times their column sums.
+fn v_inv_times(members: &[Vec<usize>], lambda: f64, m: &DMatrix<f64>) -> DMatrix<f64> {
+    let mut out = m.clone();
+    for rows in members {
+        let c = lambda / (1.0 + lambda * rows.len() as f64);
+        for col in 0..m.ncols() {
+            let sum: f64 = rows.iter().map(|&i| m[(i, col)]).sum();
+            for &i in rows {
+                out[(i, col)] -= c * sum;
+            }
+        }
+    }
+    out
+}
+
+/// The profiled REML objective and the GLS estimate at the variance ratio `lambda`
+/// (λ = σ_u²/σ²) for the design `x` and the observations `y`; `None` where XᵀV_λ⁻¹X is
+/// not positive definite.
+fn reml_at(
+    x: &DMatrix<f64>,
+    y: &DVector<f64>,
+    members: &[Vec<usize>],
+    lambda: f64,
+) -> Option<RemlAt> {
+    let (n, p) = (x.nrows(), x.ncols());
+    let vx = v_inv_times(members, lambda, x);
+    let xtvx = x.transpose() * &vx;
+    let log_det_xtvx = xtvx.clone().cholesky()?.l().diagonal().map(f64::ln).sum() * 2.0;
+    let a = xtvx.try_inverse()?;
+    let beta = &a * (vx.transpose() * y);
+    let r = DMatrix::from_column_slice(n, 1, (y - x * &beta).as_slice());
+    let quad = (r.transpose() * v_inv_times(members, lambda, &r))[(0, 0)];
+    let sigma2 = quad / (n - p) as f64;
+    let log_det_v: f64 = members
+        .iter()
+        .map(|rows| (1.0 + lambda * rows.len() as f64).ln())
+        .sum();
+    Some(RemlAt {
+        objective: (n - p) as f64 * sigma2.ln() + log_det_v + log_det_xtvx,
+        beta,
+        a,
+        sigma2,
+    })
+}
+
+/// The middle of the bracket, narrowed below 1e-10 by golden-section search, in which
+/// `f` is least between `lo` and `hi`.
+fn golden_section_minimum(f: &dyn Fn(f64) -> f64, lo: f64, hi: f64) -> f64 {
+    let (mut lo, mut hi) = (lo, hi);
+    let g = (5f64.sqrt() - 1.0) / 2.0;
+    let (mut c, mut d) = (hi - g * (hi - lo), lo + g * (hi - lo));
+    let (mut fc, mut fd) = (f(c), f(d));
+    while hi - lo > 1e-10 {
+        if fc < fd {
+            (hi, d, fd) = (d, c, fc);
+            c = hi - g * (hi - lo);
+            fc = f(c);
+        } else {
+            (lo, c, fc) = (c, d, fd);
+            d = lo + g * (hi - lo);
+            fd = f(d);
+        }
+    }
+    0.5 * (lo + hi)
+}
+
+/// The fixed effects of the REML fit `best`, the intercept (`const`) first and then
+/// `names`, with standard errors from σ̂²·(XᵀV_λ⁻¹X)⁻¹ and two-sided p-values from the
+/// normal distribution.
+fn normal_coefficients(best: &RemlAt, names: &[&str]) -> Vec<Coefficient> {
     let normal = Normal::standard();
-    let coefficients = (0..p)
+    (0..best.beta.len())
         .map(|j| {
             let se = (best.sigma2 * best.a[(j, j)]).sqrt();
             let z = best.beta[j] / se;
@@ -438,12 +475,5 @@ pub fn random_intercept_reml(
                 p: 2.0 * normal.sf(z.abs()),
             }
         })
-        .collect();
-    Ok(MixedModel {
-        n,
-        groups: ids.len(),
-        coefficients,
-        group_variance: lambda * best.sigma2,
-        residual_variance: best.sigma2,
-    })
+        .collect()
 }
