@@ -12,7 +12,7 @@
 
 use crate::fit::estimate::{EstimateError, EstimationOptions, StartScheme, estimate, fit_from};
 use crate::fit::setup::{paper1_bounds, paper1_reference};
-use crate::fit::{CostFunction, FitSpec, Noise, Scales, synthetic_target};
+use crate::fit::{CostFunction, FitSpec, Noise, Scales, Target, synthetic_target};
 use crate::model::{Circulation, ParamName, Params};
 use crate::progress::Progress;
 use rayon::prelude::*;
@@ -220,92 +220,19 @@ pub struct SsrmReport {
 /// study ends with [`EstimateError::Cancelled`].
 pub fn ssrm(setup: &SsrmSetup, progress: &Progress) -> Result<SsrmReport, EstimateError> {
     let spec = setup.scenario.spec();
-    let truth = Params::PAPER1_TRUE;
     let ranked = setup.ranked();
     let opts = EstimationOptions {
         scheme: StartScheme::paper1(setup.starts, paper1_reference()),
         seed: setup.seed,
         ..Default::default()
     };
-    let target = |seed: u64| {
-        let noise = Noise {
-            sd: spec.noise,
-            seed,
-        };
-        synthetic_target(Circulation::Closed, &truth, 100, noise)
-            .expect("the true parameters simulate")
-    };
-    let shared_target = target(setup.noise_seed);
+    let shared_target = scenario_target(&spec, setup.noise_seed);
     let subsets = (1..=ranked.len())
         .rev()
         .map(|n| {
             let free = ranked[..n].to_vec();
-            let mut base = truth;
-            for name in Circulation::Closed.parameters() {
-                if *name != ParamName::Period && !free.contains(name) {
-                    base.set(*name, truth.get(*name) * (1.0 + spec.fixed_offset));
-                }
-            }
-            let fit_spec = |target| FitSpec {
-                circulation: Circulation::Closed,
-                free: paper1_bounds(&free),
-                base,
-                cost: spec.cost,
-                scales: Scales::default(),
-                target,
-            };
-            // (x, cost) of every fit.
-            let fits: Vec<(Vec<f64>, f64)> = if spec.noise_per_fit {
-                let start: Vec<f64> = free.iter().map(|&p| paper1_reference().get(p)).collect();
-                let fits: Vec<(Vec<f64>, f64)> = (0..setup.starts)
-                    .into_par_iter()
-                    .filter_map(|j| {
-                        if progress.cancelled() {
-                            return None;
-                        }
-                        let s = fit_spec(target(setup.noise_seed + j as u64));
-                        let (fit, _) = fit_from(&s, 100, &start, &opts.trf, opts.jacobian, 1);
-                        progress.tick();
-                        Some((fit.x, fit.cost))
-                    })
-                    .collect();
-                if progress.cancelled() {
-                    return Err(EstimateError::Cancelled);
-                }
-                fits
-            } else {
-                let est = estimate(&fit_spec(shared_target.clone()), &opts, progress)?;
-                est.fits.into_iter().map(|f| (f.x, f.cost)).collect()
-            };
-            let best = fits.iter().map(|f| f.1).fold(f64::INFINITY, f64::min);
-            let kept: Vec<&Vec<f64>> = fits
-                .iter()
-                .filter(|f| f.1.is_finite() && f.1 <= 1.25 * best)
-                .map(|f| &f.0)
-                .collect();
-            let parameters = free
-                .iter()
-                .enumerate()
-                .map(|(i, &name)| {
-                    let t = truth.get(name);
-                    let pe: Vec<f64> = kept.iter().map(|x| 100.0 * (x[i] - t) / t).collect();
-                    let k = pe.len() as f64;
-                    let mape = pe.iter().map(|e| e.abs()).sum::<f64>() / k;
-                    ParameterError {
-                        name,
-                        mape,
-                        mpe: pe.iter().sum::<f64>() / k,
-                        ape_sd: (pe.iter().map(|e| (e.abs() - mape).powi(2)).sum::<f64>() / k)
-                            .sqrt(),
-                    }
-                })
-                .collect();
-            Ok(SubsetResult {
-                free,
-                fits: fits.len(),
-                kept: kept.len(),
-                parameters,
-            })
+            let fits = subset_fits(setup, &spec, &opts, &free, &shared_target, progress)?;
+            Ok(subset_result(free, &fits))
         })
         .collect::<Result<Vec<_>, EstimateError>>()?;
     Ok(SsrmReport {
@@ -313,6 +240,116 @@ pub fn ssrm(setup: &SsrmSetup, progress: &Progress) -> Result<SsrmReport, Estima
         scenario: spec,
         subsets,
     })
+}
+
+/// The closed loop's waveforms at paper 1's true parameters, 100 samples over the cycle,
+/// with the scenario's relative noise drawn from `seed`.
+fn scenario_target(spec: &ScenarioSpec, seed: u64) -> Target {
+    let noise = Noise {
+        sd: spec.noise,
+        seed,
+    };
+    synthetic_target(Circulation::Closed, &Params::PAPER1_TRUE, 100, noise)
+        .expect("the true parameters simulate")
+}
+
+/// The fit of the parameters `free` to `target` in scenario `spec`: the parameters left
+/// out sit at truth × (1 + the scenario's offset), the period at its true value.
+fn subset_spec(spec: &ScenarioSpec, free: &[ParamName], target: Target) -> FitSpec {
+    let truth = Params::PAPER1_TRUE;
+    let mut base = truth;
+    for name in Circulation::Closed.parameters() {
+        if *name != ParamName::Period && !free.contains(name) {
+            base.set(*name, truth.get(*name) * (1.0 + spec.fixed_offset));
+        }
+    }
+    FitSpec {
+        circulation: Circulation::Closed,
+        free: paper1_bounds(free),
+        base,
+        cost: spec.cost,
+        scales: Scales::default(),
+        target,
+    }
+}
+
+/// (x, cost) of every fit of the subset `free`: with a new noise draw per fit, one fit
+/// from the reference values per start, each to its own target (one tick of `progress`
+/// each); otherwise the multi-start estimate on `shared_target`.
+fn subset_fits(
+    setup: &SsrmSetup,
+    spec: &ScenarioSpec,
+    opts: &EstimationOptions,
+    free: &[ParamName],
+    shared_target: &Target,
+    progress: &Progress,
+) -> Result<Vec<(Vec<f64>, f64)>, EstimateError> {
+    if !spec.noise_per_fit {
+        let est = estimate(
+            &subset_spec(spec, free, shared_target.clone()),
+            opts,
+            progress,
+        )?;
+        return Ok(est.fits.into_iter().map(|f| (f.x, f.cost)).collect());
+    }
+    let start: Vec<f64> = free.iter().map(|&p| paper1_reference().get(p)).collect();
+    let fits: Vec<(Vec<f64>, f64)> = (0..setup.starts)
+        .into_par_iter()
+        .filter_map(|j| {
+            if progress.cancelled() {
+                return None;
+            }
+            let s = subset_spec(
+                spec,
+                free,
+                scenario_target(spec, setup.noise_seed + j as u64),
+            );
+            let (fit, _) = fit_from(&s, 100, &start, &opts.trf, opts.jacobian, 1);
+            progress.tick();
+            Some((fit.x, fit.cost))
+        })
+        .collect();
+    if progress.cancelled() {
+        return Err(EstimateError::Cancelled);
+    }
+    Ok(fits)
+}
+
+/// A subset's result from its `fits` (x, cost): the fits whose cost is within 125 % of
+/// the lowest are kept, and each parameter of `free` is judged over them.
+fn subset_result(free: Vec<ParamName>, fits: &[(Vec<f64>, f64)]) -> SubsetResult {
+    let best = fits.iter().map(|f| f.1).fold(f64::INFINITY, f64::min);
+    let kept: Vec<&Vec<f64>> = fits
+        .iter()
+        .filter(|f| f.1.is_finite() && f.1 <= 1.25 * best)
+        .map(|f| &f.0)
+        .collect();
+    let parameters = free
+        .iter()
+        .enumerate()
+        .map(|(i, &name)| parameter_error(name, i, &kept))
+        .collect();
+    SubsetResult {
+        free,
+        fits: fits.len(),
+        kept: kept.len(),
+        parameters,
+    }
+}
+
+/// The MAPE, MPE and standard deviation of the absolute percentage errors (%, eqs. 14–15)
+/// of parameter `name`, coordinate `i` of the `kept` estimates, against its true value.
+fn parameter_error(name: ParamName, i: usize, kept: &[&Vec<f64>]) -> ParameterError {
+    let t = Params::PAPER1_TRUE.get(name);
+    let pe: Vec<f64> = kept.iter().map(|x| 100.0 * (x[i] - t) / t).collect();
+    let k = pe.len() as f64;
+    let mape = pe.iter().map(|e| e.abs()).sum::<f64>() / k;
+    ParameterError {
+        name,
+        mape,
+        mpe: pe.iter().sum::<f64>() / k,
+        ape_sd: (pe.iter().map(|e| (e.abs() - mape).powi(2)).sum::<f64>() / k).sqrt(),
+    }
 }
 
 /// The report as a table: one row per subset, the MAPE of each parameter (%).
