@@ -357,18 +357,51 @@ fn posterior_change(
     );
     let sr = rep.unwrap_or(0.0) / if log { 0.5 * (va + vb) } else { 1.0 };
     let sigma = 2f64.sqrt() * sr;
-    let d: Vec<f64> = (0..PAIRINGS)
+    let d = paired_differences(&ca, &cb);
+    let n = d.len();
+    let probability_increase = probability_of_increase(&d, sigma);
+    let v = blurred_differences(&d, sigma);
+    let q = |p: f64| crate::fit::estimate::quantile(&v, p);
+    let pct = |x: f64| {
+        if log {
+            100.0 * x.exp_m1()
+        } else {
+            100.0 * x / va
+        }
+    };
+    let tiny = 0.5 / n as f64;
+    Some(TransformedChange {
+        z: Normal::standard().inverse_cdf(probability_increase.clamp(tiny, 1.0 - tiny)),
+        probability_increase,
+        median_pct: pct(q(0.5)),
+        ci95_pct: [pct(q(0.025)), pct(q(0.975))],
+        method: ChangeMethod::Posterior,
+    })
+}
+
+/// The differences cb − ca of the later visit's box coordinates `cb` and the earlier's
+/// `ca` over [`PAIRINGS`]·n_a pairs: each earlier draw with later draws at [`PAIRINGS`]
+/// evenly spread offsets.
+fn paired_differences(ca: &[f64], cb: &[f64]) -> Vec<f64> {
+    let (na, nb) = (ca.len(), cb.len());
+    (0..PAIRINGS)
         .flat_map(|o| {
-            let (ca, cb) = (&ca, &cb);
             // Never the same index: two posteriors sampled with the same seed made their
             // k-th draws from the same random numbers.
             let shift = (o + 1) * nb / (PAIRINGS + 1) + o;
             (0..na).map(move |k| cb[(k + shift) % nb] - ca[k])
         })
-        .collect();
+        .collect()
+}
+
+/// P(increase) from the differences `d` in the box's coordinate, each convolved with the
+/// day-to-day term N(0, `sigma`²): the mean of Φ(d/σ), or without it (σ = 0) the share
+/// of d > 0, ties counting half.
+fn probability_of_increase(d: &[f64], sigma: f64) -> f64 {
+    use statrs::distribution::{ContinuousCDF, Normal};
     let n = d.len();
     let normal = Normal::standard();
-    let probability_increase = if sigma > 0.0 {
+    if sigma > 0.0 {
         d.iter().map(|x| normal.cdf(x / sigma)).sum::<f64>() / n as f64
     } else {
         d.iter()
@@ -383,7 +416,16 @@ fn posterior_change(
             })
             .sum::<f64>()
             / n as f64
-    };
+    }
+}
+
+/// The differences `d` plus `sigma` times stratified standard normal quantiles in a
+/// scrambled order (deterministic), sorted: a sample of the change with the day-to-day
+/// term, in the box's coordinate.
+fn blurred_differences(d: &[f64], sigma: f64) -> Vec<f64> {
+    use statrs::distribution::{ContinuousCDF, Normal};
+    let n = d.len();
+    let normal = Normal::standard();
     // A stride coprime with n scrambles the stratified quantiles over the pairs.
     let stride = (n * 618 / 1000..n.max(2))
         .find(|s| gcd(*s, n) == 1)
@@ -401,24 +443,10 @@ fn posterior_change(
         })
         .collect();
     v.sort_by(f64::total_cmp);
-    let q = |p: f64| crate::fit::estimate::quantile(&v, p);
-    let pct = |x: f64| {
-        if log {
-            100.0 * x.exp_m1()
-        } else {
-            100.0 * x / va
-        }
-    };
-    let tiny = 0.5 / n as f64;
-    Some(TransformedChange {
-        z: normal.inverse_cdf(probability_increase.clamp(tiny, 1.0 - tiny)),
-        probability_increase,
-        median_pct: pct(q(0.5)),
-        ci95_pct: [pct(q(0.025)), pct(q(0.975))],
-        method: ChangeMethod::Posterior,
-    })
+    v
 }
 
+/// The greatest common divisor of `a` and `b` (Euclid).
 fn gcd(a: usize, b: usize) -> usize {
     if b == 0 { a } else { gcd(b, a % b) }
 }
