@@ -8,17 +8,24 @@ use super::tracking::Series;
 use crate::fit::determination::Determination;
 use crate::fit::profile::Profiles;
 use crate::model::ParamName;
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
+
+/// A chart with linear axes of f64 on either side.
+type LinearChart<'a, DB> = ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
 
 /// Why a picture could not be drawn.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
 #[error("cannot draw: {0}")]
 pub struct PlotError(String);
 
+/// A drawing failure as a [`PlotError`], with the backend's message.
 fn err<E: std::fmt::Display>(e: E) -> PlotError {
     PlotError(e.to_string())
 }
 
+/// The range of `values` padded by 8 % of its width (at least 1e-6) on each side: an
+/// axis on which every value shows clear of the frame.
 fn bounds(values: impl Iterator<Item = f64>) -> (f64, f64) {
     let (lo, hi) = values.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
         (lo.min(v), hi.max(v))
@@ -119,52 +126,20 @@ const MODIFIED: RGBColor = RGBColor(30, 90, 200);
 /// A what-if on a twin: pressure (top) and flow (bottom) of the fitted twin and of the
 /// modified one over the cycle, the changes and the main indices in the title.
 pub fn what_if_plot(w: &super::whatif::WhatIf) -> Result<String, PlotError> {
-    let changes: Vec<String> = w
-        .changes
-        .iter()
-        .map(|(name, change)| match change {
-            super::whatif::ParamChange::Absolute(v) => format!("{name} = {v}"),
-            super::whatif::ParamChange::Relative(f) => format!("{name} {:+.1} %", 100.0 * f),
-        })
-        .collect();
-    let ix = |name: &str, label: &str, unit: &str| {
-        let c = w.indices[name];
-        format!("{label} {:.1} → {:.1} {unit}", c.fitted, c.modified)
-    };
     let mut svg = String::new();
     {
         let root = SVGBackend::with_string(&mut svg, (900, 660)).into_drawing_area();
         root.fill(&WHITE).map_err(err)?;
-        let title = format!(
-            "{} loop twin, {}: {}, {}, {}",
-            w.model,
-            changes.join(", "),
-            ix("p_sys", "P_sys", "mmHg"),
-            ix("p_dia", "P_dia", "mmHg"),
-            ix("sv", "SV", "mL")
-        );
-        let root = root.titled(&title, ("sans-serif", 17)).map_err(err)?;
+        let root = root
+            .titled(&what_if_title(w), ("sans-serif", 17))
+            .map_err(err)?;
         let root = match w.fit.as_ref().filter(|t| t.doubtful()) {
-            Some(t) => {
-                let mut doubts = Vec::new();
-                if !t.converged {
-                    doubts.push("the fit did not converge".to_string());
-                }
-                let list =
-                    |v: &[ParamName]| v.iter().map(|n| n.as_str()).collect::<Vec<_>>().join(", ");
-                if !t.not_determined.is_empty() {
-                    doubts.push(format!(
-                        "not determined by the data (assumed): {}",
-                        list(&t.not_determined)
-                    ));
-                }
-                if !t.at_bound.is_empty() {
-                    doubts.push(format!("at a bound: {}", list(&t.at_bound)));
-                }
-                let note = format!("caution — {}", doubts.join("; "));
-                root.titled(&note, ("sans-serif", 14).into_font().color(&FITTED))
-                    .map_err(err)?
-            }
+            Some(t) => root
+                .titled(
+                    &caution_note(t),
+                    ("sans-serif", 14).into_font().color(&FITTED),
+                )
+                .map_err(err)?,
             None => root,
         };
         let panels = root.split_evenly((2, 1));
@@ -213,6 +188,51 @@ pub fn what_if_plot(w: &super::whatif::WhatIf) -> Result<String, PlotError> {
         root.present().map_err(err)?;
     }
     Ok(svg)
+}
+
+/// A what-if's title: the model, the changes made (absolute, or relative in %), and
+/// P_sys, P_dia (mmHg) and SV (mL) of the fitted and the modified twin.
+fn what_if_title(w: &super::whatif::WhatIf) -> String {
+    let changes: Vec<String> = w
+        .changes
+        .iter()
+        .map(|(name, change)| match change {
+            super::whatif::ParamChange::Absolute(v) => format!("{name} = {v}"),
+            super::whatif::ParamChange::Relative(f) => format!("{name} {:+.1} %", 100.0 * f),
+        })
+        .collect();
+    let ix = |name: &str, label: &str, unit: &str| {
+        let c = w.indices[name];
+        format!("{label} {:.1} → {:.1} {unit}", c.fitted, c.modified)
+    };
+    format!(
+        "{} loop twin, {}: {}, {}, {}",
+        w.model,
+        changes.join(", "),
+        ix("p_sys", "P_sys", "mmHg"),
+        ix("p_dia", "P_dia", "mmHg"),
+        ix("sv", "SV", "mL")
+    )
+}
+
+/// The caution under a what-if's title on a doubtful fit: whether it converged, and the
+/// parameters the data do not determine or that sit at a bound.
+fn caution_note(t: &super::whatif::TwinTrust) -> String {
+    let mut doubts = Vec::new();
+    if !t.converged {
+        doubts.push("the fit did not converge".to_string());
+    }
+    let list = |v: &[ParamName]| v.iter().map(|n| n.as_str()).collect::<Vec<_>>().join(", ");
+    if !t.not_determined.is_empty() {
+        doubts.push(format!(
+            "not determined by the data (assumed): {}",
+            list(&t.not_determined)
+        ));
+    }
+    if !t.at_bound.is_empty() {
+        doubts.push(format!("at a bound: {}", list(&t.at_bound)));
+    }
+    format!("caution — {}", doubts.join("; "))
 }
 
 /// A legend in its own strip beside a chart: a marker and a label per entry.
@@ -309,30 +329,7 @@ fn trend_panel(
     name: ParamName,
     labels: &[String],
 ) -> Result<(), PlotError> {
-    let consecutive = crate::analysis::tracking::changes(series).consecutive;
-    let change_up = |k: usize| -> Option<bool> {
-        let c = consecutive.get(k.checked_sub(1)?)?.parameters.get(&name)?;
-        c.resolvable
-            .then_some(c.probability_increase?)
-            .map(|p| p > 0.5)
-    };
-    let points: Vec<TrendPoint> = series
-        .visits
-        .iter()
-        .enumerate()
-        .map(|(k, v)| {
-            let u = v.fit.uncertainty.get(&name);
-            TrendPoint {
-                estimate: v.fit.params.get(&name).copied().unwrap_or(f64::NAN),
-                interval: u
-                    .filter(|u| u.determination != Determination::NotDetermined)
-                    .and_then(|u| u.ci95),
-                converged: v.fit.converged,
-                conventional: v.fit.conventional.get(&name).copied(),
-                change_up: change_up(k),
-            }
-        })
-        .collect();
+    let points = trend_points(series, name);
     let n = points.len();
     let (lo, hi) = bounds(
         points
@@ -365,6 +362,47 @@ fn trend_panel(
         .y_desc(format!("{} ({})", name, name.unit()))
         .draw()
         .map_err(err)?;
+    draw_trend_estimates(&mut chart, &points)?;
+    draw_trend_marks(&mut chart, &points)?;
+    side_legend(&legend_area, &trend_legend(name, &points))
+}
+
+/// The visits of `series` as points of parameter `name`'s trend, each with its change
+/// from the visit before where that change is resolvable.
+fn trend_points(series: &Series, name: ParamName) -> Vec<TrendPoint> {
+    let consecutive = crate::analysis::tracking::changes(series).consecutive;
+    let change_up = |k: usize| -> Option<bool> {
+        let c = consecutive.get(k.checked_sub(1)?)?.parameters.get(&name)?;
+        c.resolvable
+            .then_some(c.probability_increase?)
+            .map(|p| p > 0.5)
+    };
+    series
+        .visits
+        .iter()
+        .enumerate()
+        .map(|(k, v)| {
+            let u = v.fit.uncertainty.get(&name);
+            TrendPoint {
+                estimate: v.fit.params.get(&name).copied().unwrap_or(f64::NAN),
+                interval: u
+                    .filter(|u| u.determination != Determination::NotDetermined)
+                    .and_then(|u| u.ci95),
+                converged: v.fit.converged,
+                conventional: v.fit.conventional.get(&name).copied(),
+                change_up: change_up(k),
+            }
+        })
+        .collect()
+}
+
+/// The estimates of a trend panel, visit k at x = k: the 95 % intervals as bars, the
+/// estimates joined by a line, each a dot (filled where the data determine it, hollow
+/// where they do not).
+fn draw_trend_estimates<DB: DrawingBackend>(
+    chart: &mut LinearChart<'_, DB>,
+    points: &[TrendPoint],
+) -> Result<(), PlotError> {
     let at = |k: usize, p: &TrendPoint| (k as f64, p.estimate);
     chart
         .draw_series(points.iter().enumerate().filter_map(|(k, p)| {
@@ -395,6 +433,16 @@ fn trend_panel(
             Circle::new(at(k, p), 4, style)
         }))
         .map_err(err)?;
+    Ok(())
+}
+
+/// The marks beside a trend panel's estimates: a cross for a fit that did not converge,
+/// ▲ or ▼ for a resolvable change from the visit before, and a triangle at the
+/// conventional estimate where there is one.
+fn draw_trend_marks<DB: DrawingBackend>(
+    chart: &mut LinearChart<'_, DB>,
+    points: &[TrendPoint],
+) -> Result<(), PlotError> {
     chart
         .draw_series(
             points
@@ -416,8 +464,7 @@ fn trend_panel(
             ))
         }))
         .map_err(err)?;
-    let any_conventional = points.iter().any(|p| p.conventional.is_some());
-    if any_conventional {
+    if points.iter().any(|p| p.conventional.is_some()) {
         chart
             .draw_series(points.iter().enumerate().filter_map(|(k, p)| {
                 p.conventional
@@ -425,6 +472,13 @@ fn trend_panel(
             }))
             .map_err(err)?;
     }
+    Ok(())
+}
+
+/// The legend of parameter `name`'s trend panel: the estimate, how many visits the data
+/// do not determine it at (if any), and the conventional estimate (if any).
+fn trend_legend(name: ParamName, points: &[TrendPoint]) -> Vec<(String, RGBColor, bool)> {
+    let n = points.len();
     let undetermined = points.iter().filter(|p| p.interval.is_none()).count();
     let mut entries = vec![(format!("{name} estimate"), FITTED, false)];
     if undetermined > 0 {
@@ -434,10 +488,10 @@ fn trend_panel(
             false,
         ));
     }
-    if any_conventional {
+    if points.iter().any(|p| p.conventional.is_some()) {
         entries.push((format!("{name} conventional"), CONVENTIONAL, true));
     }
-    side_legend(&legend_area, &entries)
+    entries
 }
 
 /// One panel per profiled parameter: the cost above its minimum along the profile, the
@@ -472,33 +526,11 @@ pub fn profiles_plot(profiles: &Profiles) -> Result<String, PlotError> {
             // Show up to four thresholds, and the values where the profile is that low
             // with one point beyond on each side: the shape near the interval matters.
             let y_cap = 4.0 * delta;
-            let low: Vec<usize> = (0..points.len())
-                .filter(|&k| points[k].1 <= y_cap)
-                .collect();
-            let (first, last) = match (low.first(), low.last()) {
-                (Some(&a), Some(&b)) => (a.saturating_sub(1), (b + 1).min(points.len() - 1)),
-                _ => (0, points.len().saturating_sub(1)),
-            };
-            let shown = &points[first..=last];
+            let shown = low_part(&points, y_cap);
             let (x_lo, x_hi) = bounds(shown.iter().map(|q| q.0));
             let y_hi = shown.iter().map(|q| q.1).fold(delta, f64::max).min(y_cap) * 1.08;
-            let verdict = serde_json::to_value(p.identifiability)
-                .ok()
-                .and_then(|v| v.as_str().map(str::to_string))
-                .unwrap_or_default();
-            let label = serde_json::to_value(p.determination)
-                .ok()
-                .and_then(|v| v.as_str().map(|s| s.replace('_', " ")))
-                .unwrap_or_default();
-            let caption = format!(
-                "{} ({}): {verdict}, {label}, 95 % [{:.4}, {:.4}]",
-                p.name,
-                p.name.unit(),
-                p.ci95[0],
-                p.ci95[1]
-            );
             let mut chart = ChartBuilder::on(panel)
-                .caption(caption, ("sans-serif", 13))
+                .caption(profile_caption(p), ("sans-serif", 13))
                 .margin(10)
                 .x_label_area_size(28)
                 .y_label_area_size(64)
@@ -536,6 +568,40 @@ pub fn profiles_plot(profiles: &Profiles) -> Result<String, PlotError> {
     Ok(svg)
 }
 
+/// The stretch of a profile's `points` (value, cost above the minimum) where the cost is
+/// at most `y_cap`, with one point beyond on each side; the whole profile if no point is
+/// that low.
+fn low_part(points: &[(f64, f64)], y_cap: f64) -> &[(f64, f64)] {
+    let low: Vec<usize> = (0..points.len())
+        .filter(|&k| points[k].1 <= y_cap)
+        .collect();
+    let (first, last) = match (low.first(), low.last()) {
+        (Some(&a), Some(&b)) => (a.saturating_sub(1), (b + 1).min(points.len() - 1)),
+        _ => (0, points.len().saturating_sub(1)),
+    };
+    &points[first..=last]
+}
+
+/// A profile panel's caption: the parameter and its unit, the profile's verdict, the
+/// determination and the 95 % interval.
+fn profile_caption(p: &crate::fit::profile::ParameterProfile) -> String {
+    let verdict = serde_json::to_value(p.identifiability)
+        .ok()
+        .and_then(|v| v.as_str().map(str::to_string))
+        .unwrap_or_default();
+    let label = serde_json::to_value(p.determination)
+        .ok()
+        .and_then(|v| v.as_str().map(|s| s.replace('_', " ")))
+        .unwrap_or_default();
+    format!(
+        "{} ({}): {verdict}, {label}, 95 % [{:.4}, {:.4}]",
+        p.name,
+        p.name.unit(),
+        p.ci95[0],
+        p.ci95[1]
+    )
+}
+
 /// Nine distinguishable colours for parameters.
 const PARAMETER_COLOURS: [RGBColor; 9] = [
     RGBColor(31, 119, 180),
@@ -553,14 +619,7 @@ const PARAMETER_COLOURS: [RGBColor; 9] = [
 /// each estimated parameter on a log scale, parameters in ranking order.
 pub fn ssrm_plot(report: &super::ssrm::SsrmReport) -> Result<String, PlotError> {
     let names = &report.setup.ranking;
-    let floor = 1e-12_f64;
-    let values: Vec<f64> = report
-        .subsets
-        .iter()
-        .flat_map(|s| s.parameters.iter().map(|p| p.mape.max(floor)))
-        .collect();
-    let top = values.iter().copied().fold(floor, f64::max) * 3.0;
-    let bottom = values.iter().copied().fold(top, f64::min) / 3.0;
+    let (bottom, top) = mape_axis(report);
     let mut svg = String::new();
     {
         let root = SVGBackend::with_string(&mut svg, (980, 520)).into_drawing_area();
@@ -610,27 +669,47 @@ pub fn ssrm_plot(report: &super::ssrm::SsrmReport) -> Result<String, PlotError> 
                 let colour = PARAMETER_COLOURS[k % PARAMETER_COLOURS.len()];
                 chart
                     .draw_series(std::iter::once(Rectangle::new(
-                        [(x0, bottom), (x0 + 0.9 * slot, p.mape.max(floor))],
+                        [(x0, bottom), (x0 + 0.9 * slot, p.mape.max(MAPE_FLOOR))],
                         colour.filled(),
                     )))
                     .map_err(err)?;
             }
         }
-        let entries: Vec<(String, RGBColor, bool)> = names
-            .iter()
-            .enumerate()
-            .map(|(k, n)| {
-                (
-                    n.as_str().to_string(),
-                    PARAMETER_COLOURS[k % PARAMETER_COLOURS.len()],
-                    false,
-                )
-            })
-            .collect();
-        side_legend(&legend, &entries)?;
+        side_legend(&legend, &parameter_legend(names))?;
         root.present().map_err(err)?;
     }
     Ok(svg)
+}
+
+/// The lowest MAPE (%) an SSRM bar shows, so that an exact fit stays on the log axis.
+const MAPE_FLOOR: f64 = 1e-12;
+
+/// The MAPE axis (%) of an SSRM picture: from a third of the lowest bar to three times
+/// the highest, the bars at least [`MAPE_FLOOR`].
+fn mape_axis(report: &super::ssrm::SsrmReport) -> (f64, f64) {
+    let values: Vec<f64> = report
+        .subsets
+        .iter()
+        .flat_map(|s| s.parameters.iter().map(|p| p.mape.max(MAPE_FLOOR)))
+        .collect();
+    let top = values.iter().copied().fold(MAPE_FLOOR, f64::max) * 3.0;
+    let bottom = values.iter().copied().fold(top, f64::min) / 3.0;
+    (bottom, top)
+}
+
+/// The legend of parameters `names`, each in its colour of [`PARAMETER_COLOURS`].
+fn parameter_legend(names: &[ParamName]) -> Vec<(String, RGBColor, bool)> {
+    names
+        .iter()
+        .enumerate()
+        .map(|(k, n)| {
+            (
+                n.as_str().to_string(),
+                PARAMETER_COLOURS[k % PARAMETER_COLOURS.len()],
+                false,
+            )
+        })
+        .collect()
 }
 
 /// A parameter's value in its box's coordinate (ln θ on a log box), where the uniform
@@ -890,34 +969,7 @@ fn corner_panels<DB: DrawingBackend>(
             let x_label = if row + 1 == n { 22 } else { 0 };
             let y_label = if column == 0 { 46 } else { 0 };
             if row == column {
-                let bins = 20;
-                let edges = (x0, (x1 - x0) / bins as f64);
-                let counts = box_histogram(px, column, draws, edges, bins);
-                let top = counts.iter().copied().max().unwrap_or(1).max(1) as f64 * 1.15;
-                let mut chart = ChartBuilder::on(cell)
-                    .caption(px.name.as_str(), ("sans-serif", 11))
-                    .margin(3)
-                    .x_label_area_size(x_label)
-                    .y_label_area_size(y_label)
-                    .build_cartesian_2d(x0..x1, 0.0..top)
-                    .map_err(err)?;
-                chart
-                    .configure_mesh()
-                    .disable_mesh()
-                    .x_labels(2)
-                    .y_labels(0)
-                    .x_label_formatter(&|x| corner_label(px, *x))
-                    .draw()
-                    .map_err(err)?;
-                chart
-                    .draw_series(counts.iter().enumerate().map(|(k, &count)| {
-                        let a = edges.0 + k as f64 * edges.1;
-                        Rectangle::new(
-                            [(a, 0.0), (a + edges.1, count as f64)],
-                            MEASURED.mix(0.35).filled(),
-                        )
-                    }))
-                    .map_err(err)?;
+                corner_histogram(cell, px, column, draws, (x0, x1), (x_label, y_label))?;
                 continue;
             }
             let (y0, y1) = ranges[row];
@@ -947,6 +999,48 @@ fn corner_panels<DB: DrawingBackend>(
                 .map_err(err)?;
         }
     }
+    Ok(())
+}
+
+/// The corner plot's diagonal cell of parameter `p`, the `j`-th of the `draws`: the
+/// histogram of its draws in 20 bins over `range` (the box's coordinate), named above,
+/// with `label_areas` (x, y; px) for the tick labels.
+fn corner_histogram<DB: DrawingBackend>(
+    cell: &DrawingArea<DB, plotters::coord::Shift>,
+    p: &crate::posterior::ParameterPosterior,
+    j: usize,
+    draws: &[Vec<f64>],
+    (x0, x1): (f64, f64),
+    (x_label, y_label): (i32, i32),
+) -> Result<(), PlotError> {
+    let bins = 20;
+    let edges = (x0, (x1 - x0) / bins as f64);
+    let counts = box_histogram(p, j, draws, edges, bins);
+    let top = counts.iter().copied().max().unwrap_or(1).max(1) as f64 * 1.15;
+    let mut chart = ChartBuilder::on(cell)
+        .caption(p.name.as_str(), ("sans-serif", 11))
+        .margin(3)
+        .x_label_area_size(x_label)
+        .y_label_area_size(y_label)
+        .build_cartesian_2d(x0..x1, 0.0..top)
+        .map_err(err)?;
+    chart
+        .configure_mesh()
+        .disable_mesh()
+        .x_labels(2)
+        .y_labels(0)
+        .x_label_formatter(&|x| corner_label(p, *x))
+        .draw()
+        .map_err(err)?;
+    chart
+        .draw_series(counts.iter().enumerate().map(|(k, &count)| {
+            let a = edges.0 + k as f64 * edges.1;
+            Rectangle::new(
+                [(a, 0.0), (a + edges.1, count as f64)],
+                MEASURED.mix(0.35).filled(),
+            )
+        }))
+        .map_err(err)?;
     Ok(())
 }
 
