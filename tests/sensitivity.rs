@@ -1,9 +1,9 @@
 //! Sobol indices: the estimators against the Ishigami function's closed-form indices,
 //! and the model study against paper 1's Table 4.
 
-use hemotwin::analysis::sensitivity::{
-    OutputGroup, OutputKind, OutputSensitivity, SaltelliDesign, SaltelliSums, SensitivitySetup,
-    analyse, model_sensitivity,
+use hemotwin::analysis::sensitivity::{SensitivitySetup, model_sensitivity};
+use hemotwin::analysis::sobol::{
+    OutputGroup, OutputKind, OutputSensitivity, SaltelliDesign, SaltelliSums, analyse,
 };
 use hemotwin::model::{Circulation, ParamName, Params};
 use std::f64::consts::PI;
@@ -210,7 +210,7 @@ fn fixture_indices(
     case: &serde_json::Value,
     offset: f64,
     bootstrap: usize,
-) -> Vec<hemotwin::analysis::sensitivity::ParameterIndices> {
+) -> Vec<hemotwin::analysis::sobol::ParameterIndices> {
     let (d, n) = (
         case["dims"].as_u64().unwrap() as usize,
         case["rows"].as_u64().unwrap() as usize,
@@ -265,8 +265,7 @@ fn main_and_total_indices_and_their_intervals_agree_with_salib() {
             "   i  S_M ours     SALib S1   half-width ours  S1_conf  ratio | S_T ours     SALib ST   half-width ours  ST_conf  ratio"
         );
         for (i, p) in ours.iter().enumerate() {
-            let half =
-                |e: &hemotwin::analysis::sensitivity::Estimate| 0.5 * (e.ci95[1] - e.ci95[0]);
+            let half = |e: &hemotwin::analysis::sobol::Estimate| 0.5 * (e.ci95[1] - e.ci95[0]);
             let (hm, ht) = (half(&p.main), half(&p.total));
             println!(
                 "   {i}  {:<11.6} {:<10.6} {hm:<16.5} {:<8.5} {:<5.3} | {:<11.6} {:<10.6} {ht:<16.5} {:<8.5} {:.3}",

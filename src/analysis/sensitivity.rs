@@ -10,10 +10,7 @@
 //! bootstrap draw, so its memory does not grow with N beyond each draw's row counts.
 
 use super::sobol::BATCH_ROWS;
-pub use super::sobol::{
-    Estimate, OutputGroup, OutputKind, OutputSensitivity, ParameterIndices, SaltelliDesign,
-    SaltelliSums, analyse,
-};
+use super::sobol::{OutputGroup, OutputKind, OutputSensitivity, SaltelliDesign, SaltelliSums};
 use crate::fit::uncertainty::ParameterUncertainty;
 use crate::model::{Circulation, ParamName, Params, Sampling, SimulationOptions, simulate};
 use crate::progress::Progress;
