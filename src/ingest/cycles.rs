@@ -161,6 +161,7 @@ pub enum CycleError {
     TooFewCycles(String),
 }
 
+/// The median of `values` (sorted in place).
 fn median(values: &mut [f64]) -> f64 {
     values.sort_by(f64::total_cmp);
     let n = values.len();
@@ -235,13 +236,31 @@ fn smooth(v: &[f64], w: usize) -> Vec<f64> {
 pub fn detect_onsets(rec: &Recording, s: &DetectionSettings) -> Result<Vec<f64>, CycleError> {
     rec.validate()?;
     let dt = rec.dt();
-    let n = rec.t.len();
     let w = ((s.smoothing_s / dt).round() as usize).max(1) | 1;
     let p = smooth(&rec.values, w);
+    let slope = central_slope(rec, &p);
+    let threshold = s.slope_fraction * slope_top(&slope)?;
+    let peaks = upstroke_peaks(rec, &slope, threshold, s.refractory_s);
+    let candidates: Vec<(f64, f64)> = (0..peaks.len())
+        .filter_map(|k| upstroke_foot(rec, &p, &peaks, k, w, s))
+        .collect();
+    Ok(without_small_rises(candidates, s.min_rise_fraction))
+}
+
+/// dP/dt of the smoothed signal `p` by central differences, in its units per second;
+/// NaN at the two ends.
+fn central_slope(rec: &Recording, p: &[f64]) -> Vec<f64> {
+    let n = rec.t.len();
     let mut slope = vec![f64::NAN; n];
     for i in 1..n - 1 {
         slope[i] = (p[i + 1] - p[i - 1]) / (rec.t[i + 1] - rec.t[i - 1]);
     }
+    slope
+}
+
+/// The 99th percentile of the finite slopes, which the upstroke threshold is relative
+/// to; a signal without a positive one is flat.
+fn slope_top(slope: &[f64]) -> Result<f64, CycleError> {
     let mut finite: Vec<f64> = slope.iter().copied().filter(|v| v.is_finite()).collect();
     if finite.is_empty() {
         return Err(CycleError::Flat);
@@ -251,9 +270,13 @@ pub fn detect_onsets(rec: &Recording, s: &DetectionSettings) -> Result<Vec<f64>,
     if top.is_nan() || top <= 0.0 {
         return Err(CycleError::Flat);
     }
-    let threshold = s.slope_fraction * top;
-    // Candidate upstrokes: local maxima above the threshold; within the refractory
-    // period keep the steepest.
+    Ok(top)
+}
+
+/// Candidate upstrokes, as sample indices: local maxima of `slope` at or above
+/// `threshold`; of two within `refractory_s` (s) of each other, the steeper is kept.
+fn upstroke_peaks(rec: &Recording, slope: &[f64], threshold: f64, refractory_s: f64) -> Vec<usize> {
+    let n = rec.t.len();
     let mut peaks: Vec<usize> = Vec::new();
     for i in 1..n - 1 {
         let v = slope[i];
@@ -261,7 +284,7 @@ pub fn detect_onsets(rec: &Recording, s: &DetectionSettings) -> Result<Vec<f64>,
             continue;
         }
         match peaks.last() {
-            Some(&j) if rec.t[i] - rec.t[j] < s.refractory_s => {
+            Some(&j) if rec.t[i] - rec.t[j] < refractory_s => {
                 if v > slope[j] {
                     *peaks.last_mut().expect("non-empty") = i;
                 }
@@ -269,79 +292,120 @@ pub fn detect_onsets(rec: &Recording, s: &DetectionSettings) -> Result<Vec<f64>,
             _ => peaks.push(i),
         }
     }
-    let mut candidates = Vec::with_capacity(peaks.len());
-    for (k, &i) in peaks.iter().enumerate() {
-        let earliest = rec.t[i] - s.search_back_s;
-        let earliest = match k {
-            0 => earliest,
-            _ => earliest.max(rec.t[peaks[k - 1]]),
-        };
-        // Diastolic minimum before the upstroke (on the smoothed signal).
-        let mut j_min = None;
-        let mut j = i;
-        let mut j_first = i;
-        while j > 0 && rec.t[j] >= earliest {
-            if p[j].is_finite() && j_min.is_none_or(|m: usize| p[j] < p[m]) {
-                j_min = Some(j);
-            }
-            j_first = j;
-            j -= 1;
-        }
-        let Some(j_min) = j_min else { continue };
-        if k > 0 && j_min == j_first && rec.t[peaks[k - 1]] >= earliest {
-            // No diastolic minimum since the previous upstroke: the pressure was still
-            // falling from it (a dicrotic-notch spike), not a new beat.
-            continue;
-        }
-        if j_min == 0 && rec.t[i] - rec.t[0] < s.search_back_s {
-            // The foot would be the record edge: not a complete upstroke.
-            continue;
-        }
-        // Rise of the upstroke: the peak within 150 ms after the steepest point.
-        let mut peak = p[i];
-        let mut j = i;
-        while j < n && rec.t[j] <= rec.t[i] + 0.15 {
-            if p[j].is_finite() {
-                peak = peak.max(p[j]);
-            }
-            j += 1;
-        }
-        // With the nearest-minimum rule, walk down the rising edge from the steepest
-        // point to where it stops falling (flow: an earlier diastolic oscillation can
-        // be lower than the flow just before ejection).
-        let mut j_base = j_min;
-        if s.nearest_minimum {
-            j_base = i;
-            while j_base > j_min && p[j_base - 1].is_finite() && p[j_base - 1] < p[j_base] {
-                j_base -= 1;
-            }
-        }
-        // Refine on the raw samples near the smoothed foot (smoothing moves the
-        // minimum of an asymmetric V towards the slow side); among equal values the
-        // latest, the last sample before the rise.
-        let lo = j_base.saturating_sub(w / 2);
-        let hi = (j_base + w / 2).min(i);
-        let mut j_foot = j_base;
-        for j in lo..=hi {
-            let v = rec.values[j];
-            if v.is_finite() && (!rec.values[j_foot].is_finite() || v <= rec.values[j_foot]) {
-                j_foot = j;
-            }
-        }
-        candidates.push((sub_sample_foot(rec, j_foot), peak - p[j_min]));
+    peaks
+}
+
+/// The foot (s) and rise (in the signal's units) of the `k`th candidate upstroke in
+/// `peaks`, on the smoothed signal `p` (window `w` samples); `None` when it is no
+/// complete upstroke of a new beat.
+fn upstroke_foot(
+    rec: &Recording,
+    p: &[f64],
+    peaks: &[usize],
+    k: usize,
+    w: usize,
+    s: &DetectionSettings,
+) -> Option<(f64, f64)> {
+    let i = peaks[k];
+    let earliest = rec.t[i] - s.search_back_s;
+    let earliest = match k {
+        0 => earliest,
+        _ => earliest.max(rec.t[peaks[k - 1]]),
+    };
+    let (j_min, j_first) = diastolic_minimum(rec, p, i, earliest);
+    let j_min = j_min?;
+    if k > 0 && j_min == j_first && rec.t[peaks[k - 1]] >= earliest {
+        // No diastolic minimum since the previous upstroke: the pressure was still
+        // falling from it (a dicrotic-notch spike), not a new beat.
+        return None;
     }
-    // A steep but small rise (a notch spike, catheter ringing) is not an upstroke.
+    if j_min == 0 && rec.t[i] - rec.t[0] < s.search_back_s {
+        // The foot would be the record edge: not a complete upstroke.
+        return None;
+    }
+    let peak = upstroke_top(rec, p, i);
+    // With the nearest-minimum rule, walk down the rising edge from the steepest
+    // point to where it stops falling (flow: an earlier diastolic oscillation can
+    // be lower than the flow just before ejection).
+    let mut j_base = j_min;
+    if s.nearest_minimum {
+        j_base = i;
+        while j_base > j_min && p[j_base - 1].is_finite() && p[j_base - 1] < p[j_base] {
+            j_base -= 1;
+        }
+    }
+    let j_foot = lowest_raw_sample(rec, j_base, i, w);
+    Some((sub_sample_foot(rec, j_foot), peak - p[j_min]))
+}
+
+/// The diastolic minimum of the smoothed signal `p` before the steepest point `i`, back
+/// to time `earliest` (s), as a sample index (`None` when every sample there is
+/// missing), and the earliest sample searched.
+fn diastolic_minimum(
+    rec: &Recording,
+    p: &[f64],
+    i: usize,
+    earliest: f64,
+) -> (Option<usize>, usize) {
+    let mut j_min = None;
+    let mut j = i;
+    let mut j_first = i;
+    while j > 0 && rec.t[j] >= earliest {
+        if p[j].is_finite() && j_min.is_none_or(|m: usize| p[j] < p[m]) {
+            j_min = Some(j);
+        }
+        j_first = j;
+        j -= 1;
+    }
+    (j_min, j_first)
+}
+
+/// The top of the upstroke at the steepest point `i`: the highest value of the smoothed
+/// signal `p` within 150 ms after it.
+fn upstroke_top(rec: &Recording, p: &[f64], i: usize) -> f64 {
+    let n = rec.t.len();
+    let mut peak = p[i];
+    let mut j = i;
+    while j < n && rec.t[j] <= rec.t[i] + 0.15 {
+        if p[j].is_finite() {
+            peak = peak.max(p[j]);
+        }
+        j += 1;
+    }
+    peak
+}
+
+/// The foot refined on the raw samples within half a smoothing window `w` of the
+/// smoothed foot `j_base`, not past the steepest point `i` (smoothing moves the minimum
+/// of an asymmetric V towards the slow side): the lowest, among equal values the
+/// latest, the last sample before the rise.
+fn lowest_raw_sample(rec: &Recording, j_base: usize, i: usize, w: usize) -> usize {
+    let lo = j_base.saturating_sub(w / 2);
+    let hi = (j_base + w / 2).min(i);
+    let mut j_foot = j_base;
+    for j in lo..=hi {
+        let v = rec.values[j];
+        if v.is_finite() && (!rec.values[j_foot].is_finite() || v <= rec.values[j_foot]) {
+            j_foot = j;
+        }
+    }
+    j_foot
+}
+
+/// The feet of the `candidates` (foot in s, rise) whose rise is at least
+/// `min_rise_fraction` of the median rise: a steep but small rise (a notch spike,
+/// catheter ringing) is not an upstroke.
+fn without_small_rises(candidates: Vec<(f64, f64)>, min_rise_fraction: f64) -> Vec<f64> {
     let mut rises: Vec<f64> = candidates.iter().map(|c| c.1).collect();
     if rises.is_empty() {
-        return Ok(Vec::new());
+        return Vec::new();
     }
     let typical = median(&mut rises);
-    let onsets = candidates
+    candidates
         .into_iter()
-        .filter(|c| c.1 >= s.min_rise_fraction * typical)
+        .filter(|c| c.1 >= min_rise_fraction * typical)
         .map(|c| c.0)
-        .collect();
-    Ok(onsets)
+        .collect()
 }
 
 /// The foot between sample `j` (the lowest) and the next: where the line through the
@@ -372,6 +436,7 @@ fn normalised_shape(rec: &Recording, a: f64, b: f64, m: usize) -> Option<Vec<f64
     Some(v.iter().map(|x| (x - lo) / (hi - lo).max(1e-12)).collect())
 }
 
+/// Pearson correlation of two equally long sequences.
 fn correlation(a: &[f64], b: &[f64]) -> f64 {
     let n = a.len() as f64;
     let (ma, mb) = (a.iter().sum::<f64>() / n, b.iter().sum::<f64>() / n);
@@ -391,96 +456,21 @@ pub fn find_cycles(rec: &Recording, s: &DetectionSettings) -> Result<Cycles, Cyc
             onsets.len()
         )));
     }
-    let dt = rec.dt();
-    let samples_in = |a: f64, b: f64| {
-        let i0 = rec.t.partition_point(|&t| t < a);
-        let i1 = rec.t.partition_point(|&t| t < b);
-        &rec.values[i0..i1.max(i0)]
-    };
-    let mut beats: Vec<Beat> = onsets
-        .windows(2)
-        .map(|w| Beat {
-            onset: w[0],
-            end: w[1],
-            dropped: samples_in(w[0], w[1])
-                .iter()
-                .any(|v| !v.is_finite())
-                .then_some(DropReason::Gap),
-        })
-        .collect();
-    let lengths = |beats: &[Beat]| -> Vec<f64> {
-        beats
-            .iter()
-            .filter(|b| b.dropped.is_none())
-            .map(|b| b.end - b.onset)
-            .collect()
-    };
-    let mut l = lengths(&beats);
+    let mut beats = beats_between(rec, &onsets);
+    let mut l = kept_lengths(&beats);
     if l.is_empty() {
         return Err(CycleError::TooFewCycles("every beat has a gap".into()));
     }
     let period0 = median(&mut l);
-    let pulse = |b: &Beat| {
-        let v = samples_in(b.onset, b.end);
-        let hi = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-        let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
-        hi - lo
-    };
     let mut pp: Vec<f64> = beats
         .iter()
         .filter(|b| b.dropped.is_none())
-        .map(pulse)
+        .map(|b| pulse(samples_in(rec, b.onset, b.end)))
         .collect();
     let pp0 = median(&mut pp);
-    for b in beats.iter_mut().filter(|b| b.dropped.is_none()) {
-        let ratio = (b.end - b.onset) / period0;
-        if (ratio - 1.0).abs() > s.period_tolerance {
-            b.dropped = Some(DropReason::PeriodOutlier { ratio });
-            continue;
-        }
-        let v = samples_in(b.onset, b.end);
-        let hi = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-        let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
-        let ratio = (hi - lo) / pp0;
-        if ratio < s.min_pulse_fraction {
-            b.dropped = Some(DropReason::WeakUpstroke { ratio });
-            continue;
-        }
-        let flat = v.iter().filter(|x| hi - **x <= 1e-3 * (hi - lo)).count() as f64 * dt;
-        if flat > s.clip_s {
-            b.dropped = Some(DropReason::Clipped { flat_s: flat });
-        }
-    }
-    // Shape against the median of the beats that passed so far.
-    let m = 100;
-    let shapes: Vec<Option<Vec<f64>>> = beats
-        .iter()
-        .map(|b| {
-            if b.dropped.is_none() {
-                normalised_shape(rec, b.onset, b.end, m)
-            } else {
-                None
-            }
-        })
-        .collect();
-    let kept: Vec<&Vec<f64>> = shapes.iter().flatten().collect();
-    if kept.len() >= 3 {
-        let template: Vec<f64> = (0..m)
-            .map(|k| {
-                let mut col: Vec<f64> = kept.iter().map(|s| s[k]).collect();
-                median(&mut col)
-            })
-            .collect();
-        for (b, shape) in beats.iter_mut().zip(&shapes) {
-            if let Some(shape) = shape {
-                let c = correlation(shape, &template);
-                if c < s.min_correlation {
-                    b.dropped = Some(DropReason::Shape { correlation: c });
-                }
-            }
-        }
-    }
-    let mut l = lengths(&beats);
+    drop_outliers(rec, &mut beats, (period0, pp0), s);
+    drop_misshapen(rec, &mut beats, s.min_correlation);
+    let mut l = kept_lengths(&beats);
     if l.len() < 2 {
         return Err(CycleError::TooFewCycles(format!(
             "{} beat(s) kept",
@@ -493,4 +483,113 @@ pub fn find_cycles(rec: &Recording, s: &DetectionSettings) -> Result<Cycles, Cyc
         beats,
         period,
     })
+}
+
+/// The samples of `rec` with times in [a, b) (s).
+fn samples_in(rec: &Recording, a: f64, b: f64) -> &[f64] {
+    let i0 = rec.t.partition_point(|&t| t < a);
+    let i1 = rec.t.partition_point(|&t| t < b);
+    &rec.values[i0..i1.max(i0)]
+}
+
+/// The largest and smallest of a beat's samples `v`, in the signal's units.
+fn top_and_bottom(v: &[f64]) -> (f64, f64) {
+    let hi = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
+    (hi, lo)
+}
+
+/// The pulse (largest minus smallest) of a beat's samples `v`, in the signal's units.
+fn pulse(v: &[f64]) -> f64 {
+    let (hi, lo) = top_and_bottom(v);
+    hi - lo
+}
+
+/// The beats from each onset to the next (s), those with a missing sample dropped.
+fn beats_between(rec: &Recording, onsets: &[f64]) -> Vec<Beat> {
+    onsets
+        .windows(2)
+        .map(|w| Beat {
+            onset: w[0],
+            end: w[1],
+            dropped: samples_in(rec, w[0], w[1])
+                .iter()
+                .any(|v| !v.is_finite())
+                .then_some(DropReason::Gap),
+        })
+        .collect()
+}
+
+/// The lengths of the beats not dropped, s.
+fn kept_lengths(beats: &[Beat]) -> Vec<f64> {
+    beats
+        .iter()
+        .filter(|b| b.dropped.is_none())
+        .map(|b| b.end - b.onset)
+        .collect()
+}
+
+/// Drop the beats whose length is off the median `period0` (s) by more than the
+/// tolerance, whose pulse is weak against the median `pp0`, or whose top is flat for
+/// longer than `s.clip_s`, each with its reason.
+fn drop_outliers(
+    rec: &Recording,
+    beats: &mut [Beat],
+    (period0, pp0): (f64, f64),
+    s: &DetectionSettings,
+) {
+    let dt = rec.dt();
+    for b in beats.iter_mut().filter(|b| b.dropped.is_none()) {
+        let ratio = (b.end - b.onset) / period0;
+        if (ratio - 1.0).abs() > s.period_tolerance {
+            b.dropped = Some(DropReason::PeriodOutlier { ratio });
+            continue;
+        }
+        let v = samples_in(rec, b.onset, b.end);
+        let (hi, lo) = top_and_bottom(v);
+        let ratio = (hi - lo) / pp0;
+        if ratio < s.min_pulse_fraction {
+            b.dropped = Some(DropReason::WeakUpstroke { ratio });
+            continue;
+        }
+        let flat = v.iter().filter(|x| hi - **x <= 1e-3 * (hi - lo)).count() as f64 * dt;
+        if flat > s.clip_s {
+            b.dropped = Some(DropReason::Clipped { flat_s: flat });
+        }
+    }
+}
+
+/// Drop the beats whose shape, normalised in time and scale, correlates below
+/// `min_correlation` with the median shape of the beats kept so far (when at least
+/// three are).
+fn drop_misshapen(rec: &Recording, beats: &mut [Beat], min_correlation: f64) {
+    let m = 100;
+    let shapes: Vec<Option<Vec<f64>>> = beats
+        .iter()
+        .map(|b| {
+            if b.dropped.is_none() {
+                normalised_shape(rec, b.onset, b.end, m)
+            } else {
+                None
+            }
+        })
+        .collect();
+    let kept: Vec<&Vec<f64>> = shapes.iter().flatten().collect();
+    if kept.len() < 3 {
+        return;
+    }
+    let template: Vec<f64> = (0..m)
+        .map(|k| {
+            let mut col: Vec<f64> = kept.iter().map(|s| s[k]).collect();
+            median(&mut col)
+        })
+        .collect();
+    for (b, shape) in beats.iter_mut().zip(&shapes) {
+        if let Some(shape) = shape {
+            let c = correlation(shape, &template);
+            if c < min_correlation {
+                b.dropped = Some(DropReason::Shape { correlation: c });
+            }
+        }
+    }
 }
