@@ -133,6 +133,7 @@ fn detrended(v: &[f64], end_value: f64) -> Vec<f64> {
         .collect()
 }
 
+/// The smallest and largest of `v`, in its units.
 fn range(v: &[f64]) -> (f64, f64) {
     v.iter()
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), x| {
@@ -195,40 +196,13 @@ pub fn prepare(
     }
     let kept: Vec<&Beat> = cycles.kept().collect();
     let (shape, used, onset) = match mode {
-        CycleMode::Average => {
-            let mut sum = vec![0.0; samples];
-            for b in &kept {
-                let v = detrended(
-                    &resample(pressure, b.onset, b.end - b.onset, samples),
-                    pressure.at(b.end),
-                );
-                let (lo, hi) = range(&v);
-                for (s, x) in sum.iter_mut().zip(&v) {
-                    *s += (x - lo) / (hi - lo);
-                }
-            }
-            let n = kept.len() as f64;
-            (
-                sum.into_iter().map(|s| s / n).collect::<Vec<f64>>(),
-                kept.len(),
-                kept[0].onset,
-            )
-        }
+        CycleMode::Average => (
+            averaged_shape(pressure, &kept, samples),
+            kept.len(),
+            kept[0].onset,
+        ),
         CycleMode::FirstClean => {
-            // The clean beat that starts nearest the flow cycle (within half a period).
-            let nearest = kept
-                .iter()
-                .min_by(|a, b| {
-                    (a.onset - flow_onset)
-                        .abs()
-                        .total_cmp(&(b.onset - flow_onset).abs())
-                })
-                .copied()
-                .filter(|b| (b.onset - flow_onset).abs() <= 0.5 * period);
-            let beat = nearest.unwrap_or_else(|| {
-                fallbacks.push("pressure: no clean beat starts with the flow cycle; the first clean beat is used".into());
-                kept[0]
-            });
+            let beat = beat_with_flow(&kept, flow_onset, period, &mut fallbacks);
             (
                 resample(pressure, beat.onset, beat.end - beat.onset, samples),
                 1,
@@ -236,66 +210,14 @@ pub fn prepare(
             )
         }
     };
-    let (lo, hi) = range(&shape);
-    let target = match (calibration.abpm_awake, calibration.office) {
-        (Some(bp), _) => Some(bp),
-        (None, Some(bp)) => {
-            fallbacks.push("pressure: no awake ABPM; calibrated to office pressure".into());
-            Some(bp)
-        }
-        (None, None) => None,
-    };
-    let (gain, offset) = match target {
-        Some((sbp, dbp)) => {
-            if !(sbp.is_finite() && dbp.is_finite() && sbp > dbp) {
-                return Err(PreprocessError::Calibration(format!(
-                    "SBP {sbp} must exceed DBP {dbp}"
-                )));
-            }
-            let gain = (sbp - dbp) / (hi - lo);
-            (gain, dbp - gain * lo)
-        }
-        None => {
-            if mode == CycleMode::Average {
-                return Err(PreprocessError::Calibration(
-                    "an averaged (normalised) cycle needs SBP and DBP to be calibrated".into(),
-                ));
-            }
-            fallbacks.push("pressure: no cuff pressure; the recorded values are used".into());
-            (1.0, 0.0)
-        }
-    };
+    let target = pressure_target(calibration, &mut fallbacks);
+    let (gain, offset) = pressure_calibration(target, range(&shape), mode, &mut fallbacks)?;
     let pressure_cycle: Vec<f64> = shape.iter().map(|v| gain * v + offset).collect();
     // Flow stretched from its own cycle length to the heart period.
     let raw_flow = resample(flow, flow_onset, flow_len, samples);
     let integral = raw_flow.iter().sum::<f64>() * period / samples as f64;
-    let sv_target = match (calibration.sv_4d, calibration.sv_lvot) {
-        (Some(sv), _) => Some(sv),
-        (None, Some(sv)) => {
-            fallbacks.push("flow: no 4D stroke volume; scaled to the LVOT stroke volume".into());
-            Some(sv)
-        }
-        (None, None) => {
-            fallbacks.push("flow: no stroke volume; the recorded flow is used".into());
-            None
-        }
-    };
-    let flow_gain = match sv_target {
-        Some(sv) => {
-            if !(sv.is_finite() && sv > 0.0) {
-                return Err(PreprocessError::Calibration(format!(
-                    "stroke volume {sv} must be positive"
-                )));
-            }
-            if integral <= 0.0 {
-                return Err(PreprocessError::Flow(
-                    "the flow cycle has no net forward volume".into(),
-                ));
-            }
-            sv / integral
-        }
-        None => 1.0,
-    };
+    let sv_target = stroke_volume_target(calibration, &mut fallbacks);
+    let flow_gain = flow_calibration(sv_target, integral)?;
     let flow_cycle: Vec<f64> = raw_flow.iter().map(|q| q * flow_gain).collect();
     let sv = flow_cycle.iter().sum::<f64>() * period / samples as f64;
     let (dbp, sbp) = range(&pressure_cycle);
@@ -325,4 +247,131 @@ pub fn prepare(
             fallbacks,
         },
     })
+}
+
+/// The averaged pressure shape of the `kept` beats at `samples` points: each beat
+/// resampled over its own length, its drift to the next onset taken out, scaled to
+/// [0, 1], and the beats averaged sample by sample (dimensionless).
+fn averaged_shape(pressure: &Recording, kept: &[&Beat], samples: usize) -> Vec<f64> {
+    let mut sum = vec![0.0; samples];
+    for b in kept {
+        let v = detrended(
+            &resample(pressure, b.onset, b.end - b.onset, samples),
+            pressure.at(b.end),
+        );
+        let (lo, hi) = range(&v);
+        for (s, x) in sum.iter_mut().zip(&v) {
+            *s += (x - lo) / (hi - lo);
+        }
+    }
+    let n = kept.len() as f64;
+    sum.into_iter().map(|s| s / n).collect::<Vec<f64>>()
+}
+
+/// The clean pressure beat that starts nearest the flow cycle's onset `flow_onset` (s),
+/// within half the heart period `period` (s); the first clean beat, with a fallback
+/// noted, when none does.
+fn beat_with_flow<'a>(
+    kept: &[&'a Beat],
+    flow_onset: f64,
+    period: f64,
+    fallbacks: &mut Vec<String>,
+) -> &'a Beat {
+    let nearest = kept
+        .iter()
+        .min_by(|a, b| {
+            (a.onset - flow_onset)
+                .abs()
+                .total_cmp(&(b.onset - flow_onset).abs())
+        })
+        .copied()
+        .filter(|b| (b.onset - flow_onset).abs() <= 0.5 * period);
+    nearest.unwrap_or_else(|| {
+        fallbacks.push(
+            "pressure: no clean beat starts with the flow cycle; the first clean beat is used"
+                .into(),
+        );
+        kept[0]
+    })
+}
+
+/// The (SBP, DBP) the pressure is calibrated to, mmHg: awake ABPM, else office (noted as
+/// a fallback), else none.
+fn pressure_target(calibration: &Calibration, fallbacks: &mut Vec<String>) -> Option<(f64, f64)> {
+    match (calibration.abpm_awake, calibration.office) {
+        (Some(bp), _) => Some(bp),
+        (None, Some(bp)) => {
+            fallbacks.push("pressure: no awake ABPM; calibrated to office pressure".into());
+            Some(bp)
+        }
+        (None, None) => None,
+    }
+}
+
+/// The pressure calibration (gain, offset in mmHg) that maps the shape's range
+/// (`lo`, `hi`) onto the `target` (SBP, DBP); without a target the recorded values are
+/// kept (noted as a fallback), which an averaged, normalised cycle cannot be.
+fn pressure_calibration(
+    target: Option<(f64, f64)>,
+    (lo, hi): (f64, f64),
+    mode: CycleMode,
+    fallbacks: &mut Vec<String>,
+) -> Result<(f64, f64), PreprocessError> {
+    match target {
+        Some((sbp, dbp)) => {
+            if !(sbp.is_finite() && dbp.is_finite() && sbp > dbp) {
+                return Err(PreprocessError::Calibration(format!(
+                    "SBP {sbp} must exceed DBP {dbp}"
+                )));
+            }
+            let gain = (sbp - dbp) / (hi - lo);
+            Ok((gain, dbp - gain * lo))
+        }
+        None => {
+            if mode == CycleMode::Average {
+                return Err(PreprocessError::Calibration(
+                    "an averaged (normalised) cycle needs SBP and DBP to be calibrated".into(),
+                ));
+            }
+            fallbacks.push("pressure: no cuff pressure; the recorded values are used".into());
+            Ok((1.0, 0.0))
+        }
+    }
+}
+
+/// The stroke volume the flow is scaled to, mL: 4D flow, else LVOT, else none, each
+/// fallback noted.
+fn stroke_volume_target(calibration: &Calibration, fallbacks: &mut Vec<String>) -> Option<f64> {
+    match (calibration.sv_4d, calibration.sv_lvot) {
+        (Some(sv), _) => Some(sv),
+        (None, Some(sv)) => {
+            fallbacks.push("flow: no 4D stroke volume; scaled to the LVOT stroke volume".into());
+            Some(sv)
+        }
+        (None, None) => {
+            fallbacks.push("flow: no stroke volume; the recorded flow is used".into());
+            None
+        }
+    }
+}
+
+/// The flow calibration factor that makes the flow cycle's `integral` (mL) the stroke
+/// volume `sv_target` (mL); 1 without a target.
+fn flow_calibration(sv_target: Option<f64>, integral: f64) -> Result<f64, PreprocessError> {
+    match sv_target {
+        Some(sv) => {
+            if !(sv.is_finite() && sv > 0.0) {
+                return Err(PreprocessError::Calibration(format!(
+                    "stroke volume {sv} must be positive"
+                )));
+            }
+            if integral <= 0.0 {
+                return Err(PreprocessError::Flow(
+                    "the flow cycle has no net forward volume".into(),
+                ));
+            }
+            Ok(sv / integral)
+        }
+        None => Ok(1.0),
+    }
 }
