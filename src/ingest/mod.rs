@@ -84,102 +84,123 @@ pub const MAX_SAMPLING_RATE_HZ: f64 = 5_000.0;
 /// Longest recording accepted, s.
 pub const MAX_RECORDING_S: f64 = 600.0;
 
+/// A problem with the signal's `field`, in words.
+fn issue(field: String, message: String) -> SignalIssue {
+    SignalIssue { field, message }
+}
+
 impl Signal {
     /// Check the signal; every problem found is listed.
     pub fn issues(&self) -> Vec<SignalIssue> {
         let mut out = Vec::new();
-        let mut push = |field: String, message: String| out.push(SignalIssue { field, message });
+        self.sample_issues(&mut out);
+        match (&self.sampling_rate_hz, &self.times_s) {
+            (Some(_), Some(_)) => out.push(issue(
+                "sampling_rate_hz".into(),
+                "give either sampling_rate_hz or times_s, not both".into(),
+            )),
+            (None, None) => out.push(issue(
+                "sampling_rate_hz".into(),
+                "give sampling_rate_hz or times_s".into(),
+            )),
+            (Some(fs), None) => self.rate_issues(*fs, &mut out),
+            (None, Some(times)) => self.time_issues(times, &mut out),
+        }
+        out
+    }
+
+    /// The problems of the samples themselves: too few, too many, or not finite.
+    fn sample_issues(&self, out: &mut Vec<SignalIssue>) {
         if self.samples.len() < MIN_SAMPLES_PER_CYCLE {
-            push(
+            out.push(issue(
                 "samples".into(),
                 format!(
                     "{} samples; at least {MIN_SAMPLES_PER_CYCLE} per cycle are needed",
                     self.samples.len()
                 ),
-            );
+            ));
         }
         if self.samples.len() > MAX_SAMPLES_PER_SIGNAL {
-            push(
+            out.push(issue(
                 "samples".into(),
                 format!(
                     "{} samples; at most {MAX_SAMPLES_PER_SIGNAL} per signal are accepted",
                     self.samples.len()
                 ),
-            );
+            ));
         }
         if let Some(i) = self.samples.iter().position(|v| !v.is_finite()) {
-            push(format!("samples[{i}]"), "must be a finite number".into());
+            out.push(issue(
+                format!("samples[{i}]"),
+                "must be a finite number".into(),
+            ));
         }
-        match (&self.sampling_rate_hz, &self.times_s) {
-            (Some(_), Some(_)) => push(
+    }
+
+    /// The problems of a stated sampling rate `fs` (Hz): not positive, too high, or
+    /// making the recording too long.
+    fn rate_issues(&self, fs: f64, out: &mut Vec<SignalIssue>) {
+        if !(fs.is_finite() && fs > 0.0) {
+            out.push(issue(
                 "sampling_rate_hz".into(),
-                "give either sampling_rate_hz or times_s, not both".into(),
-            ),
-            (None, None) => push(
+                format!("must be a positive number, got {fs}"),
+            ));
+        } else if fs > MAX_SAMPLING_RATE_HZ {
+            out.push(issue(
                 "sampling_rate_hz".into(),
-                "give sampling_rate_hz or times_s".into(),
-            ),
-            (Some(fs), None) => {
-                if !(fs.is_finite() && *fs > 0.0) {
-                    push(
-                        "sampling_rate_hz".into(),
-                        format!("must be a positive number, got {fs}"),
-                    );
-                } else if *fs > MAX_SAMPLING_RATE_HZ {
-                    push(
-                        "sampling_rate_hz".into(),
-                        format!("{fs} Hz; at most {MAX_SAMPLING_RATE_HZ} Hz is accepted"),
-                    );
-                } else if self.samples.len() as f64 / fs > MAX_RECORDING_S {
-                    push(
-                        "samples".into(),
-                        format!(
-                            "{:.0} s of recording; at most {MAX_RECORDING_S} s is accepted",
-                            self.samples.len() as f64 / fs
-                        ),
-                    );
-                }
-            }
-            (None, Some(times)) => {
-                if times.len() != self.samples.len() {
-                    push(
-                        "times_s".into(),
-                        format!(
-                            "{} times for {} samples; the lengths must match",
-                            times.len(),
-                            self.samples.len()
-                        ),
-                    );
-                }
-                if let Some(i) = times.iter().position(|v| !v.is_finite()) {
-                    push(format!("times_s[{i}]"), "must be a finite number".into());
-                } else if let Some(i) = (1..times.len()).find(|&i| times[i] <= times[i - 1]) {
-                    push(
-                        format!("times_s[{i}]"),
-                        "times must be strictly increasing".into(),
-                    );
-                } else if times.len() >= 2 {
-                    let span = times[times.len() - 1] - times[0];
-                    let rate = (times.len() - 1) as f64 / span;
-                    if rate > MAX_SAMPLING_RATE_HZ {
-                        push(
-                            "times_s".into(),
-                            format!(
-                                "{rate:.0} samples per second; at most {MAX_SAMPLING_RATE_HZ} Hz is accepted"
-                            ),
-                        );
-                    } else if span > MAX_RECORDING_S {
-                        push(
-                            "times_s".into(),
-                            format!(
-                                "{span:.0} s of recording; at most {MAX_RECORDING_S} s is accepted"
-                            ),
-                        );
-                    }
-                }
+                format!("{fs} Hz; at most {MAX_SAMPLING_RATE_HZ} Hz is accepted"),
+            ));
+        } else if self.samples.len() as f64 / fs > MAX_RECORDING_S {
+            out.push(issue(
+                "samples".into(),
+                format!(
+                    "{:.0} s of recording; at most {MAX_RECORDING_S} s is accepted",
+                    self.samples.len() as f64 / fs
+                ),
+            ));
+        }
+    }
+
+    /// The problems of explicit sample `times` (s): a length other than the samples',
+    /// a time not finite or not increasing, or a rate or span too large.
+    fn time_issues(&self, times: &[f64], out: &mut Vec<SignalIssue>) {
+        if times.len() != self.samples.len() {
+            out.push(issue(
+                "times_s".into(),
+                format!(
+                    "{} times for {} samples; the lengths must match",
+                    times.len(),
+                    self.samples.len()
+                ),
+            ));
+        }
+        if let Some(i) = times.iter().position(|v| !v.is_finite()) {
+            out.push(issue(
+                format!("times_s[{i}]"),
+                "must be a finite number".into(),
+            ));
+        } else if let Some(i) = (1..times.len()).find(|&i| times[i] <= times[i - 1]) {
+            out.push(issue(
+                format!("times_s[{i}]"),
+                "times must be strictly increasing".into(),
+            ));
+        } else if times.len() >= 2 {
+            let span = times[times.len() - 1] - times[0];
+            let rate = (times.len() - 1) as f64 / span;
+            if rate > MAX_SAMPLING_RATE_HZ {
+                out.push(issue(
+                    "times_s".into(),
+                    format!(
+                        "{rate:.0} samples per second; at most {MAX_SAMPLING_RATE_HZ} Hz is accepted"
+                    ),
+                ));
+            } else if span > MAX_RECORDING_S {
+                out.push(issue(
+                    "times_s".into(),
+                    format!("{span:.0} s of recording; at most {MAX_RECORDING_S} s is accepted"),
+                ));
             }
         }
-        out
     }
 
     /// Duration of the cycle, s: N/fs for uniform samples; for explicit times the last
