@@ -124,6 +124,7 @@ pub struct ParameterProfile {
     pub determination: Determination,
 }
 
+/// The determination a stored profile without one is read with: not determined.
 fn not_determined() -> Determination {
     Determination::NotDetermined
 }
@@ -183,13 +184,7 @@ pub fn profiles(
     progress: &Progress,
 ) -> Result<Profiles, ProfileError> {
     let n = spec.free.len();
-    let residuals = {
-        let problem = super::problem::FitProblem::new(spec, samples, JacobianMethod::Exact);
-        use super::trf::LeastSquaresProblem;
-        problem
-            .residuals(&nalgebra::DVector::from_column_slice(x))
-            .ok_or(ProfileError::Estimate)?
-    };
+    let residuals = residuals_at(spec, samples, x)?;
     let m = residuals.len();
     if m <= n {
         return Err(ProfileError::NoDegreesOfFreedom {
@@ -205,25 +200,8 @@ pub fn profiles(
     let chi2_quantile = ChiSquared::new(1.0)
         .expect("one degree of freedom")
         .inverse_cdf(0.95);
-    // Local half-widths place the inner grid; without them the grid is quadratic.
-    let half_widths: Vec<Option<f64>> = match local_uncertainty(spec, samples, x) {
-        Ok(u) => u
-            .parameters
-            .iter()
-            .map(|p| p.se.map(|se| 1.96 * se).filter(|w| w.is_finite()))
-            .collect(),
-        Err(_) => vec![None; n],
-    };
-    // Every (parameter, side) walk is independent: run them on the rayon pool.
-    let walks: Vec<(usize, bool)> = (0..n).flat_map(|j| [(j, false), (j, true)]).collect();
-    let sides: Vec<Vec<ProfilePoint>> = walks
-        .par_iter()
-        .map(|&(j, upper)| {
-            walk(spec, samples, x, j, upper, half_widths[j], trf, &|| {
-                progress.tick()
-            })
-        })
-        .collect();
+    let half_widths = local_half_widths(spec, samples, x);
+    let sides = walk_sides(spec, samples, x, &half_widths, trf, progress);
     if progress.cancelled() {
         return Err(ProfileError::Cancelled);
     }
@@ -236,57 +214,8 @@ pub fn profiles(
     let threshold = reference_cost + delta;
     let parameters = (0..n)
         .map(|j| {
-            let b = &spec.free[j];
-            let others: Vec<usize> = (0..n).filter(|&k| k != j).collect();
-            let centre = ProfilePoint {
-                value: x[j],
-                cost: Some(cost),
-                converged: true,
-                others: others.iter().map(|&k| x[k]).collect(),
-                others_at_bound: false,
-            };
-            let (lower, upper) = (&sides[2 * j], &sides[2 * j + 1]);
-            let lo = crossing(x[j], cost, lower, reference_cost, delta);
-            let hi = crossing(x[j], cost, upper, reference_cost, delta);
-            let rise = lower
-                .iter()
-                .chain(upper)
-                .filter(|p| !p.others_at_bound)
-                .filter_map(|p| p.cost)
-                .fold(0.0f64, |r, c| r.max(c - reference_cost));
-            let identifiability = if rise < FLAT_FRACTION * delta {
-                Identifiability::StructurallyNonIdentifiable
-            } else if lo.is_none() || hi.is_none() {
-                Identifiability::PracticallyNonIdentifiable
-            } else {
-                Identifiability::Identifiable
-            };
-            let mut points: Vec<ProfilePoint> = lower.iter().rev().cloned().collect();
-            points.push(centre);
-            points.extend(upper.iter().cloned());
-            let ci95 = [lo.unwrap_or(b.lower), hi.unwrap_or(b.upper)];
-            let determination = match identifiability {
-                Identifiability::StructurallyNonIdentifiable => Determination::NotDetermined,
-                _ if lo.is_none() && hi.is_none() => Determination::NotDetermined,
-                _ => determination(
-                    b,
-                    at_bound(b, x[j]),
-                    true,
-                    Some(ci95),
-                    [lo.is_none(), hi.is_none()],
-                ),
-            };
-            ParameterProfile {
-                name: b.name,
-                estimate: x[j],
-                bounds: [b.lower, b.upper],
-                others: others.iter().map(|&k| spec.free[k].name).collect(),
-                points,
-                ci95,
-                ci95_at_bound: [lo.is_none(), hi.is_none()],
-                identifiability,
-                determination,
-            }
+            let walked = (&sides[2 * j][..], &sides[2 * j + 1][..]);
+            parameter_profile(spec, x, j, cost, walked, (reference_cost, delta))
         })
         .collect();
     Ok(Profiles {
@@ -297,6 +226,119 @@ pub fn profiles(
         threshold,
         parameters,
     })
+}
+
+/// The residuals of `spec` at the estimate `x` (each divided by its noise SD for a
+/// likelihood).
+fn residuals_at(
+    spec: &FitSpec,
+    samples: usize,
+    x: &[f64],
+) -> Result<nalgebra::DVector<f64>, ProfileError> {
+    let problem = super::problem::FitProblem::new(spec, samples, JacobianMethod::Exact);
+    use super::trf::LeastSquaresProblem;
+    problem
+        .residuals(&nalgebra::DVector::from_column_slice(x))
+        .ok_or(ProfileError::Estimate)
+}
+
+/// The local 95 % half-width 1.96·se of each free parameter at `x`, in its units, where
+/// known: they place the inner grid; without them the grid is quadratic.
+fn local_half_widths(spec: &FitSpec, samples: usize, x: &[f64]) -> Vec<Option<f64>> {
+    match local_uncertainty(spec, samples, x) {
+        Ok(u) => u
+            .parameters
+            .iter()
+            .map(|p| p.se.map(|se| 1.96 * se).filter(|w| w.is_finite()))
+            .collect(),
+        Err(_) => vec![None; spec.free.len()],
+    }
+}
+
+/// The walked points of every free parameter's two sides, lower then upper for each
+/// parameter in turn: the walks are independent, so they run on the rayon pool.
+fn walk_sides(
+    spec: &FitSpec,
+    samples: usize,
+    x: &[f64],
+    half_widths: &[Option<f64>],
+    trf: &TrfOptions,
+    progress: &Progress,
+) -> Vec<Vec<ProfilePoint>> {
+    let n = spec.free.len();
+    let walks: Vec<(usize, bool)> = (0..n).flat_map(|j| [(j, false), (j, true)]).collect();
+    walks
+        .par_iter()
+        .map(|&(j, upper)| {
+            walk(spec, samples, x, j, upper, half_widths[j], trf, &|| {
+                progress.tick()
+            })
+        })
+        .collect()
+}
+
+/// The profile of free parameter `j` from its walked (`lower`, `upper`) sides around
+/// the estimate `x` of cost `cost`: its points, its 95 % interval where the profile
+/// rises `delta` above `reference_cost`, and the verdicts read off them.
+fn parameter_profile(
+    spec: &FitSpec,
+    x: &[f64],
+    j: usize,
+    cost: f64,
+    (lower, upper): (&[ProfilePoint], &[ProfilePoint]),
+    (reference_cost, delta): (f64, f64),
+) -> ParameterProfile {
+    let n = spec.free.len();
+    let b = &spec.free[j];
+    let others: Vec<usize> = (0..n).filter(|&k| k != j).collect();
+    let centre = ProfilePoint {
+        value: x[j],
+        cost: Some(cost),
+        converged: true,
+        others: others.iter().map(|&k| x[k]).collect(),
+        others_at_bound: false,
+    };
+    let lo = crossing(x[j], cost, lower, reference_cost, delta);
+    let hi = crossing(x[j], cost, upper, reference_cost, delta);
+    let rise = lower
+        .iter()
+        .chain(upper)
+        .filter(|p| !p.others_at_bound)
+        .filter_map(|p| p.cost)
+        .fold(0.0f64, |r, c| r.max(c - reference_cost));
+    let identifiability = if rise < FLAT_FRACTION * delta {
+        Identifiability::StructurallyNonIdentifiable
+    } else if lo.is_none() || hi.is_none() {
+        Identifiability::PracticallyNonIdentifiable
+    } else {
+        Identifiability::Identifiable
+    };
+    let mut points: Vec<ProfilePoint> = lower.iter().rev().cloned().collect();
+    points.push(centre);
+    points.extend(upper.iter().cloned());
+    let ci95 = [lo.unwrap_or(b.lower), hi.unwrap_or(b.upper)];
+    let determination = match identifiability {
+        Identifiability::StructurallyNonIdentifiable => Determination::NotDetermined,
+        _ if lo.is_none() && hi.is_none() => Determination::NotDetermined,
+        _ => determination(
+            b,
+            at_bound(b, x[j]),
+            true,
+            Some(ci95),
+            [lo.is_none(), hi.is_none()],
+        ),
+    };
+    ParameterProfile {
+        name: b.name,
+        estimate: x[j],
+        bounds: [b.lower, b.upper],
+        others: others.iter().map(|&k| spec.free[k].name).collect(),
+        points,
+        ci95,
+        ci95_at_bound: [lo.is_none(), hi.is_none()],
+        identifiability,
+        determination,
+    }
 }
 
 /// Walk parameter `j` from the estimate to its lower (or `upper`) bound, refitting the
