@@ -6,7 +6,8 @@
 //! it can be far off: on the closed loop's C_sv–V_tot ridge (V_tot − V_sa − V_lv ≈
 //! MVP·C_sv, with MVP known only to ±2 mmHg) a small C_sv makes V_tot look determined
 //! to ±10 % while the ridge runs on to the box; such intervals covered the truth of
-//! independently simulated visits in 85 % of noise draws. So each end of every
+//! independently simulated visits well below 95 % of the time (`docs/likelihood.md`,
+//! "Intervals"). So each end of every
 //! parameter's interval is found on the likelihood itself: starting at the local end,
 //! secant steps on √(cost − ĉ) in the logit of the box, each a refit of the other free
 //! parameters with this one fixed (as a profile point,
@@ -31,11 +32,12 @@ pub const END_TOLERANCE: f64 = 0.05;
 /// Refits spent on one end at most.
 pub const MAX_END_REFITS: usize = 12;
 
-/// The logit of the box and back.
+/// The logit of `v` in the box `b`: ln((v − lower)/(upper − v)).
 fn logit(b: &Bound, v: f64) -> f64 {
     ((v - b.lower) / (b.upper - v)).ln()
 }
 
+/// The value in the box `b` whose logit is `u`.
 fn inverse_logit(b: &Bound, u: f64) -> f64 {
     b.lower + (b.upper - b.lower) / (1.0 + (-u).exp())
 }
@@ -77,34 +79,13 @@ fn interval_end(
     let sign = if upper { 1.0 } else { -1.0 };
     let target = HALF_CHI2_95.sqrt();
     let centre = inside_logit(&b, x[j]);
-    let others: Vec<usize> = (0..x.len()).filter(|&k| k != j).collect();
-    // Where the others start for a value: the local regression from the optimum, kept
-    // inside their boxes.
-    let predicted = |value: f64| -> Vec<f64> {
-        others
-            .iter()
-            .zip(slopes)
-            .map(|(&k, s)| {
-                let ob = &spec.free[k];
-                let margin = AT_BOUND_FRACTION * (ob.upper - ob.lower);
-                (x[k] + s * (value - x[j])).clamp(ob.lower + margin, ob.upper - margin)
-            })
-            .collect()
+    let bound_u = edge_logit(&b, upper);
+    let mut u = first_logit(&b, centre, guess, sign);
+    let mut bracket = Bracket {
+        inner: (centre, -target),
+        outer: None,
+        kept_outer: 0,
     };
-    let bound_u = if upper {
-        logit(&b, b.upper - 1e-9 * (b.upper - b.lower))
-    } else {
-        logit(&b, b.lower + 1e-9 * (b.upper - b.lower))
-    };
-    let mut u = guess.map_or(centre + 2.0 * sign, |g| inside_logit(&b, g));
-    if (u - centre) * sign <= 0.0 {
-        u = centre + 0.5 * sign;
-    }
-    // Inside (below the threshold) and outside (above) points seen, as (u, √rise − √1.92).
-    let mut inner = (centre, -target);
-    let mut outer: Option<(f64, f64)> = None;
-    // Illinois: halve the retained end's value when the same end is kept twice.
-    let mut kept_outer = 0;
     let mut refits = 0;
     let mut last: Option<ProfilePoint> = None;
     while refits < MAX_END_REFITS {
@@ -116,7 +97,10 @@ fn interval_end(
         let start = last
             .as_ref()
             .filter(|p| p.cost.is_some() && !p.others.is_empty())
-            .map_or_else(|| predicted(value), |p| p.others.clone());
+            .map_or_else(
+                || predicted_others(spec, x, j, slopes, value),
+                |p| p.others.clone(),
+            );
         let point = fixed_point(spec, samples, x, j, value, &start, trf);
         refits += 1;
         let f = point
@@ -132,26 +116,101 @@ fn interval_end(
         if point.cost.is_some() {
             last = Some(point);
         }
+        if f < 0.0 && at_edge {
+            return bound_end(&b, upper, refits);
+        }
+        bracket.record(u, f);
+        u = bracket.next(centre, sign, target);
+    }
+    // Out of refits: the outer end of the bracket, which errs on the wide side.
+    match bracket.outer {
+        Some((uo, _)) => IntervalEnd {
+            value: inverse_logit(&b, uo),
+            at_bound: false,
+            refits,
+        },
+        None => bound_end(&b, upper, refits),
+    }
+}
+
+/// The logit of the value just inside the box's upper (or lower) edge, 1e-9 of the box
+/// width in: where the search stops.
+fn edge_logit(b: &Bound, upper: bool) -> f64 {
+    if upper {
+        logit(b, b.upper - 1e-9 * (b.upper - b.lower))
+    } else {
+        logit(b, b.lower + 1e-9 * (b.upper - b.lower))
+    }
+}
+
+/// The logit the search starts at: the local interval's end `guess` moved inside the
+/// box, or two logit units out from `centre` without one; half a unit out when the
+/// guess is not on the side `sign`.
+fn first_logit(b: &Bound, centre: f64, guess: Option<f64>, sign: f64) -> f64 {
+    let u = guess.map_or(centre + 2.0 * sign, |g| inside_logit(b, g));
+    if (u - centre) * sign <= 0.0 {
+        centre + 0.5 * sign
+    } else {
+        u
+    }
+}
+
+/// Where the other free parameters start with parameter `j` at `value`: the local
+/// regression `slopes` from the optimum `x`, kept inside their boxes.
+fn predicted_others(spec: &FitSpec, x: &[f64], j: usize, slopes: &[f64], value: f64) -> Vec<f64> {
+    (0..x.len())
+        .filter(|&k| k != j)
+        .zip(slopes)
+        .map(|(k, s)| {
+            let ob = &spec.free[k];
+            let margin = AT_BOUND_FRACTION * (ob.upper - ob.lower);
+            (x[k] + s * (value - x[j])).clamp(ob.lower + margin, ob.upper - margin)
+        })
+        .collect()
+}
+
+/// The end at the box's upper (or lower) bound, after `refits` refits.
+fn bound_end(b: &Bound, upper: bool, refits: usize) -> IntervalEnd {
+    IntervalEnd {
+        value: if upper { b.upper } else { b.lower },
+        at_bound: true,
+        refits,
+    }
+}
+
+/// The points around the end seen so far, as (logit, √rise − √1.92): the inside one
+/// (below the threshold) and the outside one (above), when there is one.
+struct Bracket {
+    /// The last point inside, the centre to begin with.
+    inner: (f64, f64),
+    /// The last point outside.
+    outer: Option<(f64, f64)>,
+    /// How many times in a row the outside point was kept.
+    kept_outer: usize,
+}
+
+impl Bracket {
+    /// Take in the point at logit `u` with value `f`: inside when `f` < 0, the outer
+    /// point's value halved when it is kept twice (Illinois).
+    fn record(&mut self, u: f64, f: f64) {
         if f < 0.0 {
-            if at_edge {
-                return IntervalEnd {
-                    value: if upper { b.upper } else { b.lower },
-                    at_bound: true,
-                    refits,
-                };
-            }
-            inner = (u, f);
-            if let Some(o) = outer.as_mut() {
-                kept_outer += 1;
-                if kept_outer >= 2 && o.1.is_finite() {
+            self.inner = (u, f);
+            if let Some(o) = self.outer.as_mut() {
+                self.kept_outer += 1;
+                if self.kept_outer >= 2 && o.1.is_finite() {
                     o.1 *= 0.5;
                 }
             }
         } else {
-            outer = Some((u, f));
-            kept_outer = 0;
+            self.outer = Some((u, f));
+            self.kept_outer = 0;
         }
-        u = match outer {
+    }
+
+    /// The next logit to try, on the side `sign` of `centre`.
+    fn next(&self, centre: f64, sign: f64, target: f64) -> f64 {
+        let inner = self.inner;
+        match self.outer {
             // Bracketed: regula falsi on √rise (exact for a parabola), bisection where
             // the outer point could not be simulated.
             Some((uo, fo)) if fo.is_finite() => inner.0 - inner.1 * (uo - inner.0) / (fo - inner.1),
@@ -164,20 +223,7 @@ fn interval_end(
                 let ratio = if s > 0.0 { target / s - 1.0 } else { 1.0 };
                 inner.0 + sign * (reach * ratio).clamp(0.1 * reach, reach)
             }
-        };
-    }
-    // Out of refits: the outer end of the bracket, which errs on the wide side.
-    match outer {
-        Some((uo, _)) => IntervalEnd {
-            value: inverse_logit(&b, uo),
-            at_bound: false,
-            refits,
-        },
-        None => IntervalEnd {
-            value: if upper { b.upper } else { b.lower },
-            at_bound: true,
-            refits,
-        },
+        }
     }
 }
 
