@@ -373,6 +373,100 @@ impl Runner<'_> {
     }
 }
 
+/// The fits of every stage, the indices of those kept, the simulations they ran, and
+/// the specification the kept fits minimised.
+type Staged = (Vec<StartFit>, Vec<usize>, usize, FitSpec);
+
+impl Runner<'_> {
+    /// Paper 2's two stages: `first` uniform starts in the box, then `second` uniform
+    /// starts within the relative `spread` of the best first-stage fit's start, on the
+    /// specification `refine` makes of that fit; kept are the second-stage fits at most
+    /// their mean cost.
+    fn paper2(
+        &self,
+        spec: &FitSpec,
+        rng: &mut ChaCha8Rng,
+        (first, second, spread): (usize, usize, f64),
+        refine: Option<Refine>,
+    ) -> Result<Staged, EstimateError> {
+        if first == 0 || second == 0 {
+            return Err(EstimateError::NoStarts);
+        }
+        let bounds = box_of(spec);
+        let starts: Vec<Vec<f64>> = (0..first).map(|_| uniform(rng, &bounds)).collect();
+        let (mut fits, mut simulations) = self.run(spec, &starts, 1)?;
+        let best = &fits[best_index(&fits)?];
+        let refined = refine.map_or_else(|| spec.clone(), |f| f(spec, best));
+        let boxed: Vec<(f64, f64)> = best
+            .start
+            .iter()
+            .zip(&bounds)
+            .map(|(c, (lo, hi))| ((c * (1.0 - spread)).max(*lo), (c * (1.0 + spread)).min(*hi)))
+            .collect();
+        let starts: Vec<Vec<f64>> = (0..second).map(|_| uniform(rng, &boxed)).collect();
+        let (second_fits, n) = self.run(&refined, &starts, 2)?;
+        simulations += n;
+        let offset = fits.len();
+        fits.extend(second_fits);
+        let kept = kept_below_mean_cost(&fits, offset)?;
+        Ok((fits, kept, simulations, refined))
+    }
+
+    /// Paper 1's one stage: `starts` starts scattered around `reference` by a relative
+    /// normal of SD `sd`; kept are the fits of cost below `keep_ratio` times the best,
+    /// refitted from where they ended on the specification `refine` makes of the best.
+    fn paper1(
+        &self,
+        spec: &FitSpec,
+        rng: &mut ChaCha8Rng,
+        (starts, sd, reference, keep_ratio): (usize, f64, &Params, f64),
+        refine: Option<Refine>,
+    ) -> Result<Staged, EstimateError> {
+        if starts == 0 {
+            return Err(EstimateError::NoStarts);
+        }
+        let bounds = box_of(spec);
+        let normal = Normal::new(0.0, sd).expect("finite standard deviation");
+        let centre = spec.vector_of(reference);
+        let starts: Vec<Vec<f64>> = (0..starts)
+            .map(|_| {
+                centre
+                    .iter()
+                    .zip(&bounds)
+                    .map(|(c, (lo, hi))| (c * (1.0 + normal.sample(rng))).clamp(*lo, *hi))
+                    .collect()
+            })
+            .collect();
+        let (mut fits, mut simulations) = self.run(spec, &starts, 1)?;
+        let best = fits[best_index(&fits)?].cost;
+        let kept: Vec<usize> = (0..fits.len())
+            .filter(|&i| fits[i].cost < keep_ratio * best || fits[i].cost == best)
+            .collect();
+        let refined = match refine {
+            Some(f) => {
+                let refined = f(spec, &fits[best_index(&fits)?]);
+                let from: Vec<Vec<f64>> = kept.iter().map(|&i| fits[i].x.clone()).collect();
+                let (refits, n) = self.run(&refined, &from, 1)?;
+                simulations += n;
+                for (&i, refit) in kept.iter().zip(refits) {
+                    fits[i] = StartFit {
+                        start: fits[i].start.clone(),
+                        ..refit
+                    };
+                }
+                refined
+            }
+            None => spec.clone(),
+        };
+        Ok((fits, kept, simulations, refined))
+    }
+}
+
+/// The box of each free parameter of `spec`, (lower, upper) in its unit.
+fn box_of(spec: &FitSpec) -> Vec<(f64, f64)> {
+    spec.free.iter().map(|b| (b.lower, b.upper)).collect()
+}
+
 /// The multi-start estimation of `spec` reporting `point`, with `refine` (if any)
 /// applied to the first stage's best fit: paper 2's second stage then runs on the
 /// refined specification, and paper 1's kept fits are refitted on it from where they
@@ -386,7 +480,6 @@ pub fn estimate_staged(
 ) -> Result<(Estimate, FitSpec), EstimateError> {
     let samples = spec.check()?;
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
-    let bounds: Vec<(f64, f64)> = spec.free.iter().map(|b| (b.lower, b.upper)).collect();
     let runner = Runner {
         samples,
         opts,
@@ -397,71 +490,18 @@ pub fn estimate_staged(
             first,
             second,
             spread,
-        } => {
-            if *first == 0 || *second == 0 {
-                return Err(EstimateError::NoStarts);
-            }
-            let starts: Vec<Vec<f64>> = (0..*first).map(|_| uniform(&mut rng, &bounds)).collect();
-            let (mut fits, mut simulations) = runner.run(spec, &starts, 1)?;
-            let best = &fits[best_index(&fits)?];
-            let refined = refine.map_or_else(|| spec.clone(), |f| f(spec, best));
-            let boxed: Vec<(f64, f64)> = best
-                .start
-                .iter()
-                .zip(&bounds)
-                .map(|(c, (lo, hi))| ((c * (1.0 - spread)).max(*lo), (c * (1.0 + spread)).min(*hi)))
-                .collect();
-            let starts: Vec<Vec<f64>> = (0..*second).map(|_| uniform(&mut rng, &boxed)).collect();
-            let (second_fits, n) = runner.run(&refined, &starts, 2)?;
-            simulations += n;
-            let offset = fits.len();
-            fits.extend(second_fits);
-            let kept = kept_below_mean_cost(&fits, offset)?;
-            (fits, kept, simulations, refined)
-        }
+        } => runner.paper2(spec, &mut rng, (*first, *second, *spread), refine)?,
         StartScheme::Paper1 {
             starts,
             sd,
             reference,
             keep_ratio,
-        } => {
-            if *starts == 0 {
-                return Err(EstimateError::NoStarts);
-            }
-            let normal = Normal::new(0.0, *sd).expect("finite standard deviation");
-            let centre = spec.vector_of(reference);
-            let starts: Vec<Vec<f64>> = (0..*starts)
-                .map(|_| {
-                    centre
-                        .iter()
-                        .zip(&bounds)
-                        .map(|(c, (lo, hi))| (c * (1.0 + normal.sample(&mut rng))).clamp(*lo, *hi))
-                        .collect()
-                })
-                .collect();
-            let (mut fits, mut simulations) = runner.run(spec, &starts, 1)?;
-            let best = fits[best_index(&fits)?].cost;
-            let kept: Vec<usize> = (0..fits.len())
-                .filter(|&i| fits[i].cost < keep_ratio * best || fits[i].cost == best)
-                .collect();
-            let refined = match refine {
-                Some(f) => {
-                    let refined = f(spec, &fits[best_index(&fits)?]);
-                    let from: Vec<Vec<f64>> = kept.iter().map(|&i| fits[i].x.clone()).collect();
-                    let (refits, n) = runner.run(&refined, &from, 1)?;
-                    simulations += n;
-                    for (&i, refit) in kept.iter().zip(refits) {
-                        fits[i] = StartFit {
-                            start: fits[i].start.clone(),
-                            ..refit
-                        };
-                    }
-                    refined
-                }
-                None => spec.clone(),
-            };
-            (fits, kept, simulations, refined)
-        }
+        } => runner.paper1(
+            spec,
+            &mut rng,
+            (*starts, *sd, reference, *keep_ratio),
+            refine,
+        )?,
     };
     let spread = spreads(spec, &fits, &kept);
     let x: Vec<f64> = match point {
