@@ -226,50 +226,14 @@ pub fn fit_visit(
 ) -> Result<VisitFit, VisitError> {
     let first_guess = measurement.likelihood_spec(circulation, measurement.initial_noise())?;
     let samples = first_guess.check().map_err(EstimateError::from)?;
-    let settle = |spec: &FitSpec, fit: &StartFit| {
-        refine_noise(spec, samples, fit.clone(), &opts.trf, opts.jacobian)
-    };
     let (estimate, spec, likelihood, settled) = match opts.objective {
-        Objective::Likelihood => {
-            let iterations = std::sync::atomic::AtomicUsize::new(0);
-            let refine = |spec: &FitSpec, best: &StartFit| {
-                let refined = settle(spec, best);
-                iterations.fetch_add(refined.iterations, std::sync::atomic::Ordering::Relaxed);
-                refined.spec
-            };
-            let (mut estimate, spec) = estimate_staged(
-                &first_guess,
-                opts,
-                progress,
-                EstimatePoint::Best,
-                Some(&refine),
-            )?;
-            let best = estimate.best_kept().expect("a best kept fit");
-            let refined = settle(&spec, &estimate.fits[best]);
-            if refined.iterations > 0 {
-                refit_kept(&mut estimate, &refined.spec, samples, opts);
-            }
-            // The optimum is the best kept fit (the refits may have found a better one
-            // than the fit the SDs settled at).
-            let best = estimate.best_kept().expect("a best kept fit");
-            let settled = Refined {
-                iterations: iterations.into_inner() + refined.iterations,
-                fit: estimate.fits[best].clone(),
-                ..refined
-            };
-            (
-                estimate,
-                settled.spec.clone(),
-                settled.spec.clone(),
-                settled,
-            )
-        }
+        Objective::Likelihood => fit_likelihood(&first_guess, samples, opts, progress)?,
         Objective::Paper2 => {
             let spec = measurement.paper2_spec(circulation)?;
             let estimate = estimate(&spec, opts, progress)?;
             let start = spec.vector_of(&estimate.params);
             let (fit, _) = fit_from(&first_guess, samples, &start, &opts.trf, opts.jacobian, 0);
-            let settled = settle(&first_guess, &fit);
+            let settled = settle(&first_guess, samples, &fit, opts);
             (estimate, spec, settled.spec.clone(), settled)
         }
     };
@@ -320,6 +284,60 @@ pub fn fit_visit(
         uncertainty,
         alignment,
     })
+}
+
+/// A visit's estimate, the specification it minimised, the likelihood its uncertainty
+/// reads, and that likelihood's settled noise SDs with its optimum.
+type Fitted = (Estimate, FitSpec, FitSpec, Refined);
+
+/// The likelihood `spec`'s noise SDs settled from the residuals of `fit`, each refit
+/// starting at the last optimum.
+fn settle(spec: &FitSpec, samples: usize, fit: &StartFit, opts: &EstimationOptions) -> Refined {
+    refine_noise(spec, samples, fit.clone(), &opts.trf, opts.jacobian)
+}
+
+/// The fit of [`Objective::Likelihood`] from the likelihood `first_guess` (its waveform
+/// SDs guessed from the data): paper 2's two stages with the SDs settled at the first
+/// stage's best fit, settled once more at the best kept fit (the kept fits refitted when
+/// that moved them), and the estimate that likelihood's optimum, the best kept fit.
+fn fit_likelihood(
+    first_guess: &FitSpec,
+    samples: usize,
+    opts: &EstimationOptions,
+    progress: &Progress,
+) -> Result<Fitted, VisitError> {
+    let iterations = std::sync::atomic::AtomicUsize::new(0);
+    let refine = |spec: &FitSpec, best: &StartFit| {
+        let refined = settle(spec, samples, best, opts);
+        iterations.fetch_add(refined.iterations, std::sync::atomic::Ordering::Relaxed);
+        refined.spec
+    };
+    let (mut estimate, spec) = estimate_staged(
+        first_guess,
+        opts,
+        progress,
+        EstimatePoint::Best,
+        Some(&refine),
+    )?;
+    let best = estimate.best_kept().expect("a best kept fit");
+    let refined = settle(&spec, samples, &estimate.fits[best], opts);
+    if refined.iterations > 0 {
+        refit_kept(&mut estimate, &refined.spec, samples, opts);
+    }
+    // The optimum is the best kept fit (the refits may have found a better one
+    // than the fit the SDs settled at).
+    let best = estimate.best_kept().expect("a best kept fit");
+    let settled = Refined {
+        iterations: iterations.into_inner() + refined.iterations,
+        fit: estimate.fits[best].clone(),
+        ..refined
+    };
+    Ok((
+        estimate,
+        settled.spec.clone(),
+        settled.spec.clone(),
+        settled,
+    ))
 }
 
 /// The likelihood of a fitted visit and its optimum (in the order of the specification's
