@@ -2,7 +2,7 @@
 //! the API reads it ([`hemotwin::upload`]).
 
 use super::Model;
-use super::{to_json, write_file};
+use super::{read_text, to_json, write_file};
 use anyhow::Context;
 use hemotwin::fit::estimate::{EstimationOptions, StartScheme};
 use hemotwin::fit::{Measurement, fit_visit};
@@ -205,6 +205,15 @@ pub enum ModeArg {
     FirstClean,
 }
 
+impl From<ModeArg> for hemotwin::ingest::prepare::CycleMode {
+    fn from(mode: ModeArg) -> Self {
+        match mode {
+            ModeArg::Average => hemotwin::ingest::prepare::CycleMode::Average,
+            ModeArg::FirstClean => hemotwin::ingest::prepare::CycleMode::FirstClean,
+        }
+    }
+}
+
 fn preprocess_files(
     pressure: &Path,
     flow: &Path,
@@ -212,10 +221,8 @@ fn preprocess_files(
 ) -> anyhow::Result<hemotwin::ingest::prepare::Prepared> {
     use hemotwin::ingest::{csv::read_recording, cycles::DetectionSettings, prepare};
     let read = |path: &Path, column: Option<&str>| -> anyhow::Result<_> {
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("cannot read {}", path.display()))?;
-        let (recording, _) =
-            read_recording(&text, column).with_context(|| path.display().to_string())?;
+        let (recording, _) = read_recording(&read_text(path)?, column)
+            .with_context(|| path.display().to_string())?;
         Ok(recording)
     };
     let p = read(pressure, cuff.pressure_column.as_deref())?;
@@ -226,15 +233,11 @@ fn preprocess_files(
         sv_4d: cuff.sv,
         sv_lvot: cuff.sv_lvot,
     };
-    let mode = match cuff.mode {
-        ModeArg::Average => prepare::CycleMode::Average,
-        ModeArg::FirstClean => prepare::CycleMode::FirstClean,
-    };
     Ok(prepare::prepare(
         &p,
         &q,
         &calibration,
-        mode,
+        cuff.mode.into(),
         100,
         &DetectionSettings::default(),
     )?)
@@ -243,9 +246,7 @@ fn preprocess_files(
 /// The visit upload at `path`, prepared as the API prepares it (a participant of
 /// `height_cm` where it states no height).
 fn read_upload(path: &Path, height_cm: f64) -> anyhow::Result<Measurement> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let upload = hemotwin::upload::parts::from_json(&text).map_err(|p| {
+    let upload = hemotwin::upload::parts::from_json(&read_text(path)?).map_err(|p| {
         anyhow::anyhow!(
             "{}: {}",
             path.display(),
@@ -278,9 +279,7 @@ fn raw_upload(
 ) -> anyhow::Result<hemotwin::upload::VisitUpload> {
     use hemotwin::upload::{BpSource, CuffReadings, SvSource, VisitUpload};
     let read = |path: &Path, column: Option<&str>| -> anyhow::Result<hemotwin::ingest::Signal> {
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("cannot read {}", path.display()))?;
-        hemotwin::upload::parts::csv_signal("recording", &text, column)
+        hemotwin::upload::parts::csv_signal("recording", &read_text(path)?, column)
             .map_err(|p| anyhow::anyhow!("{}: {}", path.display(), p.message))
     };
     let ((sbp, dbp), bp_source) =
@@ -295,10 +294,6 @@ fn raw_upload(
         (Some(sv), _) => (sv, SvSource::FourD),
         (None, Some(sv)) => (sv, SvSource::Lvot),
         (None, None) => anyhow::bail!("give --sv (4D flow) or --sv-lvot (LVOT Doppler)"),
-    };
-    let mode = match cuff.mode {
-        ModeArg::Average => hemotwin::ingest::prepare::CycleMode::Average,
-        ModeArg::FirstClean => hemotwin::ingest::prepare::CycleMode::FirstClean,
     };
     Ok(VisitUpload::of_recordings(
         "command line",
@@ -315,7 +310,7 @@ fn raw_upload(
             read(pressure, cuff.pressure_column.as_deref())?,
         ),
         read(flow, cuff.flow_column.as_deref())?,
-        mode,
+        cuff.mode.into(),
     ))
 }
 
