@@ -37,8 +37,8 @@ pub fn router() -> Router<AppState> {
 
 /// Most base samples of a sensitivity job. With at most 9 parameters varied that is at
 /// most 55 000 simulations, streamed through per-draw sums in batches of base rows, so
-/// a job's memory grows with the bootstrap draws, not the samples (`hemotwin bench`:
-/// 27 MB peak for 5 000 samples and 100 draws; 84 MB with 1 000 draws).
+/// a job's memory grows with the bootstrap draws, not the samples (measured:
+/// `docs/performance.md`, "Memory").
 pub const MAX_SAMPLES: i64 = 5000;
 /// Most bootstrap draws of a sensitivity job.
 pub const MAX_BOOTSTRAP: i64 = 1000;

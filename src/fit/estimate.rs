@@ -113,13 +113,13 @@ impl Default for EstimationOptions {
 /// relative step 1e-3 as in the thesis (with SciPy ≥ 1.8's rule h = 1e-3·|x|).
 ///
 /// The thesis ran SciPy's default x_scale = 1, a spherical trust region over parameters
-/// from Z_ao ~ 0.03 to V_tot ~ 1000 mL. On measured beats that left the closed-loop
-/// fits crawling along the C_sv–V_tot valley until the evaluation budget ran out (43
-/// of 44 test visits converge with `jac`, 40 with 1, on the same sample-window cost).
+/// from Z_ao ~ 0.03 to V_tot ~ 1000 mL; on measured beats that left the closed-loop
+/// fits crawling along the C_sv–V_tot valley until the evaluation budget ran out
+/// (measured: `docs/performance.md`, "Fit settings").
 ///
 /// The evaluation budget is 1500, about twice SciPy's 100·n for the seven closed-loop
 /// parameters: a uniform start with a small C_sv must cross the whole flat C_sv–V_tot
-/// valley, which took up to ~1000 evaluations on the test visits.
+/// valley (measured: `docs/performance.md`, "Fit settings").
 pub fn default_fit_options() -> TrfOptions {
     TrfOptions {
         ftol: 1e-10,

@@ -150,9 +150,9 @@ pub fn initial_waveform_sd(samples: &[f64]) -> f64 {
 
 /// The first guess of a waveform SD is at least this fraction of its range. On measured
 /// beats the residuals are mostly the model's shape error, not the sensor's noise that
-/// the second-difference estimator sees (on the pig recording it gave 0.05 mmHg where
-/// the fit settles at 2 mmHg), and a first stage weighted as if the waveforms were
-/// 40 times more precise than they fit spends twice the evaluations.
+/// the second-difference estimator sees, and a first stage weighted as if the waveforms
+/// were far more precise than they fit spends more evaluations (measured:
+/// `docs/performance.md`, "Fit settings").
 pub const INITIAL_SD_FRACTION: f64 = 0.02;
 
 /// The waveform SDs at `x`, from the residuals of the pressure and the flow samples:
@@ -216,8 +216,8 @@ pub fn refine_noise(
         settled: false,
     };
     // ln s of the iterates x₀, x₁ = G(x₀), x₂ = G(x₁) of the map G: "SDs → fit → SDs
-    // from its residuals", which converges linearly (about ×0.6 a step on measured
-    // beats); Aitken's Δ² extrapolates every third (Steffensen's method).
+    // from its residuals", which converges linearly (`docs/performance.md`, "Fit
+    // settings"); Aitken's Δ² extrapolates every third (Steffensen's method).
     let mut history: Vec<[f64; 2]> = Vec::with_capacity(3);
     let trf = &coarse(trf);
     while refined.iterations < MAX_NOISE_ITERATIONS {

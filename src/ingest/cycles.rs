@@ -13,8 +13,9 @@
 //!    steepest point (not before the previous upstroke), refined to the lowest raw
 //!    sample within half a smoothing window of it: end diastole. This is the
 //!    convention of hand-annotated onsets; the intersecting-tangent point and the
-//!    maximum of d²P/dt² lie 20–130 ms later on the finger-cuff records here, where the
-//!    pressure creeps up for a while before the steep upstroke.
+//!    maximum of d²P/dt² lie later on finger-cuff records, where the pressure creeps up
+//!    for a while before the steep upstroke (measured: `docs/performance.md`, "Beat
+//!    onsets").
 //!
 //! A beat runs from its onset to the next one. Beats are dropped when they contain a gap
 //! (NaN), when their length is more than `period_tolerance` away from the median

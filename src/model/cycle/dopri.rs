@@ -260,12 +260,10 @@ impl Step {
 /// `exp(−ln(err²)/10)` and cheaper (`docs/performance.md`, "Why it is fast").
 ///
 /// The factor must be a smooth function of `err`: the step sizes, and through them the
-/// discrete solution and a fit's cost, follow the parameters through it. A faster
-/// bit-pattern approximation of the power (within 7 %, continuous, but with kinks at
-/// powers of two) cut a simulation's time by ~10 %, and left kinks in the cost at the
-/// integration tolerance: the kept fits of an estimate at a bound (tests/trust.rs,
-/// R_sys outside, closed loop) then spread over 5e-7 of the cost instead of 4e-9. The
-/// table power has steps of a few ulps only, as `exp` and `ln` have.
+/// discrete solution and a fit's cost, follow the parameters through it, so a faster
+/// bit-pattern approximation of the power, with kinks at powers of two, was kept out
+/// (`docs/performance.md`, "Kept out on purpose"). The table power has steps of a few
+/// ulps only, as `exp` and `ln` have.
 pub(super) fn step_factor(err2: f64, lo: f64, hi: f64) -> f64 {
     (0.9 * STEP_POWER.pow(err2)).clamp(lo, hi)
 }

@@ -109,13 +109,14 @@ pub(super) fn event_resolution(tol: Tolerances) -> f64 {
 
 /// Root of `g` on [a, b] from its values there, of different signs (regula falsi with
 /// Anderson and Björck's scaling of the retained end, which on these valve events takes
-/// ~7 evaluations where Illinois' halving took ~9); returns the end of the bracket on
-/// the far side of the root, or the iterate where the search stopped.
+/// fewer evaluations than Illinois' halving: `docs/performance.md`, "Searches");
+/// returns the end of the bracket on the far side of the root, or the iterate where the
+/// search stopped.
 ///
 /// It stops where |g| ≤ resolution·(|g(a)| + |g(b)|), a root to ~`resolution` of the
 /// bracket where g is near linear over it (as the bracket-width test below has it); at
 /// 1e-12 further iterations would only move through the rounding noise of the pressure
-/// differences (~1e-14 mmHg): they took 3 of the ~10 evaluations an event cost.
+/// differences (~1e-14 mmHg) and cost evaluations (measured: same section).
 fn regula_falsi(
     g: impl Fn(f64) -> f64,
     (mut a, mut ga): (f64, f64),

@@ -136,17 +136,14 @@ pub struct SimulationOptions {
 /// from the last point's periodic state moved to first order, typically 1e-4…1e-2 away;
 /// one Newton cycle takes that to 1e-9…1e-5, where a further cycle would mostly confirm
 /// what its Newton step predicts. Below 1e-5 the values are off by at most ~2e-7 of
-/// their scale (one sample) and ≲ 2e-10 elsewhere, and the Jacobian by ≲ 1e-5 relative.
-/// In four closed-loop fits of the bench's measurement (7 free parameters, uniform
-/// starts) it took the tight two-direction cycles from 343 to 239, moved the fitted
-/// parameters by ~1e-9 relative (their spread between the starts is ~1e-7) and the
-/// evaluations by at most 2 of ~50.
+/// their scale (one sample) and ≲ 2e-10 elsewhere, and the Jacobian by ≲ 1e-5 relative;
+/// in fits it saves tight cycles without moving the estimates beyond their spread
+/// between starts (measured: `docs/performance.md`, "Linearised finish").
 ///
 /// With a linearised finish allowed, the Newton cycles before the differentiated one
 /// run at looser tolerances (`steady::APPROACH_TOLERANCES`, 1e-6): their steps land
-/// within ~3e-7, so the differentiated cycle nearly always ends the iteration on its
-/// linearised step, its values then off by ~6e-9 of their scale at the one sample and
-/// ≲ 1e-11 elsewhere.
+/// well within ρ, so the differentiated cycle nearly always ends the iteration on its
+/// linearised step (`docs/performance.md`, "Tolerances").
 pub const FIT_LINEARISE_BELOW: f64 = 1e-5;
 
 /// The sample window fits use: the whole sample spacing (each model sample is the mean
@@ -156,16 +153,10 @@ pub const FIT_LINEARISE_BELOW: f64 = 1e-5;
 /// valve events. A point sample that an event crosses as the parameters move is a
 /// kinked function of the parameters, and so is any cost that compares it with data; the
 /// mean over a window is C¹ (the corner is integrated), but its curvature still changes
-/// as the event crosses the window's ends. With a quarter of the spacing (2 ms at 100
-/// samples of a 0.85 s cycle) that happened within the 95 % interval of t_peak
-/// (±3 ms at 1 mmHg of pressure noise): the likelihood was not quadratic there and t_peak's
-/// intervals covered the truth of independently simulated visits in 87 % of noise draws
-/// instead of 95 % (`docs/likelihood.md`, "Coverage"). Over the whole spacing the
-/// curvature changes slowly on that scale and every parameter covers 93–95 %. The mean
-/// over a bin differs from a point sample by about (w²/24)·|f''|, some 1 mmHg at the
-/// sharpest corner (the upstroke) for one or two samples; on noiseless, independently
-/// simulated data that moves the estimates by under 0.2 % (0.1 of their standard error
-/// at 1 mmHg of noise).
+/// as the event crosses the window's ends. Over the whole spacing those changes fall
+/// far outside t_peak's interval, so the likelihood stays quadratic over it, at the
+/// price of a small bias (coverage and bias measured: `docs/likelihood.md`, "Coverage,
+/// measured").
 pub const FIT_SAMPLE_WINDOW: f64 = 1.0;
 
 /// Derivatives of a sampled periodic cycle with respect to parameters, including how the

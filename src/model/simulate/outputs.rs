@@ -334,8 +334,9 @@ pub(super) fn ejection_extremes(
 /// through the three best points, a golden-section step whenever the parabola is not
 /// trusted; Brent 1973, ch. 5) between its neighbours down to 1e-7 of the bracket
 /// (about 10 ns for a bracket of one sample spacing; an error δt in the time moves the
-/// value only by ½f''δt², some 1e-13 mmHg). On a smooth peak it takes ~7 evaluations
-/// where golden-section search alone took 34, each one waiting on the last.
+/// value only by ½f''δt², some 1e-13 mmHg). On a smooth peak it takes a fraction of the
+/// evaluations golden-section search alone needs, each one waiting on the last
+/// (`docs/performance.md`, "Searches").
 pub(super) fn refine_max(f: &dyn Fn(f64) -> f64, grid: &[f64], values: &[f64]) -> (f64, f64) {
     let best = (0..grid.len())
         .max_by(|&a, &b| values[a].total_cmp(&values[b]))

@@ -96,7 +96,8 @@ pub(super) fn newton(
             if r <= tol || step.is_some() {
                 if report == Report::Never {
                     // A first cycle integrated for its end only converged after all
-                    // (none of 4 000 random parameter sets' did): the same cycle, whole.
+                    // (never seen: `docs/performance.md`, "Steady state"): the same
+                    // cycle, whole.
                     end = system.integrate_cycle(x, tolerances, &mut [], record)?;
                 }
                 let convergence = Convergence {

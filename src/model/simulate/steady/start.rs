@@ -29,12 +29,8 @@ const VENOUS_SHARE: f64 = 0.2;
 ///
 /// From a start with the veins (nearly) empty the mitral valve barely opens, the cycle
 /// map is nearly singular in V_lv, Newton steps fail and the plain-cycle fallback creeps
-/// on at the rate R_sys·C_ao allows: over 2 000 closed-loop parameter sets drawn around
-/// the paper-1 values (each parameter within a factor 0.3–3), 72 took 7 to 20 tight
-/// cycles from the thesis' state, all of them with V_sv(0) < 0 there; from this start
-/// none does, and the tight cycles of all 2 000 fall from 5 201 to 4 324. At most
-/// parameter sets (the paper-1 values among them: 29 % in the veins) the thesis' state
-/// is kept. The periodic state reached is the same either way (the unit test below).
+/// on at the rate R_sys·C_ao allows; the periodic state reached is the same either way
+/// (the unit test below; measured: `docs/performance.md`, "Steady state").
 pub(super) fn cold_start(circulation: Circulation, p: &Params) -> State {
     let x = initial_state(circulation, p);
     if let (Circulation::Closed, Some(v_tot)) = (circulation, p.v_tot) {
@@ -55,10 +51,8 @@ pub(super) fn rescale_warm_start(circulation: Circulation, p: &Params, w: State)
 
 /// Least periodicity residual of the first tight cycle after a [`presolve`]: the loose
 /// cycles' Newton steps land within their integration error (rtol 1e-4) of the periodic
-/// state, so that cycle converges to no tolerance below this. Over 2 000 random
-/// closed-loop and 2 000 open-loop parameter sets (each parameter but the period and
-/// t_peak within a factor 0.3–3 of paper 1's), its residual was above 1e-6 in every
-/// one and at most 1e-5 in 76 and 103 of them.
+/// state, so that cycle converges to no tolerance below this (measured:
+/// `docs/performance.md`, "Steady state").
 pub(super) const PRESOLVE_LANDING: f64 = 1e-6;
 
 /// Tolerances of the presolve cycles.
@@ -70,16 +64,15 @@ const PRESOLVE_TOLERANCES: Tolerances = Tolerances {
 /// `cycles` Newton steps on the cycle map integrated at [`PRESOLVE_TOLERANCES`] from
 /// `start`, the last unchecked: a start for the tight iteration near its periodic state.
 ///
-/// Newton converges quadratically here (measured on paper 1's parameters: residuals
-/// 0.95, 4e-2, 2e-5, 3e-12 in successive tight cycles), so the cycles far from the
-/// solution need no tight integration: the loose map's fixed point lies within the loose
-/// integration error (~1e-4) of the tight one's, from where one tight Newton step lands
-/// within ~1e-10 and the next tight cycle confirms it. A cold start then takes two loose
-/// and two tight cycles instead of four tight ones (each loose cycle about half the
-/// steps); a start the loose cycle finds periodic to its resolution is kept as it is
-/// (after a cold start, rare). A loose cycle that
-/// fails, or a singular step, returns the state reached so far; the tight iteration
-/// (with its plain-cycle fallback) takes over from there either way.
+/// Newton converges quadratically here, so the cycles far from the solution need no
+/// tight integration: the loose map's fixed point lies within the loose integration
+/// error (~1e-4) of the tight one's, from where one tight Newton step lands within
+/// ~1e-10 and the next tight cycle confirms it (measured: `docs/performance.md`,
+/// "Steady state"). A cold start then takes two loose and two tight cycles instead of
+/// four tight ones; a start the loose cycle finds periodic to its resolution is kept as
+/// it is (after a cold start, rare). A loose cycle that fails, or a singular step,
+/// returns the state reached so far; the tight iteration (with its plain-cycle
+/// fallback) takes over from there either way.
 pub(super) fn presolve(
     system: &System,
     p: &Params,
@@ -95,8 +88,8 @@ pub(super) fn presolve(
             return x;
         };
         // Periodic already, as far as the loose map can tell (a warm start from the
-        // same parameters leaves a loose residual of ~3e-5, a 0.1 % neighbour ~5e-4):
-        // the tight iteration confirms it in one cycle.
+        // same parameters; `docs/performance.md`, "Steady state"): the tight
+        // iteration confirms it in one cycle.
         if residual(circulation, &x, &end.x) < loose.rtol {
             return x;
         }
