@@ -293,30 +293,43 @@ async fn queue_posterior(
     accepted_job(&state, &job).await
 }
 
+/// A result stored for a fit (its posterior, its profiles) with the job that made it.
 #[derive(Serialize)]
-struct PosteriorView {
+struct FitResultView<T> {
     fit_id: i64,
     job_id: i64,
     created_at: String,
     #[serde(flatten)]
-    posterior: crate::posterior::Posterior,
+    result: T,
 }
 
-async fn latest_posterior(state: &AppState, id: i64) -> Result<PosteriorView, ApiError> {
+/// The newest result of fit `id` as `latest` finds it; 404 naming the fit when it does
+/// not exist, and saying how to queue one (`missing`) when it has none.
+async fn latest_result<T>(
+    state: &AppState,
+    id: i64,
+    latest: impl std::future::Future<Output = sqlx::Result<Option<store::FitResult<T>>>>,
+    missing: &'static str,
+) -> Result<FitResultView<T>, ApiError> {
     store::fits::get(&state.pool, id)
         .await?
         .ok_or(ApiError::NotFound("fit"))?;
-    let stored = store::posteriors::latest(&state.pool, id)
-        .await?
-        .ok_or(ApiError::NotFound(
-            "posterior of this fit (POST /v1/fits/{id}/posterior queues one)",
-        ))?;
-    Ok(PosteriorView {
+    let stored = latest.await?.ok_or(ApiError::NotFound(missing))?;
+    Ok(FitResultView {
         fit_id: id,
         job_id: stored.job_id,
         created_at: stored.created_at,
-        posterior: stored.posterior,
+        result: stored.value,
     })
+}
+
+async fn latest_posterior(
+    state: &AppState,
+    id: i64,
+) -> Result<FitResultView<crate::posterior::Posterior>, ApiError> {
+    let latest = store::posteriors::latest(&state.pool, id);
+    let missing = "posterior of this fit (POST /v1/fits/{id}/posterior queues one)";
+    latest_result(state, id, latest, missing).await
 }
 
 async fn show_posterior(
@@ -330,33 +343,16 @@ async fn show_posterior(
 
 async fn posterior_plot(State(state): State<AppState>, Id(id): Id) -> Result<Response, ApiError> {
     let view = latest_posterior(&state, id).await?;
-    svg(move || crate::analysis::plots::posterior_plot(&view.posterior)).await
+    svg(move || crate::analysis::plots::posterior_plot(&view.result)).await
 }
 
-#[derive(Serialize)]
-struct ProfilesView {
-    fit_id: i64,
-    job_id: i64,
-    created_at: String,
-    #[serde(flatten)]
-    profiles: crate::fit::profile::Profiles,
-}
-
-async fn latest_profiles(state: &AppState, id: i64) -> Result<ProfilesView, ApiError> {
-    store::fits::get(&state.pool, id)
-        .await?
-        .ok_or(ApiError::NotFound("fit"))?;
-    let stored = store::profiles::latest(&state.pool, id)
-        .await?
-        .ok_or(ApiError::NotFound(
-            "profile of this fit (POST /v1/fits/{id}/profiles queues one)",
-        ))?;
-    Ok(ProfilesView {
-        fit_id: id,
-        job_id: stored.job_id,
-        created_at: stored.created_at,
-        profiles: stored.profiles,
-    })
+async fn latest_profiles(
+    state: &AppState,
+    id: i64,
+) -> Result<FitResultView<crate::fit::profile::Profiles>, ApiError> {
+    let latest = store::profiles::latest(&state.pool, id);
+    let missing = "profile of this fit (POST /v1/fits/{id}/profiles queues one)";
+    latest_result(state, id, latest, missing).await
 }
 
 async fn show_profiles(
@@ -370,7 +366,7 @@ async fn show_profiles(
 
 async fn profiles_plot(State(state): State<AppState>, Id(id): Id) -> Result<Response, ApiError> {
     let view = latest_profiles(&state, id).await?;
-    svg(move || crate::analysis::plots::profiles_plot(&view.profiles)).await
+    svg(move || crate::analysis::plots::profiles_plot(&view.result)).await
 }
 
 #[derive(Serialize)]
@@ -411,9 +407,9 @@ async fn show(
         .map(|stored| PosteriorLabels {
             url: format!("/v1/fits/{id}/posterior"),
             job_id: stored.job_id,
-            reliable: stored.posterior.sampler.reliable,
+            reliable: stored.value.sampler.reliable,
             determination: stored
-                .posterior
+                .value
                 .parameters
                 .iter()
                 .map(|q| (q.name, q.determination))

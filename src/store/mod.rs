@@ -212,6 +212,42 @@ pub(crate) fn decode<T: serde::de::DeserializeOwned>(
         .map_err(|source| sqlx::Error::Decode(Box::new(Unreadable { column, source })))
 }
 
+/// The newest result a job stored for a fit: its profiles, or its posterior.
+#[derive(Clone, Debug)]
+pub struct FitResult<T> {
+    /// The job that computed it.
+    pub job_id: i64,
+    /// The result.
+    pub value: T,
+    /// When it was stored, UTC.
+    pub created_at: String,
+}
+
+/// The newest row of `table` (a per-fit result table: `profiles`, `posteriors`) for
+/// `fit_id`, its `result` column decoded.
+async fn latest_fit_result<T: serde::de::DeserializeOwned>(
+    pool: &AnyPool,
+    table: &'static str,
+    column: &'static str,
+    fit_id: i64,
+) -> sqlx::Result<Option<FitResult<T>>> {
+    let row: Option<(i64, String, String)> = sqlx::query_as(AssertSqlSafe(format!(
+        "SELECT job_id, result, created_at FROM {table} WHERE fit_id = $1
+         ORDER BY id DESC LIMIT 1"
+    )))
+    .bind(fit_id)
+    .fetch_optional(pool)
+    .await?;
+    row.map(|(job_id, result, created_at)| {
+        Ok(FitResult {
+            job_id,
+            value: decode(column, &result)?,
+            created_at,
+        })
+    })
+    .transpose()
+}
+
 /// Whether an error is a violation of a UNIQUE constraint.
 pub fn is_unique_violation(err: &sqlx::Error) -> bool {
     matches!(err, sqlx::Error::Database(e) if e.is_unique_violation())

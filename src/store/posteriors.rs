@@ -56,34 +56,12 @@ pub async fn latest_of_participant(
     decoded(rows)
 }
 
-/// A fit's stored posterior.
-#[derive(Clone, Debug)]
-pub struct StoredPosterior {
-    /// The job that sampled it.
-    pub job_id: i64,
-    /// The posterior.
-    pub posterior: Posterior,
-    /// When it was stored, UTC.
-    pub created_at: String,
-}
-
 /// The newest posterior of a fit.
-pub async fn latest(pool: &AnyPool, fit_id: i64) -> sqlx::Result<Option<StoredPosterior>> {
-    let row: Option<(i64, String, String)> = sqlx::query_as(
-        "SELECT job_id, result, created_at FROM posteriors WHERE fit_id = $1
-         ORDER BY id DESC LIMIT 1",
-    )
-    .bind(fit_id)
-    .fetch_optional(pool)
-    .await?;
-    row.map(|(job_id, result, created_at)| {
-        Ok(StoredPosterior {
-            job_id,
-            posterior: posterior(&result)?,
-            created_at,
-        })
-    })
-    .transpose()
+pub async fn latest(
+    pool: &AnyPool,
+    fit_id: i64,
+) -> sqlx::Result<Option<super::FitResult<Posterior>>> {
+    super::latest_fit_result(pool, "posteriors", "posteriors.result", fit_id).await
 }
 
 /// The newest posterior of each fit of the participants of `cohort`, by fit id.

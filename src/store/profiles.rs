@@ -24,32 +24,10 @@ pub async fn insert(
     Ok(())
 }
 
-/// A fit's stored profiles.
-#[derive(Clone, Debug)]
-pub struct StoredProfiles {
-    /// The job that computed them.
-    pub job_id: i64,
-    /// The profiles.
-    pub profiles: crate::fit::profile::Profiles,
-    /// When they were stored, UTC.
-    pub created_at: String,
-}
-
 /// The newest profiles of a fit.
-pub async fn latest(pool: &AnyPool, fit_id: i64) -> sqlx::Result<Option<StoredProfiles>> {
-    let row: Option<(i64, String, String)> = sqlx::query_as(
-        "SELECT job_id, result, created_at FROM profiles WHERE fit_id = $1
-         ORDER BY id DESC LIMIT 1",
-    )
-    .bind(fit_id)
-    .fetch_optional(pool)
-    .await?;
-    row.map(|(job_id, result, created_at)| {
-        Ok(StoredProfiles {
-            job_id,
-            profiles: super::decode("profiles.result", &result)?,
-            created_at,
-        })
-    })
-    .transpose()
+pub async fn latest(
+    pool: &AnyPool,
+    fit_id: i64,
+) -> sqlx::Result<Option<super::FitResult<crate::fit::profile::Profiles>>> {
+    super::latest_fit_result(pool, "profiles", "profiles.result", fit_id).await
 }
