@@ -15,6 +15,7 @@ VOLUME /data
 EXPOSE 8080
 ENV HEMOTWIN_ADDR=0.0.0.0:8080 \
     HEMOTWIN_DATABASE_URL=sqlite:///data/hemotwin.db \
+    HEMOTWIN_ADMIN_KEY_FILE=/data/admin.key \
     HEMOTWIN_LOG_FORMAT=json
 ENTRYPOINT ["hemotwin"]
 CMD ["serve"]

@@ -2,7 +2,7 @@
 # 2 worker processes (no HTTP), all stateless; the database holds everything.
 #
 #   docker compose up --build
-#   docker compose logs api-1 | grep -A1 'admin API key'   # printed once, by one replica
+#   docker compose exec api-1 cat /data/admin.key          # written once, by one replica
 #   curl http://127.0.0.1:8080/readyz                      # api-1; api-2 is on :8081
 #
 # Put a load balancer in front of the API replicas (health check: GET /readyz). Add
@@ -42,6 +42,7 @@ services:
     environment:
       <<: *env
       HEMOTWIN_ADDR: 0.0.0.0:8080
+    volumes: ["api-keys:/data"]
     ports: ["8080:8080"]
 
   api-2:
@@ -50,6 +51,7 @@ services:
     environment:
       <<: *env
       HEMOTWIN_ADDR: 0.0.0.0:8080
+    volumes: ["api-keys:/data"]
     ports: ["8081:8080"]
 
   worker:
@@ -61,4 +63,6 @@ services:
     stop_grace_period: 30s
 
 volumes:
+  # The API replicas share it: the one that creates the first admin key writes it here.
+  api-keys:
   postgres-data:

@@ -10,14 +10,15 @@ cargo build --release --quiet
 scratch=$(mktemp -d)
 port=${HEMOTWIN_CONTRACT_PORT:-18181}
 ./target/release/hemotwin serve --database-url "sqlite://$scratch/contract.db" \
-    --addr "127.0.0.1:$port" --write-rate 100000 --worker-threads 1 >"$scratch/serve.log" 2>&1 &
+    --addr "127.0.0.1:$port" --write-rate 100000 --worker-threads 1 \
+    --admin-key-file "$scratch/admin.key" >"$scratch/serve.log" 2>&1 &
 server=$!
 trap 'kill $server 2>/dev/null || true; rm -rf "$scratch"' EXIT
 for _ in $(seq 50); do
     curl -fs "http://127.0.0.1:$port/healthz" >/dev/null && break
     sleep 0.2
 done
-key=$(grep -m1 '^ht_' "$scratch/serve.log")
+key=$(cat "$scratch/admin.key")
 # One fitted visit first, so the fit routes are fuzzed against a stored fit (id 1).
 api="http://127.0.0.1:$port"
 curl -fs -H "Authorization: Bearer $key" -H 'Content-Type: application/json' \

@@ -11,12 +11,12 @@ scratch=$(mktemp -d)
 port=${HEMOTWIN_BENCH_PORT:-18282}
 seconds=${HEMOTWIN_BENCH_SECONDS:-10}
 ./target/release/hemotwin serve --database-url "sqlite://$scratch/bench.db" \
-    --addr "127.0.0.1:$port" --write-rate 1000 >"$scratch/serve.log" 2>&1 &
+    --addr "127.0.0.1:$port" --write-rate 1000 --admin-key-file "$scratch/admin.key" >"$scratch/serve.log" 2>&1 &
 server=$!
 trap 'kill $server 2>/dev/null || true; rm -rf "$scratch"' EXIT
 api="http://127.0.0.1:$port"
 for _ in $(seq 50); do curl -fs "$api/healthz" >/dev/null && break; sleep 0.2; done
-key=$(grep -m1 '^ht_' "$scratch/serve.log")
+key=$(cat "$scratch/admin.key")
 auth="Authorization: Bearer $key"
 curl -fs -H "$auth" -H 'Content-Type: application/json' \
     -d '{"external_id": "bench-1", "sex": "female", "birth_year": 1968, "height_cm": 165}' \

@@ -34,11 +34,12 @@ fresh() {
 echo "cores: $(nproc); visits per run: $VISITS (2 jobs each)"
 for n in 1 2 4; do
   url=$(fresh "hemotwin_scale_$n")
+  rm -f "/tmp/hemotwin-scale-$n.key"
   "$BIN" serve --no-worker --write-rate 10000 --addr "127.0.0.1:$PORT" --database-url "$url" \
-    > /tmp/hemotwin-scale-api.log 2>/dev/null &
+    --admin-key-file "/tmp/hemotwin-scale-$n.key" > /tmp/hemotwin-scale-api.log 2>/dev/null &
   pids+=($!)
   until curl -sf "http://127.0.0.1:$PORT/healthz" > /dev/null; do sleep 0.2; done
-  key=$(grep -m1 '^ht_' /tmp/hemotwin-scale-api.log)
+  key=$(cat "/tmp/hemotwin-scale-$n.key")
   curl -sf -H "Authorization: Bearer $key" -H 'Content-Type: application/json' \
     -d '{"external_id": "P-scale", "sex": "female", "birth_year": 1968, "height_cm": 165}' \
     "http://127.0.0.1:$PORT/v1/participants" > /dev/null

@@ -10,6 +10,7 @@ use crate::store;
 use anyhow::Context;
 use sqlx::AnyPool;
 use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Duration;
 use tokio::sync::{Notify, watch};
@@ -36,6 +37,11 @@ pub struct ServeConfig {
     /// (after a burst of twice as many, at least 1) they get 429 with Retry-After.
     #[arg(long, env = "HEMOTWIN_WRITE_RATE", default_value_t = 10.0)]
     pub write_rate: f64,
+    /// On the first start with an empty database, write the admin key created then to
+    /// this new file (mode 0600; refused if it exists) instead of printing it. Without
+    /// it the key is printed only when standard output is a terminal, never into a log.
+    #[arg(long, env = "HEMOTWIN_ADMIN_KEY_FILE", value_name = "PATH")]
+    pub admin_key_file: Option<PathBuf>,
     /// The store and the job settings, shared with `hemotwin worker`.
     #[command(flatten)]
     pub worker: WorkerConfig,
@@ -228,12 +234,97 @@ pub async fn run_worker(
     running.await.context("worker task")
 }
 
+/// Where the admin key created at the first start (an empty database) goes. The key is
+/// shown once, only to whoever started the service: a file of theirs or their terminal,
+/// never a log stream (`docs/operations.md`, "Keys").
+#[derive(Clone, Debug, PartialEq)]
+pub enum FirstAdminKey {
+    /// Returned in [`Running::first_admin_key`], for the caller to show.
+    Returned,
+    /// Written to this new file, mode 0600, before the key is stored: a key is never
+    /// stored that nobody was given.
+    File(PathBuf),
+    /// Not created: `hemotwin apikey create --role admin` makes one.
+    NotCreated,
+}
+
+impl FirstAdminKey {
+    /// `hemotwin serve`'s choice: the file of `--admin-key-file`, else the terminal when
+    /// standard output is one, else none.
+    pub fn for_serve(config: &ServeConfig, stdout_is_terminal: bool) -> FirstAdminKey {
+        match (&config.admin_key_file, stdout_is_terminal) {
+            (Some(path), _) => FirstAdminKey::File(path.clone()),
+            (None, true) => FirstAdminKey::Returned,
+            (None, false) => FirstAdminKey::NotCreated,
+        }
+    }
+}
+
+/// The first admin key of an empty database, delivered as `first` says; the key given
+/// back is the one to show (only with [`FirstAdminKey::Returned`]).
+async fn first_admin_key(pool: &AnyPool, first: &FirstAdminKey) -> anyhow::Result<Option<String>> {
+    let label = "created at first start";
+    match first {
+        FirstAdminKey::Returned => {
+            Ok(store::keys::create_first_admin(pool, label, |_| anyhow::Ok(())).await?)
+        }
+        FirstAdminKey::File(path) => {
+            let mut written = false;
+            let created = store::keys::create_first_admin(pool, label, |key| {
+                write_key_file(path, key)
+                    .with_context(|| format!("cannot write the admin key to {}", path.display()))?;
+                written = true;
+                anyhow::Ok(())
+            })
+            .await;
+            match created {
+                Ok(key) => {
+                    if key.is_some() {
+                        tracing::info!(path = %path.display(), "first start: admin key written");
+                    }
+                    Ok(None)
+                }
+                Err(e) => {
+                    // The key was not stored, so the file written for it is void.
+                    if written {
+                        let _ = std::fs::remove_file(path);
+                    }
+                    Err(e)
+                }
+            }
+        }
+        FirstAdminKey::NotCreated => {
+            if !store::keys::any_exist(pool).await? {
+                tracing::warn!(
+                    "no API key exists and none was created: standard output is not a \
+                     terminal; start with --admin-key-file PATH or run \
+                     `hemotwin apikey create --role admin`"
+                );
+            }
+            Ok(None)
+        }
+    }
+}
+
+/// Write `key` and a newline to the new file `path`, readable and writable by its owner
+/// only (mode 0600 where the platform has modes), and flush it to disk.
+fn write_key_file(path: &Path, key: &str) -> std::io::Result<()> {
+    use std::io::Write;
+    let mut options = std::fs::OpenOptions::new();
+    options.write(true).create_new(true);
+    #[cfg(unix)]
+    std::os::unix::fs::OpenOptionsExt::mode(&mut options, 0o600);
+    let mut file = options.open(path)?;
+    writeln!(file, "{key}")?;
+    file.sync_all()
+}
+
 /// A started service.
 pub struct Running {
     /// The address actually bound (useful with port 0).
     pub addr: SocketAddr,
-    /// The admin key created on first start with an empty database.
-    pub bootstrap_key: Option<String>,
+    /// The admin key created at this first start, with [`FirstAdminKey::Returned`].
+    pub first_admin_key: Option<String>,
     shutdown: watch::Sender<bool>,
     server: JoinHandle<anyhow::Result<()>>,
     worker: JoinHandle<()>,
@@ -270,13 +361,15 @@ impl Running {
     }
 }
 
-/// Start the service; it runs until [`Running::shutdown`] or `stop` resolves.
+/// Start the service, the first admin key of an empty database delivered as `first`
+/// says; it runs until [`Running::shutdown`] or `stop` resolves.
 pub async fn start(
     config: &ServeConfig,
+    first: &FirstAdminKey,
     stop: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> anyhow::Result<Running> {
     let pool = open_store(&config.worker, !config.no_worker).await?;
-    let bootstrap_key = store::keys::create_first_admin(&pool, "created at first start").await?;
+    let first_admin_key = first_admin_key(&pool, first).await?;
     let wake = Arc::new(Notify::new());
     let metrics = Arc::new(crate::metrics::Metrics::default());
     let worker = config
@@ -330,7 +423,7 @@ pub async fn start(
     tracing::info!(%addr, "hemotwin listening");
     Ok(Running {
         addr,
-        bootstrap_key,
+        first_admin_key,
         shutdown,
         server,
         worker,

@@ -40,11 +40,12 @@ fn serve(database_url: &str) -> Server {
             "--job-lease",
             "3",
         ])
+        .args(common::admin_key_args(port))
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
-    let key = common::await_listening(&mut child);
+    let key = common::await_listening(&mut child, port);
     Server {
         child,
         base: format!("http://127.0.0.1:{port}"),
@@ -109,7 +110,7 @@ async fn kill_9_with_jobs_queued_and_running_loses_and_duplicates_nothing() {
     let client = reqwest::Client::new();
 
     let mut first = serve(&url);
-    let key = first.key.clone().expect("first start prints an admin key");
+    let key = first.key.clone().expect("first start writes an admin key");
     let p: Value = post_json(
         &client,
         &format!("{}/v1/participants", first.base),
@@ -373,13 +374,14 @@ async fn a_separate_worker_process_runs_the_jobs_an_api_replica_queues() {
             &format!("127.0.0.1:{port}"),
         ])
         .args(["--database-url", &url])
+        .args(common::admin_key_args(port))
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
-    let key = common::await_listening(&mut api);
+    let key = common::await_listening(&mut api, port);
     let _api = common::KillOnDrop(vec![api]);
-    let key = key.expect("a new store prints its admin key");
+    let key = key.expect("a new store writes its admin key");
     let base = format!("http://127.0.0.1:{port}");
     let metrics_port = common::free_port();
     let mut worker = common::KillOnDrop(vec![

@@ -24,6 +24,7 @@ fn spawn_replica(url: &str) -> (Child, u16) {
         .args(["serve", "--no-worker", "--write-rate", "10000", "--addr"])
         .arg(format!("127.0.0.1:{port}"))
         .args(["--database-url", url])
+        .args(common::admin_key_args(port))
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
         .spawn()
@@ -34,7 +35,7 @@ fn spawn_replica(url: &str) -> (Child, u16) {
 /// Wait for a replica's "listening" line: (its base URL, the admin key if this start
 /// created it).
 fn listening(child: &mut Child, port: u16) -> (String, Option<String>) {
-    let key = common::await_listening(child);
+    let key = common::await_listening(child, port);
     (format!("http://127.0.0.1:{port}"), key)
 }
 
@@ -330,7 +331,7 @@ async fn replicas_starting_together_create_one_admin_key() {
         .zip(ports)
         .filter_map(|(child, port)| listening(child, port).1)
         .collect();
-    assert_eq!(keys.len(), 1, "one replica prints the admin key: {keys:?}");
+    assert_eq!(keys.len(), 1, "one replica writes the admin key: {keys:?}");
     let pool = hemotwin::store::connect(&url).await.unwrap();
     let stored: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM api_keys")
         .fetch_one(&pool)

@@ -1,14 +1,18 @@
 //! `serve`, `worker` and `bench`.
 
 use super::{runtime, to_json};
+use hemotwin::server::FirstAdminKey;
+use std::io::IsTerminal;
 
 /// `hemotwin serve`.
 pub fn serve(config: hemotwin::server::ServeConfig) -> anyhow::Result<String> {
     hemotwin::server::init_logging(&config.worker.log_format);
     runtime()?.block_on(async {
+        let first = FirstAdminKey::for_serve(&config, std::io::stdout().is_terminal());
         let running =
-            hemotwin::server::start(&config, hemotwin::server::termination_signal()).await?;
-        if let Some(key) = &running.bootstrap_key {
+            hemotwin::server::start(&config, &first, hemotwin::server::termination_signal())
+                .await?;
+        if let Some(key) = &running.first_admin_key {
             println!("hemotwin: first start: created an admin API key, shown this once:\n{key}");
         }
         println!("hemotwin: listening on http://{}", running.addr);

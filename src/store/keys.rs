@@ -119,8 +119,13 @@ async fn insert_key(
 
 /// Create the first admin key if the store has no key at all; returns its token. The
 /// check and the insert share a write transaction, so that of several API replicas
-/// starting at once on a new shared store exactly one creates (and prints) it.
-pub async fn create_first_admin(pool: &AnyPool, label: &str) -> sqlx::Result<Option<String>> {
+/// starting at once on a new shared store exactly one creates it; `deliver` gets the
+/// token before the commit, so a key it could not deliver is never stored.
+pub async fn create_first_admin<E: From<sqlx::Error>>(
+    pool: &AnyPool,
+    label: &str,
+    deliver: impl FnOnce(&str) -> Result<(), E>,
+) -> Result<Option<String>, E> {
     let mut tx = begin_write(pool).await?;
     let keys: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM api_keys")
         .fetch_one(&mut *tx)
@@ -129,8 +134,17 @@ pub async fn create_first_admin(pool: &AnyPool, label: &str) -> sqlx::Result<Opt
         return Ok(None);
     }
     let (_, token) = insert_key(&mut tx, Role::Admin, Some(label)).await?;
+    deliver(&token)?;
     tx.commit().await?;
     Ok(Some(token))
+}
+
+/// Whether any key, revoked or not, exists.
+pub async fn any_exist(pool: &AnyPool) -> sqlx::Result<bool> {
+    let keys: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM api_keys")
+        .fetch_one(pool)
+        .await?;
+    Ok(keys > 0)
 }
 
 /// The id and role of `token`, if it is a known key that was not revoked.

@@ -11,7 +11,7 @@
 
 use hemotwin::fit::{Noise, synthetic_measurement};
 use hemotwin::model::{Circulation, Params};
-use hemotwin::server::{Running, ServeConfig, WorkerConfig, start};
+use hemotwin::server::{FirstAdminKey, Running, ServeConfig, WorkerConfig, start};
 use hemotwin::store::keys::Role;
 use reqwest::StatusCode;
 use serde_json::{Value, json};
@@ -29,25 +29,38 @@ pub fn free_port() -> u16 {
         .port()
 }
 
+/// Where a `hemotwin serve` on `port` started by a test writes the admin key of its first
+/// start: its `--admin-key-file`, so that the key never passes through the output.
+fn admin_key_path(port: u16) -> std::path::PathBuf {
+    std::env::temp_dir().join(format!("hemotwin-test-{}-{port}.key", std::process::id()))
+}
+
+/// The `--admin-key-file` arguments of a `hemotwin serve` on `port`, its file removed
+/// first so that each start finds it new.
+pub fn admin_key_args(port: u16) -> [std::ffi::OsString; 2] {
+    let path = admin_key_path(port);
+    let _ = std::fs::remove_file(&path);
+    ["--admin-key-file".into(), path.into()]
+}
+
 /// Read a started `hemotwin serve`'s standard output (piped) up to its "listening on"
-/// line and return the admin key if this start printed one; the rest of the output is
-/// drained on a thread, so the server never blocks on a full pipe.
-pub fn await_listening(child: &mut std::process::Child) -> Option<String> {
+/// line and return the admin key if this start created one (in the file of
+/// [`admin_key_args`] for `port`); the rest of the output is drained on a thread, so the
+/// server never blocks on a full pipe.
+pub fn await_listening(child: &mut std::process::Child, port: u16) -> Option<String> {
     use std::io::BufRead;
     let stdout = child.stdout.take().expect("stdout piped");
     let mut lines = std::io::BufReader::new(stdout).lines();
-    let mut key = None;
     for line in lines.by_ref() {
         let line = line.unwrap();
-        if line.starts_with("ht_") {
-            key = Some(line.trim().to_string());
-        }
+        assert!(!line.contains("ht_"), "a key in the output: {line}");
         if line.contains("listening on") {
             break;
         }
     }
     std::thread::spawn(move || for _ in lines {});
-    key
+    let key = std::fs::read_to_string(admin_key_path(port)).ok()?;
+    Some(key.trim_end().to_string())
 }
 
 /// Child processes that are killed when this goes out of scope, so that a failing test
@@ -148,6 +161,7 @@ pub fn scratch_config() -> ServeConfig {
         body_limit: 8 * 1024 * 1024,
         no_worker: false,
         write_rate: 1000.0,
+        admin_key_file: None,
         worker: WorkerConfig {
             database_url: scratch_database(&dir),
             worker_threads: Some(2),
@@ -176,11 +190,13 @@ impl TestApp {
 
     /// A service with `config`; `admin` is the admin key of an existing database.
     pub async fn spawn_from(config: ServeConfig, admin: Option<String>) -> TestApp {
-        let running = start(&config, std::future::pending()).await.unwrap();
+        let running = start(&config, &FirstAdminKey::Returned, std::future::pending())
+            .await
+            .unwrap();
         TestApp {
             base: format!("http://{}", running.addr),
             admin: admin
-                .or_else(|| running.bootstrap_key.clone())
+                .or_else(|| running.first_admin_key.clone())
                 .expect("a new database gets an admin key"),
             database_url: config.worker.database_url.clone(),
             client: reqwest::Client::new(),

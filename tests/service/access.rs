@@ -298,6 +298,82 @@ async fn keys_are_created_listed_used_and_revoked_at_once() {
 
 /// A handler that panics answers 500 problem+json through the API's own layer, and the
 /// server goes on serving.
+/// The first admin key goes to a new file of mode 0600 before it is stored, or is not
+/// created at all: it is never left where a log collector would find it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_first_admin_key_is_written_to_a_private_new_file_or_not_created() {
+    use hemotwin::server::{FirstAdminKey, start};
+    let client = reqwest::Client::new();
+    let config = scratch_config();
+    let path = scratch_dir().join("admin.key");
+    let first = FirstAdminKey::File(path.clone());
+    let running = start(&config, &first, std::future::pending())
+        .await
+        .unwrap();
+    assert_eq!(
+        running.first_admin_key, None,
+        "the key is in the file, not returned"
+    );
+    let key = std::fs::read_to_string(&path).unwrap();
+    let key = key.trim_end();
+    assert!(key.starts_with("ht_"), "{key}");
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        let mode = std::fs::metadata(&path).unwrap().permissions().mode();
+        assert_eq!(mode & 0o777, 0o600);
+    }
+    let keys = client
+        .get(format!("http://{}/v1/keys", running.addr))
+        .bearer_auth(key)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(
+        keys.status(),
+        StatusCode::OK,
+        "the key in the file is an admin key"
+    );
+    running.shutdown().await.unwrap();
+    // A restart on the same store leaves the file as it is and creates no key.
+    let running = start(&config, &first, std::future::pending())
+        .await
+        .unwrap();
+    running.shutdown().await.unwrap();
+    assert_eq!(std::fs::read_to_string(&path).unwrap().trim_end(), key);
+    let pool = hemotwin::store::connect(&config.worker.database_url)
+        .await
+        .unwrap();
+    assert_eq!(hemotwin::store::keys::list(&pool).await.unwrap().len(), 1);
+
+    // A new store whose key file exists already: refused, and no key stored.
+    let fresh = scratch_config();
+    let error = start(&fresh, &first, std::future::pending())
+        .await
+        .err()
+        .expect("an existing key file is refused");
+    assert!(
+        format!("{error:#}").contains("cannot write the admin key"),
+        "{error:#}"
+    );
+    let pool = hemotwin::store::connect(&fresh.worker.database_url)
+        .await
+        .unwrap();
+    assert!(!hemotwin::store::keys::any_exist(&pool).await.unwrap());
+
+    // Standard output not a terminal and no file: no key is created.
+    let fresh = scratch_config();
+    let none = FirstAdminKey::for_serve(&fresh, false);
+    assert_eq!(none, FirstAdminKey::NotCreated);
+    let running = start(&fresh, &none, std::future::pending()).await.unwrap();
+    assert_eq!(running.first_admin_key, None);
+    running.shutdown().await.unwrap();
+    let pool = hemotwin::store::connect(&fresh.worker.database_url)
+        .await
+        .unwrap();
+    assert!(!hemotwin::store::keys::any_exist(&pool).await.unwrap());
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_panicking_handler_gets_a_500_problem_not_a_reset_connection() {
     let app = hemotwin::api::catch_panics(axum::Router::new().route(
