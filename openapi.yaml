@@ -1083,9 +1083,14 @@ paths:
         - $ref: '#/components/parameters/IdempotencyKey'
       description: |
         JSON, or `multipart/form-data` with a `metadata` part (the JSON fields without
-        `pressure` and `flow`, plus `pressure_kind`) and one CSV file part per signal,
-        `pressure` and `flow` (a header naming `time_s` and the signal column; no empty
-        cells). CSV errors name the part and the row.
+        `pressure` and `flow`, plus `pressure_kind`) and the recordings: one CSV file
+        part per signal, `pressure` and `flow` (a header naming `time_s` and the signal
+        column; no empty cells), or a WFDB record, its header as `wfdb_header` and each
+        signal file as a `wfdb_dat` part (repeated for a record of several files) whose
+        file name is the one the header gives, with the metadata naming the signals by
+        their descriptions in `pressure_signal` and `flow_signal` (docs/formats.md).
+        CSV errors name the part and the row; WFDB errors the part and what is wrong
+        (units, format, gaps, missing files or signals, multi-segment records).
       requestBody:
         required: true
         content:
@@ -1095,11 +1100,13 @@ paths:
             schema:
               type: object
               additionalProperties: false
-              required: [metadata, pressure, flow]
+              required: [metadata]
               properties:
-                metadata: {type: string, description: 'JSON object: the MeasurementInput fields without the signals, plus pressure_kind.'}
-                pressure: {type: string, format: binary, description: CSV recording.}
-                flow: {type: string, format: binary, description: CSV recording.}
+                metadata: {type: string, description: 'JSON object: the MeasurementInput fields without the signals, plus pressure_kind (and, with a WFDB record, pressure_signal and flow_signal).'}
+                pressure: {type: string, format: binary, description: CSV recording (with flow).}
+                flow: {type: string, format: binary, description: CSV recording (with pressure).}
+                wfdb_header: {type: string, format: binary, description: 'WFDB header (.hea), instead of the CSV parts.'}
+                wfdb_dat: {type: string, format: binary, description: 'A WFDB signal file (.dat) named as in the header; repeat the part for each file.'}
       responses:
         '201':
           description: Stored; Location names the measurement, `jobs` the queued fits.

@@ -208,6 +208,92 @@ fn preprocess_turns_the_pig_csv_recording_into_a_reported_cycle() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("row 1"));
 }
 
+/// `fit --wfdb` reads the record as the API's multipart upload does and fits it as the
+/// same samples fit from CSV files; a record without its signal file says so.
+#[test]
+fn fit_reads_a_wfdb_record_as_it_reads_the_same_samples_as_csv() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/wfdb");
+    let reference: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("wfdb_reference.json")).unwrap())
+            .unwrap();
+    let write_csv = |name: &str, column: &str, key: &str, scale: f64| {
+        let values = reference["records"]["pig16"][key].as_array().unwrap();
+        let mut text = format!("time_s,{column}\n");
+        for (k, v) in values.iter().enumerate() {
+            text.push_str(&format!(
+                "{},{}\n",
+                k as f64 / 200.0,
+                v.as_f64().unwrap() * scale
+            ));
+        }
+        let path = temp(name);
+        std::fs::write(&path, text).unwrap();
+        path.to_str().unwrap().to_string()
+    };
+    let pressure = write_csv("wfdb-p.csv", "p_mmHg", "pressure_mmHg", 1.0);
+    let flow = write_csv("wfdb-q.csv", "q_mL_per_s", "flow_L_per_min", 1000.0 / 60.0);
+    let cuff = [
+        "--model",
+        "open",
+        "--pressure-kind",
+        "aortic",
+        "--office-sbp",
+        "133.6",
+        "--office-dbp",
+        "96.7",
+        "--sv-lvot",
+        "30",
+        "--first",
+        "6",
+        "--second",
+        "2",
+    ];
+    let record = dir.join("pig16");
+    let record = record.to_str().unwrap();
+    let wfdb_args = [
+        "--wfdb",
+        record,
+        "--pressure-signal",
+        "ABP",
+        "--flow-signal",
+        "Flow",
+    ];
+    let fit = |inputs: &[&str]| {
+        let out = hemotwin(&[&["fit"], inputs, &cuff[..]].concat());
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()
+    };
+    let from_wfdb = fit(&wfdb_args);
+    let from_csv = fit(&["--pressure", &pressure, "--flow", &flow]);
+    for name in ["r_sys", "c_ao", "e_max", "z_ao", "t_peak"] {
+        let (a, b) = (
+            from_wfdb["estimate"]["params"][name].as_f64().unwrap(),
+            from_csv["estimate"]["params"][name].as_f64().unwrap(),
+        );
+        // The CSV carries the reference's 9 decimals: the same optimum to 1e-5.
+        assert!((a - b).abs() <= 1e-5 * a.abs(), "{name}: {a} vs {b}");
+    }
+    // The header without its signal file beside it.
+    let lonely = temp("lonely.hea");
+    std::fs::copy(dir.join("pig16.hea"), &lonely).unwrap();
+    let lonely = lonely.with_extension("");
+    let out = hemotwin(
+        &[
+            &["fit", "--wfdb", lonely.to_str().unwrap()],
+            &wfdb_args[2..],
+            &cuff[..],
+        ]
+        .concat(),
+    );
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("pig16.dat"), "{err}");
+}
+
 #[test]
 fn profile_prints_the_profiles_and_draws_them() {
     let measurement = synth_open("profile", "0.01");

@@ -82,8 +82,10 @@ fn view(
 }
 
 /// The upload as JSON, or as `multipart/form-data` with a `metadata` part (the JSON
-/// fields without the signals, plus `pressure_kind`) and one CSV file part per signal,
-/// `pressure` and `flow` (columns `time_s` and the signal).
+/// fields without the signals, plus `pressure_kind`) and the recordings: one CSV file
+/// part per signal, `pressure` and `flow` (columns `time_s` and the signal), or a WFDB
+/// record, its header as `wfdb_header` and each signal file as a `wfdb_dat` part whose
+/// file name is the one the header gives.
 async fn upload(state: &AppState, req: axum::extract::Request) -> Result<VisitUpload, ApiError> {
     use axum::extract::FromRequest;
     let multipart = req
@@ -95,46 +97,115 @@ async fn upload(state: &AppState, req: axum::extract::Request) -> Result<VisitUp
         let Body(input) = Body::<VisitUpload>::from_request(req, state).await?;
         return Ok(input);
     }
-    let mut form = axum::extract::Multipart::from_request(req, state)
+    let form = axum::extract::Multipart::from_request(req, state)
         .await
         .map_err(|e| ApiError::BadRequest(format!("unreadable multipart body: {e}")))?;
-    let (mut metadata, mut pressure, mut flow) = (None, None, None);
-    while let Some(field) = form.next_field().await.map_err(|e| {
+    let form = read_form(state, form).await?;
+    // Parsing the recordings is CPU work: off the async threads, like preprocessing.
+    off_runtime(move || form.upload().map_err(|p| ApiError::from(vec![p]))).await
+}
+
+/// The parts of an upload's multipart form, each sent at most once (`wfdb_dat` once per
+/// file name).
+#[derive(Default)]
+struct UploadForm {
+    metadata: Option<String>,
+    pressure: Option<String>,
+    flow: Option<String>,
+    wfdb_header: Option<String>,
+    wfdb_files: Vec<(String, Vec<u8>)>,
+}
+
+impl UploadForm {
+    /// The upload these parts make, from CSV parts or a WFDB record (not both).
+    fn upload(self) -> Result<VisitUpload, crate::upload::FieldProblem> {
+        use crate::upload::FieldProblem;
+        let csv = self.pressure.is_some() || self.flow.is_some();
+        let wfdb = self.wfdb_header.is_some() || !self.wfdb_files.is_empty();
+        let recordings = match (csv, wfdb) {
+            (true, true) => {
+                return Err(FieldProblem::new(
+                    "wfdb_header",
+                    "send either the CSV parts `pressure` and `flow` or a WFDB record, not both",
+                ));
+            }
+            (false, true) => {
+                let header = self.wfdb_header.ok_or_else(|| {
+                    FieldProblem::new("wfdb_header", "a WFDB record needs its header part")
+                })?;
+                return parts::from_parts(
+                    self.metadata.as_deref(),
+                    parts::Recordings::Wfdb(&parts::WfdbRecord {
+                        header,
+                        files: self.wfdb_files,
+                    }),
+                );
+            }
+            _ => parts::Recordings::Csv {
+                pressure: self.pressure.as_deref(),
+                flow: self.flow.as_deref(),
+            },
+        };
+        parts::from_parts(self.metadata.as_deref(), recordings)
+    }
+}
+
+/// Every part of `form`, refusing unknown and repeated ones.
+async fn read_form(
+    state: &AppState,
+    mut form: axum::extract::Multipart,
+) -> Result<UploadForm, ApiError> {
+    let unreadable = |e: axum::extract::multipart::MultipartError| {
         if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
             ApiError::PayloadTooLarge(state.config.body_limit)
         } else {
             ApiError::BadRequest(format!("unreadable multipart body: {e}"))
         }
-    })? {
+    };
+    // A part's content fails to read past the body limit.
+    let too_large = |_| ApiError::PayloadTooLarge(state.config.body_limit);
+    let twice = |name: &str| {
+        ApiError::Validation(vec![FieldError::new(
+            name,
+            "this part was sent twice; send each part once",
+        )])
+    };
+    let mut parts = UploadForm::default();
+    while let Some(field) = form.next_field().await.map_err(unreadable)? {
         let name = field.name().unwrap_or("").to_string();
-        let text = field
-            .text()
-            .await
-            .map_err(|_| ApiError::PayloadTooLarge(state.config.body_limit))?;
+        if name == "wfdb_dat" {
+            let file = field.file_name().unwrap_or("").to_string();
+            if file.is_empty() {
+                return Err(ApiError::Validation(vec![FieldError::new(
+                    name,
+                    "needs the file name the WFDB header gives (Content-Disposition filename)",
+                )]));
+            }
+            let bytes = field.bytes().await.map_err(too_large)?;
+            if parts.wfdb_files.iter().any(|(n, _)| *n == file) {
+                return Err(twice(&format!("wfdb_dat ({file})")));
+            }
+            parts.wfdb_files.push((file, bytes.to_vec()));
+            continue;
+        }
+        let text = field.text().await.map_err(too_large)?;
         let slot = match name.as_str() {
-            "metadata" => &mut metadata,
-            "pressure" => &mut pressure,
-            "flow" => &mut flow,
+            "metadata" => &mut parts.metadata,
+            "pressure" => &mut parts.pressure,
+            "flow" => &mut parts.flow,
+            "wfdb_header" => &mut parts.wfdb_header,
             other => {
                 return Err(ApiError::Validation(vec![FieldError::new(
                     other,
-                    "unknown part; send `metadata`, `pressure` and `flow`",
+                    "unknown part; send `metadata` with `pressure` and `flow` (CSV) or with `wfdb_header` and `wfdb_dat` (WFDB)",
                 )]));
             }
         };
         if slot.replace(text).is_some() {
-            return Err(ApiError::Validation(vec![FieldError::new(
-                name,
-                "this part was sent twice; send each part once",
-            )]));
+            return Err(twice(&name));
         }
     }
-    // Parsing the CSV parts is CPU work: off the async threads, like preprocessing.
-    off_runtime(move || {
-        parts::from_parts(metadata.as_deref(), pressure.as_deref(), flow.as_deref())
-            .map_err(|p| ApiError::from(vec![p]))
-    })
-    .await
+    Ok(parts)
 }
 
 async fn create(

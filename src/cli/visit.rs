@@ -6,6 +6,7 @@ use super::{read_text, to_json, write_file};
 use anyhow::Context;
 use hemotwin::fit::estimate::{EstimationOptions, StartScheme};
 use hemotwin::fit::{Measurement, fit_visit};
+use hemotwin::ingest::Signal;
 use hemotwin::model::Circulation;
 use std::path::{Path, PathBuf};
 
@@ -37,8 +38,8 @@ pub struct FitArgs {
     /// `POST /v1/participants/{id}/measurements`).
     #[arg(
         long,
-        required_unless_present = "pressure",
-        conflicts_with = "pressure"
+        required_unless_present_any = ["pressure", "wfdb"],
+        conflicts_with_all = ["pressure", "wfdb"]
     )]
     pub input: Option<PathBuf>,
     /// Or raw recordings with their cuff values, uploaded as the API's multipart form.
@@ -135,7 +136,8 @@ pub struct RawInput {
     cuff: Cuff,
 }
 
-/// [`RawInput`] for `fit`, where `--input` may be given instead.
+/// [`RawInput`] for `fit`, where `--input` may be given instead, or a WFDB record
+/// instead of the CSVs.
 #[derive(clap::Args, Clone, Debug)]
 pub struct OptionalRawInput {
     /// Pressure recording CSV.
@@ -144,6 +146,17 @@ pub struct OptionalRawInput {
     /// Flow recording CSV.
     #[arg(long, requires = "pressure")]
     flow: Option<PathBuf>,
+    /// WFDB record: its path without `.hea` (the signal files beside it), instead of
+    /// the CSVs.
+    #[arg(long, value_name = "PATH/RECORD", conflicts_with_all = ["pressure", "flow"],
+          requires_all = ["pressure_signal", "flow_signal"])]
+    wfdb: Option<PathBuf>,
+    /// The pressure signal's description in the WFDB header (e.g. `ABP`).
+    #[arg(long, requires = "wfdb")]
+    pressure_signal: Option<String>,
+    /// The flow signal's description in the WFDB header.
+    #[arg(long, requires = "wfdb")]
+    flow_signal: Option<String>,
     #[command(flatten)]
     cuff: Cuff,
 }
@@ -268,20 +281,69 @@ fn prepare_upload(
         .map_err(|p| anyhow::anyhow!("{source}: {}", hemotwin::upload::problems_text(&p)))
 }
 
-/// The upload the API's multipart form would carry for the recordings `pressure` and
-/// `flow` and the cuff values of `cuff`.
+/// The pressure and flow signals of the recordings `raw` names (CSV files or a WFDB
+/// record), read as the API reads its multipart parts; `None` without recordings.
+fn raw_signals(raw: &OptionalRawInput) -> anyhow::Result<Option<(Signal, Signal)>> {
+    let csv = |path: &Path, column: Option<&str>| -> anyhow::Result<Signal> {
+        hemotwin::upload::parts::csv_signal("recording", &read_text(path)?, column)
+            .map_err(|p| anyhow::anyhow!("{}: {}", path.display(), p.message))
+    };
+    match (&raw.pressure, &raw.flow, &raw.wfdb) {
+        (Some(p), Some(q), _) => Ok(Some((
+            csv(p, raw.cuff.pressure_column.as_deref())?,
+            csv(q, raw.cuff.flow_column.as_deref())?,
+        ))),
+        (_, _, Some(record)) => {
+            let (pressure, flow) = raw
+                .pressure_signal
+                .as_deref()
+                .zip(raw.flow_signal.as_deref())
+                .context("give --pressure-signal and --flow-signal with --wfdb")?;
+            let record_path = record.display().to_string();
+            let wfdb = read_wfdb(record)?;
+            let read = |name: &str, quantity| {
+                wfdb.signal("record", name, quantity)
+                    .map_err(|p| anyhow::anyhow!("{record_path}: {}", p.message))
+            };
+            use hemotwin::ingest::wfdb::Quantity;
+            Ok(Some((
+                read(pressure, Quantity::Pressure)?,
+                read(flow, Quantity::Flow)?,
+            )))
+        }
+        _ => Ok(None),
+    }
+}
+
+/// The WFDB record at `record` (`record.hea` and the signal files it names, in the
+/// same directory).
+fn read_wfdb(record: &Path) -> anyhow::Result<hemotwin::upload::parts::WfdbRecord> {
+    let header_path = record.with_extension("hea");
+    let header = read_text(&header_path)?;
+    let names = hemotwin::ingest::wfdb::signal_files(&header)
+        .with_context(|| header_path.display().to_string())?;
+    let dir = record.parent().unwrap_or(Path::new("."));
+    let files = names
+        .into_iter()
+        .map(|name| {
+            let path = dir.join(&name);
+            let bytes =
+                std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?;
+            Ok((name, bytes))
+        })
+        .collect::<anyhow::Result<_>>()?;
+    Ok(hemotwin::upload::parts::WfdbRecord { header, files })
+}
+
+/// The upload the API's multipart form would carry for the recorded `pressure` and
+/// `flow` signals and the cuff values of `cuff`.
 fn raw_upload(
-    pressure: &Path,
-    flow: &Path,
+    (pressure, flow): (Signal, Signal),
     cuff: &Cuff,
     kind: PressureKindArg,
     weight_kg: f64,
 ) -> anyhow::Result<hemotwin::upload::VisitUpload> {
     use hemotwin::upload::{BpSource, CuffReadings, SvSource, VisitUpload};
-    let read = |path: &Path, column: Option<&str>| -> anyhow::Result<hemotwin::ingest::Signal> {
-        hemotwin::upload::parts::csv_signal("recording", &read_text(path)?, column)
-            .map_err(|p| anyhow::anyhow!("{}: {}", path.display(), p.message))
-    };
     let ((sbp, dbp), bp_source) =
         match (cuff.sbp.zip(cuff.dbp), cuff.office_sbp.zip(cuff.office_dbp)) {
             (Some(bp), _) => (bp, BpSource::AbpmAwake),
@@ -305,11 +367,8 @@ fn raw_upload(
             sv,
             sv_source,
         },
-        (
-            kind.into(),
-            read(pressure, cuff.pressure_column.as_deref())?,
-        ),
-        read(flow, cuff.flow_column.as_deref())?,
+        (kind.into(), pressure),
+        flow,
         cuff.mode.into(),
     ))
 }
@@ -379,14 +438,14 @@ pub fn fit(args: FitArgs) -> anyhow::Result<String> {
         second,
         objective,
     } = args;
-    let m = match (input, raw.pressure, raw.flow) {
-        (Some(path), _, _) => read_upload(&path, height_cm)?,
-        (None, Some(p), Some(q)) => prepare_upload(
-            &raw_upload(&p, &q, &raw.cuff, pressure_kind, weight_kg)?,
+    let m = match (input, raw_signals(&raw)?) {
+        (Some(path), _) => read_upload(&path, height_cm)?,
+        (None, Some(signals)) => prepare_upload(
+            &raw_upload(signals, &raw.cuff, pressure_kind, weight_kg)?,
             height_cm,
             "the recordings",
         )?,
-        _ => anyhow::bail!("give --input, or --pressure and --flow"),
+        (None, None) => anyhow::bail!("give --input, --pressure and --flow, or --wfdb"),
     };
     let opts = EstimationOptions {
         scheme: StartScheme::Paper2 {

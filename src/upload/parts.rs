@@ -1,9 +1,62 @@
-//! A [`VisitUpload`] from CSV recordings: the multipart form of the API (a `metadata`
-//! part with the JSON fields but the signals, plus `pressure_kind`, and one CSV part per
-//! signal) and the command line's `--pressure`/`--flow` files.
+//! A [`VisitUpload`] from recordings: the multipart form of the API (a `metadata` part
+//! with the JSON fields but the signals, plus `pressure_kind`, and either one CSV part
+//! per signal or a WFDB record) and the command line's `--pressure`/`--flow` files or
+//! `--wfdb` record.
 
 use super::{FieldProblem, VisitUpload};
 use crate::ingest::Signal;
+use crate::ingest::wfdb::{Quantity, read_signal};
+use serde_json::{Map, Value};
+
+/// A WFDB record as uploaded: its header (`.hea`) text and its signal files (`.dat`)
+/// by the names the header gives them.
+#[derive(Clone, Debug, Default)]
+pub struct WfdbRecord {
+    /// The header's text.
+    pub header: String,
+    /// Each signal file's name and bytes.
+    pub files: Vec<(String, Vec<u8>)>,
+}
+
+impl WfdbRecord {
+    /// The signal described `name` in this record, in hemotwin's units for `quantity`,
+    /// sampled at the header's frequency; `part` names it in problems.
+    pub fn signal(
+        &self,
+        part: &str,
+        name: &str,
+        quantity: Quantity,
+    ) -> Result<Signal, FieldProblem> {
+        let file = |wanted: &str| {
+            self.files
+                .iter()
+                .find(|(n, _)| n == wanted)
+                .map(|(_, bytes)| bytes.as_slice())
+        };
+        let signal = read_signal(&self.header, file, name, quantity)
+            .map_err(|e| FieldProblem::new(part, e.to_string()))?;
+        Ok(Signal {
+            samples: signal.values,
+            sampling_rate_hz: Some(signal.sampling_rate_hz),
+            times_s: None,
+        })
+    }
+}
+
+/// Where the signals of a multipart upload come from.
+#[derive(Clone, Copy, Debug)]
+pub enum Recordings<'a> {
+    /// The CSV parts `pressure` and `flow`.
+    Csv {
+        /// The `pressure` part's text.
+        pressure: Option<&'a str>,
+        /// The `flow` part's text.
+        flow: Option<&'a str>,
+    },
+    /// A WFDB record (parts `wfdb_header` and `wfdb_dat`), its signals named by the
+    /// metadata's `pressure_signal` and `flow_signal`.
+    Wfdb(&'a WfdbRecord),
+}
 
 /// The signal of the CSV `text` (a `time_s` column and the signal's column: `column`,
 /// or the only other one); `part` names it in problems.
@@ -26,36 +79,67 @@ pub fn csv_signal(part: &str, text: &str, column: Option<&str>) -> Result<Signal
     })
 }
 
-/// The upload from the texts of the multipart parts `metadata`, `pressure` and `flow`.
+/// The upload from the multipart parts: the `metadata` text and the recordings.
 pub fn from_parts(
     metadata: Option<&str>,
-    pressure: Option<&str>,
-    flow: Option<&str>,
+    recordings: Recordings,
 ) -> Result<VisitUpload, FieldProblem> {
     let missing = |part: &str| FieldProblem::new(part, "this part is required");
     let metadata = metadata.ok_or_else(|| missing("metadata"))?;
-    let mut object: serde_json::Map<String, serde_json::Value> = serde_json::from_str(metadata)
+    let mut object: Map<String, Value> = serde_json::from_str(metadata)
         .map_err(|e| FieldProblem::new("metadata", format!("not a JSON object: {e}")))?;
     for signal in ["pressure", "flow"] {
         if object.contains_key(signal) {
             return Err(FieldProblem::new(
                 format!("metadata.{signal}"),
-                "send the signals as CSV parts, not in the metadata",
+                "send the signals as CSV parts or a WFDB record, not in the metadata",
             ));
         }
     }
     let kind = object
         .remove("pressure_kind")
-        .ok_or_else(|| FieldProblem::new("metadata.pressure_kind", "required with CSV uploads"))?;
-    let signal = |part: &str, text: Option<&str>| -> Result<serde_json::Value, FieldProblem> {
-        let signal = csv_signal(part, text.ok_or_else(|| missing(part))?, None)?;
+        .ok_or_else(|| FieldProblem::new("metadata.pressure_kind", "required with recordings"))?;
+    let as_value = |part: &str, signal: Signal| {
         serde_json::to_value(signal).map_err(|e| FieldProblem::new(part, e.to_string()))
     };
-    let mut p = signal("pressure", pressure)?;
+    let (mut p, q) = match recordings {
+        Recordings::Csv { pressure, flow } => {
+            let signal = |part: &str, text: Option<&str>| {
+                as_value(
+                    part,
+                    csv_signal(part, text.ok_or_else(|| missing(part))?, None)?,
+                )
+            };
+            (signal("pressure", pressure)?, signal("flow", flow)?)
+        }
+        Recordings::Wfdb(record) => {
+            let mut signal = |field: &str, quantity: Quantity| {
+                let name = signal_name(&mut object, field)?;
+                as_value("wfdb_dat", record.signal("wfdb_dat", &name, quantity)?)
+            };
+            let p = signal("pressure_signal", Quantity::Pressure)?;
+            (p, signal("flow_signal", Quantity::Flow)?)
+        }
+    };
     p["kind"] = kind;
     object.insert("pressure".into(), p);
-    object.insert("flow".into(), signal("flow", flow)?);
-    from_json_value(serde_json::Value::Object(object), "metadata.")
+    object.insert("flow".into(), q);
+    from_json_value(Value::Object(object), "metadata.")
+}
+
+/// The metadata's `field` (the description of a WFDB signal), taken out of `object`.
+fn signal_name(object: &mut Map<String, Value>, field: &str) -> Result<String, FieldProblem> {
+    match object.remove(field) {
+        Some(Value::String(name)) => Ok(name),
+        Some(_) => Err(FieldProblem::new(
+            format!("metadata.{field}"),
+            "must be the signal's description in the WFDB header (a string)",
+        )),
+        None => Err(FieldProblem::new(
+            format!("metadata.{field}"),
+            "required with a WFDB record: the signal's description in its header",
+        )),
+    }
 }
 
 /// The upload from its JSON text, a problem naming the field that does not parse.

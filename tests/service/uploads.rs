@@ -373,6 +373,155 @@ async fn csv_recordings_upload_as_multipart_and_errors_name_the_row() {
     app.stop().await;
 }
 
+/// A WFDB record (`tests/fixtures/wfdb`, 5 s of the pig recording) uploads as the same
+/// samples do as CSV parts: the same preprocessing report and period. A record short of
+/// a part or a field, or mixed with CSV parts, is refused naming it; nothing is stored.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_wfdb_record_uploads_as_its_samples_do_as_csv_and_bad_records_are_refused() {
+    use reqwest::multipart::{Form, Part};
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/wfdb");
+    let header = std::fs::read_to_string(dir.join("pig16.hea")).unwrap();
+    let dat = std::fs::read(dir.join("pig16.dat")).unwrap();
+    let reference: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("wfdb_reference.json")).unwrap())
+            .unwrap();
+    let values = |key: &str, scale: f64| -> Vec<f64> {
+        reference["records"]["pig16"][key]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap() * scale)
+            .collect()
+    };
+    let csv = |column: &str, v: &[f64]| -> String {
+        let rows: String = (0..v.len())
+            .map(|k| format!("{},{}\n", k as f64 / 200.0, v[k]))
+            .collect();
+        format!("time_s,{column}\n{rows}")
+    };
+    let p_csv = csv("aortic_pressure_mmHg", &values("pressure_mmHg", 1.0));
+    let q_csv = csv(
+        "aortic_flow_mL_per_s",
+        &values("flow_L_per_min", 1000.0 / 60.0),
+    );
+
+    // No worker: the uploads are compared as stored, not fitted.
+    let app = TestApp::spawn_configured(8 * 1024 * 1024, 1000, true).await;
+    let id = app.participant("P-wfdb").await;
+    let url = format!("{}/v1/participants/{id}/measurements", app.base);
+    let metadata = json!({
+        "day_label": "baseline", "weight_kg": 70.0, "height_cm": 150.0,
+        "sbp": 133.6, "dbp": 96.7, "bp_source": "office", "sv": 30.0, "sv_source": "lvot",
+        "pressure_kind": "aortic", "preprocessing": {"mode": "average"}, "models": ["open"],
+    });
+    let mut wfdb_metadata = metadata.clone();
+    wfdb_metadata["pressure_signal"] = json!("ABP");
+    wfdb_metadata["flow_signal"] = json!("Flow");
+    let send = |form: Form| {
+        app.client
+            .post(&url)
+            .bearer_auth(&app.admin)
+            .multipart(form)
+            .send()
+    };
+    let wfdb_form = |metadata: &Value| {
+        Form::new()
+            .text("metadata", metadata.to_string())
+            .part(
+                "wfdb_header",
+                Part::text(header.clone()).file_name("pig16.hea"),
+            )
+            .part("wfdb_dat", Part::bytes(dat.clone()).file_name("pig16.dat"))
+    };
+    let r = send(wfdb_form(&wfdb_metadata)).await.unwrap();
+    let status = r.status();
+    let from_wfdb: Value = r.json().await.unwrap();
+    assert_eq!(status, StatusCode::CREATED, "{from_wfdb}");
+    let form = Form::new()
+        .text("metadata", metadata.to_string())
+        .part("pressure", Part::text(p_csv.clone()).file_name("p.csv"))
+        .part("flow", Part::text(q_csv).file_name("q.csv"));
+    let r = send(form).await.unwrap();
+    let status = r.status();
+    let from_csv: Value = r.json().await.unwrap();
+    assert_eq!(status, StatusCode::CREATED, "{from_csv}");
+    assert!(
+        from_wfdb["preprocessing"]["pressure_beats_found"]
+            .as_i64()
+            .unwrap()
+            >= 4,
+        "{from_wfdb}"
+    );
+    // The CSV carries the reference's 9 decimals and explicit times: equal to 1e-8.
+    assert!(
+        nearly_equal(
+            &from_wfdb["preprocessing"],
+            &from_csv["preprocessing"],
+            1e-8
+        ),
+        "{}\n{}",
+        from_wfdb["preprocessing"],
+        from_csv["preprocessing"]
+    );
+    let period = |m: &Value| m["period"].as_f64().unwrap();
+    assert!((period(&from_wfdb) - period(&from_csv)).abs() < 1e-8);
+    assert_eq!(app.stored(id).await, (2, 2));
+
+    // Refusals name the part or field; nothing more is stored.
+    let problem = |r: reqwest::Response| async move {
+        assert_eq!(r.status(), StatusCode::UNPROCESSABLE_ENTITY);
+        let p: Value = r.json().await.unwrap();
+        (
+            p["errors"][0]["field"].as_str().unwrap().to_string(),
+            p["errors"][0]["message"].as_str().unwrap().to_string(),
+        )
+    };
+    let no_dat = Form::new()
+        .text("metadata", wfdb_metadata.to_string())
+        .part(
+            "wfdb_header",
+            Part::text(header.clone()).file_name("pig16.hea"),
+        );
+    let (field, message) = problem(send(no_dat).await.unwrap()).await;
+    assert_eq!(field, "wfdb_dat");
+    assert!(
+        message.contains("`pig16.dat`") && message.contains("missing"),
+        "{message}"
+    );
+    let (field, message) = problem(send(wfdb_form(&metadata)).await.unwrap()).await;
+    assert_eq!(field, "metadata.pressure_signal", "{message}");
+    let mut wrong = wfdb_metadata.clone();
+    wrong["flow_signal"] = json!("ECG");
+    let (field, message) = problem(send(wfdb_form(&wrong)).await.unwrap()).await;
+    assert_eq!(field, "wfdb_dat");
+    assert!(message.contains("no signal `ECG`"), "{message}");
+    let mixed = wfdb_form(&wfdb_metadata).part("pressure", Part::text(p_csv).file_name("p.csv"));
+    let (_, message) = problem(send(mixed).await.unwrap()).await;
+    assert!(message.contains("not both"), "{message}");
+    assert_eq!(app.stored(id).await, (2, 2));
+    app.stop().await;
+}
+
+/// Whether `a` and `b` are the same JSON but for numbers, which agree within `tol`
+/// relative to their size (at least 1).
+fn nearly_equal(a: &Value, b: &Value, tol: f64) -> bool {
+    match (a, b) {
+        (Value::Number(x), Value::Number(y)) => {
+            let (x, y) = (x.as_f64().unwrap(), y.as_f64().unwrap());
+            (x - y).abs() <= tol * x.abs().max(y.abs()).max(1.0)
+        }
+        (Value::Array(x), Value::Array(y)) => {
+            x.len() == y.len() && x.iter().zip(y).all(|(x, y)| nearly_equal(x, y, tol))
+        }
+        (Value::Object(x), Value::Object(y)) => {
+            x.len() == y.len()
+                && x.iter()
+                    .all(|(k, v)| y.get(k).is_some_and(|w| nearly_equal(v, w, tol)))
+        }
+        _ => a == b,
+    }
+}
+
 /// A raw recording of `samples` samples per signal at 1 kHz: the closed-loop model's
 /// pressure and flow cycle repeated.
 fn long_recording(samples: usize) -> Value {
