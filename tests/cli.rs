@@ -277,6 +277,28 @@ fn fit_reads_a_wfdb_record_as_it_reads_the_same_samples_as_csv() {
         // The CSV carries the reference's 9 decimals: the same optimum to 1e-5.
         assert!((a - b).abs() <= 1e-5 * a.abs(), "{name}: {a} vs {b}");
     }
+    // `preprocess` reads the record too: the cycle of the same recordings.
+    let preprocess = |inputs: &[&str]| {
+        let out = hemotwin(&[&["preprocess"], inputs, &cuff[4..10]].concat());
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()
+    };
+    let (a, b) = (
+        preprocess(&wfdb_args),
+        preprocess(&["--pressure", &pressure, "--flow", &flow]),
+    );
+    assert_eq!(a["pressure"].as_array().unwrap().len(), 100);
+    let period = |v: &serde_json::Value| v["period"].as_f64().unwrap();
+    assert!(
+        (period(&a) - period(&b)).abs() < 1e-8,
+        "{} vs {}",
+        period(&a),
+        period(&b)
+    );
     // The header without its signal file beside it.
     let lonely = temp("lonely.hea");
     std::fs::copy(dir.join("pig16.hea"), &lonely).unwrap();

@@ -120,24 +120,11 @@ pub struct PosteriorArgs {
 #[derive(clap::Args)]
 pub struct PreprocessArgs {
     #[command(flatten)]
-    pub raw: RawInput,
+    pub raw: OptionalRawInput,
 }
 
-/// Raw recordings and the cuff values that calibrate them.
-#[derive(clap::Args, Clone, Debug)]
-pub struct RawInput {
-    /// Pressure recording CSV (`time_s` and the pressure column).
-    #[arg(long)]
-    pressure: PathBuf,
-    /// Flow recording CSV (`time_s` and the flow column, mL/s).
-    #[arg(long)]
-    flow: PathBuf,
-    #[command(flatten)]
-    cuff: Cuff,
-}
-
-/// [`RawInput`] for `fit`, where `--input` may be given instead, or a WFDB record
-/// instead of the CSVs.
+/// Raw recordings (CSV files or a WFDB record) and the cuff values that calibrate
+/// them; for `fit`, `--input` may be given instead.
 #[derive(clap::Args, Clone, Debug)]
 pub struct OptionalRawInput {
     /// Pressure recording CSV.
@@ -227,10 +214,10 @@ impl From<ModeArg> for hemotwin::ingest::prepare::CycleMode {
     }
 }
 
-fn preprocess_files(
-    pressure: &Path,
-    flow: &Path,
-    cuff: &Cuff,
+/// The recordings of `raw` (CSV files, read with gaps allowed, or a WFDB record)
+/// preprocessed with its cuff values.
+fn preprocess_recordings(
+    raw: &OptionalRawInput,
 ) -> anyhow::Result<hemotwin::ingest::prepare::Prepared> {
     use hemotwin::ingest::{csv::read_recording, cycles::DetectionSettings, prepare};
     let read = |path: &Path, column: Option<&str>| -> anyhow::Result<_> {
@@ -238,8 +225,17 @@ fn preprocess_files(
             .with_context(|| path.display().to_string())?;
         Ok(recording)
     };
-    let p = read(pressure, cuff.pressure_column.as_deref())?;
-    let q = read(flow, cuff.flow_column.as_deref())?;
+    let cuff = &raw.cuff;
+    let (p, q) = match (&raw.pressure, &raw.flow, &raw.wfdb) {
+        (Some(p), Some(q), _) => (
+            read(p, cuff.pressure_column.as_deref())?,
+            read(q, cuff.flow_column.as_deref())?,
+        ),
+        _ => match raw_signals(raw)? {
+            Some((p, q)) => (p.recording(), q.recording()),
+            None => anyhow::bail!("give --pressure and --flow, or --wfdb"),
+        },
+    };
     let calibration = prepare::Calibration {
         abpm_awake: cuff.sbp.zip(cuff.dbp),
         office: cuff.office_sbp.zip(cuff.office_dbp),
@@ -543,6 +539,5 @@ pub fn posterior(args: PosteriorArgs) -> anyhow::Result<String> {
 
 /// `hemotwin preprocess`.
 pub fn preprocess(args: PreprocessArgs) -> anyhow::Result<String> {
-    let raw = args.raw;
-    to_json(&preprocess_files(&raw.pressure, &raw.flow, &raw.cuff)?)
+    to_json(&preprocess_recordings(&args.raw)?)
 }
