@@ -342,8 +342,19 @@ async fn replicas_starting_together_create_one_admin_key() {
         .fetch_one(&pool)
         .await
         .unwrap();
+    let files = std::fs::read_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/migrations/postgres"))
+        .unwrap()
+        .filter(|e| {
+            e.as_ref()
+                .unwrap()
+                .path()
+                .extension()
+                .is_some_and(|x| x == "sql")
+        })
+        .count();
+    assert!(files >= 3, "the PostgreSQL folder holds its migrations");
     assert_eq!(
-        migrations, 2,
-        "the PostgreSQL folder's two migrations, each applied once"
+        migrations, files as i64,
+        "each of the PostgreSQL folder's migrations applied once"
     );
 }
