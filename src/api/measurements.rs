@@ -122,31 +122,25 @@ impl UploadForm {
         use crate::upload::FieldProblem;
         let csv = self.pressure.is_some() || self.flow.is_some();
         let wfdb = self.wfdb_header.is_some() || !self.wfdb_files.is_empty();
-        let recordings = match (csv, wfdb) {
-            (true, true) => {
-                return Err(FieldProblem::new(
-                    "wfdb_header",
-                    "send either the CSV parts `pressure` and `flow` or a WFDB record, not both",
-                ));
-            }
-            (false, true) => {
-                let header = self.wfdb_header.ok_or_else(|| {
-                    FieldProblem::new("wfdb_header", "a WFDB record needs its header part")
-                })?;
-                return parts::from_parts(
-                    self.metadata.as_deref(),
-                    parts::Recordings::Wfdb(&parts::WfdbRecord {
-                        header,
-                        files: self.wfdb_files,
-                    }),
-                );
-            }
-            _ => parts::Recordings::Csv {
-                pressure: self.pressure.as_deref(),
-                flow: self.flow.as_deref(),
-            },
+        if csv && wfdb {
+            return Err(FieldProblem::new(
+                "wfdb_header",
+                "send either the CSV parts `pressure` and `flow` or a WFDB record, not both",
+            ));
+        }
+        let metadata = self.metadata.as_deref();
+        if !wfdb {
+            let (pressure, flow) = (self.pressure.as_deref(), self.flow.as_deref());
+            return parts::from_parts(metadata, parts::Recordings::Csv { pressure, flow });
+        }
+        let header = self.wfdb_header.ok_or_else(|| {
+            FieldProblem::new("wfdb_header", "a WFDB record needs its header part")
+        })?;
+        let record = parts::WfdbRecord {
+            header,
+            files: self.wfdb_files,
         };
-        parts::from_parts(self.metadata.as_deref(), recordings)
+        parts::from_parts(metadata, parts::Recordings::Wfdb(&record))
     }
 }
 
