@@ -13,7 +13,9 @@ info:
 
     Every `/v1` route needs `Authorization: Bearer <key>` of a key that was not
     revoked (401 otherwise): `/v1/keys` needs an `admin` key, other GETs a `read` key,
-    other methods a `write` key (403 otherwise). Writes (every method but GET) are
+    other methods a `write` key (403 otherwise). A key scoped to cohorts reaches only
+    the participants of those cohorts and what belongs to them: anything else answers
+    404 exactly as a resource that does not exist (see `POST /v1/keys`). Writes (every method but GET) are
     rate-limited per key (`--write-rate` per second, a burst of twice that): past it
     they get 429 with Retry-After and store nothing. Errors are `application/problem+json` (RFC 9457) with
     a field-level `errors` list for validation; a rejected request stores nothing.
@@ -1136,6 +1138,11 @@ components:
         created_at: {type: string}
         last_used_at: {type: [string, 'null'], description: 'Last authenticated request, to the minute.'}
         revoked_at: {type: [string, 'null'], description: A revoked key gets 401 from its next request on.}
+        cohorts:
+          oneOf:
+            - {type: array, items: {type: string}, minItems: 1}
+            - {type: 'null'}
+          description: The cohorts a scoped key reaches, sorted; null for a key that reaches every participant.
     AuditEvent:
       type: object
       additionalProperties: false
@@ -1163,6 +1170,11 @@ components:
         created_at: {type: string}
         last_used_at: {type: [string, 'null']}
         revoked_at: {type: [string, 'null']}
+        cohorts:
+          oneOf:
+            - {type: array, items: {type: string}, minItems: 1}
+            - {type: 'null'}
+          description: The cohorts a scoped key reaches, sorted; null for a key that reaches every participant.
         token: {type: string, description: 'The secret (ht_…); send as Authorization: Bearer.'}
     SimulationParams:
       type: object
@@ -2242,6 +2254,28 @@ paths:
               properties:
                 role: {type: string, enum: [read, write, admin]}
                 label: {type: [string, 'null'], maxLength: 200}
+                cohorts:
+                  oneOf:
+                    - type: array
+                      minItems: 1
+                      maxItems: 100
+                      items: {type: string, minLength: 1, maxLength: 100}
+                    - {type: 'null'}
+                  description: |
+                    Scope the key to these cohorts (duplicates merged): it then sees,
+                    lists and changes only participants whose cohort is one of them, and
+                    what belongs to them (measurements, jobs, fits, analyses of a fit,
+                    history, changes, pictures) and the statistics of those cohorts;
+                    anything else answers 404, as if it did not exist. It creates
+                    participants only in them and cannot move one outside them (422).
+                    Studies around nominal parameters and simulations belong to no
+                    participant and are reachable by every key. Absent or null: every
+                    participant. An admin key cannot be scoped.
+              not:
+                required: [role, cohorts]
+                properties:
+                  role: {const: admin}
+                  cohorts: {type: array}
       responses:
         '201':
           description: The key with its `token` (only the token's SHA-256 hash is stored).

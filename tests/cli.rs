@@ -366,12 +366,24 @@ fn apikey_create_list_and_revoke_on_the_command_line() {
     assert!(ok && token.trim().starts_with("ht_"), "{err}");
     let (ok, _, err) = run(&["create", "--role", "read", "--label", "board"]);
     assert!(ok, "{err}");
+    let scoped = [
+        "create", "--role", "write", "--cohort", "site-b", "--cohort", "site-a",
+    ];
+    let (ok, _, err) = run(&scoped);
+    assert!(ok, "{err}");
+    let (ok, _, err) = run(&["create", "--role", "admin", "--cohort", "site-a"]);
+    assert!(!ok && err.contains("admin key cannot be scoped"), "{err}");
     let (ok, list, _) = run(&["list"]);
     assert!(ok);
     let lines: Vec<&str> = list.lines().collect();
-    assert_eq!(lines.len(), 2, "{list}");
+    assert_eq!(lines.len(), 3, "{list}");
     assert!(
-        lines[1].starts_with("2\tread\tboard") && lines[1].ends_with("active"),
+        lines[1].starts_with("2\tread\tboard") && lines[1].ends_with("\tevery participant\tactive"),
+        "{list}"
+    );
+    assert!(
+        lines[2].starts_with("3\twrite\t-")
+            && lines[2].ends_with("\tcohorts site-a,site-b\tactive"),
         "{list}"
     );
     assert!(!list.contains("ht_"), "no secret in the list: {list}");

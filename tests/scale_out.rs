@@ -108,7 +108,10 @@ async fn replicas_and_workers_killed_at_random_lose_and_duplicate_nothing() {
     let p: Value = client
         .post(format!("{first_base}/v1/participants"))
         .bearer_auth(&key)
-        .json(&json!({"external_id": "P-scale", "sex": "female", "birth_year": 1970, "height_cm": 170}))
+        .json(
+            &json!({"external_id": "P-scale", "sex": "female", "birth_year": 1970,
+                      "height_cm": 170, "cohort": "scale-site"}),
+        )
         .send()
         .await
         .unwrap()
@@ -116,6 +119,20 @@ async fn replicas_and_workers_killed_at_random_lose_and_duplicate_nothing() {
         .await
         .unwrap();
     let pid = p["id"].as_i64().unwrap();
+    // The uploads come from a site's key, scoped to the participant's cohort and made
+    // on the other replica.
+    let site: Value = client
+        .post(format!("{second_base}/v1/keys"))
+        .bearer_auth(&key)
+        .json(&json!({"role": "write", "cohorts": ["scale-site"]}))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    let admin = key;
+    let key = site["token"].as_str().unwrap().to_string();
 
     // Each worker listens for queued jobs (its last statement stays the LISTEN).
     let pool = hemotwin::store::connect(&url).await.unwrap();
@@ -272,6 +289,40 @@ async fn replicas_and_workers_killed_at_random_lose_and_duplicate_nothing() {
         .await
         .unwrap();
     assert_eq!(fits, UPLOADS as i64, "one fit per job, none left over");
+    // The site's key lists every job of its participant on either replica; a
+    // participant of another cohort does not exist for it.
+    let other: Value = client
+        .post(format!("{first_base}/v1/participants"))
+        .bearer_auth(&admin)
+        .json(
+            &json!({"external_id": "P-elsewhere", "sex": "male", "birth_year": 1960,
+                      "height_cm": 180, "cohort": "other-site"}),
+        )
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    for base in &bases {
+        let listed: Value = client
+            .get(format!("{base}/v1/jobs?limit=500"))
+            .bearer_auth(&key)
+            .send()
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
+        assert_eq!(listed["items"].as_array().unwrap().len(), UPLOADS, "{base}");
+        let hidden = client
+            .get(format!("{base}/v1/participants/{}", other["id"]))
+            .bearer_auth(&key)
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(hidden.status(), reqwest::StatusCode::NOT_FOUND, "{base}");
+    }
     pool.close().await;
 }
 

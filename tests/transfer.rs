@@ -48,6 +48,14 @@ async fn a_store_moved_by_export_and_import_answers_as_before() {
     let source_url = config.worker.database_url.clone();
     let app = TestApp::spawn_from(config, None).await;
     let reader = app.key(hemotwin::store::keys::Role::Read).await;
+    let (status, site) = app
+        .post(
+            "/v1/keys",
+            &json!({"role": "read", "cohorts": ["elsewhere"]}),
+        )
+        .await;
+    assert_eq!(status, StatusCode::CREATED, "{site}");
+    let site = site["token"].as_str().unwrap().to_string();
     let id = app.participant("P-move").await;
     let upload = |body: Value, key: &'static str| {
         app.client
@@ -117,7 +125,7 @@ async fn a_store_moved_by_export_and_import_answers_as_before() {
     // Move it.
     let exported = export(&source_url, &dir.join("source.jsonl"));
     let lines: Vec<&str> = exported.lines().collect();
-    assert_eq!(lines[0], r#"{"hemotwin_export":1,"schema":14}"#);
+    assert_eq!(lines[0], r#"{"hemotwin_export":1,"schema":15}"#);
     for table in [
         "participants",
         "measurements",
@@ -127,6 +135,7 @@ async fn a_store_moved_by_export_and_import_answers_as_before() {
         "posteriors",
         "analyses",
         "api_keys",
+        "api_key_cohorts",
         "idempotency_keys",
         "audit_events",
     ] {
@@ -176,6 +185,18 @@ async fn a_store_moved_by_export_and_import_answers_as_before() {
         .await
         .unwrap();
     assert_eq!(r.status(), StatusCode::OK, "the read key moved too");
+    let r = app
+        .client
+        .get(format!("{}/v1/participants/{id}", app.base))
+        .bearer_auth(&site)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(
+        r.status(),
+        StatusCode::NOT_FOUND,
+        "the site key moved with its scope"
+    );
     let replay = app
         .client
         .post(format!("{}/v1/participants/{id}/measurements", app.base))

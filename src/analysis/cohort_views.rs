@@ -126,6 +126,10 @@ pub struct CohortData {
     pub posteriors: Vec<(i64, crate::posterior::Posterior)>,
 }
 
+/// What a cohort with no fit of the asked model is (`no such …`): also the answer to a
+/// key scoped to other cohorts.
+pub const NO_FITS: &str = "fit in this cohort with this model";
+
 /// Why a cohort question has no answer.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
 pub enum CohortProblem {
@@ -250,9 +254,7 @@ fn participants(
 ) -> Result<(PressureKind, Vec<ParticipantVisits>), CohortProblem> {
     let rows = data.fits.get(&model).map(Vec::as_slice).unwrap_or_default();
     if rows.is_empty() {
-        return Err(CohortProblem::NotFound(
-            "fit in this cohort with this model",
-        ));
+        return Err(CohortProblem::NotFound(NO_FITS));
     }
     let mut kinds: Vec<PressureKind> = rows.iter().map(|r| r.pressure_kind).collect();
     kinds.sort_by_key(|k| k.as_str());

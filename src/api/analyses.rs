@@ -19,6 +19,7 @@ use crate::analysis::ssrm::{Scenario, SsrmSetup};
 use crate::jobs::queue::{self, Job, JobKind, JobState, NewAnalysis};
 use crate::model::{Circulation, ParamName, Params};
 use crate::store;
+use crate::store::keys::{Credential, Scope};
 use axum::extract::{Request, State};
 use axum::http::{HeaderMap, StatusCode, header};
 use axum::response::{IntoResponse, Response};
@@ -121,6 +122,7 @@ const MAX_SEED: i64 = 1 << 53;
 /// centres on.
 async fn sensitivity_setup(
     state: &AppState,
+    scope: &Scope,
     input: &SensitivityInput,
 ) -> Result<(SensitivitySetup, Option<(i64, i64)>), ApiError> {
     let ranges = input.ranges.clone().unwrap_or_default();
@@ -147,9 +149,16 @@ async fn sensitivity_setup(
                     "a study of a fit's twin is centred on its estimate: leave nominal out",
                 ));
             }
+            let participant =
+                store::audit::participant_of(&state.pool, &store::audit::Subject::Fit(fit_id))
+                    .await?;
+            let no_fit = || invalid("fit_id", format!("there is no fit {fit_id}"));
+            if !super::reaches(&state.pool, scope, participant).await? {
+                return Err(no_fit());
+            }
             let row = store::fits::get(&state.pool, fit_id)
                 .await?
-                .ok_or_else(|| invalid("fit_id", format!("there is no fit {fit_id}")))?;
+                .ok_or_else(no_fit)?;
             if input.model.is_some_and(|m| m != row.model) {
                 return Err(invalid(
                     "model",
@@ -240,21 +249,25 @@ async fn queue_sensitivity(
     State(state): State<AppState>,
     req: Request,
 ) -> Result<Response, ApiError> {
-    accept(state, req, |state, input: SensitivityInput| async move {
-        let (setup, fit) = sensitivity_setup(&state, &input).await?;
-        Ok(NewAnalysis {
-            kind: JobKind::Sensitivity,
-            model: setup.model,
-            fit,
-            planned: setup.simulations() as i64,
-            request: serde_json::to_string(&setup).map_err(anyhow::Error::from)?,
-        })
-    })
+    accept(
+        state,
+        req,
+        |state, scope, input: SensitivityInput| async move {
+            let (setup, fit) = sensitivity_setup(&state, &scope, &input).await?;
+            Ok(NewAnalysis {
+                kind: JobKind::Sensitivity,
+                model: setup.model,
+                fit,
+                planned: setup.simulations() as i64,
+                request: serde_json::to_string(&setup).map_err(anyhow::Error::from)?,
+            })
+        },
+    )
     .await
 }
 
 async fn queue_ssrm(State(state): State<AppState>, req: Request) -> Result<Response, ApiError> {
-    accept(state, req, |_, input: SsrmInput| async move {
+    accept(state, req, |_, _, input: SsrmInput| async move {
         let setup = ssrm_setup(&input)?;
         Ok(NewAnalysis {
             kind: JobKind::Ssrm,
@@ -272,12 +285,17 @@ async fn queue_ssrm(State(state): State<AppState>, req: Request) -> Result<Respo
 async fn accept<T, F, Fut>(state: AppState, req: Request, resolve: F) -> Result<Response, ApiError>
 where
     T: serde::de::DeserializeOwned + Serialize + Send + 'static,
-    F: FnOnce(AppState, T) -> Fut,
+    F: FnOnce(AppState, Scope, T) -> Fut,
     Fut: std::future::Future<Output = Result<NewAnalysis, ApiError>>,
 {
     use axum::extract::FromRequest;
     let headers = req.headers().clone();
     let key = req.extensions().get::<super::idempotency::KeyId>().copied();
+    let scope = req
+        .extensions()
+        .get::<Credential>()
+        .map(|c| c.scope.clone())
+        .ok_or_else(|| ApiError::Internal(anyhow::anyhow!("a request without its credential")))?;
     let path = req.uri().path().to_string();
     let Body(input) = Body::<T>::from_request(req, &state).await?;
     let claim = super::idempotency::claim(&headers, key, &path, &input)?;
@@ -286,7 +304,7 @@ where
     {
         return replay(&state, &resource).await;
     }
-    let analysis = resolve(state.clone(), input).await?;
+    let analysis = resolve(state.clone(), scope, input).await?;
     let queued = queue::enqueue_analysis(
         &state.pool,
         &analysis,

@@ -6,6 +6,8 @@ use super::{ApiError, AppState, FieldError, Page, Paged, with_etag};
 use crate::jobs::{Job, JobKind, JobState, queue};
 use crate::model::Circulation;
 use crate::store;
+use crate::store::keys::Credential;
+use axum::Extension;
 use axum::extract::State;
 use axum::http::HeaderMap;
 use axum::response::{IntoResponse, Response};
@@ -155,6 +157,7 @@ struct ListQuery {
 
 async fn list(
     State(state): State<AppState>,
+    Extension(credential): Extension<Credential>,
     QueryParams(q): QueryParams<ListQuery>,
 ) -> Result<Response, ApiError> {
     if let Some(id) = q.measurement_id.filter(|&id| id < 1) {
@@ -169,16 +172,14 @@ async fn list(
         updated_since: q.updated_since,
     };
     let limit = page.limit()?;
-    let jobs = queue::list(
-        &state.pool,
-        page.after()?,
-        limit,
-        q.state,
-        q.kind,
-        q.measurement_id,
-        page.updated_since()?,
-    )
-    .await?;
+    let filter = queue::JobFilter {
+        state: q.state,
+        kind: q.kind,
+        measurement_id: q.measurement_id,
+        updated_since: page.updated_since()?,
+        within_key_cohorts: credential.scope.limiting_key(),
+    };
+    let jobs = queue::list(&state.pool, page.after()?, limit, &filter).await?;
     let mut items = Vec::with_capacity(jobs.len());
     for job in jobs {
         items.push(view(&state, job).await?);

@@ -1,5 +1,5 @@
-//! `/v1/keys`: API keys for the admin role: list, create (the token is shown once) and
-//! revoke (refused at once from the next request on).
+//! `/v1/keys`: API keys for the admin role: list, create (the token is shown once;
+//! optionally scoped to cohorts) and revoke (refused at once from the next request on).
 
 use super::extract::{Body, Id};
 use super::{ApiError, AppState};
@@ -26,6 +26,9 @@ struct KeyView {
     created_at: String,
     last_used_at: Option<String>,
     revoked_at: Option<String>,
+    /// The cohorts a scoped key reaches; `None` (null) for a key that reaches every
+    /// participant.
+    cohorts: Option<Vec<String>>,
 }
 
 impl From<Key> for KeyView {
@@ -37,6 +40,7 @@ impl From<Key> for KeyView {
             created_at: key.created_at,
             last_used_at: key.last_used_at,
             revoked_at: key.revoked_at,
+            cohorts: (!key.cohorts.is_empty()).then_some(key.cohorts),
         }
     }
 }
@@ -58,6 +62,9 @@ struct NewKey {
     role: Role,
     #[serde(default)]
     label: Option<String>,
+    /// Scope the key to these cohorts (absent or null: every participant).
+    #[serde(default)]
+    cohorts: Option<Vec<String>>,
 }
 
 #[derive(Serialize)]
@@ -78,7 +85,14 @@ async fn create(
             "at most 200 characters",
         )]));
     }
-    let (key, token) = keys::create_key(&state.pool, new.role, new.label.as_deref()).await?;
+    let cohorts = match &new.cohorts {
+        Some(c) if c.is_empty() => Err("give at least one cohort, or leave cohorts out".into()),
+        Some(c) => keys::checked_cohorts(new.role, c),
+        None => Ok(Vec::new()),
+    }
+    .map_err(|e| ApiError::Validation(vec![super::FieldError::new("cohorts", e)]))?;
+    let (key, token) =
+        keys::create_key(&state.pool, new.role, new.label.as_deref(), &cohorts).await?;
     let location = format!("/v1/keys/{}", key.id);
     Ok((
         StatusCode::CREATED,

@@ -18,7 +18,8 @@ pub mod view_cache;
 
 pub use error::{ApiError, FieldError};
 
-use crate::store::keys::Role;
+use crate::store::audit::Subject;
+use crate::store::keys::{Role, Scope};
 use axum::Router;
 use axum::extract::{DefaultBodyLimit, Request, State};
 use axum::http::{HeaderMap, HeaderValue, Method, StatusCode, header};
@@ -145,8 +146,12 @@ pub fn catch_panics<S: Clone + Send + Sync + 'static>(router: Router<S>) -> Rout
 /// Every `/v1` request needs a key that was not revoked: `/v1/keys` and `/v1/audit`
 /// need `admin`, other GET and HEAD requests `read`, everything else `write`; writes are
 /// rate-limited per key (a token bucket of `write_burst` refilled at `write_rate` per
-/// second; 429 with Retry-After past it). Every request whose key is known — answered,
-/// refused 403 or 429 — is recorded in the audit trail.
+/// second; 429 with Retry-After past it). A key scoped to cohorts gets 404 for a
+/// participant outside them and for what belongs to one (a measurement, fit, job or
+/// analysis of a fit), and for a cohort statistic of another cohort, as if it did not
+/// exist; handlers see its [`crate::store::keys::Credential`] for the lists and creates they limit. Every
+/// request whose key is known — answered, refused 403, 404 or 429 — is recorded in the
+/// audit trail.
 async fn authenticate(
     State(state): State<AppState>,
     mut req: Request,
@@ -159,9 +164,10 @@ async fn authenticate(
         .and_then(|v| v.strip_prefix("Bearer "))
         .map(str::trim)
         .ok_or(ApiError::Unauthorized)?;
-    let (key, role) = crate::store::keys::role_of(&state.pool, token)
+    let credential = crate::store::keys::credential(&state.pool, token)
         .await?
         .ok_or(ApiError::Unauthorized)?;
+    let key = credential.key_id;
     let stale = {
         let mut uses = state.key_uses.lock().unwrap_or_else(|e| e.into_inner());
         let now = std::time::Instant::now();
@@ -187,16 +193,48 @@ async fn authenticate(
         .get::<RequestId>()
         .map(|r| r.0.clone())
         .unwrap_or_default();
-    // The entry is begun before the handler runs (the participant a measurement, fit
-    // or job concerns is looked up now, before anything can delete it) and recorded
-    // with the answer's status, or with 499 if the client goes away first.
-    let mut entry = match &route {
-        Some(route) => Some(audit_entry(&state, key, &method, route, &path, &request_id).await),
-        None => None,
+    // The participant a measurement, fit or job concerns is looked up now, before the
+    // handler runs (and before anything can delete it): the scope is judged by it, and
+    // the audit entry, begun now, names it and is recorded with the answer's status, or
+    // with 499 if the client goes away first.
+    let (subject, cohort) = match &route {
+        Some(route) => audit::subject_of(route, &path),
+        None => (Subject::None, None),
     };
-    let response = match authorise(&state, &method, &path, key, role) {
+    let participant_id = participant_or_log(&state, &subject).await;
+    let mut entry = route.as_ref().map(|route| {
+        audit::Pending::new(
+            state.audit.clone(),
+            crate::store::audit::NewEvent {
+                key_id: key,
+                method: method.to_string(),
+                route: route.to_string(),
+                resource_id: subject.resource_id(),
+                participant_id,
+                cohort: cohort.clone(),
+                status: 0,
+                request_id: request_id.clone(),
+            },
+        )
+    });
+    let allowed = match authorise(&state, &method, &path, key, credential.role) {
+        Ok(()) => {
+            let route = route.as_deref().unwrap_or_default();
+            within_scope(
+                &state,
+                &credential.scope,
+                route,
+                participant_id,
+                cohort.as_deref(),
+            )
+            .await
+        }
+        Err(refused) => Err(refused),
+    };
+    let response = match allowed {
         Ok(()) => {
             req.extensions_mut().insert(idempotency::KeyId(key));
+            req.extensions_mut().insert(credential);
             next.run(req).await
         }
         Err(refused) => refused.into_response(),
@@ -218,39 +256,55 @@ async fn authenticate(
     Ok(response)
 }
 
-/// The audit entry of a request by `key` to `path`, matched to `route`, its status to
-/// be set when it is finished.
-async fn audit_entry(
+/// Whether a request by a key of `scope` to `route` may reach the resource it names
+/// (whose participant is `participant_id`) or the statistic of `cohort`: a 404 like that
+/// of a missing resource if not. A resource that concerns no participant (a study around nominal
+/// parameters, a simulation) is reachable by every key; one that does not exist is left
+/// to the handler's own 404.
+async fn within_scope(
     state: &AppState,
-    key: i64,
-    method: &Method,
+    scope: &Scope,
     route: &str,
-    path: &str,
-    request_id: &str,
-) -> audit::Pending {
-    let (subject, cohort) = audit::subject_of(route, path);
-    let participant_id = participant_or_log(state, &subject).await;
-    audit::Pending::new(
-        state.audit.clone(),
-        crate::store::audit::NewEvent {
-            key_id: key,
-            method: method.to_string(),
-            route: route.to_string(),
-            resource_id: subject.resource_id(),
-            participant_id,
-            cohort,
-            status: 0,
-            request_id: request_id.to_string(),
-        },
-    )
+    participant_id: Option<i64>,
+    cohort: Option<&str>,
+) -> Result<(), ApiError> {
+    if *scope == Scope::All {
+        return Ok(());
+    }
+    if cohort.is_some() && !scope.allows(cohort) {
+        return Err(ApiError::NotFound(crate::analysis::cohort_views::NO_FITS));
+    }
+    if reaches(&state.pool, scope, participant_id).await? {
+        Ok(())
+    } else {
+        Err(ApiError::NotFound(match route.split('/').nth(2) {
+            Some("participants") => "participant",
+            Some("measurements") => "measurement",
+            Some("fits") => "fit",
+            Some("analyses") => "analysis",
+            _ => "job",
+        }))
+    }
+}
+
+/// Whether a key of `scope` reaches `participant`: always without a participant (or
+/// when there is no such participant, left to the caller's own 404), else when the
+/// participant's cohort is within the scope.
+pub(crate) async fn reaches(
+    pool: &AnyPool,
+    scope: &Scope,
+    participant: Option<i64>,
+) -> sqlx::Result<bool> {
+    let Some(participant) = participant.filter(|_| *scope != Scope::All) else {
+        return Ok(true);
+    };
+    let tag = crate::store::participants::cohort_of(pool, participant).await?;
+    Ok(tag.is_none_or(|tag| scope.allows(tag.as_deref())))
 }
 
 /// The participant `subject` concerns; a failed lookup is logged and names none (the
 /// entry is still written).
-async fn participant_or_log(
-    state: &AppState,
-    subject: &crate::store::audit::Subject,
-) -> Option<i64> {
+async fn participant_or_log(state: &AppState, subject: &Subject) -> Option<i64> {
     crate::store::audit::participant_of(&state.pool, subject)
         .await
         .unwrap_or_else(|e| {

@@ -3,7 +3,9 @@
 use super::extract::{Body, Id, QueryParams, not_null, optional_whole_number, whole_number};
 use super::{ApiError, AppState, FieldError, Page, Paged, with_etag};
 use crate::store;
+use crate::store::keys::{Credential, Scope};
 use crate::store::participants::{NewParticipant, Participant, Sex};
+use axum::Extension;
 use axum::extract::State;
 use axum::http::{HeaderMap, StatusCode, header};
 use axum::response::{IntoResponse, Response};
@@ -92,7 +94,7 @@ fn validate(p: Fields) -> Result<NewParticipant, ApiError> {
             format!("{} cm is outside 50–250 cm", p.height_cm),
         ));
     }
-    if p.cohort.as_ref().is_some_and(|c| c.len() > 100) {
+    if p.cohort.as_ref().is_some_and(|c| c.chars().count() > 100) {
         errors.push(FieldError::new("cohort", "must be at most 100 characters"));
     }
     match sex {
@@ -104,6 +106,21 @@ fn validate(p: Fields) -> Result<NewParticipant, ApiError> {
             cohort: p.cohort,
         }),
         _ => Err(ApiError::Validation(errors)),
+    }
+}
+
+/// A key scoped to cohorts places participants only in them: `cohort` (the new
+/// participant's, or a change to one) must be one of the key's.
+fn placed_within(scope: &Scope, cohort: Option<&str>) -> Result<(), ApiError> {
+    match scope.cohorts() {
+        Some(cohorts) if !scope.allows(cohort) => Err(ApiError::Validation(vec![FieldError::new(
+            "cohort",
+            format!(
+                "this key is scoped to the cohorts {}: give one of them",
+                cohorts.join(", ")
+            ),
+        )])),
+        _ => Ok(()),
     }
 }
 
@@ -121,19 +138,22 @@ fn store_error(e: sqlx::Error, external_id: &str) -> ApiError {
 async fn create(
     State(state): State<AppState>,
     headers: HeaderMap,
-    key: Option<axum::Extension<super::idempotency::KeyId>>,
+    Extension(credential): Extension<Credential>,
     Body(input): Body<ParticipantInput>,
 ) -> Result<Response, ApiError> {
-    let claim = super::idempotency::claim(&headers, key.map(|k| k.0), "/v1/participants", &input)?;
+    let key = Some(super::idempotency::KeyId(credential.key_id));
+    let claim = super::idempotency::claim(&headers, key, "/v1/participants", &input)?;
     if let Some(claim) = &claim
         && let Some(resource) = super::idempotency::earlier(&state.pool, claim).await?
     {
         let id = super::idempotency::resource_id(&resource)?;
         let p = store::participants::get(&state.pool, id)
             .await?
+            .filter(|p| credential.scope.allows(p.cohort.as_deref()))
             .ok_or(ApiError::NotFound("participant (it was deleted)"))?;
         return Ok(created(p, true));
     }
+    placed_within(&credential.scope, input.cohort.as_deref())?;
     let new = validate(Fields {
         external_id: input.external_id,
         sex: input.sex,
@@ -197,6 +217,7 @@ struct ListQuery {
 
 async fn list(
     State(state): State<AppState>,
+    Extension(credential): Extension<Credential>,
     QueryParams(q): QueryParams<ListQuery>,
 ) -> Result<Response, ApiError> {
     let page = Page {
@@ -211,6 +232,7 @@ async fn list(
         limit,
         page.updated_since()?,
         q.cohort.as_deref(),
+        credential.scope.limiting_key(),
     )
     .await?;
     let items: Vec<ParticipantView> = items.into_iter().map(ParticipantView::from).collect();
@@ -230,12 +252,16 @@ async fn show(
 
 async fn update(
     State(state): State<AppState>,
+    Extension(credential): Extension<Credential>,
     Id(id): Id,
     Body(patch): Body<ParticipantPatch>,
 ) -> Result<Response, ApiError> {
     let current = store::participants::get(&state.pool, id)
         .await?
         .ok_or(ApiError::NotFound("participant"))?;
+    if let Some(cohort) = &patch.cohort {
+        placed_within(&credential.scope, cohort.as_deref())?;
+    }
     let new = validate(Fields {
         external_id: patch.external_id.unwrap_or(current.external_id),
         sex: patch

@@ -16,6 +16,10 @@ pub enum ApikeyAction {
         /// A note on who uses the key.
         #[arg(long)]
         label: Option<String>,
+        /// Scope the key to this cohort (repeat for several): it then sees and changes
+        /// only participants of those cohorts; not for an admin key.
+        #[arg(long = "cohort")]
+        cohorts: Vec<String>,
         /// Database URL: `sqlite://FILE` or `postgres://USER@HOST/DB`.
         #[arg(
             long,
@@ -24,7 +28,8 @@ pub enum ApikeyAction {
         )]
         database_url: String,
     },
-    /// List every key (id, role, label, created, last used, revoked), one per line.
+    /// List every key (id, role, label, created, last used, cohorts, revoked), one per
+    /// line.
     List {
         /// Database URL: `sqlite://FILE` or `postgres://USER@HOST/DB`.
         #[arg(
@@ -193,8 +198,16 @@ pub fn apikey(action: ApikeyAction) -> anyhow::Result<String> {
         let pool = hemotwin::store::connect(url).await?;
         use hemotwin::store::keys;
         match action {
-            ApikeyAction::Create { role, label, .. } => {
-                Ok(keys::create(&pool, role, label.as_deref()).await?)
+            ApikeyAction::Create {
+                role,
+                label,
+                cohorts,
+                ..
+            } => {
+                let cohorts = keys::checked_cohorts(role, &cohorts)
+                    .map_err(|e| anyhow::anyhow!("--cohort: {e}"))?;
+                let (_, token) = keys::create_key(&pool, role, label.as_deref(), &cohorts).await?;
+                Ok(token)
             }
             ApikeyAction::List { .. } => {
                 let list = keys::list(&pool).await?;
@@ -202,12 +215,17 @@ pub fn apikey(action: ApikeyAction) -> anyhow::Result<String> {
                     .iter()
                     .map(|k| {
                         format!(
-                            "{}\t{}\t{}\tcreated {}\tlast used {}\t{}",
+                            "{}\t{}\t{}\tcreated {}\tlast used {}\t{}\t{}",
                             k.id,
                             k.role,
                             k.label.as_deref().unwrap_or("-"),
                             k.created_at,
                             k.last_used_at.as_deref().unwrap_or("never"),
+                            if k.cohorts.is_empty() {
+                                "every participant".to_string()
+                            } else {
+                                format!("cohorts {}", k.cohorts.join(","))
+                            },
                             k.revoked_at
                                 .as_deref()
                                 .map_or("active".to_string(), |t| format!("revoked {t}"))

@@ -682,29 +682,46 @@ pub async fn still_running(pool: &AnyPool, id: i64, worker: &str) -> sqlx::Resul
     Ok(n > 0)
 }
 
-/// A page of jobs in id order, filtered.
+/// Which jobs a list holds: each field that is set narrows it.
+#[derive(Clone, Debug, Default)]
+pub struct JobFilter<'a> {
+    /// Only jobs in this state.
+    pub state: Option<JobState>,
+    /// Only jobs of this kind.
+    pub kind: Option<JobKind>,
+    /// Only jobs of this measurement.
+    pub measurement_id: Option<i64>,
+    /// Only jobs changed at or after this time (RFC 3339 UTC).
+    pub updated_since: Option<&'a str>,
+    /// Only the jobs of participants in the cohorts of this scoped key, and those of no
+    /// participant (studies around nominal parameters).
+    pub within_key_cohorts: Option<i64>,
+}
+
+/// A page of jobs in id order, after id `after`, narrowed by `filter`.
 pub async fn list(
     pool: &AnyPool,
     after: i64,
     limit: i64,
-    state: Option<JobState>,
-    kind: Option<JobKind>,
-    measurement_id: Option<i64>,
-    updated_since: Option<&str>,
+    filter: &JobFilter<'_>,
 ) -> sqlx::Result<Vec<Job>> {
     sqlx::query_as(concat!(
         "SELECT ",
         columns!(),
         " FROM jobs WHERE id > $1 AND ($2 IS NULL OR state = $2) AND ($3 IS NULL OR kind = $3)
          AND ($4 IS NULL OR measurement_id = $4) AND ($5 IS NULL OR updated_at >= $5)
+         AND ($7 IS NULL OR measurement_id IS NULL OR measurement_id IN (
+             SELECT m.id FROM measurements m JOIN participants p ON p.id = m.participant_id
+             JOIN api_key_cohorts c ON c.cohort = p.cohort WHERE c.key_id = $7))
          ORDER BY id LIMIT $6"
     ))
     .bind(after)
-    .bind(state)
-    .bind(kind)
-    .bind(measurement_id)
-    .bind(updated_since)
+    .bind(filter.state)
+    .bind(filter.kind)
+    .bind(filter.measurement_id)
+    .bind(filter.updated_since)
     .bind(limit)
+    .bind(filter.within_key_cohorts)
     .fetch_all(pool)
     .await
 }

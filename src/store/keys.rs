@@ -1,5 +1,6 @@
-//! API keys: stored as SHA-256 hashes, with a role; revocable, with the time of their
-//! last use.
+//! API keys: stored as SHA-256 hashes, with a role and, for a key scoped to cohorts,
+//! the cohorts it reaches (`api_key_cohorts`); revocable, with the time of their last
+//! use. What a scope allows is described in docs/operations.md, "Keys scoped to cohorts".
 
 use super::{Dialect, begin_write};
 use rand::RngExt;
@@ -57,6 +58,84 @@ fn hash(token: &str) -> String {
     hex::encode(Sha256::digest(token.as_bytes()))
 }
 
+/// Which participants a key reaches.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Scope {
+    /// Every participant: a key created without cohorts.
+    All,
+    /// Only participants whose cohort is one of `cohorts` (sorted, distinct), and what
+    /// belongs to them; the SQL filters name the cohorts by `key_id`.
+    Cohorts {
+        /// The key, whose rows in `api_key_cohorts` are `cohorts`.
+        key_id: i64,
+        /// The cohort tags.
+        cohorts: Vec<String>,
+    },
+}
+
+impl Scope {
+    /// Whether a participant in `cohort` (none: untagged) is within the scope; an
+    /// untagged participant is within no cohort's scope.
+    pub fn allows(&self, cohort: Option<&str>) -> bool {
+        match self {
+            Scope::All => true,
+            Scope::Cohorts { cohorts, .. } => {
+                cohort.is_some_and(|c| cohorts.iter().any(|s| s == c))
+            }
+        }
+    }
+
+    /// The key whose cohorts limit a query (`None`: no limit), the argument of the
+    /// store's scoped lists.
+    pub fn limiting_key(&self) -> Option<i64> {
+        match self {
+            Scope::All => None,
+            Scope::Cohorts { key_id, .. } => Some(*key_id),
+        }
+    }
+
+    /// The cohorts, for a scoped key.
+    pub fn cohorts(&self) -> Option<&[String]> {
+        match self {
+            Scope::All => None,
+            Scope::Cohorts { cohorts, .. } => Some(cohorts),
+        }
+    }
+}
+
+/// Most cohorts one key may be scoped to.
+pub const MAX_COHORTS: usize = 100;
+
+/// The cohorts of a new key of `role`, checked: each 1 to 100 characters (as a
+/// participant's cohort), at most [`MAX_COHORTS`], duplicates merged; an admin key
+/// cannot be scoped, as it manages keys (it could make itself an unscoped one) and
+/// reads the whole audit trail.
+pub fn checked_cohorts(role: Role, cohorts: &[String]) -> Result<Vec<String>, String> {
+    if cohorts.is_empty() {
+        return Ok(Vec::new());
+    }
+    if role == Role::Admin {
+        return Err("an admin key cannot be scoped to cohorts: it manages every key".into());
+    }
+    let length = |c: &String| c.chars().count();
+    if let Some(bad) = cohorts.iter().find(|c| !(1..=100).contains(&length(c))) {
+        return Err(format!(
+            "cohort tags are 1 to 100 characters, got one of {}",
+            length(bad)
+        ));
+    }
+    let mut tags = cohorts.to_vec();
+    tags.sort();
+    tags.dedup();
+    if tags.len() > MAX_COHORTS {
+        return Err(format!(
+            "a key may be scoped to at most {MAX_COHORTS} cohorts, got {}",
+            tags.len()
+        ));
+    }
+    Ok(tags)
+}
+
 /// A stored key, without its secret.
 #[derive(Clone, Debug, PartialEq, FromRow)]
 pub struct Key {
@@ -72,6 +151,20 @@ pub struct Key {
     pub last_used_at: Option<String>,
     /// When it was revoked; a revoked key is refused.
     pub revoked_at: Option<String>,
+    /// The cohorts it is scoped to, sorted; empty for an unscoped key.
+    #[sqlx(skip)]
+    pub cohorts: Vec<String>,
+}
+
+/// What an authenticated request may reach: its key, role and scope.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Credential {
+    /// The key's id.
+    pub key_id: i64,
+    /// What it may do.
+    pub role: Role,
+    /// Which participants it reaches.
+    pub scope: Scope,
 }
 
 /// The columns of [`Key`].
@@ -81,20 +174,32 @@ macro_rules! key_columns {
     };
 }
 
-/// Create a key with `role`; returns the token, which is not stored and cannot be
-/// shown again.
+/// Create an unscoped key with `role`; returns the token, which is not stored and
+/// cannot be shown again.
 pub async fn create(pool: &AnyPool, role: Role, label: Option<&str>) -> sqlx::Result<String> {
-    Ok(create_key(pool, role, label).await?.1)
+    Ok(create_key(pool, role, label, &[]).await?.1)
 }
 
-/// [`create`], returning the stored key too.
+/// Create a key with `role` scoped to `cohorts` (checked by [`checked_cohorts`]; none:
+/// unscoped), key and cohorts in one transaction; returns the stored key and its token.
 pub async fn create_key(
     pool: &AnyPool,
     role: Role,
     label: Option<&str>,
+    cohorts: &[String],
 ) -> sqlx::Result<(Key, String)> {
-    let mut conn = pool.acquire().await?;
-    insert_key(&mut conn, role, label).await
+    let mut tx = pool.begin().await?;
+    let (mut key, token) = insert_key(&mut tx, role, label).await?;
+    for cohort in cohorts {
+        sqlx::query("INSERT INTO api_key_cohorts (key_id, cohort) VALUES ($1, $2)")
+            .bind(key.id)
+            .bind(cohort)
+            .execute(&mut *tx)
+            .await?;
+    }
+    tx.commit().await?;
+    key.cohorts = cohorts.to_vec();
+    Ok((key, token))
 }
 
 /// Insert a new key on `conn`; returns it with its token.
@@ -147,12 +252,47 @@ pub async fn any_exist(pool: &AnyPool) -> sqlx::Result<bool> {
     Ok(keys > 0)
 }
 
-/// The id and role of `token`, if it is a known key that was not revoked.
-pub async fn role_of(pool: &AnyPool, token: &str) -> sqlx::Result<Option<(i64, Role)>> {
-    sqlx::query_as("SELECT id, role FROM api_keys WHERE hash = $1 AND revoked_at IS NULL")
-        .bind(hash(token))
-        .fetch_optional(pool)
-        .await
+/// The credential of `token`, if it is a known key that was not revoked (one query:
+/// the key joined to its cohorts).
+pub async fn credential(pool: &AnyPool, token: &str) -> sqlx::Result<Option<Credential>> {
+    let rows: Vec<(i64, Role, Option<String>)> = sqlx::query_as(
+        "SELECT k.id, k.role, c.cohort FROM api_keys k
+         LEFT JOIN api_key_cohorts c ON c.key_id = k.id
+         WHERE k.hash = $1 AND k.revoked_at IS NULL ORDER BY c.cohort",
+    )
+    .bind(hash(token))
+    .fetch_all(pool)
+    .await?;
+    let Some(&(key_id, role, _)) = rows.first() else {
+        return Ok(None);
+    };
+    let cohorts: Vec<String> = rows.into_iter().filter_map(|(_, _, c)| c).collect();
+    let scope = if cohorts.is_empty() {
+        Scope::All
+    } else {
+        Scope::Cohorts { key_id, cohorts }
+    };
+    Ok(Some(Credential {
+        key_id,
+        role,
+        scope,
+    }))
+}
+
+/// Fill in each key's cohorts.
+async fn with_cohorts(pool: &AnyPool, mut keys: Vec<Key>) -> sqlx::Result<Vec<Key>> {
+    let rows: Vec<(i64, String)> =
+        sqlx::query_as("SELECT key_id, cohort FROM api_key_cohorts ORDER BY key_id, cohort")
+            .fetch_all(pool)
+            .await?;
+    for key in &mut keys {
+        key.cohorts = rows
+            .iter()
+            .filter(|(id, _)| *id == key.id)
+            .map(|(_, c)| c.clone())
+            .collect();
+    }
+    Ok(keys)
 }
 
 /// Record that key `id` was used now.
@@ -164,15 +304,16 @@ pub async fn touch(pool: &AnyPool, id: i64) -> sqlx::Result<()> {
     Ok(())
 }
 
-/// Every key, oldest first.
+/// Every key with its cohorts, oldest first.
 pub async fn list(pool: &AnyPool) -> sqlx::Result<Vec<Key>> {
-    sqlx::query_as(concat!(
+    let keys = sqlx::query_as(concat!(
         "SELECT ",
         key_columns!(),
         " FROM api_keys ORDER BY id"
     ))
     .fetch_all(pool)
-    .await
+    .await?;
+    with_cohorts(pool, keys).await
 }
 
 /// Why a key could not be revoked.
@@ -221,5 +362,6 @@ pub async fn revoke(pool: &AnyPool, id: i64) -> Result<Key, RevokeError> {
     .fetch_one(&mut *tx)
     .await?;
     tx.commit().await?;
-    Ok(key)
+    let mut keys = with_cohorts(pool, vec![key]).await?;
+    Ok(keys.remove(0))
 }

@@ -113,6 +113,15 @@ pub async fn version(pool: &AnyPool, id: i64) -> sqlx::Result<Option<i64>> {
         .await
 }
 
+/// The cohort of participant `id` (`Some(None)`: untagged); `None` if there is no such
+/// participant.
+pub async fn cohort_of(pool: &AnyPool, id: i64) -> sqlx::Result<Option<Option<String>>> {
+    sqlx::query_scalar("SELECT cohort FROM participants WHERE id = $1")
+        .bind(id)
+        .fetch_optional(pool)
+        .await
+}
+
 /// One participant.
 pub async fn get(pool: &AnyPool, id: i64) -> sqlx::Result<Option<Participant>> {
     sqlx::query_as("SELECT * FROM participants WHERE id = $1")
@@ -122,17 +131,20 @@ pub async fn get(pool: &AnyPool, id: i64) -> sqlx::Result<Option<Participant>> {
 }
 
 /// A page of participants in id order, after id `after`, optionally only those
-/// changed at or after `updated_since` or in `cohort`.
+/// changed at or after `updated_since`, in `cohort`, or in the cohorts of the scoped key
+/// `within_key_cohorts`.
 pub async fn list(
     pool: &AnyPool,
     after: i64,
     limit: i64,
     updated_since: Option<&str>,
     cohort: Option<&str>,
+    within_key_cohorts: Option<i64>,
 ) -> sqlx::Result<Vec<Participant>> {
     sqlx::query_as(
         "SELECT * FROM participants
          WHERE id > $1 AND ($2 IS NULL OR updated_at >= $3) AND ($4 IS NULL OR cohort = $5)
+         AND ($7 IS NULL OR cohort IN (SELECT cohort FROM api_key_cohorts WHERE key_id = $8))
          ORDER BY id LIMIT $6",
     )
     .bind(after)
@@ -141,6 +153,8 @@ pub async fn list(
     .bind(cohort)
     .bind(cohort)
     .bind(limit)
+    .bind(within_key_cohorts)
+    .bind(within_key_cohorts)
     .fetch_all(pool)
     .await
 }

@@ -27,9 +27,10 @@ use std::io::{BufRead, Write};
 pub const FORMAT: i64 = 1;
 
 /// The schema an export holds: the last migration that changed the tables' columns in
-/// both dialects' folders (0014, the audit trail; SQLite's 0012 changes only how new ids
-/// are allotted and 0013 adds a trigger, so an export's rows are the same across them).
-pub const SCHEMA: i64 = 14;
+/// both dialects' folders (0015, the cohorts of scoped keys; SQLite's 0012 changes only
+/// how new ids are allotted and 0013 adds a trigger, so an export's rows are the same
+/// across them).
+pub const SCHEMA: i64 = 15;
 
 /// How a column's values are stored.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -92,6 +93,12 @@ pub const TABLES: &[Table] = &[
         ],
         filter: "",
         order: "id",
+    },
+    Table {
+        name: "api_key_cohorts",
+        columns: &[("key_id", Int), ("cohort", Text)],
+        filter: "",
+        order: "key_id, cohort",
     },
     Table {
         name: "idempotency_keys",

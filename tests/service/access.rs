@@ -149,54 +149,6 @@ async fn every_route_is_documented_and_every_documented_route_is_served() {
     app.stop().await;
 }
 
-/// Every route with no key, a read key, a write key and the admin key: 401 and 403
-/// exactly where the API documentation says.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn every_route_answers_each_role_as_documented() {
-    let app = TestApp::spawn().await;
-    let read = app.key(Role::Read).await;
-    let write = app.key(Role::Write).await;
-    for (method, path) in hemotwin::api::ROUTES {
-        let url = format!("{}{}", app.base, path.replace("{id}", "424242"));
-        let m = reqwest::Method::from_bytes(method.to_uppercase().as_bytes()).unwrap();
-        let secured = path.starts_with("/v1/");
-        let admin_only = path.starts_with("/v1/keys") || path.starts_with("/v1/audit");
-        for (who, key) in [
-            ("no key", None),
-            ("read", Some(&read)),
-            ("write", Some(&write)),
-            ("admin", Some(&app.admin)),
-        ] {
-            let mut request = app
-                .client
-                .request(m.clone(), &url)
-                .header("content-type", "application/json")
-                .body("{}");
-            if let Some(k) = key {
-                request = request.bearer_auth(k);
-            }
-            let answer = request.send().await.unwrap();
-            let (status, _) = read_checked(&method.to_uppercase(), path, answer).await;
-            let expected = match who {
-                "no key" if secured => Some(StatusCode::UNAUTHORIZED),
-                "read" if admin_only || (secured && *method != "get") => {
-                    Some(StatusCode::FORBIDDEN)
-                }
-                "write" if admin_only => Some(StatusCode::FORBIDDEN),
-                _ => None,
-            };
-            match expected {
-                Some(e) => assert_eq!(status, e, "{who}: {method} {path}"),
-                None => assert!(
-                    status != StatusCode::UNAUTHORIZED && status != StatusCode::FORBIDDEN,
-                    "{who}: {method} {path} gave {status}"
-                ),
-            }
-        }
-    }
-    app.stop().await;
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn keys_are_created_listed_used_and_revoked_at_once() {
     let app = TestApp::spawn().await;

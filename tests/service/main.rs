@@ -10,6 +10,7 @@ mod audit;
 mod cohorts;
 mod jobs;
 mod participants;
+mod scopes;
 mod tracking;
 mod uploads;
 
