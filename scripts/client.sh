@@ -16,12 +16,7 @@ openapi-python-client generate --path openapi.yaml --meta none --fail-on-warning
     --config tests/contract/openapi-python-client.yaml \
     --output-path "$scratch/client/hemotwin_client" >"$scratch/generate.log" 2>&1 \
     || { cat "$scratch/generate.log"; echo "client: openapi-python-client could not generate a client"; exit 1; }
-./target/release/hemotwin serve --database-url "sqlite://$scratch/client.db" \
-    --addr "127.0.0.1:$port" --admin-key-file "$scratch/admin.key" >"$scratch/serve.log" 2>&1 &
-server=$!
-for _ in $(seq 50); do
-    curl -fs "http://127.0.0.1:$port/healthz" >/dev/null && break
-    sleep 0.2
-done
+source scripts/lib.sh
+serve_scratch client "$port"
 PYTHONPATH="$scratch/client" python3 tests/contract/quickstart_client.py \
-    "http://127.0.0.1:$port" "$scratch/admin.key" docs/example-visit.json
+    "$api" "$scratch/admin.key" docs/example-visit.json

@@ -9,18 +9,12 @@ python3 -m pip install --quiet --disable-pip-version-check 'schemathesis==4.32.*
 cargo build --release --quiet
 scratch=$(mktemp -d)
 port=${HEMOTWIN_CONTRACT_PORT:-18181}
-./target/release/hemotwin serve --database-url "sqlite://$scratch/contract.db" \
-    --addr "127.0.0.1:$port" --write-rate 100000 --worker-threads 1 \
-    --admin-key-file "$scratch/admin.key" >"$scratch/serve.log" 2>&1 &
-server=$!
+server=""
 trap 'kill $server 2>/dev/null || true; rm -rf "$scratch"' EXIT
-for _ in $(seq 50); do
-    curl -fs "http://127.0.0.1:$port/healthz" >/dev/null && break
-    sleep 0.2
-done
+source scripts/lib.sh
+serve_scratch contract "$port" --write-rate 100000 --worker-threads 1
 key=$(cat "$scratch/admin.key")
 # Fitted visits first, so the fit routes are fuzzed against a stored fit (id 1).
-api="http://127.0.0.1:$port"
 # Participant 1 has no data: the fuzzer's boundary id, sent to DELETE and PATCH, takes
 # it instead of the one with visits (2).
 curl -fs -H "Authorization: Bearer $key" -H 'Content-Type: application/json' \
@@ -35,13 +29,7 @@ curl -fs -H "Authorization: Bearer $key" -H 'Content-Type: application/json' \
 sed 's/"measured_on": "2026-01-05"/"measured_on": "2026-02-05"/' docs/example-visit.json \
     | curl -fs -H "Authorization: Bearer $key" -H 'Content-Type: application/json' \
         -d @- "$api/v1/participants/2/measurements" >/dev/null
-for _ in $(seq 600); do
-    done_jobs=$(curl -fs -H "Authorization: Bearer $key" "$api/v1/jobs?kind=fit&state=succeeded" \
-        | grep -o '"state":"succeeded"' | wc -l || true)
-    [ "$done_jobs" -eq 4 ] && break
-    sleep 0.2
-done
-[ "$done_jobs" -eq 4 ] || { echo "contract: the seed visits were not fitted"; exit 1; }
+wait_succeeded "$key" kind=fit 4 || { echo "contract: the seed visits were not fitted"; exit 1; }
 # Fit 1's profiles and posterior and a small sensitivity study (job 7), so their bodies
 # are checked against their schemas.
 for what in fits/1/profiles fits/1/posterior; do
@@ -50,13 +38,8 @@ for what in fits/1/profiles fits/1/posterior; do
 done
 curl -fs -H "Authorization: Bearer $key" -H 'Content-Type: application/json' \
     -d '{"model": "open", "samples": 16, "bootstrap": 10}' "$api/v1/analyses/sensitivity" >/dev/null
-for _ in $(seq 600); do
-    done_jobs=$(curl -fs -H "Authorization: Bearer $key" "$api/v1/jobs?state=succeeded&limit=100" \
-        | grep -o '"state":"succeeded"' | wc -l || true)
-    [ "$done_jobs" -eq 7 ] && break
-    sleep 0.2
-done
-[ "$done_jobs" -eq 7 ] || { echo "contract: the seed profiles, posterior and study did not succeed"; exit 1; }
+wait_succeeded "$key" "" 7 \
+    || { echo "contract: the seed profiles, posterior and study did not succeed"; exit 1; }
 config=tests/contract/schemathesis.toml
 run() {
     schemathesis --config-file "$config" run "http://127.0.0.1:$port/openapi.yaml" \

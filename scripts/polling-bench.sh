@@ -10,12 +10,10 @@ cargo build --release --quiet
 scratch=$(mktemp -d)
 port=${HEMOTWIN_BENCH_PORT:-18282}
 seconds=${HEMOTWIN_BENCH_SECONDS:-10}
-./target/release/hemotwin serve --database-url "sqlite://$scratch/bench.db" \
-    --addr "127.0.0.1:$port" --write-rate 1000 --admin-key-file "$scratch/admin.key" >"$scratch/serve.log" 2>&1 &
-server=$!
+server=""
 trap 'kill $server 2>/dev/null || true; rm -rf "$scratch"' EXIT
-api="http://127.0.0.1:$port"
-for _ in $(seq 50); do curl -fs "$api/healthz" >/dev/null && break; sleep 0.2; done
+source scripts/lib.sh
+serve_scratch bench "$port" --write-rate 1000
 key=$(cat "$scratch/admin.key")
 auth="Authorization: Bearer $key"
 curl -fs -H "$auth" -H 'Content-Type: application/json' \

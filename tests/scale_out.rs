@@ -65,6 +65,19 @@ fn signal(sig: &str, pid: u32) {
     assert!(status.success(), "kill {sig} {pid}");
 }
 
+/// POST `body` to `url` with `key`; the answer's JSON, which must be a 201's.
+async fn created(client: &reqwest::Client, url: String, key: &str, body: Value) -> Value {
+    let r = client
+        .post(&url)
+        .bearer_auth(key)
+        .json(&body)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), reqwest::StatusCode::CREATED, "{url}");
+    r.json().await.unwrap()
+}
+
 /// Upload visit `k` to `base` with its own Idempotency-Key, retrying until a 201.
 async fn upload(client: &reqwest::Client, base: &str, key: &str, pid: i64, k: usize) -> Value {
     let mut body = common::open_loop_visit(&format!("2026-{:02}-{:02}", 1 + k / 28, 1 + k % 28));
@@ -105,32 +118,24 @@ async fn replicas_and_workers_killed_at_random_lose_and_duplicate_nothing() {
     let _api = common::KillOnDrop(vec![first, second]);
     let mut workers = common::KillOnDrop((0..WORKERS).map(|_| worker(&url)).collect());
     let client = reqwest::Client::new();
-    let p: Value = client
-        .post(format!("{first_base}/v1/participants"))
-        .bearer_auth(&key)
-        .json(
-            &json!({"external_id": "P-scale", "sex": "female", "birth_year": 1970,
-                      "height_cm": 170, "cohort": "scale-site"}),
-        )
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let p = created(
+        &client,
+        format!("{first_base}/v1/participants"),
+        &key,
+        json!({"external_id": "P-scale", "sex": "female", "birth_year": 1970,
+               "height_cm": 170, "cohort": "scale-site"}),
+    )
+    .await;
     let pid = p["id"].as_i64().unwrap();
     // The uploads come from a site's key, scoped to the participant's cohort and made
     // on the other replica.
-    let site: Value = client
-        .post(format!("{second_base}/v1/keys"))
-        .bearer_auth(&key)
-        .json(&json!({"role": "write", "cohorts": ["scale-site"]}))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let site = created(
+        &client,
+        format!("{second_base}/v1/keys"),
+        &key,
+        json!({"role": "write", "cohorts": ["scale-site"]}),
+    )
+    .await;
     let admin = key;
     let key = site["token"].as_str().unwrap().to_string();
 
@@ -291,19 +296,14 @@ async fn replicas_and_workers_killed_at_random_lose_and_duplicate_nothing() {
     assert_eq!(fits, UPLOADS as i64, "one fit per job, none left over");
     // The site's key lists every job of its participant on either replica; a
     // participant of another cohort does not exist for it.
-    let other: Value = client
-        .post(format!("{first_base}/v1/participants"))
-        .bearer_auth(&admin)
-        .json(
-            &json!({"external_id": "P-elsewhere", "sex": "male", "birth_year": 1960,
-                      "height_cm": 180, "cohort": "other-site"}),
-        )
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let other = created(
+        &client,
+        format!("{first_base}/v1/participants"),
+        &admin,
+        json!({"external_id": "P-elsewhere", "sex": "male", "birth_year": 1960,
+               "height_cm": 180, "cohort": "other-site"}),
+    )
+    .await;
     for base in &bases {
         let listed: Value = client
             .get(format!("{base}/v1/jobs?limit=500"))

@@ -251,28 +251,11 @@ async fn list(
         limit: q.limit,
         updated_since: None,
     };
-    let time = |field: &str, value: Option<String>| match value {
-        Some(t) if !super::looks_like_rfc3339(&t) => {
-            Err(ApiError::Validation(vec![super::error::FieldError::new(
-                field,
-                format!("expected an RFC 3339 UTC time such as 2026-01-31T12:00:00Z, got `{t}`"),
-            )]))
-        }
-        t => Ok(t),
-    };
-    for (field, id) in [("participant_id", q.participant_id), ("key_id", q.key_id)] {
-        if let Some(id) = id.filter(|&id| id < 1) {
-            return Err(ApiError::Validation(vec![super::error::FieldError::new(
-                field,
-                format!("must be an id (1 or more), got {id}"),
-            )]));
-        }
-    }
     let filter = Filter {
-        participant_id: q.participant_id,
-        key_id: q.key_id,
-        since: time("since", q.since)?,
-        until: time("until", q.until)?,
+        participant_id: super::query_id("participant_id", q.participant_id)?,
+        key_id: super::query_id("key_id", q.key_id)?,
+        since: super::utc_time("since", q.since.as_deref())?.map(str::to_string),
+        until: super::utc_time("until", q.until.as_deref())?.map(str::to_string),
         after: page.after()?,
         limit: page.limit()?,
     };

@@ -2,7 +2,7 @@
 //! cancellation.
 
 use super::extract::{Id, QueryParams};
-use super::{ApiError, AppState, FieldError, Page, Paged, with_etag};
+use super::{ApiError, AppState, Page, Paged, with_etag};
 use crate::jobs::{Job, JobKind, JobState, queue};
 use crate::model::Circulation;
 use crate::store;
@@ -160,12 +160,6 @@ async fn list(
     Extension(credential): Extension<Credential>,
     QueryParams(q): QueryParams<ListQuery>,
 ) -> Result<Response, ApiError> {
-    if let Some(id) = q.measurement_id.filter(|&id| id < 1) {
-        return Err(ApiError::Validation(vec![FieldError::new(
-            "measurement_id",
-            format!("must be an id (1 or more), got {id}"),
-        )]));
-    }
     let page = Page {
         after: q.after,
         limit: q.limit,
@@ -175,7 +169,7 @@ async fn list(
     let filter = queue::JobFilter {
         state: q.state,
         kind: q.kind,
-        measurement_id: q.measurement_id,
+        measurement_id: super::query_id("measurement_id", q.measurement_id)?,
         updated_since: page.updated_since()?,
         within_key_cohorts: credential.scope.limiting_key(),
     };

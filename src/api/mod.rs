@@ -424,14 +424,30 @@ impl Page {
     }
 
     fn updated_since(&self) -> Result<Option<&str>, ApiError> {
-        match self.updated_since.as_deref() {
-            None => Ok(None),
-            Some(t) if looks_like_rfc3339(t) => Ok(Some(t)),
-            Some(t) => Err(ApiError::Validation(vec![FieldError::new(
-                "updated_since",
-                format!("expected an RFC 3339 UTC time such as 2026-01-31T12:00:00Z, got `{t}`"),
-            )])),
-        }
+        utc_time("updated_since", self.updated_since.as_deref())
+    }
+}
+
+/// A query's time `value` of `field`, which must be in the UTC form of
+/// [`looks_like_rfc3339`] (422 otherwise).
+pub fn utc_time<'a>(field: &str, value: Option<&'a str>) -> Result<Option<&'a str>, ApiError> {
+    match value {
+        Some(t) if !looks_like_rfc3339(t) => Err(ApiError::Validation(vec![FieldError::new(
+            field,
+            format!("expected an RFC 3339 UTC time such as 2026-01-31T12:00:00Z, got `{t}`"),
+        )])),
+        t => Ok(t),
+    }
+}
+
+/// A query's id `value` of `field`, which must be 1 or more (422 otherwise).
+pub fn query_id(field: &str, value: Option<i64>) -> Result<Option<i64>, ApiError> {
+    match value {
+        Some(id) if id < 1 => Err(ApiError::Validation(vec![FieldError::new(
+            field,
+            format!("must be an id (1 or more), got {id}"),
+        )])),
+        id => Ok(id),
     }
 }
 
