@@ -295,6 +295,19 @@ components:
             or no forward flow is refused with 422.
           properties:
             mode: {type: string, enum: [average, first_clean]}
+        transfer:
+          type: string
+          enum: [radial_to_aortic, brachial_to_aortic]
+          description: |
+            Turn a peripheral pressure cycle (pressure kind `finger`) into an aortic one
+            before the fits, by the generalised transfer function of Karamanoglu et al.
+            1993: each harmonic up to 9 Hz divided by the published peripheral-over-
+            aortic function, higher ones dropped, the result re-calibrated to the
+            cycle's mean and diastolic pressure; the systolic target is lowered by the
+            amplification removed. `radial_to_aortic` for a radial (or raw finger)
+            waveform, `brachial_to_aortic` for a waveform at brachial level, as
+            finger-cuff devices export it after their own reconstruction. The
+            measurement's `transfer` says what was done.
     Measurement:
       type: object
       additionalProperties: false
@@ -313,6 +326,18 @@ components:
           description: |
             For raw recordings: beats found, used and dropped (each with onset, end and
             the reason), period, onsets used, calibration targets and factors, fallbacks.
+        transfer:
+          type: object
+          additionalProperties: false
+          required: [transfer, peripheral_sbp, peripheral_dbp, mean_pressure, central_sbp, harmonics]
+          description: When the upload asked for a transfer to central pressure, what it did (mmHg).
+          properties:
+            transfer: {type: string, enum: [radial_to_aortic, brachial_to_aortic]}
+            peripheral_sbp: {type: number}
+            peripheral_dbp: {type: number, description: Also the central cycle's minimum.}
+            mean_pressure: {type: number, description: 'The mean of both cycles.'}
+            central_sbp: {type: number, description: The central cycle's maximum.}
+            harmonics: {type: integer, description: 'Harmonics kept (those at or below 9 Hz).'}
         jobs:
           type: array
           items:

@@ -175,3 +175,47 @@ fn onsets_match_the_beat_starts_of_the_pig_aortic_recording() {
         cycles.period
     );
 }
+
+/// The radial-to-aortic transfer on an ICU arterial line (about 160/95 mmHg, 104 beats
+/// per minute; a peripheral catheter): every beat's central systolic pressure lies
+/// below the peripheral one, by an amount within the range the literature reports for
+/// the radial artery — Karamanoglu et al. 1993 found radial systolic pressure 20.4 ±
+/// 2.6 mmHg above the aortic; McEniery et al. 2008 (ACCT II) found brachial-to-aortic
+/// amplification of 8–11 mmHg even beyond 80 years, the radial one being larger still —
+/// while mean and diastolic pressure are kept.
+#[test]
+fn the_transfer_lowers_systolic_pressure_of_an_icu_line_by_the_published_amplification() {
+    use hemotwin::ingest::transfer::{Transfer, to_aortic};
+    let Some(dir) = data_dir() else { return };
+    let rec = recording(
+        dir.join("icu_abp_mimic/mixedsignals_abp_124.945Hz.csv"),
+        "abp_mmHg",
+    );
+    let cycles = find_cycles(&rec, &DetectionSettings::default()).unwrap();
+    let mut lowered: Vec<f64> = Vec::new();
+    for beat in cycles.kept() {
+        let length = beat.end - beat.onset;
+        let cycle: Vec<f64> = (0..100)
+            .map(|k| rec.at(beat.onset + length * k as f64 / 100.0))
+            .collect();
+        let (central, report) = to_aortic(Transfer::RadialToAortic, &cycle, length);
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+        assert!((mean(&central) - mean(&cycle)).abs() < 1e-9);
+        let low = central.iter().copied().fold(f64::INFINITY, f64::min);
+        assert!((low - report.peripheral_dbp).abs() < 1e-9);
+        assert!(report.central_sbp < report.peripheral_sbp, "{report:?}");
+        lowered.push(report.peripheral_sbp - report.central_sbp);
+    }
+    lowered.sort_by(f64::total_cmp);
+    let median = lowered[lowered.len() / 2];
+    assert!(lowered.len() > 300);
+    eprintln!(
+        "median lowering {median:.2} mmHg over {} beats",
+        lowered.len()
+    );
+    assert!(
+        (8.0..=30.0).contains(&median),
+        "central SBP {median:.1} mmHg below the radial (median of {} beats)",
+        lowered.len()
+    );
+}

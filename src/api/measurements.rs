@@ -36,6 +36,9 @@ struct MeasurementView {
     /// The preprocessing report, for raw recordings.
     #[serde(skip_serializing_if = "Option::is_none")]
     preprocessing: Option<crate::ingest::prepare::PreprocessReport>,
+    /// What the transfer to central pressure did, when the upload asked for it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    transfer: Option<crate::ingest::transfer::TransferReport>,
     jobs: Vec<JobLink>,
     created_at: String,
     updated_at: String,
@@ -75,6 +78,7 @@ fn view(
         period: prepared.measurement.period,
         bsa: prepared.measurement.bsa(),
         preprocessing: prepared.preprocessing,
+        transfer: prepared.transfer,
         jobs: JobLink::all(jobs),
         created_at: row.created_at,
         updated_at: row.updated_at,

@@ -54,6 +54,11 @@ pub struct FitArgs {
     /// Kind of the pressure recording (with raw recordings).
     #[arg(long, value_enum, default_value = "carotid")]
     pub pressure_kind: PressureKindArg,
+    /// Turn the finger pressure cycle into an aortic one by the radial or the brachial
+    /// generalised transfer function (with raw recordings; an upload JSON says it as
+    /// its `transfer`).
+    #[arg(long, value_enum, conflicts_with = "input")]
+    pub transfer: Option<TransferArg>,
     /// Seed of the start generator.
     #[arg(long, default_value_t = 112233)]
     pub seed: u64,
@@ -177,6 +182,21 @@ pub struct Cuff {
     /// `average` the clean cycles (carotid) or take the `first-clean` one (finger).
     #[arg(long, value_enum, default_value_t = ModeArg::Average)]
     mode: ModeArg,
+}
+
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum TransferArg {
+    RadialToAortic,
+    BrachialToAortic,
+}
+
+impl From<TransferArg> for hemotwin::ingest::transfer::Transfer {
+    fn from(t: TransferArg) -> Self {
+        match t {
+            TransferArg::RadialToAortic => Self::RadialToAortic,
+            TransferArg::BrachialToAortic => Self::BrachialToAortic,
+        }
+    }
 }
 
 /// Height assumed where an upload states none, cm.
@@ -336,7 +356,7 @@ fn read_wfdb(record: &Path) -> anyhow::Result<hemotwin::upload::parts::WfdbRecor
 fn raw_upload(
     (pressure, flow): (Signal, Signal),
     cuff: &Cuff,
-    kind: PressureKindArg,
+    (kind, transfer): (PressureKindArg, Option<TransferArg>),
     weight_kg: f64,
 ) -> anyhow::Result<hemotwin::upload::VisitUpload> {
     use hemotwin::upload::{BpSource, CuffReadings, SvSource, VisitUpload};
@@ -353,7 +373,7 @@ fn raw_upload(
         (None, Some(sv)) => (sv, SvSource::Lvot),
         (None, None) => anyhow::bail!("give --sv (4D flow) or --sv-lvot (LVOT Doppler)"),
     };
-    Ok(VisitUpload::of_recordings(
+    let mut upload = VisitUpload::of_recordings(
         "command line",
         weight_kg,
         CuffReadings {
@@ -366,7 +386,9 @@ fn raw_upload(
         (kind.into(), pressure),
         flow,
         cuff.mode.into(),
-    ))
+    );
+    upload.transfer = transfer.map(Into::into);
+    Ok(upload)
 }
 
 /// The visit upload of `visit` fitted with its model by the default heuristic seeded
@@ -429,6 +451,7 @@ pub fn fit(args: FitArgs) -> anyhow::Result<String> {
         height_cm,
         weight_kg,
         pressure_kind,
+        transfer,
         seed,
         first,
         second,
@@ -437,7 +460,7 @@ pub fn fit(args: FitArgs) -> anyhow::Result<String> {
     let m = match (input, raw_signals(&raw)?) {
         (Some(path), _) => read_upload(&path, height_cm)?,
         (None, Some(signals)) => prepare_upload(
-            &raw_upload(signals, &raw.cuff, pressure_kind, weight_kg)?,
+            &raw_upload(signals, &raw.cuff, (pressure_kind, transfer), weight_kg)?,
             height_cm,
             "the recordings",
         )?,

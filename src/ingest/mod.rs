@@ -9,6 +9,7 @@
 pub mod csv;
 pub mod cycles;
 pub mod prepare;
+pub mod transfer;
 pub mod wfdb;
 
 use serde::{Deserialize, Serialize};

@@ -16,6 +16,7 @@ use crate::fit::likelihood::MvpAssumption;
 use crate::fit::setup::{Limit, limits};
 use crate::fit::{CuffErrors, Measurement};
 use crate::ingest::prepare::{Calibration, CycleMode, Prepared, PreprocessError, PreprocessReport};
+use crate::ingest::transfer::{Transfer, TransferReport};
 use crate::ingest::{PressureKind, Signal, cycles::DetectionSettings};
 use crate::model::Circulation;
 use serde::{Deserialize, Serialize};
@@ -161,6 +162,10 @@ pub struct VisitUpload {
     /// Present when `pressure` and `flow` are raw multi-cycle recordings.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub preprocessing: Option<Preprocessing>,
+    /// Turn a peripheral (finger) pressure cycle into an aortic one before the fits
+    /// ([`crate::ingest::transfer`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub transfer: Option<Transfer>,
 }
 
 /// One thing wrong with an upload: the JSON path of the field and what to fix.
@@ -202,6 +207,9 @@ pub struct PreparedVisit {
     /// What preprocessing did, when raw recordings were uploaded.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub preprocessing: Option<PreprocessReport>,
+    /// What the transfer to central pressure did, when the upload asked for it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub transfer: Option<TransferReport>,
 }
 
 /// Upload-only values: stored with the visit, not fitted.
@@ -282,6 +290,7 @@ impl VisitUpload {
             flow,
             models: None,
             preprocessing: Some(Preprocessing { mode }),
+            transfer: None,
         }
     }
 
@@ -322,6 +331,7 @@ impl VisitUpload {
             },
             models: None,
             preprocessing: None,
+            transfer: None,
         }
     }
 
@@ -353,6 +363,7 @@ impl VisitUpload {
                 )
             }
         };
+        let transfer = self.transfer.map(|t| to_central(t, &mut measurement));
         self.state_errors(&mut measurement);
         measurement
             .validate()
@@ -361,6 +372,7 @@ impl VisitUpload {
             measurement,
             esv: self.esv,
             preprocessing,
+            transfer,
         })
     }
 
@@ -438,6 +450,19 @@ impl VisitUpload {
     fn problems(&self, pressure: &Signal) -> Vec<FieldProblem> {
         let mut problems = self.value_problems();
         problems.extend(self.sd_problems());
+        if let Some(transfer) = self.transfer
+            && self.pressure.kind != PressureKind::Finger
+        {
+            problems.push(FieldProblem::new(
+                "transfer",
+                format!(
+                    "{} turns a peripheral waveform (pressure.kind finger) into an aortic \
+                     one; this pressure is {}",
+                    transfer.as_str(),
+                    self.pressure.kind.as_str()
+                ),
+            ));
+        }
         problems.extend(self.label_problems());
         for (prefix, signal) in [("pressure", pressure), ("flow", &self.flow)] {
             for issue in signal.issues() {
@@ -569,6 +594,18 @@ impl VisitUpload {
         }
         problems
     }
+}
+
+/// The measurement's peripheral pressure cycle replaced by the aortic one of
+/// `transfer`, and its systolic target lowered by the amplification the transfer
+/// removed (for a cycle calibrated to the cuff, the central cycle's maximum); the
+/// diastolic target stays, as the transfer keeps the cycle's minimum and mean.
+fn to_central(transfer: Transfer, measurement: &mut Measurement) -> TransferReport {
+    let (central, report) =
+        crate::ingest::transfer::to_aortic(transfer, &measurement.pressure, measurement.period);
+    measurement.pressure = central;
+    measurement.sbp -= report.peripheral_sbp - report.central_sbp;
+    report
 }
 
 /// A fit's input from one prepared cycle: `pressure` and `flow` on one uniform grid over

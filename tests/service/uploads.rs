@@ -839,3 +839,38 @@ async fn a_retried_post_with_its_idempotency_key_returns_the_first_result_and_st
     assert_eq!(s7, StatusCode::NOT_FOUND, "{problem}");
     app.stop().await;
 }
+
+/// A finger visit asking for the transfer to central pressure: the measurement says what
+/// was done; any other kind of pressure is refused naming `transfer`, storing nothing.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_finger_visit_is_turned_into_central_pressure_when_asked() {
+    let app = TestApp::spawn_configured(8 * 1024 * 1024, 1000, true).await;
+    let id = app.participant("P-central").await;
+    let mut body = visit(&truth(), "2026-01-05");
+    assert_eq!(body["pressure"]["kind"], "finger");
+    body["transfer"] = json!("brachial_to_aortic");
+    let (status, m) = app
+        .post(&format!("/v1/participants/{id}/measurements"), &body)
+        .await;
+    assert_eq!(status, StatusCode::CREATED, "{m}");
+    let (_, full) = app.get(&format!("/v1/measurements/{}", m["id"])).await;
+    let report = &full["transfer"];
+    assert_eq!(report["transfer"], "brachial_to_aortic", "{full}");
+    assert!(
+        report["central_sbp"].as_f64() < report["peripheral_sbp"].as_f64(),
+        "{report}"
+    );
+    assert_eq!(full["input"]["transfer"], "brachial_to_aortic");
+    body["pressure"]["kind"] = json!("carotid");
+    let (status, problem) = app
+        .post(&format!("/v1/participants/{id}/measurements"), &body)
+        .await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{problem}");
+    assert_eq!(problem["errors"][0]["field"], "transfer", "{problem}");
+    assert_eq!(
+        app.stored(id).await.0,
+        1,
+        "the refused upload stored nothing"
+    );
+    app.stop().await;
+}
