@@ -2091,7 +2091,9 @@ paths:
         `compare=models`: closed against open loop on the same visits (of one
         `pressure_kind` if given); `compare=pressure_kinds`: finger against carotid
         waveforms of the same participant and day (`measured_on`, else `day_label`), for
-        one model (default closed); with `estimates=trusted` (default) only pairs whose
+        one model (default closed), the finger estimates those of the waveform as
+        recorded (`finger=recorded`, the default) or of the central waveform a transfer
+        made of it (`finger=central`, uploads with `transfer`); with `estimates=trusted` (default) only pairs whose
         two estimates are trusted. Mean difference (b − a) with its 95 % interval, t,
         degrees of freedom and the two-sided p-value. Fewer than two pairs, or pairs that
         do not differ at all, are a 422 naming `compare`.
@@ -2101,6 +2103,7 @@ paths:
         - {name: compare, in: query, required: true, schema: {type: string, enum: [models, pressure_kinds]}}
         - $ref: '#/components/parameters/Model'
         - $ref: '#/components/parameters/PressureKind'
+        - {name: finger, in: query, description: 'The finger estimates of compare=pressure_kinds (ignored by compare=models).', schema: {type: string, enum: [recorded, central]}}
         - $ref: '#/components/parameters/Estimates'
       responses:
         '200':

@@ -70,8 +70,23 @@ pub struct PairedRequest {
     pub model: Option<Circulation>,
     /// Pressure kind of the fits (`models`).
     pub pressure_kind: Option<PressureKind>,
+    /// Which finger estimates `pressure_kinds` compares with the carotid ones (as
+    /// `model` and `pressure_kind`, ignored by the comparison it does not apply to).
+    pub finger: Option<FingerWaveform>,
     /// `trusted` or `all`.
     pub estimates: Option<EstimateSelection>,
+}
+
+/// Which finger estimates a comparison of pressure kinds takes.
+#[derive(Clone, Copy, Debug, Default, Deserialize, PartialEq)]
+#[serde(rename_all = "snake_case")]
+pub enum FingerWaveform {
+    /// Fits of the finger waveform as recorded (uploads without a transfer).
+    #[default]
+    Recorded,
+    /// Fits of the central waveform a transfer made of it (docs/formats.md, "Central
+    /// pressure from a peripheral waveform").
+    Central,
 }
 
 /// What a paired test compares.
@@ -445,6 +460,7 @@ fn paired(tag: &str, q: &PairedRequest, data: &CohortData) -> Result<PairedView,
         }
         Comparison::PressureKinds => {
             let rows = rows(q.model.unwrap_or(Circulation::Closed));
+            let central = q.finger.unwrap_or_default() == FingerWaveform::Central;
             let day = |r: &CohortFitRow| r.measured_on.clone().or(r.day_label.clone());
             for a in rows
                 .iter()
@@ -452,6 +468,7 @@ fn paired(tag: &str, q: &PairedRequest, data: &CohortData) -> Result<PairedView,
             {
                 let Some(b) = rows.iter().find(|b| {
                     b.pressure_kind == PressureKind::Finger
+                        && b.transfer.is_some() == central
                         && b.participant_id == a.participant_id
                         && day(b).is_some()
                         && day(b) == day(a)
@@ -460,7 +477,11 @@ fn paired(tag: &str, q: &PairedRequest, data: &CohortData) -> Result<PairedView,
                 };
                 pair(estimate(a)?, estimate(b)?);
             }
-            "finger − carotid waveform, same participant and day"
+            if central {
+                "central waveform from the finger − carotid waveform, same participant and day"
+            } else {
+                "finger − carotid waveform, same participant and day"
+            }
         }
     };
     let (a, b): (Vec<f64>, Vec<f64>) = pairs.iter().copied().unzip();

@@ -88,6 +88,10 @@ pub struct CohortArgs {
     /// `models` or `pressure_kinds` (paired).
     #[arg(long)]
     pub compare: Option<String>,
+    /// The finger estimates of `pressure_kinds`: `recorded` (default) or `central`
+    /// (uploads with a transfer to central pressure) (paired).
+    #[arg(long)]
+    pub finger: Option<String>,
     /// `trusted` (default: converged fits, estimates off their bounds and
     /// identifiable) or `all`.
     #[arg(long)]
@@ -286,6 +290,7 @@ pub fn cohort(args: CohortArgs) -> anyhow::Result<String> {
         covariates,
         method,
         compare,
+        finger,
         estimates,
     } = args;
     use hemotwin::analysis::cohort_views::{self, CohortRequest};
@@ -297,6 +302,7 @@ pub fn cohort(args: CohortArgs) -> anyhow::Result<String> {
         ("covariates", covariates),
         ("method", method),
         ("compare", compare),
+        ("finger", finger),
         ("estimates", estimates),
     ]
     .into_iter()

@@ -170,6 +170,9 @@ pub struct CohortFitRow {
     pub day_label: Option<String>,
     /// Pressure kind.
     pub pressure_kind: PressureKind,
+    /// The transfer to central pressure the upload asked for (`radial_to_aortic`,
+    /// `brachial_to_aortic`), if any.
+    pub transfer: Option<String>,
     /// The fit's tracking view, JSON.
     pub tracking: String,
     /// The participant's sex.
@@ -203,13 +206,14 @@ pub async fn of_cohort(
     let d = Dialect::of(pool);
     let sql = format!(
         "SELECT p.id AS participant_id, f.id AS fit_id, m.id AS measurement_id, m.measured_on,
-                m.day_label, m.pressure_kind, f.tracking, p.sex, p.birth_year,
+                m.day_label, m.pressure_kind, {} AS transfer, f.tracking, p.sex, p.birth_year,
                 {} AS height_cm, {} AS weight_kg, {} AS sv, {} AS vo2max
          FROM participants p
          JOIN measurements m ON m.participant_id = p.id
          JOIN fits f ON f.measurement_id = m.id
          WHERE p.cohort = $1 AND f.model = $2 AND f.tracking IS NOT NULL
          ORDER BY p.id, m.measured_on IS NULL, m.measured_on, m.id",
+        d.json_text("m.input", "transfer"),
         d.json_number("m.prepared", "measurement.height_cm"),
         d.json_number("m.prepared", "measurement.weight_kg"),
         d.json_number("m.prepared", "measurement.sv"),

@@ -95,6 +95,18 @@ impl Dialect {
         AssertSqlSafe(template.replace("{now}", self.now()))
     }
 
+    /// The SQL of the string at `path` (dot-separated) in the JSON text `column`, NULL
+    /// where there is none.
+    pub fn json_text(self, column: &str, path: &str) -> String {
+        match self {
+            Dialect::Sqlite => format!("json_extract({column}, '$.{path}')"),
+            Dialect::Postgres => format!(
+                "CAST({column} AS jsonb) #>> '{{{}}}'",
+                path.replace('.', ",")
+            ),
+        }
+    }
+
     /// The number at `path` (dot-separated keys) of the JSON text in `column`, as a
     /// double (NULL when absent).
     pub fn json_number(self, column: &str, path: &str) -> String {

@@ -487,6 +487,7 @@ async fn paired_tests_compare_models_and_waveform_kinds_on_the_same_visits() {
     let app = TestApp::spawn().await;
     let mut finger_jobs = Vec::new();
     let mut carotid_jobs = Vec::new();
+    let mut central_jobs = Vec::new();
     for k in 0..3u64 {
         let (_, p) = app
             .post(
@@ -503,6 +504,12 @@ async fn paired_tests_compare_models_and_waveform_kinds_on_the_same_visits() {
         let finger = noisy_visit(&params, "2026-05-01", Noise { sd: 0.01, seed: k });
         let (_, m) = app.post(&url, &finger).await;
         finger_jobs.push(job_ids(&m));
+        // The same finger waveform again, turned into central pressure.
+        let mut central = finger.clone();
+        central["transfer"] = json!("brachial_to_aortic");
+        central["models"] = json!(["open"]);
+        let (_, m) = app.post(&url, &central).await;
+        central_jobs.push(job_ids(&m));
         let mut carotid = noisy_visit(
             &params,
             "2026-05-01",
@@ -522,7 +529,10 @@ async fn paired_tests_compare_models_and_waveform_kinds_on_the_same_visits() {
         async move { app.get(&fit).await.1["estimate"]["r_sys"].as_f64().unwrap() }
     };
     let (mut open, mut closed, mut carotid) = (Vec::new(), Vec::new(), Vec::new());
-    for (f, c) in finger_jobs.iter().zip(&carotid_jobs) {
+    let mut open_central = Vec::new();
+    for ((f, c), g) in finger_jobs.iter().zip(&carotid_jobs).zip(&central_jobs) {
+        let g = app.wait_for_jobs(g).await;
+        open_central.push(r_sys(&g[0]).await);
         let jobs = app.wait_for_jobs(f).await;
         let by_model = |m: &str| jobs.iter().find(|j| j["model"] == m).unwrap().clone();
         open.push(r_sys(&by_model("open")).await);
@@ -549,6 +559,25 @@ async fn paired_tests_compare_models_and_waveform_kinds_on_the_same_visits() {
         (kinds["test"]["mean_difference"].as_f64().unwrap() - direct.mean_difference).abs() < 1e-12
     );
     assert!((kinds["test"]["p"].as_f64().unwrap() - direct.p).abs() < 1e-9);
+    // The thesis' comparison repeated with the transfer: central against carotid.
+    let (status, corrected) = app
+        .get("/v1/cohorts/pairs/paired?parameter=r_sys&compare=pressure_kinds&model=open&finger=central")
+        .await;
+    assert_eq!(status, StatusCode::OK, "{corrected}");
+    assert_eq!(corrected["pairs"], 3);
+    let direct = paired_t(&carotid, &open_central).unwrap();
+    assert!(
+        (corrected["test"]["mean_difference"].as_f64().unwrap() - direct.mean_difference).abs()
+            < 1e-12,
+        "{corrected}"
+    );
+    assert!(
+        corrected["b_minus_a"]
+            .as_str()
+            .unwrap()
+            .starts_with("central")
+    );
+    assert_ne!(open_central, open, "the transfer changed the estimates");
     // The closed loop has no carotid fits: no pairs.
     let (status, problem) = app
         .get("/v1/cohorts/pairs/paired?parameter=r_sys&compare=pressure_kinds&model=closed")
