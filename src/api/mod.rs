@@ -201,7 +201,8 @@ async fn authenticate(
         Some(route) => audit::subject_of(route, &path),
         None => (Subject::None, None),
     };
-    let participant_id = participant_or_log(&state, &subject).await;
+    let lookup = crate::store::audit::participant_of(&state.pool, &subject).await;
+    let participant_id = lookup.as_ref().ok().copied().flatten();
     let mut entry = route.as_ref().map(|route| {
         audit::Pending::new(
             state.audit.clone(),
@@ -217,8 +218,17 @@ async fn authenticate(
             },
         )
     });
-    let allowed = match authorise(&state, &method, &path, key, credential.role) {
-        Ok(()) => {
+    let allowed = match (
+        authorise(&state, &method, &path, key, credential.role),
+        lookup,
+    ) {
+        (Err(refused), _) => Err(refused),
+        // Without its participant a scoped key's request cannot be judged: refused.
+        (Ok(()), Err(e)) if credential.scope != Scope::All => Err(ApiError::from(e)),
+        (Ok(()), lookup) => {
+            if let Err(e) = lookup {
+                tracing::warn!(error = %e, "cannot look up the participant of an audit entry");
+            }
             let route = route.as_deref().unwrap_or_default();
             within_scope(
                 &state,
@@ -229,7 +239,6 @@ async fn authenticate(
             )
             .await
         }
-        Err(refused) => Err(refused),
     };
     let response = match allowed {
         Ok(()) => {
