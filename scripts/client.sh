@@ -8,15 +8,12 @@ cd "$(dirname "$0")/.."
 python3 -m pip install --quiet --disable-pip-version-check 'openapi-python-client==0.29.*' 2>&1 \
     | grep -v 'WARNING: Running pip as' || true
 cargo build --release --quiet
-scratch=$(mktemp -d)
+source scripts/lib.sh
 port=${HEMOTWIN_CLIENT_PORT:-18182}
-server=""
-trap 'kill $server 2>/dev/null || true; rm -rf "$scratch"' EXIT
 openapi-python-client generate --path openapi.yaml --meta none --fail-on-warning \
     --config tests/contract/openapi-python-client.yaml \
     --output-path "$scratch/client/hemotwin_client" >"$scratch/generate.log" 2>&1 \
     || { cat "$scratch/generate.log"; echo "client: openapi-python-client could not generate a client"; exit 1; }
-source scripts/lib.sh
 serve_scratch client "$port"
 PYTHONPATH="$scratch/client" python3 tests/contract/quickstart_client.py \
     "$api" "$scratch/admin.key" docs/example-visit.json

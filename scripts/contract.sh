@@ -7,11 +7,8 @@ cd "$(dirname "$0")/.."
 python3 -m pip install --quiet --disable-pip-version-check 'schemathesis==4.32.*' 2>&1 \
     | grep -v 'WARNING: Running pip as' || true
 cargo build --release --quiet
-scratch=$(mktemp -d)
-port=${HEMOTWIN_CONTRACT_PORT:-18181}
-server=""
-trap 'kill $server 2>/dev/null || true; rm -rf "$scratch"' EXIT
 source scripts/lib.sh
+port=${HEMOTWIN_CONTRACT_PORT:-18181}
 serve_scratch contract "$port" --write-rate 100000 --worker-threads 1
 key=$(cat "$scratch/admin.key")
 # Fitted visits first, so the fit routes are fuzzed against a stored fit (id 1).

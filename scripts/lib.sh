@@ -1,5 +1,10 @@
-# Shared by the scripts that run the release binary on a scratch database; sourced, with
-# `scratch` (a scratch directory) set and `cd` at the repository's top.
+# Shared by the scripts that run the release binary on a scratch database; sourced with
+# `cd` at the repository's top. Sourcing makes the scratch directory (`scratch`), and on
+# exit the server started here is stopped and the directory removed.
+
+scratch=$(mktemp -d)
+server=""
+trap 'kill $server 2>/dev/null || true; rm -rf "$scratch"' EXIT
 
 # serve_scratch NAME PORT [FLAG …]: start `hemotwin serve` on $scratch/NAME.db at PORT,
 # its first admin key written to $scratch/admin.key and its log to $scratch/serve.log;

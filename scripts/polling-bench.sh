@@ -7,12 +7,9 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 command -v oha >/dev/null || { echo "needs oha: cargo install oha --locked"; exit 1; }
 cargo build --release --quiet
-scratch=$(mktemp -d)
+source scripts/lib.sh
 port=${HEMOTWIN_BENCH_PORT:-18282}
 seconds=${HEMOTWIN_BENCH_SECONDS:-10}
-server=""
-trap 'kill $server 2>/dev/null || true; rm -rf "$scratch"' EXIT
-source scripts/lib.sh
 serve_scratch bench "$port" --write-rate 1000
 key=$(cat "$scratch/admin.key")
 auth="Authorization: Bearer $key"

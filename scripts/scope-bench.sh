@@ -7,11 +7,8 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 command -v wrk >/dev/null || { echo "needs wrk: apt-get install wrk"; exit 1; }
 cargo build --release --quiet
-scratch=$(mktemp -d)
-port=${HEMOTWIN_BENCH_PORT:-18383}
-server=""
-trap 'kill $server 2>/dev/null || true; rm -rf "$scratch"' EXIT
 source scripts/lib.sh
+port=${HEMOTWIN_BENCH_PORT:-18383}
 serve_scratch bench "$port" --write-rate 1000
 admin=$(cat "$scratch/admin.key")
 auth="Authorization: Bearer $admin"
