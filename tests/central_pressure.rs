@@ -2,6 +2,10 @@
 //! against NumPy's FFT implementation of the same rule (`tests/fixtures/
 //! make_transfer_fixtures.py`), and through an upload.
 
+#[path = "common/reference.rs"]
+mod reference;
+use reference::numbers;
+
 use hemotwin::ingest::transfer::{Transfer, to_aortic};
 use hemotwin::upload::VisitUpload;
 use serde_json::Value;
@@ -12,14 +16,6 @@ fn fixture() -> Value {
         "/tests/fixtures/transfer_numpy.json"
     );
     serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
-}
-
-fn numbers(v: &Value) -> Vec<f64> {
-    v.as_array()
-        .unwrap()
-        .iter()
-        .map(|x| x.as_f64().unwrap())
-        .collect()
 }
 
 #[test]

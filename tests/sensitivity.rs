@@ -1,6 +1,10 @@
 //! Sobol indices: the estimators against the Ishigami function's closed-form indices,
 //! and the model study against paper 1's Table 4.
 
+#[path = "common/reference.rs"]
+mod reference;
+use reference::numbers;
+
 use hemotwin::analysis::sensitivity::{SensitivitySetup, model_sensitivity};
 use hemotwin::analysis::sobol::{
     OutputGroup, OutputKind, OutputSensitivity, SaltelliDesign, SaltelliSums, analyse,
@@ -186,14 +190,6 @@ fn salib_cases() -> Vec<serde_json::Value> {
     let json: serde_json::Value =
         serde_json::from_str(include_str!("fixtures/sobol_salib.json")).unwrap();
     json["cases"].as_array().unwrap().clone()
-}
-
-fn numbers(v: &serde_json::Value) -> Vec<f64> {
-    v.as_array()
-        .unwrap()
-        .iter()
-        .map(|x| x.as_f64().unwrap())
-        .collect()
 }
 
 const FIXTURE_NAMES: [ParamName; 5] = [

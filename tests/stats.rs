@@ -1,6 +1,10 @@
 //! Cohort statistics against SciPy and statsmodels (fixture made by
 //! tests/fixtures/make_stats_fixtures.py).
 
+#[path = "common/reference.rs"]
+mod reference;
+use reference::numbers;
+
 use hemotwin::analysis::stats::{
     ols, paired_t, pearson, quartiles, random_intercept_reml, z_scored,
 };
@@ -8,14 +12,6 @@ use serde_json::Value;
 
 fn fixture() -> Value {
     serde_json::from_str(include_str!("fixtures/stats_reference.json")).unwrap()
-}
-
-fn floats(v: &Value) -> Vec<f64> {
-    v.as_array()
-        .unwrap()
-        .iter()
-        .map(|x| x.as_f64().unwrap())
-        .collect()
 }
 
 fn close(ours: f64, theirs: f64, rel: f64, what: &str) {
@@ -28,10 +24,10 @@ fn close(ours: f64, theirs: f64, rel: f64, what: &str) {
 #[test]
 fn pearson_matches_scipy() {
     let f = &fixture()["pearson"];
-    let c = pearson(&floats(&f["x"]), &floats(&f["y"])).unwrap();
+    let c = pearson(&numbers(&f["x"]), &numbers(&f["y"])).unwrap();
     close(c.r, f["r"].as_f64().unwrap(), 1e-12, "r");
     close(c.p, f["p"].as_f64().unwrap(), 1e-9, "p");
-    let ci = floats(&f["ci95"]);
+    let ci = numbers(&f["ci95"]);
     close(c.ci95[0], ci[0], 1e-9, "ci low");
     close(c.ci95[1], ci[1], 1e-9, "ci high");
 }
@@ -39,7 +35,7 @@ fn pearson_matches_scipy() {
 #[test]
 fn paired_t_matches_scipy() {
     let f = &fixture()["paired_t"];
-    let t = paired_t(&floats(&f["a"]), &floats(&f["b"])).unwrap();
+    let t = paired_t(&numbers(&f["a"]), &numbers(&f["b"])).unwrap();
     close(
         t.mean_difference,
         f["mean_difference"].as_f64().unwrap(),
@@ -49,7 +45,7 @@ fn paired_t_matches_scipy() {
     close(t.t, f["t"].as_f64().unwrap(), 1e-10, "t");
     assert_eq!(t.df as i64, f["df"].as_i64().unwrap());
     close(t.p, f["p"].as_f64().unwrap(), 1e-9, "p");
-    let ci = floats(&f["ci95"]);
+    let ci = numbers(&f["ci95"]);
     close(t.ci95[0], ci[0], 1e-9, "ci low");
     close(t.ci95[1], ci[1], 1e-9, "ci high");
 }
@@ -57,8 +53,8 @@ fn paired_t_matches_scipy() {
 #[test]
 fn ols_of_a_z_scored_outcome_matches_statsmodels() {
     let f = &fixture()["ols"];
-    let columns: Vec<Vec<f64>> = f["x"].as_array().unwrap().iter().map(floats).collect();
-    let z = z_scored(&floats(&f["y"])).unwrap();
+    let columns: Vec<Vec<f64>> = f["x"].as_array().unwrap().iter().map(numbers).collect();
+    let z = z_scored(&numbers(&f["y"])).unwrap();
     let fit = ols(&z, &columns, &["age", "bmi", "sex"]).unwrap();
     let names: Vec<&str> = f["names"]
         .as_array()
@@ -70,13 +66,13 @@ fn ols_of_a_z_scored_outcome_matches_statsmodels() {
         assert_eq!(c.name, names[j]);
         close(
             c.estimate,
-            floats(&f["coefficients"])[j],
+            numbers(&f["coefficients"])[j],
             1e-9,
             "coefficient",
         );
-        close(c.se, floats(&f["se"])[j], 1e-9, "se");
-        close(c.t, floats(&f["t"])[j], 1e-9, "t");
-        close(c.p, floats(&f["p"])[j], 1e-7, "p");
+        close(c.se, numbers(&f["se"])[j], 1e-9, "se");
+        close(c.t, numbers(&f["t"])[j], 1e-9, "t");
+        close(c.p, numbers(&f["p"])[j], 1e-7, "p");
     }
     close(fit.r2, f["r2"].as_f64().unwrap(), 1e-10, "r2");
     close(
@@ -93,7 +89,7 @@ fn ols_of_a_z_scored_outcome_matches_statsmodels() {
 #[test]
 fn quartiles_match_numpy() {
     let f = &fixture()["quartiles"];
-    let q = quartiles(&floats(&f["values"])).unwrap();
+    let q = quartiles(&numbers(&f["values"])).unwrap();
     close(q.q25, f["q25"].as_f64().unwrap(), 1e-12, "q25");
     close(q.median, f["median"].as_f64().unwrap(), 1e-12, "median");
     close(q.q75, f["q75"].as_f64().unwrap(), 1e-12, "q75");
@@ -108,24 +104,24 @@ fn quartiles_match_numpy() {
 #[test]
 fn random_intercept_reml_matches_statsmodels() {
     let f = &fixture()["mixed"];
-    let columns: Vec<Vec<f64>> = f["x"].as_array().unwrap().iter().map(floats).collect();
+    let columns: Vec<Vec<f64>> = f["x"].as_array().unwrap().iter().map(numbers).collect();
     let groups: Vec<i64> = f["groups"]
         .as_array()
         .unwrap()
         .iter()
         .map(|g| g.as_i64().unwrap())
         .collect();
-    let m = random_intercept_reml(&floats(&f["y"]), &columns, &["week"], &groups).unwrap();
+    let m = random_intercept_reml(&numbers(&f["y"]), &columns, &["week"], &groups).unwrap();
     assert_eq!(m.groups, 8);
     for (j, c) in m.coefficients.iter().enumerate() {
         close(
             c.estimate,
-            floats(&f["coefficients"])[j],
+            numbers(&f["coefficients"])[j],
             1e-6,
             "fixed effect",
         );
-        close(c.se, floats(&f["se"])[j], 1e-5, "se");
-        close(c.p, floats(&f["p"])[j], 1e-3, "p");
+        close(c.se, numbers(&f["se"])[j], 1e-5, "se");
+        close(c.p, numbers(&f["p"])[j], 1e-3, "p");
     }
     close(
         m.group_variance,

@@ -1,6 +1,10 @@
 //! The trust-region-reflective solver against golden values from SciPy 1.17.1
 //! (`tests/fixtures/make_trf_fixtures.py` made `trf_scipy.json`).
 
+#[path = "common/reference.rs"]
+mod reference;
+use reference::numbers;
+
 use hemotwin::fit::trf::{
     FiniteDifference, LeastSquaresProblem, StepRule, Termination, TrfOptions, XScale,
     least_squares, two_point_jacobian,
@@ -78,14 +82,6 @@ fn bounds(v: &Value, sign: f64) -> DVector<f64> {
     )
 }
 
-fn floats(v: &Value) -> Vec<f64> {
-    v.as_array()
-        .unwrap()
-        .iter()
-        .map(|x| x.as_f64().unwrap())
-        .collect()
-}
-
 #[test]
 fn trf_reproduces_scipy_least_squares_on_reference_problems() {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/trf_scipy.json");
@@ -99,8 +95,8 @@ fn trf_reproduces_scipy_least_squares_on_reference_problems() {
         let problem = Problem {
             name: case["problem"].as_str().unwrap().to_string(),
             analytic: jac == "analytic",
-            t: floats(&data["t"]),
-            y: floats(&data["y"]),
+            t: numbers(&data["t"]),
+            y: numbers(&data["y"]),
         };
         let mut opts = TrfOptions::default();
         for (key, slot) in [
@@ -124,7 +120,7 @@ fn trf_reproduces_scipy_least_squares_on_reference_problems() {
                 StepRule::Relative
             },
         };
-        let x0 = DVector::from_vec(floats(&case["x0"]));
+        let x0 = DVector::from_vec(numbers(&case["x0"]));
         let lb = bounds(&case["lb"], -1.0);
         let ub = bounds(&case["ub"], 1.0);
         let res = least_squares(&problem, &x0, (&lb, &ub), &opts).unwrap();
@@ -159,7 +155,7 @@ fn trf_reproduces_scipy_least_squares_on_reference_problems() {
             want["status"].as_i64().unwrap(),
             "{name}: status"
         );
-        for (i, w) in floats(&want["x"]).into_iter().enumerate() {
+        for (i, w) in numbers(&want["x"]).into_iter().enumerate() {
             assert!(
                 (res.x[i] - w).abs() <= 1e-9 * w.abs().max(1.0),
                 "{name}: x[{i}] = {} vs SciPy {w}",

@@ -2,6 +2,10 @@
 //! were made from (`tests/fixtures/make_wfdb_fixtures.py`), and every refusal with its
 //! reason.
 
+#[path = "common/reference.rs"]
+mod reference;
+use reference::numbers;
+
 use hemotwin::ingest::wfdb::{Quantity, WfdbError, read_signal, signal_files};
 use std::path::PathBuf;
 
@@ -38,14 +42,6 @@ fn read(
         name,
         quantity,
     )
-}
-
-fn numbers(v: &serde_json::Value) -> Vec<f64> {
-    v.as_array()
-        .unwrap()
-        .iter()
-        .map(|x| x.as_f64().unwrap())
-        .collect()
 }
 
 /// Formats 16, 212 and 80 give the samples the `wfdb` package reads from the same files
