@@ -149,12 +149,13 @@ async fn sensitivity_setup(
                     "a study of a fit's twin is centred on its estimate: leave nominal out",
                 ));
             }
-            let participant =
-                store::audit::participant_of(&state.pool, &store::audit::Subject::Fit(fit_id))
-                    .await?;
             let no_fit = || invalid("fit_id", format!("there is no fit {fit_id}"));
-            if !super::reaches(&state.pool, scope, participant).await? {
-                return Err(no_fit());
+            if *scope != Scope::All {
+                let fit = store::audit::Subject::Fit(fit_id);
+                let participant = store::audit::participant_of(&state.pool, &fit).await?;
+                if !super::reaches(&state.pool, scope, participant).await? {
+                    return Err(no_fit());
+                }
             }
             let row = store::fits::get(&state.pool, fit_id)
                 .await?
