@@ -8,6 +8,9 @@ COPY openapi.yaml openapi.yaml
 RUN cargo build --release --locked --bin hemotwin
 
 FROM debian:bookworm-slim
+# The certificate roots webhook deliveries to https receivers are verified against.
+RUN apt-get update && apt-get install -y --no-install-recommends ca-certificates \
+    && rm -rf /var/lib/apt/lists/*
 RUN useradd --system --uid 10001 hemotwin && mkdir /data && chown hemotwin /data
 COPY --from=build /src/target/release/hemotwin /usr/local/bin/hemotwin
 USER hemotwin

@@ -1168,6 +1168,93 @@ components:
             - {type: array, items: {type: string}, minItems: 1}
             - {type: 'null'}
           description: The cohorts a scoped key reaches, sorted; null for a key that reaches every participant.
+    WebhookEventName:
+      type: string
+      enum: [fit.succeeded, fit.failed, profile.succeeded, profile.failed, posterior.succeeded, posterior.failed, analysis.succeeded, analysis.failed]
+      description: A job of a kind (fit, profile, posterior, analysis = sensitivity or SSRM study) that ended one way.
+    Webhook:
+      type: object
+      additionalProperties: false
+      description: A receiver of job events, without its secret.
+      required: [id, url, events, cohort, description, created_at, key_id, deliveries]
+      properties:
+        id: {type: integer}
+        url: {type: string}
+        events: {type: array, items: {$ref: '#/components/schemas/WebhookEventName'}, minItems: 1}
+        cohort: {type: [string, 'null'], description: Only events of participants in this cohort; null for every event named.}
+        description: {type: [string, 'null']}
+        created_at: {type: string}
+        key_id: {type: integer, description: The key that made it.}
+        deliveries: {type: string, description: The path of its deliveries.}
+    NewWebhook:
+      type: object
+      additionalProperties: false
+      description: A new webhook with its signing `secret`, shown only here.
+      required: [id, url, events, cohort, description, created_at, key_id, deliveries, secret]
+      properties:
+        id: {type: integer}
+        url: {type: string}
+        events: {type: array, items: {$ref: '#/components/schemas/WebhookEventName'}, minItems: 1}
+        cohort: {type: [string, 'null']}
+        description: {type: [string, 'null']}
+        created_at: {type: string}
+        key_id: {type: integer}
+        deliveries: {type: string}
+        secret: {type: string, pattern: '^whsec_[A-Za-z0-9+/]{43}=$', description: 'Standard Webhooks signing secret: whsec_ and 32 bytes in base64.'}
+    WebhookEvent:
+      type: object
+      additionalProperties: false
+      description: |
+        The body of a delivery, sent as `POST` with `Content-Type: application/json`
+        and the Standard Webhooks headers `webhook-id` (the event's id, the same on
+        every attempt), `webhook-timestamp` (Unix seconds of the attempt) and
+        `webhook-signature` (`v1,` and the base64 HMAC-SHA256, keyed by the secret's
+        decoded bytes, of `{webhook-id}.{webhook-timestamp}.{body}`). Ids and paths
+        only: no health data.
+      required: [type, timestamp, data]
+      properties:
+        type: {$ref: '#/components/schemas/WebhookEventName'}
+        timestamp: {type: string, description: When the job ended (UTC RFC 3339).}
+        data:
+          type: object
+          additionalProperties: false
+          required: [job_id, kind, job_url, participant_id, measurement_id, fit_id, url]
+          properties:
+            job_id: {type: integer}
+            kind: {type: string, enum: [fit, profile, posterior, sensitivity, ssrm]}
+            job_url: {type: string}
+            participant_id: {type: [integer, 'null']}
+            measurement_id: {type: [integer, 'null']}
+            fit_id: {type: [integer, 'null']}
+            url: {type: string, description: 'What to read: the fit, its profiles or posterior, or the analysis; the job for a failed one.'}
+    WebhookAttempt:
+      type: object
+      additionalProperties: false
+      required: [attempt, at, status, error, response, duration_ms]
+      properties:
+        attempt: {type: integer, minimum: 1}
+        at: {type: string}
+        status: {type: [integer, 'null'], description: The receiver's HTTP status; null when no answer came.}
+        error: {type: [string, 'null'], description: Why the attempt did not deliver.}
+        response: {type: [string, 'null'], description: The first KiB of the answer's body.}
+        duration_ms: {type: integer}
+    WebhookDelivery:
+      type: object
+      additionalProperties: false
+      required: [id, webhook_id, event_id, event, state, attempts, next_attempt_at, created_at, finished_at, payload, attempt_log, retry]
+      properties:
+        id: {type: integer}
+        webhook_id: {type: integer}
+        event_id: {type: string, description: The webhook-id header.}
+        event: {$ref: '#/components/schemas/WebhookEventName'}
+        state: {type: string, enum: [pending, delivered, failed]}
+        attempts: {type: integer, minimum: 0}
+        next_attempt_at: {type: [string, 'null'], description: When a pending delivery is next tried.}
+        created_at: {type: string}
+        finished_at: {type: [string, 'null'], description: When it was delivered or given up.}
+        payload: {$ref: '#/components/schemas/WebhookEvent'}
+        attempt_log: {type: array, items: {$ref: '#/components/schemas/WebhookAttempt'}}
+        retry: {type: string, description: The path that delivers it again.}
     AuditEvent:
       type: object
       additionalProperties: false
@@ -2253,6 +2340,129 @@ paths:
         '403': {$ref: '#/components/responses/Forbidden'}
         '413': {$ref: '#/components/responses/PayloadTooLarge'}
         '422': {$ref: '#/components/responses/Unprocessable'}
+        '429': {$ref: '#/components/responses/TooManyRequests'}
+  /v1/webhooks:
+    get:
+      summary: The webhooks this key reaches (write keys).
+      description: A key scoped to cohorts sees only webhooks filtered to one of its cohorts.
+      responses:
+        '200':
+          description: The webhooks, oldest first.
+          content:
+            application/json:
+              schema:
+                type: object
+                additionalProperties: false
+                required: [items]
+                properties:
+                  items: {type: array, items: {$ref: '#/components/schemas/Webhook'}}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '403': {$ref: '#/components/responses/Forbidden'}
+    post:
+      summary: Make a webhook (write keys); its signing secret is in this response only.
+      description: |
+        Each job that ends with one of `events` is posted to `url`, signed (Standard
+        Webhooks 1.0), at least once: the delivery is stored with the job's end and
+        retried with exponential backoff and jitter for 24 h. The URL must be http or
+        https, without user, password or fragment, and its host must resolve to public
+        addresses only, unless the operator started the service with
+        `--webhook-allow-private` (422 naming `url` otherwise). A key scoped to cohorts
+        must give one of its cohorts as `cohort`.
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              type: object
+              additionalProperties: false
+              required: [url, events]
+              properties:
+                url: {type: string, minLength: 1, maxLength: 2000, pattern: '^[Hh][Tt][Tt][Pp][Ss]?://'}
+                events: {type: array, minItems: 1, items: {$ref: '#/components/schemas/WebhookEventName'}}
+                cohort: {type: [string, 'null'], minLength: 1, maxLength: 100}
+                description: {type: [string, 'null'], maxLength: 200}
+      responses:
+        '201':
+          description: The webhook with its `secret`.
+          content:
+            application/json:
+              schema: {$ref: '#/components/schemas/NewWebhook'}
+        '400': {$ref: '#/components/responses/BadRequest'}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '403': {$ref: '#/components/responses/Forbidden'}
+        '413': {$ref: '#/components/responses/PayloadTooLarge'}
+        '422': {$ref: '#/components/responses/Unprocessable'}
+        '429': {$ref: '#/components/responses/TooManyRequests'}
+  /v1/webhooks/{id}:
+    parameters:
+      - $ref: '#/components/parameters/Id'
+    get:
+      summary: One webhook (write keys).
+      responses:
+        '200':
+          description: The webhook.
+          content:
+            application/json:
+              schema: {$ref: '#/components/schemas/Webhook'}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '403': {$ref: '#/components/responses/Forbidden'}
+        '404': {$ref: '#/components/responses/NotFound'}
+    delete:
+      summary: Delete a webhook with its deliveries (write keys); no event is sent to it afterwards.
+      responses:
+        '204': {description: Deleted.}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '403': {$ref: '#/components/responses/Forbidden'}
+        '404': {$ref: '#/components/responses/NotFound'}
+        '429': {$ref: '#/components/responses/TooManyRequests'}
+  /v1/webhooks/{id}/deliveries:
+    parameters:
+      - $ref: '#/components/parameters/Id'
+    get:
+      summary: A webhook's deliveries with every attempt and answer (write keys).
+      parameters:
+        - $ref: '#/components/parameters/After'
+        - $ref: '#/components/parameters/Limit'
+        - name: state
+          in: query
+          schema: {type: string, enum: [pending, delivered, failed]}
+      responses:
+        '200':
+          description: The deliveries, oldest first.
+          content:
+            application/json:
+              schema:
+                type: object
+                additionalProperties: false
+                required: [items]
+                properties:
+                  items: {type: array, items: {$ref: '#/components/schemas/WebhookDelivery'}}
+                  next_after: {type: integer, description: '`after` for the next page; absent on the last page.'}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '403': {$ref: '#/components/responses/Forbidden'}
+        '404': {$ref: '#/components/responses/NotFound'}
+        '422': {$ref: '#/components/responses/Unprocessable'}
+  /v1/webhooks/{id}/deliveries/{delivery_id}/retry:
+    parameters:
+      - $ref: '#/components/parameters/Id'
+      - name: delivery_id
+        in: path
+        required: true
+        description: A delivery of this webhook.
+        schema: {type: integer, minimum: 1, maximum: 9223372036854775807}
+    post:
+      summary: Deliver again now, with the same event id and a new 24 h retry window (write keys).
+      description: A delivered or failed delivery becomes pending again; a pending one is due at once. 409 while an attempt is in flight.
+      responses:
+        '202':
+          description: The delivery, due now.
+          content:
+            application/json:
+              schema: {$ref: '#/components/schemas/WebhookDelivery'}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '403': {$ref: '#/components/responses/Forbidden'}
+        '404': {$ref: '#/components/responses/NotFound'}
+        '409': {$ref: '#/components/responses/Conflict'}
         '429': {$ref: '#/components/responses/TooManyRequests'}
   /v1/keys:
     get:

@@ -9,8 +9,16 @@ python3 -m pip install --quiet --disable-pip-version-check 'schemathesis==4.32.*
 cargo build --release --quiet
 source scripts/lib.sh
 port=${HEMOTWIN_CONTRACT_PORT:-18181}
-serve_scratch contract "$port" --write-rate 100000 --worker-threads 1
+serve_scratch contract "$port" --write-rate 100000 --worker-threads 1 --webhook-allow-private
 key=$(cat "$scratch/admin.key")
+# Two webhooks: 1 hears only failures (none come; it is the fuzzer's boundary id, which
+# DELETE takes), 2 every success, so its deliveries (from 1 on) are there to be read and
+# retried. Their receiver is not listening: the deliveries stay pending.
+for events in '["fit.failed"]' '["fit.succeeded", "profile.succeeded", "posterior.succeeded", "analysis.succeeded"]'; do
+    curl -fs -H "Authorization: Bearer $key" -H 'Content-Type: application/json' \
+        -d "{\"url\": \"http://127.0.0.1:9/hook\", \"events\": $events}" \
+        "$api/v1/webhooks" >/dev/null
+done
 # Fitted visits first, so the fit routes are fuzzed against a stored fit (id 1).
 # Participant 1 has no data: the fuzzer's boundary id, sent to DELETE and PATCH, takes
 # it instead of the one with visits (2).

@@ -6,7 +6,8 @@
 //! squares from many starts → [`analysis`] turns the estimate into a report and tracks
 //! changes across visits. The service wraps this: [`api`] (axum) stores uploads through
 //! [`store`] (SQLite embedded, or PostgreSQL shared by many processes) and queues fits
-//! that [`jobs`] runs on a rayon pool, in-process or in `hemotwin worker` processes.
+//! that [`jobs`] runs on a rayon pool, in-process or in `hemotwin worker` processes;
+//! a job's end is announced to subscribed receivers by [`webhooks`].
 //!
 //! `model`, `fit`, `ingest` and `analysis` are pure and synchronous: no I/O, no async
 //! runtime; a script can call them directly.
@@ -24,3 +25,4 @@ pub mod progress;
 pub mod server;
 pub mod store;
 pub mod upload;
+pub mod webhooks;

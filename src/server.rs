@@ -47,9 +47,65 @@ pub struct ServeConfig {
     #[arg(long, env = "HEMOTWIN_AUDIT_RETENTION_DAYS", default_value_t = 2190,
           value_parser = clap::value_parser!(u32).range(1..))]
     pub audit_retention_days: u32,
+    /// How webhook deliveries are made.
+    #[command(flatten)]
+    pub webhooks: WebhookConfig,
     /// The store and the job settings, shared with `hemotwin worker`.
     #[command(flatten)]
     pub worker: WorkerConfig,
+}
+
+/// How `hemotwin serve` delivers webhooks (docs/operations.md, "Webhooks"). Every API
+/// process delivers; on PostgreSQL each delivery is claimed by one of them.
+#[derive(clap::Args, Clone, Debug)]
+pub struct WebhookConfig {
+    /// Allow receivers at private, loopback, link-local and other non-public addresses
+    /// (a receiver inside the deployment's own network); refused by default.
+    #[arg(long, env = "HEMOTWIN_WEBHOOK_ALLOW_PRIVATE")]
+    pub webhook_allow_private: bool,
+    /// Longest wait for a receiver's answer, s.
+    #[arg(long, env = "HEMOTWIN_WEBHOOK_TIMEOUT", default_value_t = 10.0,
+          value_parser = positive_seconds)]
+    pub webhook_timeout: f64,
+    /// Delay before the first retry of a delivery, s; each later delay is five times
+    /// longer (at most 4 h), with ±25 % jitter.
+    #[arg(long, env = "HEMOTWIN_WEBHOOK_RETRY_BASE", default_value_t = 5.0,
+          value_parser = positive_seconds)]
+    pub webhook_retry_base: f64,
+    /// How long a delivery is tried after its event, s (24 h); then it is failed.
+    #[arg(long, env = "HEMOTWIN_WEBHOOK_RETRY_WINDOW", default_value_t = 86400.0,
+          value_parser = positive_seconds)]
+    pub webhook_retry_window: f64,
+}
+
+impl Default for WebhookConfig {
+    fn default() -> Self {
+        WebhookConfig {
+            webhook_allow_private: false,
+            webhook_timeout: 10.0,
+            webhook_retry_base: 5.0,
+            webhook_retry_window: 86400.0,
+        }
+    }
+}
+
+impl WebhookConfig {
+    fn delivery(&self) -> crate::webhooks::deliver::DeliveryConfig {
+        crate::webhooks::deliver::DeliveryConfig {
+            allow_private: self.webhook_allow_private,
+            timeout: Duration::from_secs_f64(self.webhook_timeout),
+            retry_base_s: self.webhook_retry_base,
+            window_s: self.webhook_retry_window,
+        }
+    }
+}
+
+/// A number of seconds, finite and above 0.
+fn positive_seconds(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(s) if s.is_finite() && s > 0.0 && s < 1e9 => Ok(s),
+        _ => Err(format!("expected seconds above 0, got `{text}`")),
+    }
 }
 
 /// What a process that runs jobs needs: `hemotwin worker`, and `hemotwin serve` (which
@@ -126,12 +182,26 @@ fn host_name() -> String {
 }
 
 /// Open and migrate the store, give older fits their tracking view, and, on a SQLite
-/// store that this process runs jobs on, put back the jobs the last process left
-/// running. On a shared PostgreSQL store other processes' jobs run too; their leases
-/// say when they are lost.
-async fn open_store(config: &WorkerConfig, runs_jobs: bool) -> anyhow::Result<AnyPool> {
+/// store that this process runs jobs on (or `delivers` webhooks from), put back the
+/// jobs (or the deliveries) the last process left running. On a shared PostgreSQL
+/// store other processes run them too; their leases say when they are lost.
+async fn open_store(
+    config: &WorkerConfig,
+    runs_jobs: bool,
+    delivers: bool,
+) -> anyhow::Result<AnyPool> {
     let pool = store::connect(&config.database_url).await?;
     track_older_fits(&pool).await?;
+    if delivers && store::Dialect::of(&pool) == store::Dialect::Sqlite {
+        // The one process of a SQLite store: no webhook attempt can still be running.
+        let released = store::webhooks::release_all(&pool).await?;
+        if released > 0 {
+            tracing::info!(
+                released,
+                "webhook deliveries interrupted by the last stop are due again"
+            );
+        }
+    }
     if runs_jobs && store::Dialect::of(&pool) == store::Dialect::Sqlite {
         let requeued = crate::jobs::queue::requeue_running(&pool).await?;
         if requeued > 0 {
@@ -201,7 +271,7 @@ pub async fn run_worker(
     stop: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> anyhow::Result<()> {
     let config = &command.worker;
-    let pool = open_store(config, true).await?;
+    let pool = open_store(config, true, false).await?;
     let metrics = Arc::new(crate::metrics::Metrics::default());
     let worker = config.worker(pool.clone(), Arc::new(Notify::new()), metrics.clone())?;
     tracing::info!(name = %worker.name, "hemotwin worker running jobs");
@@ -373,7 +443,7 @@ pub async fn start(
     first: &FirstAdminKey,
     stop: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> anyhow::Result<Running> {
-    let pool = open_store(&config.worker, !config.no_worker).await?;
+    let pool = open_store(&config.worker, !config.no_worker, true).await?;
     let first_admin_key = first_admin_key(&pool, first).await?;
     let wake = Arc::new(Notify::new());
     let metrics = Arc::new(crate::metrics::Metrics::default());
@@ -388,6 +458,14 @@ pub async fn start(
     } else {
         spawn_worker(worker, &config.worker.database_url, shutdown_rx.clone())
     };
+    let deliveries = tokio::spawn(
+        crate::webhooks::deliver::Deliverer::new(
+            pool.clone(),
+            config.webhooks.delivery(),
+            format!("{}-{}", host_name(), std::process::id()),
+        )?
+        .run(shutdown_rx.clone()),
+    );
     let (close_audit, audit_closed) = watch::channel(false);
     let (audit, audit_writer) =
         crate::api::audit::AuditLog::spawn(pool.clone(), config.audit_retention_days, audit_closed);
@@ -405,6 +483,7 @@ pub async fn start(
                 10.0
             },
             write_burst: (2.0 * config.write_rate).clamp(1.0, 1e9),
+            webhook_allow_private: config.webhooks.webhook_allow_private,
         }),
         wake,
         metrics,
@@ -430,6 +509,7 @@ pub async fn start(
             .context("server error");
         // Every request has been answered: the audit writer commits what is left.
         let _ = close_audit.send(true);
+        deliveries.await.context("webhook deliveries")?;
         audit_writer.await.context("audit writer")?;
         served
     });

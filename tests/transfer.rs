@@ -125,7 +125,7 @@ async fn a_store_moved_by_export_and_import_answers_as_before() {
     // Move it.
     let exported = export(&source_url, &dir.join("source.jsonl"));
     let lines: Vec<&str> = exported.lines().collect();
-    assert_eq!(lines[0], r#"{"hemotwin_export":1,"schema":15}"#);
+    assert_eq!(lines[0], r#"{"hemotwin_export":1,"schema":16}"#);
     for table in [
         "participants",
         "measurements",

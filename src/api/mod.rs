@@ -15,6 +15,7 @@ pub(crate) mod meta;
 mod participants;
 mod simulate;
 pub mod view_cache;
+mod webhooks;
 
 pub use error::{ApiError, FieldError};
 
@@ -45,6 +46,9 @@ pub struct ApiConfig {
     pub write_rate: f64,
     /// Writes one key may send at once before the rate applies.
     pub write_burst: f64,
+    /// Webhook receivers at private, loopback or link-local addresses are allowed
+    /// (`--webhook-allow-private`).
+    pub webhook_allow_private: bool,
 }
 
 /// A token bucket: `tokens` left at `at`, refilled at the write rate up to the burst.
@@ -115,7 +119,8 @@ pub fn router(state: AppState) -> Router {
             .merge(keys::router())
             .merge(cohorts::router())
             .merge(analyses::router())
-            .merge(audit::router()),
+            .merge(audit::router())
+            .merge(webhooks::router()),
     )
     .layer(middleware::from_fn_with_state(state.clone(), authenticate));
     let app = Router::new()
@@ -144,7 +149,8 @@ pub fn catch_panics<S: Clone + Send + Sync + 'static>(router: Router<S>) -> Rout
 }
 
 /// Every `/v1` request needs a key that was not revoked: `/v1/keys` and `/v1/audit`
-/// need `admin`, other GET and HEAD requests `read`, everything else `write`; writes are
+/// need `admin`, `/v1/webhooks` `write`, other GET and HEAD requests `read`, everything
+/// else `write`; writes are
 /// rate-limited per key (a token bucket of `write_burst` refilled at `write_rate` per
 /// second; 429 with Retry-After past it). A key scoped to cohorts gets 404 for a
 /// participant outside them and for what belongs to one (a measurement, fit, job or
@@ -333,8 +339,12 @@ fn authorise(
     let admin_route = ["/v1/keys", "/v1/audit"]
         .iter()
         .any(|r| path == *r || path.starts_with(&format!("{r}/")));
+    // Webhooks name where the service posts, so reading them needs a write key too.
+    let write_route = path == "/v1/webhooks" || path.starts_with("/v1/webhooks/");
     let needed = if admin_route {
         Role::Admin
+    } else if write_route {
+        Role::Write
     } else if matches!(*method, Method::GET | Method::HEAD) {
         Role::Read
     } else {
@@ -604,6 +614,12 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("get", "/v1/keys"),
     ("post", "/v1/keys"),
     ("delete", "/v1/keys/{id}"),
+    ("get", "/v1/webhooks"),
+    ("post", "/v1/webhooks"),
+    ("get", "/v1/webhooks/{id}"),
+    ("delete", "/v1/webhooks/{id}"),
+    ("get", "/v1/webhooks/{id}/deliveries"),
+    ("post", "/v1/webhooks/{id}/deliveries/{delivery_id}/retry"),
 ];
 
 #[cfg(test)]

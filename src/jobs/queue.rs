@@ -321,18 +321,26 @@ pub async fn requeue_expired(pool: &AnyPool) -> sqlx::Result<u64> {
 /// finishing (each claim counts; a job handed back at a graceful shutdown gets its
 /// attempt back); returns how many.
 pub async fn fail_exhausted(pool: &AnyPool, max_attempts: i64) -> sqlx::Result<u64> {
-    let done = sqlx::query(Dialect::of(pool).sql(
+    let mut tx = pool.begin().await?;
+    let sql = format!(
         "UPDATE jobs SET state = $2, error = 'gave up after ' || attempts ||
              ' attempts: the process stopped while running this job each time',
-             finished_at = {now}, updated_at = {now}
-         WHERE state = $3 AND attempts >= $1",
-    ))
-    .bind(max_attempts)
-    .bind(JobState::Failed)
-    .bind(JobState::Queued)
-    .execute(pool)
-    .await?;
-    Ok(done.rows_affected())
+             finished_at = {{now}}, updated_at = {{now}}
+         WHERE state = $3 AND attempts >= $1
+         RETURNING {}",
+        columns!()
+    );
+    let failed: Vec<Job> = sqlx::query_as(Dialect::of(pool).sql(&sql))
+        .bind(max_attempts)
+        .bind(JobState::Failed)
+        .bind(JobState::Queued)
+        .fetch_all(&mut *tx)
+        .await?;
+    for job in &failed {
+        crate::store::webhooks::record(&mut tx, job, false).await?;
+    }
+    tx.commit().await?;
+    Ok(failed.len() as u64)
 }
 
 /// Record progress of a running job.
@@ -518,8 +526,8 @@ pub enum JobOutput {
     Analysis(String),
 }
 
-/// Finish a job with what it produced, atomically; false when the job is no longer this
-/// worker's (cancelled, or re-queued after its lease expired, meanwhile).
+/// Finish a job with what it produced, and record its webhook deliveries, atomically;
+/// false when the job is no longer this worker's (cancelled, or re-queued after its lease expired, meanwhile).
 pub async fn succeed(
     pool: &AnyPool,
     job: &Job,
@@ -570,25 +578,33 @@ pub async fn succeed(
             )));
         }
     }
+    crate::store::webhooks::record(&mut tx, job, true).await?;
     tx.commit().await?;
     Ok(true)
 }
 
-/// Fail a job with a reason.
+/// Fail a job with a reason, and record its webhook deliveries in the same transaction.
 pub async fn fail(pool: &AnyPool, id: i64, worker: &str, error: &str) -> sqlx::Result<()> {
-    sqlx::query(Dialect::of(pool).sql(
-        "UPDATE jobs SET state = $4, error = $1, finished_at = {now}, updated_at = {now},
+    let mut tx = pool.begin().await?;
+    let sql = format!(
+        "UPDATE jobs SET state = $4, error = $1, finished_at = {{now}}, updated_at = {{now}},
              locked_by = NULL
-         WHERE id = $2 AND locked_by = $3 AND state = $5",
-    ))
-    .bind(error)
-    .bind(id)
-    .bind(worker)
-    .bind(JobState::Failed)
-    .bind(JobState::Running)
-    .execute(pool)
-    .await?;
-    Ok(())
+         WHERE id = $2 AND locked_by = $3 AND state = $5
+         RETURNING {}",
+        columns!()
+    );
+    let failed: Option<Job> = sqlx::query_as(Dialect::of(pool).sql(&sql))
+        .bind(error)
+        .bind(id)
+        .bind(worker)
+        .bind(JobState::Failed)
+        .bind(JobState::Running)
+        .fetch_optional(&mut *tx)
+        .await?;
+    if let Some(job) = failed {
+        crate::store::webhooks::record(&mut tx, &job, false).await?;
+    }
+    tx.commit().await
 }
 
 /// Cancel a queued or running job; the job as it now is, or `None` if absent.

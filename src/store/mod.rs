@@ -21,6 +21,7 @@ pub mod participants;
 pub mod posteriors;
 pub mod profiles;
 pub mod transfer;
+pub mod webhooks;
 
 use crate::ingest::PressureKind;
 use crate::model::Circulation;
@@ -87,6 +88,17 @@ impl Dialect {
             }
             // Defined by the first PostgreSQL migration.
             Dialect::Postgres => format!("hemotwin_now_plus({seconds})"),
+        }
+    }
+
+    /// The seconds from the stored time in `column` to now, as a double.
+    pub fn seconds_since(self, column: &str) -> String {
+        match self {
+            Dialect::Sqlite => format!("((julianday('now') - julianday({column})) * 86400.0)"),
+            Dialect::Postgres => format!(
+                "CAST(EXTRACT(EPOCH FROM (clock_timestamp() - CAST({column} AS timestamptz))) \
+                 AS DOUBLE PRECISION)"
+            ),
         }
     }
 

@@ -9,7 +9,9 @@
 //! jobs that refer to those fits). Values are JSON numbers, strings or null; stored
 //! JSON documents (uploads, reports) stay strings, byte for byte. API keys move too (as
 //! their hashes), so clients keep their tokens, and so do idempotency records, so a
-//! retry after the move is still answered by its first result.
+//! retry after the move is still answered by its first result. Webhooks move with their
+//! signing secrets and their outbox, so receivers keep verifying and pending
+//! deliveries are still made: an export file is as secret as the store.
 //!
 //! [`TABLES`] names every column of every table; an export first checks that the
 //! database has no column it does not name, so a later migration cannot be left out
@@ -27,10 +29,10 @@ use std::io::{BufRead, Write};
 pub const FORMAT: i64 = 1;
 
 /// The schema an export holds: the last migration that changed the tables' columns in
-/// both dialects' folders (0015, the cohorts of scoped keys; SQLite's 0012 changes only
+/// both dialects' folders (0016, webhooks and their outbox; SQLite's 0012 changes only
 /// how new ids are allotted and 0013 adds a trigger, so an export's rows are the same
 /// across them).
-pub const SCHEMA: i64 = 15;
+pub const SCHEMA: i64 = 16;
 
 /// How a column's values are stored.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -217,6 +219,60 @@ pub const TABLES: &[Table] = &[
         filter: "",
         order: "id",
     },
+    Table {
+        name: "webhooks",
+        columns: &[
+            ("id", Int),
+            ("key_id", Int),
+            ("url", Text),
+            ("secret", Text),
+            ("cohort", Text),
+            ("description", Text),
+            ("created_at", Text),
+        ],
+        filter: "",
+        order: "id",
+    },
+    Table {
+        name: "webhook_events",
+        columns: &[("webhook_id", Int), ("event", Text)],
+        filter: "",
+        order: "webhook_id, event",
+    },
+    Table {
+        name: "webhook_deliveries",
+        columns: &[
+            ("id", Int),
+            ("webhook_id", Int),
+            ("event_id", Text),
+            ("event", Text),
+            ("payload", Text),
+            ("state", Text),
+            ("attempts", Int),
+            ("next_attempt_at", Text),
+            ("window_start", Text),
+            ("locked_by", Text),
+            ("lease_until", Text),
+            ("created_at", Text),
+            ("finished_at", Text),
+        ],
+        filter: "",
+        order: "id",
+    },
+    Table {
+        name: "webhook_attempts",
+        columns: &[
+            ("delivery_id", Int),
+            ("attempt", Int),
+            ("at", Text),
+            ("status", Int),
+            ("error", Text),
+            ("response", Text),
+            ("duration_ms", Int),
+        ],
+        filter: "",
+        order: "delivery_id, attempt",
+    },
 ];
 
 /// The tables whose `id` is generated (a PostgreSQL identity to move past the
@@ -230,6 +286,8 @@ const GENERATED_IDS: &[&str] = &[
     "profiles",
     "posteriors",
     "audit_events",
+    "webhooks",
+    "webhook_deliveries",
 ];
 
 /// The columns `table` has in the database at `pool`.

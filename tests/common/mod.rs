@@ -13,7 +13,7 @@ pub mod contract;
 
 use hemotwin::fit::{Noise, synthetic_measurement};
 use hemotwin::model::{Circulation, Params};
-use hemotwin::server::{FirstAdminKey, Running, ServeConfig, WorkerConfig, start};
+use hemotwin::server::{FirstAdminKey, Running, ServeConfig, WebhookConfig, WorkerConfig, start};
 use hemotwin::store::keys::Role;
 use reqwest::StatusCode;
 use serde_json::{Value, json};
@@ -185,6 +185,11 @@ pub fn scratch_config() -> ServeConfig {
         write_rate: 1000.0,
         admin_key_file: None,
         audit_retention_days: 2190,
+        // The tests' receivers listen on 127.0.0.1.
+        webhooks: WebhookConfig {
+            webhook_allow_private: true,
+            ..WebhookConfig::default()
+        },
         worker: WorkerConfig {
             database_url: scratch_database(&dir),
             worker_threads: Some(2),

@@ -219,14 +219,25 @@ async fn a_scoped_key_reaches_only_the_participants_of_its_cohorts() {
 }
 
 /// Every route from openapi.yaml, with no key, a read, write and admin key, a write key
-/// scoped to the cohort of the participant the route names and one scoped to another
-/// cohort: 401 and 403 where the roles say, 404 for the key outside the scope wherever
-/// the route names a participant's resource or a cohort, and the same answer for the
-/// key inside the scope as for an unscoped key.
+/// scoped to the cohort of the participant (or webhook) the route names and one scoped
+/// to another cohort: 401 and 403 where the roles say, 404 for the key outside the scope
+/// wherever the route names a participant's resource, a cohort or a webhook, and the
+/// same answer for the key inside the scope as for an unscoped key.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn every_route_answers_each_role_and_scope_as_documented() {
     let app = TestApp::spawn().await;
     let a = participant_in(&app, "P-sweep", Some("site-a")).await;
+    // A webhook of the cohort, told of the jobs below (its receiver is not listening:
+    // the deliveries stay pending).
+    let (status, webhook) = app
+        .post(
+            "/v1/webhooks",
+            &json!({"url": "http://127.0.0.1:9/hook", "events": ["profile.succeeded"],
+                    "cohort": "site-a"}),
+        )
+        .await;
+    assert_eq!(status, StatusCode::CREATED, "{webhook}");
+    let webhook = webhook["id"].as_i64().unwrap();
     let (measurement, job, fit) = fitted_visit(&app, a).await;
     let mut queued = Vec::new();
     for (path, body) in [
@@ -245,6 +256,10 @@ async fn every_route_answers_each_role_and_scope_as_documented() {
     for done in app.wait_for_jobs(&queued).await {
         assert_eq!(done["state"], "succeeded", "{done}");
     }
+    let (_, deliveries) = app.get(&format!("/v1/webhooks/{webhook}/deliveries")).await;
+    let delivery = deliveries["items"][0]["id"]
+        .as_i64()
+        .expect("the profiles' event");
     let read = app.key(Role::Read).await;
     let write = app.key(Role::Write).await;
     let (inside, _) = scoped_key(&app, "write", &["site-a"]).await;
@@ -264,10 +279,12 @@ async fn every_route_answers_each_role_and_scope_as_documented() {
             "fits" => fit,
             "jobs" => job,
             "analyses" => analysis,
+            "webhooks" => webhook,
             _ => spare,
         };
         let path = template
             .replace("{id}", &id.to_string())
+            .replace("{delivery_id}", &delivery.to_string())
             .replace("{tag}", "site-a");
         // The visit is fitted by the open loop; these views default to the closed one.
         let path = if resource == "cohorts" || template.ends_with("/trend.svg") {
@@ -277,6 +294,8 @@ async fn every_route_answers_each_role_and_scope_as_documented() {
         };
         let secured = template.starts_with("/v1/");
         let admin_only = template.starts_with("/v1/keys") || template.starts_with("/v1/audit");
+        // Webhooks say where the service posts: read keys do not see them.
+        let write_only = template.starts_with("/v1/webhooks");
         let scoped = secured && !admin_only && (template.contains("{id}") || resource == "cohorts");
         let safe = method == "get";
         let body = json!({});
@@ -308,7 +327,7 @@ async fn every_route_answers_each_role_and_scope_as_documented() {
             assert!(!refused(status_of("admin")), "{context}");
             continue;
         }
-        if safe {
+        if safe && !write_only {
             assert!(!refused(status_of("read")), "{context}");
         } else {
             assert_eq!(status_of("read"), StatusCode::FORBIDDEN, "{context}");
