@@ -1255,6 +1255,92 @@ components:
         payload: {$ref: '#/components/schemas/WebhookEvent'}
         attempt_log: {type: array, items: {$ref: '#/components/schemas/WebhookAttempt'}}
         retry: {type: string, description: The path that delivers it again.}
+    FhirQuantity:
+      type: object
+      additionalProperties: false
+      required: [value, unit, system, code]
+      properties:
+        value: {type: number}
+        unit: {type: string}
+        system: {const: 'http://unitsofmeasure.org'}
+        code: {type: string, description: The UCUM code.}
+    FhirCoding:
+      type: object
+      additionalProperties: false
+      required: [system, code]
+      properties:
+        system: {type: string}
+        code: {type: string}
+        display: {type: string}
+    FhirCodeableConcept:
+      type: object
+      additionalProperties: false
+      required: [coding]
+      properties:
+        coding: {type: array, minItems: 1, items: {$ref: '#/components/schemas/FhirCoding'}}
+        text: {type: string}
+    FhirIdentifier:
+      type: object
+      additionalProperties: false
+      required: [system, value]
+      properties:
+        system: {type: string}
+        value: {type: string}
+    FhirFitObservation:
+      type: object
+      additionalProperties: false
+      description: A FHIR R4 Observation of hemotwin's profile (valid against the FHIR R4 JSON schema, tests/service/fhir.rs).
+      required: [resourceType, id, identifier, status, code, subject, issued, method, derivedFrom, component]
+      properties:
+        resourceType: {const: Observation}
+        id: {type: string}
+        identifier: {type: array, items: {$ref: '#/components/schemas/FhirIdentifier'}}
+        status: {const: final}
+        code: {$ref: '#/components/schemas/FhirCodeableConcept'}
+        subject:
+          type: object
+          additionalProperties: false
+          required: [identifier]
+          properties:
+            identifier: {$ref: '#/components/schemas/FhirIdentifier'}
+        effectiveDateTime: {type: string, description: The visit's date, where it has one.}
+        issued: {type: string}
+        method: {$ref: '#/components/schemas/FhirCodeableConcept'}
+        derivedFrom:
+          type: array
+          items:
+            type: object
+            additionalProperties: false
+            required: [identifier]
+            properties:
+              identifier: {$ref: '#/components/schemas/FhirIdentifier'}
+              display: {type: string}
+        component:
+          type: array
+          minItems: 1
+          items:
+            type: object
+            additionalProperties: false
+            required: [code, valueQuantity, interpretation]
+            properties:
+              code: {$ref: '#/components/schemas/FhirCodeableConcept'}
+              valueQuantity: {$ref: '#/components/schemas/FhirQuantity'}
+              interpretation: {type: array, minItems: 1, maxItems: 1, items: {$ref: '#/components/schemas/FhirCodeableConcept'}}
+              extension:
+                type: array
+                items:
+                  type: object
+                  additionalProperties: false
+                  required: [url, valueRange]
+                  properties:
+                    url: {const: 'urn:hemotwin:fhir:StructureDefinition/interval-95'}
+                    valueRange:
+                      type: object
+                      additionalProperties: false
+                      required: [low, high]
+                      properties:
+                        low: {$ref: '#/components/schemas/FhirQuantity'}
+                        high: {$ref: '#/components/schemas/FhirQuantity'}
     AuditEvent:
       type: object
       additionalProperties: false
@@ -1913,6 +1999,34 @@ paths:
           description: The picture.
           content:
             image/svg+xml: {}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '403': {$ref: '#/components/responses/Forbidden'}
+        '404': {$ref: '#/components/responses/NotFound'}
+  /v1/fits/{id}/fhir:
+    parameters:
+      - $ref: '#/components/parameters/Id'
+    get:
+      summary: The fit as an HL7 FHIR R4 Observation (application/fhir+json).
+      description: |
+        One component per parameter of the fit's model: the estimate as a UCUM
+        Quantity, the 95 % interval in the extension
+        `urn:hemotwin:fhir:StructureDefinition/interval-95` (a Range; absent where the
+        fit has none, e.g. for a parameter held fixed), and how well the data determine
+        it as `interpretation` (system `urn:hemotwin:fhir:determination`: determined,
+        weakly_determined, not_determined, fixed; the newest reliable posterior's label
+        where there is one). `subject` names the participant by external id,
+        `derivedFrom` the measurement, `method` the model (docs/formats.md, "FHIR").
+      parameters:
+        - $ref: '#/components/parameters/IfNoneMatch'
+      responses:
+        '200':
+          description: The Observation.
+          headers:
+            ETag: {schema: {type: string}}
+          content:
+            application/fhir+json:
+              schema: {$ref: '#/components/schemas/FhirFitObservation'}
+        '304': {$ref: '#/components/responses/NotModified'}
         '401': {$ref: '#/components/responses/Unauthorized'}
         '403': {$ref: '#/components/responses/Forbidden'}
         '404': {$ref: '#/components/responses/NotFound'}

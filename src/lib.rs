@@ -15,6 +15,7 @@
 pub mod analysis;
 pub mod api;
 pub mod bench;
+pub mod fhir;
 pub mod fit;
 pub mod ingest;
 pub mod jobs;

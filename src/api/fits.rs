@@ -1,5 +1,5 @@
-//! `/v1/fits/{id}`, its profile likelihoods and posterior, and the participant's
-//! `history` and `changes`.
+//! `/v1/fits/{id}` (also as a FHIR R4 `Observation`), its profile likelihoods and
+//! posterior, and the participant's `history` and `changes`.
 
 use super::FieldError;
 use super::extract::{Body, Id, QueryParams};
@@ -25,6 +25,7 @@ pub fn router() -> Router<AppState> {
         .route("/v1/participants/{id}/history", get(history))
         .route("/v1/participants/{id}/changes", get(participant_changes))
         .route("/v1/fits/{id}/plot.svg", get(fit_plot))
+        .route("/v1/fits/{id}/fhir", get(fhir_observation))
         .route(
             "/v1/fits/{id}/profiles",
             get(show_profiles).post(queue_profiles),
@@ -426,6 +427,54 @@ async fn show(
             posterior,
         },
     ))
+}
+
+/// `GET /v1/fits/{id}/fhir`: the fit as a FHIR R4 `Observation` ([`crate::fhir`]), with
+/// the labels of its newest posterior where that is reliable.
+async fn fhir_observation(
+    State(state): State<AppState>,
+    headers: HeaderMap,
+    Id(id): Id,
+) -> Result<Response, ApiError> {
+    let row = store::fits::get(&state.pool, id)
+        .await?
+        .ok_or(ApiError::NotFound("fit"))?;
+    let report = row.report()?;
+    let measurement = store::measurements::get(&state.pool, row.measurement_id)
+        .await?
+        .ok_or(ApiError::NotFound("fit"))?;
+    let participant = store::participants::get(&state.pool, measurement.participant_id)
+        .await?
+        .ok_or(ApiError::NotFound("fit"))?;
+    let labels: Option<BTreeMap<ParamName, Determination>> =
+        store::posteriors::latest(&state.pool, id)
+            .await?
+            .filter(|stored| stored.value.sampler.reliable)
+            .map(|stored| {
+                stored
+                    .value
+                    .parameters
+                    .iter()
+                    .map(|q| (q.name, q.determination))
+                    .collect()
+            });
+    let observation = crate::fhir::fit_observation(&crate::fhir::FitRecord {
+        fit_id: row.id,
+        measurement_id: row.measurement_id,
+        external_id: &participant.external_id,
+        measured_on: measurement.measured_on.as_deref(),
+        created_at: &row.created_at,
+        report: &report,
+        posterior_labels: labels.as_ref(),
+    });
+    let mut response = with_etag(&headers, &observation);
+    if response.status().is_success() {
+        response.headers_mut().insert(
+            header::CONTENT_TYPE,
+            header::HeaderValue::from_static("application/fhir+json"),
+        );
+    }
+    Ok(response)
 }
 
 /// Optional filters of the tracking views.

@@ -592,6 +592,7 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("delete", "/v1/jobs/{id}"),
     ("get", "/v1/fits/{id}"),
     ("get", "/v1/fits/{id}/plot.svg"),
+    ("get", "/v1/fits/{id}/fhir"),
     ("get", "/v1/fits/{id}/profiles"),
     ("post", "/v1/fits/{id}/profiles"),
     ("get", "/v1/fits/{id}/profiles.svg"),

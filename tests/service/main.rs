@@ -8,6 +8,7 @@ mod common;
 mod access;
 mod audit;
 mod cohorts;
+mod fhir;
 mod jobs;
 mod participants;
 mod scopes;

@@ -1,0 +1,122 @@
+//! FHIR R4: a fit as an `Observation`, valid against the FHIR R4 JSON schema
+//! (tests/fixtures/fhir/make_schema.sh says where it comes from), and saying what
+//! `GET /v1/fits/{id}` says.
+
+use crate::prelude::*;
+use std::io::Read;
+
+/// The validator of the FHIR R4 JSON schema's definition `name` (e.g. `Observation`).
+fn fhir_validator(name: &str) -> jsonschema::Validator {
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/fhir/fhir.schema.json.gz"
+    );
+    let mut text = String::new();
+    flate2::read::GzDecoder::new(std::fs::File::open(path).unwrap())
+        .read_to_string(&mut text)
+        .unwrap();
+    let schema: Value = serde_json::from_str(&text).unwrap();
+    assert_eq!(schema["id"], "http://hl7.org/fhir/json-schema/4.0");
+    let root = json!({
+        "$schema": "http://json-schema.org/draft-06/schema#",
+        "$ref": format!("#/definitions/{name}"),
+        "definitions": schema["definitions"],
+    });
+    jsonschema::draft6::new(&root).unwrap()
+}
+
+fn errors(validator: &jsonschema::Validator, instance: &Value) -> Vec<String> {
+    validator
+        .iter_errors(instance)
+        .take(5)
+        .map(|e| format!("{} at {}: {e}", e.schema_path(), e.instance_path()))
+        .collect()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_fit_is_a_valid_fhir_observation_that_says_what_the_fit_says() {
+    let app = TestApp::spawn().await;
+    let id = app.participant("P-fhir").await;
+    let (status, m) = app
+        .post(
+            &format!("/v1/participants/{id}/measurements"),
+            &open_loop_visit("2026-02-02"),
+        )
+        .await;
+    assert_eq!(status, StatusCode::CREATED, "{m}");
+    let job = app.wait_for_jobs(&job_ids(&m)).await.remove(0);
+    let fit_path = job["fit"].as_str().unwrap().to_string();
+    let (_, fit) = app.get(&fit_path).await;
+
+    let response = app
+        .client
+        .get(format!("{}{fit_path}/fhir", app.base))
+        .bearer_auth(&app.admin)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(response.headers()["content-type"], "application/fhir+json");
+    let (status, observation) = read_checked("GET", &format!("{fit_path}/fhir"), response).await;
+    assert_eq!(status, StatusCode::OK, "{observation}");
+
+    let validator = fhir_validator("Observation");
+    let found = errors(&validator, &observation);
+    assert!(found.is_empty(), "{found:#?}\n{observation:#}");
+    // The validator is not blind: a status FHIR does not have, a component without its
+    // code, and a string value are refused.
+    for (pointer, wrong) in [
+        ("/status", json!("done")),
+        ("/component/0/code", json!(null)),
+        ("/component/0/valueQuantity/value", json!("1.2")),
+    ] {
+        let mut broken = observation.clone();
+        *broken.pointer_mut(pointer).unwrap() = wrong;
+        if broken.pointer(pointer) == Some(&Value::Null) {
+            broken["component"][0]
+                .as_object_mut()
+                .unwrap()
+                .remove("code");
+        }
+        assert!(!errors(&validator, &broken).is_empty(), "{pointer}");
+    }
+
+    // It says what the fit says.
+    assert_eq!(observation["resourceType"], "Observation");
+    assert_eq!(observation["subject"]["identifier"]["value"], "P-fhir");
+    assert_eq!(observation["effectiveDateTime"], "2026-02-02");
+    assert_eq!(observation["method"]["coding"][0]["code"], "open");
+    assert_eq!(
+        observation["derivedFrom"][0]["identifier"]["value"],
+        m["id"].as_i64().unwrap().to_string()
+    );
+    let components = observation["component"].as_array().unwrap();
+    assert_eq!(components.len(), Circulation::Open.parameters().len());
+    let free = fit["uncertainty"]["parameters"].as_array().unwrap();
+    for component in components {
+        let name = component["code"]["coding"][0]["code"].as_str().unwrap();
+        let value = &component["valueQuantity"];
+        assert_eq!(value["value"], fit["estimate"][name], "{name}");
+        assert_eq!(value["system"], "http://unitsofmeasure.org");
+        let label = &component["interpretation"][0]["coding"][0]["code"];
+        match free.iter().find(|p| p["name"] == name) {
+            Some(p) => {
+                assert_eq!(label, &p["determination"], "{name}");
+                let range = &component["extension"][0]["valueRange"];
+                assert_eq!(range["low"]["value"], p["ci95"][0], "{name}");
+                assert_eq!(range["high"]["value"], p["ci95"][1], "{name}");
+            }
+            None => {
+                assert_eq!(label, "fixed", "{name}");
+                assert!(component.get("extension").is_none(), "{name}");
+            }
+        }
+    }
+    let r_sys = components
+        .iter()
+        .find(|c| c["code"]["coding"][0]["code"] == "r_sys")
+        .unwrap();
+    assert_eq!(r_sys["valueQuantity"]["code"], "mm[Hg].s/mL");
+    let (status, _) = app.get("/v1/fits/424242/fhir").await;
+    assert_eq!(status, StatusCode::NOT_FOUND);
+    app.stop().await;
+}
