@@ -1777,8 +1777,16 @@ paths:
         signal file as a `wfdb_dat` part (repeated for a record of several files) whose
         file name is the one the header gives, with the metadata naming the signals by
         their descriptions in `pressure_signal` and `flow_signal` (docs/formats.md).
+        Or a `fhir` part: a FHIR R4 Bundle of Observations (or one Observation with
+        components) giving the waveforms as valueSampledData and SBP (LOINC 8480-6), DBP
+        (8462-4), stroke volume and, optionally, weight (29463-7) and the date
+        (effectiveDateTime) in UCUM units; the metadata then gives the rest
+        (pressure_kind, bp_source, sv_source, …) but not what the FHIR part gives, and
+        the observations' subject must be this participant's external_id
+        (docs/formats.md, "FHIR in").
         CSV errors name the part and the row; WFDB errors the part and what is wrong
-        (units, format, gaps, missing files or signals, multi-segment records).
+        (units, format, gaps, missing files or signals, multi-segment records); FHIR
+        errors the element (`fhir.entry[2].resource.valueQuantity.code`).
       requestBody:
         required: true
         content:
@@ -1795,6 +1803,7 @@ paths:
                 flow: {type: string, format: binary, description: CSV recording (with pressure).}
                 wfdb_header: {type: string, format: binary, description: 'WFDB header (.hea), instead of the CSV parts.'}
                 wfdb_dat: {type: string, format: binary, description: 'A WFDB signal file (.dat) named as in the header; repeat the part for each file.'}
+                fhir: {type: string, format: binary, description: 'FHIR R4 Bundle of Observations or one Observation (application/fhir+json), instead of the CSV parts or a WFDB record.'}
       responses:
         '201':
           description: Stored; Location names the measurement, `jobs` the queued fits.

@@ -1,4 +1,5 @@
-//! HL7 FHIR R4: a stored fit as an `Observation` (docs/formats.md, "FHIR").
+//! HL7 FHIR R4 (docs/formats.md, "FHIR"): a visit's recordings and values read from
+//! `Observation`s ([`visit`]), and a stored fit written as an `Observation` (here).
 //!
 //! One `Observation` per fit: `code` says it is hemotwin's model estimate, `method` the
 //! model, `subject` the participant by its external id, `effectiveDateTime` the visit's
@@ -6,6 +7,8 @@
 //! its value as a UCUM `Quantity`, its 95 % interval (an extension holding a `Range`)
 //! and how well the data determine it (`interpretation`, a code of hemotwin's). hemotwin's own
 //! codes live in the code systems below; their URIs are names, not addresses.
+
+pub mod visit;
 
 use crate::analysis::report::FitReport;
 use crate::fit::determination::Determination;

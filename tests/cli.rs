@@ -605,3 +605,60 @@ async fn the_example_visit_fits_the_same_on_the_command_line_and_through_the_api
     }
     app.stop().await;
 }
+
+/// `hemotwin fit --fhir … --metadata …` reads the visit as the API reads its `fhir` and
+/// `metadata` parts: the same estimate as the visit's JSON upload; a wrong unit is named.
+#[test]
+fn fit_reads_fhir_observations_as_the_api_does() {
+    let visit = common::open_loop_visit("2026-03-03");
+    let json_path = temp("fhir-visit.json");
+    std::fs::write(&json_path, visit.to_string()).unwrap();
+    let bundle = common::fhir_bundle_of(&visit, "P-cli");
+    let bundle_path = temp("fhir-bundle.json");
+    std::fs::write(&bundle_path, bundle.to_string()).unwrap();
+    let metadata_path = temp("fhir-metadata.json");
+    let metadata = serde_json::json!({
+        "pressure_kind": visit["pressure"]["kind"], "bp_source": visit["bp_source"],
+        "sv_source": visit["sv_source"],
+    });
+    std::fs::write(&metadata_path, metadata.to_string()).unwrap();
+    let fit = |args: &[&str]| {
+        let out = hemotwin(&[&["fit", "--model", "open"], args].concat());
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()
+    };
+    let from_json = fit(&["--input", json_path.to_str().unwrap()]);
+    let from_fhir = fit(&[
+        "--fhir",
+        bundle_path.to_str().unwrap(),
+        "--metadata",
+        metadata_path.to_str().unwrap(),
+    ]);
+    for name in ["r_sys", "c_ao", "z_ao", "e_max"] {
+        let x = from_fhir["estimate"]["params"][name].as_f64().unwrap();
+        let y = from_json["estimate"]["params"][name].as_f64().unwrap();
+        assert!((x - y).abs() <= 1e-6 * y.abs(), "{name}: {x} vs {y}");
+    }
+    let mut wrong = bundle.clone();
+    wrong["entry"][1]["resource"]["valueQuantity"]["code"] = serde_json::json!("mL/s");
+    std::fs::write(&bundle_path, wrong.to_string()).unwrap();
+    let out = hemotwin(&[
+        "fit",
+        "--model",
+        "open",
+        "--fhir",
+        bundle_path.to_str().unwrap(),
+        "--metadata",
+        metadata_path.to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("fhir.entry[1].resource.valueQuantity.code"),
+        "{stderr}"
+    );
+}

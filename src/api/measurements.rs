@@ -89,8 +89,12 @@ fn view(
 /// fields without the signals, plus `pressure_kind`) and the recordings: one CSV file
 /// part per signal, `pressure` and `flow` (columns `time_s` and the signal), or a WFDB
 /// record, its header as `wfdb_header` and each signal file as a `wfdb_dat` part whose
-/// file name is the one the header gives.
-async fn upload(state: &AppState, req: axum::extract::Request) -> Result<VisitUpload, ApiError> {
+/// file name is the one the header gives, or FHIR R4 observations as a `fhir` part.
+async fn upload(
+    state: &AppState,
+    req: axum::extract::Request,
+    participant_id: i64,
+) -> Result<VisitUpload, ApiError> {
     use axum::extract::FromRequest;
     let multipart = req
         .headers()
@@ -105,8 +109,22 @@ async fn upload(state: &AppState, req: axum::extract::Request) -> Result<VisitUp
         .await
         .map_err(|e| ApiError::BadRequest(format!("unreadable multipart body: {e}")))?;
     let form = read_form(state, form).await?;
+    // A FHIR part's subject must be this participant.
+    let external_id = match form.fhir {
+        Some(_) => {
+            store::participants::get(&state.pool, participant_id)
+                .await?
+                .ok_or(ApiError::NotFound("participant"))?
+                .external_id
+        }
+        None => String::new(),
+    };
     // Parsing the recordings is CPU work: off the async threads, like preprocessing.
-    off_runtime(move || form.upload().map_err(|p| ApiError::from(vec![p]))).await
+    off_runtime(move || {
+        form.upload(&external_id)
+            .map_err(|p| ApiError::from(vec![p]))
+    })
+    .await
 }
 
 /// The parts of an upload's multipart form, each sent at most once (`wfdb_dat` once per
@@ -118,21 +136,31 @@ struct UploadForm {
     flow: Option<String>,
     wfdb_header: Option<String>,
     wfdb_files: Vec<(String, Vec<u8>)>,
+    fhir: Option<String>,
 }
 
 impl UploadForm {
-    /// The upload these parts make, from CSV parts or a WFDB record (not both).
-    fn upload(self) -> Result<VisitUpload, crate::upload::FieldProblem> {
+    /// The upload these parts make for the participant of external id `participant`,
+    /// from CSV parts, a WFDB record or a FHIR part (one of them).
+    fn upload(self, participant: &str) -> Result<VisitUpload, crate::upload::FieldProblem> {
         use crate::upload::FieldProblem;
         let csv = self.pressure.is_some() || self.flow.is_some();
         let wfdb = self.wfdb_header.is_some() || !self.wfdb_files.is_empty();
-        if csv && wfdb {
+        let fhir = self.fhir.is_some();
+        if [csv, wfdb, fhir].iter().filter(|given| **given).count() > 1 {
             return Err(FieldProblem::new(
-                "wfdb_header",
-                "send either the CSV parts `pressure` and `flow` or a WFDB record, not both",
+                if fhir { "fhir" } else { "wfdb_header" },
+                "send one of: the CSV parts `pressure` and `flow`, a WFDB record, a FHIR part",
             ));
         }
         let metadata = self.metadata.as_deref();
+        if let Some(text) = self.fhir.as_deref() {
+            let recordings = parts::Recordings::Fhir {
+                text,
+                participant: Some(participant),
+            };
+            return parts::from_parts(metadata, recordings);
+        }
         if !wfdb {
             let (pressure, flow) = (self.pressure.as_deref(), self.flow.as_deref());
             return parts::from_parts(metadata, parts::Recordings::Csv { pressure, flow });
@@ -192,10 +220,11 @@ async fn read_form(
             "pressure" => &mut parts.pressure,
             "flow" => &mut parts.flow,
             "wfdb_header" => &mut parts.wfdb_header,
+            "fhir" => &mut parts.fhir,
             other => {
                 return Err(ApiError::Validation(vec![FieldError::new(
                     other,
-                    "unknown part; send `metadata` with `pressure` and `flow` (CSV) or with `wfdb_header` and `wfdb_dat` (WFDB)",
+                    "unknown part; send `metadata` with `pressure` and `flow` (CSV), with `wfdb_header` and `wfdb_dat` (WFDB) or with `fhir` (FHIR R4 observations)",
                 )]));
             }
         };
@@ -214,7 +243,7 @@ async fn create(
     let headers = req.headers().clone();
     let key = req.extensions().get::<super::idempotency::KeyId>().copied();
     let path = req.uri().path().to_string();
-    let input = upload(&state, req).await?;
+    let input = upload(&state, req, participant_id).await?;
     // Hashing a recording for its idempotency claim is megabytes of work too.
     let (input, claim) = off_runtime(move || {
         let claim = super::idempotency::claim(&headers, key, &path, &input)?;

@@ -38,10 +38,18 @@ pub struct FitArgs {
     /// `POST /v1/participants/{id}/measurements`).
     #[arg(
         long,
-        required_unless_present_any = ["pressure", "wfdb"],
+        required_unless_present_any = ["pressure", "wfdb", "fhir"],
         conflicts_with_all = ["pressure", "wfdb"]
     )]
     pub input: Option<PathBuf>,
+    /// Or FHIR R4 observations (a Bundle, or one Observation with components), read as
+    /// the API reads its `fhir` part, with the visit's other fields in `--metadata`.
+    #[arg(long, requires = "metadata", conflicts_with_all = ["input", "pressure", "wfdb"])]
+    pub fhir: Option<PathBuf>,
+    /// The metadata of `--fhir`: the API's `metadata` part (the upload's fields but
+    /// those the observations give, plus `pressure_kind`).
+    #[arg(long, requires = "fhir")]
+    pub metadata: Option<PathBuf>,
     /// Or raw recordings with their cuff values, uploaded as the API's multipart form.
     #[command(flatten)]
     pub raw: OptionalRawInput,
@@ -285,6 +293,25 @@ fn read_upload(path: &Path, height_cm: f64) -> anyhow::Result<Measurement> {
     prepare_upload(&upload, height_cm, &path.display().to_string())
 }
 
+/// The visit of the FHIR file `fhir` and the metadata file `metadata`, read as the API
+/// reads its `fhir` and `metadata` parts (for no participant: the observations' subject
+/// is not checked), prepared for a participant of `height_cm`.
+fn read_fhir_upload(fhir: &Path, metadata: &Path, height_cm: f64) -> anyhow::Result<Measurement> {
+    let recordings = hemotwin::upload::parts::Recordings::Fhir {
+        text: &read_text(fhir)?,
+        participant: None,
+    };
+    let upload = hemotwin::upload::parts::from_parts(Some(&read_text(metadata)?), recordings)
+        .map_err(|p| {
+            anyhow::anyhow!(
+                "{}: {}",
+                fhir.display(),
+                hemotwin::upload::problems_text(&[p])
+            )
+        })?;
+    prepare_upload(&upload, height_cm, &fhir.display().to_string())
+}
+
 /// `upload` prepared, its problems in one line after `source`.
 fn prepare_upload(
     upload: &hemotwin::upload::VisitUpload,
@@ -447,6 +474,8 @@ pub fn fit(args: FitArgs) -> anyhow::Result<String> {
     let FitArgs {
         model,
         input,
+        fhir,
+        metadata,
         raw,
         height_cm,
         weight_kg,
@@ -459,6 +488,10 @@ pub fn fit(args: FitArgs) -> anyhow::Result<String> {
     } = args;
     let m = match (input, raw_signals(&raw)?) {
         (Some(path), _) => read_upload(&path, height_cm)?,
+        (None, _) if fhir.is_some() => {
+            let (fhir, metadata) = fhir.zip(metadata).context("give --metadata with --fhir")?;
+            read_fhir_upload(&fhir, &metadata, height_cm)?
+        }
         (None, Some(signals)) => prepare_upload(
             &raw_upload(signals, &raw.cuff, (pressure_kind, transfer), weight_kg)?,
             height_cm,

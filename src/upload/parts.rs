@@ -1,7 +1,7 @@
 //! A [`VisitUpload`] from recordings: the multipart form of the API (a `metadata` part
 //! with the JSON fields but the signals, plus `pressure_kind`, and either one CSV part
-//! per signal or a WFDB record) and the command line's `--pressure`/`--flow` files or
-//! `--wfdb` record.
+//! per signal, a WFDB record or a FHIR part) and the command line's `--pressure`/`--flow`
+//! files, `--wfdb` record or `--fhir` file.
 
 use super::{FieldProblem, VisitUpload};
 use crate::ingest::Signal;
@@ -69,6 +69,15 @@ pub enum Recordings<'a> {
     /// A WFDB record (parts `wfdb_header` and `wfdb_dat`), its signals named by the
     /// metadata's `pressure_signal` and `flow_signal`.
     Wfdb(&'a WfdbRecord),
+    /// FHIR R4 observations (part `fhir`, [`crate::fhir::visit`]): the waveforms and the
+    /// cuff pressures and stroke volume, and the date and weight where they give them.
+    Fhir {
+        /// The part's text: a `Bundle` of `Observation`s or one `Observation`.
+        text: &'a str,
+        /// The external id the observations' subject must name (none on the command
+        /// line, which uploads for no participant).
+        participant: Option<&'a str>,
+    },
 }
 
 /// The signal of the CSV `text` (a `time_s` column and the signal's column: `column`,
@@ -105,7 +114,7 @@ pub fn from_parts(
         if object.contains_key(signal) {
             return Err(FieldProblem::new(
                 format!("metadata.{signal}"),
-                "send the signals as CSV parts or a WFDB record, not in the metadata",
+                "send the signals as CSV parts, a WFDB record or a FHIR part, not in the metadata",
             ));
         }
     }
@@ -133,6 +142,38 @@ pub fn from_parts(
             };
             let p = signal("pressure_signal", Quantity::Pressure)?;
             (p, signal("flow_signal", Quantity::Flow)?)
+        }
+        Recordings::Fhir { text, participant } => {
+            let visit = crate::fhir::visit::read_visit(text, participant)?;
+            let given = [
+                ("sbp", Some(visit.sbp)),
+                ("dbp", Some(visit.dbp)),
+                ("sv", Some(visit.sv)),
+                ("weight_kg", visit.weight_kg),
+            ];
+            for (field, value) in given {
+                let Some(value) = value else { continue };
+                if object.contains_key(field) {
+                    return Err(FieldProblem::new(
+                        format!("metadata.{field}"),
+                        "the FHIR part gives it: give it once",
+                    ));
+                }
+                object.insert(field.into(), Value::from(value));
+            }
+            if let Some(day) = visit.measured_on {
+                if object.contains_key("measured_on") {
+                    return Err(FieldProblem::new(
+                        "metadata.measured_on",
+                        "the FHIR part gives the date (effectiveDateTime): give it once",
+                    ));
+                }
+                object.insert("measured_on".into(), Value::from(day));
+            }
+            (
+                as_value("fhir", visit.pressure)?,
+                as_value("fhir", visit.flow)?,
+            )
         }
     };
     p["kind"] = kind;

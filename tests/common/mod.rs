@@ -381,6 +381,57 @@ pub fn noisy_visit(params: &Params, measured_on: &str, noise: Noise) -> Value {
     body
 }
 
+/// `visit` (a JSON upload such as [`visit`]'s) as a FHIR R4 `Bundle`: a blood-pressure panel,
+/// the stroke volume, the weight and the two waveforms, for participant `subject`;
+/// pressure in kPa and flow in L/min, so that the units are converted.
+pub fn fhir_bundle_of(visit: &Value, subject: &str) -> Value {
+    let kpa = 7.500_615_758_456_563;
+    let period_ms = 1000.0 / visit["pressure"]["sampling_rate_hz"].as_f64().unwrap();
+    let data = |samples: &Value, scale: f64| {
+        samples
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| format!("{}", v.as_f64().unwrap() / scale))
+            .collect::<Vec<_>>()
+            .join(" ")
+    };
+    let ucum = |value: f64, code: &str| json!({"value": value, "unit": code, "system": "http://unitsofmeasure.org", "code": code});
+    let loinc = |code: &str| json!({"coding": [{"system": "http://loinc.org", "code": code}]});
+    let ours =
+        |code: &str| json!({"coding": [{"system": "urn:hemotwin:fhir:observation", "code": code}]});
+    let observation = |code: Value, value: (&str, Value)| {
+        let mut o = json!({
+            "resourceType": "Observation", "status": "final", "code": code,
+            "subject": {"identifier": {"system": "urn:hemotwin:participant", "value": subject}},
+            "effectiveDateTime": visit["measured_on"],
+        });
+        o[value.0] = value.1;
+        json!({"resource": o})
+    };
+    let sampled = |samples: &Value, scale: f64, unit: &str| {
+        json!({"origin": ucum(0.0, unit), "period": period_ms, "dimensions": 1,
+               "data": data(samples, scale)})
+    };
+    let mut panel = observation(loinc("85354-9"), ("status", json!("final")));
+    panel["resource"]["component"] = json!([
+        {"code": loinc("8480-6"), "valueQuantity": ucum(visit["sbp"].as_f64().unwrap(), "mm[Hg]")},
+        {"code": loinc("8462-4"), "valueQuantity": ucum(visit["dbp"].as_f64().unwrap(), "mm[Hg]")},
+    ]);
+    json!({
+        "resourceType": "Bundle", "type": "collection",
+        "entry": [
+            panel,
+            observation(ours("stroke-volume"), ("valueQuantity", ucum(visit["sv"].as_f64().unwrap(), "mL"))),
+            observation(loinc("29463-7"), ("valueQuantity", ucum(visit["weight_kg"].as_f64().unwrap(), "kg"))),
+            observation(ours("pressure-waveform"),
+                        ("valueSampledData", sampled(&visit["pressure"]["samples"], kpa, "kPa"))),
+            observation(ours("flow-waveform"),
+                        ("valueSampledData", sampled(&visit["flow"]["samples"], 1000.0 / 60.0, "L/min"))),
+        ]
+    })
+}
+
 pub fn job_ids(measurement: &Value) -> Vec<i64> {
     measurement["jobs"]
         .as_array()

@@ -120,3 +120,118 @@ async fn a_fit_is_a_valid_fhir_observation_that_says_what_the_fit_says() {
     assert_eq!(status, StatusCode::NOT_FOUND);
     app.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_fhir_bundle_uploads_the_same_visit_as_its_json() {
+    let app = TestApp::spawn().await;
+    let id = app.participant("P-fhir-in").await;
+    let visit = open_loop_visit("2026-03-03");
+    let bundle = fhir_bundle_of(&visit, "P-fhir-in");
+    let found = errors(&fhir_validator("Bundle"), &bundle);
+    assert!(
+        found.is_empty(),
+        "the test's own Bundle is valid FHIR R4: {found:#?}"
+    );
+    let metadata = json!({
+        "pressure_kind": visit["pressure"]["kind"], "bp_source": visit["bp_source"],
+        "sv_source": visit["sv_source"], "models": ["open"],
+    });
+    let url = format!("{}/v1/participants/{id}/measurements", app.base);
+    let send = |bundle: &Value, metadata: &Value| {
+        let form = reqwest::multipart::Form::new()
+            .text("metadata", metadata.to_string())
+            .part(
+                "fhir",
+                reqwest::multipart::Part::text(bundle.to_string()).file_name("visit.json"),
+            );
+        app.client
+            .post(&url)
+            .bearer_auth(&app.admin)
+            .multipart(form)
+            .send()
+    };
+    let path = format!("/v1/participants/{id}/measurements");
+    let (status, from_fhir) =
+        read_checked("POST", &path, send(&bundle, &metadata).await.unwrap()).await;
+    assert_eq!(status, StatusCode::CREATED, "{from_fhir}");
+    let (status, from_json) = app.post(&path, &visit).await;
+    assert_eq!(status, StatusCode::CREATED, "{from_json}");
+    // The same visit: the stored values, date and cycle agree (to the units' rounding).
+    let close = |a: &Value, b: &Value, what: &str| {
+        let (x, y) = (a.as_f64().unwrap(), b.as_f64().unwrap());
+        assert!(
+            (x - y).abs() <= 1e-9 * y.abs().max(1.0),
+            "{what}: {x} vs {y}"
+        );
+    };
+    for field in ["measured_on", "pressure_kind"] {
+        assert_eq!(from_fhir[field], from_json[field], "{field}");
+    }
+    for field in ["period", "bsa"] {
+        close(&from_fhir[field], &from_json[field], field);
+    }
+    let (a, b) = (&from_fhir["input"], &from_json["input"]);
+    for field in ["sbp", "dbp", "sv", "weight_kg"] {
+        close(&a[field], &b[field], field);
+    }
+    for signal in ["pressure", "flow"] {
+        let (x, y) = (
+            a[signal]["samples"].as_array().unwrap(),
+            b[signal]["samples"].as_array().unwrap(),
+        );
+        assert_eq!(x.len(), y.len(), "{signal}");
+        for (x, y) in x.iter().zip(y) {
+            close(x, y, signal);
+        }
+        close(
+            &a[signal]["sampling_rate_hz"],
+            &b[signal]["sampling_rate_hz"],
+            signal,
+        );
+    }
+    let fits: Vec<Value> = app
+        .wait_for_jobs(&[job_ids(&from_fhir), job_ids(&from_json)].concat())
+        .await;
+    let (_, a) = app.get(fits[0]["fit"].as_str().unwrap()).await;
+    let (_, b) = app.get(fits[1]["fit"].as_str().unwrap()).await;
+    for name in ["r_sys", "c_ao", "z_ao", "e_max"] {
+        let (x, y) = (
+            a["estimate"][name].as_f64().unwrap(),
+            b["estimate"][name].as_f64().unwrap(),
+        );
+        assert!((x - y).abs() <= 1e-6 * y.abs(), "{name}: {x} vs {y}");
+    }
+
+    // What is wrong is named; nothing is stored.
+    let (_, before) = app.get(&path).await;
+    let mut wrong_unit = bundle.clone();
+    wrong_unit["entry"][3]["resource"]["valueSampledData"]["origin"]["code"] = json!("cm[H2O]");
+    let mut other_subject = bundle.clone();
+    other_subject["entry"][1]["resource"]["subject"]["identifier"]["value"] = json!("P-other");
+    let mut no_flow = bundle.clone();
+    no_flow["entry"].as_array_mut().unwrap().pop();
+    let mut with_sbp = metadata.clone();
+    with_sbp["sbp"] = json!(120.0);
+    for (bundle, metadata, field) in [
+        (
+            &wrong_unit,
+            &metadata,
+            "fhir.entry[3].resource.valueSampledData.origin.code",
+        ),
+        (&other_subject, &metadata, "fhir.entry[1].resource.subject"),
+        (&no_flow, &metadata, "fhir"),
+        (&bundle, &with_sbp, "metadata.sbp"),
+    ] {
+        let (status, problem) =
+            read_checked("POST", &path, send(bundle, metadata).await.unwrap()).await;
+        assert_eq!(
+            status,
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "{field}: {problem}"
+        );
+        assert_eq!(problem["errors"][0]["field"], field, "{problem}");
+    }
+    let (_, after) = app.get(&path).await;
+    assert_eq!(after["items"], before["items"]);
+    app.stop().await;
+}
