@@ -86,6 +86,11 @@ components:
       name: pressure_kind
       in: query
       schema: {type: string, enum: [carotid, finger, aortic]}
+    Finger:
+      name: finger
+      in: query
+      description: Of finger fits, those of the waveform as recorded or of the central one a transfer made of it (docs/formats.md); the two never mix in one series or statistic.
+      schema: {type: string, enum: [recorded, central]}
   responses:
     Problem:
       description: An error (problem+json).
@@ -826,16 +831,21 @@ components:
         participant_id: {type: integer}
         series:
           type: array
-          description: One series per model and pressure kind, visits in visit order.
+          description: One series per model, pressure kind and transfer, visits in visit order.
           items:
             type: object
             additionalProperties: false
-            required: [model, pressure_kind, visits]
+            required: [model, pressure_kind, transfer, visits]
             properties:
               model: {$ref: '#/components/schemas/ModelName'}
               pressure_kind: {$ref: '#/components/schemas/PressureKindName'}
+              transfer: {$ref: '#/components/schemas/SeriesTransfer'}
               visits: {type: array, items: {$ref: '#/components/schemas/TrackedVisit'}}
     ModelName: {type: string, enum: [open, closed]}
+    SeriesTransfer:
+      type: [string, 'null']
+      enum: [radial_to_aortic, brachial_to_aortic, null]
+      description: The transfer to central pressure of the series' finger uploads; null for the waveform as recorded. Visits with and without one are separate series.
     PressureKindName: {type: string, enum: [carotid, finger, aortic]}
     ParameterChange:
       type: object
@@ -880,10 +890,11 @@ components:
           items:
             type: object
             additionalProperties: false
-            required: [model, pressure_kind, repeatability, consecutive, from_baseline]
+            required: [model, pressure_kind, transfer, repeatability, consecutive, from_baseline]
             properties:
               model: {$ref: '#/components/schemas/ModelName'}
               pressure_kind: {$ref: '#/components/schemas/PressureKindName'}
+              transfer: {$ref: '#/components/schemas/SeriesTransfer'}
               repeatability:
                 type: object
                 description: Per parameter with repeated visits on a day.
@@ -951,11 +962,12 @@ components:
     CohortVariability:
       type: object
       additionalProperties: false
-      required: [cohort, model, pressure_kind, estimates, quality, participants, visits, parameters]
+      required: [cohort, model, pressure_kind, finger, estimates, quality, participants, visits, parameters]
       properties:
         cohort: {type: string}
         model: {$ref: '#/components/schemas/ModelName'}
         pressure_kind: {$ref: '#/components/schemas/PressureKindName'}
+        finger: {type: [string, 'null'], enum: [recorded, central, null], description: 'For finger fits, which waveform; null for other kinds.'}
         estimates: {type: string, enum: [trusted, all]}
         quality: {$ref: '#/components/schemas/CohortQuality'}
         participants: {type: integer, description: Participants with estimates used.}
@@ -983,11 +995,12 @@ components:
     CohortChanges:
       type: object
       additionalProperties: false
-      required: [cohort, model, pressure_kind, estimates, quality, participants, visits, parameters]
+      required: [cohort, model, pressure_kind, finger, estimates, quality, participants, visits, parameters]
       properties:
         cohort: {type: string}
         model: {$ref: '#/components/schemas/ModelName'}
         pressure_kind: {$ref: '#/components/schemas/PressureKindName'}
+        finger: {type: [string, 'null'], enum: [recorded, central, null], description: 'For finger fits, which waveform; null for other kinds.'}
         estimates: {type: string, enum: [trusted, all]}
         quality: {$ref: '#/components/schemas/CohortQuality'}
         participants: {type: integer, description: Participants with estimates used.}
@@ -1030,11 +1043,12 @@ components:
     CohortRegression:
       type: object
       additionalProperties: false
-      required: [cohort, model, pressure_kind, estimates, quality, participants, visits, parameters]
+      required: [cohort, model, pressure_kind, finger, estimates, quality, participants, visits, parameters]
       properties:
         cohort: {type: string}
         model: {$ref: '#/components/schemas/ModelName'}
         pressure_kind: {$ref: '#/components/schemas/PressureKindName'}
+        finger: {type: [string, 'null'], enum: [recorded, central, null], description: 'For finger fits, which waveform; null for other kinds.'}
         estimates: {type: string, enum: [trusted, all]}
         quality: {$ref: '#/components/schemas/CohortQuality'}
         participants: {type: integer, description: Participants with estimates used.}
@@ -1831,6 +1845,7 @@ paths:
       parameters:
         - $ref: '#/components/parameters/Model'
         - $ref: '#/components/parameters/PressureKind'
+        - $ref: '#/components/parameters/Finger'
         - $ref: '#/components/parameters/IfNoneMatch'
       responses:
         '200':
@@ -1861,6 +1876,7 @@ paths:
       parameters:
         - $ref: '#/components/parameters/Model'
         - $ref: '#/components/parameters/PressureKind'
+        - $ref: '#/components/parameters/Finger'
         - $ref: '#/components/parameters/IfNoneMatch'
       responses:
         '200':
@@ -2224,6 +2240,7 @@ paths:
         - {name: tag, in: path, required: true, schema: {type: string, minLength: 1, maxLength: 100}}
         - $ref: '#/components/parameters/Model'
         - $ref: '#/components/parameters/PressureKind'
+        - $ref: '#/components/parameters/Finger'
         - $ref: '#/components/parameters/Estimates'
       responses:
         '200':
@@ -2248,6 +2265,7 @@ paths:
         - {name: tag, in: path, required: true, schema: {type: string, minLength: 1, maxLength: 100}}
         - $ref: '#/components/parameters/Model'
         - $ref: '#/components/parameters/PressureKind'
+        - $ref: '#/components/parameters/Finger'
         - $ref: '#/components/parameters/Estimates'
       responses:
         '200':
@@ -2277,6 +2295,7 @@ paths:
         - {name: tag, in: path, required: true, schema: {type: string, minLength: 1, maxLength: 100}}
         - $ref: '#/components/parameters/Model'
         - $ref: '#/components/parameters/PressureKind'
+        - $ref: '#/components/parameters/Finger'
         - $ref: '#/components/parameters/Estimates'
         - {name: parameter, in: query, required: true, schema: {$ref: '#/components/schemas/ParamNameEnum'}}
         - name: covariates
@@ -2419,6 +2438,7 @@ paths:
       parameters:
         - $ref: '#/components/parameters/Model'
         - $ref: '#/components/parameters/PressureKind'
+        - $ref: '#/components/parameters/Finger'
       responses:
         '200':
           description: The picture (closed loop and the first pressure kind unless asked otherwise).

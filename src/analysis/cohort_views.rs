@@ -23,6 +23,9 @@ pub struct Selection {
     pub model: Option<Circulation>,
     /// Pressure kind of the fits.
     pub pressure_kind: Option<PressureKind>,
+    /// Of finger fits, the waveform as recorded (default) or the central one a
+    /// transfer made of it: never both in one statistic.
+    pub finger: Option<FingerWaveform>,
     /// `trusted` or `all`.
     pub estimates: Option<EstimateSelection>,
 }
@@ -35,6 +38,8 @@ pub struct RegressionRequest {
     pub model: Option<Circulation>,
     /// Pressure kind of the fits.
     pub pressure_kind: Option<PressureKind>,
+    /// Of finger fits, the recorded or the central waveform ([`Selection::finger`]).
+    pub finger: Option<FingerWaveform>,
     /// `trusted` or `all`.
     pub estimates: Option<EstimateSelection>,
     /// The parameter whose change is regressed.
@@ -78,7 +83,7 @@ pub struct PairedRequest {
 }
 
 /// Which finger estimates a comparison of pressure kinds takes.
-#[derive(Clone, Copy, Debug, Default, Deserialize, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, Deserialize, Serialize, PartialEq)]
 #[serde(rename_all = "snake_case")]
 pub enum FingerWaveform {
     /// Fits of the finger waveform as recorded (uploads without a transfer).
@@ -223,6 +228,8 @@ pub fn answer(
 struct Cohort {
     model: Circulation,
     pressure_kind: PressureKind,
+    /// For finger fits, which waveform.
+    finger: Option<FingerWaveform>,
     estimates: EstimateSelection,
     quality: CohortQuality,
     participants: Vec<ParticipantVisits>,
@@ -232,7 +239,8 @@ struct Cohort {
 /// after the selection of estimates (the quality is counted before it).
 fn cohort(data: &CohortData, s: &Selection) -> Result<Cohort, CohortProblem> {
     let model = s.model.unwrap_or(Circulation::Closed);
-    let (pressure_kind, all) = participants(data, model, s.pressure_kind)?;
+    let finger = s.finger.unwrap_or_default();
+    let (pressure_kind, all) = participants(data, model, s.pressure_kind, finger)?;
     let estimates = s.estimates.unwrap_or_default();
     let quality = quality(&all);
     let participants = select(all, estimates);
@@ -248,6 +256,7 @@ fn cohort(data: &CohortData, s: &Selection) -> Result<Cohort, CohortProblem> {
     Ok(Cohort {
         model,
         pressure_kind,
+        finger: (pressure_kind == PressureKind::Finger).then_some(finger),
         estimates,
         quality,
         participants,
@@ -261,11 +270,12 @@ fn tracked(row: &CohortFitRow) -> Result<TrackedFit, CohortProblem> {
 }
 
 /// Every fitted visit of the cohort with `model` and one pressure kind (`kind`, or the
-/// only one there is), by participant.
+/// only one there is), by participant; of finger fits, those of the `finger` waveform.
 fn participants(
     data: &CohortData,
     model: Circulation,
     kind: Option<PressureKind>,
+    finger: FingerWaveform,
 ) -> Result<(PressureKind, Vec<ParticipantVisits>), CohortProblem> {
     let rows = data.fits.get(&model).map(Vec::as_slice).unwrap_or_default();
     if rows.is_empty() {
@@ -286,7 +296,20 @@ fn participants(
         }
     };
     let mut out: Vec<ParticipantVisits> = Vec::new();
-    for row in rows.iter().filter(|r| r.pressure_kind == kind) {
+    let central = finger == FingerWaveform::Central;
+    let chosen = |r: &&CohortFitRow| {
+        r.pressure_kind == kind && (kind != PressureKind::Finger || r.transfer.is_some() == central)
+    };
+    if !rows.iter().any(|r| chosen(&r)) && kind == PressureKind::Finger {
+        return Err(field(
+            "finger",
+            format!(
+                "the cohort has no finger fits of the {} waveform",
+                if central { "central" } else { "recorded" }
+            ),
+        ));
+    }
+    for row in rows.iter().filter(chosen) {
         let measured = VisitCovariates {
             bmi: row.weight_kg / (row.height_cm / 100.0).powi(2),
             sv: row.sv,
@@ -335,6 +358,9 @@ pub struct CohortView<T> {
     pub model: Circulation,
     /// Pressure kind of the fits.
     pub pressure_kind: PressureKind,
+    /// For finger fits: of the waveform as recorded or of the central one a transfer
+    /// made of it; null for other kinds.
+    pub finger: Option<FingerWaveform>,
     /// The estimates used: `trusted` (converged fits, parameters off their bounds and
     /// identifiable) or `all`.
     pub estimates: EstimateSelection,
@@ -353,6 +379,7 @@ fn view<T: Serialize>(tag: &str, cohort: Cohort, parameters: T) -> CohortView<T>
         cohort: tag.to_string(),
         model: cohort.model,
         pressure_kind: cohort.pressure_kind,
+        finger: cohort.finger,
         estimates: cohort.estimates,
         participants: cohort.participants.len(),
         visits: cohort.participants.iter().map(|p| p.visits.len()).sum(),
@@ -381,6 +408,7 @@ fn regression(
     let which = Selection {
         model: r.model,
         pressure_kind: r.pressure_kind,
+        finger: r.finger,
         estimates: r.estimates,
     };
     let cohort = cohort(data, &which)?;

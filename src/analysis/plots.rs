@@ -278,10 +278,16 @@ pub fn trend_plot(series: &Series) -> Result<String, PlotError> {
         let height = 70 + 190 * names.len() as u32;
         let root = SVGBackend::with_string(&mut svg, (900, height)).into_drawing_area();
         root.fill(&WHITE).map_err(err)?;
+        let waveform = match &series.transfer {
+            Some(transfer) => format!(
+                "{} pressure made central ({transfer})",
+                series.pressure_kind.as_str()
+            ),
+            None => format!("{} pressure", series.pressure_kind.as_str()),
+        };
         let title = format!(
-            "{} loop, {} pressure: {} visit(s) (bars: 95 % interval; hollow: not determined by the data, an assumption; x: not converged; ▲/▼: resolvable change from the visit before, P(increase) > 0.975 / < 0.025; blue: conventional)",
+            "{} loop, {waveform}: {} visit(s) (bars: 95 % interval; hollow: not determined by the data, an assumption; x: not converged; ▲/▼: resolvable change from the visit before, P(increase) > 0.975 / < 0.025; blue: conventional)",
             series.model,
-            series.pressure_kind.as_str(),
             series.visits.len()
         );
         let root = root.titled(&title, ("sans-serif", 16)).map_err(err)?;

@@ -165,6 +165,11 @@ pub struct Series {
     pub model: Circulation,
     /// Pressure waveform kind.
     pub pressure_kind: PressureKind,
+    /// The transfer to central pressure of the series' finger uploads (none: the
+    /// waveform as recorded). Visits with and without one are separate series: their
+    /// fits are of different waveforms, so a change between them is no change of the
+    /// person.
+    pub transfer: Option<String>,
     /// Visits in order.
     pub visits: Vec<Visit>,
 }
@@ -246,6 +251,8 @@ pub struct SeriesChanges {
     pub model: Circulation,
     /// Pressure waveform kind.
     pub pressure_kind: PressureKind,
+    /// The series' transfer to central pressure ([`Series::transfer`]).
+    pub transfer: Option<String>,
     /// Per parameter, the pooled within-day standard deviation of repeated visits and the
     /// degrees of freedom it rests on (parameters without repeated visits are absent).
     pub repeatability: BTreeMap<ParamName, Repeatability>,
@@ -584,6 +591,7 @@ pub fn changes(series: &Series) -> SeriesChanges {
     SeriesChanges {
         model: series.model,
         pressure_kind: series.pressure_kind,
+        transfer: series.transfer.clone(),
         consecutive: v.windows(2).map(|w| change(&w[0], &w[1], &rep)).collect(),
         from_baseline: v.iter().skip(1).map(|b| change(&v[0], b, &rep)).collect(),
         repeatability: rep,
@@ -874,6 +882,7 @@ mod tests {
         let s = changes(&Series {
             model: Circulation::Closed,
             pressure_kind: PressureKind::Finger,
+            transfer: None,
             visits,
         });
         let first = rsys(&s.consecutive[0]);

@@ -159,8 +159,8 @@ async fn fit_plot(State(state): State<AppState>, Id(id): Id) -> Result<Response,
     svg(move || crate::analysis::plots::fit_plot(&report)).await
 }
 
-/// The trend of one series: `model` (default closed) and `pressure_kind` (default the
-/// first one with fits).
+/// The trend of one series: `model` (default closed), `pressure_kind` (default the
+/// first one with fits) and, of finger series, `finger` (default the first).
 async fn trend_plot(
     State(state): State<AppState>,
     headers: HeaderMap,
@@ -172,6 +172,7 @@ async fn trend_plot(
         let q = SeriesQuery {
             model: q.model.or(Some(Circulation::Closed)),
             pressure_kind: q.pressure_kind,
+            finger: q.finger,
         };
         let series = series(state, id, &q, true).await?;
         let Some(first) = series.into_iter().next() else {
@@ -483,6 +484,8 @@ async fn fhir_observation(
 struct SeriesQuery {
     model: Option<Circulation>,
     pressure_kind: Option<PressureKind>,
+    /// Of finger series, the recorded or the central waveform (default: both series).
+    finger: Option<crate::analysis::cohort_views::FingerWaveform>,
 }
 
 /// The participant's fitted visits grouped by model and pressure kind, in visit order
@@ -514,6 +517,11 @@ async fn series(
         let model = row.model;
         if q.model.is_some_and(|m| m != model)
             || q.pressure_kind.is_some_and(|k| k != row.pressure_kind)
+            || q.finger.is_some_and(|f| {
+                row.pressure_kind == PressureKind::Finger
+                    && row.transfer.is_some()
+                        != (f == crate::analysis::cohort_views::FingerWaveform::Central)
+            })
         {
             continue;
         }
@@ -526,14 +534,14 @@ async fn series(
             fit,
             posterior: posteriors.remove(&row.fit_id),
         };
-        match out
-            .iter_mut()
-            .find(|s| s.model == model && s.pressure_kind == row.pressure_kind)
-        {
+        match out.iter_mut().find(|s| {
+            s.model == model && s.pressure_kind == row.pressure_kind && s.transfer == row.transfer
+        }) {
             Some(s) => s.visits.push(visit),
             None => out.push(Series {
                 model,
                 pressure_kind: row.pressure_kind,
+                transfer: row.transfer.clone(),
                 visits: vec![visit],
             }),
         }

@@ -89,6 +89,10 @@ pub struct VisitFitRow {
     pub pressure_kind: PressureKind,
     /// Which model: the closed or the open loop.
     pub model: Circulation,
+    /// The transfer to central pressure the upload asked for (`radial_to_aortic`,
+    /// `brachial_to_aortic`), if any: such a fit is of another waveform than the
+    /// recorded one.
+    pub transfer: Option<String>,
     /// The fit's tracking view, JSON (`analysis::tracking::TrackedFit`).
     pub tracking: String,
 }
@@ -103,16 +107,18 @@ impl VisitFitRow {
 /// Every fit of a participant with its tracking view, ordered by visit date (undated
 /// last), then measurement id.
 pub async fn of_participant(pool: &AnyPool, participant_id: i64) -> sqlx::Result<Vec<VisitFitRow>> {
-    sqlx::query_as(
+    let sql = format!(
         "SELECT f.id AS fit_id, m.id AS measurement_id, m.measured_on, m.day_label,
-                m.pressure_kind, f.model, f.tracking
+                m.pressure_kind, f.model, {} AS transfer, f.tracking
          FROM fits f JOIN measurements m ON m.id = f.measurement_id
          WHERE m.participant_id = $1 AND f.tracking IS NOT NULL
          ORDER BY m.measured_on IS NULL, m.measured_on, m.id, f.model",
-    )
-    .bind(participant_id)
-    .fetch_all(pool)
-    .await
+        Dialect::of(pool).json_text("m.input", "transfer")
+    );
+    sqlx::query_as(sqlx::AssertSqlSafe(sql))
+        .bind(participant_id)
+        .fetch_all(pool)
+        .await
 }
 
 /// Fits stored before the tracking column existed, (id, report or why it cannot be

@@ -488,6 +488,7 @@ async fn paired_tests_compare_models_and_waveform_kinds_on_the_same_visits() {
     let mut finger_jobs = Vec::new();
     let mut carotid_jobs = Vec::new();
     let mut central_jobs = Vec::new();
+    let mut participants = Vec::new();
     for k in 0..3u64 {
         let (_, p) = app
             .post(
@@ -496,6 +497,7 @@ async fn paired_tests_compare_models_and_waveform_kinds_on_the_same_visits() {
                         "height_cm": 175, "cohort": "pairs"}),
             )
             .await;
+        participants.push(p["id"].as_i64().unwrap());
         let url = format!("/v1/participants/{}/measurements", p["id"]);
         let params = Params {
             r_sys: truth().r_sys * (1.0 + 0.05 * k as f64),
@@ -584,5 +586,55 @@ async fn paired_tests_compare_models_and_waveform_kinds_on_the_same_visits() {
         .await;
     assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY);
     assert_eq!(problem["errors"][0]["field"], "compare");
+
+    // The recorded and the central finger fits never mix: a participant's series are
+    // separate, and a cohort statistic takes one waveform.
+    let history = format!(
+        "/v1/participants/{}/history?model=open&pressure_kind=finger",
+        participants[0]
+    );
+    let (_, h) = app.get(&history).await;
+    let series = h["series"].as_array().unwrap();
+    assert_eq!(series.len(), 2, "{h}");
+    let transfers: Vec<&Value> = series.iter().map(|s| &s["transfer"]).collect();
+    assert_eq!(transfers, [&Value::Null, &json!("brachial_to_aortic")]);
+    assert!(
+        series
+            .iter()
+            .all(|s| s["visits"].as_array().unwrap().len() == 1)
+    );
+    let (_, central_only) = app.get(&format!("{history}&finger=central")).await;
+    assert_eq!(central_only["series"].as_array().unwrap().len(), 1);
+    assert_eq!(central_only["series"][0]["transfer"], "brachial_to_aortic");
+    let (_, changes) = app
+        .get(&format!(
+            "/v1/participants/{}/changes?model=open&pressure_kind=finger",
+            participants[0]
+        ))
+        .await;
+    for s in changes["series"].as_array().unwrap() {
+        assert_eq!(
+            s["consecutive"],
+            json!([]),
+            "no change across waveforms: {changes}"
+        );
+    }
+    for (finger, label) in [
+        ("", "recorded"),
+        ("&finger=recorded", "recorded"),
+        ("&finger=central", "central"),
+    ] {
+        let path = format!(
+            "/v1/cohorts/pairs/variability?model=open&pressure_kind=finger&estimates=all{finger}"
+        );
+        let (status, v) = app.get(&path).await;
+        assert_eq!(status, StatusCode::OK, "{v}");
+        assert_eq!(v["finger"], label, "{v}");
+        assert_eq!(v["visits"], 3, "one waveform's visits only: {v}");
+    }
+    let (_, carotid_view) = app
+        .get("/v1/cohorts/pairs/variability?model=open&pressure_kind=carotid&estimates=all")
+        .await;
+    assert_eq!(carotid_view["finger"], Value::Null);
     app.stop().await;
 }

@@ -519,7 +519,7 @@ async fn a_wfdb_record_uploads_as_its_samples_do_as_csv_and_bad_records_are_refu
     assert_eq!(field, "wfdb_header", "{message}");
     let mixed = wfdb_form(&wfdb_metadata).part("pressure", Part::text(p_csv).file_name("p.csv"));
     let (_, message) = problem(send(mixed).await.unwrap()).await;
-    assert!(message.contains("not both"), "{message}");
+    assert!(message.contains("send one of"), "{message}");
     assert_eq!(app.stored(id).await, (2, 2));
     app.stop().await;
 }
