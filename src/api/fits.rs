@@ -395,6 +395,17 @@ struct PosteriorLabels {
     determination: BTreeMap<ParamName, Determination>,
 }
 
+/// How well a posterior says the data determine each parameter.
+fn posterior_determination(
+    posterior: &crate::posterior::Posterior,
+) -> BTreeMap<ParamName, Determination> {
+    posterior
+        .parameters
+        .iter()
+        .map(|q| (q.name, q.determination))
+        .collect()
+}
+
 async fn show(
     State(state): State<AppState>,
     headers: HeaderMap,
@@ -410,12 +421,7 @@ async fn show(
             url: format!("/v1/fits/{id}/posterior"),
             job_id: stored.job_id,
             reliable: stored.value.sampler.reliable,
-            determination: stored
-                .value
-                .parameters
-                .iter()
-                .map(|q| (q.name, q.determination))
-                .collect(),
+            determination: posterior_determination(&stored.value),
         });
     Ok(with_etag(
         &headers,
@@ -447,18 +453,10 @@ async fn fhir_observation(
     let participant = store::participants::get(&state.pool, measurement.participant_id)
         .await?
         .ok_or(ApiError::NotFound("fit"))?;
-    let labels: Option<BTreeMap<ParamName, Determination>> =
-        store::posteriors::latest(&state.pool, id)
-            .await?
-            .filter(|stored| stored.value.sampler.reliable)
-            .map(|stored| {
-                stored
-                    .value
-                    .parameters
-                    .iter()
-                    .map(|q| (q.name, q.determination))
-                    .collect()
-            });
+    let labels = store::posteriors::latest(&state.pool, id)
+        .await?
+        .filter(|stored| stored.value.sampler.reliable)
+        .map(|stored| posterior_determination(&stored.value));
     let observation = crate::fhir::fit_observation(&crate::fhir::FitRecord {
         fit_id: row.id,
         measurement_id: row.measurement_id,
