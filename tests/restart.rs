@@ -3,54 +3,18 @@
 
 mod common;
 
+use common::ServeProcess;
 use hemotwin::fit::{Noise, synthetic_measurement};
 use hemotwin::model::{Circulation, Params};
 use serde_json::{Value, json};
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
-struct Server {
-    child: Child,
-    base: String,
-    key: Option<String>,
-}
-
-impl Drop for Server {
-    /// A failing test leaves no server behind (killing an ended one does nothing).
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-/// Start `hemotwin serve` and wait for its "listening" line.
-fn serve(database_url: &str) -> Server {
-    let port = common::free_port();
-    let mut child = Command::new(env!("CARGO_BIN_EXE_hemotwin"))
-        .args([
-            "serve",
-            "--addr",
-            &format!("127.0.0.1:{port}"),
-            "--database-url",
-            database_url,
-            "--worker-threads",
-            "1",
-            // Short leases: on PostgreSQL a killed worker's job waits for its lease to
-            // end (no process may take a shared store's running jobs at start).
-            "--job-lease",
-            "3",
-        ])
-        .args(common::admin_key_args(port))
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let key = common::await_listening(&mut child, port);
-    Server {
-        child,
-        base: format!("http://127.0.0.1:{port}"),
-        key,
-    }
+/// `hemotwin serve` on `database_url` with one fit thread and short leases: on
+/// PostgreSQL a killed worker's job waits for its lease to end (no process may take a
+/// shared store's running jobs at start).
+fn serve(database_url: &str) -> ServeProcess {
+    common::serve_process(database_url, &["--worker-threads", "1", "--job-lease", "3"])
 }
 
 async fn get_json(client: &reqwest::Client, url: &str, key: &str) -> Value {
@@ -253,7 +217,7 @@ async fn kill_9_with_jobs_queued_and_running_loses_and_duplicates_nothing() {
 /// run or later (frozen with SIGSTOP first, so the kill certainly interrupts it);
 /// returns the running jobs. (On PostgreSQL a job killed before stays `running` until
 /// its lease ends: the attempt count tells this server's run from the last one's.)
-async fn kill_while_running(server: &mut Server, url: &str, attempt: i64) -> Vec<i64> {
+async fn kill_while_running(server: &mut ServeProcess, url: &str, attempt: i64) -> Vec<i64> {
     let signal = |sig: &str| {
         let status = Command::new("kill")
             .args([sig, &server.child.id().to_string()])
@@ -365,31 +329,16 @@ async fn a_job_that_kills_the_process_each_time_fails_after_its_attempts() {
 async fn a_separate_worker_process_runs_the_jobs_an_api_replica_queues() {
     let dir = common::scratch_dir();
     let url = common::scratch_database(&dir);
-    let port = common::free_port();
-    let mut api = Command::new(env!("CARGO_BIN_EXE_hemotwin"))
-        .args([
-            "serve",
-            "--no-worker",
-            "--addr",
-            &format!("127.0.0.1:{port}"),
-        ])
-        .args(["--database-url", &url])
-        .args(common::admin_key_args(port))
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let key = common::await_listening(&mut api, port);
-    let _api = common::KillOnDrop(vec![api]);
-    let key = key.expect("a new store writes its admin key");
-    let base = format!("http://127.0.0.1:{port}");
+    let api = common::serve_process(&url, &["--no-worker"]);
+    let key = api.key.clone().expect("a new store writes its admin key");
+    let base = api.base.clone();
     let metrics_port = common::free_port();
     let mut worker = common::KillOnDrop(vec![
         Command::new(env!("CARGO_BIN_EXE_hemotwin"))
             .args(["worker", "--worker-threads", "1", "--database-url", &url])
             .args(["--metrics-addr", &format!("127.0.0.1:{metrics_port}")])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
             .spawn()
             .unwrap(),
     ]);

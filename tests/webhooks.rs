@@ -10,8 +10,9 @@ mod common;
 
 use axum::extract::State;
 use axum::http::{HeaderMap, StatusCode};
+use common::ServeProcess;
 use serde_json::{Value, json};
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -64,33 +65,13 @@ async fn receiver(script: Script) -> (String, Arc<Mutex<Vec<Received>>>) {
     (url, got)
 }
 
-struct Server {
-    child: Child,
-    base: String,
-}
-
-impl Drop for Server {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-/// `hemotwin serve` on `database_url` with `flags`; its admin key when this start made it.
-fn serve(database_url: &str, flags: &[&str]) -> (Server, Option<String>) {
-    let port = common::free_port();
-    let mut child = Command::new(env!("CARGO_BIN_EXE_hemotwin"))
-        .args(["serve", "--addr", &format!("127.0.0.1:{port}")])
-        .args(["--database-url", database_url, "--worker-threads", "1"])
-        .args(flags)
-        .args(common::admin_key_args(port))
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let key = common::await_listening(&mut child, port);
-    let base = format!("http://127.0.0.1:{port}");
-    (Server { child, base }, key)
+/// `hemotwin serve` on `database_url` with one fit thread and `flags`; its admin key
+/// when this start made it.
+fn serve(database_url: &str, flags: &[&str]) -> (ServeProcess, Option<String>) {
+    let mut server =
+        common::serve_process(database_url, &[&["--worker-threads", "1"], flags].concat());
+    let key = server.key.take();
+    (server, key)
 }
 
 struct Api {

@@ -65,6 +65,43 @@ pub fn await_listening(child: &mut std::process::Child, port: u16) -> Option<Str
     Some(key.trim_end().to_string())
 }
 
+/// A `hemotwin serve` a test started: its process (killed when this is dropped, so a
+/// failing test leaves no server behind), its base URL and the admin key its first start
+/// wrote.
+pub struct ServeProcess {
+    pub child: std::process::Child,
+    pub base: String,
+    pub key: Option<String>,
+}
+
+impl Drop for ServeProcess {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// Start the release binary's `hemotwin serve` on `database_url` with `flags` on a free
+/// port, and wait for its "listening" line.
+pub fn serve_process(database_url: &str, flags: &[&str]) -> ServeProcess {
+    let port = free_port();
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_hemotwin"))
+        .args(["serve", "--addr", &format!("127.0.0.1:{port}")])
+        .args(["--database-url", database_url])
+        .args(flags)
+        .args(admin_key_args(port))
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let key = await_listening(&mut child, port);
+    ServeProcess {
+        child,
+        base: format!("http://127.0.0.1:{port}"),
+        key,
+    }
+}
+
 /// Child processes that are killed when this goes out of scope, so that a failing test
 /// leaves no server or worker running behind it.
 pub struct KillOnDrop(pub Vec<std::process::Child>);
