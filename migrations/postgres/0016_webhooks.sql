@@ -14,6 +14,8 @@ CREATE TABLE webhook_events (
     event      TEXT NOT NULL,
     PRIMARY KEY (webhook_id, event)
 );
+-- The outbox asks, at each job's end, which webhooks take its event.
+CREATE INDEX webhook_events_event ON webhook_events (event, webhook_id);
 -- The outbox: one row per event and webhook, written in the transaction that ends the
 -- job; delivered at least once (the same event_id on every attempt) until a receiver
 -- answers 2xx, or failed once the retry window is over.

@@ -88,8 +88,9 @@ pub struct CohortArgs {
     /// `models` or `pressure_kinds` (paired).
     #[arg(long)]
     pub compare: Option<String>,
-    /// The finger estimates of `pressure_kinds`: `recorded` (default) or `central`
-    /// (uploads with a transfer to central pressure) (paired).
+    /// Which finger estimates: `recorded` (default) or `central` (uploads with a
+    /// transfer to central pressure); for `pressure_kind=finger` statistics and the
+    /// `pressure_kinds` comparison.
     #[arg(long)]
     pub finger: Option<String>,
     /// `trusted` (default: converged fits, estimates off their bounds and
