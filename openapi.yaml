@@ -534,7 +534,8 @@ components:
         optimiser agrees with itself, not an uncertainty); every start and fit; cost;
         fit quality (percentage errors of P_sys, P_dia, SV, MVP and quartiles of the
         absolute waveform errors, paper 2 Table 4); measured and fitted waveforms;
-        conventional estimates (C = SV/PP, R = MAP/CO, E_max = SBP/ESV).
+        conventional estimates (C = SV/PP, R = MAP/CO, E_max = SBP/ESV); and the isolated
+        Windkessel fitted to the same pressure and flow (`windkessel`).
       properties:
         id: {type: integer}
         job_id: {type: integer}
@@ -639,7 +640,68 @@ components:
             pressure_fitted: {type: array, items: {type: number}}
             flow_measured: {type: array, items: {type: number}}
             flow_fitted: {type: array, items: {type: number}}
+        windkessel: {$ref: '#/components/schemas/WindkesselFit'}
         created_at: {type: string}
+    WindkesselFit:
+      type: object
+      additionalProperties: false
+      description: |
+        The isolated three-element Windkessel fitted to the same pressure and flow,
+        beside the combined model (flow in, pressure out; docs/model.md, "The isolated
+        Windkessel"): R_sys, C_ao and Z_ao free in the combined fit's boxes, P_out fixed
+        at the combined model's venous pressure, 6 mmHg. Its likelihood
+        (docs/likelihood.md, "The isolated Windkessel") is the visit's waveform noise
+        model with the combined fit's SDs (`noise`), the flow's noise carried through the
+        model to the pressure; `uncertainty` and `convergence` read as the combined
+        fit's, `determination` included. `ratio_to_model` is each estimate over the
+        combined model's. Absent from fits stored before it existed.
+      required: [estimate, estimate_bsa_indexed, p_out, noise, cost, convergence, uncertainty, starts, pressure_fitted, pressure_abs_error, ratio_to_model]
+      properties:
+        estimate: {$ref: '#/components/schemas/WindkesselValues'}
+        estimate_bsa_indexed: {$ref: '#/components/schemas/WindkesselValues'}
+        p_out: {type: number, description: 'Outflow pressure, mmHg (fixed).'}
+        noise:
+          type: object
+          additionalProperties: false
+          required: [pressure, flow]
+          properties:
+            pressure: {type: number, description: mmHg}
+            flow: {type: number, description: mL/s}
+        cost: {type: number, description: −ln L + const at the estimate.}
+        convergence:
+          type: object
+          additionalProperties: false
+          required: [converged, starts, agreeing, reasons]
+          description: '`converged`: the best fit stopped on a tolerance and at least half of the starts reached its cost (within 1e-6 relative).'
+          properties:
+            converged: {type: boolean}
+            starts: {type: integer}
+            agreeing: {type: integer}
+            reasons: {type: array, items: {type: string}}
+        uncertainty: {$ref: '#/components/schemas/Uncertainty'}
+        starts:
+          type: array
+          description: Every start (R_sys, C_ao, Z_ao) and where its fit stopped.
+          items:
+            type: object
+            additionalProperties: false
+            required: [start, x, cost, termination]
+            properties:
+              start: {type: array, items: {type: number}, minItems: 3, maxItems: 3}
+              x: {type: array, items: {type: number}, minItems: 3, maxItems: 3}
+              cost: {type: number}
+              termination: {type: string, enum: [max_nfev, gtol, ftol, xtol, ftol_xtol]}
+        pressure_fitted: {type: array, items: {type: number}, description: 'The fitted pressure at the sample times, mmHg.'}
+        pressure_abs_error: {$ref: '#/components/schemas/ErrorQuartiles'}
+        ratio_to_model: {$ref: '#/components/schemas/WindkesselValues'}
+    WindkesselValues:
+      type: object
+      additionalProperties: false
+      required: [c_ao, r_sys, z_ao]
+      properties:
+        c_ao: {type: number}
+        r_sys: {type: number}
+        z_ao: {type: number}
     FitConvergence:
       type: object
       additionalProperties: false

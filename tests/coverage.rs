@@ -324,3 +324,82 @@ fn closed_loop_credible_intervals_cover_the_truth_of_independently_simulated_vis
         assert!(t[3] <= 5, "{n}: {} unreliable runs of {}", t[3], t[0]);
     }
 }
+
+/// Coverage of the isolated Windkessel's 95 % intervals on `draws` noisy visits of the
+/// open-loop case `name`, whose arteries are a three-element Windkessel onto P_sv = 6
+/// mmHg: per parameter, (draws, covered, determined). The draws are the combined fit's
+/// (pressure σ = 1 mmHg, flow σ = 2 % of peak flow); the likelihood is given those SDs,
+/// which the combined fit settles at on these visits.
+fn windkessel_coverage(name: &str, draws: u64) -> Vec<(ParamName, [usize; 3])> {
+    use hemotwin::fit::windkessel::fit_windkessel;
+    let case = case(name);
+    let results: Vec<Vec<(ParamName, bool, bool)>> = (0..draws)
+        .into_par_iter()
+        .map(|seed| {
+            let m = draw(&case, 9_000 + seed);
+            let peak = case.q_ao.iter().copied().fold(0.0, f64::max);
+            let noise = hemotwin::fit::windkessel::WaveformNoise {
+                pressure: 1.0,
+                flow: 0.02 * peak,
+            };
+            let fit = fit_windkessel(&m, noise).unwrap();
+            assert!(
+                fit.convergence.converged,
+                "{name}, seed {seed}: {:?}",
+                fit.convergence
+            );
+            fit.uncertainty
+                .parameters
+                .iter()
+                .map(|u| {
+                    let [lo, hi] = u.ci95.unwrap_or(u.bounds);
+                    (
+                        u.name,
+                        (lo..=hi).contains(&case.params.get(u.name)),
+                        u.determination == Determination::Determined,
+                    )
+                })
+                .collect()
+        })
+        .collect();
+    let mut tallies: Vec<(ParamName, [usize; 3])> =
+        results[0].iter().map(|o| (o.0, [0; 3])).collect();
+    for draw in &results {
+        for (o, (n, t)) in draw.iter().zip(&mut tallies) {
+            assert_eq!(o.0, *n);
+            t[0] += 1;
+            t[1] += o.1 as usize;
+            t[2] += o.2 as usize;
+        }
+    }
+    eprintln!("{name} (isolated Windkessel): parameter, coverage of ci95, determined");
+    for (n, t) in &tallies {
+        eprintln!(
+            "  {n:7} {:5.1} %   {:3}",
+            100.0 * t[1] as f64 / t[0] as f64,
+            t[2]
+        );
+    }
+    tallies
+}
+
+/// The claim of `docs/likelihood.md`, "The isolated Windkessel": with the flow's noise
+/// in the likelihood, every interval covers the truth in 90–99 % of draws and the three
+/// parameters are determined.
+#[test]
+fn isolated_windkessel_intervals_cover_the_truth_of_independently_simulated_visits() {
+    for name in ["open_reference", "open_stiff"] {
+        for (n, t) in windkessel_coverage(name, 200) {
+            let rate = t[1] as f64 / t[0] as f64;
+            assert!(
+                (0.90..=0.99).contains(&rate),
+                "{name}, {n}: coverage {rate:.3}"
+            );
+            let determined = t[2] as f64 / t[0] as f64;
+            assert!(
+                determined >= 0.9,
+                "{name}, {n}: determined in {determined:.3}"
+            );
+        }
+    }
+}

@@ -1,11 +1,12 @@
 //! The stored result of one visit's fit: estimate (raw and BSA-indexed), how sure it is
 //! (convergence, local intervals, identifiability, bound hits, alignment sensitivity),
 //! the optimiser's agreement over the kept starts, fit quality (paper 2, Table 4) and
-//! conventional estimates (paper 2, eq. 8).
+//! conventional estimates (paper 2, eq. 8) and the isolated Windkessel beside the model.
 
 use crate::fit::estimate::{Spread, StartFit};
 use crate::fit::uncertainty::LocalUncertainty;
 use crate::fit::visit::{AlignmentSensitivity, FitConvergence, LikelihoodReport, Objective};
+use crate::fit::windkessel::WindkesselFit;
 use crate::fit::{Measurement, VisitFit};
 use crate::model::{Circulation, ParamName, Params};
 use serde::{Deserialize, Serialize};
@@ -150,6 +151,46 @@ pub struct FitReport {
     pub indices: crate::model::Indices,
     /// Measured and fitted waveforms.
     pub waveforms: Waveforms,
+    /// The isolated three-element Windkessel fitted to the same pressure and flow, beside
+    /// the combined model (`docs/model.md`, "The isolated Windkessel"). Absent from fits
+    /// stored before it existed, and where it could not be fitted.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub windkessel: Option<WindkesselReport>,
+}
+
+/// The isolated Windkessel's fit of a visit, its pressure error and how its estimates
+/// compare with the combined model's.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct WindkesselReport {
+    /// The fit: estimate, trust report, starts and fitted pressure.
+    #[serde(flatten)]
+    pub fit: WindkesselFit,
+    /// Quartiles of |fitted − measured| pressure, mmHg.
+    pub pressure_abs_error: Quartiles,
+    /// Per parameter, the isolated Windkessel's estimate over the combined model's.
+    pub ratio_to_model: BTreeMap<ParamName, f64>,
+}
+
+impl WindkesselReport {
+    /// The isolated Windkessel's `fit` of `m`, compared with the combined estimate
+    /// `model`.
+    pub fn of(m: &Measurement, model: &Params, fit: WindkesselFit) -> WindkesselReport {
+        WindkesselReport {
+            pressure_abs_error: Quartiles::of(
+                fit.pressure_fitted
+                    .iter()
+                    .zip(&m.pressure)
+                    .map(|(a, b)| (a - b).abs())
+                    .collect(),
+            ),
+            ratio_to_model: fit
+                .estimate
+                .iter()
+                .map(|(&name, &v)| (name, v / model.get(name)))
+                .collect(),
+            fit,
+        }
+    }
 }
 
 impl FitReport {
@@ -174,6 +215,9 @@ impl FitReport {
             .mvp
             .unwrap_or(crate::fit::likelihood::MvpAssumption::DEFAULT)
             .mean;
+        let windkessel = fit
+            .windkessel
+            .map(|w| WindkesselReport::of(m, &fit.estimate.params, w));
         FitReport {
             model: fit.circulation,
             objective: fit.objective,
@@ -197,6 +241,7 @@ impl FitReport {
                 flow_abs_error: Quartiles::of(abs(&sim.q_ao, &m.flow)),
             },
             conventional: Conventional::of(m, esv),
+            windkessel,
             indices: ix,
             waveforms: Waveforms {
                 t: sim.t.clone(),

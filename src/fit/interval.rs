@@ -33,17 +33,17 @@ pub const END_TOLERANCE: f64 = 0.05;
 pub const MAX_END_REFITS: usize = 12;
 
 /// The logit of `v` in the box `b`: ln((v − lower)/(upper − v)).
-fn logit(b: &Bound, v: f64) -> f64 {
+pub(super) fn logit(b: &Bound, v: f64) -> f64 {
     ((v - b.lower) / (b.upper - v)).ln()
 }
 
 /// The value in the box `b` whose logit is `u`.
-fn inverse_logit(b: &Bound, u: f64) -> f64 {
+pub(super) fn inverse_logit(b: &Bound, u: f64) -> f64 {
     b.lower + (b.upper - b.lower) / (1.0 + (-u).exp())
 }
 
 /// The logit of a value moved inside the box by [`AT_BOUND_FRACTION`] at most.
-fn inside_logit(b: &Bound, v: f64) -> f64 {
+pub(super) fn inside_logit(b: &Bound, v: f64) -> f64 {
     let margin = AT_BOUND_FRACTION * (b.upper - b.lower);
     logit(b, v.clamp(b.lower + margin, b.upper - margin))
 }

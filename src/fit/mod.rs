@@ -2,8 +2,8 @@
 //! likelihood ([`likelihood`]), the bounded trust-region-reflective solver ([`trf`]), the
 //! thesis' set-ups ([`setup`]), one fitting problem ([`problem`]), multi-start
 //! estimation ([`estimate`](mod@estimate)), how sure an estimate is ([`uncertainty`],
-//! [`profile`], [`determination`]), one visit end to end ([`visit`]) and synthetic data
-//! ([`synth`]).
+//! [`profile`], [`determination`]), one visit end to end ([`visit`]), the isolated
+//! Windkessel beside it ([`windkessel`]) and synthetic data ([`synth`]).
 
 pub mod cost;
 pub mod determination;
@@ -17,6 +17,7 @@ pub mod synth;
 pub mod trf;
 pub mod uncertainty;
 pub mod visit;
+pub mod windkessel;
 
 pub use cost::{CostFunction, Scales, Target};
 pub use estimate::{Estimate, EstimationOptions, StartScheme, estimate, fit_from};

@@ -22,6 +22,7 @@ use super::likelihood::{NoiseLevels, Refined, refine_noise};
 use super::problem::FitSpec;
 use super::setup::{Measurement, MeasurementError};
 use super::uncertainty::{LocalUncertainty, UncertaintyError, local_uncertainty};
+use super::windkessel::{WaveformNoise, WindkesselFit, fit_windkessel};
 use crate::model::{Circulation, ParamName, Simulation, simulate};
 use crate::progress::Progress;
 use serde::{Deserialize, Serialize};
@@ -77,6 +78,9 @@ pub struct VisitFit {
     pub uncertainty: LocalUncertainty,
     /// How the estimate moves when the flow is shifted against the pressure.
     pub alignment: AlignmentSensitivity,
+    /// The isolated Windkessel fitted to the same pressure and flow with the settled
+    /// waveform SDs ([`super::windkessel`]); `None` where it could not be fitted.
+    pub windkessel: Option<WindkesselFit>,
 }
 
 /// Kept fits whose costs differ by more than this (relative) did not reach one minimum.
@@ -266,6 +270,13 @@ pub fn fit_visit(
     let super::cost::CostFunction::Likelihood(noise) = likelihood.cost else {
         unreachable!("the likelihood's specification")
     };
+    let waveform_noise = WaveformNoise {
+        pressure: noise.pressure,
+        flow: noise.flow,
+    };
+    let windkessel = fit_windkessel(measurement, waveform_noise)
+        .inspect_err(|e| tracing::warn!(error = %e, "isolated Windkessel not fitted"))
+        .ok();
     Ok(VisitFit {
         circulation,
         objective: opts.objective,
@@ -283,6 +294,7 @@ pub fn fit_visit(
         convergence,
         uncertainty,
         alignment,
+        windkessel,
     })
 }
 

@@ -3,7 +3,8 @@
 //! fixed filling pressure (docs/model.md; thesis chapters 6–7, appendix A of paper 1).
 //!
 //! Pure and synchronous: [`simulate`] takes a [`Params`] set and returns one periodic
-//! cycle as sampled waveforms plus clinical [`Indices`].
+//! cycle as sampled waveforms plus clinical [`Indices`]. [`Windkessel`] is the arteries
+//! alone, driven by a measured flow, for comparison with the combined model.
 
 mod cycle;
 mod elastance;
@@ -11,6 +12,7 @@ mod lanes;
 mod params;
 mod power;
 mod simulate;
+mod windkessel;
 
 pub use cycle::{State, Tolerances};
 pub use elastance::Activation;
@@ -19,6 +21,7 @@ pub use simulate::{
     Alignment, Convergence, FIT_LINEARISE_BELOW, FIT_SAMPLE_WINDOW, Indices, Sampling, Simulation,
     SimulationOptions, SteadyMethod, SteadyState, initial_state, simulate,
 };
+pub use windkessel::Windkessel;
 
 /// Why a simulation could not be completed.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
