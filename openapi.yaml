@@ -885,6 +885,18 @@ components:
           propertyNames: {$ref: '#/components/schemas/ParamNameEnum'}
           additionalProperties: {$ref: '#/components/schemas/Spread'}
         conventional: {$ref: '#/components/schemas/ParamValues'}
+        windkessel:
+          type: object
+          description: The isolated Windkessel's estimates (r_sys, c_ao, z_ao) with their 95 % intervals and labels; absent for fits stored before it existed.
+          propertyNames: {type: string, enum: [r_sys, c_ao, z_ao]}
+          additionalProperties:
+            type: object
+            additionalProperties: false
+            required: [estimate, ci95, determination]
+            properties:
+              estimate: {type: number}
+              ci95: {oneOf: [{$ref: '#/components/schemas/Interval'}, {type: 'null'}]}
+              determination: {$ref: '#/components/schemas/Determination'}
     History:
       type: object
       additionalProperties: false
@@ -912,7 +924,7 @@ components:
     ParameterChange:
       type: object
       additionalProperties: false
-      required: [delta, change_pct, change_bsa_indexed_pct, se, z, probability_increase, change_median_pct, change_ci95_pct, change_method, minimal_detectable_change, repeatability_sd, resolvable, reasons, conventional_change_pct]
+      required: [delta, change_pct, change_bsa_indexed_pct, se, z, probability_increase, change_median_pct, change_ci95_pct, change_method, minimal_detectable_change, repeatability_sd, resolvable, reasons, conventional_change_pct, windkessel_change_pct]
       properties:
         delta: {type: number, description: Later minus earlier estimate.}
         change_pct: {type: number}
@@ -930,6 +942,7 @@ components:
           type: array
           items: {type: string, enum: [not_converged, not_determined, within_uncertainty]}
         conventional_change_pct: {type: [number, 'null']}
+        windkessel_change_pct: {type: [number, 'null'], description: 'Relative change of the isolated Windkessel''s estimate, %, where both visits have one and neither is not_determined.'}
     Change:
       type: object
       additionalProperties: false

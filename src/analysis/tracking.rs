@@ -52,6 +52,21 @@ pub struct TrackedFit {
     pub optimiser_agreement: BTreeMap<ParamName, Spread>,
     /// Conventional estimates (C_ao, R_sys, and E_max when ESV was measured).
     pub conventional: BTreeMap<ParamName, f64>,
+    /// The isolated Windkessel's estimates of R_sys, C_ao and Z_ao with their intervals
+    /// and labels, where the fit has one (fits stored before it existed do not).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub windkessel: BTreeMap<ParamName, WindkesselEstimate>,
+}
+
+/// One isolated-Windkessel estimate as tracking reads it.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct WindkesselEstimate {
+    /// The estimate, in the parameter's unit.
+    pub estimate: f64,
+    /// Its 95 % interval.
+    pub ci95: Option<[f64; 2]>,
+    /// How well the data determine it.
+    pub determination: Determination,
 }
 
 impl TrackedFit {
@@ -84,6 +99,19 @@ impl TrackedFit {
             conventional: [ParamName::CAo, ParamName::RSys, ParamName::EMax]
                 .into_iter()
                 .filter_map(|n| report.conventional.get(n).map(|v| (n, v)))
+                .collect(),
+            windkessel: report
+                .windkessel
+                .iter()
+                .flat_map(|w| &w.fit.uncertainty.parameters)
+                .map(|u| {
+                    let estimate = WindkesselEstimate {
+                        estimate: u.estimate,
+                        ci95: u.ci95,
+                        determination: u.determination,
+                    };
+                    (u.name, estimate)
+                })
                 .collect(),
         }
     }
@@ -231,6 +259,9 @@ pub struct ParameterChange {
     pub reasons: Vec<NotResolvable>,
     /// Relative change of the conventional estimate, %, where there is one.
     pub conventional_change_pct: Option<f64>,
+    /// Relative change of the isolated Windkessel's estimate, %, where both visits have
+    /// one and neither is `not_determined`.
+    pub windkessel_change_pct: Option<f64>,
 }
 
 /// All parameter changes between two visits.
@@ -573,6 +604,7 @@ pub fn change(a: &Visit, b: &Visit, repeatability: &BTreeMap<ParamName, Repeatab
                         resolvable: reasons.is_empty(),
                         reasons,
                         conventional_change_pct: relative(&a.fit.conventional, &b.fit.conventional),
+                        windkessel_change_pct: windkessel_change(&a.fit, &b.fit, *name),
                     },
                 ))
             })
@@ -582,6 +614,14 @@ pub fn change(a: &Visit, b: &Visit, repeatability: &BTreeMap<ParamName, Repeatab
         to_measurement_id: b.measurement_id,
         parameters,
     }
+}
+
+/// The relative change, %, of the isolated Windkessel's estimate of `name` from fit `a`
+/// to fit `b`, where both have one and the data determine both at least weakly.
+fn windkessel_change(a: &TrackedFit, b: &TrackedFit, name: ParamName) -> Option<f64> {
+    let (wa, wb) = (a.windkessel.get(&name)?, b.windkessel.get(&name)?);
+    let undetermined = [wa.determination, wb.determination].contains(&Determination::NotDetermined);
+    (!undetermined).then(|| pct(wa.estimate, wb.estimate))
 }
 
 /// Consecutive and baseline changes of a series.
@@ -631,6 +671,11 @@ mod tests {
             interval: crate::fit::uncertainty::IntervalMethod::Local,
             local_ci95: ci95,
         };
+        let windkessel = WindkesselEstimate {
+            estimate: 1.1 * r_sys,
+            ci95,
+            determination: u.determination,
+        };
         Visit {
             measurement_id: id,
             fit_id: id,
@@ -643,6 +688,7 @@ mod tests {
                 uncertainty: [(ParamName::RSys, u)].into(),
                 optimiser_agreement: BTreeMap::new(),
                 conventional: [(ParamName::RSys, 2.0 * r_sys)].into(),
+                windkessel: [(ParamName::RSys, windkessel)].into(),
             },
             posterior: None,
         }
@@ -827,6 +873,20 @@ mod tests {
             -10.0,
             max_relative = 1e-12
         );
+        approx::assert_relative_eq!(
+            ab.windkessel_change_pct.unwrap(),
+            -10.0,
+            max_relative = 1e-12
+        );
+        // An undetermined isolated-Windkessel estimate gives no change.
+        let mut vague = b.clone();
+        vague
+            .fit
+            .windkessel
+            .get_mut(&ParamName::RSys)
+            .unwrap()
+            .determination = Determination::NotDetermined;
+        assert_eq!(rsys(&change(&a, &vague, &none)).windkessel_change_pct, None);
         // 0.05 < 1.96·0.0283 = 0.0554.
         let ac = change(&a, &c, &none);
         assert_eq!(rsys(&ac).reasons, vec![NotResolvable::WithinUncertainty]);

@@ -65,6 +65,11 @@ async fn three_visits_show_the_resistance_fall_and_compliance_rise_as_resolvable
             ["2026-01-05", "2026-02-02", "2026-03-02", "2026-04-06"]
         );
     }
+    for v in series[0]["visits"].as_array().unwrap() {
+        let wk = v["windkessel"].as_object().unwrap();
+        assert_eq!(wk.len(), 3, "{v}");
+        assert_eq!(wk["r_sys"]["determination"], "determined", "{v}");
+    }
     let (status, changes) = app.get(&format!("/v1/participants/{id}/changes")).await;
     assert_eq!(status, StatusCode::OK);
     for s in changes["series"].as_array().unwrap() {
@@ -80,6 +85,13 @@ async fn three_visits_show_the_resistance_fall_and_compliance_rise_as_resolvable
             assert_eq!(c["resolvable"], true, "{} {name}: {c}", s["model"]);
             assert!(c["z"].as_f64().unwrap().abs() > 1.96, "{c}");
             assert!(c["conventional_change_pct"].is_number());
+            // The isolated Windkessel beside the model sees the same change.
+            let wk = c["windkessel_change_pct"].as_f64().unwrap();
+            assert!(
+                (wk - truth_pct).abs() <= 3.0,
+                "{} {name}: isolated Windkessel change {wk:.2} % vs {truth_pct} %",
+                s["model"]
+            );
         }
         // The repeat of the first visit: the differences are noise, and say so.
         let repeat = &s["from_baseline"][2]["parameters"];
