@@ -84,6 +84,19 @@ fn fits_converge_on_the_pig_recording_and_the_example_visit() {
             )
             .unwrap();
             assert_converged(&format!("{name}, {circulation}"), &fit);
+            // The isolated Windkessel beside it converges on the same beat.
+            let wk = fit.windkessel.as_ref().expect("an isolated Windkessel");
+            assert!(wk.convergence.converged, "{name}: {:?}", wk.convergence);
+            for u in &wk.uncertainty.parameters {
+                eprintln!(
+                    "{name}, {circulation}: isolated Windkessel {} {:.4} {:?} {:?}; combined {:.4}",
+                    u.name,
+                    u.estimate,
+                    u.ci95,
+                    u.determination,
+                    fit.estimate.params.get(u.name)
+                );
+            }
             if circulation == Circulation::Closed {
                 // Neither visit determines the venous side: C_sv and V_tot rest on the
                 // MVP assumption and must say so. C_sv is not determined; V_tot at most
