@@ -364,6 +364,19 @@ fn visit_timings(
                 .expect("profiles");
         },
     ));
+    if circulation == Circulation::Open {
+        let noise = crate::fit::windkessel::WaveformNoise {
+            pressure: fit.likelihood.noise.pressure,
+            flow: fit.likelihood.noise.flow,
+        };
+        out.push(time_runs(
+            format!("{name}: isolated Windkessel beside the fit (9 starts, 6 interval ends)"),
+            reps(50).max(5),
+            |_| {
+                crate::fit::windkessel::fit_windkessel(m, noise).expect("fits");
+            },
+        ));
+    }
     out.push(posterior_timing(name, m, circulation, &fit, reps));
 }
 

@@ -41,7 +41,7 @@ use super::setup::{Measurement, paper2_bound};
 use super::trf::{LeastSquaresProblem, Termination, TrfOptions, XScale, least_squares};
 use super::uncertainty::{AT_BOUND_FRACTION, GroupNoise, LocalUncertainty, from_jacobian};
 use super::visit::{COST_AGREEMENT, COST_FLOOR};
-use crate::model::{P_SV_OPEN, ParamName, Windkessel};
+use crate::model::{P_SV_OPEN, ParamName, Windkessel, harmonic_phasors};
 use nalgebra::{Complex, DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -120,6 +120,8 @@ pub enum WindkesselError {
 struct Spectra {
     pressure: Vec<Complex<f64>>,
     flow: Vec<Complex<f64>>,
+    /// e^{2πim/N} of each harmonic.
+    phasors: Vec<Complex<f64>>,
     samples: usize,
 }
 
@@ -142,6 +144,7 @@ impl Spectra {
         Spectra {
             pressure: dft(pressure),
             flow: dft(flow),
+            phasors: harmonic_phasors(n),
             samples: n,
         }
     }
@@ -177,8 +180,8 @@ impl Problem<'_> {
         let n = self.spectra.samples;
         let (sp2, sq2) = (self.noise.pressure.powi(2), self.noise.flow.powi(2));
         let mut r = Vec::with_capacity(n);
-        for m in 0..=n / 2 {
-            let h = wk.transfer(m, n, self.period);
+        let transfer = wk.transfer(&self.spectra.phasors, n, self.period);
+        for (m, &h) in transfer.iter().enumerate() {
             let mut residual = self.spectra.pressure[m] - h * self.spectra.flow[m];
             if m == 0 {
                 residual -= n as f64 * wk.p_out;

@@ -21,7 +21,7 @@ pub use simulate::{
     Alignment, Convergence, FIT_LINEARISE_BELOW, FIT_SAMPLE_WINDOW, Indices, Sampling, Simulation,
     SimulationOptions, SteadyMethod, SteadyState, initial_state, simulate,
 };
-pub use windkessel::Windkessel;
+pub use windkessel::{Windkessel, harmonic_phasors};
 
 /// Why a simulation could not be completed.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]

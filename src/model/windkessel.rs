@@ -74,20 +74,36 @@ impl Windkessel {
         pressure
     }
 
-    /// The discrete transfer function H_m from flow to pressure at harmonic `m` of a
-    /// cycle of `samples` samples over `period` s (module documentation), mmHg·s/mL.
-    pub fn transfer(&self, m: usize, samples: usize, period: f64) -> Complex<f64> {
+    /// The discrete transfer function from flow to pressure, mmHg·s/mL, of a cycle of
+    /// `samples` samples over `period` s, at each unit phasor e^{iω} of `phasors`
+    /// (ω = 2πm/N for harmonic m; module documentation).
+    pub fn transfer(
+        &self,
+        phasors: &[Complex<f64>],
+        samples: usize,
+        period: f64,
+    ) -> Vec<Complex<f64>> {
         let tau = self.r_sys * self.c_ao;
         let h = period / samples as f64;
         let one_minus_a = -(-h / tau).exp_m1();
         let g0 = tau * one_minus_a;
         let g1 = tau - tau * g0 / h;
-        let omega = 2.0 * std::f64::consts::PI * m as f64 / samples as f64;
-        let e = Complex::from_polar(1.0, omega);
-        // e − a = (e − 1) + (1 − a), kept apart so that m = 0 gives exactly 1 − a.
-        let denominator = (e - 1.0 + one_minus_a) * self.c_ao;
-        (g0 - g1 + e * g1) / denominator + self.z_ao
+        phasors
+            .iter()
+            .map(|&e| {
+                // e − a = (e − 1) + (1 − a), kept apart so that ω = 0 gives exactly 1 − a.
+                let denominator = (e - 1.0 + one_minus_a) * self.c_ao;
+                (g0 - g1 + e * g1) / denominator + self.z_ao
+            })
+            .collect()
     }
+}
+
+/// The unit phasors e^{2πim/N} of the harmonics m = 0…⌊N/2⌋ of an N-sample cycle.
+pub fn harmonic_phasors(samples: usize) -> Vec<Complex<f64>> {
+    (0..=samples / 2)
+        .map(|m| Complex::from_polar(1.0, 2.0 * std::f64::consts::PI * m as f64 / samples as f64))
+        .collect()
 }
 
 #[cfg(test)]
@@ -154,12 +170,13 @@ mod tests {
     #[test]
     fn the_transfer_function_is_the_recursion_s_response_to_each_harmonic() {
         let (period, n) = (0.85, 64);
+        let transfer = WK.transfer(&harmonic_phasors(n), n, period);
         for m in [0, 1, 5, 31, 32] {
             let omega = 2.0 * PI * m as f64 / n as f64;
             let cos: Vec<f64> = (0..n).map(|k| (omega * k as f64).cos()).collect();
             let sin: Vec<f64> = (0..n).map(|k| (omega * k as f64).sin()).collect();
             let (pc, ps) = (WK.pressure(&cos, period), WK.pressure(&sin, period));
-            let h = WK.transfer(m, n, period);
+            let h = transfer[m];
             for k in 0..n {
                 // Re(H·e^{iωk}) and Im(H·e^{iωk}) are the responses to cos and sin.
                 let z = h * Complex::from_polar(1.0, omega * k as f64);
@@ -167,7 +184,7 @@ mod tests {
                 assert!((ps[k] - WK.p_out - z.im).abs() < 1e-9, "m {m}, k {k}");
             }
         }
-        let h0 = WK.transfer(0, n, period);
+        let h0 = transfer[0];
         assert!((h0.re - WK.r_sys - WK.z_ao).abs() < 1e-12 && h0.im == 0.0);
     }
 }
