@@ -108,6 +108,24 @@ pub fn fit_plot(report: &FitReport) -> Result<String, PlotError> {
                 .legend(|(x, y)| {
                     PathElement::new(vec![(x, y), (x + 18, y)], FITTED.stroke_width(2))
                 });
+            if let Some(wk) = report
+                .windkessel
+                .as_ref()
+                .filter(|_| label.starts_with("pressure"))
+            {
+                chart
+                    .draw_series(LineSeries::new(
+                        w.t.iter()
+                            .copied()
+                            .zip(wk.fit.pressure_fitted.iter().copied()),
+                        CONVENTIONAL.stroke_width(1),
+                    ))
+                    .map_err(err)?
+                    .label(windkessel_label(wk))
+                    .legend(|(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 18, y)], CONVENTIONAL.stroke_width(1))
+                    });
+            }
             chart
                 .configure_series_labels()
                 .position(SeriesLabelPosition::UpperRight)
@@ -119,6 +137,26 @@ pub fn fit_plot(report: &FitReport) -> Result<String, PlotError> {
         root.present().map_err(err)?;
     }
     Ok(svg)
+}
+
+/// The legend of the isolated Windkessel's pressure: its estimates, each marked where
+/// the data do not determine it.
+fn windkessel_label(wk: &super::report::WindkesselReport) -> String {
+    let values: Vec<String> = wk
+        .fit
+        .uncertainty
+        .parameters
+        .iter()
+        .map(|u| {
+            let mark = if u.determination == Determination::NotDetermined {
+                " (not determined)"
+            } else {
+                ""
+            };
+            format!("{} {:.3}{mark}", u.name, u.estimate)
+        })
+        .collect();
+    format!("isolated Windkessel pressure: {}", values.join(", "))
 }
 
 const MODIFIED: RGBColor = RGBColor(30, 90, 200);

@@ -119,6 +119,14 @@ async fn three_visits_show_the_resistance_fall_and_compliance_rise_as_resolvable
             plot.texts
         );
     }
+    // The isolated Windkessel's pressure beside the model's, its estimates in the legend.
+    assert!(
+        plot.texts
+            .iter()
+            .any(|t| t.starts_with("isolated Windkessel pressure: r_sys")),
+        "no isolated Windkessel in {:?}",
+        plot.texts
+    );
     assert!(plot.paths >= 2, "{} lines", plot.paths);
     assert!(plot.circles >= 200, "{} measured points", plot.circles);
     // The parameters the data do not determine are named under the title.
