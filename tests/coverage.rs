@@ -215,13 +215,33 @@ fn closed_loop_intervals_cover_the_truth_of_independently_simulated_visits() {
     assert_honest("closed_reference", &t);
 }
 
+/// Per parameter, the draws and then how many of them had each flag set (`L` = `K` + 1),
+/// from each draw's flags, parameters in the same order in every draw.
+fn tally_flags<const K: usize, const L: usize>(
+    results: &[Vec<(ParamName, [bool; K])>],
+) -> Vec<(ParamName, [usize; L])> {
+    assert_eq!(L, K + 1);
+    let mut tallies: Vec<(ParamName, [usize; L])> =
+        results[0].iter().map(|o| (o.0, [0; L])).collect();
+    for draw in results {
+        for ((name, flags), (n, t)) in draw.iter().zip(&mut tallies) {
+            assert_eq!(name, n);
+            t[0] += 1;
+            for (count, &flag) in t[1..].iter_mut().zip(flags) {
+                *count += flag as usize;
+            }
+        }
+    }
+    tallies
+}
+
 /// Credible-interval coverage of `draws` noisy visits of `name`: per free parameter,
 /// (draws, covered, not determined by the posterior, unreliable runs).
 fn credible_coverage(name: &str, draws: u64) -> Vec<(ParamName, [usize; 4])> {
     use hemotwin::posterior::{FittedVisit, PosteriorOptions, visit_posterior};
     let case = case(name);
     let fit_options = EstimationOptions::default();
-    let results: Vec<Vec<(ParamName, bool, bool, bool)>> = (0..draws)
+    let results: Vec<Vec<(ParamName, [bool; 3])>> = (0..draws)
         .map(|seed| {
             let m = draw(&case, 7_000 + seed);
             let fit = fit_visit(
@@ -260,27 +280,17 @@ fn credible_coverage(name: &str, draws: u64) -> Vec<(ParamName, [usize; 4])> {
                 .iter()
                 .map(|q| {
                     let truth = case.params.get(q.name);
-                    (
-                        q.name,
+                    let flags = [
                         (q.ci95[0]..=q.ci95[1]).contains(&truth),
                         q.determination == Determination::NotDetermined,
                         !posterior.sampler.reliable,
-                    )
+                    ];
+                    (q.name, flags)
                 })
                 .collect()
         })
         .collect();
-    let mut tallies: Vec<(ParamName, [usize; 4])> =
-        results[0].iter().map(|o| (o.0, [0; 4])).collect();
-    for draw in &results {
-        for (o, (n, t)) in draw.iter().zip(&mut tallies) {
-            assert_eq!(o.0, *n);
-            t[0] += 1;
-            t[1] += o.1 as usize;
-            t[2] += o.2 as usize;
-            t[3] += o.3 as usize;
-        }
-    }
+    let tallies: Vec<(ParamName, [usize; 4])> = tally_flags(&results);
     eprintln!(
         "{name}: parameter, coverage of the 95 % credible interval, not determined, unreliable runs"
     );
@@ -333,7 +343,7 @@ fn closed_loop_credible_intervals_cover_the_truth_of_independently_simulated_vis
 fn windkessel_coverage(name: &str, draws: u64) -> Vec<(ParamName, [usize; 3])> {
     use hemotwin::fit::windkessel::fit_windkessel;
     let case = case(name);
-    let results: Vec<Vec<(ParamName, bool, bool)>> = (0..draws)
+    let results: Vec<Vec<(ParamName, [bool; 2])>> = (0..draws)
         .into_par_iter()
         .map(|seed| {
             let m = draw(&case, 9_000 + seed);
@@ -353,25 +363,16 @@ fn windkessel_coverage(name: &str, draws: u64) -> Vec<(ParamName, [usize; 3])> {
                 .iter()
                 .map(|u| {
                     let [lo, hi] = u.ci95.unwrap_or(u.bounds);
-                    (
-                        u.name,
+                    let flags = [
                         (lo..=hi).contains(&case.params.get(u.name)),
                         u.determination == Determination::Determined,
-                    )
+                    ];
+                    (u.name, flags)
                 })
                 .collect()
         })
         .collect();
-    let mut tallies: Vec<(ParamName, [usize; 3])> =
-        results[0].iter().map(|o| (o.0, [0; 3])).collect();
-    for draw in &results {
-        for (o, (n, t)) in draw.iter().zip(&mut tallies) {
-            assert_eq!(o.0, *n);
-            t[0] += 1;
-            t[1] += o.1 as usize;
-            t[2] += o.2 as usize;
-        }
-    }
+    let tallies: Vec<(ParamName, [usize; 3])> = tally_flags(&results);
     eprintln!("{name} (isolated Windkessel): parameter, coverage of ci95, determined");
     for (n, t) in &tallies {
         eprintln!(
