@@ -2397,17 +2397,22 @@ paths:
         waveforms of the same participant and day (`measured_on`, else `day_label`), for
         one model (default closed), the finger estimates those of the waveform as
         recorded (`finger=recorded`, the default) or of the central waveform a transfer
-        made of it (`finger=central`, uploads with `transfer`); with `estimates=trusted` (default) only pairs whose
-        two estimates are trusted. Mean difference (b − a) with its 95 % interval, t,
+        made of it (`finger=central`, uploads with `transfer`); `compare=windkessel`: the
+        isolated Windkessel's estimate against the model's on the same visits (of one
+        model, default closed, and one `pressure_kind` if given, finger fits as `finger`
+        says; `parameter` r_sys, c_ao
+        or z_ao, else a 422 naming `parameter`), the comparison the thesis proposes;
+        with `estimates=trusted` (default) only pairs whose two estimates are trusted
+        (the Windkessel's: not `not_determined`). Mean difference (b − a) with its 95 % interval, t,
         degrees of freedom and the two-sided p-value. Fewer than two pairs, or pairs that
         do not differ at all, are a 422 naming `compare`.
       parameters:
         - {name: tag, in: path, required: true, schema: {type: string, minLength: 1, maxLength: 100}}
         - {name: parameter, in: query, required: true, schema: {$ref: '#/components/schemas/ParamNameEnum'}}
-        - {name: compare, in: query, required: true, schema: {type: string, enum: [models, pressure_kinds]}}
+        - {name: compare, in: query, required: true, schema: {type: string, enum: [models, pressure_kinds, windkessel]}}
         - $ref: '#/components/parameters/Model'
         - $ref: '#/components/parameters/PressureKind'
-        - {name: finger, in: query, description: 'The finger estimates of compare=pressure_kinds (ignored by compare=models).', schema: {type: string, enum: [recorded, central]}}
+        - {name: finger, in: query, description: 'The finger estimates of compare=pressure_kinds and compare=windkessel (ignored by compare=models).', schema: {type: string, enum: [recorded, central]}}
         - $ref: '#/components/parameters/Estimates'
       responses:
         '200':

@@ -8,6 +8,7 @@ use super::cohort::{
     change_correlations, change_regression, mixed_model, quality, select, trusted, variability,
 };
 use super::tracking::{TrackedFit, Visit, VisitPosterior};
+use crate::fit::determination::Determination;
 use crate::ingest::PressureKind;
 use crate::model::{Circulation, ParamName};
 use crate::store::fits::CohortFitRow;
@@ -69,11 +70,12 @@ pub struct PairedRequest {
     pub parameter: ParamName,
     /// `models`: closed against open loop on the same visits (one pressure kind);
     /// `pressure_kinds`: finger against carotid on the same participant and day (one
-    /// model).
+    /// model); `windkessel`: the isolated Windkessel against the model on the same
+    /// visits (one model, one pressure kind).
     pub compare: Comparison,
-    /// Model of the fits (`pressure_kinds`).
+    /// Model of the fits (`pressure_kinds`, `windkessel`).
     pub model: Option<Circulation>,
-    /// Pressure kind of the fits (`models`).
+    /// Pressure kind of the fits (`models`, `windkessel`).
     pub pressure_kind: Option<PressureKind>,
     /// Which finger estimates `pressure_kinds` compares with the carotid ones (as
     /// `model` and `pressure_kind`, ignored by the comparison it does not apply to).
@@ -102,6 +104,9 @@ pub enum Comparison {
     Models,
     /// Finger against carotid.
     PressureKinds,
+    /// The isolated Windkessel against the model (`docs/model.md`, "The isolated
+    /// Windkessel"), the comparison the thesis proposes.
+    Windkessel,
 }
 
 /// One cohort question.
@@ -126,7 +131,7 @@ impl CohortRequest {
             CohortRequest::Regression(r) => model(r.model),
             CohortRequest::Paired(p) => match p.compare {
                 Comparison::Models => vec![Circulation::Open, Circulation::Closed],
-                Comparison::PressureKinds => model(p.model),
+                Comparison::PressureKinds | Comparison::Windkessel => model(p.model),
             },
         }
     }
@@ -450,7 +455,8 @@ pub struct PairedView {
 }
 
 /// A paired t-test of one parameter's estimates: closed against open loop on the same
-/// visits, or finger against carotid waveforms of the same participant and day.
+/// visits, finger against carotid waveforms of the same participant and day, or the
+/// isolated Windkessel against the model on the same visits.
 fn paired(tag: &str, q: &PairedRequest, data: &CohortData) -> Result<PairedView, CohortProblem> {
     let estimates = q.estimates.unwrap_or_default();
     let parameter = q.parameter;
@@ -510,6 +516,31 @@ fn paired(tag: &str, q: &PairedRequest, data: &CohortData) -> Result<PairedView,
             } else {
                 "finger − carotid waveform, same participant and day"
             }
+        }
+        Comparison::Windkessel => {
+            if !crate::fit::windkessel::FREE.contains(&parameter) {
+                return Err(field(
+                    "parameter",
+                    format!("compare=windkessel compares r_sys, c_ao or z_ao, not {parameter}"),
+                ));
+            }
+            // Recorded and transferred finger fits never mix: `finger` says which.
+            let central = q.finger.unwrap_or_default() == FingerWaveform::Central;
+            for row in rows(q.model.unwrap_or(Circulation::Closed))
+                .iter()
+                .filter(|r| q.pressure_kind.is_none_or(|k| k == r.pressure_kind))
+                .filter(|r| {
+                    r.pressure_kind != PressureKind::Finger || r.transfer.is_some() == central
+                })
+            {
+                let fit = tracked(row)?;
+                let windkessel = fit.windkessel.get(&parameter).map(|w| {
+                    let trusted = w.determination != Determination::NotDetermined;
+                    (w.estimate, trusted)
+                });
+                pair(estimate(row)?, windkessel);
+            }
+            "isolated Windkessel − model, same visits"
         }
     };
     let (a, b): (Vec<f64>, Vec<f64>) = pairs.iter().copied().unzip();

@@ -85,12 +85,12 @@ pub struct CohortArgs {
     /// over all visits) (regression).
     #[arg(long)]
     pub method: Option<String>,
-    /// `models` or `pressure_kinds` (paired).
+    /// `models`, `pressure_kinds` or `windkessel` (paired).
     #[arg(long)]
     pub compare: Option<String>,
     /// Which finger estimates: `recorded` (default) or `central` (uploads with a
     /// transfer to central pressure); for `pressure_kind=finger` statistics and the
-    /// `pressure_kinds` comparison.
+    /// `pressure_kinds` and `windkessel` comparisons.
     #[arg(long)]
     pub finger: Option<String>,
     /// `trusted` (default: converged fits, estimates off their bounds and

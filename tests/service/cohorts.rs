@@ -580,6 +580,39 @@ async fn paired_tests_compare_models_and_waveform_kinds_on_the_same_visits() {
             .starts_with("central")
     );
     assert_ne!(open_central, open, "the transfer changed the estimates");
+    // The thesis' proposed comparison: the isolated Windkessel against the model, on the
+    // open loop's finger visits.
+    let windkessel_r_sys = |job: &Value| {
+        let app = &app;
+        let fit = job["fit"].as_str().unwrap().to_string();
+        async move {
+            app.get(&fit).await.1["windkessel"]["estimate"]["r_sys"]
+                .as_f64()
+                .unwrap()
+        }
+    };
+    let mut isolated = Vec::new();
+    for f in &finger_jobs {
+        let jobs = app.wait_for_jobs(f).await;
+        let open_job = jobs.iter().find(|j| j["model"] == "open").unwrap();
+        isolated.push(windkessel_r_sys(open_job).await);
+    }
+    let (status, beside) = app
+        .get("/v1/cohorts/pairs/paired?parameter=r_sys&compare=windkessel&model=open&pressure_kind=finger")
+        .await;
+    assert_eq!(status, StatusCode::OK, "{beside}");
+    assert_eq!(beside["pairs"], 3, "{beside}");
+    let direct = paired_t(&open, &isolated).unwrap();
+    assert!(
+        (beside["test"]["mean_difference"].as_f64().unwrap() - direct.mean_difference).abs()
+            < 1e-12,
+        "{beside}"
+    );
+    let (status, problem) = app
+        .get("/v1/cohorts/pairs/paired?parameter=e_max&compare=windkessel&model=open")
+        .await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{problem}");
+    assert_eq!(problem["errors"][0]["field"], "parameter");
     // The closed loop has no carotid fits: no pairs.
     let (status, problem) = app
         .get("/v1/cohorts/pairs/paired?parameter=r_sys&compare=pressure_kinds&model=closed")
