@@ -396,7 +396,7 @@ components:
               additionalProperties: false
               properties:
                 iterations_done: {type: integer}
-                iterations_planned: {type: integer}
+                iterations_planned: {type: integer, description: 'At most: a posterior that stops once reliable ends below it.'}
             - type: object
               required: [fits_done, fits_planned]
               additionalProperties: false
@@ -1500,11 +1500,12 @@ components:
     PosteriorRequest:
       type: object
       additionalProperties: false
-      description: The sampler's settings; each one left out takes the model's default (4 chains; open loop 100 warm-up iterations and 400 draws per chain, closed loop 300 and 500; seed 0; every prior uniform).
+      description: The sampler's settings; each one left out takes the model's default (4 chains; open loop 100 warm-up iterations and at most 400 draws per chain, closed loop 300 and 500, stopping as soon as the run is reliable; seed 0; every prior uniform).
       properties:
         chains: {type: integer, minimum: 2, maximum: 8}
         warmup: {type: integer, minimum: 10, maximum: 5000}
-        draws: {type: integer, minimum: 4, maximum: 5000}
+        draws: {type: integer, minimum: 4, maximum: 5000, description: Draws per chain after warm-up, at most.}
+        stop_when_reliable: {type: boolean, description: 'Stop as soon as the draws make a reliable run, looked at after 100 draws per chain and then every 50 (default true); false makes every draw asked for.'}
         seed: {type: integer, minimum: 0, maximum: 9223372036854775807}
         priors:
           type: object
@@ -1562,7 +1563,8 @@ components:
             method: {type: string}
             chains: {type: integer}
             warmup: {type: integer}
-            draws: {type: integer}
+            draws: {type: integer, description: Draws per chain made (at most the draws asked for).}
+            stopped_early: {type: boolean, description: 'The chains stopped before the draws asked for, at the first look (after 100 draws per chain, then every 50) where the run was reliable; absent from posteriors stored before runs could stop early.'}
             seed: {type: integer}
             divergences: {type: integer}
             step_size: {type: array, items: {type: number}}

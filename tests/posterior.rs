@@ -138,8 +138,17 @@ fn an_open_loop_posterior_agrees_with_the_local_intervals_and_repeats_with_its_s
         assert!(q.contraction > 0.99, "{}: {}", q.name, q.contraction);
         assert_eq!(q.determination, u.determination, "{}", q.name);
     }
-    // 4 chains × 400 draws, every second kept (at most 1 000 are).
-    assert_eq!(p.draws.values.len(), 800);
+    // The chains stopped at a look once reliable: 100 draws each, then steps of 50,
+    // at most 400; all of them kept while 4 chains make at most 1 000.
+    let made = p.sampler.draws;
+    assert!(
+        (100..=400).contains(&made) && made.is_multiple_of(50),
+        "{made}"
+    );
+    assert_eq!(p.sampler.stopped_early, made < 400);
+    let thin = (4 * made).div_ceil(1000);
+    assert_eq!(p.draws.thin, thin);
+    assert_eq!(p.draws.values.len(), 4 * made.div_ceil(thin));
     assert_eq!(p.draws.names.len(), 5);
     // Same seed, same draws; another seed, other draws.
     let centre = fit.uncertainty.centre(&fit.estimate.params);
@@ -158,6 +167,23 @@ fn an_open_loop_posterior_agrees_with_the_local_intervals_and_repeats_with_its_s
     )
     .unwrap();
     assert_eq!(again, p);
+    // One thread or two: the same draws.
+    let one_thread = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap()
+        .install(|| {
+            sample_posterior(
+                &spec,
+                100,
+                &x,
+                Some(&fit.uncertainty),
+                &options,
+                &hemotwin::progress::Progress::none(),
+            )
+        })
+        .unwrap();
+    assert_eq!(one_thread.draws, p.draws);
     let other = PosteriorOptions {
         seed: 6,
         ..options.clone()
@@ -172,6 +198,46 @@ fn an_open_loop_posterior_agrees_with_the_local_intervals_and_repeats_with_its_s
     )
     .unwrap();
     assert_ne!(q.draws.values, p.draws.values);
+}
+
+#[test]
+fn chains_stop_at_the_first_reliable_look_with_the_draws_of_the_full_run() {
+    let (_, fit, spec, x) = fitted(Circulation::Open, 0.02);
+    let run = |seed: u64, stop_when_reliable: bool| {
+        let options = PosteriorOptions {
+            seed,
+            stop_when_reliable,
+            ..PosteriorOptions::default()
+        };
+        let progress = hemotwin::progress::Progress::none();
+        sample_posterior(&spec, 100, &x, Some(&fit.uncertainty), &options, &progress).unwrap()
+    };
+    // R̂ ≤ 1.01 is what most runs wait for; some of eight seeds reach it early.
+    let (seed, early) = (0..8)
+        .map(|seed| (seed, run(seed, true)))
+        .find(|(_, p)| p.sampler.stopped_early)
+        .expect("a run of the eight seeds stops early");
+    let made = early.sampler.draws;
+    assert!(made < 400 && made.is_multiple_of(50), "{made}");
+    assert!(early.sampler.reliable, "{:?}", early.sampler.problems);
+    // Without stopping every draw asked for is made; the early run's are its first.
+    let full = run(seed, false);
+    assert!(!full.sampler.stopped_early && full.sampler.draws == 400);
+    let thin = early.draws.thin;
+    assert_eq!(full.draws.thin, 2);
+    for chain in 0..4 {
+        let kept = |p: &hemotwin::posterior::Posterior, per_chain: usize| {
+            p.draws.values[chain * per_chain..(chain + 1) * per_chain].to_vec()
+        };
+        let early_chain = kept(&early, made.div_ceil(thin));
+        let full_chain = kept(&full, 200);
+        // Kept draws k·thin of the early run and k·2 of the full one are the same draw.
+        for (k, draw) in early_chain.iter().enumerate() {
+            if (k * thin).is_multiple_of(2) {
+                assert_eq!(*draw, full_chain[k * thin / 2], "chain {chain}, draw {k}");
+            }
+        }
+    }
 }
 
 #[test]

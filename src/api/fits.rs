@@ -242,6 +242,8 @@ struct PosteriorInput {
     warmup: Option<usize>,
     #[serde(default, deserialize_with = "super::extract::optional_whole_number")]
     draws: Option<usize>,
+    #[serde(default)]
+    stop_when_reliable: Option<bool>,
     #[serde(default, deserialize_with = "super::extract::optional_whole_number")]
     seed: Option<u64>,
     #[serde(default)]
@@ -264,6 +266,9 @@ async fn queue_posterior(
         chains: input.chains.unwrap_or(defaults.chains),
         warmup: input.warmup.unwrap_or(defaults.warmup),
         draws: input.draws.unwrap_or(defaults.draws),
+        stop_when_reliable: input
+            .stop_when_reliable
+            .unwrap_or(defaults.stop_when_reliable),
         seed: input.seed.unwrap_or(defaults.seed),
         priors: input.priors,
         ..defaults

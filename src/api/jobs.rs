@@ -22,7 +22,8 @@ pub fn router() -> Router<AppState> {
 }
 
 /// Fits done of planned; for a sensitivity study simulations, for a posterior the
-/// sampler's iterations (all chains, warm-up included).
+/// sampler's iterations (all chains, warm-up included; planned at most, as the chains
+/// stop once their run is reliable).
 #[derive(Serialize)]
 #[serde(untagged)]
 enum Progress {

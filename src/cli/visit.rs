@@ -120,9 +120,13 @@ pub struct PosteriorArgs {
     /// Warm-up iterations per chain.
     #[arg(long)]
     pub warmup: Option<usize>,
-    /// Draws per chain after warm-up.
+    /// Draws per chain after warm-up, at most: the chains stop as soon as they make a
+    /// reliable run (looked at after 100 draws per chain, then every 50).
     #[arg(long)]
     pub draws: Option<usize>,
+    /// Make every draw of `--draws`, without stopping once the run is reliable.
+    #[arg(long)]
+    pub all_draws: bool,
     /// A normal prior, `NAME=MEAN,SD` (e.g. `c_sv=20,5`), truncated to the box;
     /// repeatable. The others are uniform on their box.
     #[arg(long = "prior", value_name = "NAME=MEAN,SD")]
@@ -556,6 +560,7 @@ pub fn posterior(args: PosteriorArgs) -> anyhow::Result<String> {
         chains,
         warmup,
         draws,
+        all_draws,
         priors,
     } = args;
     let defaults = hemotwin::posterior::PosteriorOptions::for_model(input.model.into());
@@ -563,6 +568,7 @@ pub fn posterior(args: PosteriorArgs) -> anyhow::Result<String> {
         chains,
         warmup: warmup.unwrap_or(defaults.warmup),
         draws: draws.unwrap_or(defaults.draws),
+        stop_when_reliable: !all_draws,
         seed: sampler_seed,
         priors: priors
             .iter()

@@ -42,8 +42,11 @@ pub struct PosteriorOptions {
     pub chains: usize,
     /// Warm-up iterations per chain.
     pub warmup: usize,
-    /// Draws per chain after warm-up.
+    /// Draws per chain after warm-up, at most.
     pub draws: usize,
+    /// Stop as soon as the draws make a reliable run (looked at after 100 draws per
+    /// chain, then every 50), rather than always making `draws`.
+    pub stop_when_reliable: bool,
     /// Seed: the same seed gives the same draws on one machine.
     pub seed: u64,
     /// Largest NUTS tree depth.
@@ -54,14 +57,16 @@ pub struct PosteriorOptions {
 }
 
 impl Default for PosteriorOptions {
-    /// The open loop's: 4 chains of 100 warm-up iterations and 400 draws (a smallest ESS
-    /// of about 1 000 on the example visit, R̂ ≤ 1.005 over three seeds; 150 + 350 gave
-    /// R̂ up to 1.0098, too near the limit of 1.01 for the same time).
+    /// The open loop's: 4 chains of 100 warm-up iterations and at most 400 draws,
+    /// stopping once reliable (a smallest ESS of about 1 000 on the example visit at 400
+    /// draws, R̂ ≤ 1.005 over three seeds; 150 + 350 gave R̂ up to 1.0098, too near the
+    /// limit of 1.01 for the same time).
     fn default() -> Self {
         PosteriorOptions {
             chains: 4,
             warmup: 100,
             draws: 400,
+            stop_when_reliable: true,
             seed: 0,
             max_depth: 10,
             priors: BTreeMap::new(),
@@ -71,8 +76,8 @@ impl Default for PosteriorOptions {
 
 impl PosteriorOptions {
     /// The defaults for `circulation`: the closed loop's chains are a little longer
-    /// (300 warm-up iterations, for the path's seven-dimensional mass matrix, and 500
-    /// draws).
+    /// (300 warm-up iterations, for the path's seven-dimensional mass matrix, and at
+    /// most 500 draws).
     pub fn for_model(circulation: crate::model::Circulation) -> PosteriorOptions {
         match circulation {
             crate::model::Circulation::Open => PosteriorOptions::default(),
@@ -124,8 +129,12 @@ pub struct SamplerReport {
     pub chains: usize,
     /// Warm-up iterations per chain (discarded).
     pub warmup: usize,
-    /// Draws per chain.
+    /// Draws per chain made.
     pub draws: usize,
+    /// Whether the chains stopped before the draws asked for, as soon as they made a
+    /// reliable run.
+    #[serde(default)]
+    pub stopped_early: bool,
     /// Seed of the random streams: the same seed gives the same draws.
     pub seed: u64,
     /// Divergent transitions after warm-up, all chains.
@@ -279,7 +288,7 @@ impl PosteriorOptions {
             .collect())
     }
 
-    /// Sampler iterations of a run, all chains, warm-up included.
+    /// Sampler iterations of a run at most, all chains, warm-up included.
     pub fn iterations(&self) -> usize {
         self.chains * (self.warmup + self.draws)
     }
@@ -390,7 +399,9 @@ pub fn sample_posterior(
         start: centre,
         spread: &spread,
     };
-    let runs = run_chains(&from, settings, progress)?;
+    let reliable = |runs: &[ChainRun]| summarise(&coordinates, runs, options).sampler.reliable;
+    let enough: Option<chains::Enough> = options.stop_when_reliable.then_some(&reliable);
+    let runs = run_chains(&from, settings, progress, enough)?;
     let mut posterior = summarise(&coordinates, &runs, options);
     posterior.predictive = predictive::predictive_bands(spec, samples, &posterior.draws.values);
     Ok(posterior)
@@ -509,7 +520,8 @@ fn sampler_report(
         method: "NUTS (nuts-rs), low-rank-plus-diagonal mass matrix".into(),
         chains: runs.len(),
         warmup: options.warmup,
-        draws: options.draws,
+        draws: runs.iter().map(|r| r.draws.len()).max().unwrap_or(0),
+        stopped_early: runs.iter().any(|r| r.draws.len() < options.draws),
         seed: options.seed,
         divergences,
         step_size: runs.iter().map(|r| r.step_size).collect(),

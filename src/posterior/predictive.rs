@@ -46,26 +46,20 @@ pub fn predictive_bands(
     draws: &[Vec<f64>],
 ) -> Option<PredictiveBands> {
     let (measured_p, measured_q) = (spec.target.p_ao.clone()?, spec.target.q_ao.clone()?);
+    use rayon::prelude::*;
     let step = draws.len().div_ceil(PREDICTIVE_DRAWS).max(1);
     let options = spec.simulation_options(samples);
-    let mut t = Vec::new();
-    let (mut p, mut q): (Vec<Vec<f64>>, Vec<Vec<f64>>) = (Vec::new(), Vec::new());
-    for theta in draws.iter().step_by(step) {
-        let Ok(sim) = simulate(spec.circulation, &spec.params_at(theta), &options) else {
-            continue;
-        };
-        if sim.p_ao.len() != measured_p.len() || sim.q_ao.len() != measured_q.len() {
-            continue;
-        }
-        if t.is_empty() {
-            t = sim.t.clone();
-        }
-        p.push(sim.p_ao);
-        q.push(sim.q_ao);
-    }
-    if p.is_empty() {
-        return None;
-    }
+    let simulated: Vec<_> = draws
+        .par_iter()
+        .step_by(step)
+        .filter_map(|theta| simulate(spec.circulation, &spec.params_at(theta), &options).ok())
+        .filter(|sim| sim.p_ao.len() == measured_p.len() && sim.q_ao.len() == measured_q.len())
+        .collect();
+    let t = simulated.first()?.t.clone();
+    let (p, q): (Vec<Vec<f64>>, Vec<Vec<f64>>) = simulated
+        .into_iter()
+        .map(|sim| (sim.p_ao, sim.q_ao))
+        .unzip();
     let band = |runs: &[Vec<f64>], measured: Vec<f64>| {
         let columns: Vec<Vec<f64>> = (0..measured.len())
             .map(|k| {

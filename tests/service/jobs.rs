@@ -219,6 +219,10 @@ async fn a_posterior_is_queued_for_a_fit_stored_drawn_and_refused_when_asked_wro
     assert_eq!(status, StatusCode::OK, "{posterior}");
     assert_eq!(posterior["draws"]["seed"], 4);
     assert_eq!(posterior["sampler"]["chains"], 4);
+    // At most the 400 draws per chain planned; fewer where the run was reliable early.
+    let made = posterior["sampler"]["draws"].as_u64().unwrap();
+    assert!(made <= 400, "{made}");
+    assert_eq!(posterior["sampler"]["stopped_early"], made < 400);
     let parameters = posterior["parameters"].as_array().unwrap();
     assert_eq!(parameters.len(), 5);
     let (status, fit) = app.get(&fit_url).await;
@@ -314,6 +318,18 @@ async fn a_posterior_is_queued_for_a_fit_stored_drawn_and_refused_when_asked_wro
     let (_, repeat) = app.get(&format!("{fit_url}/posterior")).await;
     assert_eq!(repeat["job_id"], again["id"]);
     assert_eq!(repeat["draws"], posterior["draws"]);
+    // Asked not to stop early, the chains make every draw asked for.
+    let (status, full) = app
+        .post(
+            &format!("{fit_url}/posterior"),
+            &json!({"draws": 120, "stop_when_reliable": false}),
+        )
+        .await;
+    assert_eq!(status, StatusCode::ACCEPTED, "{full}");
+    app.wait_for_jobs(&[full["id"].as_i64().unwrap()]).await;
+    let (_, full) = app.get(&format!("{fit_url}/posterior")).await;
+    assert_eq!(full["sampler"]["draws"], 120);
+    assert_eq!(full["sampler"]["stopped_early"], false);
     let (status, _) = app.post("/v1/fits/999/posterior", &json!({})).await;
     assert_eq!(status, StatusCode::NOT_FOUND);
     // Deleting the participant deletes the posterior with the fit.
