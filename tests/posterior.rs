@@ -28,6 +28,18 @@ fn truth(circulation: Circulation) -> Params {
     }
 }
 
+/// The posterior of `spec` (100 samples) about its optimum `x`, its chains' starts
+/// scaled by `fit`'s local analysis, never cancelled.
+fn sample(
+    spec: &FitSpec,
+    x: &[f64],
+    fit: &VisitFit,
+    options: &PosteriorOptions,
+) -> hemotwin::posterior::Posterior {
+    let progress = hemotwin::progress::Progress::none();
+    sample_posterior(spec, 100, x, Some(&fit.uncertainty), options, &progress).unwrap()
+}
+
 /// A fitted visit of `circulation` with noise SD `sd` (relative), its likelihood and optimum.
 fn fitted(circulation: Circulation, sd: f64) -> (Measurement, VisitFit, FitSpec, Vec<f64>) {
     let m = synthetic_measurement(
@@ -111,15 +123,7 @@ fn an_open_loop_posterior_agrees_with_the_local_intervals_and_repeats_with_its_s
         seed: 5,
         ..PosteriorOptions::default()
     };
-    let p = sample_posterior(
-        &spec,
-        100,
-        &x,
-        Some(&fit.uncertainty),
-        &options,
-        &hemotwin::progress::Progress::none(),
-    )
-    .unwrap();
+    let p = sample(&spec, &x, &fit, &options);
     assert!(p.sampler.reliable, "{:?}", p.sampler);
     assert_eq!(p.sampler.divergences, 0);
     assert!(p.sampler.max_r_hat <= 1.01 && p.sampler.min_ess_bulk >= 400.0);
@@ -172,31 +176,13 @@ fn an_open_loop_posterior_agrees_with_the_local_intervals_and_repeats_with_its_s
         .num_threads(1)
         .build()
         .unwrap()
-        .install(|| {
-            sample_posterior(
-                &spec,
-                100,
-                &x,
-                Some(&fit.uncertainty),
-                &options,
-                &hemotwin::progress::Progress::none(),
-            )
-        })
-        .unwrap();
+        .install(|| sample(&spec, &x, &fit, &options));
     assert_eq!(one_thread.draws, p.draws);
     let other = PosteriorOptions {
         seed: 6,
         ..options.clone()
     };
-    let q = sample_posterior(
-        &spec,
-        100,
-        &x,
-        Some(&fit.uncertainty),
-        &other,
-        &hemotwin::progress::Progress::none(),
-    )
-    .unwrap();
+    let q = sample(&spec, &x, &fit, &other);
     assert_ne!(q.draws.values, p.draws.values);
 }
 
@@ -209,8 +195,7 @@ fn chains_stop_at_the_first_reliable_look_with_the_draws_of_the_full_run() {
             stop_when_reliable,
             ..PosteriorOptions::default()
         };
-        let progress = hemotwin::progress::Progress::none();
-        sample_posterior(&spec, 100, &x, Some(&fit.uncertainty), &options, &progress).unwrap()
+        sample(&spec, &x, &fit, &options)
     };
     // R̂ ≤ 1.01 is what most runs wait for; some of eight seeds reach it early.
     let (seed, early) = (0..8)
@@ -253,15 +238,7 @@ fn a_stated_prior_pulls_the_posterior_and_a_cancelled_run_stops() {
         priors: [(ParamName::ZAo, Prior::Normal { mean, sd: half })].into(),
         ..PosteriorOptions::default()
     };
-    let p = sample_posterior(
-        &spec,
-        100,
-        &x,
-        Some(&fit.uncertainty),
-        &options,
-        &hemotwin::progress::Progress::none(),
-    )
-    .unwrap();
+    let p = sample(&spec, &x, &fit, &options);
     let q = p.parameter(ParamName::ZAo).unwrap();
     let expected = 0.5 * (x[4] + mean);
     assert!(
