@@ -45,8 +45,8 @@ pub fn predictive_bands(
     samples: usize,
     draws: &[Vec<f64>],
 ) -> Option<PredictiveBands> {
-    let (measured_p, measured_q) = (spec.target.p_ao.clone()?, spec.target.q_ao.clone()?);
     use rayon::prelude::*;
+    let (measured_p, measured_q) = (spec.target.p_ao.clone()?, spec.target.q_ao.clone()?);
     let step = draws.len().div_ceil(PREDICTIVE_DRAWS).max(1);
     let options = spec.simulation_options(samples);
     let simulated: Vec<_> = draws
