@@ -5,8 +5,10 @@
 //! model, `subject` the participant by its external id, `effectiveDateTime` the visit's
 //! date, `derivedFrom` the measurement, and one `component` per parameter of the model:
 //! its value as a UCUM `Quantity`, its 95 % interval (an extension holding a `Range`)
-//! and how well the data determine it (`interpretation`, a code of hemotwin's). hemotwin's own
-//! codes live in the code systems below; their URIs are names, not addresses.
+//! and how well the data determine it (`interpretation`, a code of hemotwin's); then, where
+//! it converged, one per parameter of the isolated Windkessel fitted beside the model.
+//! hemotwin's own codes live in the code systems below; their URIs are names, not
+//! addresses.
 
 pub mod visit;
 
@@ -20,6 +22,9 @@ use std::collections::BTreeMap;
 pub const OBSERVATION_CODES: &str = "urn:hemotwin:fhir:observation";
 /// The code system of the model parameters (the API's names: `r_sys`, `c_ao`, …).
 pub const PARAMETER_CODES: &str = "urn:hemotwin:fhir:parameter";
+/// The code system of the isolated three-element Windkessel's parameters (`r_sys`,
+/// `c_ao`, `z_ao`), fitted to the same waveforms beside the model.
+pub const WINDKESSEL_PARAMETER_CODES: &str = "urn:hemotwin:fhir:windkessel-parameter";
 /// The code system of the models (`closed`, `open`).
 pub const MODEL_CODES: &str = "urn:hemotwin:fhir:model";
 /// The code system of how well a parameter is determined.
@@ -100,11 +105,42 @@ pub struct FitRecord<'a> {
     pub posterior_labels: Option<&'a BTreeMap<ParamName, Determination>>,
 }
 
+/// A parameter's component: its code in `system`, the estimate, its 95 % interval
+/// where it was estimated, and its label (`None`: held fixed).
+fn component(
+    system: &str,
+    name: ParamName,
+    text: &str,
+    value: f64,
+    ci95: Option<[f64; 2]>,
+    label: Option<Determination>,
+) -> Value {
+    let (code, meaning) = determination_code(label);
+    let mut component = json!({
+        "code": {
+            "coding": [{"system": system, "code": name.as_str(), "display": text}],
+            "text": text,
+        },
+        "valueQuantity": quantity(name, value),
+        "interpretation": [{
+            "coding": [{"system": DETERMINATION_CODES, "code": code, "display": meaning}],
+            "text": meaning,
+        }],
+    });
+    if let Some([low, high]) = ci95 {
+        component["extension"] = json!([{
+            "url": INTERVAL_EXTENSION,
+            "valueRange": {"low": quantity(name, low), "high": quantity(name, high)},
+        }]);
+    }
+    component
+}
+
 /// The fit as a FHIR R4 `Observation`.
 pub fn fit_observation(record: &FitRecord<'_>) -> Value {
     let report = record.report;
     let model = report.model;
-    let components: Vec<Value> = model
+    let mut components: Vec<Value> = model
         .parameters()
         .iter()
         .map(|&name| {
@@ -115,28 +151,37 @@ pub fn fit_observation(record: &FitRecord<'_>) -> Value {
                     .and_then(|labels| labels.get(&name).copied())
                     .unwrap_or(u.determination)
             });
-            let (code, text) = determination_code(label);
-            let mut component = json!({
-                "code": {
-                    "coding": [{"system": PARAMETER_CODES, "code": name.as_str(),
-                                "display": display(name)}],
-                    "text": display(name),
-                },
-                "valueQuantity": quantity(name, report.estimate.get(name)),
-                "interpretation": [{
-                    "coding": [{"system": DETERMINATION_CODES, "code": code, "display": text}],
-                    "text": text,
-                }],
-            });
-            if let Some([low, high]) = free.and_then(|u| u.ci95) {
-                component["extension"] = json!([{
-                    "url": INTERVAL_EXTENSION,
-                    "valueRange": {"low": quantity(name, low), "high": quantity(name, high)},
-                }]);
-            }
-            component
+            let value = report.estimate.get(name);
+            component(
+                PARAMETER_CODES,
+                name,
+                display(name),
+                value,
+                free.and_then(|u| u.ci95),
+                label,
+            )
         })
         .collect();
+    // The isolated Windkessel's estimates beside the model's, where its starts agreed.
+    if let Some(windkessel) = report
+        .windkessel
+        .as_ref()
+        .filter(|w| w.fit.convergence.converged)
+    {
+        for (&name, &value) in &windkessel.fit.estimate {
+            let u = windkessel.fit.uncertainty.parameter(name);
+            let text = format!("{} (isolated three-element Windkessel)", display(name));
+            let (ci95, label) = (u.and_then(|u| u.ci95), u.map(|u| u.determination));
+            components.push(component(
+                WINDKESSEL_PARAMETER_CODES,
+                name,
+                &text,
+                value,
+                ci95,
+                label,
+            ));
+        }
+    }
     let mut observation = json!({
         "resourceType": "Observation",
         "id": format!("hemotwin-fit-{}", record.fit_id),

@@ -89,10 +89,36 @@ async fn a_fit_is_a_valid_fhir_observation_that_says_what_the_fit_says() {
         observation["derivedFrom"][0]["identifier"]["value"],
         m["id"].as_i64().unwrap().to_string()
     );
-    let components = observation["component"].as_array().unwrap();
+    let all = observation["component"].as_array().unwrap();
+    let in_system = |system: &str| -> Vec<&Value> {
+        all.iter()
+            .filter(|c| c["code"]["coding"][0]["system"] == system)
+            .collect()
+    };
+    let components = in_system("urn:hemotwin:fhir:parameter");
     assert_eq!(components.len(), Circulation::Open.parameters().len());
+    // Then the isolated Windkessel's three, as the fit reports them.
+    let windkessel = &fit["windkessel"];
+    assert_eq!(windkessel["convergence"]["converged"], true, "{windkessel}");
+    let beside = in_system("urn:hemotwin:fhir:windkessel-parameter");
+    assert_eq!(beside.len(), 3);
+    assert_eq!(all.len(), components.len() + 3);
+    let windkessel_free = windkessel["uncertainty"]["parameters"].as_array().unwrap();
+    for component in beside {
+        let name = component["code"]["coding"][0]["code"].as_str().unwrap();
+        assert_eq!(
+            component["valueQuantity"]["value"],
+            windkessel["estimate"][name]
+        );
+        let p = windkessel_free.iter().find(|p| p["name"] == name).unwrap();
+        let label = &component["interpretation"][0]["coding"][0]["code"];
+        assert_eq!(label, &p["determination"], "{name}");
+        let range = &component["extension"][0]["valueRange"];
+        assert_eq!(range["low"]["value"], p["ci95"][0], "{name}");
+        assert_eq!(range["high"]["value"], p["ci95"][1], "{name}");
+    }
     let free = fit["uncertainty"]["parameters"].as_array().unwrap();
-    for component in components {
+    for component in &components {
         let name = component["code"]["coding"][0]["code"].as_str().unwrap();
         let value = &component["valueQuantity"];
         assert_eq!(value["value"], fit["estimate"][name], "{name}");
