@@ -242,7 +242,7 @@ struct PosteriorInput {
     warmup: Option<usize>,
     #[serde(default, deserialize_with = "super::extract::optional_whole_number")]
     draws: Option<usize>,
-    #[serde(default)]
+    #[serde(default, deserialize_with = "super::extract::not_null")]
     stop_when_reliable: Option<bool>,
     #[serde(default, deserialize_with = "super::extract::optional_whole_number")]
     seed: Option<u64>,

@@ -186,6 +186,8 @@ async fn a_posterior_is_queued_for_a_fit_stored_drawn_and_refused_when_asked_wro
             "priors.r_sys",
         ),
         (json!({"thin": 3}), "thin"),
+        (json!({"stop_when_reliable": null}), "stop_when_reliable"),
+        (json!({"stop_when_reliable": "yes"}), "stop_when_reliable"),
     ] {
         let (status, problem) = app.post(&format!("{fit_url}/posterior"), &bad).await;
         assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{bad}: {problem}");
