@@ -168,7 +168,7 @@ pub fn run_chains(
                 let mut running: Option<RunningChain> = None;
                 // Each order is a number of iterations; the orders' end is the run's.
                 while let Ok(iterations) = orders_in.recv() {
-                    let done = permits.with(|| {
+                    let step = || {
                         let running = match running.take() {
                             Some(r) => r,
                             None => RunningChain::start(from, settings, chain)?,
@@ -176,7 +176,14 @@ pub fn run_chains(
                         let running = running.advance(iterations, settings, progress)?;
                         let run = running.report();
                         Ok((running, run))
-                    });
+                    };
+                    // A panic ends this chain with an error the run returns, rather than
+                    // leaving the others waiting for its report.
+                    let done = permits
+                        .with(|| std::panic::catch_unwind(std::panic::AssertUnwindSafe(step)))
+                        .unwrap_or_else(|_| {
+                            Err(ChainError::Sampler(format!("chain {chain} panicked")))
+                        });
                     let failed = done.is_err();
                     let sent = report.send((
                         chain,
