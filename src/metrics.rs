@@ -9,6 +9,10 @@
 //! - `hemotwin_jobs_total{outcome}`, `hemotwin_fits_total` (`rate()` gives fits per
 //!   second), `hemotwin_job_lease_renewals_total`, `hemotwin_job_lease_expiries_total`,
 //!   and the gauge `hemotwin_queue_depth` (read from the database at each scrape).
+//! - `hemotwin_webhook_attempts_total{outcome}` (`delivered`, `retrying`, `failed`: the
+//!   last attempt of a delivery whose 24 h window is over),
+//!   `hemotwin_webhook_attempt_duration_seconds`, and the gauge
+//!   `hemotwin_webhook_deliveries_pending` (read from the database at each scrape).
 
 use prometheus_client::encoding::EncodeLabelSet;
 use prometheus_client::metrics::counter::Counter;
@@ -48,10 +52,10 @@ pub struct JobRunLabels {
     pub outcome: String,
 }
 
-/// Labels of a finished job.
+/// Labels of a finished job or a webhook attempt.
 #[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
 pub struct OutcomeLabels {
-    /// `succeeded` or `failed`.
+    /// A job: `succeeded` or `failed`; an attempt: `delivered`, `retrying` or `failed`.
     pub outcome: String,
 }
 
@@ -74,6 +78,12 @@ pub struct Metrics {
     pub lease_expiries: Counter,
     /// Jobs waiting to run (set at each scrape).
     pub queue_depth: Gauge,
+    /// Webhook delivery attempts by this process, by outcome.
+    pub webhook_attempts: Family<OutcomeLabels, Counter>,
+    /// Time of one webhook attempt, from connecting to the end of the answer, s.
+    pub webhook_attempt_duration: Histogram,
+    /// Webhook deliveries not yet delivered or failed (set at each scrape).
+    pub webhook_pending: Gauge,
 }
 
 /// Request latency buckets: 0.25 ms to ~8 s, doubling.
@@ -102,6 +112,9 @@ impl Default for Metrics {
         let (fits, lease_renewals, lease_expiries) =
             (Counter::default(), Counter::default(), Counter::default());
         let queue_depth = Gauge::default();
+        let webhook_attempts = Family::<OutcomeLabels, Counter>::default();
+        let webhook_attempt_duration = latency_histogram();
+        let webhook_pending = Gauge::default();
         registry.register(
             "hemotwin_http_request_duration_seconds",
             "Request latency by route template and status class",
@@ -138,6 +151,21 @@ impl Default for Metrics {
             "Jobs waiting to run",
             queue_depth.clone(),
         );
+        registry.register(
+            "hemotwin_webhook_attempts",
+            "Webhook delivery attempts by outcome (failed: the last of a delivery whose window is over)",
+            webhook_attempts.clone(),
+        );
+        registry.register(
+            "hemotwin_webhook_attempt_duration_seconds",
+            "Time of one webhook delivery attempt",
+            webhook_attempt_duration.clone(),
+        );
+        registry.register(
+            "hemotwin_webhook_deliveries_pending",
+            "Webhook deliveries neither delivered nor failed",
+            webhook_pending.clone(),
+        );
         Metrics {
             registry,
             requests,
@@ -148,6 +176,9 @@ impl Default for Metrics {
             lease_renewals,
             lease_expiries,
             queue_depth,
+            webhook_attempts,
+            webhook_attempt_duration,
+            webhook_pending,
         }
     }
 }
@@ -200,6 +231,15 @@ impl Metrics {
         self.queue_wait.get_or_create(&labels).observe(seconds);
     }
 
+    /// Count one webhook attempt that took `seconds` and ended in `outcome`.
+    pub fn webhook_attempt(&self, outcome: &str, seconds: f64) {
+        let labels = OutcomeLabels {
+            outcome: outcome.to_string(),
+        };
+        self.webhook_attempts.get_or_create(&labels).inc();
+        self.webhook_attempt_duration.observe(seconds);
+    }
+
     /// The OpenMetrics text of every metric.
     pub fn render(&self) -> String {
         let mut out = String::new();
@@ -224,6 +264,10 @@ mod tests {
         m.job_finished("fit", "open", "stopped", 0.1);
         m.fits.inc_by(50);
         m.queue_depth.set(7);
+        m.webhook_attempt("retrying", 0.03);
+        m.webhook_attempt("delivered", 0.002);
+        m.webhook_attempt("delivered", 0.001);
+        m.webhook_pending.set(2);
         let text = m.render();
         for line in [
             "hemotwin_http_request_duration_seconds_count{method=\"GET\",route=\"/v1/jobs/{id}\",status=\"2xx\"} 1",
@@ -234,6 +278,10 @@ mod tests {
             "hemotwin_http_request_duration_seconds_count{method=\"other\",route=\"unmatched\",status=\"4xx\"} 1",
             "hemotwin_fits_total 50",
             "hemotwin_queue_depth 7",
+            "hemotwin_webhook_attempts_total{outcome=\"delivered\"} 2",
+            "hemotwin_webhook_attempts_total{outcome=\"retrying\"} 1",
+            "hemotwin_webhook_attempt_duration_seconds_count 3",
+            "hemotwin_webhook_deliveries_pending 2",
             "# EOF",
         ] {
             assert!(

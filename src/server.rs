@@ -463,6 +463,7 @@ pub async fn start(
             pool.clone(),
             config.webhooks.delivery(),
             format!("{}-{}", host_name(), std::process::id()),
+            metrics.clone(),
         )?
         .run(shutdown_rx.clone()),
     );

@@ -271,6 +271,35 @@ async fn a_receiver_that_fails_twice_gets_the_signed_event_on_the_third_attempt(
     assert_eq!(status, StatusCode::ACCEPTED, "{retried}");
     let seen = wait_for(&got, 4).await;
     assert_eq!(header(&seen[3], "webhook-id"), event_id);
+    // The metrics count the four attempts once the last is recorded.
+    let metrics_url = format!("{}/metrics", server.base);
+    let mut metrics = String::new();
+    for _ in 0..50 {
+        metrics = api
+            .client
+            .get(&metrics_url)
+            .send()
+            .await
+            .unwrap()
+            .text()
+            .await
+            .unwrap();
+        if metrics.contains("hemotwin_webhook_attempts_total{outcome=\"delivered\"} 2") {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    for line in [
+        "hemotwin_webhook_attempts_total{outcome=\"delivered\"} 2",
+        "hemotwin_webhook_attempts_total{outcome=\"retrying\"} 2",
+        "hemotwin_webhook_attempt_duration_seconds_count 4",
+        "hemotwin_webhook_deliveries_pending 0",
+    ] {
+        assert!(
+            metrics.lines().any(|l| l == line),
+            "no `{line}` in\n{metrics}"
+        );
+    }
     let (status, _) = api
         .post(
             &format!("/v1/webhooks/{id}/deliveries/424242/retry"),

@@ -46,8 +46,9 @@ async fn metrics(State(state): State<AppState>) -> impl IntoResponse {
     render_metrics(&state.pool, &state.metrics).await
 }
 
-/// `/metrics`' answer: `metrics` in OpenMetrics text, with the queue depth read from
-/// `pool` now (left at its last value if the database does not answer). Served by API
+/// `/metrics`' answer: `metrics` in OpenMetrics text, with the queue depth and the
+/// pending webhook deliveries read from `pool` now (left at their last values if the
+/// database does not answer). Served by API
 /// replicas and by `hemotwin worker --metrics-addr`.
 pub async fn render_metrics(
     pool: &sqlx::AnyPool,
@@ -55,6 +56,9 @@ pub async fn render_metrics(
 ) -> impl IntoResponse + use<> {
     if let Ok(queued) = crate::jobs::queue::queued(pool).await {
         metrics.queue_depth.set(queued);
+    }
+    if let Ok(pending) = crate::store::webhooks::pending(pool).await {
+        metrics.webhook_pending.set(pending);
     }
     (
         [(

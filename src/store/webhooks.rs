@@ -340,6 +340,13 @@ pub enum Outcome {
     Failed,
 }
 
+/// Deliveries neither delivered nor failed.
+pub async fn pending(pool: &AnyPool) -> sqlx::Result<i64> {
+    sqlx::query_scalar("SELECT COUNT(*) FROM webhook_deliveries WHERE state = 'pending'")
+        .fetch_one(pool)
+        .await
+}
+
 /// Record `attempt` of delivery `id` and what becomes of the delivery, if `worker`
 /// still holds it; false otherwise (deleted, or re-claimed after its lease ended).
 pub async fn finish(

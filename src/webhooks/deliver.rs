@@ -62,11 +62,19 @@ pub struct Deliverer {
     config: Arc<DeliveryConfig>,
     /// Who holds a claimed delivery (`locked_by`).
     name: String,
+    /// The process's metrics, which count the attempts.
+    metrics: Arc<crate::metrics::Metrics>,
 }
 
 impl Deliverer {
-    /// A deliverer on `pool`, named `name` in the deliveries it claims.
-    pub fn new(pool: AnyPool, config: DeliveryConfig, name: String) -> anyhow::Result<Self> {
+    /// A deliverer on `pool`, named `name` in the deliveries it claims, counting its
+    /// attempts in `metrics`.
+    pub fn new(
+        pool: AnyPool,
+        config: DeliveryConfig,
+        name: String,
+        metrics: Arc<crate::metrics::Metrics>,
+    ) -> anyhow::Result<Self> {
         let policy = reqwest::redirect::Policy::custom(|attempt| {
             let first = attempt.previous().first().cloned();
             let same_origin = first.as_ref().is_some_and(|first| {
@@ -92,6 +100,7 @@ impl Deliverer {
             client,
             config: Arc::new(config),
             name,
+            metrics,
         })
     }
 
@@ -146,7 +155,8 @@ impl Deliverer {
         };
         let started = Instant::now();
         let sent = self.send(&due).await;
-        let duration_ms = started.elapsed().as_millis() as i64;
+        let took = started.elapsed();
+        let duration_ms = took.as_millis() as i64;
         let (status, error, response) = match sent {
             Ok((status, body)) if (200..300).contains(&status) => (Some(status), None, body),
             Ok((status, body)) => {
@@ -174,15 +184,23 @@ impl Deliverer {
             duration_ms,
         };
         match outbox::finish(&self.pool, due.id, &self.name, &attempt, outcome).await {
-            Ok(true) => tracing::info!(
-                delivery = due.id,
-                webhook = due.webhook_id,
-                attempt = due.attempts,
-                status,
-                error = error.as_deref().unwrap_or(""),
-                ?outcome,
-                "webhook attempt"
-            ),
+            Ok(true) => {
+                let counted = match outcome {
+                    Outcome::Delivered => "delivered",
+                    Outcome::RetryIn(_) => "retrying",
+                    Outcome::Failed => "failed",
+                };
+                self.metrics.webhook_attempt(counted, took.as_secs_f64());
+                tracing::info!(
+                    delivery = due.id,
+                    webhook = due.webhook_id,
+                    attempt = due.attempts,
+                    status,
+                    error = error.as_deref().unwrap_or(""),
+                    ?outcome,
+                    "webhook attempt"
+                )
+            }
             Ok(false) => {}
             Err(e) => {
                 tracing::warn!(error = %e, delivery = due.id, "cannot record a webhook attempt")
