@@ -369,13 +369,9 @@ async fn a_separate_worker_process_runs_the_jobs_an_api_replica_queues() {
         assert!(j["state"] != "failed" && Instant::now() < deadline, "{j}");
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
-    let text = |url: String| {
-        let request = client.get(url).send();
-        async move { request.await.unwrap().text().await.unwrap() }
-    };
     // The worker counts a job just after committing it: poll until it has.
     let worker_metrics = loop {
-        let now = text(format!("http://127.0.0.1:{metrics_port}/metrics")).await;
+        let now = common::metrics_text(&client, &format!("http://127.0.0.1:{metrics_port}")).await;
         if now.contains("hemotwin_jobs_total{outcome=\"succeeded\"} 1") {
             break now;
         }
@@ -386,7 +382,7 @@ async fn a_separate_worker_process_runs_the_jobs_an_api_replica_queues() {
         worker_metrics.contains("hemotwin_queue_depth 0"),
         "{worker_metrics}"
     );
-    let api_metrics = text(format!("{base}/metrics")).await;
+    let api_metrics = common::metrics_text(&client, &base).await;
     assert!(
         !api_metrics.contains("hemotwin_jobs_total{outcome=\"succeeded\"} 1"),
         "the API replica ran no job"

@@ -272,18 +272,9 @@ async fn a_receiver_that_fails_twice_gets_the_signed_event_on_the_third_attempt(
     let seen = wait_for(&got, 4).await;
     assert_eq!(header(&seen[3], "webhook-id"), event_id);
     // The metrics count the four attempts once the last is recorded.
-    let metrics_url = format!("{}/metrics", server.base);
     let mut metrics = String::new();
     for _ in 0..50 {
-        metrics = api
-            .client
-            .get(&metrics_url)
-            .send()
-            .await
-            .unwrap()
-            .text()
-            .await
-            .unwrap();
+        metrics = common::metrics_text(&api.client, &server.base).await;
         if metrics.contains("hemotwin_webhook_attempts_total{outcome=\"delivered\"} 2") {
             break;
         }

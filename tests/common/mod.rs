@@ -115,6 +115,12 @@ impl Drop for KillOnDrop {
     }
 }
 
+/// The OpenMetrics text a process at `base` (`http://host:port`) serves at `/metrics`.
+pub async fn metrics_text(client: &reqwest::Client, base: &str) -> String {
+    let answer = client.get(format!("{base}/metrics")).send().await.unwrap();
+    answer.text().await.unwrap()
+}
+
 /// The status and JSON body (null if none) of an answer to `method path`, checked
 /// against openapi.yaml ([`contract::check`]).
 pub async fn read_checked(method: &str, path: &str, r: reqwest::Response) -> (StatusCode, Value) {

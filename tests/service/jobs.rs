@@ -399,15 +399,7 @@ async fn a_job_with_an_expired_lease_is_queued_again_without_a_restart() {
     let job = &app.wait_for_jobs(&job_ids(&stale)).await[0];
     assert_eq!(job["state"], "succeeded", "{job}");
     assert_eq!(job["attempts"], 2, "the expired attempt counts: {job}");
-    let metrics = app
-        .client
-        .get(format!("{}/metrics", app.base))
-        .send()
-        .await
-        .unwrap()
-        .text()
-        .await
-        .unwrap();
+    let metrics = metrics_text(&app.client, &app.base).await;
     assert!(
         metrics.contains("hemotwin_job_lease_expiries_total 1"),
         "{metrics}"
